@@ -1,0 +1,144 @@
+"""The stage interface every backend implements, and the registry the pipeline picks from.
+
+The pipeline (:mod:`lfkernels.pipeline`) only ever calls these methods; it never asks which backend
+runs them. A backend keeps its own data (device buffers, NumPy arrays) inside a :class:`Frames`
+handle and returns host data only where the interface says so (normal equations, scales, and the
+arrays a user asked for).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Callable, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from .lightfield import Intrinsics
+from .reference.filters import FilterBank
+from .reference.normal import NormalEquations
+
+__all__ = ["Backend", "Frames", "tile_slices", "register_backend", "get_backend", "available_backends", "BACKENDS"]
+
+
+@dataclass
+class Frames:
+    """A frame pair prepared by a backend: gradients computed, ready for rows and reductions.
+
+    ``use`` is the (T, S, V, U) boolean slab of rays with full filter support along every axis —
+    the rays that enter the normal equations, the robust scale and the power table.
+    """
+
+    backend: "Backend"
+    shape: Tuple[int, ...]      # (T, S, V, U, C)
+    intrinsics: Intrinsics
+    form: str
+    margin: Tuple[int, int, int, int]
+    data: object                # backend-private
+
+    @property
+    def use(self) -> np.ndarray:
+        T, S, V, U, _ = self.shape
+        mt, ms, mv, mu = self.margin
+        m = np.zeros((T, S, V, U, 1), dtype=bool)
+        m[mt:T - mt, ms:S - ms, mv:V - mv, mu:U - mu] = True
+        return m
+
+    @property
+    def n_used(self) -> int:
+        T, S, V, U, C = self.shape
+        mt, ms, mv, mu = self.margin
+        return max(T - 2 * mt, 0) * max(S - 2 * ms, 0) * max(V - 2 * mv, 0) * max(U - 2 * mu, 0) * C
+
+
+class Backend(ABC):
+    """One implementation of every stage. Arrays named ``*_handle`` stay in the backend's memory."""
+
+    name: str = "abstract"
+
+    @abstractmethod
+    def prepare(self, L0: np.ndarray, L1: np.ndarray, intrinsics: Intrinsics, bank: FilterBank, border: str,
+                margin: Tuple[int, int, int, int], form: str) -> Frames:
+        """Stage 1: upload the validated pair and compute the gradients ``L_s, L_t, L_u, L_v, L_τ``."""
+
+    @abstractmethod
+    def normal_equations(self, frames: Frames, weights_handle=None, tiles: Optional[Tuple[int, int]] = None):
+        """Stage 2+3: rows of the used rays folded into the 28 accumulators (weights optional).
+
+        With ``tiles = (n_v, n_u)`` returns a ``n_v × n_u`` nested list of per-tile
+        :class:`NormalEquations` instead, the used (v, u) slab split by :func:`tile_slices`; their
+        sum is the whole system.
+        """
+
+    @abstractmethod
+    def residual(self, frames: Frames, twist: np.ndarray):
+        """Stage 4: ``R = L_τ - a·ṽ`` for every ray; returns a handle."""
+
+    @abstractmethod
+    def robust_weights(self, frames: Frames, residual_handle, kind: str,
+                       prior_handle=None) -> Tuple[object, float]:
+        """Stage 5: MAD scale of the used residuals and IRLS weights ``w(R/σ)`` (times the prior).
+
+        Returns ``(weights_handle, scale)``.
+        """
+
+    @abstractmethod
+    def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:
+        """``Σ ρ(R/(cσ))`` over the used rays at a given scale (rays of zero prior weight excluded)."""
+
+    @abstractmethod
+    def upload(self, frames: Frames, array: np.ndarray):
+        """A host array of shape (T, S, V, U, C) as a handle (for user-given prior weights)."""
+
+    @abstractmethod
+    def to_numpy(self, handle) -> np.ndarray:
+        """A handle as a host float64 array of shape (T, S, V, U, C)."""
+
+    @abstractmethod
+    def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
+        """The gradient fields as host arrays ``{"L_s", "L_t", "L_u", "L_v", "L_tau"}``."""
+
+
+def tile_slices(n: int, parts: int) -> List[slice]:
+    """Split ``range(n)`` into ``parts`` contiguous slices of near-equal length (the first ones longer)."""
+    if not (1 <= parts <= n):
+        raise ValueError(f"tiles: expected between 1 and {n} tiles along an axis of {n} samples, got {parts}")
+    edges = [(n * k) // parts for k in range(parts + 1)]
+    return [slice(edges[k], edges[k + 1]) for k in range(parts)]
+
+
+BACKENDS: Dict[str, Callable[[], Backend]] = {}
+_instances: Dict[str, Backend] = {}
+
+
+def register_backend(name: str, factory: Callable[[], Backend]) -> None:
+    """Make ``factory()`` available as ``backend=name``."""
+    BACKENDS[name] = factory
+
+
+def available_backends() -> Tuple[str, ...]:
+    """Names accepted by ``backend=``, besides ``"auto"``."""
+    return tuple(BACKENDS)
+
+
+def get_backend(backend) -> Backend:
+    """Resolve ``backend`` (a name, ``"auto"`` or a :class:`Backend` instance) to an instance."""
+    if isinstance(backend, Backend):
+        return backend
+    if not isinstance(backend, str):
+        raise TypeError(f"backend: expected a backend name or a Backend, got {type(backend).__name__}")
+    name = "numpy" if backend == "auto" else backend
+    if name not in BACKENDS:
+        raise ValueError(f"backend: unknown backend {backend!r}; available: {', '.join(('auto',) + available_backends())}")
+    if name not in _instances:
+        _instances[name] = BACKENDS[name]()
+    return _instances[name]
+
+
+def _register_builtin() -> None:
+    from .reference.backend import NumpyBackend
+
+    register_backend("numpy", NumpyBackend)
+
+
+_register_builtin()

@@ -1,0 +1,68 @@
+"""Rigid motion helpers for the twist convention of DESIGN.md §2.
+
+The twist ``ṽ = (q_x, q_y, q_z, ω_x, ω_y, ω_z)`` is the pose of the camera at τ1 in the camera frame
+of τ0: ``X₀ = exp([ω]×) X₁ + q``. A pose is a pair ``(R, q)`` with the same meaning.
+"""
+
+from __future__ import annotations
+
+from typing import Tuple
+
+import numpy as np
+
+__all__ = ["skew", "so3_exp", "so3_log", "pose_from_twist", "twist_from_pose", "compose", "invert"]
+
+Pose = Tuple[np.ndarray, np.ndarray]
+
+
+def skew(w) -> np.ndarray:
+    """``[ω]×`` such that ``[ω]× x = ω × x``."""
+    wx, wy, wz = np.asarray(w, dtype=np.float64)
+    return np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+
+
+def so3_exp(w) -> np.ndarray:
+    """Rodrigues: ``exp([ω]×) = I + sin θ/θ [ω]× + (1 - cos θ)/θ² [ω]×²``, θ = |ω|."""
+    w = np.asarray(w, dtype=np.float64)
+    th = float(np.linalg.norm(w))
+    K = skew(w)
+    if th < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K
+
+
+def so3_log(R) -> np.ndarray:
+    """Inverse of :func:`so3_exp` for rotation angles below π."""
+    R = np.asarray(R, dtype=np.float64)
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    th = float(np.arccos(c))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-8:
+        return 0.5 * v
+    return th / (2.0 * np.sin(th)) * v
+
+
+def pose_from_twist(twist) -> Pose:
+    """``(R, q) = (exp([ω]×), q)`` of a twist ``(q, ω)`` (DESIGN.md convention)."""
+    twist = np.asarray(twist, dtype=np.float64)
+    if twist.shape != (6,):
+        raise ValueError(f"twist: expected 6 values (q_x, q_y, q_z, w_x, w_y, w_z), got shape {twist.shape}")
+    return so3_exp(twist[3:]), twist[:3].copy()
+
+
+def twist_from_pose(R, q) -> np.ndarray:
+    """Inverse of :func:`pose_from_twist`."""
+    return np.concatenate([np.asarray(q, dtype=np.float64), so3_log(R)])
+
+
+def compose(a: Pose, b: Pose) -> Pose:
+    """``a ∘ b``: if ``X₀ = a(X₁)`` and ``X₁ = b(X₂)`` then ``X₀ = (a∘b)(X₂)``."""
+    Ra, qa = a
+    Rb, qb = b
+    return Ra @ Rb, Ra @ qb + qa
+
+
+def invert(a: Pose) -> Pose:
+    """Inverse pose: ``X₁ = Rᵀ (X₀ - q)``."""
+    R, q = a
+    return R.T, -R.T @ q

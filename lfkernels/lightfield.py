@@ -1,0 +1,263 @@
+"""Light-field arrays, intrinsics and ray coordinates (DESIGN.md §2).
+
+A light field is an array ``L[t, s, v, u]`` (view row, view column, pixel row, pixel column), or
+``L[t, s, v, u, c]`` with a trailing colour axis. The intrinsic matrix ``H`` maps **0-based** sample
+indices to rays in the relative two-plane parameterisation::
+
+    [s, t, u, v, 1]^T = H @ [i, j, k, l, 1]^T      i -> axis 1 (s), j -> axis 0 (t),
+                                                   k -> axis 3 (u), l -> axis 2 (v)
+
+A ray leaves the point ``(s, t, 0)`` in direction ``(u, v, D)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence, Union
+
+import numpy as np
+
+__all__ = ["Intrinsics", "as_lightfield", "check_pair", "RayCoordinates"]
+
+#: Axis of the light-field array that each ray coordinate's index runs along: (i, j, k, l) = (1, 0, 3, 2).
+INDEX_AXIS = {"s": 1, "t": 0, "u": 3, "v": 2}
+
+Number = Union[int, float]
+
+
+@dataclass(frozen=True)
+class RayCoordinates:
+    """Ray coordinates ``s, t, u, v`` of every sample, as arrays broadcastable to ``(T, S, V, U)``.
+
+    For a rectified (diagonal) ``H`` each coordinate depends on one index only and is stored with
+    singleton axes elsewhere, so no full 4D array is built.
+    """
+
+    s: np.ndarray
+    t: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    D: float
+
+
+class Intrinsics:
+    """Light-field camera intrinsics: a 5×5 matrix ``H`` (0-based indices) and plane separation ``D``.
+
+    Parameters
+    ----------
+    H : array_like, shape (5, 5)
+        Maps ``[i, j, k, l, 1]`` (0-based sample indices along s, t, u, v) to ``[s, t, u, v, 1]``.
+        The last row must be ``[0, 0, 0, 0, 1]`` and the upper-left 4×4 block invertible.
+    D : float, optional
+        Separation of the two parameterisation planes (default 1.0): a ray leaves ``(s, t, 0)`` in
+        direction ``(u, v, D)``.
+
+    Notes
+    -----
+    LFToolbox uses the same ``H`` with 1-based indices; convert with :meth:`from_one_based`.
+    """
+
+    def __init__(self, H: np.ndarray, D: float = 1.0) -> None:
+        H = np.array(H, dtype=np.float64)
+        if H.shape != (5, 5):
+            raise ValueError(f"H: expected a 5x5 matrix, got shape {H.shape}")
+        if not np.all(np.isfinite(H)):
+            raise ValueError("H: contains non-finite values")
+        if not np.allclose(H[4], [0, 0, 0, 0, 1]):
+            raise ValueError(f"H: last row must be [0, 0, 0, 0, 1] (affine), got {H[4].tolist()}")
+        H4 = H[:4, :4]
+        # Relative test: a singular block, or one so ill-conditioned that the chain rule is garbage.
+        if np.linalg.cond(H4) > 1e12:
+            raise ValueError(f"H: the 4x4 block is not invertible (condition number {np.linalg.cond(H4):.3g})")
+        D = float(D)
+        if not np.isfinite(D) or D <= 0:
+            raise ValueError(f"D: expected a positive finite plane separation, got {D}")
+        H.setflags(write=False)
+        self._H = H
+        self._D = D
+        self._H4_inv_T = np.linalg.inv(H4).T
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def rectified(
+        cls,
+        baseline: Union[Number, Sequence[Number]],
+        focal_px: Union[Number, Sequence[Number]],
+        shape: Sequence[int],
+        D: float = 1.0,
+    ) -> "Intrinsics":
+        """Centred rectified camera grid.
+
+        ``s = b_s (i - (S-1)/2)``, ``t = b_t (j - (T-1)/2)``, ``u = (D/f_u)(k - (U-1)/2)``,
+        ``v = (D/f_v)(l - (V-1)/2)``: views spaced by the baseline, pixel pitch ``D/f``.
+
+        Parameters
+        ----------
+        baseline : float or (b_s, b_t)
+            Distance between neighbouring views (any unit, used consistently).
+        focal_px : float or (f_u, f_v)
+            Focal length in pixels; the pixel pitch on the u, v plane is ``D / f``.
+        shape : (T, S, V, U)
+            Light-field shape (a trailing colour axis is ignored).
+        D : float
+            Plane separation.
+        """
+        b_s, b_t = _pair("baseline", baseline)
+        f_u, f_v = _pair("focal_px", focal_px)
+        shape = tuple(int(n) for n in shape)
+        if len(shape) not in (4, 5):
+            raise ValueError(f"shape: expected (T, S, V, U) or (T, S, V, U, C), got {shape}")
+        T, S, V, U = shape[:4]
+        D = float(D)
+        H = np.eye(5)
+        H[0, 0], H[0, 4] = b_s, -b_s * (S - 1) / 2
+        H[1, 1], H[1, 4] = b_t, -b_t * (T - 1) / 2
+        H[2, 2], H[2, 4] = D / f_u, -(D / f_u) * (U - 1) / 2
+        H[3, 3], H[3, 4] = D / f_v, -(D / f_v) * (V - 1) / 2
+        return cls(H, D)
+
+    @classmethod
+    def from_one_based(cls, H_one_based: np.ndarray, D: float = 1.0) -> "Intrinsics":
+        """Convert an LFToolbox (1-based) ``H`` to this library's 0-based convention."""
+        H1 = np.array(H_one_based, dtype=np.float64)
+        if H1.shape != (5, 5):
+            raise ValueError(f"H_one_based: expected a 5x5 matrix, got shape {H1.shape}")
+        shift = np.eye(5)
+        shift[:4, 4] = 1.0  # 1-based index = 0-based index + 1
+        return cls(H1 @ shift, D)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def H(self) -> np.ndarray:
+        """The 5×5 matrix (read-only)."""
+        return self._H
+
+    @property
+    def D(self) -> float:
+        """Plane separation."""
+        return self._D
+
+    @property
+    def is_rectified(self) -> bool:
+        """True when every ray coordinate depends on its own index only (diagonal 4×4 block)."""
+        H4 = self._H[:4, :4]
+        return bool(np.all(H4 == np.diag(np.diag(H4))))
+
+    def __repr__(self) -> str:
+        return f"Intrinsics(H={self._H.tolist()!r}, D={self._D!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Intrinsics) and np.array_equal(self._H, other._H) and self._D == other._D
+
+    def __hash__(self) -> int:
+        return hash((self._H.tobytes(), self._D))
+
+    # ------------------------------------------------------------------ rays
+    def rays(self, shape: Sequence[int]) -> RayCoordinates:
+        """Ray coordinates of every sample of a light field of ``shape`` = (T, S, V, U[, C]).
+
+        ``[s, t, u, v] = H[:4, :4] @ [i, j, k, l] + H[:4, 4]``; each output broadcasts to (T, S, V, U).
+        """
+        T, S, V, U = _lf_dims("shape", shape)
+        j = np.arange(T, dtype=np.float64).reshape(T, 1, 1, 1)
+        i = np.arange(S, dtype=np.float64).reshape(1, S, 1, 1)
+        l = np.arange(V, dtype=np.float64).reshape(1, 1, V, 1)
+        k = np.arange(U, dtype=np.float64).reshape(1, 1, 1, U)
+        idx = (i, j, k, l)
+        coords = []
+        for row in range(4):
+            c = self._H[row, 4]
+            for col in range(4):
+                if self._H[row, col] != 0.0:
+                    c = c + self._H[row, col] * idx[col]
+            coords.append(np.asarray(c, dtype=np.float64))
+        s, t, u, v = coords
+        return RayCoordinates(s=s, t=t, u=u, v=v, D=self._D)
+
+    def chain_rule(self, L_i: np.ndarray, L_j: np.ndarray, L_k: np.ndarray, L_l: np.ndarray):
+        """Index gradients to ray gradients: ``[L_s, L_t, L_u, L_v] = H4^{-T} [L_i, L_j, L_k, L_l]``.
+
+        Parameters are derivatives with respect to the 0-based indices i (axis 1), j (axis 0),
+        k (axis 3) and l (axis 2). Returns ``(L_s, L_t, L_u, L_v)``.
+        """
+        G = self._H4_inv_T
+        n = (L_i, L_j, L_k, L_l)
+        out = []
+        for row in range(4):
+            acc = None
+            for col in range(4):
+                if G[row, col] != 0.0:
+                    term = G[row, col] * n[col]
+                    acc = term if acc is None else acc + term
+            out.append(acc if acc is not None else np.zeros_like(L_i))
+        return tuple(out)
+
+
+def _pair(name: str, value) -> tuple:
+    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    if arr.shape == (1,):
+        arr = np.repeat(arr, 2)
+    if arr.shape != (2,):
+        raise ValueError(f"{name}: expected a scalar or a pair, got {value!r}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"{name}: expected positive finite values, got {value!r}")
+    return float(arr[0]), float(arr[1])
+
+
+def _lf_dims(name: str, shape: Sequence[int]) -> tuple:
+    shape = tuple(int(n) for n in shape)
+    if len(shape) not in (4, 5):
+        raise ValueError(f"{name}: expected a 4D (T, S, V, U) or 5D (T, S, V, U, C) shape, got {shape}")
+    if any(n < 1 for n in shape):
+        raise ValueError(f"{name}: every axis needs at least one sample, got {shape}")
+    return shape[:4]
+
+
+def as_lightfield(L, name: str = "L") -> np.ndarray:
+    """Validate a light field and return it as a float array of shape (T, S, V, U, C).
+
+    Integer inputs are converted to float64 (never computed on in their own dtype, where
+    differences would wrap); float32 stays float32 and float64 stays float64. A 4D array gets a
+    trailing colour axis of length 1.
+
+    Raises
+    ------
+    TypeError
+        For non-numeric or complex input.
+    ValueError
+        For the wrong number of axes or non-finite values.
+    """
+    arr = np.asarray(L)
+    if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise TypeError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
+    if arr.ndim == 4:
+        arr = arr[..., np.newaxis]
+    if arr.ndim != 5:
+        raise ValueError(
+            f"{name}: expected a 4D L[t, s, v, u] or 5D L[t, s, v, u, c] array, got {arr.ndim}D shape {arr.shape}"
+        )
+    if np.issubdtype(arr.dtype, np.integer):
+        arr = arr.astype(np.float64)
+    elif arr.dtype not in (np.float32, np.float64):
+        arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
+        raise ValueError(f"{name}: contains {bad} non-finite values (NaN or inf)")
+    return arr
+
+
+def check_pair(L0, L1, intrinsics) -> tuple:
+    """Validate a frame pair and its intrinsics; return both frames as (T, S, V, U, C) arrays."""
+    if not isinstance(intrinsics, Intrinsics):
+        raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
+    A = as_lightfield(L0, "L0")
+    B = as_lightfield(L1, "L1")
+    if A.shape != B.shape:
+        raise ValueError(f"L0 and L1: shapes differ, {A.shape[:4] if A.shape[4] == 1 else A.shape} vs "
+                         f"{B.shape[:4] if B.shape[4] == 1 else B.shape}")
+    if A.dtype != B.dtype:
+        dtype = np.result_type(A.dtype, B.dtype)
+        A, B = A.astype(dtype), B.astype(dtype)
+    if np.ptp(A) == 0 and np.ptp(B) == 0:
+        raise ValueError("L0 and L1: both light fields are constant; there is no texture to estimate motion from")
+    return A, B

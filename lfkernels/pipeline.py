@@ -1,0 +1,379 @@
+"""Backend-agnostic pipeline: ``estimate_motion`` (plenoptic flow) and ``detect_change``.
+
+::
+
+    L0, L1 ─► gradients ─► rows + reduction (M, r) ─► 6×6 solve ─► residual R ─► IRLS weights ─┐
+                                 ▲                                                               │
+                                 └───────────────────────── weights w ◄─────────────────────────┘
+
+Robust estimation (default) is iteratively reweighted least squares. It starts from the
+zero-motion hypothesis: the first weights come from ``R = L_τ`` itself, so rays that change most —
+a moving object, occlusion edges — start with little weight and cannot capture the first solve.
+Each iteration: ``R = L_τ - a·ṽ``, ``σ = 1.4826·MAD(R)``, ``w = ψ(R/σ)/(R/σ)``, re-solve; stop when
+the twist changes by less than ``tol`` relative (measured in the equilibrated coordinates
+``√M_ii ṽ_i``, i.e. in units of predicted ``L_τ``) or after ``max_iter`` iterations.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from .backend import Backend, Frames, get_backend
+from .lightfield import Intrinsics, check_pair
+from .reference.constraint import FORMS, TWIST_NAMES
+from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
+from .reference.gradients import BORDER_MODES
+from .reference.normal import NormalEquations, Solution, solve
+from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
+from .reference.robust import ROBUST_KINDS
+
+__all__ = ["MotionEstimate", "ChangeDetection", "estimate_motion", "detect_change", "IllPosedWarning",
+           "prepare_frames"]
+
+
+class IllPosedWarning(RuntimeWarning):
+    """The normal equations were refused (textureless or degenerate input); the twist is NaN."""
+
+
+@dataclass
+class MotionEstimate:
+    """Result of :func:`estimate_motion`.
+
+    Attributes
+    ----------
+    twist : ndarray (6,)
+        ``(q_x, q_y, q_z, ω_x, ω_y, ω_z)``: pose of the camera at τ1 in the frame of τ0,
+        ``X₀ = exp([ω]×) X₁ + q`` (NaN when ``ok`` is False).
+    ok : bool
+        False when the system was ill-posed; ``reason`` says why.
+    condition : float
+        Condition number of the equilibrated normal matrix of the last solve.
+    eigenvalues : ndarray (6,)
+        Its eigenvalues.
+    iterations : int
+        Solves performed (1 for plain least squares).
+    converged : bool
+        Whether IRLS met ``tol`` (always True for plain least squares).
+    history : list of ndarray
+        The twist after every solve.
+    weights : ndarray (T, S, V, U, C) or None
+        Final IRLS weights (None for plain least squares).
+    scale : float
+        Final MAD scale of the residual (NaN for plain least squares).
+    normal : NormalEquations
+        The last normal equations (``n`` = rays used).
+    """
+
+    twist: np.ndarray
+    ok: bool
+    reason: str
+    condition: float
+    eigenvalues: np.ndarray
+    iterations: int
+    converged: bool
+    history: List[np.ndarray]
+    weights: Optional[np.ndarray]
+    scale: float
+    normal: NormalEquations
+    backend: str
+    robust: Union[bool, str]
+
+    def as_dict(self) -> dict:
+        """The twist by component name, e.g. ``{"q_x": ..., "w_z": ...}``."""
+        return dict(zip(TWIST_NAMES, map(float, self.twist)))
+
+
+@dataclass
+class ChangeDetection:
+    """Result of :func:`detect_change`.
+
+    Attributes
+    ----------
+    twist : ndarray (6,)
+        Camera motion used for the residual.
+    residual : ndarray, same shape as L0
+        ``R = L_τ - a·ṽ``: the change the camera motion does not explain.
+    L_tau : ndarray, same shape as L0
+        The prefiltered naive difference.
+    mask : ndarray (V, U) bool
+        Pixels whose view-aggregated residual exceeds ``threshold``.
+    rms : ndarray (V, U)
+        The view-aggregated residual (RMS over views and colours).
+    threshold : float
+    power_db : dict
+        ``{"L_tau", "R", "ratio"}`` in dB over the used rays (the paper's table).
+    estimate : MotionEstimate or None
+        The motion estimate (None when the twist was given).
+    use : ndarray (T, S, V, U, 1) bool
+        Rays with full filter support: those aggregated into ``mask``, ``rms`` and ``power_db``.
+    """
+
+    twist: np.ndarray
+    residual: np.ndarray
+    L_tau: np.ndarray
+    mask: np.ndarray
+    rms: np.ndarray
+    threshold: float
+    power_db: dict
+    estimate: Optional[MotionEstimate]
+    use: np.ndarray
+
+    def static_view(self, L0: np.ndarray) -> np.ndarray:
+        """Additive rendering of the virtually static camera: ``L̃(τ1) = L(τ0) + R``."""
+        L0 = np.asarray(L0, np.float64)
+        return L0 + self.residual.reshape(L0.shape)
+
+
+def _margin(margin, bank: FilterBank, shape) -> Tuple[int, int, int, int]:
+    if margin is None:
+        # Full filter support only: a derivative that reads the border extension is biased
+        # (about 0.7·|x''| for the 5-tap pair), which, on the few views of a light field, biases
+        # the twist by tens of percent. The default keeps the rows honest.
+        vals = [bank[a].radius if shape[i] > 1 else 0 for i, a in enumerate(AXES)]
+    else:
+        arr = np.atleast_1d(np.asarray(margin))
+        if arr.shape == (1,):
+            arr = np.repeat(arr, 4)
+        if arr.shape != (4,) or not np.all(arr >= 0) or not np.all(arr == np.round(arr)):
+            raise ValueError(f"margin: expected None or one or four non-negative integers (t, s, v, u), got {margin!r}")
+        vals = [int(x) for x in arr]
+    for i, a in enumerate(AXES):
+        if shape[i] - 2 * vals[i] < 1:
+            raise ValueError(
+                f"L: axis {a} has {shape[i]} samples, too few for a margin of {vals[i]} at each end "
+                f"(the {bank[a].name} filter's support); use a shorter filter (filters={{'{a}': 'central', ...}}) "
+                "or margin=0")
+    return tuple(vals)
+
+
+def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backend] = "numpy",
+                   filters: Union[str, FilterPair, FilterBank, dict] = "farid5", sigma=None, border: str = "odd",
+                   margin=None, form: str = "ray") -> Frames:
+    """Validate the inputs and run the gradient stage on ``backend``."""
+    A, B = check_pair(L0, L1, intrinsics)
+    if border not in BORDER_MODES:
+        raise ValueError(f"border: expected one of {BORDER_MODES}, got {border!r}")
+    if form not in FORMS:
+        raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
+    bank = make_filter_bank(filters, sigma)
+    from .reference.gradients import check_filter_support
+
+    check_filter_support(A.shape, bank)
+    m = _margin(margin, bank, A.shape)
+    be = get_backend(backend)
+    return be.prepare(A, B, intrinsics, bank, border, m, form)
+
+
+def _solve(ne: NormalEquations, max_condition: float) -> Solution:
+    return solve(ne, max_condition=max_condition)
+
+
+def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray) -> float:
+    # Compare twists in units of predicted L_τ (√M_ii ṽ_i): metres and radians made commensurable.
+    a = new / scale
+    d = (new - old) / scale
+    return float(np.linalg.norm(d) / max(np.linalg.norm(a), np.finfo(float).tiny))
+
+
+def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: float, max_condition: float,
+              weights: Optional[np.ndarray]) -> MotionEstimate:
+    be = frames.backend
+    prior = None if weights is None else be.upload(frames, weights)
+    kind = None
+    if robust:
+        kind = "cauchy" if robust is True else robust
+        if kind not in ROBUST_KINDS:
+            raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
+    if kind is None:
+        ne = be.normal_equations(frames, prior)
+        sol = _solve(ne, max_condition)
+        return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False)
+    twist, R, w, scale = _robust_start(frames, kind, prior, max_condition)
+    history: List[np.ndarray] = []
+    converged = False
+    sol = ne = None
+    for it in range(1, max_iter + 1):
+        if it > 1:
+            R = be.residual(frames, twist)
+            w, scale = be.robust_weights(frames, R, kind, prior)
+        ne = be.normal_equations(frames, w)
+        sol = _solve(ne, max_condition)
+        if not sol.ok:
+            break
+        history.append(sol.twist.copy())
+        step = _relative_step(sol.twist, twist, sol.scale)
+        twist = sol.twist
+        if it > 1 and step < tol:
+            converged = True
+            break
+    weights_out = be.to_numpy(w) if w is not None else None
+    return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind)
+
+
+#: Tiles of the (v, u) image for the robust start: 4×4 tiles, candidates from every 2×2 block.
+START_TILES = (4, 4)
+
+
+def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
+    """Least-median-style initialisation of IRLS.
+
+    Candidates: the zero-motion hypothesis, the plain least-squares twist, and the plain solutions
+    of each tile of a 4×4 tiling of the image and of each 2×2 block of tiles (regions of which
+    some see only the static background even when a moving object captures the global
+    least-squares fit). The
+    candidate with the smallest robust cost ``Σ ρ(R/σ*)`` at a common scale σ* (the smallest MAD
+    scale among them) wins; its residual gives the first weights. Costs one tiled reduction and two
+    passes over the residual per candidate.
+    """
+    be = frames.backend
+    T, S, V, U, _ = frames.shape
+    mt, ms, mv, mu = frames.margin
+    nv, nu = (min(START_TILES[0], V - 2 * mv), min(START_TILES[1], U - 2 * mu))
+    tiles = be.normal_equations(frames, prior, tiles=(nv, nu))
+    blocks = []
+    for a in range(max(nv - 1, 1)):
+        for b in range(max(nu - 1, 1)):
+            sub = [tiles[i][j] for i in range(a, min(a + 2, nv)) for j in range(b, min(b + 2, nu))]
+            blocks.append(sum(sub[1:], sub[0]))
+    total = sum((ne for row in tiles for ne in row[1:]), tiles[0][0])
+    total = sum((row[0] for row in tiles[1:]), total)
+    candidates = [np.zeros(6)]
+    for ne in [total] + blocks + [ne for row in tiles for ne in row]:
+        sol = solve(ne, max_condition=max_condition)
+        if sol.ok:
+            candidates.append(sol.twist)
+    scored = []
+    for tw in candidates:
+        R = be.residual(frames, tw)
+        w, scale = be.robust_weights(frames, R, kind, prior)
+        scored.append((tw, R, w, scale))
+    # Compare at one common scale (the smallest): a wrong twist that fits the background plus a
+    # moving object can reach a small median too, but it leaves more rays far out.
+    ref_scale = min(c[3] for c in scored)
+    costs = [be.robust_cost(frames, c[1], ref_scale, kind, prior) for c in scored]
+    return scored[int(np.argmin(costs))]
+
+
+def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust) -> MotionEstimate:
+    if not sol.ok:
+        warnings.warn(f"estimate_motion: {sol.reason}; returning a NaN twist", IllPosedWarning, stacklevel=3)
+    return MotionEstimate(twist=sol.twist, ok=sol.ok, reason=sol.reason, condition=sol.condition,
+                          eigenvalues=sol.eigenvalues, iterations=iterations, converged=converged and sol.ok,
+                          history=history, weights=weights, scale=scale, normal=ne, backend=frames.backend.name,
+                          robust=robust)
+
+
+def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backend] = "numpy",
+                    robust: Union[bool, str] = True, filters="farid5", sigma=None, border: str = "odd",
+                    margin=None, form: str = "ray", max_iter: int = 20, tol: float = 1e-5,
+                    max_condition: float = 1e8, weights: Optional[np.ndarray] = None) -> MotionEstimate:
+    """Closed-form camera ego-motion between two light fields (plenoptic flow).
+
+    Parameters
+    ----------
+    L0, L1 : array_like, shape (T, S, V, U) or (T, S, V, U, C)
+        The light field before and after the motion, ``L[t, s, v, u(, c)]``. Integers are converted
+        to float; every colour channel contributes rows.
+    intrinsics : Intrinsics
+        The camera's 5×5 ``H`` (0-based) and plane separation ``D``.
+    backend : str or Backend
+        Which implementation runs the stages (``"numpy"``, or ``"auto"``).
+    robust : bool or {"cauchy", "huber", "tukey"}
+        IRLS with the given weight function (True = Cauchy); False = plain least squares.
+    filters : str, FilterPair, FilterBank or mapping
+        Gradient filters (``"farid5"`` default, ``"central"``, ``"gaussian"`` with ``sigma``), per axis
+        if a mapping ``{"t", "s", "v", "u"}``.
+    sigma : float or 4 floats
+        Bandwidth per axis (samples) of the Gaussian family.
+    border : {"odd", "reflect"}
+        Border extension of the filters (affects only rays outside the margin).
+    margin : None, int or 4 ints
+        Samples dropped at each end of (t, s, v, u); default: each axis' filter radius, so only rays
+        with full filter support enter the estimate.
+    form : {"ray", "lambertian"}
+        Constraint form (DESIGN.md §3).
+    max_iter, tol : int, float
+        IRLS stopping rule.
+    max_condition : float
+        Refuse (NaN twist, ``ok=False``, an :class:`IllPosedWarning`) when the equilibrated normal
+        matrix is worse conditioned than this.
+    weights : array_like, optional
+        Prior per-ray weights, shape of ``L0`` (with colour axis), e.g. 0 on a known-bad region.
+
+    Returns
+    -------
+    MotionEstimate
+    """
+    frames = prepare_frames(L0, L1, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
+                            margin=margin, form=form)
+    w = _prior(weights, frames)
+    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
+        raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
+    return _estimate(frames, robust, int(max_iter), float(tol), float(max_condition), w)
+
+
+def _prior(weights, frames: Frames) -> Optional[np.ndarray]:
+    if weights is None:
+        return None
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim == 4:
+        w = w[..., np.newaxis]
+    try:
+        w = np.broadcast_to(w, frames.shape)
+    except ValueError:
+        raise ValueError(f"weights: expected shape {frames.shape[:4]} or {frames.shape}, got {np.shape(weights)}") from None
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("weights: expected finite non-negative values")
+    return np.ascontiguousarray(w)
+
+
+def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[float]] = None,
+                  backend: Union[str, Backend] = "numpy", robust: Union[bool, str] = True, filters="farid5",
+                  sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
+                  k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
+                  max_condition: float = 1e8) -> ChangeDetection:
+    """Change detection from a moving light-field camera.
+
+    Estimates the camera motion (unless ``twist`` is given), then the residual
+    ``R = L_τ - a·ṽ`` — the scene as seen from a virtually static camera — its power table and a
+    per-pixel change mask (view-aggregated RMS of R above ``threshold``, default
+    ``median + k·1.4826·MAD``).
+
+    Parameters are those of :func:`estimate_motion`, plus:
+
+    twist : 6 floats, optional
+        Use this camera motion instead of estimating it.
+    threshold : float, optional
+        Absolute threshold on the view-aggregated residual RMS.
+    k : float
+        Multiplier of the robust default threshold.
+
+    Returns
+    -------
+    ChangeDetection
+    """
+    frames = prepare_frames(L0, L1, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
+                            margin=margin, form=form)
+    be = frames.backend
+    est = None
+    if twist is None:
+        est = _estimate(frames, robust, int(max_iter), float(tol), float(max_condition), None)
+        if not est.ok:
+            raise ValueError(f"detect_change: cannot estimate the camera motion: {est.reason}")
+        tw = est.twist
+    else:
+        tw = np.asarray(twist, dtype=np.float64)
+        if tw.shape != (6,) or not np.all(np.isfinite(tw)):
+            raise ValueError(f"twist: expected 6 finite values, got {twist!r}")
+    R = be.to_numpy(be.residual(frames, tw))
+    L_tau = be.gradients(frames)["L_tau"]
+    use = frames.use
+    cm = change_mask(R, use, threshold, k)
+    shape_out = np.shape(L0) if np.ndim(L0) == 5 else frames.shape[:4]
+    return ChangeDetection(twist=tw, residual=R.reshape(shape_out), L_tau=np.asarray(L_tau).reshape(shape_out),
+                           mask=cm.mask, rms=cm.rms, threshold=cm.threshold,
+                           power_db=power_db(L_tau, R, np.broadcast_to(use, R.shape)), estimate=est, use=use)

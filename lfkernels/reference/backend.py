@@ -1,0 +1,85 @@
+"""The ``"numpy"`` backend: every stage straight from the float64 reference functions."""
+
+from __future__ import annotations
+
+from typing import Dict, Tuple
+
+import numpy as np
+
+from ..backend import Backend, Frames, tile_slices
+from ..lightfield import Intrinsics
+from .constraint import constraint_columns
+from .filters import FilterBank
+from .gradients import Gradients, gradients
+from .normal import NormalEquations, normal_equations
+from .residual import residual
+from .robust import mad_scale, robust_loss, robust_weights
+
+
+class NumpyBackend(Backend):
+    """Reference backend (float64, host memory). The golden model the kernels are tested against."""
+
+    name = "numpy"
+
+    def prepare(self, L0, L1, intrinsics: Intrinsics, bank: FilterBank, border: str,
+                margin: Tuple[int, int, int, int], form: str) -> Frames:
+        g = gradients(L0, L1, intrinsics, bank, border)
+        return Frames(backend=self, shape=L0.shape, intrinsics=intrinsics, form=form, margin=margin,
+                      data={"g": g, "rays": intrinsics.rays(L0.shape)})
+
+    def _slab(self, frames: Frames):
+        # Crop gradients and rays to the used slab once: rows outside it never enter a sum.
+        T, S, V, U, _ = frames.shape
+        mt, ms, mv, mu = frames.margin
+        sl = (slice(mt, T - mt), slice(ms, S - ms), slice(mv, V - mv), slice(mu, U - mu))
+        return sl
+
+    def normal_equations(self, frames: Frames, weights_handle=None, tiles=None):
+        g: Gradients = frames.data["g"]
+        rays = frames.data["rays"]
+        sl = self._slab(frames)
+        gc = Gradients(*(getattr(g, n)[sl] for n in ("L_s", "L_t", "L_u", "L_v", "L_tau")))
+        rc = type(rays)(*(np.broadcast_to(getattr(rays, n), frames.shape[:4])[sl] for n in ("s", "t", "u", "v")),
+                        D=rays.D)
+        cols, valid = constraint_columns(gc, rc, frames.form)
+        w = None if weights_handle is None else weights_handle[sl]
+        if not np.all(valid):
+            w = valid.astype(np.float64) if w is None else w * valid
+        if tiles is None:
+            return normal_equations(cols, gc.L_tau, w)
+        out = []
+        for vs in tile_slices(gc.L_tau.shape[2], tiles[0]):
+            row = []
+            for us in tile_slices(gc.L_tau.shape[3], tiles[1]):
+                t4 = (slice(None), slice(None), vs, us)
+                row.append(normal_equations([c[t4] for c in cols], gc.L_tau[t4], None if w is None else w[t4]))
+            out.append(row)
+        return out
+
+    def residual(self, frames: Frames, twist: np.ndarray):
+        return residual(frames.data["g"], frames.data["rays"], twist, frames.form)
+
+    def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
+        sl = self._slab(frames)
+        scale = mad_scale(residual_handle[sl])
+        w = robust_weights(residual_handle, scale, kind)
+        if prior_handle is not None:
+            w = w * prior_handle
+        return w, scale
+
+    def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:
+        sl = self._slab(frames)
+        r = residual_handle[sl]
+        if prior_handle is not None:
+            r = np.where(prior_handle[sl] > 0, r, 0.0)
+        return robust_loss(r, scale, kind)
+
+    def upload(self, frames: Frames, array: np.ndarray):
+        return np.asarray(array, dtype=np.float64)
+
+    def to_numpy(self, handle) -> np.ndarray:
+        return np.asarray(handle, dtype=np.float64)
+
+    def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
+        g: Gradients = frames.data["g"]
+        return {n: getattr(g, n) for n in ("L_s", "L_t", "L_u", "L_v", "L_tau")}

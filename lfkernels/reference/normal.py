@@ -1,0 +1,167 @@
+"""Stage 3 — normal equations and the 6×6 closed-form solve.
+
+Over the N rays used (optional weights ``w``)::
+
+    M = Σ w a aᵀ   (21 distinct accumulators, upper triangle)
+    r = Σ w a b    (6)          with b = L_τ
+    E = Σ w b²     (1)          so that Σ w (b - a·ṽ)² = E - 2 ṽ·r + ṽᵀ M ṽ
+
+28 accumulators in all: the whole state a reduction kernel has to carry (:func:`pack`).
+
+The solve equilibrates ``M`` (``M̃ = S M S``, ``S = diag(1/√M_ii)``, so the twist's mixed units —
+metres and radians — do not distort the condition number), checks it, and solves by Cholesky.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+__all__ = ["NormalEquations", "Solution", "normal_equations", "solve", "pack", "unpack", "UPPER"]
+
+#: (row, column) of the 21 upper-triangle accumulators of M, in packed order (row-major).
+UPPER = tuple((i, j) for i in range(6) for j in range(i, 6))
+
+
+@dataclass
+class NormalEquations:
+    """``M`` (6×6), ``r`` (6,), ``E = Σ w b²``, ``n`` = number of rays folded in, ``sum_w`` = Σ w."""
+
+    M: np.ndarray
+    r: np.ndarray
+    E: float
+    n: int
+    sum_w: float
+
+    def __add__(self, other: "NormalEquations") -> "NormalEquations":
+        return NormalEquations(self.M + other.M, self.r + other.r, self.E + other.E,
+                               self.n + other.n, self.sum_w + other.sum_w)
+
+    def cost(self, twist: np.ndarray) -> float:
+        """Weighted squared residual ``Σ w (b - a·ṽ)² = E - 2 ṽ·r + ṽᵀ M ṽ``."""
+        x = np.asarray(twist, np.float64)
+        return float(self.E - 2.0 * x @ self.r + x @ self.M @ x)
+
+
+def pack(ne: NormalEquations) -> np.ndarray:
+    """The 28 accumulators ``[M_00, M_01, …, M_55 (upper, row-major), r_0..r_5, E]``."""
+    return np.concatenate([[ne.M[i, j] for i, j in UPPER], ne.r, [ne.E]])
+
+
+def unpack(acc: np.ndarray, n: int = 0, sum_w: float = float("nan")) -> NormalEquations:
+    """Inverse of :func:`pack`."""
+    acc = np.asarray(acc, dtype=np.float64)
+    if acc.shape != (28,):
+        raise ValueError(f"acc: expected 28 accumulators, got shape {acc.shape}")
+    M = np.zeros((6, 6))
+    for idx, (i, j) in enumerate(UPPER):
+        M[i, j] = M[j, i] = acc[idx]
+    return NormalEquations(M, acc[21:27].copy(), float(acc[27]), int(n), float(sum_w))
+
+
+def normal_equations(A, b: np.ndarray, w: Optional[np.ndarray] = None,
+                     use: Optional[np.ndarray] = None) -> NormalEquations:
+    """Fold constraint rows and right-hand sides ``b = L_τ`` into the normal equations.
+
+    Parameters
+    ----------
+    A : ndarray (..., 6), or a sequence of 6 column arrays of shape (...)
+        The rows (or their columns, as :func:`.constraint_columns` returns them).
+    b : ndarray, shape (...)
+    w : ndarray, shape (...), optional
+        Non-negative per-ray weights (IRLS); 1 when omitted.
+    use : ndarray of bool, broadcastable to (...), optional
+        Rays to include (others contribute nothing); all when omitted.
+    """
+    b = np.asarray(b, dtype=np.float64)
+    if isinstance(A, np.ndarray):
+        if A.shape[-1] != 6 or A.shape[:-1] != b.shape:
+            raise ValueError(f"A: expected shape {b.shape + (6,)} to match b, got {A.shape}")
+        cols = [A[..., k] for k in range(6)]
+    else:
+        cols = [np.broadcast_to(np.asarray(c, dtype=np.float64), b.shape) for c in A]
+        if len(cols) != 6:
+            raise ValueError(f"A: expected 6 columns, got {len(cols)}")
+    if w is not None:
+        w = np.asarray(w, dtype=np.float64)
+        if w.shape != b.shape:
+            raise ValueError(f"w: expected shape {b.shape} to match b, got {w.shape}")
+    if use is not None:
+        keep = np.broadcast_to(np.asarray(use, dtype=bool), b.shape)
+        cols = [c[keep] for c in cols]
+        b = b[keep]
+        w = w[keep] if w is not None else None
+    else:
+        cols = [np.ravel(c) for c in cols]
+        b = b.ravel()
+        w = w.ravel() if w is not None else None
+    wcols = cols if w is None else [w * c for c in cols]
+    M = np.empty((6, 6))
+    for i, j in UPPER:
+        M[i, j] = M[j, i] = np.dot(wcols[i], cols[j])
+    r = np.array([np.dot(wc, b) for wc in wcols])
+    E = float(np.dot(b if w is None else w * b, b))
+    return NormalEquations(M=M, r=r, E=E, n=int(b.size), sum_w=float(b.size if w is None else w.sum()))
+
+
+@dataclass
+class Solution:
+    """Result of the 6×6 solve.
+
+    Attributes
+    ----------
+    twist : ndarray (6,)
+        ``(q_x, q_y, q_z, ω_x, ω_y, ω_z)``; NaN when ``ok`` is False.
+    eigenvalues : ndarray (6,)
+        Eigenvalues of the equilibrated matrix ``M̃`` (ascending).
+    condition : float
+        ``λ_max / λ_min`` of ``M̃`` (inf when singular).
+    ok : bool
+        False for an ill-posed system; ``reason`` says why.
+    """
+
+    twist: np.ndarray
+    eigenvalues: np.ndarray
+    condition: float
+    ok: bool
+    reason: str = ""
+    scale: np.ndarray = field(default_factory=lambda: np.ones(6))
+
+
+def solve(ne: NormalEquations, max_condition: float = 1e8, min_rays: int = 6) -> Solution:
+    """Solve ``M ṽ = r`` by Cholesky after equilibration; flag an ill-posed system.
+
+    The system is refused (``ok=False``, twist NaN) when fewer than ``min_rays`` rays contributed,
+    when a column of ``M`` is (numerically) zero — no gradient supports that motion component,
+    e.g. a 1-view-wide light field for ``q_x`` — or when ``cond(M̃) > max_condition`` (textureless
+    or degenerate input).
+    """
+    from .constraint import TWIST_NAMES
+
+    nan6 = np.full(6, np.nan)
+    M = np.asarray(ne.M, dtype=np.float64)
+    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(ne.r))):
+        return Solution(nan6, nan6, float("inf"), False, "normal equations contain non-finite values")
+    if ne.n < min_rays:
+        return Solution(nan6, nan6, float("inf"), False, f"only {ne.n} rays contributed (need {min_rays})")
+    diag = np.diag(M).copy()
+    dmax = float(diag.max()) if diag.size else 0.0
+    dead = [TWIST_NAMES[i] for i in range(6) if not diag[i] > 1e-12 * max(dmax, np.finfo(float).tiny)]
+    if dmax <= 0 or dead:
+        return Solution(nan6, nan6, float("inf"), False,
+                        f"no gradient supports motion component(s) {', '.join(dead) or 'all'} "
+                        "(textureless input, or a light field one view wide along an axis)")
+    S = 1.0 / np.sqrt(diag)
+    Mt = M * S[:, None] * S[None, :]
+    eig = np.linalg.eigvalsh(Mt)
+    cond = float(eig[-1] / eig[0]) if eig[0] > 0 else float("inf")
+    if not cond <= max_condition:
+        return Solution(nan6, eig, cond, False,
+                        f"ill-conditioned normal equations: cond = {cond:.3g} > max_condition = {max_condition:.3g}",
+                        S)
+    C = np.linalg.cholesky(Mt)
+    y = np.linalg.solve(C, S * ne.r)
+    x = np.linalg.solve(C.T, y)
+    return Solution(S * x, eig, cond, True, "", S)
