@@ -101,26 +101,29 @@ class ChangeDetection:
         The prefiltered naive difference.
     mask : ndarray (V, U) bool
         Pixels whose view-aggregated residual exceeds ``threshold``.
-    rms : ndarray (V, U)
-        The view-aggregated residual (RMS over views and colours).
+    score : ndarray (V, U)
+        The view-aggregated residual: median over the used views of the per-ray magnitude.
     threshold : float
     power_db : dict
         ``{"L_tau", "R", "ratio"}`` in dB over the used rays (the paper's table).
     estimate : MotionEstimate or None
         The motion estimate (None when the twist was given).
     use : ndarray (T, S, V, U, 1) bool
-        Rays with full filter support: those aggregated into ``mask``, ``rms`` and ``power_db``.
+        Rays with full filter support: those aggregated into ``mask``, ``score`` and ``power_db``.
+    margin : (m_t, m_s, m_v, m_u)
+        Samples without full filter support at each end of each axis.
     """
 
     twist: np.ndarray
     residual: np.ndarray
     L_tau: np.ndarray
     mask: np.ndarray
-    rms: np.ndarray
+    score: np.ndarray
     threshold: float
     power_db: dict
     estimate: Optional[MotionEstimate]
     use: np.ndarray
+    margin: Tuple[int, int, int, int]
 
     def static_view(self, L0: np.ndarray) -> np.ndarray:
         """Additive rendering of the virtually static camera: ``L̃(τ1) = L(τ0) + R``."""
@@ -340,15 +343,15 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
 
     Estimates the camera motion (unless ``twist`` is given), then the residual
     ``R = L_τ - a·ṽ`` — the scene as seen from a virtually static camera — its power table and a
-    per-pixel change mask (view-aggregated RMS of R above ``threshold``, default
-    ``median + k·1.4826·MAD``).
+    per-pixel change mask (median over the views of ``|R|`` above ``threshold``, default
+    ``median + k·1.4826·MAD`` over the pixels; :mod:`lfkernels.reference.residual`).
 
     Parameters are those of :func:`estimate_motion`, plus:
 
     twist : 6 floats, optional
         Use this camera motion instead of estimating it.
     threshold : float, optional
-        Absolute threshold on the view-aggregated residual RMS.
+        Absolute threshold on the view-aggregated residual magnitude.
     k : float
         Multiplier of the robust default threshold.
 
@@ -372,8 +375,9 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     R = be.to_numpy(be.residual(frames, tw))
     L_tau = be.gradients(frames)["L_tau"]
     use = frames.use
-    cm = change_mask(R, use, threshold, k)
+    cm = change_mask(R, frames.margin, threshold, k)
     shape_out = np.shape(L0) if np.ndim(L0) == 5 else frames.shape[:4]
     return ChangeDetection(twist=tw, residual=R.reshape(shape_out), L_tau=np.asarray(L_tau).reshape(shape_out),
-                           mask=cm.mask, rms=cm.rms, threshold=cm.threshold,
-                           power_db=power_db(L_tau, R, np.broadcast_to(use, R.shape)), estimate=est, use=use)
+                           mask=cm.mask, score=cm.score, threshold=cm.threshold,
+                           power_db=power_db(L_tau, R, np.broadcast_to(use, R.shape)), estimate=est, use=use,
+                           margin=frames.margin)

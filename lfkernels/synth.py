@@ -23,8 +23,8 @@ import numpy as np
 from .geometry import Pose, compose, invert, pose_from_twist, so3_exp, twist_from_pose
 from .lightfield import Intrinsics
 
-__all__ = ["Texture", "Plane", "Scene", "SceneCase", "render", "make_scene", "SCENES",
-           "smooth_trajectory", "render_sequence", "DEFAULT_SHAPE"]
+__all__ = ["Texture", "Plane", "Scene", "SceneCase", "SequenceCase", "render", "make_scene", "SCENES",
+           "smooth_trajectory", "constant_motion", "render_sequence", "DEFAULT_SHAPE"]
 
 #: Default light-field shape (T, S, V, U) of the built-in scenes.
 DEFAULT_SHAPE = (9, 9, 96, 96)
@@ -233,7 +233,9 @@ def _build(name: str, rng, channels: int, focal_px: float, object_velocity) -> T
         bg = Plane.facing(1.6, _texture_for_depth(rng, 1.6, focal_px, channels), tilt=(-0.1, 0.2), name="background")
         mid = Plane.facing(1.0, _texture_for_depth(rng, 1.0, focal_px, channels), centre=(-0.3, 0.0),
                            half=(0.18, 1.0), name="wall")
-        obj = Plane.facing(0.8, _texture_for_depth(rng, 0.8, focal_px, channels), centre=(0.08, 0.05),
+        # The moving object carries a finer texture (5-16 px): its change must be visible inside
+        # it, not only along its silhouette.
+        obj = Plane.facing(0.8, _texture_for_depth(rng, 0.8, focal_px, channels, (5.0, 16.0)), centre=(0.08, 0.05),
                            half=(0.09, 0.09), velocity=object_velocity, name="object")
         return Scene([bg, mid, obj]), 2
     raise ValueError(f"name: unknown scene {name!r}; expected one of {SCENES}")
@@ -252,7 +254,7 @@ class SceneCase:
     intrinsics : Intrinsics
     twist : ndarray (6,) — true camera motion, DESIGN.md convention
     change : ndarray (T, S, V, U) bool — rays that see a moving object in either frame
-    change_mask : ndarray (V, U) bool — pixels where at least half the views see a change
+    change_mask : ndarray (V, U) bool — ``change`` in the central view ``[T//2, S//2]``
     scene : Scene
     """
 
@@ -311,7 +313,7 @@ def make_scene(name: str = "moving-object", twist: Sequence[float] = (0.002, -0.
     else:
         change = (lab0 == obj) | (lab1 == obj)
     return SceneCase(L0=L0.astype(dtype), L1=L1.astype(dtype), intrinsics=intr, twist=twist, change=change,
-                     change_mask=change.mean(axis=(0, 1)) >= 0.5, scene=scene, name=name)
+                     change_mask=change[shape[0] // 2, shape[1] // 2].copy(), scene=scene, name=name)
 
 
 # ---------------------------------------------------------------------------------------- video
@@ -338,19 +340,60 @@ def smooth_trajectory(n_frames: int, *, step: float = 0.002, rot_step: float = 0
     return [(so3_exp(c[3:]), c[:3].copy()) for c in curves]
 
 
+@dataclass
+class SequenceCase:
+    """An LF video with ground truth.
+
+    ``frames[k]`` is the light field at time k; ``twists[k]``, ``changes[k]`` and
+    ``change_masks[k]`` belong to the pair (k, k + 1), with ``twists[k]`` the true camera motion
+    (``X_k = exp([ω]×) X_{k+1} + q``).
+    """
+
+    frames: List[np.ndarray]
+    poses: List[Pose]
+    twists: List[np.ndarray]
+    changes: List[np.ndarray]
+    change_masks: List[np.ndarray]
+    intrinsics: Intrinsics
+    scene: Scene
+    name: str
+
+
 def render_sequence(name: str = "two-planes", n_frames: int = 30, *, shape: Sequence[int] = DEFAULT_SHAPE,
                     channels: int = 1, seed: int = 0, poses: Optional[List[Pose]] = None,
-                    supersample: int = 2):
-    """Render an LF video along ``poses`` (default :func:`smooth_trajectory`).
+                    object_velocity: Sequence[float] = (0.006, 0.004, 0.0), supersample: int = 2,
+                    progress=None) -> SequenceCase:
+    """Render an LF video of a built-in scene along camera ``poses`` (default :func:`smooth_trajectory`).
 
-    Returns ``(frames, poses, twists, intrinsics)``: ``twists[k]`` is the true motion from frame k to
-    k + 1 in the convention of DESIGN.md (``X_k = exp([ω]×) X_{k+1} + q``).
+    Moving objects advance by ``object_velocity`` per frame. ``progress``, if given, is called once
+    per rendered frame (e.g. a progress bar's ``update``).
     """
     shape = tuple(int(n) for n in shape)
     rng = np.random.default_rng(seed)
-    scene, _ = _build(name, rng, channels, DEFAULT_FOCAL_PX, (0.0, 0.0, 0.0))
+    scene, obj = _build(name, rng, channels, DEFAULT_FOCAL_PX, object_velocity)
     intr = Intrinsics.rectified(DEFAULT_BASELINE, DEFAULT_FOCAL_PX, shape)
-    poses = smooth_trajectory(n_frames, seed=seed) if poses is None else poses
-    frames = [render(scene, intr, shape, p, 0.0, supersample)[0] for p in poses]
+    poses = smooth_trajectory(n_frames, seed=seed) if poses is None else list(poses)
+    frames, labels = [], []
+    for k, p in enumerate(poses):
+        L, lab = render(scene, intr, shape, p, float(k), supersample)
+        frames.append(L)
+        labels.append(lab)
+        if progress is not None:
+            progress()
     twists = [twist_from_pose(*compose(invert(poses[k]), poses[k + 1])) for k in range(len(poses) - 1)]
-    return frames, poses, twists, intr
+    if obj is None:
+        changes = [np.zeros(shape, dtype=bool) for _ in twists]
+    else:
+        changes = [(labels[k] == obj) | (labels[k + 1] == obj) for k in range(len(twists))]
+    masks = [c[shape[0] // 2, shape[1] // 2].copy() for c in changes]
+    return SequenceCase(frames=frames, poses=poses, twists=twists, changes=changes, change_masks=masks,
+                        intrinsics=intr, scene=scene, name=name)
+
+
+def constant_motion(twist: Sequence[float], n_frames: int) -> List[Pose]:
+    """Poses of a camera repeating the same relative motion ``twist`` every frame."""
+    step = pose_from_twist(np.asarray(twist, dtype=np.float64))
+    poses = [(np.eye(3), np.zeros(3))]
+    for _ in range(n_frames - 1):
+        poses.append(compose(poses[-1], step))
+    return poses

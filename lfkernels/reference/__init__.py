@@ -17,7 +17,7 @@ from .filters import (AXES, FILTER_FAMILIES, FilterBank, FilterPair, central_dif
                       gaussian_derivative, make_filter_bank)
 from .gradients import BORDER_MODES, Gradients, filter_axis, gradients
 from .normal import NormalEquations, Solution, normal_equations, pack, solve, unpack
-from .residual import ChangeMask, change_mask, power_db, residual, view_rms
+from .residual import ChangeMask, change_mask, power_db, residual, view_median
 from .robust import ROBUST_KINDS, TUNING, mad_scale, robust_weights
 
 __all__ = [
@@ -25,5 +25,5 @@ __all__ = [
     "ChangeMask", "FilterBank", "FilterPair", "Gradients", "NormalEquations", "Solution",
     "central_difference", "change_mask", "constraint_columns", "constraint_rows", "farid_simoncelli_5",
     "filter_axis", "gaussian_derivative", "gradients", "mad_scale", "make_filter_bank", "normal_equations",
-    "pack", "power_db", "residual", "robust_weights", "solve", "unpack", "view_rms",
+    "pack", "power_db", "residual", "robust_weights", "solve", "unpack", "view_median",
 ]

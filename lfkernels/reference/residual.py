@@ -4,10 +4,14 @@
 * Power in dB, as the paper's table: ``P(x) = 10 log10(mean(x²))`` over the rays used, for the
   (prefiltered) naive difference ``L_τ`` and for ``R``; ``ratio = P(L_τ) - P(R)`` (dB, higher = more
   of the change explained by the camera's motion).
-* Change mask, per pixel ``(v, u)``: the residual aggregated over the views (and colours) by its
-  root mean square, ``ρ(v, u) = sqrt(mean_{t, s, c} R²)``, thresholded. The default threshold is
-  robust: ``median(ρ) + k · 1.4826 · MAD(ρ)`` with ``k = 5`` — background residual is noise plus
-  linearisation error, changed pixels are outliers of it.
+* Change mask, per pixel ``(v, u)``: the residual aggregated over the views by the median of its
+  magnitude, ``ρ(v, u) = median_{t, s} sqrt(mean_c R²)`` over the used views, thresholded. The
+  median, not the mean, because a moving object changes the ray in (nearly) every view, while an
+  occlusion edge — where the linear model also fails — corrupts only the few views in which the
+  edge falls inside the filter support. The default threshold is robust:
+  ``median(ρ) + k · 1.4826 · MAD(ρ)`` with ``k = 10`` (over the used pixels): background residual is
+  noise plus linearisation error, changed pixels are outliers of it. Pixels outside the used slab
+  get ``ρ = 0`` and are never flagged.
 """
 
 from __future__ import annotations
@@ -21,9 +25,9 @@ from ..lightfield import RayCoordinates
 from .constraint import constraint_columns
 from .gradients import Gradients
 
-__all__ = ["residual", "power_db", "view_rms", "change_mask", "ChangeMask", "DEFAULT_MASK_K"]
+__all__ = ["residual", "power_db", "view_median", "change_mask", "ChangeMask", "DEFAULT_MASK_K"]
 
-DEFAULT_MASK_K = 5.0
+DEFAULT_MASK_K = 10.0
 
 
 def residual(g: Gradients, rays: RayCoordinates, twist: Sequence[float], form: str = "ray") -> np.ndarray:
@@ -53,47 +57,56 @@ def power_db(L_tau: np.ndarray, R: np.ndarray, use: Optional[np.ndarray] = None)
     return {"L_tau": p_l, "R": p_r, "ratio": p_l - p_r}
 
 
-def view_rms(x: np.ndarray, use: Optional[np.ndarray] = None) -> np.ndarray:
-    """``sqrt(mean over t, s, c of x²)`` per pixel (v, u), over the rays in ``use``; shape (V, U)."""
+def view_median(x: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0)) -> np.ndarray:
+    """``median over the used views of sqrt(mean_c x²)`` per pixel; shape (V, U), 0 outside the slab.
+
+    ``margin = (m_t, m_s, m_v, m_u)`` samples are dropped at each end of each axis.
+    """
     x = np.asarray(x, np.float64)
-    if use is None:
-        return np.sqrt(np.mean(x * x, axis=(0, 1, 4)))
-    use = np.broadcast_to(use, x.shape)
-    cnt = use.sum(axis=(0, 1, 4))
-    tot = np.where(use, x * x, 0.0).sum(axis=(0, 1, 4))
-    return np.sqrt(np.divide(tot, cnt, out=np.zeros_like(tot), where=cnt > 0))
+    if x.ndim != 5:
+        raise ValueError(f"x: expected a (T, S, V, U, C) array, got shape {x.shape}")
+    T, S, V, U, _ = x.shape
+    mt, ms, mv, mu = (int(m) for m in margin)
+    mag = np.sqrt(np.mean(x[mt:T - mt, ms:S - ms] ** 2, axis=4))
+    out = np.zeros((V, U))
+    out[mv:V - mv, mu:U - mu] = np.median(mag, axis=(0, 1))[mv:V - mv, mu:U - mu]
+    return out
 
 
 @dataclass
 class ChangeMask:
-    """``mask`` (V, U) bool, the aggregated residual ``rms`` (V, U) and the ``threshold`` used."""
+    """``mask`` (V, U) bool, the view-aggregated residual ``score`` (V, U) and the ``threshold`` used."""
 
     mask: np.ndarray
-    rms: np.ndarray
+    score: np.ndarray
     threshold: float
 
 
-def change_mask(R: np.ndarray, use: Optional[np.ndarray] = None, threshold: Optional[float] = None,
+def change_mask(R: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), threshold: Optional[float] = None,
                 k: float = DEFAULT_MASK_K) -> ChangeMask:
     """Per-pixel change mask from the view-aggregated residual (module docstring).
 
     Parameters
     ----------
     R : ndarray (T, S, V, U, C)
-    use : bool ndarray broadcastable to R, optional
-        Rays to aggregate over.
+        Residual (or, for the naive detector, ``L_τ``).
+    margin : 4 ints
+        Samples dropped at each end of (t, s, v, u): the rays without full filter support.
     threshold : float, optional
-        Absolute threshold on the RMS; the robust default (median + k·MAD) when omitted.
+        Absolute threshold on the score; the robust default (median + k·MAD) when omitted.
     k : float
         Multiplier of the robust default.
     """
-    rms = view_rms(R, use)
+    score = view_median(R, margin)
     if threshold is None:
-        med = float(np.median(rms))
-        mad = 1.4826 * float(np.median(np.abs(rms - med)))
+        V, U = score.shape
+        mv, mu = int(margin[2]), int(margin[3])
+        inner = score[mv:V - mv, mu:U - mu]
+        med = float(np.median(inner))
+        mad = 1.4826 * float(np.median(np.abs(inner - med)))
         threshold = med + k * mad
     else:
         threshold = float(threshold)
         if not np.isfinite(threshold) or threshold < 0:
             raise ValueError(f"threshold: expected a non-negative finite value, got {threshold}")
-    return ChangeMask(mask=rms > threshold, rms=rms, threshold=float(threshold))
+    return ChangeMask(mask=score > threshold, score=score, threshold=float(threshold))

@@ -1,0 +1,215 @@
+"""The ``lfkernels`` command line: ``demo`` and ``detect``.
+
+Run ``lfkernels COMMAND --help`` for each command's options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+
+from . import __version__
+
+__all__ = ["main"]
+
+#: Camera motion per frame of the demo (metres, radians): 0.3–0.9 px of image motion, the same
+#: order as the moving object's, so that naive differencing flags the whole textured background.
+DEMO_TWIST = (0.005, -0.0025, 0.0075, 0.005, -0.0075, 0.005)
+
+
+def _fmt_twist(x) -> str:
+    return "  ".join(f"{v:+.5f}" for v in x)
+
+
+def _backend_choices() -> List[str]:
+    from .backend import available_backends
+
+    return ["auto", *available_backends()]
+
+
+def _print_power_table(rows, out) -> None:
+    out.write(f"  {'':28s} {'L_tau [dB]':>11s} {'R [dB]':>9s} {'ratio [dB]':>11s}\n")
+    for name, p in rows:
+        out.write(f"  {name:28s} {p['L_tau']:11.3f} {p['R']:9.3f} {p['ratio']:11.3f}\n")
+
+
+# ------------------------------------------------------------------------------------------- demo
+def cmd_demo(args) -> int:
+    from tqdm import tqdm
+
+    from . import detect_change, render_components, synth
+    from .figures import additive_figure, change_figure
+    from .metrics import precision_recall, twist_error
+    from .reference.constraint import TWIST_NAMES
+    from .reference.residual import change_mask
+
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shape = (args.views, args.views, args.size, args.size)
+    n_pairs = args.frames - 1
+    stdout = sys.stdout
+    with tqdm(total=args.frames + 2 * n_pairs, desc="lfkernels demo", unit="step", disable=args.quiet,
+              file=sys.stderr) as bar:
+        bar.set_postfix_str("rendering")
+        seq = synth.render_sequence("moving-object", args.frames, shape=shape, channels=args.channels,
+                                    seed=args.seed, poses=synth.constant_motion(DEMO_TWIST, args.frames),
+                                    progress=bar.update)
+        results = []
+        for k in range(n_pairs):
+            L0, L1 = seq.frames[k], seq.frames[k + 1]
+            bar.set_postfix_str(f"pair {k + 1}: plain")
+            plain = detect_change(L0, L1, seq.intrinsics, robust=False, backend=args.backend)
+            bar.update()
+            bar.set_postfix_str(f"pair {k + 1}: robust")
+            robust = detect_change(L0, L1, seq.intrinsics, robust=True, backend=args.backend)
+            bar.update()
+            naive = change_mask(robust.L_tau.reshape(L0.shape), robust.margin)
+            results.append((plain, robust, naive))
+    stdout.write(f"lfkernels {__version__} demo: scene 'moving-object', {args.frames} frames of "
+                 f"{'x'.join(map(str, shape))}{'x3' if args.channels == 3 else ''}, backend {args.backend}\n")
+    stdout.write(f"camera motion per frame (true twist): {_fmt_twist(seq.twists[0])}\n\n")
+    for k, (plain, robust, naive) in enumerate(results):
+        truth = seq.change_masks[k]
+        stdout.write(f"pair {k + 1} (frames {k} -> {k + 1})\n")
+        stdout.write("  twist " + "  ".join(f"{n:>8s}" for n in TWIST_NAMES) + "     rel. error\n")
+        stdout.write(f"  true   {_fmt_twist(seq.twists[k])}\n")
+        for name, r in (("plain", plain), ("robust", robust)):
+            stdout.write(f"  {name:6s} {_fmt_twist(r.twist)}   {100 * twist_error(r.twist, seq.twists[k]):8.2f} %\n")
+        _print_power_table([("plain least squares", plain.power_db), ("robust (IRLS, Cauchy)", robust.power_db)],
+                           stdout)
+        ours = precision_recall(robust.mask, truth)
+        base = precision_recall(naive.mask, truth)
+        stdout.write("  change mask vs truth        precision  recall      F1\n")
+        for name, m in (("plenoptic residual |R|", ours), ("naive difference |L_tau|", base)):
+            stdout.write(f"  {name:26s} {m['precision']:10.3f} {m['recall']:7.3f} {m['f1']:7.3f}\n")
+        stdout.write("\n")
+        if not args.no_figures:
+            L0, L1 = seq.frames[k], seq.frames[k + 1]
+            change_figure(out_dir / f"pair{k + 1:02d}_change.png", L0, robust.L_tau, robust.residual, robust.mask,
+                          naive.mask, truth, title=f"pair {k + 1}: change detection from a moving LF camera")
+            comps = render_components(L0, seq.intrinsics, kappa=[0.02, 0.02, 0.02, 0.02, 0.02, 0.02])
+            additive_figure(out_dir / f"pair{k + 1:02d}_additive.png", L0, L1, robust.static_view(L0), comps,
+                            title=f"pair {k + 1}: additive rendering")
+    if not args.no_figures:
+        stdout.write(f"figures written to {out_dir.resolve()}\n")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------- detect
+def cmd_detect(args) -> int:
+    from . import Intrinsics, detect_change
+    from .figures import change_figure
+    from .io import load_lightfield
+    from .reference.constraint import TWIST_NAMES
+    from .reference.residual import change_mask
+
+    first = load_lightfield(args.first, grayscale=args.gray).L
+    if args.second is not None and args.view_shift is not None:
+        raise SystemExit("lfkernels detect: give either a second light field or --view-shift, not both")
+    if args.second is not None:
+        L0, L1 = first, load_lightfield(args.second, grayscale=args.gray).L
+    elif args.view_shift == "s":
+        L0, L1 = first[:, :-1], first[:, 1:]       # the camera moved one view step along +s
+    elif args.view_shift == "t":
+        L0, L1 = first[:-1], first[1:]             # one view step along +t
+    else:
+        raise SystemExit("lfkernels detect: need a second light field, or --view-shift s|t to pair the views of one")
+    focal = args.focal_px if args.focal_px is not None else float(L0.shape[3])
+    K = Intrinsics.rectified(args.baseline, focal, L0.shape, D=1.0)
+    res = detect_change(L0, L1, K, robust=not args.plain, backend=args.backend, threshold=args.threshold)
+    out = sys.stdout
+    out.write(f"light field {'x'.join(map(str, L0.shape))}, baseline {args.baseline:g}, focal {focal:g} px\n")
+    out.write("twist  " + "  ".join(f"{n:>8s}" for n in TWIST_NAMES) + "\n")
+    out.write(f"       {_fmt_twist(res.twist)}\n")
+    if res.estimate is not None:
+        e = res.estimate
+        out.write(f"condition {e.condition:.3g}, {e.iterations} solve(s), converged {e.converged}, "
+                  f"{e.normal.n} rays\n")
+    _print_power_table([("robust" if not args.plain else "plain", res.power_db)], out)
+    out.write(f"changed pixels: {int(res.mask.sum())} of {res.mask.size} (threshold {res.threshold:.4g})\n")
+    if args.out:
+        d = Path(args.out)
+        d.mkdir(parents=True, exist_ok=True)
+        naive = change_mask(res.L_tau.reshape(L0.shape), res.margin)
+        change_figure(d / "change.png", L0, res.L_tau, res.residual, res.mask, naive.mask,
+                      title="lfkernels detect")
+        np.save(d / "mask.npy", res.mask)
+        np.save(d / "score.npy", res.score)
+        out.write(f"figure and arrays written to {d.resolve()}\n")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- main
+def _positive_int(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {v}")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lfkernels", description="Closed-form ego-motion and change detection "
+                                "from moving light-field cameras.")
+    p.add_argument("--version", action="version", version=f"lfkernels {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    d = sub.add_parser("demo", help="render a built-in scene with a moving object and run the pipeline",
+                       description="Render a light-field video of a built-in scene (a moving camera, a moving "
+                       "object), estimate the camera motion of each frame pair (plain and robust), print the "
+                       "dB power table, the estimated vs true twist and the change mask's precision/recall "
+                       "(vs thresholding the naive difference), and write PNG figures.")
+    d.add_argument("--out", default="lfkernels-demo", help="folder for the figures (default: ./lfkernels-demo)")
+    d.add_argument("--frames", type=_positive_int(2), default=3, help="frames to render (default 3: two pairs)")
+    d.add_argument("--size", type=_positive_int(16), default=96, help="pixels per view side (default 96)")
+    d.add_argument("--views", type=_positive_int(5), default=9, help="views per side (default 9)")
+    d.add_argument("--channels", type=int, choices=(1, 3), default=1, help="1 (grey) or 3 (RGB)")
+    d.add_argument("--seed", type=int, default=0, help="texture seed (default 0)")
+    d.add_argument("--backend", default="auto", choices=_backend_choices(), help="stage backend")
+    d.add_argument("--no-figures", action="store_true", help="print the tables only")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=cmd_demo)
+
+    t = sub.add_parser("detect", help="change detection between two light fields",
+                       description="Estimate the camera motion between two light fields and detect what "
+                       "changed. Inputs are folders of views (HCI 'input_CamKKK.png', or 'NAME_RR_CC.png' "
+                       "grids) or .npy/.npz arrays L[t,s,v,u(,c)]. With one light field and --view-shift, "
+                       "its views are paired one view step apart (a real, exactly known translation).")
+    t.add_argument("first", help="the light field at time 0")
+    t.add_argument("second", nargs="?", help="the light field at time 1")
+    t.add_argument("--view-shift", choices=("s", "t"), help="pair views [:, :-1] with [:, 1:] (s) or rows (t)")
+    t.add_argument("--baseline", type=float, default=1.0, help="view spacing (default 1: view-step units)")
+    t.add_argument("--focal-px", type=float, default=None, help="focal length in pixels (default: view width)")
+    t.add_argument("--gray", action="store_true", help="convert to luminance first")
+    t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
+    t.add_argument("--threshold", type=float, default=None, help="absolute mask threshold (default: robust)")
+    t.add_argument("--backend", default="auto", choices=_backend_choices(), help="stage backend")
+    t.add_argument("--out", default=None, help="folder for a figure, mask.npy and score.npy")
+    t.set_defaults(func=cmd_detect)
+    return p
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print(f"lfkernels {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

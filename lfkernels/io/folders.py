@@ -1,0 +1,347 @@
+"""Light-field loaders: HCI-benchmark folders, ``NAME_RR_CC`` view grids, ``.npy``/``.npz`` arrays.
+
+Every loader returns ``L[t, s, v, u, c]`` (view row, view column, pixel row, pixel column, colour)
+as a floating array; integer images are scaled to [0, 1] from their bit depth.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple, Union
+
+import cv2
+import numpy as np
+from numpy.typing import DTypeLike
+
+from .pfm import read_pfm
+
+__all__ = ["LightFieldData", "load_lightfield", "load_hci_disparity", "save_lightfield_npy"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+ViewGrid = List[List[Path]]
+
+#: HCI benchmark view: input_CamKKK.png, K = n·row + col.
+_HCI_RE = re.compile(r"^input_Cam(?P<index>\d+)\.png$")
+#: Grid view: NAME_RR_CC.ext with 1-based RR (view row) and CC (view column).
+_GRID_RE = re.compile(r"^(?P<name>.+)_(?P<row>\d+)_(?P<col>\d+)\.(?i:png|jpe?g|tiff?|bmp)$")
+#: Integer sample types and the value that maps to 1.0.
+_INT_FULL_SCALE = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}
+#: Rec. 601 luma weights for R, G, B.
+_REC601 = (0.299, 0.587, 0.114)
+#: HCI ground-truth disparity of the centre view.
+HCI_DISPARITY_FILE = "gt_disp_lowres.pfm"
+
+
+@dataclass(frozen=True)
+class LightFieldData:
+    """A loaded light field and where it came from.
+
+    Attributes
+    ----------
+    L : numpy.ndarray, shape (T, S, V, U, C)
+        Samples ``L[t, s, v, u, c]``, floating, integer sources scaled to [0, 1].
+    path : pathlib.Path
+        The folder or file that was loaded.
+    layout : str
+        ``"hci"`` (``input_CamKKK.png``), ``"grid"`` (``NAME_RR_CC.ext``) or ``"npy"``
+        (``.npy``/``.npz``).
+    names : tuple of tuple of str
+        File names read, ``names[t][s]`` for view ``(t, s)``; for ``.npy``/``.npz`` the single
+        file, ``((name,),)``.
+    """
+
+    L: np.ndarray
+    path: Path
+    layout: str
+    names: Tuple[Tuple[str, ...], ...]
+
+    def __repr__(self) -> str:
+        return (f"LightFieldData(L=<array {self.L.shape} {self.L.dtype}>, path={str(self.path)!r}, "
+                f"layout={self.layout!r}, names=<{len(self.names)}x{len(self.names[0])}>)")
+
+
+# ------------------------------------------------------------------------------------------------
+# Public loaders
+
+
+def load_lightfield(path: PathLike, *, grayscale: bool = False,
+                    dtype: DTypeLike = np.float32) -> LightFieldData:
+    """Load a light field from a folder of views or a ``.npy``/``.npz`` array.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        One of:
+
+        * an HCI-benchmark folder of ``input_CamKKK.png`` views, ``K = n·row + col`` for an
+          ``n × n`` grid (row → t, col → s; ``n`` is the square root of the view count);
+        * a folder of ``NAME_RR_CC.png`` (or ``.jpg``, ``.tif``, ``.bmp``) views, 1-based
+          ``RR`` = view row (t), ``CC`` = view column (s), one ``NAME`` for all views;
+        * a ``.npy`` file holding a 4D ``L[t, s, v, u]`` or 5D ``L[t, s, v, u, c]`` array, or a
+          ``.npz`` file with such an array under key ``"L"``.
+
+        A folder holding both view layouts is read as HCI. Other files in a folder are ignored.
+    grayscale : bool, optional
+        Convert RGB to luminance with Rec. 601 weights (0.299, 0.587, 0.114), keeping a colour
+        axis of length 1 (default False). Single-channel data is returned unchanged.
+    dtype : numpy dtype, optional
+        Floating output type (default float32).
+
+    Returns
+    -------
+    LightFieldData
+        ``L`` of shape ``(T, S, V, U, C)``; uint8 samples divided by 255, uint16 by 65535, float
+        samples kept as they are (cast to ``dtype``). Image views are converted BGR → RGB; an
+        alpha channel is dropped.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    ValueError
+        If a folder holds neither layout, the view grid is incomplete (non-square HCI count,
+        missing index, hole in an ``RR_CC`` grid, mixed ``NAME`` prefixes, duplicate views), the
+        views differ in shape or dtype, an image cannot be read, the array has the wrong rank or
+        sample type, or ``dtype`` is not floating. Messages name the offending file or index.
+    """
+    path = Path(path)
+    out_dtype = _float_dtype(dtype)
+    if not path.exists():
+        raise FileNotFoundError(f"load_lightfield: path does not exist: {path}")
+    if path.is_dir():
+        return _load_folder(path, out_dtype, grayscale)
+    if path.suffix.lower() in (".npy", ".npz"):
+        L = _load_array_file(path, out_dtype, grayscale)
+        return LightFieldData(L=L, path=path, layout="npy", names=((path.name,),))
+    raise ValueError(f"load_lightfield: {path} is neither a folder of views nor a .npy/.npz file")
+
+
+def load_hci_disparity(folder: PathLike) -> np.ndarray:
+    """Read the ground-truth centre-view disparity ``gt_disp_lowres.pfm`` of an HCI folder.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        An HCI-benchmark scene folder.
+
+    Returns
+    -------
+    numpy.ndarray of float32, shape (V, U)
+        Disparity in pixels per view step, rows top-to-bottom.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the folder or its ``gt_disp_lowres.pfm`` does not exist.
+    ValueError
+        If the PFM file is malformed or not single-channel.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"load_hci_disparity: HCI folder not found: {folder}")
+    pfm = folder / HCI_DISPARITY_FILE
+    if not pfm.is_file():
+        raise FileNotFoundError(f"load_hci_disparity: {pfm} not found (expected the HCI "
+                                f"ground-truth disparity {HCI_DISPARITY_FILE!r})")
+    disparity = read_pfm(pfm)
+    if disparity.ndim != 2:
+        raise ValueError(f"load_hci_disparity: {pfm} must be a grey 'Pf' map, got shape "
+                         f"{disparity.shape}")
+    return disparity
+
+
+def save_lightfield_npy(path: PathLike, L: np.ndarray) -> Path:
+    """Save a light field with :func:`numpy.save`, to be read back by :func:`load_lightfield`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file; ``.npy`` is appended if missing (as :func:`numpy.save` does).
+    L : array_like, shape (T, S, V, U) or (T, S, V, U, C)
+        The light field.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        If ``L`` is not 4D or 5D.
+    """
+    arr = np.asarray(L)
+    if arr.ndim not in (4, 5):
+        raise ValueError(f"save_lightfield_npy: L must be 4D (T, S, V, U) or 5D (T, S, V, U, C), "
+                         f"got shape {arr.shape}")
+    path = Path(path)
+    if path.suffix != ".npy":
+        path = path.with_name(path.name + ".npy")
+    np.save(path, arr)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+# Folder layouts
+
+
+def _load_folder(folder: Path, dtype: np.dtype, grayscale: bool) -> LightFieldData:
+    """Find the view layout of ``folder`` and read its views."""
+    grid = _hci_grid(folder)
+    layout = "hci"
+    if grid is None:
+        grid = _rrcc_grid(folder)
+        layout = "grid"
+    if grid is None:
+        raise ValueError(f"load_lightfield: no light field found in folder {folder}; looked for "
+                         f"HCI views 'input_CamKKK.png' and grid views 'NAME_RR_CC.png' "
+                         f"(.png/.jpg/.tif/.bmp)")
+    L = _read_views(grid, dtype, grayscale)
+    names = tuple(tuple(p.name for p in row) for row in grid)
+    return LightFieldData(L=L, path=folder, layout=layout, names=names)
+
+
+def _hci_grid(folder: Path) -> Optional[ViewGrid]:
+    """The ``[t][s]`` grid of HCI views ``input_CamKKK.png``, or None if there are none."""
+    by_index: Dict[int, Path] = {}
+    for p in sorted(folder.iterdir()):
+        m = _HCI_RE.match(p.name)
+        if m is None or not p.is_file():
+            continue
+        k = int(m["index"])
+        if k in by_index:
+            raise ValueError(f"{folder}: HCI view index {k} appears twice: "
+                             f"{by_index[k].name} and {p.name}")
+        by_index[k] = p
+    if not by_index:
+        return None
+    count = len(by_index)
+    n = math.isqrt(count)
+    if n * n != count:
+        raise ValueError(f"{folder}: found {count} HCI views input_CamKKK.png, not a square number "
+                         f"(an n x n grid is expected)")
+    missing = [k for k in range(count) if k not in by_index]
+    if missing:
+        listed = ", ".join(f"{k} (input_Cam{k:03d}.png)" for k in missing)
+        raise ValueError(f"{folder}: HCI view index missing: {listed}; {count} views found, "
+                         f"expected indices 0..{count - 1}")
+    return [[by_index[n * t + s] for s in range(n)] for t in range(n)]
+
+
+def _rrcc_grid(folder: Path) -> Optional[ViewGrid]:
+    """The ``[t][s]`` grid of ``NAME_RR_CC.ext`` views (1-based), or None if there are none."""
+    matches = [(m, p) for p in sorted(folder.iterdir())
+               if (m := _GRID_RE.match(p.name)) is not None and p.is_file()]
+    if not matches:
+        return None
+    prefixes = sorted({m["name"] for m, _ in matches})
+    if len(prefixes) > 1:
+        raise ValueError(f"{folder}: grid views NAME_RR_CC have mixed NAME prefixes {prefixes}; "
+                         f"expected a single NAME")
+    views: Dict[Tuple[int, int], Path] = {}
+    for m, p in matches:
+        rc = (int(m["row"]), int(m["col"]))
+        if min(rc) < 1:
+            raise ValueError(f"{folder}: {p.name}: RR and CC are 1-based, got row {rc[0]}, "
+                             f"column {rc[1]}")
+        if rc in views:
+            raise ValueError(f"{folder}: view row {rc[0]}, column {rc[1]} appears twice: "
+                             f"{views[rc].name} and {p.name}")
+        views[rc] = p
+    rows = max(r for r, _ in views)
+    cols = max(c for _, c in views)
+    missing = [(r, c) for r in range(1, rows + 1) for c in range(1, cols + 1)
+               if (r, c) not in views]
+    if missing:
+        listed = ", ".join(f"{prefixes[0]}_{r:02d}_{c:02d}" for r, c in missing)
+        raise ValueError(f"{folder}: the {rows}x{cols} grid of views NAME_RR_CC has holes, "
+                         f"missing: {listed}")
+    return [[views[(t, s)] for s in range(1, cols + 1)] for t in range(1, rows + 1)]
+
+
+# ------------------------------------------------------------------------------------------------
+# Samples
+
+
+def _read_views(grid: ViewGrid, dtype: np.dtype, grayscale: bool) -> np.ndarray:
+    """Read a ``[t][s]`` grid of image files into ``L[t, s, v, u, c]``."""
+    first_path = grid[0][0]
+    first = _read_image(first_path)
+    channels = 1 if grayscale else first.shape[2]
+    L = np.empty((len(grid), len(grid[0])) + first.shape[:2] + (channels,), dtype=dtype)
+    for t, row in enumerate(grid):
+        for s, p in enumerate(row):
+            img = first if (t, s) == (0, 0) else _read_image(p)
+            if img.shape != first.shape or img.dtype != first.dtype:
+                raise ValueError(f"{p}: view shape {img.shape} and dtype {img.dtype} differ from "
+                                 f"{first_path.name} ({first.shape}, {first.dtype}); all views "
+                                 f"must match")
+            view = _to_float(img, dtype, p)
+            L[t, s] = _luminance(view, p) if grayscale else view
+    return L
+
+
+def _read_image(path: Path) -> np.ndarray:
+    """Read an image as ``(V, U, C)`` with C = 1 or 3 (RGB); alpha is dropped."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"{path}: could not read the image (cv2.imread failed)")
+    if img.ndim == 2:
+        return img[:, :, None]
+    if img.shape[2] == 1:
+        return img
+    if img.shape[2] in (3, 4):
+        return img[:, :, 2::-1]  # BGR(A) -> RGB
+    raise ValueError(f"{path}: expected 1, 3 or 4 channels, got {img.shape[2]}")
+
+
+def _load_array_file(path: Path, dtype: np.dtype, grayscale: bool) -> np.ndarray:
+    """Read ``L`` from a ``.npy`` file or the key ``"L"`` of a ``.npz`` file, as 5D."""
+    if path.suffix.lower() == ".npz":
+        with np.load(path, allow_pickle=False) as archive:
+            if "L" not in archive.files:
+                raise ValueError(f"{path}: .npz has no key 'L' (keys: {archive.files})")
+            arr = archive["L"]
+    else:
+        arr = np.load(path, allow_pickle=False)
+        if not isinstance(arr, np.ndarray):
+            raise ValueError(f"{path}: expected a single array in the .npy file")
+    if arr.ndim == 4:
+        arr = arr[..., None]
+    elif arr.ndim != 5:
+        raise ValueError(f"{path}: expected a 4D L[t, s, v, u] or 5D L[t, s, v, u, c] array, got "
+                         f"shape {arr.shape}")
+    L = _to_float(arr, dtype, path)
+    return _luminance(L, path) if grayscale else L
+
+
+def _to_float(arr: np.ndarray, dtype: np.dtype, source: Path) -> np.ndarray:
+    """Scale uint8 / uint16 samples to [0, 1]; cast float samples to ``dtype`` unchanged."""
+    if arr.dtype in _INT_FULL_SCALE:
+        return arr.astype(dtype) / dtype.type(_INT_FULL_SCALE[arr.dtype])
+    if arr.dtype.kind == "f":
+        return arr.astype(dtype, copy=False)
+    raise ValueError(f"{source}: unsupported sample type {arr.dtype}; expected uint8, uint16 or "
+                     f"floating")
+
+
+def _luminance(x: np.ndarray, source: Path) -> np.ndarray:
+    """Rec. 601 luminance of an RGB array ``(..., 3)``, kept as ``(..., 1)``; ``(..., 1)`` as is."""
+    if x.shape[-1] == 1:
+        return x
+    if x.shape[-1] != 3:
+        raise ValueError(f"{source}: grayscale needs 1 or 3 colour channels, got {x.shape[-1]}")
+    weights = np.asarray(_REC601, dtype=x.dtype)
+    return (x @ weights)[..., None]
+
+
+def _float_dtype(dtype: DTypeLike) -> np.dtype:
+    """``dtype`` as a NumPy floating dtype, else ValueError."""
+    dt = np.dtype(dtype)
+    if dt.kind != "f":
+        raise ValueError(f"load_lightfield: dtype must be a floating type, got {dt}")
+    return dt
