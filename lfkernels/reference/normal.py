@@ -161,7 +161,10 @@ def solve(ne: NormalEquations, max_condition: float = 1e8, min_rays: int = 6) ->
         return Solution(nan6, eig, cond, False,
                         f"ill-conditioned normal equations: cond = {cond:.3g} > max_condition = {max_condition:.3g}",
                         S)
-    C = np.linalg.cholesky(Mt)
+    try:
+        C = np.linalg.cholesky(Mt)
+    except np.linalg.LinAlgError:
+        return Solution(nan6, eig, cond, False, "normal matrix is not numerically positive definite", S)
     y = np.linalg.solve(C, S * ne.r)
     x = np.linalg.solve(C.T, y)
     return Solution(S * x, eig, cond, True, "", S)

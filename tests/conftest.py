@@ -1,0 +1,47 @@
+"""Shared fixtures: the real-data location and cached ground-truth scenes.
+
+Scenes are rendered once per session (rendering dominates the suite's time).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lfkernels import synth
+
+#: ``../shared/data`` beside the repository root (absent on a user's fresh machine).
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+#: Size of the scenes of the accuracy tests: 9×9 views of 64×64 pixels.
+TEST_SHAPE = (9, 9, 64, 64)
+#: Per-component motion of the accuracy tests: 2 mm or 2 mrad (≈ 0.2 px of image motion).
+STEP = 0.002
+MIXED = np.array([0.002, -0.001, 0.003, 0.002, -0.003, 0.002]) * 0.7
+
+COMPONENTS = ["q_x", "q_y", "q_z", "w_x", "w_y", "w_z", "mixed"]
+
+
+def twist_for(component: str) -> np.ndarray:
+    if component == "mixed":
+        return MIXED.copy()
+    tw = np.zeros(6)
+    tw[["q_x", "q_y", "q_z", "w_x", "w_y", "w_z"].index(component)] = STEP
+    return tw
+
+
+@lru_cache(maxsize=None)
+def scene(name: str, component: str, channels: int = 1) -> synth.SceneCase:
+    """A cached built-in scene moved by one motion component (or the mixed twist)."""
+    return synth.make_scene(name, twist_for(component), shape=TEST_SHAPE, channels=channels)
+
+
+def requires_data(*parts: str) -> Path:
+    """The path of a real data set, or skip the test with the reason."""
+    path = DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"real data not available: {path} is absent (it ships beside the repository in ../shared/data)")
+    return path

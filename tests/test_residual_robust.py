@@ -1,0 +1,90 @@
+"""Stages 4-5: residual, power table, change mask, MAD scale and IRLS weights."""
+
+import numpy as np
+import pytest
+
+from lfkernels import Intrinsics
+from lfkernels.reference import (Gradients, ROBUST_KINDS, change_mask, constraint_columns, mad_scale, power_db,
+                                 residual, robust_weights, view_median)
+from lfkernels.reference.robust import TUNING, robust_loss
+
+
+def random_gradients(shape=(3, 3, 6, 7, 2), seed=0):
+    rng = np.random.default_rng(seed)
+    return Gradients(*(rng.normal(size=shape) for _ in range(5)))
+
+
+def test_residual_of_an_exactly_explained_change_is_zero():
+    shape = (3, 3, 6, 7, 2)
+    K = Intrinsics.rectified(0.1, 5.0, shape)
+    g = random_gradients(shape)
+    tw = np.array([0.1, -0.2, 0.3, 0.01, -0.02, 0.03])
+    cols, _ = constraint_columns(g, K.rays(shape))
+    g.L_tau = sum(c * x for c, x in zip(cols, tw))  # L_τ = a·ṽ by construction
+    assert np.allclose(residual(g, K.rays(shape), tw), 0.0, atol=1e-12)
+    assert np.allclose(residual(g, K.rays(shape), np.zeros(6)), g.L_tau)
+    with pytest.raises(ValueError, match="twist"):
+        residual(g, K.rays(shape), np.zeros(5))
+
+
+def test_power_table_in_db():
+    L_tau = np.full((10,), 0.1)   # mean square 1e-2  -> -20 dB
+    R = np.full((10,), 0.01)      # mean square 1e-4  -> -40 dB
+    p = power_db(L_tau, R)
+    assert p == pytest.approx({"L_tau": -20.0, "R": -40.0, "ratio": 20.0})
+    use = np.arange(10) < 5
+    R2 = np.where(use, 0.01, 5.0)
+    assert power_db(L_tau, R2, use)["R"] == pytest.approx(-40.0)
+
+
+def test_view_median_and_change_mask():
+    R = np.zeros((3, 3, 4, 5, 1))
+    R[:, :, 1, 2] = 1.0             # changed in every view
+    R[0, 0, 2, 3] = 9.0             # one view only (an occlusion edge's signature)
+    score = view_median(R)
+    assert score[1, 2] == 1.0 and score[2, 3] == 0.0
+    m = change_mask(R)
+    assert m.mask.sum() == 1 and m.mask[1, 2]
+    m2 = change_mask(R, threshold=2.0)
+    assert not m2.mask.any() and m2.threshold == 2.0
+    # pixels outside the margin are never flagged
+    R[:, :, 0, 0] = 5.0
+    assert not change_mask(R, margin=(0, 0, 1, 1)).mask[0, 0]
+    with pytest.raises(ValueError, match="threshold"):
+        change_mask(R, threshold=-1.0)
+
+
+def test_mad_scale_is_consistent_with_gaussian_sigma():
+    r = np.random.default_rng(0).normal(0.0, 0.3, 200_000)
+    assert mad_scale(r) == pytest.approx(0.3, rel=0.01)
+    r[:50_000] = 100.0  # 25 % gross outliers barely move it
+    assert mad_scale(r) < 0.6
+    assert mad_scale(np.array([1.0, 2.0, 3.0, 4.0, 100.0])) == pytest.approx(1.4826)
+
+
+@pytest.mark.parametrize("kind", ROBUST_KINDS)
+def test_weights_are_rho_prime_over_x(kind):
+    c = TUNING[kind]
+    sigma = 0.5
+    r = np.linspace(-8, 8, 401) * sigma
+    w = robust_weights(r, sigma, kind)
+    assert np.all((w >= 0) & (w <= 1)) and w[200] == 1.0
+    # w = ρ'(x)/x with x = r/(cσ): check against a numerical derivative of the loss
+    x = r / (c * sigma)
+    h = 1e-6
+    drho = np.array([(robust_loss(np.array([xi + h]) * c * sigma, sigma, kind)
+                      - robust_loss(np.array([xi - h]) * c * sigma, sigma, kind)) / (2 * h) for xi in x])
+    nz = np.abs(x) > 1e-3
+    assert np.allclose(drho[nz] / x[nz], w[nz], atol=1e-5)
+
+
+def test_weight_values_at_hand_checked_points():
+    s = 1.0
+    assert robust_weights(np.array([TUNING["cauchy"]]), s, "cauchy")[0] == pytest.approx(0.5)
+    assert robust_weights(np.array([2 * TUNING["huber"]]), s, "huber")[0] == pytest.approx(0.5)
+    assert robust_weights(np.array([TUNING["tukey"] * 1.01]), s, "tukey")[0] == 0.0
+    assert robust_weights(np.array([TUNING["tukey"] * 0.5]), s, "tukey")[0] == pytest.approx(0.5625)
+    with pytest.raises(ValueError, match="robust"):
+        robust_weights(np.ones(3), 1.0, "welsch")
+    with pytest.raises(ValueError, match="scale"):
+        robust_weights(np.ones(3), -1.0)
