@@ -107,11 +107,11 @@ def cmd_detect(args) -> int:
     from .reference.constraint import TWIST_NAMES
     from .reference.residual import change_mask
 
-    first = load_lightfield(args.first, grayscale=args.gray).L
+    first = _crop(load_lightfield(args.first, grayscale=args.gray).L, args.crop)
     if args.second is not None and args.view_shift is not None:
         raise SystemExit("lfkernels detect: give either a second light field or --view-shift, not both")
     if args.second is not None:
-        L0, L1 = first, load_lightfield(args.second, grayscale=args.gray).L
+        L0, L1 = first, _crop(load_lightfield(args.second, grayscale=args.gray).L, args.crop)
     elif args.view_shift == "s":
         L0, L1 = first[:, :-1], first[:, 1:]       # the camera moved one view step along +s
     elif args.view_shift == "t":
@@ -141,6 +141,20 @@ def cmd_detect(args) -> int:
         np.save(d / "score.npy", res.score)
         out.write(f"figure and arrays written to {d.resolve()}\n")
     return 0
+
+
+def _crop(L: np.ndarray, spec: Optional[str]) -> np.ndarray:
+    """``L[:, :, v0:v1, u0:u1]`` for ``spec = "v0:v1,u0:u1"``; the whole light field for None."""
+    if spec is None:
+        return L
+    try:
+        (v0, v1), (u0, u1) = (tuple(int(x) for x in part.split(":")) for part in spec.split(","))
+    except ValueError:
+        raise ValueError(f"--crop: expected 'v0:v1,u0:u1' (pixel rows and columns), got {spec!r}") from None
+    V, U = L.shape[2], L.shape[3]
+    if not (0 <= v0 < v1 <= V and 0 <= u0 < u1 <= U):
+        raise ValueError(f"--crop: window {spec!r} is not inside the {V}x{U} views")
+    return L[:, :, v0:v1, u0:u1]
 
 
 # ------------------------------------------------------------------------------------------- main
@@ -190,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--baseline", type=float, default=1.0, help="view spacing (default 1: view-step units)")
     t.add_argument("--focal-px", type=float, default=None, help="focal length in pixels (default: view width)")
     t.add_argument("--gray", action="store_true", help="convert to luminance first")
+    t.add_argument("--crop", default=None, metavar="V0:V1,U0:U1", help="use only this pixel window of every view")
     t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
     t.add_argument("--threshold", type=float, default=None, help="absolute mask threshold (default: robust)")
     t.add_argument("--backend", default="auto", choices=_backend_choices(), help="stage backend")

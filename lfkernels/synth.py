@@ -308,7 +308,7 @@ def make_scene(name: str = "moving-object", twist: Sequence[float] = (0.002, -0.
         nrng = np.random.default_rng(seed + 7919)
         L0 = L0 + nrng.normal(0.0, noise, L0.shape)
         L1 = L1 + nrng.normal(0.0, noise, L1.shape)
-    if obj is None:
+    if obj is None or not scene.planes[obj].moving:
         change = np.zeros(shape, dtype=bool)
     else:
         change = (lab0 == obj) | (lab1 == obj)
@@ -381,7 +381,7 @@ def render_sequence(name: str = "two-planes", n_frames: int = 30, *, shape: Sequ
         if progress is not None:
             progress()
     twists = [twist_from_pose(*compose(invert(poses[k]), poses[k + 1])) for k in range(len(poses) - 1)]
-    if obj is None:
+    if obj is None or not scene.planes[obj].moving:
         changes = [np.zeros(shape, dtype=bool) for _ in twists]
     else:
         changes = [(labels[k] == obj) | (labels[k + 1] == obj) for k in range(len(twists))]
