@@ -91,7 +91,7 @@ class Backend(ABC):
         """A host array of shape (T, S, V, U, C) as a handle (for user-given prior weights)."""
 
     @abstractmethod
-    def to_numpy(self, handle) -> np.ndarray:
+    def to_numpy(self, frames: Frames, handle) -> np.ndarray:
         """A handle as a host float64 array of shape (T, S, V, U, C)."""
 
     @abstractmethod
@@ -107,12 +107,12 @@ def tile_slices(n: int, parts: int) -> List[slice]:
     return [slice(edges[k], edges[k + 1]) for k in range(parts)]
 
 
-BACKENDS: Dict[str, Callable[[], Backend]] = {}
+BACKENDS: Dict[str, Callable[..., Backend]] = {}
 _instances: Dict[str, Backend] = {}
 
 
-def register_backend(name: str, factory: Callable[[], Backend]) -> None:
-    """Make ``factory()`` available as ``backend=name``."""
+def register_backend(name: str, factory: Callable[..., Backend]) -> None:
+    """Make ``factory()`` available as ``backend=name`` (and ``factory(option)`` as ``name:option``)."""
     BACKENDS[name] = factory
 
 
@@ -128,10 +128,12 @@ def get_backend(backend) -> Backend:
     if not isinstance(backend, str):
         raise TypeError(f"backend: expected a backend name or a Backend, got {type(backend).__name__}")
     name = "numpy" if backend == "auto" else backend
-    if name not in BACKENDS:
-        raise ValueError(f"backend: unknown backend {backend!r}; available: {', '.join(('auto',) + available_backends())}")
+    base, _, option = name.partition(":")
+    if base not in BACKENDS:
+        raise ValueError(f"backend: unknown backend {backend!r}; available: {', '.join(('auto',) + available_backends())}"
+                         " (opencl takes a device: 'opencl:<platform or device name>')")
     if name not in _instances:
-        _instances[name] = BACKENDS[name]()
+        _instances[name] = BACKENDS[base](option) if option else BACKENDS[base]()
     return _instances[name]
 
 
@@ -139,6 +141,13 @@ def _register_builtin() -> None:
     from .reference.backend import NumpyBackend
 
     register_backend("numpy", NumpyBackend)
+
+    def opencl(device=None):
+        from .opencl.backend import OpenCLBackend  # pyopencl is imported only when asked for
+
+        return OpenCLBackend(device)
+
+    register_backend("opencl", opencl)
 
 
 _register_builtin()

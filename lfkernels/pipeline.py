@@ -213,7 +213,7 @@ def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: floa
         if it > 1 and step < tol:
             converged = True
             break
-    weights_out = be.to_numpy(w) if w is not None else None
+    weights_out = be.to_numpy(frames, w) if w is not None else None
     return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind)
 
 
@@ -372,7 +372,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         tw = np.asarray(twist, dtype=np.float64)
         if tw.shape != (6,) or not np.all(np.isfinite(tw)):
             raise ValueError(f"twist: expected 6 finite values, got {twist!r}")
-    R = be.to_numpy(be.residual(frames, tw))
+    R = be.to_numpy(frames, be.residual(frames, tw))
     L_tau = be.gradients(frames)["L_tau"]
     use = frames.use
     cm = change_mask(R, frames.margin, threshold, k)

@@ -77,7 +77,7 @@ class NumpyBackend(Backend):
     def upload(self, frames: Frames, array: np.ndarray):
         return np.asarray(array, dtype=np.float64)
 
-    def to_numpy(self, handle) -> np.ndarray:
+    def to_numpy(self, frames: Frames, handle) -> np.ndarray:
         return np.asarray(handle, dtype=np.float64)
 
     def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:

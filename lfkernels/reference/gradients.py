@@ -53,9 +53,15 @@ class Gradients:
 
 
 def check_filter_support(shape: tuple, bank: FilterBank) -> None:
-    """Refuse axes too short for a derivative (2 samples); 1 sample means "no derivative"."""
+    """Refuse axes too short for a derivative (2 samples) or for the filter's reach (radius > n - 1).
+
+    One sample means "no derivative along this axis".
+    """
     for a in AXES:
         n = shape[_AXIS_INDEX[a]]
+        if n > 2 and bank[a].radius > n - 1:
+            raise ValueError(f"L: axis {a} has {n} samples, fewer than the {bank[a].name} filter's radius "
+                             f"{bank[a].radius} + 1 (the border extension would reflect more than once)")
         if n == 2:
             raise ValueError(
                 f"L: axis {a} has 2 samples; the gradient filters need at least 3 along each axis "

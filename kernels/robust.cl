@@ -1,0 +1,104 @@
+/* Stage 5 — robust scale and IRLS weights on the device (spec: lfkernels/reference/robust.py).
+ *
+ * The MAD scale needs two medians (of R, then of |R - median|) over the slab. They are found by
+ * histogram selection: minmax_partials gives the range, then each histogram pass counts the values
+ * in NBINS equal bins of [lo, lo + NBINS/inv_width); the host keeps the bin holding the wanted rank
+ * and refines it (3 passes of 1024 bins resolve 2^-30 of the range). Only NBINS integers per pass
+ * cross to the host — never the residual. Counts are integers: atomics keep them deterministic.
+ *
+ * KIND: 0 Cauchy w = 1/(1+x²); 1 Huber w = min(1, 1/|x|); 2 Tukey w = (1-x²)² for |x| < 1, else 0;
+ * x = R / (c σ).
+ */
+
+__kernel void minmax_partials(__global const float *x, const slab_t sl, __global float *partials) {
+    __local float lo[WG], hi[WG];
+    const int lid = get_local_id(0);
+    float a = INFINITY, b = -INFINITY;
+    long first, end, step;
+    my_rays(slab_count(sl), &first, &end, &step);
+    for (long r = first; r < end; r += step) {
+        int j, i, l, k;
+        const float v = x[slab_index(sl, r, &j, &i, &l, &k)];
+        a = fmin(a, v);
+        b = fmax(b, v);
+    }
+    lo[lid] = a;
+    hi[lid] = b;
+    for (int off = WG / 2; off > 0; off >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (lid < off) {
+            lo[lid] = fmin(lo[lid], lo[lid + off]);
+            hi[lid] = fmax(hi[lid], hi[lid + off]);
+        }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (lid == 0) {
+        partials[2 * get_group_id(0)] = lo[0];
+        partials[2 * get_group_id(0) + 1] = hi[0];
+    }
+}
+
+__kernel void histogram(__global const float *x, const slab_t sl, const int absdev, const float centre,
+                        const float lo, const float inv_width, __global int *hist) {
+    /* absdev = 0: bins of x; 1: bins of |x - centre| */
+    __local int lh[NBINS];
+    const int lid = get_local_id(0);
+    for (int b = lid; b < NBINS; b += WG) lh[b] = 0;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    long first, end, step;
+    my_rays(slab_count(sl), &first, &end, &step);
+    for (long r = first; r < end; r += step) {
+        int j, i, l, k;
+        float v = x[slab_index(sl, r, &j, &i, &l, &k)];
+        if (absdev) v = fabs(v - centre);
+        const float f = (v - lo) * inv_width;
+        if (f >= 0.0f && f < (float)NBINS) atomic_inc(&lh[(int)f]);
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (int b = lid; b < NBINS; b += WG)
+        if (lh[b]) atomic_add(&hist[b], lh[b]);
+}
+
+inline float robust_w(const float x, const int kind) {
+    if (kind == 0) return 1.0f / (1.0f + x * x);
+    if (kind == 1) { const float ax = fabs(x); return ax <= 1.0f ? 1.0f : 1.0f / ax; }
+    const float x2 = x * x;
+    return x2 < 1.0f ? (1.0f - x2) * (1.0f - x2) : 0.0f;
+}
+
+inline double robust_rho(const double x, const int kind) {
+    const double x2 = x * x;
+    if (kind == 0) return 0.5 * log1p(x2);
+    if (kind == 1) { const double ax = fabs(x); return ax <= 1.0 ? 0.5 * x2 : ax - 0.5; }
+    if (x2 < 1.0) { const double u = 1.0 - x2; return (1.0 - u * u * u) / 6.0; }
+    return 1.0 / 6.0;
+}
+
+__kernel void robust_weights(__global const float *R, __global const float *prior, const int has_prior,
+                             const float inv_cs, const int kind, __global float *w, const long n) {
+    /* w = ψ(R/(cσ))/(R/(cσ)) · prior, every ray; inv_cs = 1/(cσ) (σ > 0, checked on the host) */
+    const long g = get_global_id(0);
+    if (g >= n) return;
+    float v = robust_w(R[g] * inv_cs, kind);
+    if (has_prior) v *= prior[g];
+    w[g] = v;
+}
+
+__kernel void loss_partials(__global const float *R, __global const float *prior, const int has_prior,
+                            const slab_t sl, const double inv_cs, const int kind, __global double *partials) {
+    /* Σ ρ(R/(cσ)) over the slab; rays of zero prior weight count as R = 0 */
+    __local double scratch[WG];
+    const int lid = get_local_id(0);
+    double acc = 0.0;
+    long first, end, step;
+    my_rays(slab_count(sl), &first, &end, &step);
+    for (long r = first; r < end; r += step) {
+        int j, i, l, k;
+        const long n = slab_index(sl, r, &j, &i, &l, &k);
+        if (has_prior && !(prior[n] > 0.0f)) continue;
+        acc += robust_rho((double)R[n] * inv_cs, kind);
+    }
+    scratch[lid] = acc;
+    GROUP_SUM(scratch, 1)
+    if (lid == 0) partials[get_group_id(0)] = scratch[0];
+}
