@@ -149,5 +149,18 @@ def _register_builtin() -> None:
 
     register_backend("opencl", opencl)
 
+    def warp_cpu(option=None):
+        from .warp.backend import warp_cpu as make  # warp is imported only when asked for
+
+        return make(option)
+
+    def warp_cuda(option=None):
+        from .warp.backend import warp_cuda as make
+
+        return make(option)
+
+    register_backend("warp-cpu", warp_cpu)
+    register_backend("warp-cuda", warp_cuda)
+
 
 _register_builtin()

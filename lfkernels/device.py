@@ -9,15 +9,18 @@ needs only bin counts from the device.
 
 from __future__ import annotations
 
-from typing import Callable, List, Tuple
+from typing import Callable, Dict, List, Tuple
 
 import numpy as np
 
+from .backend import Backend, Frames, tile_slices
 from .lightfield import Intrinsics
 from .reference.filters import AXES, FilterBank
+from .reference.normal import NormalEquations, unpack
+from .reference.robust import TUNING
 
-__all__ = ["geometry_tables", "filter_plan", "select_rank", "ROBUST_CODES", "NBINS", "LEVELS", "OUTPUTS",
-           "slab_bounds"]
+__all__ = ["KernelBackend", "geometry_tables", "filter_plan", "select_rank", "ROBUST_CODES", "NBINS", "LEVELS",
+           "OUTPUTS", "slab_bounds"]
 
 #: Robust weight functions as the kernels number them.
 ROBUST_CODES = {"cauchy": 0, "huber": 1, "tukey": 2}
@@ -94,3 +97,111 @@ def select_rank(count: Callable[[float, float, int], np.ndarray], k: int, lo: fl
         below = int(cum[b] - hist[b])
         lo, hi = lo + b * width, lo + (b + 1) * width
     return 0.5 * (lo + hi)
+
+
+class KernelBackend(Backend):
+    """The stage logic of every kernel backend, over a handful of device primitives.
+
+    A subclass provides buffers (``_alloc``, ``_upload``, ``_download``, ``_zero``, ``_copy``) and
+    kernel launches (``_mid_diff``, ``_filter``, ``_normal_acc``, ``_residual``, ``_minmax``,
+    ``_histogram``, ``_weights``, ``_loss``); this class sequences them exactly as the reference
+    sequences its stages, so every kernel backend behaves alike.
+    """
+
+    #: The form of the constraint the kernels implement.
+    FORMS = ("ray",)
+
+    # ------------------------------------------------------------------ stage 1
+    def prepare(self, L0, L1, intrinsics: Intrinsics, bank: FilterBank, border: str,
+                margin: Tuple[int, int, int, int], form: str) -> Frames:
+        if form not in self.FORMS:
+            raise ValueError(f"form: backend {self.name!r} implements the ray-space form only, got {form!r} "
+                             "(use backend='numpy' for the Lambertian form)")
+        shape = tuple(L0.shape)
+        n = int(np.prod(shape))
+        mid, diff = self._alloc(n), self._alloc(n)
+        self._mid_diff(self._upload(L0), self._upload(L1), mid, diff, n)
+        strides = [int(np.prod(shape[ax + 1:])) for ax in range(4)]
+        code = 0 if border == "odd" else 1
+        tmp = (self._alloc(n), self._alloc(n))
+        grads = {}
+        for out, src, passes in filter_plan(bank, shape):
+            dst = self._alloc(n)
+            if passes is None:
+                self._zero(dst, n)
+            else:
+                cur = mid if src == "mid" else diff
+                for p, (ax, taps) in enumerate(passes):
+                    target = dst if p == len(passes) - 1 else tmp[p % 2]
+                    self._filter(cur, target, taps, shape[ax], strides[ax], code, n)
+                    cur = target
+                if not passes:
+                    self._copy(cur, dst, n)
+            grads[out] = dst
+        G, hray, D, invD = geometry_tables(intrinsics)
+        data = {"g": grads, "geom": self._geometry(G, hray, D, invD), "n": n}
+        return Frames(backend=self, shape=shape, intrinsics=intrinsics, form=form, margin=margin, data=data)
+
+    # ------------------------------------------------------------------ stages 2-3
+    def _normal(self, frames: Frames, weights_handle, bounds) -> NormalEquations:
+        acc = self._normal_acc(frames.data, weights_handle, bounds)
+        _, _, _, _, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
+        n_rays = (j1 - j0) * (i1 - i0) * (l1 - l0) * (k1 - k0) * C
+        return unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan"))
+
+    def normal_equations(self, frames: Frames, weights_handle=None, tiles=None):
+        bounds = slab_bounds(frames.shape, frames.margin)
+        if tiles is None:
+            return self._normal(frames, weights_handle, bounds)
+        T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
+        return [[self._normal(frames, weights_handle,
+                              (T, S, V, U, C, j0, j1, i0, i1, l0 + vs.start, l0 + vs.stop, k0 + us.start, k0 + us.stop))
+                 for us in tile_slices(k1 - k0, tiles[1])]
+                for vs in tile_slices(l1 - l0, tiles[0])]
+
+    # ------------------------------------------------------------------ stage 4
+    def residual(self, frames: Frames, twist: np.ndarray):
+        R = self._alloc(frames.data["n"])
+        self._residual(frames.data, np.asarray(twist, dtype=np.float64), slab_bounds(frames.shape, (0, 0, 0, 0)), R)
+        return R
+
+    # ------------------------------------------------------------------ stage 5
+    def mad(self, frames: Frames, residual_handle) -> Tuple[float, float]:
+        """``(median(R), 1.4826 · median(|R - median(R)|))`` over the used slab, by histogram selection."""
+        bounds = slab_bounds(frames.shape, frames.margin)
+        k = frames.n_used // 2
+        lo, hi = self._minmax(residual_handle, bounds)
+        med = select_rank(lambda a, iw, nb: self._histogram(residual_handle, bounds, False, 0.0, a, iw, nb), k, lo, hi)
+        top = max(hi - med, med - lo, 0.0)
+        mad = select_rank(lambda a, iw, nb: self._histogram(residual_handle, bounds, True, med, a, iw, nb), k, 0.0, top)
+        return med, 1.4826 * mad
+
+    def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
+        _, scale = self.mad(frames, residual_handle)
+        n = frames.data["n"]
+        if not scale > 0:
+            # More than half the rays fit exactly: keep those, as the reference does (rare; on the host).
+            w = (self.to_numpy(frames, residual_handle) == 0.0).astype(np.float64)
+            if prior_handle is not None:
+                w *= self.to_numpy(frames, prior_handle)
+            return self._upload(w), scale
+        w = self._alloc(n)
+        self._weights(residual_handle, prior_handle, 1.0 / (TUNING[kind] * scale), ROBUST_CODES[kind], w, n)
+        return w, scale
+
+    def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:
+        inv_cs = 1.0 / (TUNING[kind] * scale) if scale > 0 else 0.0
+        return self._loss(residual_handle, prior_handle, slab_bounds(frames.shape, frames.margin), inv_cs,
+                          ROBUST_CODES[kind])
+
+    # ------------------------------------------------------------------ host exchange
+    def upload(self, frames: Frames, array: np.ndarray):
+        return self._upload(np.broadcast_to(array, frames.shape))
+
+    def to_numpy(self, frames: Frames, handle) -> np.ndarray:
+        return self._download(handle, frames.shape).astype(np.float64)
+
+    def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
+        g = {k: self.to_numpy(frames, frames.data["g"][k]) for k in OUTPUTS}
+        L_s, L_t, L_u, L_v = frames.intrinsics.chain_rule(g["L_i"], g["L_j"], g["L_k"], g["L_l"])
+        return {"L_s": L_s, "L_t": L_t, "L_u": L_u, "L_v": L_v, "L_tau": g["L_tau"]}

@@ -1,0 +1,1 @@
+"""Warp backends (CPU and CUDA): kernels in :mod:`.kernels`, host code in :mod:`.backend`."""
