@@ -19,7 +19,7 @@ from .reference.filters import AXES, FilterBank
 from .reference.normal import NormalEquations, unpack
 from .reference.robust import TUNING
 
-__all__ = ["KernelBackend", "geometry_tables", "filter_plan", "select_rank", "ROBUST_CODES", "NBINS", "LEVELS",
+__all__ = ["KernelBackend", "geometry_tables", "filter_plan", "select_rank", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
            "OUTPUTS", "slab_bounds"]
 
 #: Robust weight functions as the kernels number them.
@@ -79,7 +79,7 @@ def select_rank(count: Callable[[float, float, int], np.ndarray], k: int, lo: fl
 
     ``count(lo, inv_width, nbins)`` returns the counts of values in the bins
     ``[lo + b/inv_width, lo + (b+1)/inv_width)``. Each level keeps the bin holding rank ``k`` and
-    splits it again; the result is that bin's centre.
+    splits it again; the result is that bin's centre (within ``(hi - lo)·nbins^-levels / 2``).
     """
     below = 0
     span = float(hi) - float(lo)
@@ -97,6 +97,13 @@ def select_rank(count: Callable[[float, float, int], np.ndarray], k: int, lo: fl
         below = int(cum[b] - hist[b])
         lo, hi = lo + b * width, lo + (b + 1) * width
     return 0.5 * (lo + hi)
+
+
+def select_median(count: Callable[[float, float, int], np.ndarray], n: int, lo: float, hi: float) -> float:
+    """``numpy.median`` of ``n`` device values in ``[lo, hi]``: the middle rank, or the mean of the two."""
+    if n % 2:
+        return select_rank(count, n // 2, lo, hi)
+    return 0.5 * (select_rank(count, n // 2 - 1, lo, hi) + select_rank(count, n // 2, lo, hi))
 
 
 class KernelBackend(Backend):
@@ -169,11 +176,12 @@ class KernelBackend(Backend):
     def mad(self, frames: Frames, residual_handle) -> Tuple[float, float]:
         """``(median(R), 1.4826 · median(|R - median(R)|))`` over the used slab, by histogram selection."""
         bounds = slab_bounds(frames.shape, frames.margin)
-        k = frames.n_used // 2
+        n = frames.n_used
         lo, hi = self._minmax(residual_handle, bounds)
-        med = select_rank(lambda a, iw, nb: self._histogram(residual_handle, bounds, False, 0.0, a, iw, nb), k, lo, hi)
+        med = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, False, 0.0, a, iw, nb), n, lo, hi)
         top = max(hi - med, med - lo, 0.0)
-        mad = select_rank(lambda a, iw, nb: self._histogram(residual_handle, bounds, True, med, a, iw, nb), k, 0.0, top)
+        mad = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, True, med, a, iw, nb), n, 0.0,
+                            top)
         return med, 1.4826 * mad
 
     def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):

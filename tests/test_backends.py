@@ -1,0 +1,177 @@
+"""Every kernel backend against the NumPy float64 reference, stage by stage and end to end.
+
+Parametrised over devices the way Warp's test-suite is: each test runs once per available
+backend; CUDA skips cleanly without a GPU, Warp-CPU and PoCL always run.
+
+Tolerances (relative to the largest magnitude of the reference quantity): the kernels store float32
+and accumulate float64. A gradient is four float32 filter passes of up to 9 taps: 3e-6. Rows are
+formed in float32 and summed in float64: 1e-6 on M and r. The residual cancels, so its error is
+stated against max |L_τ|: 5e-6 (the terms of a·ṽ can each exceed L_τ; measured 1.8e-6). The MAD scale is a median of residuals
+near zero, where float32 cancellation in ``L_τ - a·ṽ`` dominates (histogram selection itself resolves
+2⁻³⁰ of the range): 1e-4; the weights, functions of R/σ with σ ≈ 3e-5 on these noise-free renders,
+inherit the float32 residual error divided by σ: 1e-3 (measured 2.7e-4). End to end, the twist of the
+issue: 1e-4 relative.
+"""
+
+import numpy as np
+import pytest
+
+from conftest import scene
+from lfkernels import detect_change, estimate_motion, get_backend, synth
+from lfkernels.pipeline import prepare_frames
+from lfkernels.reference.robust import mad_scale, robust_loss, robust_weights
+
+
+def _available(name):
+    try:
+        get_backend(name)
+    except Exception as exc:  # noqa: BLE001 - any failure to start a backend means "not here"
+        return str(exc)
+    return None
+
+
+def _param(name):
+    why = _available(name) if name == "warp-cuda" else None
+    return pytest.param(name, marks=pytest.mark.skipif(why is not None, reason=f"{name}: {why}"), id=name)
+
+
+KERNEL_BACKENDS = [_param("opencl"), _param("warp-cpu"), _param("warp-cuda")]
+
+
+def rel(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-300))
+
+
+CASES = {
+    # name: (light fields, intrinsics, filter kwargs)
+    "moving-object-grey": lambda: (scene("moving-object", "mixed"), {}),
+    "plane-rgb": lambda: (scene("plane", "mixed", channels=3), {}),
+}
+
+
+def odd_case():
+    """U, V not multiples of any block size, S = T = 3, the central filter on the views."""
+    c = synth.make_scene("two-planes", shape=(3, 3, 29, 37), channels=3, seed=2)
+    return c, {"filters": {"t": "central", "s": "central", "v": "farid5", "u": "farid5"}}
+
+
+def gaussian_case():
+    c = synth.make_scene("moving-object", shape=(7, 5, 33, 40), seed=1)
+    return c, {"filters": "gaussian", "sigma": (0.6, 0.6, 1.2, 1.0), "border": "reflect"}
+
+
+CASES["odd-sizes"] = odd_case
+CASES["gaussian-reflect"] = gaussian_case
+
+
+@pytest.fixture(params=list(CASES), scope="module")
+def case(request):
+    return CASES[request.param]()
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_stages_match_the_reference(backend, case):
+    c, kw = case
+    ref = prepare_frames(c.L0, c.L1, c.intrinsics, backend="numpy", **kw)
+    dev = prepare_frames(c.L0, c.L1, c.intrinsics, backend=backend, **kw)
+    rb, db = ref.backend, dev.backend
+    # stage 1: gradients
+    gr, gd = rb.gradients(ref), db.gradients(dev)
+    for k in gr:
+        assert rel(gd[k], gr[k]) < 3e-6, k
+    # stages 2-3: fused rows + reduction, whole and per tile
+    ne_r, ne_d = rb.normal_equations(ref), db.normal_equations(dev)
+    assert rel(ne_d.M, ne_r.M) < 1e-6 and rel(ne_d.r, ne_r.r) < 1e-6 and ne_d.n == ne_r.n
+    assert ne_d.E == pytest.approx(ne_r.E, rel=1e-6)
+    tiles = [t for row in db.normal_equations(dev, tiles=(3, 2)) for t in row]
+    assert len(tiles) == 6 and rel(sum(t.M for t in tiles), ne_r.M) < 1e-6 and sum(t.n for t in tiles) == ne_r.n
+    # stage 4: residual
+    tw = c.twist
+    R_r = rb.residual(ref, tw)
+    R_h = db.residual(dev, tw)
+    # R = L_τ - a·ṽ cancels: its float32 error is measured against the size of L_τ
+    assert np.abs(db.to_numpy(dev, R_h) - R_r).max() < 5e-6 * np.abs(gr["L_tau"]).max()
+    # stage 5: MAD scale, weights, robust cost, weighted normal equations
+    use = np.broadcast_to(ref.use, R_r.shape)
+    s_ref = mad_scale(R_r[use])
+    w_h, s_dev = db.robust_weights(dev, R_h, "cauchy")
+    assert s_dev == pytest.approx(s_ref, rel=1e-4)
+    # the weight kernel itself, on the device's own residual and scale (exact up to float32)
+    assert np.abs(db.to_numpy(dev, w_h) - robust_weights(db.to_numpy(dev, R_h), s_dev, "cauchy")).max() < 1e-6
+    # against the float64 chain: float32 residual error / σ (σ is tiny on a noise-free render) shows
+    w_ref = robust_weights(R_r, s_ref, "cauchy")
+    assert np.abs(db.to_numpy(dev, w_h) - w_ref).max() < 1e-3
+    assert db.robust_cost(dev, R_h, s_ref, "tukey") == pytest.approx(robust_loss(R_r[use], s_ref, "tukey"), rel=1e-4)
+    wne_d = db.normal_equations(dev, w_h)
+    wne_r = rb.normal_equations(ref, w_ref)
+    assert rel(wne_d.M, wne_r.M) < 1e-4 and rel(wne_d.r, wne_r.r) < 1e-4
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+@pytest.mark.parametrize("name", ["two-planes", "moving-object"])
+@pytest.mark.parametrize("robust", [False, True], ids=["plain", "robust"])
+def test_end_to_end_twist_within_1e_4_of_the_reference(backend, name, robust):
+    c = scene(name, "mixed")
+    ref = estimate_motion(c.L0, c.L1, c.intrinsics, robust=robust)
+    dev = estimate_motion(c.L0, c.L1, c.intrinsics, robust=robust, backend=backend)
+    assert dev.backend == backend.split(":")[0] and dev.ok
+    assert np.linalg.norm(dev.twist - ref.twist) < 1e-4 * np.linalg.norm(ref.twist)
+    if robust:  # the accuracy target of the foundation issue holds on every backend
+        assert np.linalg.norm(dev.twist - c.twist) < 0.02 * np.linalg.norm(c.twist)
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_repeated_runs_are_bit_identical(backend):
+    c = scene("moving-object", "mixed")
+    a = estimate_motion(c.L0, c.L1, c.intrinsics, backend=backend)
+    b = estimate_motion(c.L0, c.L1, c.intrinsics, backend=backend)
+    assert np.array_equal(a.twist, b.twist) and np.array_equal(a.weights, b.weights)
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_detect_change_on_the_backend(backend):
+    c = scene("moving-object", "mixed")
+    ref = detect_change(c.L0, c.L1, c.intrinsics)
+    dev = detect_change(c.L0, c.L1, c.intrinsics, backend=backend)
+    assert np.abs(dev.residual - ref.residual).max() < 1e-5 * np.abs(ref.residual).max() + 1e-6
+    assert (dev.mask != ref.mask).mean() < 0.002
+    assert dev.power_db["ratio"] == pytest.approx(ref.power_db["ratio"], abs=1e-3)
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_prior_weights_on_the_backend(backend):
+    c = scene("moving-object", "q_x")
+    prior = (~c.change).astype(float)
+    ref = estimate_motion(c.L0, c.L1, c.intrinsics, weights=prior)
+    dev = estimate_motion(c.L0, c.L1, c.intrinsics, weights=prior, backend=backend)
+    assert np.linalg.norm(dev.twist - ref.twist) < 1e-4 * np.linalg.norm(ref.twist)
+
+
+def test_lambertian_form_is_refused_by_kernel_backends():
+    c = scene("plane", "q_x")
+    with pytest.raises(ValueError, match="ray-space form only"):
+        estimate_motion(c.L0, c.L1, c.intrinsics, backend="opencl", form="lambertian")
+
+
+def test_opencl_device_selection(monkeypatch):
+    from lfkernels.opencl import list_devices, pick_device
+
+    labels = [label for label, _ in list_devices()]
+    assert labels
+    first_word = labels[0].split(":")[0].split()[0]
+    assert pick_device(first_word) is not None
+    with pytest.raises(ValueError, match="no OpenCL device matches"):
+        pick_device("no-such-device-xyz")
+    monkeypatch.setenv("LFKERNELS_OPENCL_DEVICE", "no-such-device-xyz")
+    with pytest.raises(ValueError, match="available"):
+        pick_device()
+    be = get_backend(f"opencl:{first_word}")
+    assert be.name == "opencl"
+
+
+def test_warp_cpu_takes_no_option_and_unknown_names_fail():
+    with pytest.raises(ValueError, match="no device option"):
+        get_backend("warp-cpu:7")
+    with pytest.raises(ValueError, match="unknown backend"):
+        get_backend("metal")
