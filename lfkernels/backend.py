@@ -127,7 +127,9 @@ def get_backend(backend) -> Backend:
         return backend
     if not isinstance(backend, str):
         raise TypeError(f"backend: expected a backend name or a Backend, got {type(backend).__name__}")
-    name = "numpy" if backend == "auto" else backend
+    if backend == "auto":
+        return _auto()
+    name = backend
     base, _, option = name.partition(":")
     if base not in BACKENDS:
         raise ValueError(f"backend: unknown backend {backend!r}; available: {', '.join(('auto',) + available_backends())}"
@@ -135,6 +137,20 @@ def get_backend(backend) -> Backend:
     if name not in _instances:
         _instances[name] = BACKENDS[base](option) if option else BACKENDS[base]()
     return _instances[name]
+
+
+def _auto() -> Backend:
+    """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, numpy."""
+    if "auto" not in _instances:
+        choice = None
+        for name in ("warp-cuda", "opencl:gpu", "opencl"):
+            try:
+                choice = get_backend(name)
+                break
+            except Exception:  # noqa: BLE001 - a backend that cannot start here is simply skipped
+                continue
+        _instances["auto"] = choice if choice is not None else get_backend("numpy")
+    return _instances["auto"]
 
 
 def _register_builtin() -> None:

@@ -47,6 +47,9 @@ def cmd_demo(args) -> int:
     from .reference.constraint import TWIST_NAMES
     from .reference.residual import change_mask
 
+    from .backend import get_backend
+
+    be = get_backend(args.backend)   # a bad name fails here, before any rendering
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     shape = (args.views, args.views, args.size, args.size)
@@ -62,15 +65,16 @@ def cmd_demo(args) -> int:
         for k in range(n_pairs):
             L0, L1 = seq.frames[k], seq.frames[k + 1]
             bar.set_postfix_str(f"pair {k + 1}: plain")
-            plain = detect_change(L0, L1, seq.intrinsics, robust=False, backend=args.backend)
+            plain = detect_change(L0, L1, seq.intrinsics, robust=False, backend=be)
             bar.update()
             bar.set_postfix_str(f"pair {k + 1}: robust")
-            robust = detect_change(L0, L1, seq.intrinsics, robust=True, backend=args.backend)
+            robust = detect_change(L0, L1, seq.intrinsics, robust=True, backend=be)
             bar.update()
             naive = change_mask(robust.L_tau.reshape(L0.shape), robust.margin)
             results.append((plain, robust, naive))
     stdout.write(f"lfkernels {__version__} demo: scene 'moving-object', {args.frames} frames of "
-                 f"{'x'.join(map(str, shape))}{'x3' if args.channels == 3 else ''}, backend {args.backend}\n")
+                 f"{'x'.join(map(str, shape))}{'x3' if args.channels == 3 else ''}, backend {args.backend} "
+                 f"({getattr(be, 'label', be.name)})\n")
     stdout.write(f"camera motion per frame (true twist): {_fmt_twist(seq.twists[0])}\n\n")
     for k, (plain, robust, naive) in enumerate(results):
         truth = seq.change_masks[k]
@@ -188,7 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--views", type=_positive_int(5), default=9, help="views per side (default 9)")
     d.add_argument("--channels", type=int, choices=(1, 3), default=1, help="1 (grey) or 3 (RGB)")
     d.add_argument("--seed", type=int, default=0, help="texture seed (default 0)")
-    d.add_argument("--backend", default="auto", choices=_backend_choices(), help="stage backend")
+    d.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())} "
+                   "(opencl:<device name>, warp-cuda:<ordinal>); default auto = the fastest that starts here")
     d.add_argument("--no-figures", action="store_true", help="print the tables only")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=cmd_demo)
@@ -207,7 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--crop", default=None, metavar="V0:V1,U0:U1", help="use only this pixel window of every view")
     t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
     t.add_argument("--threshold", type=float, default=None, help="absolute mask threshold (default: robust)")
-    t.add_argument("--backend", default="auto", choices=_backend_choices(), help="stage backend")
+    t.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())} "
+                   "(opencl:<device name>, warp-cuda:<ordinal>); default auto")
     t.add_argument("--out", default=None, help="folder for a figure, mask.npy and score.npy")
     t.set_defaults(func=cmd_detect)
     return p
@@ -221,7 +227,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, RuntimeError) as exc:
         print(f"lfkernels {args.command}: error: {exc}", file=sys.stderr)
         return 1
 

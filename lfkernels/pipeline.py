@@ -229,8 +229,8 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
     some see only the static background even when a moving object captures the global
     least-squares fit). The
     candidate with the smallest robust cost ``Σ ρ(R/σ*)`` at a common scale σ* (the smallest MAD
-    scale among them) wins; its residual gives the first weights. Costs one tiled reduction and two
-    passes over the residual per candidate.
+    scale among them) wins; its residual gives the first weights. Costs one tiled reduction and, per
+    candidate, two residual passes and one MAD; only one residual is held at a time.
     """
     be = frames.backend
     T, S, V, U, _ = frames.shape
@@ -249,16 +249,19 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
         sol = solve(ne, max_condition=max_condition)
         if sol.ok:
             candidates.append(sol.twist)
-    scored = []
+    # Pass 1: the MAD scale of each candidate's residual (one residual alive at a time).
+    scales = []
     for tw in candidates:
-        R = be.residual(frames, tw)
-        w, scale = be.robust_weights(frames, R, kind, prior)
-        scored.append((tw, R, w, scale))
-    # Compare at one common scale (the smallest): a wrong twist that fits the background plus a
-    # moving object can reach a small median too, but it leaves more rays far out.
-    ref_scale = min(c[3] for c in scored)
-    costs = [be.robust_cost(frames, c[1], ref_scale, kind, prior) for c in scored]
-    return scored[int(np.argmin(costs))]
+        _, scale = be.robust_weights(frames, be.residual(frames, tw), kind, prior)
+        scales.append(scale)
+    # Pass 2: compare at one common scale (the smallest): a wrong twist that fits the background plus
+    # a moving object can reach a small median too, but it leaves more rays far out.
+    ref_scale = min(scales)
+    costs = [be.robust_cost(frames, be.residual(frames, tw), ref_scale, kind, prior) for tw in candidates]
+    best = int(np.argmin(costs))
+    R = be.residual(frames, candidates[best])
+    w, scale = be.robust_weights(frames, R, kind, prior)
+    return candidates[best], R, w, scale
 
 
 def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust) -> MotionEstimate:

@@ -1,9 +1,9 @@
 """The ``"opencl"`` backend: host code for the OpenCL C kernels in ``kernels/*.cl``.
 
 Device choice: ``OpenCLBackend(device=...)``, the backend name ``"opencl:<text>"``, or the
-environment variable ``LFKERNELS_OPENCL_DEVICE``, each a case-insensitive substring of
-``"<platform name>: <device name>"``; by default the first CPU device (PoCL from PyPI), else the first
-device. Storage is float32; accumulation is float64 in the kernels (the device must have
+environment variable ``LFKERNELS_OPENCL_DEVICE``: ``gpu`` or ``cpu`` (the first device of that type),
+or a case-insensitive substring of ``"<platform name>: <device name>"``; by default the first CPU
+device (PoCL from PyPI), else the first device. Storage is float32; accumulation is float64 in the kernels (the device must have
 ``cl_khr_fp64``). Partials are added on the host in index order, so results are bit-identical
 from run to run on one device.
 """
@@ -58,6 +58,13 @@ def pick_device(device: Optional[str] = None):
     if not devices:
         raise RuntimeError("backend 'opencl': no OpenCL platform found (pip install 'pyopencl[pocl]' provides PoCL)")
     want = device if device is not None else os.environ.get(ENV)
+    if want and want.lower() in ("gpu", "cpu"):
+        kind = cl.device_type.GPU if want.lower() == "gpu" else cl.device_type.CPU
+        match = [d for _, d in devices if d.type & kind]
+        if not match:
+            raise ValueError(f"backend 'opencl': no OpenCL {want.upper()} device; available: "
+                             + "; ".join(label for label, _ in devices))
+        return match[0]
     if want:
         match = [d for label, d in devices if want.lower() in label.lower()]
         if not match:
