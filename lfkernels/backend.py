@@ -142,8 +142,12 @@ def get_backend(backend) -> Backend:
 def _auto() -> Backend:
     """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, numpy."""
     if "auto" not in _instances:
+        import ctypes.util
+
         choice = None
-        for name in ("warp-cuda", "opencl:gpu", "opencl"):
+        # Without an NVIDIA driver library, do not even initialise Warp (it would only say so).
+        names = ("warp-cuda", "opencl:gpu", "opencl") if ctypes.util.find_library("cuda") else ("opencl:gpu", "opencl")
+        for name in names:
             try:
                 choice = get_backend(name)
                 break

@@ -95,7 +95,7 @@ def cmd_demo(args) -> int:
             L0, L1 = seq.frames[k], seq.frames[k + 1]
             change_figure(out_dir / f"pair{k + 1:02d}_change.png", L0, robust.L_tau, robust.residual, robust.mask,
                           naive.mask, truth, title=f"pair {k + 1}: change detection from a moving LF camera")
-            comps = render_components(L0, seq.intrinsics, kappa=[0.02, 0.02, 0.02, 0.02, 0.02, 0.02])
+            comps = render_components(L0, seq.intrinsics, kappa=0.02, backend=be)
             additive_figure(out_dir / f"pair{k + 1:02d}_additive.png", L0, L1, robust.static_view(L0), comps,
                             title=f"pair {k + 1}: additive rendering")
     if not args.no_figures:

@@ -7,8 +7,9 @@
 * The virtually static camera: ``L̃(τ1) = L(τ0) + R`` with ``R = L_τ - a·ṽ`` the residual of
   :func:`lfkernels.detect_change` — only what moved in the scene changes.
 
-Gradients are those of :func:`lfkernels.reference.gradients` on the single light field (both
-frames equal), with the same filters and border handling as the estimator.
+Every render runs on a ``backend`` like the estimator: the light field is prepared as the pair
+``(L, L)`` — so ``L_τ = 0`` — and the backend's residual kernel gives ``R = -a·ṽ``, hence
+``L + a·ṽ = L - R``. Gradients use the same filters and border handling as the estimator.
 """
 
 from __future__ import annotations
@@ -18,50 +19,45 @@ from typing import Dict, Sequence, Union
 import numpy as np
 
 from .lightfield import Intrinsics, as_lightfield
-from .reference.constraint import TWIST_NAMES, constraint_columns
-from .reference.filters import make_filter_bank
-from .reference.gradients import gradients
+from .reference.constraint import TWIST_NAMES
 
 __all__ = ["render_motion", "render_components", "render_static"]
 
 
-def _columns(L: np.ndarray, intrinsics: Intrinsics, filters, sigma, border: str):
-    if not isinstance(intrinsics, Intrinsics):
-        raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
-    bank = make_filter_bank(filters, sigma)
-    g = gradients(L, L, intrinsics, bank, border)
-    cols, _ = constraint_columns(g, intrinsics.rays(L.shape), "ray")
-    return cols
+def _motion_render(L, intrinsics: Intrinsics, twists, filters, sigma, border: str, backend):
+    """``[L + a(L)·ṽ for ṽ in twists]`` through the backend's residual kernel (module docstring)."""
+    from .pipeline import prepare_frames
+
+    A = as_lightfield(L)
+    frames = prepare_frames(A, A, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
+                            margin=0)
+    be = frames.backend
+    base = np.asarray(A, dtype=np.float64)
+    return [(base - be.to_numpy(frames, be.residual(frames, tw))).reshape(np.shape(L)) for tw in twists]
 
 
 def render_motion(L, intrinsics: Intrinsics, twist: Sequence[float], *, filters="farid5", sigma=None,
-                  border: str = "odd") -> np.ndarray:
+                  border: str = "odd", backend="numpy") -> np.ndarray:
     """``L + Σ_k a_k(L) ṽ_k``: first-order render of the light field after camera motion ``twist``.
 
     Returns an array of the shape of ``L`` (float64).
     """
-    A = as_lightfield(L)
     tw = np.asarray(twist, dtype=np.float64)
     if tw.shape != (6,) or not np.all(np.isfinite(tw)):
         raise ValueError(f"twist: expected 6 finite values, got {twist!r}")
-    out = np.array(A, dtype=np.float64)
-    for c, x in zip(_columns(A, intrinsics, filters, sigma, border), tw):
-        out += x * c
-    return out.reshape(np.shape(L))
+    return _motion_render(L, intrinsics, [tw], filters, sigma, border, backend)[0]
 
 
 def render_components(L, intrinsics: Intrinsics, kappa: Union[float, Sequence[float]] = 1.0, *,
-                      filters="farid5", sigma=None, border: str = "odd") -> Dict[str, np.ndarray]:
+                      filters="farid5", sigma=None, border: str = "odd", backend="numpy") -> Dict[str, np.ndarray]:
     """``{name: L + κ_k a_k(L)}`` for the six twist components ``q_x … w_z``.
 
     ``kappa`` is one gain for all components or six gains (in units of the component: metres or
     radians).
     """
-    A = as_lightfield(L)
     k = np.broadcast_to(np.asarray(kappa, dtype=np.float64), (6,))
-    cols = _columns(A, intrinsics, filters, sigma, border)
-    base = np.asarray(A, dtype=np.float64)
-    return {n: (base + kk * c).reshape(np.shape(L)) for n, kk, c in zip(TWIST_NAMES, k, cols)}
+    twists = [np.eye(6)[i] * k[i] for i in range(6)]
+    return dict(zip(TWIST_NAMES, _motion_render(L, intrinsics, twists, filters, sigma, border, backend)))
 
 
 def render_static(L0, residual) -> np.ndarray:

@@ -175,3 +175,15 @@ def test_warp_cpu_takes_no_option_and_unknown_names_fail():
         get_backend("warp-cpu:7")
     with pytest.raises(ValueError, match="unknown backend"):
         get_backend("metal")
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_additive_renders_on_the_backend(backend):
+    from lfkernels import render_components, render_motion
+
+    c = scene("plane", "mixed")
+    ref = render_motion(c.L0, c.intrinsics, c.twist)
+    dev = render_motion(c.L0, c.intrinsics, c.twist, backend=backend)
+    assert np.abs(dev - ref).max() < 5e-6 * np.abs(ref - c.L0).max() + 1e-7
+    comps = render_components(c.L0, c.intrinsics, kappa=0.002, backend=backend)
+    assert list(comps) == ["q_x", "q_y", "q_z", "w_x", "w_y", "w_z"]
