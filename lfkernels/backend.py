@@ -75,6 +75,10 @@ class Backend(ABC):
         """Stage 4: ``R = L_τ - a·ṽ`` for every ray; returns a handle."""
 
     @abstractmethod
+    def robust_scale(self, frames: Frames, residual_handle) -> float:
+        """Stage 5: ``1.4826 · median(|R - median(R)|)`` over the used rays."""
+
+    @abstractmethod
     def robust_weights(self, frames: Frames, residual_handle, kind: str,
                        prior_handle=None) -> Tuple[object, float]:
         """Stage 5: MAD scale of the used residuals and IRLS weights ``w(R/σ)`` (times the prior).

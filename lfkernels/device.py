@@ -184,8 +184,11 @@ class KernelBackend(Backend):
                             top)
         return med, 1.4826 * mad
 
+    def robust_scale(self, frames: Frames, residual_handle) -> float:
+        return self.mad(frames, residual_handle)[1]
+
     def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
-        _, scale = self.mad(frames, residual_handle)
+        scale = self.robust_scale(frames, residual_handle)
         n = frames.data["n"]
         if not scale > 0:
             # More than half the rays fit exactly: keep those, as the reference does (rare; on the host).

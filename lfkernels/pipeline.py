@@ -227,8 +227,7 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
     Candidates: the zero-motion hypothesis, the plain least-squares twist, and the plain solutions
     of each tile of a 4×4 tiling of the image and of each 2×2 block of tiles (regions of which
     some see only the static background even when a moving object captures the global
-    least-squares fit). The
-    candidate with the smallest robust cost ``Σ ρ(R/σ*)`` at a common scale σ* (the smallest MAD
+    least-squares fit). The candidate with the smallest robust cost ``Σ ρ(R/σ*)`` at a common scale σ* (the smallest MAD
     scale among them) wins; its residual gives the first weights. Costs one tiled reduction and, per
     candidate, two residual passes and one MAD; only one residual is held at a time.
     """
@@ -242,18 +241,15 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
         for b in range(max(nu - 1, 1)):
             sub = [tiles[i][j] for i in range(a, min(a + 2, nv)) for j in range(b, min(b + 2, nu))]
             blocks.append(sum(sub[1:], sub[0]))
-    total = sum((ne for row in tiles for ne in row[1:]), tiles[0][0])
-    total = sum((row[0] for row in tiles[1:]), total)
+    singles = [ne for row in tiles for ne in row]
+    total = sum(singles[1:], singles[0])
     candidates = [np.zeros(6)]
-    for ne in [total] + blocks + [ne for row in tiles for ne in row]:
+    for ne in [total] + blocks + singles:
         sol = solve(ne, max_condition=max_condition)
         if sol.ok:
             candidates.append(sol.twist)
     # Pass 1: the MAD scale of each candidate's residual (one residual alive at a time).
-    scales = []
-    for tw in candidates:
-        _, scale = be.robust_weights(frames, be.residual(frames, tw), kind, prior)
-        scales.append(scale)
+    scales = [be.robust_scale(frames, be.residual(frames, tw)) for tw in candidates]
     # Pass 2: compare at one common scale (the smallest): a wrong twist that fits the background plus
     # a moving object can reach a small median too, but it leaves more rays far out.
     ref_scale = min(scales)

@@ -1,6 +1,6 @@
-"""Wall-clock timings of the NumPy reference backend (median of repeated runs after one warm-up).
+"""Wall-clock timings of estimate_motion / detect_change per backend (median of runs after a warm-up).
 
-Usage: python perf/reference_timing.py [--repeat N]
+Usage: python perf/reference_timing.py [--repeat N] [--backends numpy opencl ...]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def timed(fn, repeat: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--backends", nargs="+", default=["numpy"])
     args = ap.parse_args()
     cases = []
     c = synth.make_scene("moving-object", shape=(9, 9, 96, 96))
@@ -43,17 +44,18 @@ def main() -> None:
         L = load_lightfield(hci, grayscale=True).L
         L0, L1 = L[:, :-1], L[:, 1:]
         cases.append(("HCI antinous view shift 9x8x512x512x1", L0, L1, Intrinsics.rectified(1.0, 1462.9, L0.shape)))
-    print(f"# NumPy reference backend, {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"numpy {np.__version__}, median (min-max) of {args.repeat} runs")
-    print("| light field | rays | estimate_motion plain | estimate_motion robust | detect_change robust |")
-    print("|---|---|---|---|---|")
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, numpy {np.__version__}, "
+          f"median (min-max) of {args.repeat} runs after a warm-up")
+    print("| light field | rays | backend | estimate_motion plain | estimate_motion robust | detect_change robust |")
+    print("|---|---|---|---|---|---|")
     for name, L0, L1, K in cases:
         rays = L0.size
-        plain = timed(lambda: estimate_motion(L0, L1, K, robust=False), args.repeat)
-        rob = timed(lambda: estimate_motion(L0, L1, K, robust=True), args.repeat)
-        det = timed(lambda: detect_change(L0, L1, K), args.repeat)
-        cell = lambda t: f"{t[0]:.2f} s ({t[1]:.2f}-{t[2]:.2f})"  # noqa: E731
-        print(f"| {name} | {rays / 1e6:.2f} M | {cell(plain)} | {cell(rob)} | {cell(det)} |", flush=True)
+        for be in args.backends:
+            plain = timed(lambda: estimate_motion(L0, L1, K, robust=False, backend=be), args.repeat)
+            rob = timed(lambda: estimate_motion(L0, L1, K, robust=True, backend=be), args.repeat)
+            det = timed(lambda: detect_change(L0, L1, K, backend=be), args.repeat)
+            cell = lambda t: f"{t[0]:.2f} s ({t[1]:.2f}-{t[2]:.2f})"  # noqa: E731
+            print(f"| {name} | {rays / 1e6:.2f} M | {be} | {cell(plain)} | {cell(rob)} | {cell(det)} |", flush=True)
 
 
 if __name__ == "__main__":

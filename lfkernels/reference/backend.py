@@ -59,9 +59,11 @@ class NumpyBackend(Backend):
     def residual(self, frames: Frames, twist: np.ndarray):
         return residual(frames.data["g"], frames.data["rays"], twist, frames.form)
 
+    def robust_scale(self, frames: Frames, residual_handle) -> float:
+        return mad_scale(residual_handle[self._slab(frames)])
+
     def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
-        sl = self._slab(frames)
-        scale = mad_scale(residual_handle[sl])
+        scale = self.robust_scale(frames, residual_handle)
         w = robust_weights(residual_handle, scale, kind)
         if prior_handle is not None:
             w = w * prior_handle
