@@ -43,7 +43,7 @@ def cmd_demo(args) -> int:
 
     from . import detect_change, render_components, synth
     from .figures import additive_figure, change_figure
-    from .metrics import precision_recall, twist_error
+    from .metrics import best_f1, precision_recall, twist_error
     from .reference.constraint import TWIST_NAMES
     from .reference.residual import change_mask
 
@@ -85,11 +85,14 @@ def cmd_demo(args) -> int:
             stdout.write(f"  {name:6s} {_fmt_twist(r.twist)}   {100 * twist_error(r.twist, seq.twists[k]):8.2f} %\n")
         _print_power_table([("plain least squares", plain.power_db), ("robust (IRLS, Cauchy)", robust.power_db)],
                            stdout)
-        ours = precision_recall(robust.mask, truth)
-        base = precision_recall(naive.mask, truth)
-        stdout.write("  change mask vs truth        precision  recall      F1\n")
-        for name, m in (("plenoptic residual |R|", ours), ("naive difference |L_tau|", base)):
-            stdout.write(f"  {name:26s} {m['precision']:10.3f} {m['recall']:7.3f} {m['f1']:7.3f}\n")
+        stdout.write("  change mask vs truth                   precision  recall      F1\n")
+        rows = (("plenoptic residual |R|", precision_recall(robust.mask, truth)),
+                ("naive difference |L_tau|", precision_recall(naive.mask, truth)),
+                ("  |R|, best threshold (oracle)", best_f1(robust.score, truth)),
+                ("  |L_tau|, best threshold (oracle)", best_f1(naive.score, truth)))
+        for name, m in rows:
+            p = "-" if m["precision"] != m["precision"] else f"{m['precision']:.3f}"
+            stdout.write(f"  {name:37s} {p:>9s} {m['recall']:7.3f} {m['f1']:7.3f}\n")
         stdout.write("\n")
         if not args.no_figures:
             L0, L1 = seq.frames[k], seq.frames[k + 1]

@@ -6,7 +6,7 @@ from typing import Dict
 
 import numpy as np
 
-__all__ = ["precision_recall", "twist_error"]
+__all__ = ["precision_recall", "best_f1", "twist_error"]
 
 
 def precision_recall(mask: np.ndarray, truth: np.ndarray) -> Dict[str, float]:
@@ -29,3 +29,18 @@ def twist_error(estimate: np.ndarray, truth: np.ndarray) -> float:
     e = np.asarray(estimate, dtype=np.float64)
     t = np.asarray(truth, dtype=np.float64)
     return float(np.linalg.norm(e - t) / np.linalg.norm(t))
+
+
+def best_f1(score: np.ndarray, truth: np.ndarray, n_thresholds: int = 256) -> Dict[str, float]:
+    """The best F1 over thresholds of ``score`` (an oracle: it looks at ``truth``), with its threshold.
+
+    Thresholds are ``n_thresholds`` quantiles of the score; for comparing detectors independently of
+    their threshold rule.
+    """
+    sc = np.asarray(score, dtype=np.float64)
+    best = {"f1": 0.0, "threshold": float("nan"), "precision": float("nan"), "recall": float("nan")}
+    for thr in np.unique(np.quantile(sc, np.linspace(0.0, 1.0, n_thresholds))):
+        m = precision_recall(sc > thr, truth)
+        if m["f1"] == m["f1"] and m["f1"] > best["f1"]:
+            best = {**m, "threshold": float(thr)}
+    return best

@@ -88,3 +88,14 @@ def test_weight_values_at_hand_checked_points():
         robust_weights(np.ones(3), 1.0, "welsch")
     with pytest.raises(ValueError, match="scale"):
         robust_weights(np.ones(3), -1.0)
+
+
+def test_precision_recall_and_best_f1():
+    from lfkernels.metrics import best_f1, precision_recall
+
+    truth = np.array([1, 1, 0, 0, 0], bool)
+    m = precision_recall(np.array([1, 0, 1, 0, 0], bool), truth)
+    assert m == pytest.approx({"precision": 0.5, "recall": 0.5, "f1": 0.5})
+    assert np.isnan(precision_recall(np.zeros(5, bool), truth)["precision"])
+    b = best_f1(np.array([0.9, 0.8, 0.1, 0.2, 0.0]), truth)
+    assert b["f1"] == 1.0 and 0.2 <= b["threshold"] < 0.8
