@@ -102,6 +102,26 @@ class Backend(ABC):
     def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
         """The gradient fields as host arrays ``{"L_s", "L_t", "L_u", "L_v", "L_tau"}``."""
 
+    def synchronize(self) -> None:
+        """Wait until every queued operation has finished (for timing); a no-op on synchronous backends."""
+
+    def copy_bandwidth(self, n_floats: int = 1 << 26, repeat: int = 5) -> float:
+        """Bytes per second (read + write) of this backend's own copy of ``n_floats`` float32 values.
+
+        The roofline of the benchmark harness: the best memory throughput this backend reaches here.
+        """
+        import time
+
+        a = np.ones(int(n_floats), dtype=np.float32)
+        b = np.empty_like(a)
+        np.copyto(b, a)
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            np.copyto(b, a)
+            best = min(best, time.perf_counter() - t0)
+        return 2.0 * a.nbytes / best
+
 
 def tile_slices(n: int, parts: int) -> List[slice]:
     """Split ``range(n)`` into ``parts`` contiguous slices of near-equal length (the first ones longer)."""

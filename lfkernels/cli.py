@@ -219,10 +219,19 @@ def build_parser() -> argparse.ArgumentParser:
                    "(opencl:<device name>, warp-cuda:<ordinal>); default auto")
     t.add_argument("--out", default=None, help="folder for a figure, mask.npy and score.npy")
     t.set_defaults(func=cmd_detect)
+
+    # Listed for --help; main() hands "bench ..." to lfkernels.bench before this parser runs.
+    sub.add_parser("bench", help="benchmark every stage and backend (the perf/ harness; bench --help)")
     return p
 
 
 def main(argv: Optional[List[str]] = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bench"]:
+        # The harness has its own parser (shared with python -m perf): hand it every argument.
+        from .bench import main as bench_main
+
+        return bench_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):

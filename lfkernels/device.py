@@ -205,6 +205,21 @@ class KernelBackend(Backend):
         return self._loss(residual_handle, prior_handle, slab_bounds(frames.shape, frames.margin), inv_cs,
                           ROBUST_CODES[kind])
 
+    # ------------------------------------------------------------------ timing
+    def copy_bandwidth(self, n_floats: int = 1 << 26, repeat: int = 5) -> float:
+        import time
+
+        a, b = self._upload(np.ones(int(n_floats), dtype=np.float32)), self._alloc(int(n_floats))
+        self._copy(a, b, int(n_floats))
+        self.synchronize()
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            self._copy(a, b, int(n_floats))
+            self.synchronize()
+            best = min(best, time.perf_counter() - t0)
+        return 8.0 * n_floats / best
+
     # ------------------------------------------------------------------ host exchange
     def upload(self, frames: Frames, array: np.ndarray):
         return self._upload(np.broadcast_to(array, frames.shape))

@@ -111,6 +111,9 @@ class OpenCLBackend(KernelBackend):
         self.cl.enqueue_copy(self.queue, out, handle)
         return out
 
+    def synchronize(self) -> None:
+        self.queue.finish()
+
     def _zero(self, handle, n: int) -> None:
         self.cl.enqueue_fill_buffer(self.queue, handle, np.float32(0), 0, 4 * n)
 

@@ -49,6 +49,9 @@ class WarpBackend(KernelBackend):
     def _download(self, handle, shape) -> np.ndarray:
         return handle.numpy().reshape(shape)
 
+    def synchronize(self) -> None:
+        self.wp.synchronize_device(self.device)
+
     def _zero(self, handle, n: int) -> None:
         handle.zero_()
 

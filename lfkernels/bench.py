@@ -1,0 +1,311 @@
+"""Benchmark harness: throughput of every stage and of the pipeline, referenced to a roofline.
+
+``python -m perf`` (from a checkout) and ``lfkernels bench`` run :func:`main`.
+
+For every backend × size × stage: the first call (compilation, allocation) is timed apart, then the
+stage is repeated and the median, minimum and maximum are kept. Derived figures:
+
+* rays/s = samples (T·S·V·U·C) / median; frame pairs/s = 1 / median for the end-to-end stages;
+* GB/s = minimal bytes / median, the minimal bytes of a stage being each input read once and each
+  output written once in float32 (table ``BYTES_PER_SAMPLE``);
+* roofline fraction = GB/s / copy bandwidth, the copy bandwidth measured with the same backend in
+  the same run (``Backend.copy_bandwidth``: its own buffer copy, read + write).
+
+The end-to-end stages are referenced to two passes over both frames (16 bytes per sample): the
+least a two-pass design (gradients, then rows + reduction) must move.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+__all__ = ["SIZES", "STAGES", "BYTES_PER_SAMPLE", "bench_pair", "run", "main"]
+
+SIZES = {"small": (9, 9, 96, 96), "hci": (9, 9, 512, 512), "illum": (15, 15, 434, 625)}
+SWEEP = (32, 64, 128, 256, 512)
+#: Floats per buffer of the copy-bandwidth measurement: 128 MiB, far beyond any cache.
+COPY_FLOATS = 1 << 25
+
+#: Minimal float32 bytes per light-field sample of each stage (module docstring).
+BYTES_PER_SAMPLE = {
+    "gradients": 4 * (2 + 5),        # read L0, L1; write L_i, L_j, L_k, L_l, L_τ
+    "rows+reduction": 4 * 5,         # read the five gradient fields
+    "solve": 0,
+    "residual": 4 * (5 + 1),         # read five fields, write R
+    "irls-iteration": 4 * (5 + 1),   # read five fields, write the weights (residual, MAD, weights, rows, solve)
+    "estimate-plain": 16,            # two passes over both frames
+    "estimate-robust": 16,
+    "detect-change": 16,
+    "opencv-sepFilter2D": 4 * (2 + 3),  # per view: read both frames, write three 2D-filtered fields
+}
+STAGES = tuple(k for k in BYTES_PER_SAMPLE if k != "opencv-sepFilter2D")
+END_TO_END = ("estimate-plain", "estimate-robust", "detect-change")
+
+
+def bench_pair(shape, seed: int = 0):
+    """A cheap textured-plane pair of any size: ``L(s,t,u,v) = f(s + u Z/D, t + v Z/D)``, camera moved along x.
+
+    Returns ``(L0, L1, intrinsics)`` (float32). Analytic, so 15×15×434×625 takes seconds, not minutes.
+    """
+    from .lightfield import Intrinsics
+
+    T, S, V, U = shape
+    K = Intrinsics.rectified(0.01, float(U), shape)
+    r = K.rays(shape)
+    rng = np.random.default_rng(seed)
+    Z = 1.0
+    px = Z / U  # one pixel at depth Z
+    lam = np.exp(rng.uniform(np.log(14 * px), np.log(56 * px), 8))
+    ang = rng.uniform(0, np.pi, 8)
+    ph = rng.uniform(0, 2 * np.pi, 8)
+
+    def render(q):
+        x = (r.s + q + r.u * Z).astype(np.float32)
+        y = (r.t + r.v * Z).astype(np.float32)
+        out = np.full(np.broadcast_shapes(x.shape, y.shape), 0.5, dtype=np.float32)
+        for k in range(8):
+            fx, fy = np.cos(ang[k]) / lam[k], np.sin(ang[k]) / lam[k]
+            out += np.float32(0.05) * np.cos(2 * np.pi * (fx * x + fy * y) + ph[k]).astype(np.float32)
+        return out
+
+    return render(0.0), render(0.002), K
+
+
+def _timed(fn: Callable[[], object], sync: Callable[[], None], repeat: int):
+    t0 = time.perf_counter()
+    fn()
+    sync()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - t0)
+    return first, times
+
+
+def _stage_fns(be, L0, L1, K) -> Dict[str, Callable[[], object]]:
+    from .pipeline import detect_change, estimate_motion, prepare_frames
+    from .reference.normal import solve
+
+    frames = prepare_frames(L0, L1, K, backend=be)
+    ne = be.normal_equations(frames)
+    tw = solve(ne, max_condition=np.inf).twist
+    tw = np.where(np.isfinite(tw), tw, 0.0)
+
+    def irls():
+        R = be.residual(frames, tw)
+        w, _ = be.robust_weights(frames, R, "cauchy")
+        return solve(be.normal_equations(frames, w), max_condition=np.inf)
+
+    return {
+        "gradients": lambda: prepare_frames(L0, L1, K, backend=be),
+        "rows+reduction": lambda: be.normal_equations(frames),
+        "solve": lambda: solve(ne),
+        "residual": lambda: be.residual(frames, tw),
+        "irls-iteration": irls,
+        "estimate-plain": lambda: estimate_motion(L0, L1, K, backend=be, robust=False),
+        "estimate-robust": lambda: estimate_motion(L0, L1, K, backend=be, robust=True),
+        "detect-change": lambda: detect_change(L0, L1, K, backend=be),
+    }
+
+
+def _opencv_fn(L0, L1):
+    """OpenCV's separable filters over every view of both frames: P_v P_u, P_v D_u, D_v P_u (Farid 5-tap)."""
+    import cv2
+
+    from .reference.filters import farid_simoncelli_5
+
+    f = farid_simoncelli_5()
+    p = f.prefilter.astype(np.float32)
+    d = f.derivative.astype(np.float32)
+    views = [L[t, s] for L in (L0, L1) for t in range(L0.shape[0]) for s in range(L0.shape[1])]
+
+    def run():
+        for img in views:
+            cv2.sepFilter2D(img, cv2.CV_32F, p, p, borderType=cv2.BORDER_REFLECT_101)
+            cv2.sepFilter2D(img, cv2.CV_32F, d, p, borderType=cv2.BORDER_REFLECT_101)
+            cv2.sepFilter2D(img, cv2.CV_32F, p, d, borderType=cv2.BORDER_REFLECT_101)
+
+    return run
+
+
+def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 5, opencv: bool = True,
+        progress: bool = True) -> List[dict]:
+    """Measure and return one record per backend × stage × size (module docstring)."""
+    from .backend import get_backend
+
+    try:
+        from tqdm import tqdm
+    except ImportError:  # a bare GPU host: run without a progress bar
+        progress = False
+        tqdm = _NoBar
+
+    shapes = []
+    for name in sizes:
+        if name == "sweep":
+            shapes += [(f"sweep{n}", (9, 9, n, n)) for n in SWEEP]
+        elif name in SIZES:
+            shapes.append((name, SIZES[name]))
+        else:
+            raise ValueError(f"--size: unknown size {name!r}; expected {', '.join(list(SIZES) + ['sweep'])}")
+    bad = set(stages) - set(STAGES)
+    if bad:
+        raise ValueError(f"--stages: unknown stage(s) {sorted(bad)}; expected {', '.join(STAGES)}")
+    bes = []
+    for name in backends:
+        try:
+            bes.append((name, get_backend(name)))
+        except Exception as exc:  # noqa: BLE001 - report, keep going
+            print(f"# backend {name}: not available here ({exc})", file=sys.stderr)
+    records = []
+    total = len(shapes) * (len(bes) * (len(stages) + 1) + int(opencv and "gradients" in stages))
+    with tqdm(total=total, desc="bench", unit="run", disable=not progress, file=sys.stderr) as bar:
+        for size_name, shape in shapes:
+            L0, L1, K = bench_pair(shape)
+            n = L0.size
+            for bname, be in bes:
+                bar.set_postfix_str(f"{bname} {size_name}: copy")
+                copy_bw = be.copy_bandwidth(COPY_FLOATS)
+                bar.update()
+                fns = _stage_fns(be, L0, L1, K)
+                for stage in stages:
+                    bar.set_postfix_str(f"{bname} {size_name}: {stage}")
+                    reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
+                    first, times = _timed(fns[stage], be.synchronize, reps)
+                    records.append(_record(bname, be, stage, size_name, shape, n, first, times, copy_bw))
+                    bar.update()
+            if opencv and "gradients" in stages:
+                bar.set_postfix_str(f"opencv {size_name}")
+                first, times = _timed(_opencv_fn(L0, L1), lambda: None, repeat)
+                np_bw = get_backend("numpy").copy_bandwidth(COPY_FLOATS)
+                records.append(_record("opencv", None, "opencv-sepFilter2D", size_name, shape, n, first, times, np_bw))
+                bar.update()
+    return records
+
+
+class _NoBar:
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, *args):
+        pass
+
+    def set_postfix_str(self, *args):
+        pass
+
+
+def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw) -> dict:
+    med = statistics.median(times)
+    nbytes = BYTES_PER_SAMPLE[stage] * n
+    gbps = nbytes / med / 1e9 if med > 0 else float("nan")
+    return {
+        "backend": bname, "device": getattr(be, "label", bname) if be is not None else "cv2 " + _cv_version(),
+        "stage": stage, "size": size_name, "shape": list(shape), "samples": int(n),
+        "median_s": med, "min_s": min(times), "max_s": max(times), "repeats": len(times),
+        "first_call_s": first, "compile_s": max(first - med, 0.0),
+        "rays_per_s": n / med if med > 0 else float("nan"),
+        "pairs_per_s": 1.0 / med if stage in END_TO_END and med > 0 else None,
+        "bytes": int(nbytes), "gbps": gbps, "copy_gbps": copy_bw / 1e9,
+        "roofline_fraction": gbps / (copy_bw / 1e9) if nbytes else None,
+    }
+
+
+def _cv_version() -> str:
+    try:
+        import cv2
+
+        return cv2.__version__
+    except ImportError:  # pragma: no cover
+        return "?"
+
+
+def markdown(records: List[dict]) -> str:
+    """One row per record."""
+    lines = ["| backend | size | stage | median s (min–max) | first call s | Mrays/s | pairs/s | GB/s | copy GB/s | % roofline |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        pairs = f"{r['pairs_per_s']:.2f}" if r["pairs_per_s"] else ""
+        roof = f"{100 * r['roofline_fraction']:.1f}" if r["roofline_fraction"] is not None else ""
+        lines.append(f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {r['stage']} | "
+                     f"{r['median_s']:.4g} ({r['min_s']:.4g}–{r['max_s']:.4g}) | {r['first_call_s']:.3g} | "
+                     f"{r['rays_per_s'] / 1e6:.1f} | {pairs} | {r['gbps']:.2f} | {r['copy_gbps']:.1f} | {roof} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Optional[Path]:
+    """Throughput (rays/s) of ``stage`` against size per backend, with each backend's roofline."""
+    try:
+        import matplotlib
+    except ImportError:  # a bare GPU host: the JSON and markdown still get written
+        return None
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in records if r["stage"] == stage]
+    if not rows:
+        return None
+    fig, ax = plt.subplots(figsize=(7.5, 4.8), constrained_layout=True)
+    for i, b in enumerate(dict.fromkeys(r["backend"] for r in rows)):
+        rs = sorted((r for r in rows if r["backend"] == b), key=lambda r: r["samples"])
+        x = [r["samples"] for r in rs]
+        line, = ax.plot(x, [r["rays_per_s"] for r in rs], "o-", label=b)
+        roof = [r["copy_gbps"] * 1e9 / BYTES_PER_SAMPLE[stage] for r in rs]
+        ax.plot(x, roof, "--", color=line.get_color(), alpha=0.6, label=f"{b} roofline (copy BW / {BYTES_PER_SAMPLE[stage]} B)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("light-field samples per frame")
+    ax.set_ylabel("rays / s")
+    ax.set_title(f"{stage}: throughput vs size")
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m perf (or lfkernels bench)", description="Benchmark every stage and the pipeline, "
+                                 "referenced to the copy-bandwidth roofline of each backend.")
+    ap.add_argument("--size", nargs="+", default=["small"], help="small, hci, illum and/or sweep (default small)")
+    ap.add_argument("--backends", nargs="+", default=["numpy", "opencl", "warp-cpu", "warp-cuda", "opencl:gpu"],
+                    help="backends to measure (unavailable ones are reported and skipped)")
+    ap.add_argument("--stages", nargs="+", default=list(STAGES), help=f"any of {', '.join(STAGES)}")
+    ap.add_argument("--repeat", type=int, default=5, help="timed repetitions after the first call (default 5)")
+    ap.add_argument("--no-opencv", action="store_true", help="skip the OpenCV comparison of the gradient stage")
+    ap.add_argument("--out", default="perf-results", help="folder for results.json, results.md, throughput.png")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error("--repeat: expected >= 1")
+    try:
+        records = run(args.size, args.backends, args.stages, args.repeat, not args.no_opencv, not args.quiet)
+    except ValueError as exc:
+        ap.error(str(exc))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.machine(), "python": platform.python_version(),
+            "numpy": np.__version__}
+    (out / "results.json").write_text(json.dumps({"meta": meta, "records": records}, indent=1))
+    md = markdown(records)
+    (out / "results.md").write_text(f"# lfkernels benchmark {meta['date']} ({meta['machine']})\n\n" + md)
+    plot(records, out / "throughput.png")
+    print(md)
+    print(f"results in {out.resolve()}")
+    return 0
