@@ -227,6 +227,23 @@ def as_lightfield(L, name: str = "L") -> np.ndarray:
     ValueError
         For the wrong number of axes or non-finite values.
     """
+    return _checked(L, name)[0]
+
+
+def _checked(L, name: str):
+    """``(array, min, max)`` of a validated light field (the rules of :func:`as_lightfield`).
+
+    Integer inputs are converted to float64 (never computed on in their own dtype, where
+    differences would wrap); float32 stays float32 and float64 stays float64. A 4D array gets a
+    trailing colour axis of length 1.
+
+    Raises
+    ------
+    TypeError
+        For non-numeric or complex input.
+    ValueError
+        For the wrong number of axes or non-finite values.
+    """
     arr = np.asarray(L)
     if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise TypeError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
@@ -240,24 +257,35 @@ def as_lightfield(L, name: str = "L") -> np.ndarray:
         arr = arr.astype(np.float64)
     elif arr.dtype not in (np.float32, np.float64):
         arr = arr.astype(np.float64)
-    if not np.all(np.isfinite(arr)):
+    lo, hi = _finite_range(arr, name)
+    return arr, lo, hi
+
+
+def _finite_range(arr: np.ndarray, name: str) -> tuple:
+    """``(min, max)`` of ``arr``, refusing NaN or inf.
+
+    Two reductions instead of an ``isfinite`` pass: NaN propagates into both and an infinity is an
+    extreme, so finite extremes prove every value finite (the count is made only for the message).
+    """
+    lo, hi = (float(arr.min()), float(arr.max())) if arr.size else (0.0, 0.0)
+    if not (np.isfinite(lo) and np.isfinite(hi)):
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise ValueError(f"{name}: contains {bad} non-finite values (NaN or inf)")
-    return arr
+    return lo, hi
 
 
 def check_pair(L0, L1, intrinsics) -> tuple:
     """Validate a frame pair and its intrinsics; return both frames as (T, S, V, U, C) arrays."""
     if not isinstance(intrinsics, Intrinsics):
         raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
-    A = as_lightfield(L0, "L0")
-    B = as_lightfield(L1, "L1")
+    A, a0, a1 = _checked(L0, "L0")
+    B, b0, b1 = _checked(L1, "L1")
     if A.shape != B.shape:
         raise ValueError(f"L0 and L1: shapes differ, {A.shape[:4] if A.shape[4] == 1 else A.shape} vs "
                          f"{B.shape[:4] if B.shape[4] == 1 else B.shape}")
     if A.dtype != B.dtype:
         dtype = np.result_type(A.dtype, B.dtype)
         A, B = A.astype(dtype), B.astype(dtype)
-    if np.ptp(A) == 0 and np.ptp(B) == 0:
+    if a0 == a1 and b0 == b1:
         raise ValueError("L0 and L1: both light fields are constant; there is no texture to estimate motion from")
     return A, B
