@@ -9,7 +9,7 @@ needs only bin counts from the device.
 
 from __future__ import annotations
 
-from typing import Callable, Dict, List, Tuple
+from typing import Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from .reference.filters import AXES, FilterBank
 from .reference.normal import NormalEquations, unpack
 from .reference.robust import TUNING
 
-__all__ = ["KernelBackend", "geometry_tables", "filter_plan", "select_rank", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
+__all__ = ["KernelBackend", "geometry_tables", "filter_plan", "select_rank", "select_ranks", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
            "OUTPUTS", "slab_bounds"]
 
 #: Robust weight functions as the kernels number them.
@@ -73,37 +73,50 @@ def slab_bounds(shape, margin) -> Tuple[int, ...]:
     return (T, S, V, U, C, mt, T - mt, ms, S - ms, mv, V - mv, mu, U - mu)
 
 
-def select_rank(count: Callable[[float, float, int], np.ndarray], k: int, lo: float, hi: float,
-                nbins: int = NBINS, levels: int = LEVELS) -> float:
-    """The ``k``-th smallest value (0-based) of a device array known to lie in ``[lo, hi]``.
+def select_ranks(count: Callable[[float, float, int], np.ndarray], ks: Sequence[int], lo: float, hi: float,
+                 nbins: int = NBINS, levels: int = LEVELS) -> List[float]:
+    """The ``k``-th smallest values (0-based), for each ``k`` in ``ks``, of device values in ``[lo, hi]``.
 
     ``count(lo, inv_width, nbins)`` returns the counts of values in the bins
-    ``[lo + b/inv_width, lo + (b+1)/inv_width)``. Each level keeps the bin holding rank ``k`` and
-    splits it again; the result is that bin's centre (within ``(hi - lo)·nbins^-levels / 2``).
+    ``[lo + b/inv_width, lo + (b+1)/inv_width)``. Each level keeps the bin holding each rank and
+    splits it again; ranks that share a bin share its histogram pass (the two middle ranks of a
+    median nearly always do). A result is its final bin's centre, within ``(hi - lo)·nbins^-levels / 2``.
     """
-    below = 0
     span = float(hi) - float(lo)
     # Widen the top so the maximum itself falls inside the last bin.
-    hi = float(hi) + max(abs(span), abs(float(hi)), 1e-30) * 1e-6
-    lo = float(lo)
+    top = float(hi) + max(abs(span), abs(float(hi)), 1e-30) * 1e-6
+    groups = [(float(lo), top, 0, list(ks))]          # (lo, hi, values below lo, ranks inside)
     for _ in range(levels):
-        width = (hi - lo) / nbins
-        if not width > 0:
-            break
-        hist = np.asarray(count(lo, 1.0 / width, nbins), dtype=np.int64)
-        cum = below + np.cumsum(hist)
-        b = int(np.searchsorted(cum, k, side="right"))
-        b = min(b, nbins - 1)   # float rounding at bin edges can leave a few values uncounted
-        below = int(cum[b] - hist[b])
-        lo, hi = lo + b * width, lo + (b + 1) * width
-    return 0.5 * (lo + hi)
+        refined = []
+        for glo, ghi, below, gks in groups:
+            width = (ghi - glo) / nbins
+            if not width > 0:
+                refined.append((glo, ghi, below, gks))
+                continue
+            hist = np.asarray(count(glo, 1.0 / width, nbins), dtype=np.int64)
+            cum = below + np.cumsum(hist)
+            by_bin: Dict[int, List[int]] = {}
+            for k in gks:
+                # float rounding at bin edges can leave a few values uncounted: clamp to the last bin
+                b = min(int(np.searchsorted(cum, k, side="right")), nbins - 1)
+                by_bin.setdefault(b, []).append(k)
+            for b, bks in sorted(by_bin.items()):
+                refined.append((glo + b * width, glo + (b + 1) * width, int(cum[b] - hist[b]), bks))
+        groups = refined
+    value = {k: 0.5 * (glo + ghi) for glo, ghi, _, gks in groups for k in gks}
+    return [value[k] for k in ks]
+
+
+def select_rank(count: Callable[[float, float, int], np.ndarray], k: int, lo: float, hi: float,
+                nbins: int = NBINS, levels: int = LEVELS) -> float:
+    """The ``k``-th smallest value (0-based): :func:`select_ranks` for one rank."""
+    return select_ranks(count, [k], lo, hi, nbins, levels)[0]
 
 
 def select_median(count: Callable[[float, float, int], np.ndarray], n: int, lo: float, hi: float) -> float:
     """``numpy.median`` of ``n`` device values in ``[lo, hi]``: the middle rank, or the mean of the two."""
-    if n % 2:
-        return select_rank(count, n // 2, lo, hi)
-    return 0.5 * (select_rank(count, n // 2 - 1, lo, hi) + select_rank(count, n // 2, lo, hi))
+    ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    return float(np.mean(select_ranks(count, ks, lo, hi)))
 
 
 class KernelBackend(Backend):

@@ -99,3 +99,27 @@ def test_precision_recall_and_best_f1():
     assert np.isnan(precision_recall(np.zeros(5, bool), truth)["precision"])
     b = best_f1(np.array([0.9, 0.8, 0.1, 0.2, 0.0]), truth)
     assert b["f1"] == 1.0 and 0.2 <= b["threshold"] < 0.8
+
+
+def test_histogram_selection_matches_numpy_median():
+    from lfkernels.device import select_median, select_ranks
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=10_001).astype(np.float32)
+    calls = []
+
+    def count(lo, inv_width, nbins):
+        calls.append(1)
+        f = (x.astype(np.float64) - lo) * inv_width
+        f = f[(f >= 0) & (f < nbins)]
+        return np.bincount(f.astype(int), minlength=nbins)
+
+    for n in (10_001, 10_000):
+        x = x[:n]
+        calls.clear()
+        med = select_median(count, n, float(x.min()), float(x.max()))
+        assert med == pytest.approx(float(np.median(x)), abs=1e-6)
+        assert len(calls) <= 4  # the two middle ranks share their passes unless they split
+    s = np.sort(x)
+    got = select_ranks(count, [0, 17, len(x) - 1], float(x.min()), float(x.max()))
+    assert np.allclose(got, [s[0], s[17], s[-1]], atol=1e-5)
