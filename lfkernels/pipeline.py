@@ -17,7 +17,7 @@ the twist changes by less than ``tol`` relative (measured in the equilibrated co
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -248,12 +248,15 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
         sol = solve(ne, max_condition=max_condition)
         if sol.ok:
             candidates.append(sol.twist)
+    # Candidates are scored on the central view row only (T//2): every pixel of the image, a fifth of
+    # the rays of a 9×9 light field — the score only has to rank the candidates.
+    scoring = replace(frames, margin=(max(mt, (T - 1) // 2),) + tuple(frames.margin[1:]))
     # Pass 1: the MAD scale of each candidate's residual (one residual alive at a time).
-    scales = [be.robust_scale(frames, be.residual(frames, tw)) for tw in candidates]
+    scales = [be.robust_scale(scoring, be.residual(frames, tw)) for tw in candidates]
     # Pass 2: compare at one common scale (the smallest): a wrong twist that fits the background plus
     # a moving object can reach a small median too, but it leaves more rays far out.
     ref_scale = min(scales)
-    costs = [be.robust_cost(frames, be.residual(frames, tw), ref_scale, kind, prior) for tw in candidates]
+    costs = [be.robust_cost(scoring, be.residual(frames, tw), ref_scale, kind, prior) for tw in candidates]
     best = int(np.argmin(costs))
     R = be.residual(frames, candidates[best])
     w, scale = be.robust_weights(frames, R, kind, prior)
