@@ -64,6 +64,11 @@ def change_figure(path: Path, L0: np.ndarray, L_tau: np.ndarray, residual: np.nd
             ax.contour(truth.astype(float), levels=[0.5], colors="tab:red", linewidths=1.0)
             name += " — red: truth"
         ax.set_title(name)
+    return _finish(plt, fig, axes.ravel(), path, title)
+
+
+def _finish(plt, fig, axes, path: Path, title: str) -> Path:
+    """No ticks, an optional title, saved as PNG and closed."""
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
@@ -98,11 +103,4 @@ def additive_figure(path: Path, L0: np.ndarray, L1: np.ndarray, static_view: np.
         lim = max(float(np.percentile(np.abs(delta), 99.5)), 1e-12)
         ax.imshow(delta, cmap="RdBu_r", vmin=-lim, vmax=lim)
         ax.set_title(f"(L + κ a_{name}) − L")
-    for ax in axes.ravel():
-        ax.set_xticks([])
-        ax.set_yticks([])
-    if title:
-        fig.suptitle(title)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return Path(path)
+    return _finish(plt, fig, axes.ravel(), path, title)

@@ -231,19 +231,7 @@ def as_lightfield(L, name: str = "L") -> np.ndarray:
 
 
 def _checked(L, name: str):
-    """``(array, min, max)`` of a validated light field (the rules of :func:`as_lightfield`).
-
-    Integer inputs are converted to float64 (never computed on in their own dtype, where
-    differences would wrap); float32 stays float32 and float64 stays float64. A 4D array gets a
-    trailing colour axis of length 1.
-
-    Raises
-    ------
-    TypeError
-        For non-numeric or complex input.
-    ValueError
-        For the wrong number of axes or non-finite values.
-    """
+    """``(array, min, max)`` of a light field validated by the rules of :func:`as_lightfield`."""
     arr = np.asarray(L)
     if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise TypeError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
