@@ -286,7 +286,9 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backe
     intrinsics : Intrinsics
         The camera's 5×5 ``H`` (0-based) and plane separation ``D``.
     backend : str or Backend
-        Which implementation runs the stages (``"numpy"``, or ``"auto"``).
+        Which implementation runs the stages: ``"numpy"`` (the float64 reference, default),
+        ``"opencl"`` (``"opencl:<device>"``), ``"warp-cpu"``, ``"warp-cuda"`` (``"warp-cuda:N"``),
+        ``"auto"`` (the fastest that starts here), or a :class:`lfkernels.Backend` instance.
     robust : bool or {"cauchy", "huber", "tukey"}
         IRLS with the given weight function (True = Cauchy); False = plain least squares.
     filters : str, FilterPair, FilterBank or mapping
