@@ -1,7 +1,7 @@
 """The ``"warp-cpu"`` and ``"warp-cuda"`` backends: host code for :mod:`lfkernels.warp.kernels`.
 
 ``"warp-cuda"`` takes an optional device ordinal (``"warp-cuda:1"``). Storage float32, accumulation
-float64; per-thread partials are summed on the device in thread order by one more kernel, so results
+float64; per-thread partials are summed on the device by a fixed tree of 128-wide levels, so results
 are bit-identical from run to run on one device. On the CPU, Warp runs a launch as a serial loop on one
 core (DESIGN.md §6): one thread, one contiguous chunk.
 """
@@ -88,9 +88,19 @@ class WarpBackend(KernelBackend):
         self._launch(self.K.normal_partials, self.threads,
                      [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w, int(weights_handle is not None),
                       self._slab(bounds), *data["geom"], self.interleave, parts])
-        acc = wp.empty(28, dtype=wp.float64, device=self.device)
-        self._launch(self.K.sum_columns, 28, [parts, acc])
-        return acc.numpy()
+        return self._tree_sum(parts)
+
+    def _tree_sum(self, parts) -> np.ndarray:
+        """Column sums of the (threads, 28) partials by a fixed tree of 128-wide levels (deterministic)."""
+        wp = self.wp
+        while parts.shape[0] > 1:
+            rows = parts.shape[0]
+            block = next(b for b in (128, 64, 32, 16, 8, 4, 2, rows) if rows % b == 0)
+            out = wp.empty((rows // block, parts.shape[1]), dtype=wp.float64, device=self.device)
+            wp.launch(self.K.sum_blocks, dim=(rows // block, parts.shape[1]), inputs=[parts, block, out],
+                      device=self.device)
+            parts = out
+        return parts.numpy()[0]
 
     def _residual(self, data, twist, full_bounds, R) -> None:
         g = data["g"]

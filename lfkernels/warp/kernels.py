@@ -159,13 +159,13 @@ def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp
 
 
 @wp.kernel
-def sum_columns(partials: wp.array2d(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
-    """out[p] = Σ_g partials[g, p], in g order (deterministic)."""
-    p = wp.tid()
+def sum_blocks(partials: wp.array2d(dtype=wp.float64), block: int, out: wp.array2d(dtype=wp.float64)):
+    """out[g, p] = Σ_{i < block} partials[g·block + i, p], in i order: one level of a fixed-order tree."""
+    g, p = wp.tid()
     acc = wp.float64(0.0)
-    for g in range(partials.shape[0]):
-        acc += partials[g, p]
-    out[p] = acc
+    for i in range(block):
+        acc += partials[g * block + i, p]
+    out[g, p] = acc
 
 
 @wp.kernel
