@@ -171,10 +171,6 @@ def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backen
     return be.prepare(A, B, intrinsics, bank, border, m, form)
 
 
-def _solve(ne: NormalEquations, max_condition: float) -> Solution:
-    return solve(ne, max_condition=max_condition)
-
-
 def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray) -> float:
     # Compare twists in units of predicted L_τ (√M_ii ṽ_i): metres and radians made commensurable.
     a = new / scale
@@ -193,7 +189,7 @@ def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: floa
             raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
     if kind is None:
         ne = be.normal_equations(frames, prior)
-        sol = _solve(ne, max_condition)
+        sol = solve(ne, max_condition=max_condition)
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False)
     twist, R, w, scale = _robust_start(frames, kind, prior, max_condition)
     history: List[np.ndarray] = []
@@ -204,7 +200,7 @@ def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: floa
             R = be.residual(frames, twist)
             w, scale = be.robust_weights(frames, R, kind, prior)
         ne = be.normal_equations(frames, w)
-        sol = _solve(ne, max_condition)
+        sol = solve(ne, max_condition=max_condition)
         if not sol.ok:
             break
         history.append(sol.twist.copy())
