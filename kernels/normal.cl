@@ -35,12 +35,29 @@ inline void ray_row(__constant const float *G, __constant const float *hray, con
     a[5] = s * Lt - t * Ls + u * Lv - v * Lu;
 }
 
+/* Fold one ray's row a (weight ww, right-hand side b) into the 28 accumulators. */
+inline void accumulate(double acc[28], const float a[6], const double ww, const double b) {
+    double wa[6];
+    for (int p = 0; p < 6; ++p) wa[p] = ww * (double)a[p];
+    int q = 0;
+    for (int p = 0; p < 6; ++p)
+        for (int m = p; m < 6; ++m) acc[q++] += wa[p] * (double)a[m];
+    for (int p = 0; p < 6; ++p) acc[21 + p] += wa[p] * b;
+    acc[27] += ww * b * b;
+}
+
+/* Work-group tree sum of the 28 accumulators; work-item 0..27 write the group's partial. */
+#define WRITE_PARTIAL(acc, partials)                                                  \
+    __local double scratch[28 * WG];                                                  \
+    for (int p = 0; p < 28; ++p) scratch[p * WG + lid] = acc[p];                      \
+    GROUP_SUM(scratch, 28)                                                            \
+    if (lid < 28) partials[get_group_id(0) * 28 + lid] = scratch[lid * WG];
+
 __kernel void normal_partials(__global const float *Li, __global const float *Lj, __global const float *Lk,
                               __global const float *Ll, __global const float *Ltau, __global const float *w,
                               const int weighted, const slab_t sl, __constant const float *G,
                               __constant const float *hray, const float D, const float invD,
                               __global double *partials) {
-    __local double scratch[28 * WG];
     const int lid = get_local_id(0);
     double acc[28];
     for (int p = 0; p < 28; ++p) acc[p] = 0.0;
@@ -51,31 +68,46 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         const long n = slab_index(sl, r, &j, &i, &l, &k);
         float a[6];
         ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
-        const double ww = weighted ? (double)w[n] : 1.0;
-        const double b = (double)Ltau[n];
-        double wa[6];
-        for (int p = 0; p < 6; ++p) wa[p] = ww * (double)a[p];
-        int q = 0;
-        for (int p = 0; p < 6; ++p)
-            for (int m = p; m < 6; ++m) acc[q++] += wa[p] * (double)a[m];
-        for (int p = 0; p < 6; ++p) acc[21 + p] += wa[p] * b;
-        acc[27] += ww * b * b;
+        accumulate(acc, a, weighted ? (double)w[n] : 1.0, (double)Ltau[n]);
     }
-    for (int p = 0; p < 28; ++p) scratch[p * WG + lid] = acc[p];
-    GROUP_SUM(scratch, 28)
-    if (lid < 28) partials[get_group_id(0) * 28 + lid] = scratch[lid * WG];
+    WRITE_PARTIAL(acc, partials)
+}
+
+__kernel void normal_fused(__global const float *A, __global const float *B, __global const float *Cc,
+                           __global const float *E, const bands_t b, __global const float *taps,
+                           __global const int *los, const int vj0, const int vi0, const int vni,
+                           const slab_t sl, __constant const float *G, __constant const float *hray,
+                           const float D, const float invD, __global double *partials) {
+    /* The unweighted system straight from the view-filtered intermediates (gradients.cl) of the
+     * views [vj0, ..) × [vi0, vi0 + vni): the space filter runs in registers, the five gradient
+     * fields are never stored. The plain estimate: one pass over the frames, one over a quarter. */
+    const int lid = get_local_id(0);
+    double acc[28];
+    for (int p = 0; p < 28; ++p) acc[p] = 0.0;
+    long first, end, step;
+    my_rays(slab_count(sl), &first, &end, &step);
+    for (long r = first; r < end; r += step) {
+        int j, i, l, k;
+        const long n = slab_index(sl, r, &j, &i, &l, &k);
+        const int c = (int)(n % sl.C);
+        float g[5], a[6];
+        space_grads(A, B, Cc, E, b, taps, los, sl.C, (long)(j - vj0) * vni + (i - vi0), l, k, c, g);
+        ray_row(G, hray, D, invD, g[0], g[1], g[2], g[3], i, j, k, l, a);
+        accumulate(acc, a, 1.0, (double)g[4]);
+    }
+    WRITE_PARTIAL(acc, partials)
 }
 
 __kernel void residual(__global const float *Li, __global const float *Lj, __global const float *Lk,
-                       __global const float *Ll, __global const float *Ltau, const slab_t full,
+                       __global const float *Ll, __global const float *Ltau, const slab_t sl,
                        __constant const float *G, __constant const float *hray, const float D, const float invD,
                        const float q0, const float q1, const float q2, const float q3, const float q4, const float q5,
                        __global float *R) {
-    /* R = L_τ - a·ṽ for every ray of the light field (full = the whole array as a slab) */
+    /* R = L_τ - a·ṽ for every ray of the slab (the whole array, or the used rays only) */
     const long g = get_global_id(0);
-    if (g >= slab_count(full)) return;
+    if (g >= slab_count(sl)) return;
     int j, i, l, k;
-    const long n = slab_index(full, g, &j, &i, &l, &k);
+    const long n = slab_index(sl, g, &j, &i, &l, &k);
     float a[6];
     ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
     R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);

@@ -11,30 +11,38 @@
  */
 
 __kernel void minmax_partials(__global const float *x, const slab_t sl, __global float *partials) {
-    __local float lo[WG], hi[WG];
+    /* per work-group: min, max and the number of non-finite values (NaN, ±inf; excluded from min/max) */
+    __local float lo[WG], hi[WG], bad[WG];
     const int lid = get_local_id(0);
-    float a = INFINITY, b = -INFINITY;
+    float a = INFINITY, b = -INFINITY, nb = 0.0f;
     long first, end, step;
     my_rays(slab_count(sl), &first, &end, &step);
     for (long r = first; r < end; r += step) {
         int j, i, l, k;
         const float v = x[slab_index(sl, r, &j, &i, &l, &k)];
-        a = fmin(a, v);
-        b = fmax(b, v);
+        if (isfinite(v)) {
+            a = fmin(a, v);
+            b = fmax(b, v);
+        } else {
+            nb += 1.0f;
+        }
     }
     lo[lid] = a;
     hi[lid] = b;
+    bad[lid] = nb;
     for (int off = WG / 2; off > 0; off >>= 1) {
         barrier(CLK_LOCAL_MEM_FENCE);
         if (lid < off) {
             lo[lid] = fmin(lo[lid], lo[lid + off]);
             hi[lid] = fmax(hi[lid], hi[lid + off]);
+            bad[lid] += bad[lid + off];
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);
     if (lid == 0) {
-        partials[2 * get_group_id(0)] = lo[0];
-        partials[2 * get_group_id(0) + 1] = hi[0];
+        partials[3 * get_group_id(0)] = lo[0];
+        partials[3 * get_group_id(0) + 1] = hi[0];
+        partials[3 * get_group_id(0) + 2] = bad[0];
     }
 }
 
@@ -75,13 +83,16 @@ inline double robust_rho(const double x, const int kind) {
 }
 
 __kernel void robust_weights(__global const float *R, __global const float *prior, const int has_prior,
-                             const float inv_cs, const int kind, __global float *w, const long n) {
-    /* w = ψ(R/(cσ))/(R/(cσ)) · prior, every ray; inv_cs = 1/(cσ) (σ > 0, checked on the host) */
+                             const float inv_cs, const int kind, const slab_t sl, __global float *w) {
+    /* w = ψ(R/(cσ))/(R/(cσ)) · prior on the rays of the slab (the host zeroes w elsewhere);
+     * inv_cs = 1/(cσ) (σ > 0, checked on the host) */
     const long g = get_global_id(0);
-    if (g >= n) return;
-    float v = robust_w(R[g] * inv_cs, kind);
-    if (has_prior) v *= prior[g];
-    w[g] = v;
+    if (g >= slab_count(sl)) return;
+    int j, i, l, k;
+    const long n = slab_index(sl, g, &j, &i, &l, &k);
+    float v = robust_w(R[n] * inv_cs, kind);
+    if (has_prior) v *= prior[n];
+    w[n] = v;
 }
 
 __kernel void loss_partials(__global const float *R, __global const float *prior, const int has_prior,

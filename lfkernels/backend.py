@@ -18,7 +18,7 @@ from .lightfield import Intrinsics
 from .reference.filters import FilterBank
 from .reference.normal import NormalEquations
 
-__all__ = ["Backend", "Frames", "tile_slices", "register_backend", "get_backend", "available_backends", "BACKENDS"]
+__all__ = ["Backend", "DeviceArray", "Frames", "to_device", "tile_slices", "register_backend", "get_backend", "available_backends", "BACKENDS"]
 
 
 @dataclass
@@ -35,6 +35,7 @@ class Frames:
     form: str
     margin: Tuple[int, int, int, int]
     data: object                # backend-private
+    ndim: int = 5               # 4 or 5: the shape of the caller's arrays
 
     @property
     def use(self) -> np.ndarray:
@@ -51,15 +52,77 @@ class Frames:
         return max(T - 2 * mt, 0) * max(S - 2 * ms, 0) * max(V - 2 * mv, 0) * max(U - 2 * mu, 0) * C
 
 
+@dataclass(frozen=True)
+class DeviceArray:
+    """A validated light field held in a backend's memory (:func:`lfkernels.to_device`).
+
+    Pass it to :func:`~lfkernels.estimate_motion` / :func:`~lfkernels.detect_change` in place of a
+    NumPy array: no validation, conversion or upload happens per call, which is what a camera
+    pipeline that keeps its frames on the GPU needs.
+    """
+
+    backend: "Backend"
+    handle: object
+    shape: Tuple[int, ...]      # (T, S, V, U, C)
+    ndim: int                   # 4 or 5: the shape the caller gave
+    lo: float                   # minimum and maximum (the validation found them)
+    hi: float
+
+    def numpy(self) -> np.ndarray:
+        """A host copy, shaped as given (4D or 5D)."""
+        out = self.backend.download(self)
+        return out[..., 0] if self.ndim == 4 else out
+
+
 class Backend(ABC):
     """One implementation of every stage. Arrays named ``*_handle`` stay in the backend's memory."""
 
     name: str = "abstract"
 
+    # ------------------------------------------------------------------ light fields in backend memory
+    def to_device(self, L, name: str = "L") -> DeviceArray:
+        """Validate ``L`` (the rules of :func:`lfkernels.as_lightfield`) and place it in this backend's memory.
+
+        ``L`` is a host array, a :class:`DeviceArray` of this backend (returned as is), or the
+        backend's own device array (e.g. a ``warp.array`` on the backend's device), validated there.
+        """
+        if isinstance(L, DeviceArray):
+            if L.backend is not self:
+                raise ValueError(f"{name}: a device array of backend {L.backend.name!r}, not of {self.name!r}")
+            return L
+        native = self._native(L, name)
+        if native is not None:
+            handle, shape, ndim, lo, hi = native
+            return DeviceArray(self, handle, shape, ndim, lo, hi)
+        from .lightfield import _checked
+
+        ndim = np.ndim(L)
+        arr, lo, hi = _checked(L, name)
+        return DeviceArray(self, self._put(arr), tuple(arr.shape), ndim, lo, hi)
+
+    def _native(self, L, name: str):
+        """``(handle, shape, ndim, lo, hi)`` if ``L`` is this backend's own device array, else None."""
+        return None
+
+    def _put(self, arr: np.ndarray):
+        """A validated (T, S, V, U, C) host array as this backend's handle."""
+        return arr
+
+    def download(self, array: DeviceArray) -> np.ndarray:
+        """The host copy of a :class:`DeviceArray` (T, S, V, U, C)."""
+        return np.asarray(array.handle)
+
     @abstractmethod
-    def prepare(self, L0: np.ndarray, L1: np.ndarray, intrinsics: Intrinsics, bank: FilterBank, border: str,
+    def prepare(self, L0, L1, shape: Tuple[int, ...], intrinsics: Intrinsics, bank: FilterBank, border: str,
                 margin: Tuple[int, int, int, int], form: str) -> Frames:
-        """Stage 1: upload the validated pair and compute the gradients ``L_s, L_t, L_u, L_v, L_τ``."""
+        """Stage 1: take the pair (handles of :meth:`to_device`) and set up the gradients.
+
+        A backend may compute the gradients ``L_s, L_t, L_u, L_v, L_τ`` here or on first need
+        (:meth:`compute_gradients`).
+        """
+
+    def compute_gradients(self, frames: Frames) -> None:
+        """Make sure the five gradient fields exist (a no-op where ``prepare`` computed them)."""
 
     @abstractmethod
     def normal_equations(self, frames: Frames, weights_handle=None, tiles: Optional[Tuple[int, int]] = None):
@@ -71,8 +134,11 @@ class Backend(ABC):
         """
 
     @abstractmethod
-    def residual(self, frames: Frames, twist: np.ndarray):
-        """Stage 4: ``R = L_τ - a·ṽ`` for every ray; returns a handle."""
+    def residual(self, frames: Frames, twist: np.ndarray, used_only: bool = False):
+        """Stage 4: ``R = L_τ - a·ṽ`` for every ray; returns a handle.
+
+        ``used_only``: only the rays of ``frames.use`` are needed (IRLS); others may be left undefined.
+        """
 
     @abstractmethod
     def robust_scale(self, frames: Frames, residual_handle) -> float:
@@ -83,7 +149,8 @@ class Backend(ABC):
                        prior_handle=None) -> Tuple[object, float]:
         """Stage 5: MAD scale of the used residuals and IRLS weights ``w(R/σ)`` (times the prior).
 
-        Returns ``(weights_handle, scale)``.
+        Returns ``(weights_handle, scale)``; the weights are 0 outside ``frames.use`` (those rays
+        never enter the normal equations).
         """
 
     @abstractmethod
@@ -121,6 +188,21 @@ class Backend(ABC):
             np.copyto(b, a)
             best = min(best, time.perf_counter() - t0)
         return 2.0 * a.nbytes / best
+
+
+def to_device(L, backend="auto", name: str = "L") -> DeviceArray:
+    """Validate a light field once and keep it in ``backend``'s memory, for repeated estimates.
+
+    ``L``: a host array (4D or 5D, the rules of :func:`lfkernels.as_lightfield`), or the backend's
+    own device array — a ``warp.array`` (4D, float32) on the backend's CUDA device, a
+    ``pyopencl.array.Array`` (4D/5D, float32) of the backend's context — wrapped without a copy and
+    checked for NaN/inf on the device. Example::
+
+        be = lfk.get_backend("warp-cuda")
+        D0, D1 = lfk.to_device(L0, be), lfk.to_device(L1, be)
+        est = lfk.estimate_motion(D0, D1, K, robust=False)   # runs on be, no upload
+    """
+    return get_backend(backend).to_device(L, name)
 
 
 def tile_slices(n: int, parts: int) -> List[slice]:

@@ -2,13 +2,14 @@
 
 Kernels receive the geometry as two small float32 tables — ``G = H4^{-T}`` (chain rule, 16 values)
 and the first four rows of ``H`` (ray coordinates, 20 values) — plus ``D`` and ``1/D``, so that no
-kernel divides. Gradient filtering runs the same sequence of 1D passes as the reference
-(:func:`filter_plan`). The MAD scale is found by histogram selection (:func:`select_rank`), which
+kernel divides. Gradient filtering uses the reference's 1D filters as banded matrices with the
+border extension folded in (:func:`band_tables`), in two 2D passes (views, then pixels). The MAD scale is found by histogram selection (:func:`select_rank`), which
 needs only bin counts from the device.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
@@ -16,11 +17,12 @@ import numpy as np
 from .backend import Backend, Frames, tile_slices
 from .lightfield import Intrinsics
 from .reference.filters import AXES, FilterBank
+from .reference.gradients import filter_axis
 from .reference.normal import NormalEquations, unpack
 from .reference.robust import TUNING
 
-__all__ = ["KernelBackend", "geometry_tables", "filter_plan", "select_rank", "select_ranks", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
-           "OUTPUTS", "slab_bounds"]
+__all__ = ["KernelBackend", "Bands", "band_tables", "geometry_tables", "select_rank", "select_ranks", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
+           "OUTPUTS", "slab_bounds", "slab_size"]
 
 #: Robust weight functions as the kernels number them.
 ROBUST_CODES = {"cauchy": 0, "huber": 1, "tukey": 2}
@@ -41,29 +43,76 @@ def geometry_tables(intrinsics: Intrinsics) -> Tuple[np.ndarray, np.ndarray, flo
     return G, hray, D, 1.0 / D
 
 
-def filter_plan(bank: FilterBank, shape) -> List[Tuple[str, str, List[Tuple[int, np.ndarray]]]]:
-    """The 1D passes of the gradient stage, as in :mod:`lfkernels.reference.gradients`.
+@dataclass(frozen=True)
+class Bands:
+    """Every 1D filter of the gradient stage as a banded matrix, border extension folded in.
 
-    Returns ``[(output, source, [(axis, taps float32), ...]), ...]`` with ``source`` ``"mid"`` or
-    ``"diff"``; an empty pass list with ``output`` ``"zero"`` semantics is marked by ``taps is None``
-    (a singleton axis has no derivative: the output is zero).
+    Output ``n`` of axis ``a`` is ``y[n] = Σ_w band[n, w] · x[lo[n] + w]`` with ``W_a = min(2r + 1, n_a)``
+    coefficients, ``P`` (prefilter) and ``D`` (derivative) alike. ``taps`` holds, for t, s, v, u in
+    turn, ``P_a`` then ``D_a`` (each ``n_a × W_a``, row-major, float32); ``los`` holds ``lo_a`` (int32).
+    ``struct`` gives ``(n[4], W[4], offP[4], offD[4], offlo[4])``, the kernels' ``bands_t``.
     """
-    plan = []
-    deriv_axis = {"L_i": "s", "L_j": "t", "L_k": "u", "L_l": "v", "L_tau": None}
-    for out in OUTPUTS:
-        passes = []
-        zero = False
-        for a in AXES:
-            ax = _AXIS[a]
-            if shape[ax] == 1:
-                if a == deriv_axis[out]:
-                    zero = True
-                continue
-            pair = bank[a]
-            taps = pair.derivative if a == deriv_axis[out] else pair.prefilter
-            passes.append((ax, np.asarray(taps, dtype=np.float32)))
-        plan.append((out, "diff" if out == "L_tau" else "mid", None if zero else passes))
-    return plan
+
+    taps: np.ndarray
+    los: np.ndarray
+    n: Tuple[int, int, int, int]
+    W: Tuple[int, int, int, int]
+    offP: Tuple[int, int, int, int]
+    offD: Tuple[int, int, int, int]
+    offlo: Tuple[int, int, int, int]
+
+    @property
+    def struct(self) -> Tuple[Tuple[int, ...], ...]:
+        return self.n, self.W, self.offP, self.offD, self.offlo
+
+
+def _band(n: int, taps, border: str) -> Tuple[np.ndarray, np.ndarray]:
+    """``(lo, band)`` of the reference 1D filter ``taps`` on an axis of ``n`` samples.
+
+    The matrix is the reference filter applied to the unit vectors, so the kernels reproduce the
+    reference's border extension exactly; everything outside the band is checked to be zero.
+    """
+    taps = np.asarray(taps, dtype=np.float64)
+    r = taps.size // 2
+    F = filter_axis(np.eye(n), taps, 0, border)          # F[out, in]
+    W = min(2 * r + 1, n)
+    lo = np.clip(np.arange(n) - r, 0, n - W)
+    cols = lo[:, None] + np.arange(W)[None, :]
+    band = np.take_along_axis(F, cols, axis=1)
+    outside = F.copy()
+    np.put_along_axis(outside, cols, 0.0, axis=1)
+    assert not np.any(outside), "filter reaches outside its band"  # a property of the extension, not input
+    return lo.astype(np.int32), band.astype(np.float32)
+
+
+def band_tables(bank: FilterBank, shape, border: str) -> Bands:
+    """The :class:`Bands` of ``bank`` on a light field of ``shape`` (T, S, V, U, ...).
+
+    A singleton axis has no derivative: ``P = [[1]]``, ``D = [[0]]`` (as the reference).
+    """
+    taps: List[np.ndarray] = []
+    los: List[np.ndarray] = []
+    W, offP, offD, offlo = [], [], [], []
+    size = 0
+    nlo = 0
+    for a in AXES:
+        n = int(shape[_AXIS[a]])
+        if n == 1:
+            lo, P, Dm = np.zeros(1, np.int32), np.ones((1, 1), np.float32), np.zeros((1, 1), np.float32)
+        else:
+            lo, P = _band(n, bank[a].prefilter, border)   # a FilterPair's taps share one length,
+            _, Dm = _band(n, bank[a].derivative, border)  # so P and D share lo and W
+        W.append(P.shape[1])
+        offP.append(size)
+        offD.append(size + P.size)
+        size += 2 * P.size
+        offlo.append(nlo)
+        nlo += n
+        taps += [P.ravel(), Dm.ravel()]
+        los.append(lo)
+    return Bands(taps=np.concatenate(taps).astype(np.float32), los=np.concatenate(los).astype(np.int32),
+                 n=tuple(int(shape[i]) for i in range(4)), W=tuple(W), offP=tuple(offP), offD=tuple(offD),
+                 offlo=tuple(offlo))
 
 
 def slab_bounds(shape, margin) -> Tuple[int, ...]:
@@ -71,6 +120,12 @@ def slab_bounds(shape, margin) -> Tuple[int, ...]:
     T, S, V, U, C = shape
     mt, ms, mv, mu = margin
     return (T, S, V, U, C, mt, T - mt, ms, S - ms, mv, V - mv, mu, U - mu)
+
+
+def slab_size(bounds) -> int:
+    """Rays of a slab ``(T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1)``."""
+    C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds[4:]
+    return (j1 - j0) * (i1 - i0) * (l1 - l0) * (k1 - k0) * C
 
 
 def select_ranks(count: Callable[[float, float, int], np.ndarray], ks: Sequence[int], lo: float, hi: float,
@@ -122,52 +177,100 @@ def select_median(count: Callable[[float, float, int], np.ndarray], n: int, lo: 
 class KernelBackend(Backend):
     """The stage logic of every kernel backend, over a handful of device primitives.
 
-    A subclass provides buffers (``_alloc``, ``_upload``, ``_download``, ``_zero``, ``_copy``) and
-    kernel launches (``_mid_diff``, ``_filter``, ``_normal_acc``, ``_residual``, ``_minmax``,
-    ``_histogram``, ``_weights``, ``_loss``); this class sequences them exactly as the reference
-    sequences its stages, so every kernel backend behaves alike.
+    A subclass provides buffers (``_alloc``, ``_upload``, ``_download``, ``_zero``, ``_copy``,
+    ``_wrap``) and kernel launches (``_view_filter``, ``_space_filter``, ``_normal_acc``,
+    ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``); this class
+    sequences them exactly as the reference sequences its stages, so every kernel backend behaves alike.
+
+    Stage 1 is lazy. ``prepare`` only keeps the frames and the filter bands. The unweighted normal
+    equations of the plain estimate run ``view_filter`` on the used views and ``normal_fused``
+    (rows straight from the intermediates): the gradient fields are never written. Anything that
+    needs them (residual, weighted systems, ``gradients``) first materialises all five, once.
     """
 
     #: The form of the constraint the kernels implement.
     FORMS = ("ray",)
 
+    # ------------------------------------------------------------------ device arrays
+    def _put(self, arr: np.ndarray):
+        return self._upload(arr)
+
+    def _native(self, L, name: str):
+        """``(handle, shape (T, S, V, U, C), ndim)`` of a native device array, or None if ``L`` is not one."""
+        got = self._wrap(L, name)
+        if got is None:
+            return None
+        handle, shape, ndim = got
+        bounds = slab_bounds(shape, (0, 0, 0, 0))
+        lo, hi, bad = self._minmax(handle, bounds)
+        if bad:
+            raise ValueError(f"{name}: contains {int(bad)} non-finite values (NaN or inf)")
+        return handle, shape, ndim, lo, hi
+
+    def _wrap(self, L, name: str):
+        return None
+
     # ------------------------------------------------------------------ stage 1
-    def prepare(self, L0, L1, intrinsics: Intrinsics, bank: FilterBank, border: str,
+    def prepare(self, L0, L1, shape, intrinsics: Intrinsics, bank: FilterBank, border: str,
                 margin: Tuple[int, int, int, int], form: str) -> Frames:
         if form not in self.FORMS:
             raise ValueError(f"form: backend {self.name!r} implements the ray-space form only, got {form!r} "
                              "(use backend='numpy' for the Lambertian form)")
-        shape = tuple(L0.shape)
-        n = int(np.prod(shape))
-        mid, diff = self._alloc(n), self._alloc(n)
-        self._mid_diff(self._upload(L0), self._upload(L1), mid, diff, n)
-        strides = [int(np.prod(shape[ax + 1:])) for ax in range(4)]
-        code = 0 if border == "odd" else 1
-        tmp = (self._alloc(n), self._alloc(n))
-        grads = {}
-        for out, src, passes in filter_plan(bank, shape):
-            dst = self._alloc(n)
-            if passes is None:
-                self._zero(dst, n)
-            else:
-                cur = mid if src == "mid" else diff
-                for p, (ax, taps) in enumerate(passes):
-                    target = dst if p == len(passes) - 1 else tmp[p % 2]
-                    self._filter(cur, target, taps, shape[ax], strides[ax], code, n)
-                    cur = target
-                if not passes:
-                    self._copy(cur, dst, n)
-            grads[out] = dst
+        shape = tuple(shape)
+        key = (shape, border, tuple((a, tuple(bank[a].prefilter), tuple(bank[a].derivative)) for a in AXES))
+        cache = self.__dict__.setdefault("_band_cache", {})
+        if key not in cache:
+            bands = band_tables(bank, shape, border)
+            cache.clear()  # one geometry at a time: a video keeps its shape
+            cache[key] = (bands, self._bands(bands))
+        bands, dev = cache[key]
         G, hray, D, invD = geometry_tables(intrinsics)
-        data = {"g": grads, "geom": self._geometry(G, hray, D, invD), "n": n}
+        data = {"in": (L0, L1), "bands": bands, "dev_bands": dev, "geom": self._geometry(G, hray, D, invD),
+                "n": int(np.prod(shape)), "g": None, "views": None}
         return Frames(backend=self, shape=shape, intrinsics=intrinsics, form=form, margin=margin, data=data)
+
+    def _intermediates(self, frames: Frames, views):
+        """``view_filter`` over the views ``(j0, j1, i0, i1)``: the four fields A, B, C, E (cached)."""
+        data = frames.data
+        if data["views"] is not None and data["views"][0] == views:
+            return data["views"][1]
+        j0, j1, i0, i1 = views
+        T, S, V, U, C = frames.shape
+        m = (j1 - j0) * (i1 - i0) * V * U * C
+        out = tuple(self._alloc(m) for _ in range(4))
+        self._view_filter(*data["in"], data["dev_bands"], data["bands"], C, views, out)
+        data["views"] = (views, out)
+        return out
+
+    def compute_gradients(self, frames: Frames) -> None:
+        data = frames.data
+        if data["g"] is not None:
+            return
+        T, S, V, U, C = frames.shape
+        inter = self._intermediates(frames, (0, T, 0, S))
+        grads = {out: self._alloc(data["n"]) for out in OUTPUTS}
+        self._space_filter(inter, data["dev_bands"], data["bands"], C, T * S, grads)
+        data["g"] = grads
+        data["views"] = None  # the intermediates are not needed any more
 
     # ------------------------------------------------------------------ stages 2-3
     def _normal(self, frames: Frames, weights_handle, bounds) -> NormalEquations:
-        acc = self._normal_acc(frames.data, weights_handle, bounds)
-        _, _, _, _, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
-        n_rays = (j1 - j0) * (i1 - i0) * (l1 - l0) * (k1 - k0) * C
+        data = frames.data
+        if weights_handle is None and data["g"] is None:
+            # plain least squares: rows straight from the view-filtered fields of the used views
+            views = self._used_views(frames)
+            acc = self._normal_fused(data, self._intermediates(frames, views), views, bounds)
+        else:
+            self.compute_gradients(frames)
+            acc = self._normal_acc(data, weights_handle, bounds)
+        n_rays = slab_size(bounds)
         return unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan"))
+
+    @staticmethod
+    def _used_views(frames: Frames) -> Tuple[int, int, int, int]:
+        T, S = frames.shape[:2]
+        mt, ms = frames.margin[:2]
+        return mt, T - mt, ms, S - ms
 
     def normal_equations(self, frames: Frames, weights_handle=None, tiles=None):
         bounds = slab_bounds(frames.shape, frames.margin)
@@ -180,9 +283,11 @@ class KernelBackend(Backend):
                 for vs in tile_slices(l1 - l0, tiles[0])]
 
     # ------------------------------------------------------------------ stage 4
-    def residual(self, frames: Frames, twist: np.ndarray):
+    def residual(self, frames: Frames, twist: np.ndarray, used_only: bool = False):
+        self.compute_gradients(frames)
         R = self._alloc(frames.data["n"])
-        self._residual(frames.data, np.asarray(twist, dtype=np.float64), slab_bounds(frames.shape, (0, 0, 0, 0)), R)
+        bounds = slab_bounds(frames.shape, frames.margin if used_only else (0, 0, 0, 0))
+        self._residual(frames.data, np.asarray(twist, dtype=np.float64), bounds, R)
         return R
 
     # ------------------------------------------------------------------ stage 5
@@ -190,7 +295,7 @@ class KernelBackend(Backend):
         """``(median(R), 1.4826 · median(|R - median(R)|))`` over the used slab, by histogram selection."""
         bounds = slab_bounds(frames.shape, frames.margin)
         n = frames.n_used
-        lo, hi = self._minmax(residual_handle, bounds)
+        lo, hi, _ = self._minmax(residual_handle, bounds)
         med = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, False, 0.0, a, iw, nb), n, lo, hi)
         top = max(hi - med, med - lo, 0.0)
         mad = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, True, med, a, iw, nb), n, 0.0,
@@ -203,14 +308,17 @@ class KernelBackend(Backend):
     def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
         scale = self.robust_scale(frames, residual_handle)
         n = frames.data["n"]
+        use = frames.use
         if not scale > 0:
             # More than half the rays fit exactly: keep those, as the reference does (rare; on the host).
-            w = (self.to_numpy(frames, residual_handle) == 0.0).astype(np.float64)
+            w = ((self.to_numpy(frames, residual_handle) == 0.0) & use).astype(np.float64)
             if prior_handle is not None:
                 w *= self.to_numpy(frames, prior_handle)
             return self._upload(w), scale
         w = self._alloc(n)
-        self._weights(residual_handle, prior_handle, 1.0 / (TUNING[kind] * scale), ROBUST_CODES[kind], w, n)
+        self._zero(w, n)
+        self._weights(residual_handle, prior_handle, 1.0 / (TUNING[kind] * scale), ROBUST_CODES[kind], w,
+                      slab_bounds(frames.shape, frames.margin))
         return w, scale
 
     def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:
@@ -241,6 +349,7 @@ class KernelBackend(Backend):
         return self._download(handle, frames.shape).astype(np.float64)
 
     def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
+        self.compute_gradients(frames)
         g = {k: self.to_numpy(frames, frames.data["g"][k]) for k in OUTPUTS}
         L_s, L_t, L_u, L_v = frames.intrinsics.chain_rule(g["L_i"], g["L_j"], g["L_k"], g["L_l"])
         return {"L_s": L_s, "L_t": L_t, "L_u": L_u, "L_v": L_v, "L_tau": g["L_tau"]}

@@ -22,8 +22,8 @@ from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from .backend import Backend, Frames, get_backend
-from .lightfield import Intrinsics, check_pair
+from .backend import Backend, DeviceArray, Frames, get_backend
+from .lightfield import Intrinsics
 from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
@@ -61,7 +61,7 @@ class MotionEstimate:
     history : list of ndarray
         The twist after every solve.
     weights : ndarray (T, S, V, U, C) or None
-        Final IRLS weights (None for plain least squares).
+        Final IRLS weights (None for plain least squares); 0 outside the used rays (the margin).
     scale : float
         Final MAD scale of the residual (NaN for plain least squares).
     normal : NormalEquations
@@ -153,11 +153,33 @@ def _margin(margin, bank: FilterBank, shape) -> Tuple[int, int, int, int]:
     return tuple(vals)
 
 
-def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backend] = "numpy",
+def _pair_on(L0, L1, intrinsics, backend) -> Tuple[Backend, DeviceArray, DeviceArray]:
+    """The backend and both frames in its memory, validated (host arrays are uploaded here)."""
+    if not isinstance(intrinsics, Intrinsics):
+        raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
+    on_device = [x for x in (L0, L1) if isinstance(x, DeviceArray)]
+    if backend is None:
+        be = on_device[0].backend if on_device else get_backend("numpy")
+    else:
+        be = get_backend(backend)
+    A, B = be.to_device(L0, "L0"), be.to_device(L1, "L1")
+    if A.shape != B.shape:
+        raise ValueError(f"L0 and L1: shapes differ, {A.shape[:4] if A.shape[4] == 1 else A.shape} vs "
+                         f"{B.shape[:4] if B.shape[4] == 1 else B.shape}")
+    if A.lo == A.hi and B.lo == B.hi:
+        raise ValueError("L0 and L1: both light fields are constant; there is no texture to estimate motion from")
+    return be, A, B
+
+
+def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, Backend] = None,
                    filters: Union[str, FilterPair, FilterBank, dict] = "farid5", sigma=None, border: str = "odd",
                    margin=None, form: str = "ray") -> Frames:
-    """Validate the inputs and run the gradient stage on ``backend``."""
-    A, B = check_pair(L0, L1, intrinsics)
+    """Validate the inputs and set up the gradient stage on ``backend``.
+
+    ``L0``, ``L1``: host arrays or :class:`~lfkernels.DeviceArray` (:func:`lfkernels.to_device`);
+    ``backend=None`` means the device arrays' backend, or ``"numpy"`` for host arrays.
+    """
+    be, A, B = _pair_on(L0, L1, intrinsics, backend)
     if border not in BORDER_MODES:
         raise ValueError(f"border: expected one of {BORDER_MODES}, got {border!r}")
     if form not in FORMS:
@@ -167,8 +189,9 @@ def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backen
 
     check_filter_support(A.shape, bank)
     m = _margin(margin, bank, A.shape)
-    be = get_backend(backend)
-    return be.prepare(A, B, intrinsics, bank, border, m, form)
+    frames = be.prepare(A.handle, B.handle, A.shape, intrinsics, bank, border, m, form)
+    frames.ndim = A.ndim
+    return frames
 
 
 def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray) -> float:
@@ -197,7 +220,7 @@ def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: floa
     sol = ne = None
     for it in range(1, max_iter + 1):
         if it > 1:
-            R = be.residual(frames, twist)
+            R = be.residual(frames, twist, used_only=True)
             w, scale = be.robust_weights(frames, R, kind, prior)
         ne = be.normal_equations(frames, w)
         sol = solve(ne, max_condition=max_condition)
@@ -248,13 +271,14 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
     # the rays of a 9×9 light field — the score only has to rank the candidates.
     scoring = replace(frames, margin=(max(mt, (T - 1) // 2),) + tuple(frames.margin[1:]))
     # Pass 1: the MAD scale of each candidate's residual (one residual alive at a time).
-    scales = [be.robust_scale(scoring, be.residual(frames, tw)) for tw in candidates]
+    scales = [be.robust_scale(scoring, be.residual(scoring, tw, used_only=True)) for tw in candidates]
     # Pass 2: compare at one common scale (the smallest): a wrong twist that fits the background plus
     # a moving object can reach a small median too, but it leaves more rays far out.
     ref_scale = min(scales)
-    costs = [be.robust_cost(scoring, be.residual(frames, tw), ref_scale, kind, prior) for tw in candidates]
+    costs = [be.robust_cost(scoring, be.residual(scoring, tw, used_only=True), ref_scale, kind, prior)
+             for tw in candidates]
     best = int(np.argmin(costs))
-    R = be.residual(frames, candidates[best])
+    R = be.residual(frames, candidates[best], used_only=True)
     w, scale = be.robust_weights(frames, R, kind, prior)
     return candidates[best], R, w, scale
 
@@ -268,7 +292,7 @@ def _result(frames, sol: Solution, ne, iterations, converged, history, weights, 
                           robust=robust)
 
 
-def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backend] = "numpy",
+def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, Backend] = None,
                     robust: Union[bool, str] = True, filters="farid5", sigma=None, border: str = "odd",
                     margin=None, form: str = "ray", max_iter: int = 20, tol: float = 1e-5,
                     max_condition: float = 1e8, weights: Optional[np.ndarray] = None) -> MotionEstimate:
@@ -276,13 +300,15 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[str, Backe
 
     Parameters
     ----------
-    L0, L1 : array_like, shape (T, S, V, U) or (T, S, V, U, C)
+    L0, L1 : array_like, shape (T, S, V, U) or (T, S, V, U, C), or DeviceArray
         The light field before and after the motion, ``L[t, s, v, u(, c)]``. Integers are converted
-        to float; every colour channel contributes rows.
+        to float; every colour channel contributes rows. Frames already in a backend's memory
+        (:func:`lfkernels.to_device`) skip validation and upload.
     intrinsics : Intrinsics
         The camera's 5×5 ``H`` (0-based) and plane separation ``D``.
-    backend : str or Backend
-        Which implementation runs the stages: ``"numpy"`` (the float64 reference, default),
+    backend : None, str or Backend
+        Which implementation runs the stages: None (the device arrays' backend, else ``"numpy"``),
+        ``"numpy"`` (the float64 reference),
         ``"opencl"`` (``"opencl:<device>"``), ``"warp-cpu"``, ``"warp-cuda"`` (``"warp-cuda:N"``),
         ``"auto"`` (the fastest that starts here), or a :class:`lfkernels.Backend` instance.
     robust : bool or {"cauchy", "huber", "tukey"}
@@ -335,7 +361,7 @@ def _prior(weights, frames: Frames) -> Optional[np.ndarray]:
 
 
 def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[float]] = None,
-                  backend: Union[str, Backend] = "numpy", robust: Union[bool, str] = True, filters="farid5",
+                  backend: Union[None, str, Backend] = None, robust: Union[bool, str] = True, filters="farid5",
                   sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
                   k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
                   max_condition: float = 1e8) -> ChangeDetection:
@@ -376,7 +402,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     L_tau = be.gradients(frames)["L_tau"]
     use = frames.use
     cm = change_mask(R, frames.margin, threshold, k)
-    shape_out = np.shape(L0) if np.ndim(L0) == 5 else frames.shape[:4]
+    shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]
     return ChangeDetection(twist=tw, residual=R.reshape(shape_out), L_tau=np.asarray(L_tau).reshape(shape_out),
                            mask=cm.mask, score=cm.score, threshold=cm.threshold,
                            power_db=power_db(L_tau, R, np.broadcast_to(use, R.shape)), estimate=est, use=use,

@@ -97,10 +97,13 @@ def test_stages_match_the_reference(backend, case):
     s_ref = mad_scale(R_r[use])
     w_h, s_dev = db.robust_weights(dev, R_h, "cauchy")
     assert s_dev == pytest.approx(s_ref, rel=1e-4)
-    # the weight kernel itself, on the device's own residual and scale (exact up to float32)
-    assert np.abs(db.to_numpy(dev, w_h) - robust_weights(db.to_numpy(dev, R_h), s_dev, "cauchy")).max() < 1e-6
+    # the weight kernel itself, on the device's own residual and scale (exact up to float32); rays
+    # outside the used slab never enter a system and get weight 0
+    w_dev = db.to_numpy(dev, w_h)
+    assert np.abs(w_dev - robust_weights(db.to_numpy(dev, R_h), s_dev, "cauchy") * use).max() < 1e-6
+    assert not np.any(w_dev[~use])
     # against the float64 chain: float32 residual error / σ (σ is tiny on a noise-free render) shows
-    w_ref = robust_weights(R_r, s_ref, "cauchy")
+    w_ref, _ = rb.robust_weights(ref, R_r, "cauchy")
     assert np.abs(db.to_numpy(dev, w_h) - w_ref).max() < 1e-3
     assert db.robust_cost(dev, R_h, s_ref, "tukey") == pytest.approx(robust_loss(R_r[use], s_ref, "tukey"), rel=1e-4)
     wne_d = db.normal_equations(dev, w_h)
@@ -187,3 +190,75 @@ def test_additive_renders_on_the_backend(backend):
     assert np.abs(dev - ref).max() < 5e-6 * np.abs(ref - c.L0).max() + 1e-7
     comps = render_components(c.L0, c.intrinsics, kappa=0.002, backend=backend)
     assert list(comps) == ["q_x", "q_y", "q_z", "w_x", "w_y", "w_z"]
+
+
+@pytest.mark.parametrize("border", ["odd", "reflect"])
+@pytest.mark.parametrize("n", [1, 3, 5, 9, 40])
+def test_band_tables_are_the_reference_filters(border, n):
+    """The kernels' banded 1D filters reproduce ``filter_axis`` (border extension included) exactly."""
+    from lfkernels.device import band_tables
+    from lfkernels.reference import filter_axis
+    from lfkernels.reference.filters import make_filter_bank
+
+    bank = make_filter_bank({"t": "central", "s": "farid5", "v": "farid5", "u": "gaussian"}, sigma=1.5)
+    shape = (3, n, n, n) if n >= 5 else (3, n, 5, 7)
+    if n < bank["s"].radius + 1 and n != 1:
+        pytest.skip("shorter than the filter's reach (refused by check_filter_support)")
+    b = band_tables(bank, shape, border)
+    x = np.random.default_rng(n).normal(size=max(shape))
+    for ax, a in enumerate("tsvu"):
+        m = shape[ax]
+        lo = b.los[b.offlo[ax]:b.offlo[ax] + m]
+        for off, taps in ((b.offP[ax], bank[a].prefilter), (b.offD[ax], bank[a].derivative)):
+            band = b.taps[off:off + m * b.W[ax]].reshape(m, b.W[ax]).astype(np.float64)
+            got = np.array([band[o] @ x[lo[o]:lo[o] + b.W[ax]] for o in range(m)])
+            if m == 1:  # no derivative along a singleton axis
+                want = x[:1] * (1.0 if off == b.offP[ax] else 0.0)
+            else:
+                want = filter_axis(x[:m], taps, 0, border)
+            assert np.allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max()), (a, off)
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_device_arrays_give_the_host_result(backend):
+    """Frames validated and placed once (``to_device``) estimate exactly as host arrays do."""
+    from lfkernels import DeviceArray, to_device
+
+    c = scene("moving-object", "mixed")
+    host = estimate_motion(c.L0, c.L1, c.intrinsics, backend=backend, robust=False)
+    D0, D1 = to_device(c.L0, backend), to_device(c.L1, backend)
+    assert isinstance(D0, DeviceArray) and D0.shape == c.L0.shape + (1,)[:5 - c.L0.ndim]
+    assert np.array_equal(D0.numpy(), c.L0.astype(np.float32))
+    dev = estimate_motion(D0, D1, c.intrinsics, robust=False)  # backend taken from the arrays
+    assert dev.backend == backend.split(":")[0] and np.array_equal(dev.twist, host.twist)
+    chg = detect_change(D0, D1, c.intrinsics)
+    assert chg.residual.shape == c.L0.shape
+    with pytest.raises(ValueError, match="L1: a device array of backend"):
+        estimate_motion(D0, to_device(c.L1, "numpy"), c.intrinsics)
+
+
+def test_native_device_arrays_are_wrapped_and_checked():
+    import pyopencl.array as cla
+
+    from lfkernels import to_device
+
+    c = scene("plane", "q_x")
+    ocl = get_backend("opencl")
+    bad = c.L0.astype(np.float32)
+    bad[1, 2, 3, 4] = np.nan
+    with pytest.raises(ValueError, match="L0: contains 1 non-finite"):
+        to_device(cla.to_device(ocl.queue, bad), ocl, name="L0")
+    with pytest.raises(ValueError, match="C-contiguous float32"):
+        to_device(cla.to_device(ocl.queue, c.L0.astype(np.float64)), ocl, name="L0")
+    good = [to_device(cla.to_device(ocl.queue, L.astype(np.float32)), ocl) for L in (c.L0, c.L1)]
+    ref = estimate_motion(c.L0, c.L1, c.intrinsics, backend=ocl, robust=False)
+    assert np.allclose(estimate_motion(*good, c.intrinsics, robust=False).twist, ref.twist, rtol=0, atol=1e-12)
+
+    import warp as wp
+
+    wcpu = get_backend("warp-cpu")
+    with pytest.raises(ValueError, match="4D warp array"):
+        to_device(wp.array(c.L0.astype(np.float32).reshape(-1)), wcpu, name="L0")
+    w_bad = wp.array(bad[..., 0] if bad.ndim == 5 else bad, dtype=float, device="cpu")
+    with pytest.raises(ValueError, match="non-finite"):
+        to_device(w_bad, wcpu)

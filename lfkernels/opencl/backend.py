@@ -17,13 +17,16 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ..device import NBINS, KernelBackend
+from ..device import NBINS, KernelBackend, slab_size
 
 WG = 64
 ENV = "LFKERNELS_OPENCL_DEVICE"
 SOURCES = ("common.cl", "gradients.cl", "normal.cl", "robust.cl")
 _SLAB_FIELDS = ["T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"]
 SLAB_DTYPE = np.dtype([(f, np.int32) for f in _SLAB_FIELDS])
+BANDS_DTYPE = np.dtype([(f, np.int32, (4,)) for f in ("n", "W", "offP", "offD", "offlo")])
+KERNELS = ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "minmax_partials",
+           "histogram", "robust_weights", "loss_partials")
 
 
 def kernel_source() -> str:
@@ -92,8 +95,7 @@ class OpenCLBackend(KernelBackend):
         self.is_cpu = bool(self.device.type & cl.device_type.CPU)
         opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={0 if self.is_cpu else 1}"]
         self.prg = cl.Program(self.ctx, kernel_source()).build(options=opts)
-        self.k = {n: getattr(self.prg, n) for n in ("mid_diff", "filter_axis", "normal_partials", "residual",
-                                                  "minmax_partials", "histogram", "robust_weights", "loss_partials")}
+        self.k = {n: getattr(self.prg, n) for n in KERNELS}
         # Reductions: a fixed number of work-groups, so partials (and their sum) never change order.
         self.groups = max(1, (4 if self.is_cpu else 16) * self.device.max_compute_units)
         self.label = f"{self.device.platform.name.strip()}: {self.device.name.strip()}"
@@ -110,6 +112,24 @@ class OpenCLBackend(KernelBackend):
         out = np.empty(shape, dtype=np.float32)
         self.cl.enqueue_copy(self.queue, out, handle)
         return out
+
+    def download(self, array) -> np.ndarray:
+        return self._download(array.handle, array.shape)
+
+    def _wrap(self, L, name: str):
+        """A ``pyopencl.array.Array`` of this context: float32, C-contiguous, 4D or 5D."""
+        import pyopencl.array as cla
+
+        if not isinstance(L, cla.Array):
+            return None
+        if L.context != self.ctx:
+            raise ValueError(f"{name}: a pyopencl array of another context; use the backend's own "
+                             "(lfkernels.get_backend('opencl').ctx)")
+        if L.dtype != np.float32 or not L.flags.c_contiguous or L.ndim not in (4, 5) or L.offset:
+            raise ValueError(f"{name}: expected a C-contiguous float32 4D or 5D pyopencl array, got "
+                             f"{L.dtype} {L.shape}")
+        shape = tuple(L.shape) + ((1,) if L.ndim == 4 else ())
+        return L.data, shape, L.ndim
 
     def synchronize(self) -> None:
         self.queue.finish()
@@ -146,13 +166,30 @@ class OpenCLBackend(KernelBackend):
     def _geometry(self, G, hray, D, invD):
         return (self._const(G), self._const(hray), np.float32(D), np.float32(invD))
 
-    def _mid_diff(self, d0, d1, mid, diff, n: int) -> None:
-        self.k["mid_diff"](self.queue, self._elementwise(n), None, d0, d1, mid, diff, np.int64(n))
+    def _bands(self, bands):
+        st = np.array([bands.struct], dtype=BANDS_DTYPE)[0]
+        return st, self._const(bands.taps), self._const(bands.los)
 
-    def _filter(self, src, dst, taps, n_axis: int, stride: int, border: int, n: int) -> None:
-        self.k["filter_axis"](self.queue, self._elementwise(n), None, src, dst, self._const(taps),
-                              np.int32(taps.size // 2), np.int32(n_axis), np.int64(stride), np.int32(border),
-                              np.int64(n))
+    def _view_filter(self, L0, L1, dev, bands, C: int, views, out) -> None:
+        st, taps, los = dev
+        j0, j1, i0, i1 = views
+        V, U = bands.n[2], bands.n[3]
+        self.k["view_filter"](self.queue, (U * C, V, (j1 - j0) * (i1 - i0)), None, L0, L1, st, taps, los,
+                              np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *out)
+
+    def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
+        st, taps, los = dev
+        V, U = bands.n[2], bands.n[3]
+        self.k["space_filter"](self.queue, (U * C, V, nviews), None, *inter, st, taps, los, np.int32(C),
+                               *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
+
+    def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
+        st, taps, los = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        parts = self._run_partials(self.k["normal_fused"], (self.groups, 28), np.float64, *inter, st, taps, los,
+                                   np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds),
+                                   *data["geom"])
+        return parts.sum(axis=0)  # index order: deterministic
 
     def _normal_acc(self, data, weights_handle, bounds) -> np.ndarray:
         g = data["g"]
@@ -162,15 +199,15 @@ class OpenCLBackend(KernelBackend):
                                    self._slab(bounds), *data["geom"])
         return parts.sum(axis=0)  # index order: deterministic
 
-    def _residual(self, data, twist, full_bounds, R) -> None:
+    def _residual(self, data, twist, bounds, R) -> None:
         g = data["g"]
-        n = data["n"]
-        self.k["residual"](self.queue, self._elementwise(n), None, g["L_i"], g["L_j"], g["L_k"], g["L_l"],
-                           g["L_tau"], self._slab(full_bounds), *data["geom"], *[np.float32(x) for x in twist], R)
+        self.k["residual"](self.queue, self._elementwise(slab_size(bounds)), None, g["L_i"], g["L_j"], g["L_k"],
+                           g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], *[np.float32(x) for x in twist],
+                           R)
 
-    def _minmax(self, x, bounds) -> Tuple[float, float]:
-        parts = self._run_partials(self.k["minmax_partials"], (self.groups, 2), np.float32, x, self._slab(bounds))
-        return float(parts[:, 0].min()), float(parts[:, 1].max())
+    def _minmax(self, x, bounds) -> Tuple[float, float, float]:
+        parts = self._run_partials(self.k["minmax_partials"], (self.groups, 3), np.float32, x, self._slab(bounds))
+        return float(parts[:, 0].min()), float(parts[:, 1].max()), float(parts[:, 2].astype(np.float64).sum())
 
     def _histogram(self, x, bounds, absdev: bool, centre: float, lo: float, inv_width: float, nbins: int):
         hist = self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE, size=4 * NBINS)
@@ -181,9 +218,10 @@ class OpenCLBackend(KernelBackend):
         self.cl.enqueue_copy(self.queue, out, hist)
         return out
 
-    def _weights(self, R, prior, inv_cs: float, kind: int, w, n: int) -> None:
-        self.k["robust_weights"](self.queue, self._elementwise(n), None, R, prior if prior is not None else R,
-                                 np.int32(prior is not None), np.float32(inv_cs), np.int32(kind), w, np.int64(n))
+    def _weights(self, R, prior, inv_cs: float, kind: int, w, bounds) -> None:
+        self.k["robust_weights"](self.queue, self._elementwise(slab_size(bounds)), None, R,
+                                 prior if prior is not None else R, np.int32(prior is not None), np.float32(inv_cs),
+                                 np.int32(kind), self._slab(bounds), w)
 
     def _loss(self, R, prior, bounds, inv_cs: float, kind: int) -> float:
         parts = self._run_partials(self.k["loss_partials"], (self.groups,), np.float64, R,

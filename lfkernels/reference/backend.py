@@ -21,11 +21,11 @@ class NumpyBackend(Backend):
 
     name = "numpy"
 
-    def prepare(self, L0, L1, intrinsics: Intrinsics, bank: FilterBank, border: str,
+    def prepare(self, L0, L1, shape, intrinsics: Intrinsics, bank: FilterBank, border: str,
                 margin: Tuple[int, int, int, int], form: str) -> Frames:
         g = gradients(L0, L1, intrinsics, bank, border)
-        return Frames(backend=self, shape=L0.shape, intrinsics=intrinsics, form=form, margin=margin,
-                      data={"g": g, "rays": intrinsics.rays(L0.shape)})
+        return Frames(backend=self, shape=tuple(shape), intrinsics=intrinsics, form=form, margin=margin,
+                      data={"g": g, "rays": intrinsics.rays(tuple(shape))})
 
     def _slab(self, frames: Frames):
         # Crop gradients and rays to the used slab once: rows outside it never enter a sum.
@@ -56,7 +56,8 @@ class NumpyBackend(Backend):
             out.append(row)
         return out
 
-    def residual(self, frames: Frames, twist: np.ndarray):
+    def residual(self, frames: Frames, twist: np.ndarray, used_only: bool = False):
+        # every ray either way: the reference has no cheaper path worth keeping apart
         return residual(frames.data["g"], frames.data["rays"], twist, frames.form)
 
     def robust_scale(self, frames: Frames, residual_handle) -> float:
@@ -64,7 +65,7 @@ class NumpyBackend(Backend):
 
     def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
         scale = self.robust_scale(frames, residual_handle)
-        w = robust_weights(residual_handle, scale, kind)
+        w = robust_weights(residual_handle, scale, kind) * frames.use
         if prior_handle is not None:
             w = w * prior_handle
         return w, scale

@@ -1,9 +1,10 @@
 """The ``"warp-cpu"`` and ``"warp-cuda"`` backends: host code for :mod:`lfkernels.warp.kernels`.
 
 ``"warp-cuda"`` takes an optional device ordinal (``"warp-cuda:1"``). Storage float32, accumulation
-float64; per-thread partials are summed on the device by a fixed tree of 128-wide levels, so results
-are bit-identical from run to run on one device. On the CPU, Warp runs a launch as a serial loop on one
-core (DESIGN.md §6): one thread, one contiguous chunk.
+float64. The normal equations are reduced per block by a tile sum (one partial of 28 values per
+block) and the partials are added on the host in block order, so results are bit-identical from
+run to run on one device. On the CPU, Warp runs a launch as a serial loop on one core (DESIGN.md §6):
+one thread, one contiguous chunk.
 """
 
 from __future__ import annotations
@@ -12,10 +13,13 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ..device import NBINS, KernelBackend
+from ..device import NBINS, KernelBackend, slab_size
 
 #: Reduction threads on CUDA (fixed: the partials' order, hence the sum, never changes).
 CUDA_THREADS = 16384
+#: Threads a block of the tiled normal-equation reductions, and blocks per multiprocessor.
+CUDA_BLOCK = 256
+BLOCKS_PER_SM = 4
 
 
 class WarpBackend(KernelBackend):
@@ -37,6 +41,10 @@ class WarpBackend(KernelBackend):
         self.K = K
         self.threads = CUDA_THREADS if self.device.is_cuda else 1
         self.interleave = 1 if self.device.is_cuda else 0
+        if self.device.is_cuda:
+            self.block, self.blocks = CUDA_BLOCK, BLOCKS_PER_SM * int(self.device.sm_count)
+        else:
+            self.block, self.blocks = 1, 1
         self.label = f"warp {wp.__version__} {self.device.alias} ({self.device.name})"
 
     # ------------------------------------------------------------------ buffers
@@ -48,6 +56,24 @@ class WarpBackend(KernelBackend):
 
     def _download(self, handle, shape) -> np.ndarray:
         return handle.numpy().reshape(shape)
+
+    def download(self, array) -> np.ndarray:
+        return self._download(array.handle, array.shape)
+
+    def _wrap(self, L, name: str):
+        """A ``warp.array`` on this backend's device: float32, contiguous, 4D ``L[t, s, v, u]`` (no copy).
+
+        Warp arrays have at most four axes: colour light fields go through a host array.
+        """
+        wp = self.wp
+        if not isinstance(L, wp.array):
+            return None
+        if L.device != self.device:
+            raise ValueError(f"{name}: a warp array on {L.device}, but the backend runs on {self.device}")
+        if L.dtype != wp.float32 or not L.is_contiguous or L.ndim != 4:
+            raise ValueError(f"{name}: expected a contiguous float32 4D warp array L[t, s, v, u], got "
+                             f"{wp.types.type_repr(L.dtype)} {L.shape}")
+        return L.flatten(), tuple(L.shape) + (1,), 4
 
     def synchronize(self) -> None:
         self.wp.synchronize_device(self.device)
@@ -73,46 +99,59 @@ class WarpBackend(KernelBackend):
         return (wp.array(G, dtype=float, device=self.device), wp.array(hray, dtype=float, device=self.device),
                 float(D), float(invD))
 
-    def _mid_diff(self, d0, d1, mid, diff, n: int) -> None:
-        self._launch(self.K.mid_diff, n, [d0, d1, mid, diff])
+    def _bands(self, bands):
+        wp = self.wp
+        st = self.K.Bands()
+        for name, val in zip(("n", "W", "offP", "offD", "offlo"), bands.struct):
+            setattr(st, name, wp.vec4i(*[int(x) for x in val]))
+        return (st, wp.array(bands.taps, dtype=float, device=self.device),
+                wp.array(bands.los, dtype=int, device=self.device))
 
-    def _filter(self, src, dst, taps, n_axis: int, stride: int, border: int, n: int) -> None:
-        t = self.wp.array(taps, dtype=float, device=self.device)
-        self._launch(self.K.filter_axis, n, [src, dst, t, int(taps.size // 2), int(n_axis), int(stride), int(border)])
+    def _view_filter(self, L0, L1, dev, bands, C: int, views, out) -> None:
+        st, taps, los = dev
+        j0, j1, i0, i1 = views
+        dim = ((j1 - j0) * (i1 - i0), bands.n[2], bands.n[3] * C)
+        self.wp.launch(self.K.view_filter, dim=dim, inputs=[L0, L1, st, taps, los, int(C), int(j0), int(i0),
+                                                            int(i1 - i0), *out], device=self.device)
+
+    def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
+        st, taps, los = dev
+        dim = (nviews, bands.n[2], bands.n[3] * C)
+        self.wp.launch(self.K.space_filter, dim=dim,
+                       inputs=[*inter, st, taps, los, int(C), *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]],
+                       device=self.device)
+
+    def _partials(self, kernel, inputs) -> np.ndarray:
+        """A tiled reduction: one 28-vector per block, added on the host in block order."""
+        parts = self.wp.empty(self.blocks, dtype=self.K.vec28d, device=self.device)
+        self.wp.launch_tiled(kernel, dim=[self.blocks], inputs=[*inputs, self.interleave, self.block, parts],
+                             block_dim=self.block, device=self.device)
+        return parts.numpy().sum(axis=0)
 
     def _normal_acc(self, data, weights_handle, bounds) -> np.ndarray:
-        wp = self.wp
         g = data["g"]
-        parts = wp.empty((self.threads, 28), dtype=wp.float64, device=self.device)
         w = weights_handle if weights_handle is not None else g["L_tau"]
-        self._launch(self.K.normal_partials, self.threads,
-                     [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w, int(weights_handle is not None),
-                      self._slab(bounds), *data["geom"], self.interleave, parts])
-        return self._tree_sum(parts)
+        return self._partials(self.K.normal_partials, [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w,
+                                                       int(weights_handle is not None), self._slab(bounds),
+                                                       *data["geom"]])
 
-    def _tree_sum(self, parts) -> np.ndarray:
-        """Column sums of the (threads, 28) partials by a fixed tree of 128-wide levels (deterministic)."""
-        wp = self.wp
-        while parts.shape[0] > 1:
-            rows = parts.shape[0]
-            block = next(b for b in (128, 64, 32, 16, 8, 4, 2, rows) if rows % b == 0)
-            out = wp.empty((rows // block, parts.shape[1]), dtype=wp.float64, device=self.device)
-            wp.launch(self.K.sum_blocks, dim=(rows // block, parts.shape[1]), inputs=[parts, block, out],
-                      device=self.device)
-            parts = out
-        return parts.numpy()[0]
+    def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
+        st, taps, los = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        return self._partials(self.K.normal_fused, [*inter, st, taps, los, int(j0), int(i0), int(i1 - i0),
+                                                    self._slab(bounds), *data["geom"]])
 
-    def _residual(self, data, twist, full_bounds, R) -> None:
+    def _residual(self, data, twist, bounds, R) -> None:
         g = data["g"]
         tw = self.wp.spatial_vector(*[float(x) for x in twist])
-        self._launch(self.K.residual, data["n"], [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"],
-                                                  self._slab(full_bounds), *data["geom"], tw, R])
+        self._launch(self.K.residual, slab_size(bounds), [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"],
+                                                          self._slab(bounds), *data["geom"], tw, R])
 
-    def _minmax(self, x, bounds) -> Tuple[float, float]:
-        parts = self.wp.empty((self.threads, 2), dtype=float, device=self.device)
+    def _minmax(self, x, bounds) -> Tuple[float, float, float]:
+        parts = self.wp.empty((self.threads, 3), dtype=float, device=self.device)
         self._launch(self.K.minmax_partials, self.threads, [x, self._slab(bounds), self.interleave, parts])
         p = parts.numpy()
-        return float(p[:, 0].min()), float(p[:, 1].max())
+        return float(p[:, 0].min()), float(p[:, 1].max()), float(p[:, 2].astype(np.float64).sum())
 
     def _histogram(self, x, bounds, absdev: bool, centre: float, lo: float, inv_width: float, nbins: int):
         hist = self.wp.zeros(NBINS, dtype=int, device=self.device)
@@ -120,9 +159,10 @@ class WarpBackend(KernelBackend):
                                                       float(inv_width), int(NBINS), self.interleave, self.threads, hist])
         return hist.numpy()
 
-    def _weights(self, R, prior, inv_cs: float, kind: int, w, n: int) -> None:
-        self._launch(self.K.robust_weights, n, [R, prior if prior is not None else R, int(prior is not None),
-                                                float(inv_cs), int(kind), w])
+    def _weights(self, R, prior, inv_cs: float, kind: int, w, bounds) -> None:
+        self._launch(self.K.robust_weights, slab_size(bounds), [R, prior if prior is not None else R,
+                                                                int(prior is not None), float(inv_cs), int(kind),
+                                                                self._slab(bounds), w])
 
     def _loss(self, R, prior, bounds, inv_cs: float, kind: int) -> float:
         parts = self.wp.empty(self.threads, dtype=self.wp.float64, device=self.device)

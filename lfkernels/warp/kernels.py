@@ -60,45 +60,120 @@ def ray_range(g: int, G: int, n: int, interleave: int):
 
 
 # ----------------------------------------------------------------------------------- stage 1
+@wp.struct
+class Bands:
+    """The banded 1D filters (``lfkernels.device.Bands``): lengths, widths, table offsets per axis."""
+    n: wp.vec4i
+    W: wp.vec4i
+    offP: wp.vec4i
+    offD: wp.vec4i
+    offlo: wp.vec4i
+
+
 @wp.kernel
-def mid_diff(L0: wp.array(dtype=float), L1: wp.array(dtype=float), mid: wp.array(dtype=float),
-             diff: wp.array(dtype=float)):
-    g = wp.tid()
-    a = L0[g]
-    b = L1[g]
-    mid[g] = 0.5 * (a + b)
-    diff[g] = b - a
+def view_filter(L0: wp.array(dtype=float), L1: wp.array(dtype=float), b: Bands, taps: wp.array(dtype=float),
+                los: wp.array(dtype=int), C: int, j0: int, i0: int, ni: int, A: wp.array(dtype=float),
+                B: wp.array(dtype=float), Cc: wp.array(dtype=float), E: wp.array(dtype=float)):
+    """A = Pt Ps M, B = Dt Ps M, C = Pt Ds M, E = Pt Ps Δ of view q, pixel (l, kc) (kernels/gradients.cl)."""
+    q, l, kc = wp.tid()
+    UC = b.n[3] * C
+    j = j0 + q // ni
+    i = i0 + q % ni
+    plane = b.n[2] * UC
+    p = l * UC + kc
+    ta = los[b.offlo[0] + j]
+    sa = los[b.offlo[1] + i]
+    pt0 = b.offP[0] + j * b.W[0]
+    dt0 = b.offD[0] + j * b.W[0]
+    ps0 = b.offP[1] + i * b.W[1]
+    ds0 = b.offD[1] + i * b.W[1]
+    a = float(0.0)
+    bb = float(0.0)
+    c = float(0.0)
+    e = float(0.0)
+    for x in range(b.W[0]):
+        pt = taps[pt0 + x]
+        dt = taps[dt0 + x]
+        row = ((ta + x) * b.n[1] + sa) * plane + p
+        mp = float(0.0)
+        md = float(0.0)
+        dp = float(0.0)
+        for y in range(b.W[1]):
+            u0 = L0[row + y * plane]
+            u1 = L1[row + y * plane]
+            m = 0.5 * (u0 + u1)
+            d = u1 - u0
+            ps = taps[ps0 + y]
+            mp += ps * m
+            md += taps[ds0 + y] * m
+            dp += ps * d
+        a += pt * mp
+        bb += dt * mp
+        c += pt * md
+        e += pt * dp
+    o = q * plane + p
+    A[o] = a
+    B[o] = bb
+    Cc[o] = c
+    E[o] = e
 
 
 @wp.func
-def sample_ext(x: wp.array(dtype=float), base: int, stride: int, a: int, n: int, border: int):
-    """Value at axis position a (possibly outside 0..n-1): border 0 = odd, 1 = reflect."""
-    if a < 0:
-        m = x[base + (-a) * stride]
-        if border == 0:
-            return 2.0 * x[base] - m
-        return m
-    if a >= n:
-        e = n - 1
-        m = x[base + (2 * e - a) * stride]
-        if border == 0:
-            return 2.0 * x[base + e * stride] - m
-        return m
-    return x[base + a * stride]
+def space_grads(A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.array(dtype=float),
+                E: wp.array(dtype=float), b: Bands, taps: wp.array(dtype=float), los: wp.array(dtype=int), C: int,
+                q: int, l: int, k: int, c: int):
+    """(L_i, L_j, L_k, L_l, L_τ) of ray (l, k, c) of compact view q (kernels/gradients.cl)."""
+    UC = b.n[3] * C
+    plane = b.n[2] * UC
+    va = los[b.offlo[2] + l]
+    ua = los[b.offlo[3] + k]
+    pv0 = b.offP[2] + l * b.W[2]
+    dv0 = b.offD[2] + l * b.W[2]
+    pu0 = b.offP[3] + k * b.W[3]
+    du0 = b.offD[3] + k * b.W[3]
+    gk = float(0.0)
+    gl = float(0.0)
+    gj = float(0.0)
+    gi = float(0.0)
+    gt = float(0.0)
+    for x in range(b.W[2]):
+        row = q * plane + (va + x) * UC + ua * C + c
+        ap = float(0.0)
+        ad = float(0.0)
+        bp = float(0.0)
+        cp = float(0.0)
+        ep = float(0.0)
+        for y in range(b.W[3]):
+            o = row + y * C
+            pu = taps[pu0 + y]
+            av = A[o]
+            ap += pu * av
+            ad += taps[du0 + y] * av
+            bp += pu * B[o]
+            cp += pu * Cc[o]
+            ep += pu * E[o]
+        pv = taps[pv0 + x]
+        gk += pv * ad
+        gl += taps[dv0 + x] * ap
+        gj += pv * bp
+        gi += pv * cp
+        gt += pv * ep
+    return wp.vector(gi, gj, gk, gl, gt, length=5, dtype=float)
 
 
 @wp.kernel
-def filter_axis(x: wp.array(dtype=float), y: wp.array(dtype=float), taps: wp.array(dtype=float), radius: int,
-                n_axis: int, stride: int, border: int):
-    g = wp.tid()
-    a = (g // stride) % n_axis
-    base = g - a * stride
-    acc = float(0.0)
-    for m in range(-radius, radius + 1):
-        h = taps[m + radius]
-        if h != 0.0:
-            acc += h * sample_ext(x, base, stride, a + m, n_axis, border)
-    y[g] = acc
+def space_filter(A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.array(dtype=float),
+                 E: wp.array(dtype=float), b: Bands, taps: wp.array(dtype=float), los: wp.array(dtype=int), C: int,
+                 Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
+                 Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float)):
+    q, l, kc = wp.tid()
+    g = space_grads(A, B, Cc, E, b, taps, los, C, q, l, kc // C, kc % C)
+    o = (q * b.n[2] + l) * b.n[3] * C + kc
+    Li[o] = g[0]
+    Lj[o] = g[1]
+    Lk[o] = g[2]
+    Ll[o] = g[3]
+    Ltau[o] = g[4]
 
 
 # ----------------------------------------------------------------------------------- stages 2-4
@@ -123,57 +198,89 @@ def ray_row(G: wp.array(dtype=float), hr: wp.array(dtype=float), D: float, invD:
                              s * Lt - t * Ls + u * Lv - v * Lu)
 
 
+vec28d = wp.types.vector(length=28, dtype=wp.float64)
+
+
+@wp.func
+def pack28(M: wp.spatial_matrixd, rv: wp.spatial_vectord, E: wp.float64):
+    """M (upper triangle, row-major), r, E as one vector: the 28 accumulators."""
+    v = vec28d()
+    q = int(0)
+    for p in range(6):
+        for m in range(p, 6):
+            v[q] = M[p, m]
+            q += 1
+    for p in range(6):
+        v[21 + p] = rv[p]
+    v[27] = E
+    return v
+
+
+@wp.func
+def widen(a: wp.spatial_vector):
+    return wp.spatial_vectord(wp.float64(a[0]), wp.float64(a[1]), wp.float64(a[2]), wp.float64(a[3]),
+                              wp.float64(a[4]), wp.float64(a[5]))
+
+
 @wp.kernel
 def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
                     Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), w: wp.array(dtype=float), weighted: int,
                     sl: Slab, G: wp.array(dtype=float), hr: wp.array(dtype=float), D: float, invD: float,
-                    interleave: int, partials: wp.array2d(dtype=wp.float64)):
-    """Thread g folds its rays into M (21), r (6), E (1) in float64 and writes one row of partials."""
-    g = wp.tid()
-    rng = ray_range(g, partials.shape[0], slab_count(sl), interleave)
+                    interleave: int, block: int, partials: wp.array(dtype=vec28d)):
+    """Block ``blk`` folds its threads' rays into M (21), r (6), E (1) in float64; the block's tile
+    sum is one partial. Launched tiled (``block`` threads a block on CUDA; 1 on the CPU)."""
+    blk, lane = wp.tid()
+    rng = ray_range(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
     M = wp.spatial_matrixd()
     rv = wp.spatial_vectord()
     E = wp.float64(0.0)
     for r in range(rng[0], rng[1], rng[2]):
         ix = slab_ijkl(sl, r)
         n = ix[4]
-        a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2])
-        ad = wp.spatial_vectord(wp.float64(a[0]), wp.float64(a[1]), wp.float64(a[2]), wp.float64(a[3]),
-                                wp.float64(a[4]), wp.float64(a[5]))
+        ad = widen(ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2]))
         ww = wp.float64(1.0)
         if weighted == 1:
             ww = wp.float64(w[n])
-        b = wp.float64(Ltau[n])
+        bt = wp.float64(Ltau[n])
         wa = ww * ad
         M = M + wp.outer(wa, ad)
-        rv = rv + wa * b
-        E = E + ww * b * b
-    q = int(0)
-    for p in range(6):
-        for m in range(p, 6):
-            partials[g, q] = M[p, m]
-            q += 1
-    for p in range(6):
-        partials[g, 21 + p] = rv[p]
-    partials[g, 27] = E
+        rv = rv + wa * bt
+        E = E + ww * bt * bt
+    t = wp.tile(pack28(M, rv, E), preserve_type=True)
+    wp.tile_store(partials, wp.tile_sum(t), offset=blk)
 
 
 @wp.kernel
-def sum_blocks(partials: wp.array2d(dtype=wp.float64), block: int, out: wp.array2d(dtype=wp.float64)):
-    """out[g, p] = Σ_{i < block} partials[g·block + i, p], in i order: one level of a fixed-order tree."""
-    g, p = wp.tid()
-    acc = wp.float64(0.0)
-    for i in range(block):
-        acc += partials[g * block + i, p]
-    out[g, p] = acc
+def normal_fused(A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.array(dtype=float),
+                 E: wp.array(dtype=float), b: Bands, taps: wp.array(dtype=float), los: wp.array(dtype=int),
+                 vj0: int, vi0: int, vni: int, sl: Slab, G: wp.array(dtype=float), hr: wp.array(dtype=float),
+                 D: float, invD: float, interleave: int, block: int, partials: wp.array(dtype=vec28d)):
+    """The unweighted system straight from the view-filtered fields (kernels/normal.cl)."""
+    blk, lane = wp.tid()
+    rng = ray_range(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
+    M = wp.spatial_matrixd()
+    rv = wp.spatial_vectord()
+    Es = wp.float64(0.0)
+    for r in range(rng[0], rng[1], rng[2]):
+        ix = slab_ijkl(sl, r)
+        c = ix[4] % sl.C
+        g = space_grads(A, B, Cc, E, b, taps, los, sl.C, (ix[0] - vj0) * vni + (ix[1] - vi0), ix[2], ix[3], c)
+        ad = widen(ray_row(G, hr, D, invD, g[0], g[1], g[2], g[3], ix[1], ix[0], ix[3], ix[2]))
+        bt = wp.float64(g[4])
+        M = M + wp.outer(ad, ad)
+        rv = rv + ad * bt
+        Es = Es + bt * bt
+    t = wp.tile(pack28(M, rv, Es), preserve_type=True)
+    wp.tile_store(partials, wp.tile_sum(t), offset=blk)
 
 
 @wp.kernel
 def residual(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
-             Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), full: Slab, G: wp.array(dtype=float),
+             Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), sl: Slab, G: wp.array(dtype=float),
              hr: wp.array(dtype=float), D: float, invD: float, tw: wp.spatial_vector, R: wp.array(dtype=float)):
+    """R = L_τ - a·ṽ on the rays of the slab (all, or the used ones)."""
     g = wp.tid()
-    ix = slab_ijkl(full, g)
+    ix = slab_ijkl(sl, g)
     n = ix[4]
     a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2])
     R[n] = Ltau[n] - wp.dot(a, tw)
@@ -186,12 +293,17 @@ def minmax_partials(x: wp.array(dtype=float), sl: Slab, interleave: int, partial
     rng = ray_range(g, partials.shape[0], slab_count(sl), interleave)
     lo = float(3.0e38)
     hi = float(-3.0e38)
+    bad = float(0.0)
     for r in range(rng[0], rng[1], rng[2]):
         v = x[slab_ijkl(sl, r)[4]]
-        lo = wp.min(lo, v)
-        hi = wp.max(hi, v)
+        if wp.isfinite(v):
+            lo = wp.min(lo, v)
+            hi = wp.max(hi, v)
+        else:
+            bad += 1.0
     partials[g, 0] = lo
     partials[g, 1] = hi
+    partials[g, 2] = bad
 
 
 @wp.kernel
@@ -243,12 +355,13 @@ def robust_rho(x: wp.float64, kind: int):
 
 @wp.kernel
 def robust_weights(R: wp.array(dtype=float), prior: wp.array(dtype=float), has_prior: int, inv_cs: float, kind: int,
-                   w: wp.array(dtype=float)):
-    g = wp.tid()
-    v = robust_w(R[g] * inv_cs, kind)
+                   sl: Slab, w: wp.array(dtype=float)):
+    """w = ψ(R/(cσ))/(R/(cσ)) · prior on the rays of the slab (zero elsewhere: the host clears w)."""
+    n = slab_ijkl(sl, wp.tid())[4]
+    v = robust_w(R[n] * inv_cs, kind)
     if has_prior == 1:
-        v = v * prior[g]
-    w[g] = v
+        v = v * prior[n]
+    w[n] = v
 
 
 @wp.kernel
