@@ -20,33 +20,78 @@ typedef struct {
     int j0, j1, i0, i1, l0, l1, k0, k1;
 } slab_t;
 
-/* Number of rays (times colours) in the slab. */
-inline long slab_count(const slab_t sl) {
-    return (long)(sl.j1 - sl.j0) * (sl.i1 - sl.i0) * (sl.l1 - sl.l0) * (sl.k1 - sl.k0) * sl.C;
+/* Number of rays (times colours) in the slab. The host refuses light fields of 2^31 samples or more,
+ * so positions and flat indices fit in 32 bits (64-bit division is slow on CPUs and GPUs alike). */
+inline int slab_count(const slab_t sl) {
+    return (sl.j1 - sl.j0) * (sl.i1 - sl.i0) * (sl.l1 - sl.l0) * (sl.k1 - sl.k0) * sl.C;
+}
+
+inline int flat_index(const slab_t sl, int j, int i, int l, int k, int c) {
+    return (((j * sl.S + i) * sl.V + l) * sl.U + k) * sl.C + c;
 }
 
 /* Slab position r -> sample indices and the flat array index. */
-inline long slab_index(const slab_t sl, long r, int *j, int *i, int *l, int *k) {
-    const int c = (int)(r % sl.C);
-    long q = r / sl.C;
+inline int slab_index(const slab_t sl, int r, int *j, int *i, int *l, int *k) {
+    const int c = r % sl.C;
+    int q = r / sl.C;
     const int nk = sl.k1 - sl.k0, nl = sl.l1 - sl.l0, ni = sl.i1 - sl.i0;
-    *k = sl.k0 + (int)(q % nk); q /= nk;
-    *l = sl.l0 + (int)(q % nl); q /= nl;
-    *i = sl.i0 + (int)(q % ni); q /= ni;
-    *j = sl.j0 + (int)q;
-    return (((((long)*j * sl.S + *i) * sl.V + *l) * sl.U + *k) * sl.C) + c;
+    *k = sl.k0 + q % nk; q /= nk;
+    *l = sl.l0 + q % nl; q /= nl;
+    *i = sl.i0 + q % ni; q /= ni;
+    *j = sl.j0 + q;
+    return flat_index(sl, *j, *i, *l, *k, c);
 }
 
-/* The range of slab positions of this work-item: r = first, first + step, ... < end. */
-inline void my_rays(long n, long *first, long *end, long *step) {
-    const long g = get_global_id(0);
-    const long G = get_global_size(0);
+/* The ray of a (k·C + c, l - l0, view) launch over a slab (elementwise kernels); false past the row's end. */
+inline bool slab_ray3(const slab_t sl, int *j, int *i, int *l, int *k, int *n) {
+    const int kc = get_global_id(0), ni = sl.i1 - sl.i0, q = get_global_id(2);
+    if (kc >= (sl.k1 - sl.k0) * sl.C) return false;
+    *l = sl.l0 + get_global_id(1);
+    *i = sl.i0 + q % ni;
+    *j = sl.j0 + q / ni;
+    *k = sl.k0 + kc / sl.C;
+    *n = flat_index(sl, *j, *i, *l, *k, kc % sl.C);
+    return true;
+}
+
+/* The rays of this work-item, r = first, first + step, ... < end, with their indices: a cursor.
+ * A contiguous chunk (CPU) steps the indices with carries; an interleaved range (GPU) decodes each. */
+typedef struct {
+    int r, end, step;
+    int j, i, l, k, c, n;
+} ray_cursor;
+
+inline void ray_decode(const slab_t sl, ray_cursor *q) {
+    q->c = q->r % sl.C;
+    q->n = slab_index(sl, q->r, &q->j, &q->i, &q->l, &q->k);
+}
+
+inline void ray_begin(const slab_t sl, ray_cursor *q) {
+    const int n = slab_count(sl);
+    const int g = get_global_id(0), G = get_global_size(0);
     if (INTERLEAVE) {
-        *first = g; *end = n; *step = G;
+        q->r = g; q->end = n; q->step = G;
     } else {
-        const long chunk = (n + G - 1) / G;
-        *first = g * chunk; *end = min(n, (g + 1) * chunk); *step = 1;
+        const int chunk = (n + G - 1) / G;
+        q->r = min(n, g * chunk); q->end = min(n, (g + 1) * chunk); q->step = 1;
     }
+    if (q->r < q->end) ray_decode(sl, q);
+}
+
+inline void ray_next(const slab_t sl, ray_cursor *q) {
+    q->r += q->step;
+    if (q->r >= q->end) return;
+    if (q->step != 1) { ray_decode(sl, q); return; }
+    ++q->n;                                   /* c, then k, are contiguous in memory */
+    if (++q->c < sl.C) return;
+    q->c = 0;
+    if (++q->k < sl.k1) return;
+    q->k = sl.k0;
+    if (++q->l >= sl.l1) {
+        q->l = sl.l0;
+        if (++q->i >= sl.i1) { q->i = sl.i0; ++q->j; }
+    }
+    q->n = flat_index(sl, q->j, q->i, q->l, q->k, 0);
 }
 
 /* Work-group tree reduction of NV doubles per work-item held in scratch[NV * WG]; fixed order. */

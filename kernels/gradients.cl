@@ -32,15 +32,15 @@ __kernel void view_filter(__global const float *L0, __global const float *L1, co
     const int UC = b.n[3] * C;
     if (kc >= UC) return;
     const int j = j0 + q / ni, i = i0 + q % ni;
-    const long plane = (long)b.n[2] * UC;             /* samples per view */
-    const long p = (long)l * UC + kc;
+    const int plane = b.n[2] * UC;             /* samples per view */
+    const int p = l * UC + kc;
     const int ta = los[b.offlo[0] + j], sa = los[b.offlo[1] + i];
     __global const float *Pt = taps + b.offP[0] + j * b.W[0], *Dt = taps + b.offD[0] + j * b.W[0];
     __global const float *Ps = taps + b.offP[1] + i * b.W[1], *Ds = taps + b.offD[1] + i * b.W[1];
     float a = 0.0f, bb = 0.0f, c = 0.0f, e = 0.0f;
     for (int x = 0; x < b.W[0]; ++x) {
         const float pt = Pt[x], dt = Dt[x];
-        const long row = ((long)(ta + x) * b.n[1] + sa) * plane + p;
+        const int row = ((ta + x) * b.n[1] + sa) * plane + p;
         float mp = 0.0f, md = 0.0f, dp = 0.0f;   /* Σ over s of Ps·M, Ds·M, Ps·Δ on this t-row */
         for (int y = 0; y < b.W[1]; ++y) {
             const float u0 = L0[row + y * plane], u1 = L1[row + y * plane];
@@ -54,7 +54,7 @@ __kernel void view_filter(__global const float *L0, __global const float *L1, co
         c += pt * md;
         e += pt * dp;
     }
-    const long o = (long)q * plane + p;
+    const int o = q * plane + p;
     A[o] = a;
     B[o] = bb;
     Cc[o] = c;
@@ -64,19 +64,19 @@ __kernel void view_filter(__global const float *L0, __global const float *L1, co
 /* The five index gradients of ray (l, k, c) of compact view q from the intermediates. */
 inline void space_grads(__global const float *A, __global const float *B, __global const float *Cc,
                         __global const float *E, const bands_t b, __global const float *taps,
-                        __global const int *los, const int C, const long q, const int l, const int k,
+                        __global const int *los, const int C, const int q, const int l, const int k,
                         const int c, float g[5]) {
     const int UC = b.n[3] * C;
-    const long plane = (long)b.n[2] * UC;
+    const int plane = b.n[2] * UC;
     const int va = los[b.offlo[2] + l], ua = los[b.offlo[3] + k];
     __global const float *Pv = taps + b.offP[2] + l * b.W[2], *Dv = taps + b.offD[2] + l * b.W[2];
     __global const float *Pu = taps + b.offP[3] + k * b.W[3], *Du = taps + b.offD[3] + k * b.W[3];
     float gk = 0.0f, gl = 0.0f, gj = 0.0f, gi = 0.0f, gt = 0.0f;
     for (int x = 0; x < b.W[2]; ++x) {
-        const long row = q * plane + (long)(va + x) * UC + (long)ua * C + c;
+        const int row = q * plane + (va + x) * UC + ua * C + c;
         float ap = 0.0f, ad = 0.0f, bp = 0.0f, cp = 0.0f, ep = 0.0f;   /* Σ over u on this v-row */
         for (int y = 0; y < b.W[3]; ++y) {
-            const long o = row + (long)y * C;
+            const int o = row + y * C;
             const float pu = Pu[y], av = A[o];
             ap += pu * av;
             ad += Du[y] * av;
@@ -105,7 +105,7 @@ __kernel void space_filter(__global const float *A, __global const float *B, __g
     if (kc >= UC) return;
     float g[5];
     space_grads(A, B, Cc, E, b, taps, los, C, q, l, kc / C, kc % C, g);
-    const long o = ((long)q * b.n[2] + l) * UC + kc;
+    const int o = (q * b.n[2] + l) * UC + kc;
     Li[o] = g[0];
     Lj[o] = g[1];
     Lk[o] = g[2];

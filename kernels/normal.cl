@@ -61,11 +61,10 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
     const int lid = get_local_id(0);
     double acc[28];
     for (int p = 0; p < 28; ++p) acc[p] = 0.0;
-    long first, end, step;
-    my_rays(slab_count(sl), &first, &end, &step);
-    for (long r = first; r < end; r += step) {
-        int j, i, l, k;
-        const long n = slab_index(sl, r, &j, &i, &l, &k);
+    ray_cursor q;
+    for (ray_begin(sl, &q); q.r < q.end; ray_next(sl, &q)) {
+        const int j = q.j, i = q.i, l = q.l, k = q.k;
+        const int n = q.n;
         float a[6];
         ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
         accumulate(acc, a, weighted ? (double)w[n] : 1.0, (double)Ltau[n]);
@@ -84,14 +83,11 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
     const int lid = get_local_id(0);
     double acc[28];
     for (int p = 0; p < 28; ++p) acc[p] = 0.0;
-    long first, end, step;
-    my_rays(slab_count(sl), &first, &end, &step);
-    for (long r = first; r < end; r += step) {
-        int j, i, l, k;
-        const long n = slab_index(sl, r, &j, &i, &l, &k);
-        const int c = (int)(n % sl.C);
+    ray_cursor q;
+    for (ray_begin(sl, &q); q.r < q.end; ray_next(sl, &q)) {
+        const int j = q.j, i = q.i, l = q.l, k = q.k;
         float g[5], a[6];
-        space_grads(A, B, Cc, E, b, taps, los, sl.C, (long)(j - vj0) * vni + (i - vi0), l, k, c, g);
+        space_grads(A, B, Cc, E, b, taps, los, sl.C, (j - vj0) * vni + (i - vi0), l, k, q.c, g);
         ray_row(G, hray, D, invD, g[0], g[1], g[2], g[3], i, j, k, l, a);
         accumulate(acc, a, 1.0, (double)g[4]);
     }
@@ -104,10 +100,8 @@ __kernel void residual(__global const float *Li, __global const float *Lj, __glo
                        const float q0, const float q1, const float q2, const float q3, const float q4, const float q5,
                        __global float *R) {
     /* R = L_τ - a·ṽ for every ray of the slab (the whole array, or the used rays only) */
-    const long g = get_global_id(0);
-    if (g >= slab_count(sl)) return;
-    int j, i, l, k;
-    const long n = slab_index(sl, g, &j, &i, &l, &k);
+    int j, i, l, k, n;
+    if (!slab_ray3(sl, &j, &i, &l, &k, &n)) return;
     float a[6];
     ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
     R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);

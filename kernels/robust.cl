@@ -15,11 +15,10 @@ __kernel void minmax_partials(__global const float *x, const slab_t sl, __global
     __local float lo[WG], hi[WG], bad[WG];
     const int lid = get_local_id(0);
     float a = INFINITY, b = -INFINITY, nb = 0.0f;
-    long first, end, step;
-    my_rays(slab_count(sl), &first, &end, &step);
-    for (long r = first; r < end; r += step) {
-        int j, i, l, k;
-        const float v = x[slab_index(sl, r, &j, &i, &l, &k)];
+    ray_cursor q;
+    for (ray_begin(sl, &q); q.r < q.end; ray_next(sl, &q)) {
+        const int j = q.j, i = q.i, l = q.l, k = q.k;
+        const float v = x[q.n];
         if (isfinite(v)) {
             a = fmin(a, v);
             b = fmax(b, v);
@@ -53,11 +52,10 @@ __kernel void histogram(__global const float *x, const slab_t sl, const int absd
     const int lid = get_local_id(0);
     for (int b = lid; b < NBINS; b += WG) lh[b] = 0;
     barrier(CLK_LOCAL_MEM_FENCE);
-    long first, end, step;
-    my_rays(slab_count(sl), &first, &end, &step);
-    for (long r = first; r < end; r += step) {
-        int j, i, l, k;
-        float v = x[slab_index(sl, r, &j, &i, &l, &k)];
+    ray_cursor q;
+    for (ray_begin(sl, &q); q.r < q.end; ray_next(sl, &q)) {
+        const int j = q.j, i = q.i, l = q.l, k = q.k;
+        float v = x[q.n];
         if (absdev) v = fabs(v - centre);
         const float f = (v - lo) * inv_width;
         if (f >= 0.0f && f < (float)NBINS) atomic_inc(&lh[(int)f]);
@@ -86,10 +84,8 @@ __kernel void robust_weights(__global const float *R, __global const float *prio
                              const float inv_cs, const int kind, const slab_t sl, __global float *w) {
     /* w = ψ(R/(cσ))/(R/(cσ)) · prior on the rays of the slab (the host zeroes w elsewhere);
      * inv_cs = 1/(cσ) (σ > 0, checked on the host) */
-    const long g = get_global_id(0);
-    if (g >= slab_count(sl)) return;
-    int j, i, l, k;
-    const long n = slab_index(sl, g, &j, &i, &l, &k);
+    int j, i, l, k, n;
+    if (!slab_ray3(sl, &j, &i, &l, &k, &n)) return;
     float v = robust_w(R[n] * inv_cs, kind);
     if (has_prior) v *= prior[n];
     w[n] = v;
@@ -101,11 +97,10 @@ __kernel void loss_partials(__global const float *R, __global const float *prior
     __local double scratch[WG];
     const int lid = get_local_id(0);
     double acc = 0.0;
-    long first, end, step;
-    my_rays(slab_count(sl), &first, &end, &step);
-    for (long r = first; r < end; r += step) {
-        int j, i, l, k;
-        const long n = slab_index(sl, r, &j, &i, &l, &k);
+    ray_cursor q;
+    for (ray_begin(sl, &q); q.r < q.end; ray_next(sl, &q)) {
+        const int j = q.j, i = q.i, l = q.l, k = q.k;
+        const int n = q.n;
         if (has_prior && !(prior[n] > 0.0f)) continue;
         acc += robust_rho((double)R[n] * inv_cs, kind);
     }

@@ -37,6 +37,7 @@ COPY_FLOATS = 1 << 25
 
 #: Minimal float32 bytes per light-field sample of each stage (module docstring).
 BYTES_PER_SAMPLE = {
+    "upload": 4 * 2,                 # validate both host frames and copy them into the backend's memory
     "gradients": 4 * (2 + 5),        # read L0, L1; write L_i, L_j, L_k, L_l, L_τ
     "rows+reduction": 4 * 5,         # read the five gradient fields
     "solve": 0,
@@ -95,10 +96,15 @@ def _timed(fn: Callable[[], object], sync: Callable[[], None], repeat: int):
 
 
 def _stage_fns(be, L0, L1, K) -> Dict[str, Callable[[], object]]:
+    """The timed calls. Every stage after ``upload`` starts from frames already in the backend's
+    memory (:func:`lfkernels.to_device`), as a camera pipeline that keeps its frames there would."""
+    from .backend import to_device
     from .pipeline import detect_change, estimate_motion, prepare_frames
     from .reference.normal import solve
 
-    frames = prepare_frames(L0, L1, K, backend=be)
+    D0, D1 = to_device(L0, be), to_device(L1, be)
+    frames = prepare_frames(D0, D1, K)
+    be.compute_gradients(frames)
     ne = be.normal_equations(frames)
     tw = solve(ne, max_condition=np.inf).twist
     tw = np.where(np.isfinite(tw), tw, 0.0)
@@ -108,15 +114,21 @@ def _stage_fns(be, L0, L1, K) -> Dict[str, Callable[[], object]]:
         w, _ = be.robust_weights(frames, R, "cauchy")
         return solve(be.normal_equations(frames, w), max_condition=np.inf)
 
+    def grads():
+        f = prepare_frames(D0, D1, K)
+        be.compute_gradients(f)
+        return f
+
     return {
-        "gradients": lambda: prepare_frames(L0, L1, K, backend=be),
+        "upload": lambda: (to_device(L0, be), to_device(L1, be)),
+        "gradients": grads,
         "rows+reduction": lambda: be.normal_equations(frames),
         "solve": lambda: solve(ne),
         "residual": lambda: be.residual(frames, tw),
         "irls-iteration": irls,
-        "estimate-plain": lambda: estimate_motion(L0, L1, K, backend=be, robust=False),
-        "estimate-robust": lambda: estimate_motion(L0, L1, K, backend=be, robust=True),
-        "detect-change": lambda: detect_change(L0, L1, K, backend=be),
+        "estimate-plain": lambda: estimate_motion(D0, D1, K, robust=False),
+        "estimate-robust": lambda: estimate_motion(D0, D1, K, robust=True),
+        "detect-change": lambda: detect_change(D0, D1, K),
     }
 
 

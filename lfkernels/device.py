@@ -26,6 +26,8 @@ __all__ = ["KernelBackend", "Bands", "band_tables", "geometry_tables", "select_r
 
 #: Robust weight functions as the kernels number them.
 ROBUST_CODES = {"cauchy": 0, "huber": 1, "tukey": 2}
+#: Light fields of this many samples or more are refused by the kernels (32-bit indexing).
+MAX_SAMPLES = 2 ** 31
 #: Histogram bins per selection pass and passes per median (1024³ ≈ 2³⁰ resolution of the range).
 NBINS = 1024
 LEVELS = 3
@@ -217,6 +219,9 @@ class KernelBackend(Backend):
             raise ValueError(f"form: backend {self.name!r} implements the ray-space form only, got {form!r} "
                              "(use backend='numpy' for the Lambertian form)")
         shape = tuple(shape)
+        if int(np.prod(shape)) >= MAX_SAMPLES:
+            raise ValueError(f"L0: {int(np.prod(shape))} samples; the kernel backends index in 32 bits "
+                             f"(fewer than {MAX_SAMPLES} samples); use backend='numpy' or crop")
         key = (shape, border, tuple((a, tuple(bank[a].prefilter), tuple(bank[a].derivative)) for a in AXES))
         cache = self.__dict__.setdefault("_band_cache", {})
         if key not in cache:

@@ -251,6 +251,7 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
     candidate, two residual passes and one MAD; only one residual is held at a time.
     """
     be = frames.backend
+    be.compute_gradients(frames)  # every step from here on needs the gradient fields: have them once
     T, S, V, U, _ = frames.shape
     mt, ms, mv, mu = frames.margin
     nv, nu = (min(START_TILES[0], V - 2 * mv), min(START_TILES[1], U - 2 * mu))

@@ -17,7 +17,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ..device import NBINS, KernelBackend, slab_size
+from ..device import NBINS, KernelBackend
 
 WG = 64
 ENV = "LFKERNELS_OPENCL_DEVICE"
@@ -149,8 +149,15 @@ class OpenCLBackend(KernelBackend):
         return np.array([tuple(int(b) for b in bounds)], dtype=SLAB_DTYPE)[0]
 
     @staticmethod
-    def _elementwise(n: int) -> Tuple[int]:
-        return (max(WG, ((int(n) + WG - 1) // WG) * WG),)
+    def _grid(n0: int, n1: int, n2: int):
+        """Global and local size of a (pixel-in-row, row, view) launch: WG work-items along the row
+        (contiguous in memory: coalesced on a GPU, one vector loop on a CPU); the kernel drops the excess."""
+        return ((n0 + WG - 1) // WG * WG, n1, n2), (WG, 1, 1)
+
+    def _slab_grid(self, bounds):
+        """The (k·C + c, l, view) launch of an elementwise kernel over a slab (common.cl: slab_ray3)."""
+        C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds[4:]
+        return self._grid((k1 - k0) * C, l1 - l0, (j1 - j0) * (i1 - i0))
 
     def _reduction(self):
         return (self.groups * WG,), (WG,)
@@ -174,13 +181,13 @@ class OpenCLBackend(KernelBackend):
         st, taps, los = dev
         j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
-        self.k["view_filter"](self.queue, (U * C, V, (j1 - j0) * (i1 - i0)), None, L0, L1, st, taps, los,
+        self.k["view_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), L0, L1, st, taps, los,
                               np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *out)
 
     def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
         st, taps, los = dev
         V, U = bands.n[2], bands.n[3]
-        self.k["space_filter"](self.queue, (U * C, V, nviews), None, *inter, st, taps, los, np.int32(C),
+        self.k["space_filter"](self.queue, *self._grid(U * C, V, nviews), *inter, st, taps, los, np.int32(C),
                                *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
@@ -201,7 +208,7 @@ class OpenCLBackend(KernelBackend):
 
     def _residual(self, data, twist, bounds, R) -> None:
         g = data["g"]
-        self.k["residual"](self.queue, self._elementwise(slab_size(bounds)), None, g["L_i"], g["L_j"], g["L_k"],
+        self.k["residual"](self.queue, *self._slab_grid(bounds), g["L_i"], g["L_j"], g["L_k"],
                            g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], *[np.float32(x) for x in twist],
                            R)
 
@@ -219,7 +226,7 @@ class OpenCLBackend(KernelBackend):
         return out
 
     def _weights(self, R, prior, inv_cs: float, kind: int, w, bounds) -> None:
-        self.k["robust_weights"](self.queue, self._elementwise(slab_size(bounds)), None, R,
+        self.k["robust_weights"](self.queue, *self._slab_grid(bounds), R,
                                  prior if prior is not None else R, np.int32(prior is not None), np.float32(inv_cs),
                                  np.int32(kind), self._slab(bounds), w)
 
