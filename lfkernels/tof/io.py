@@ -1,0 +1,317 @@
+"""Loaders for RGB-D / ToF data and trajectory files (formats of ``../shared/data/README.md``).
+
+* **RGB-D folders** (ICL-NUIM as shipped with Open3D's test data): ``color/NNNNN.jpg``,
+  ``depth/NNNNN.png`` (uint16, millimetres: ``depth_scale = 1000``), an optional ``rgbd.match``
+  (``depth/NNNNN.png color/NNNNN.jpg`` per line) and ``trajectory.log``. TUM RGB-D PNGs use
+  ``depth_scale = 5000`` (raw units per metre). Invalid depth (0) becomes NaN.
+* **trajectory.log** (Redwood / Open3D / ICL-NUIM "log" format): per frame a header line of three
+  integers (``i j n``, frame ids and count) and a 4×4 camera-to-world pose (metres), 4 lines.
+  The relative pose of frame ``b`` in frame ``a`` is ``inv(P_a) · P_b`` — in the twist convention of
+  DESIGN.md §2 (``X_a = R X_b + q``) exactly the pose :func:`relative_twist` returns.
+* **TUM trajectory**: one pose per line, ``timestamp tx ty tz qx qy qz qw`` (camera-to-world,
+  Hamilton unit quaternion, scalar last); ``#`` comment lines.
+* **Azure Kinect capture** ``.npz``: ``depth_mm`` (uint16 millimetres) and ``ir`` (uint16 active
+  brightness, the ToF amplitude).
+
+Nothing here is needed by the estimators, and nothing reads ``../shared/data`` unless asked.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, List, Optional, Sequence, Tuple, Union
+
+import cv2
+import numpy as np
+
+from ..geometry import twist_from_pose
+from .camera import as_depth, as_intensity, intrinsics_matrix
+
+__all__ = ["ICL_INTRINSICS", "TUM_INTRINSICS", "to_gray", "read_intensity", "read_depth", "RGBDFolder",
+           "load_rgbd_folder", "read_trajectory_log", "write_trajectory_log", "read_tum_trajectory",
+           "write_tum_trajectory", "relative_pose", "relative_twist", "ToFCapture", "load_azure_kinect_npz",
+           "quaternion_to_matrix", "matrix_to_quaternion"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: ICL-NUIM (and the PrimeSense default): fx = fy = 525, cx = 319.5, cy = 239.5 (0-based).
+ICL_INTRINSICS = intrinsics_matrix(525.0, 525.0, 319.5, 239.5)
+#: TUM RGB-D "ROS default" intrinsics (fr1 calibration is different; TUM recommends these for the
+#: pre-registered depth): fx = fy = 525, cx = 319.5, cy = 239.5.
+TUM_INTRINSICS = ICL_INTRINSICS.copy()
+
+_REC601 = (0.299, 0.587, 0.114)
+
+
+def to_gray(img: np.ndarray, order: str = "rgb") -> np.ndarray:
+    """Rec. 601 luma ``0.299 R + 0.587 G + 0.114 B`` as float64 in [0, 1] (``order`` "rgb" or "bgr")."""
+    arr = np.asarray(img)
+    if arr.ndim == 2:
+        return as_intensity(arr, "img")
+    if arr.ndim != 3 or arr.shape[2] not in (3, 4):
+        raise ValueError(f"img: expected (H, W), (H, W, 3) or (H, W, 4), got shape {arr.shape}")
+    if order not in ("rgb", "bgr"):
+        raise ValueError(f"order: expected 'rgb' or 'bgr', got {order!r}")
+    ch = [as_intensity(arr[..., c], "img") for c in range(3)]
+    if order == "bgr":
+        ch = ch[::-1]
+    return _REC601[0] * ch[0] + _REC601[1] * ch[1] + _REC601[2] * ch[2]
+
+
+def _imread(path: PathLike) -> np.ndarray:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"path: no such image file: {p}")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"path: OpenCV could not decode {p}")
+    return img
+
+
+def read_intensity(path: PathLike) -> np.ndarray:
+    """An image file as grey float64 in [0, 1] (colour converted with Rec. 601 luma)."""
+    return to_gray(_imread(path), order="bgr")  # OpenCV decodes colour as BGR
+
+
+def read_depth(path: PathLike, depth_scale: float = 1000.0) -> np.ndarray:
+    """A 16-bit depth PNG as metres (float64), NaN where invalid (raw 0).
+
+    ``depth_scale`` = raw units per metre: 1000 for ICL-NUIM / Open3D / Azure Kinect millimetres,
+    5000 for TUM RGB-D.
+    """
+    raw = _imread(path)
+    if raw.ndim != 2 or not np.issubdtype(raw.dtype, np.integer):
+        raise ValueError(f"path: {path} is not a single-channel integer depth image (got {raw.dtype}, {raw.shape})")
+    Z, _ = as_depth(raw, "depth", depth_scale)
+    return Z
+
+
+@dataclass
+class RGBDFolder:
+    """An RGB-D sequence on disk: paired colour / depth files, intrinsics, optional ground truth.
+
+    Attributes
+    ----------
+    path : Path
+    color, depth : list of Path
+        Paired files, frame order.
+    K : ndarray (3, 3)
+    depth_scale : float
+        Raw depth units per metre.
+    poses : list of ndarray (4, 4) or None
+        Camera-to-world ground truth from ``trajectory.log`` (metres).
+    """
+
+    path: Path
+    color: List[Path]
+    depth: List[Path]
+    K: np.ndarray
+    depth_scale: float
+    poses: Optional[List[np.ndarray]]
+
+    def __len__(self) -> int:
+        return len(self.color)
+
+    def frame(self, i: int) -> Tuple[np.ndarray, np.ndarray]:
+        """``(I, Z)``: grey intensity in [0, 1] and depth in metres (NaN invalid) of frame ``i``."""
+        return read_intensity(self.color[i]), read_depth(self.depth[i], self.depth_scale)
+
+    def pairs(self) -> Iterator[Tuple[int, int]]:
+        """Consecutive index pairs ``(i, i + 1)``."""
+        return ((i, i + 1) for i in range(len(self) - 1))
+
+    def true_twist(self, a: int, b: int) -> np.ndarray:
+        """Ground-truth twist of frame ``b`` in frame ``a`` (DESIGN.md convention)."""
+        if self.poses is None:
+            raise ValueError(f"{self.path}: no trajectory.log ground truth")
+        return relative_twist(self.poses[a], self.poses[b])
+
+
+def load_rgbd_folder(path: PathLike, *, K=None, depth_scale: float = 1000.0) -> RGBDFolder:
+    """An ICL-NUIM / Open3D-style RGB-D folder (module docstring).
+
+    Pairs come from ``rgbd.match`` when present, else from sorted ``color/`` and ``depth/`` listings
+    (which must then have equal length). ``K`` defaults to :data:`ICL_INTRINSICS`.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise FileNotFoundError(f"path: not a folder: {root}")
+    match = root / "rgbd.match"
+    if match.is_file():
+        color, depth = [], []
+        for n, line in enumerate(match.read_text().splitlines(), 1):
+            parts = line.split()
+            if not parts:
+                continue
+            if len(parts) != 2:
+                raise ValueError(f"{match}:{n}: expected 'depth/FILE color/FILE', got {line!r}")
+            depth.append(root / parts[0])
+            color.append(root / parts[1])
+    else:
+        exts = {".png", ".jpg", ".jpeg"}
+        color = sorted(p for p in (root / "color").glob("*") if p.suffix.lower() in exts)
+        depth = sorted(p for p in (root / "depth").glob("*") if p.suffix.lower() in exts)
+        if not color or len(color) != len(depth):
+            raise ValueError(f"path: {root} needs color/ and depth/ with the same number of images "
+                             f"(found {len(color)} and {len(depth)})")
+    traj = root / "trajectory.log"
+    poses = None
+    if traj.is_file():
+        poses = [P for _, P in read_trajectory_log(traj)]
+        if len(poses) != len(color):
+            raise ValueError(f"{traj}: {len(poses)} poses for {len(color)} frames")
+    return RGBDFolder(root, color, depth, ICL_INTRINSICS.copy() if K is None else np.asarray(K, np.float64),
+                      float(depth_scale), poses)
+
+
+# ------------------------------------------------------------------------------------------ trajectories
+def read_trajectory_log(path: PathLike) -> List[Tuple[Tuple[int, int, int], np.ndarray]]:
+    """``[(header (i, j, n), P (4, 4)), …]`` of a ``trajectory.log`` file."""
+    lines = [ln.split() for ln in Path(path).read_text().splitlines() if ln.strip()]
+    if len(lines) % 5:
+        raise ValueError(f"{path}: expected blocks of 5 lines (header + 4×4 matrix), got {len(lines)} lines")
+    out = []
+    for k in range(0, len(lines), 5):
+        head = lines[k]
+        if len(head) != 3:
+            raise ValueError(f"{path}: line {k + 1}: expected a header of 3 integers, got {' '.join(head)!r}")
+        rows = lines[k + 1:k + 5]
+        if any(len(r) != 4 for r in rows):
+            raise ValueError(f"{path}: lines {k + 2}-{k + 5}: expected a 4×4 matrix")
+        P = np.array([[float(x) for x in r] for r in rows])
+        out.append((tuple(int(h) for h in head), P))
+    return out
+
+
+def write_trajectory_log(path: PathLike, poses: Sequence[np.ndarray],
+                         headers: Optional[Sequence[Tuple[int, int, int]]] = None) -> Path:
+    """Write 4×4 camera-to-world poses as ``trajectory.log`` (headers default to ``i i n``... as
+    Open3D writes them: ``(i, i, len(poses))``)."""
+    p = Path(path)
+    n = len(poses)
+    with p.open("w") as fh:
+        for i, P in enumerate(poses):
+            P = np.asarray(P, dtype=np.float64)
+            if P.shape != (4, 4):
+                raise ValueError(f"poses[{i}]: expected a 4×4 matrix, got shape {P.shape}")
+            h = (i, i, n) if headers is None else headers[i]
+            fh.write(f"{int(h[0])} {int(h[1])} {int(h[2])}\n")
+            for row in P:
+                fh.write(" ".join(repr(float(x)) for x in row) + "\n")
+    return p
+
+
+def quaternion_to_matrix(q) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``(q_x, q_y, q_z, q_w)`` (Hamilton, scalar last)."""
+    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def matrix_to_quaternion(R) -> np.ndarray:
+    """Unit quaternion ``(q_x, q_y, q_z, q_w)`` with ``q_w ≥ 0`` of a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = np.trace(R)
+    # Branch on the largest of (w, x, y, z)² for numerical stability.
+    k = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
+    if k == 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+    elif k == 1:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif k == 2:
+        s = 2.0 * np.sqrt(1.0 - R[0, 0] + R[1, 1] - R[2, 2])
+        q = [(R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 - R[0, 0] - R[1, 1] + R[2, 2])
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4, (R[1, 0] - R[0, 1]) / s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def read_tum_trajectory(path: PathLike) -> Tuple[np.ndarray, List[np.ndarray]]:
+    """``(timestamps (N,), poses [4×4 camera-to-world])`` of a TUM trajectory file."""
+    ts, poses = [], []
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        if len(parts) != 8:
+            raise ValueError(f"{path}:{n}: expected 'timestamp tx ty tz qx qy qz qw', got {s!r}")
+        v = [float(x) for x in parts]
+        P = np.eye(4)
+        P[:3, :3] = quaternion_to_matrix(v[4:8])
+        P[:3, 3] = v[1:4]
+        ts.append(v[0])
+        poses.append(P)
+    return np.array(ts), poses
+
+
+def write_tum_trajectory(path: PathLike, timestamps: Sequence[float], poses: Sequence[np.ndarray]) -> Path:
+    """Write ``timestamp tx ty tz qx qy qz qw`` lines (camera-to-world poses)."""
+    if len(timestamps) != len(poses):
+        raise ValueError(f"timestamps: {len(timestamps)} values for {len(poses)} poses")
+    p = Path(path)
+    with p.open("w") as fh:
+        fh.write("# timestamp tx ty tz qx qy qz qw\n")
+        for t, P in zip(timestamps, poses):
+            P = np.asarray(P, dtype=np.float64)
+            if P.shape != (4, 4):
+                raise ValueError(f"poses: expected 4×4 matrices, got shape {P.shape}")
+            q = matrix_to_quaternion(P[:3, :3])
+            fh.write(" ".join(f"{x:.9f}" for x in [float(t), *P[:3, 3], *q]) + "\n")
+    return p
+
+
+def relative_pose(Pa, Pb) -> np.ndarray:
+    """``inv(P_a) · P_b``: frame ``b`` in frame ``a`` (camera-to-world inputs)."""
+    Pa = np.asarray(Pa, dtype=np.float64)
+    Pb = np.asarray(Pb, dtype=np.float64)
+    Ra, ta = Pa[:3, :3], Pa[:3, 3]
+    inv = np.eye(4)
+    inv[:3, :3], inv[:3, 3] = Ra.T, -Ra.T @ ta
+    return inv @ Pb
+
+
+def relative_twist(Pa, Pb) -> np.ndarray:
+    """Twist ``(q, ω)`` of frame ``b`` in frame ``a``: ``X_a = exp([ω]×) X_b + q`` (DESIGN.md §2)."""
+    T = relative_pose(Pa, Pb)
+    return twist_from_pose(T[:3, :3], T[:3, 3])
+
+
+# ------------------------------------------------------------------------------------------ ToF capture
+@dataclass
+class ToFCapture:
+    """A ToF frame: depth (metres, NaN invalid) and amplitude / active brightness (float, raw counts)."""
+
+    depth: np.ndarray
+    amplitude: np.ndarray
+    path: Path
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.isfinite(self.depth)
+
+
+def load_azure_kinect_npz(path: PathLike) -> ToFCapture:
+    """An Azure Kinect capture ``.npz`` with ``depth_mm`` (uint16 mm) and ``ir`` (uint16 active brightness).
+
+    Depth 0 (no return, saturated or filtered pixels) becomes NaN. The IR image is returned in raw
+    counts as float64 — as a ToF *amplitude* its scale only matters relatively (noise weights).
+    """
+    p = Path(path)
+    with np.load(p) as d:
+        missing = {"depth_mm", "ir"} - set(d.files)
+        if missing:
+            raise ValueError(f"path: {p} lacks {sorted(missing)} (has {d.files})")
+        depth_raw, ir = d["depth_mm"], d["ir"]
+    if depth_raw.shape != ir.shape:
+        raise ValueError(f"path: depth_mm {depth_raw.shape} and ir {ir.shape} differ in shape")
+    Z, _ = as_depth(depth_raw, "depth_mm", 1000.0)
+    return ToFCapture(depth=Z, amplitude=ir.astype(np.float64), path=p)

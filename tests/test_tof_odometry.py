@@ -1,0 +1,144 @@
+"""ToF / RGB-D camera ego-motion: accuracy targets of issue 5 (synthetic and ICL-NUIM)."""
+
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from conftest import requires_data
+from lfkernels import tof
+
+KINECT = 1.425e-3  # σ_Z = 1.425e-3 Z² m
+
+
+def terr(est, case):
+    """Translation error (m) and rotation error (rad)."""
+    return (float(np.linalg.norm(est.twist[:3] - case.twist[:3])),
+            float(np.linalg.norm(est.twist[3:] - case.twist[3:])))
+
+
+@lru_cache(maxsize=None)
+def room(fraction=0.0, seed=0, textured=True, noise="kinect", level=KINECT):
+    return tof.make_rgbd_scene(object_fraction=fraction, range_noise=level, intensity_noise=0.005 if textured else 0,
+                               seed=seed, textured=textured, noise=noise)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_static_room_within_a_millimetre(seed):
+    c = room(0.0, seed)
+    est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    t, r = terr(est, c)
+    assert est.ok and est.converged and est.levels == 2
+    # the true motion is 2.7 cm and 0.45°: errors of 0.1–0.5 mm / 0.002–0.01° measured
+    assert t < 1e-3 and np.degrees(r) < 0.02, (t, np.degrees(r))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_moving_object_30_percent_robust_within_2x_static_while_plain_fails(seed):
+    static = room(0.0, seed)
+    moving = room(0.3, seed)
+    assert 0.28 < moving.moving0.mean() < 0.32
+    e_static = terr(tof.estimate_motion(static.I0, static.Z0, static.I1, static.Z1, static.K), static)
+    rob = tof.estimate_motion(moving.I0, moving.Z0, moving.I1, moving.Z1, moving.K)
+    plain = tof.estimate_motion(moving.I0, moving.Z0, moving.I1, moving.Z1, moving.K, robust=False)
+    e_rob, e_plain = terr(rob, moving), terr(plain, moving)
+    assert rob.ok and rob.converged
+    assert e_rob[0] <= 2 * e_static[0] and e_rob[1] <= 2 * e_static[1], (e_rob, e_static)
+    assert e_plain[0] > 10 * e_static[0], (e_plain, e_static)   # measured: 28–80 mm vs < 0.5 mm
+    # the robust weights reject the object (frame-0 pixels that see it) and keep the background
+    w = rob.weights[..., 0]
+    obj = moving.moving0 & rob.valid
+    bg = ~moving.moving & rob.valid
+    assert np.median(w[obj]) < 0.1 < 0.8 < np.median(w[bg])
+
+
+def test_cauchy_is_dragged_by_a_near_object_tukey_is_not():
+    # Documents DEFAULT_ROBUST: with σ_Z ∝ Z² the near object's range rows weigh much more.
+    c = room(0.3, 0)
+    cauchy = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, robust="cauchy")
+    default = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    assert default.robust == "tukey"
+    assert terr(cauchy, c)[0] > 10 * terr(default, c)[0]
+
+
+def test_one_shot_is_the_single_closed_form_solve():
+    tw = np.array([0.002, -0.001, 0.0015, 0.0008, -0.001, 0.0005])   # ~0.1 px: the linear regime
+    c = tof.make_rgbd_scene(tw, seed=3)
+    est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, one_shot=True)
+    assert est.ok and est.iterations == 1 and est.levels == 1 and est.robust is False and est.weights is None
+    assert np.linalg.norm(est.twist - tw) / np.linalg.norm(tw) < 0.03   # measured 1 %
+    # at 2 cm the linearisation at zero motion is far off; the iterations are what fix it
+    big = room(0.0, 0)
+    one = tof.estimate_motion(big.I0, big.Z0, big.I1, big.Z1, big.K, one_shot=True)
+    it = tof.estimate_motion(big.I0, big.Z0, big.I1, big.Z1, big.K)
+    assert terr(it, big)[0] < 0.5 * terr(one, big)[0]   # measured 0.34 mm vs 1.2 mm
+
+
+def test_range_alone_recovers_the_motion_of_a_textureless_room():
+    c = room(0.0, 0, textured=False)
+    assert np.ptp(c.I0) == 0
+    est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, channels="range")
+    both = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    t, r = terr(est, c)
+    # range noise is 1.3 cm per frame on the 3 m wall: measured 4.8 mm / 0.06°
+    assert est.ok and t < 1e-2 and np.degrees(r) < 0.15, (t, np.degrees(r))
+    # with no texture the intensity rows are all zero: "both" must give the same answer, not fail
+    assert both.ok and np.allclose(both.twist, est.twist, atol=1e-4)
+
+
+def test_textureless_flat_wall_is_refused_with_a_reason():
+    H, W = 60, 80
+    K = tof.intrinsics_matrix(65.0, 65.0, 39.5, 29.5)
+    I = np.full((H, W), 0.5)
+    Z = np.full((H, W), 2.0)
+    est = tof.estimate_motion(I, Z, I, Z, K)
+    assert not est.ok and np.all(np.isnan(est.twist))
+    assert "q_x" in est.reason or "ill-conditioned" in est.reason
+
+
+def test_tof_noise_model_uses_the_amplitude():
+    c = tof.make_rgbd_scene(range_noise=0.003, intensity_noise=0.005, noise="tof", seed=4)
+    est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, noise="tof", amplitude=c.A0)
+    t, r = terr(est, c)
+    assert est.ok and t < 1.5e-3 and np.degrees(r) < 0.03, (t, np.degrees(r))
+    with pytest.raises(ValueError, match="amplitude"):
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, noise="tof", amplitude=c.A0[:-1])
+
+
+def test_frames_that_do_not_overlap_are_flagged():
+    c = room(0.0, 0)
+    far = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, init=[3.0, 0, 0, 0, 0, 0], robust=False, iterations=1,
+                              levels=1)
+    assert not far.ok and far.reason
+
+
+def test_repeated_runs_are_bit_identical():
+    c = room(0.3, 1)
+    a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    assert np.array_equal(a.twist, b.twist)
+
+
+# ------------------------------------------------------------------------------------ ICL-NUIM
+@lru_cache(maxsize=None)
+def icl_errors():
+    from lfkernels.tof import io
+
+    seq = io.load_rgbd_folder(requires_data("rgbd", "icl_livingroom1"))
+    out = []
+    for a, b in seq.pairs():
+        I0, Z0 = seq.frame(a)
+        I1, Z1 = seq.frame(b)
+        gt = seq.true_twist(a, b)
+        est = tof.estimate_motion(I0, Z0, I1, Z1, seq.K)
+        assert est.ok, est.reason
+        out.append((np.linalg.norm(est.twist[:3] - gt[:3]), np.linalg.norm(est.twist[3:] - gt[3:])))
+    return np.array(out)
+
+
+def test_icl_consecutive_pairs_median_error_below_1mm_and_002deg():
+    e = icl_errors()
+    assert len(e) == 4
+    # measured here: 0.32–0.50 mm and 0.008–0.014° per pair (motion 2.3–2.6 cm, 0.74–0.77°)
+    assert np.median(e[:, 0]) <= 1e-3, e[:, 0]
+    assert np.degrees(np.median(e[:, 1])) <= 0.02, np.degrees(e[:, 1])
