@@ -47,22 +47,44 @@ __kernel void minmax_partials(__global const float *x, const slab_t sl, __global
 
 __kernel void histogram(__global const float *x, const slab_t sl, const int absdev, const float centre,
                         const float lo, const float inv_width, __global int *hist) {
-    /* absdev = 0: bins of x; 1: bins of |x - centre| */
+    /* absdev = 0: bins of x; 1: bins of |x - centre|.
+     * GPU: one work-group histogram in local memory, atomic increments. CPU (PoCL runs a group's items
+     * in one loop, where atomics serialise and do not vectorise): a private histogram per work-item
+     * (NBINS·WG ints of the CPU's large local memory), plain increments, summed after the barrier. */
+#if INTERLEAVE
     __local int lh[NBINS];
+    #define SLOT(b) (b)
+#else
+    __local int lh[NBINS * WG];
+    #define SLOT(b) (lid * NBINS + (b))
+#endif
     const int lid = get_local_id(0);
-    for (int b = lid; b < NBINS; b += WG) lh[b] = 0;
+    for (int b = lid; b < (int)(sizeof(lh) / sizeof(int)); b += WG) lh[b] = 0;
     barrier(CLK_LOCAL_MEM_FENCE);
     ray_cursor q;
     for (ray_begin(sl, &q); q.r < q.end; ray_next(sl, &q)) {
-        const int j = q.j, i = q.i, l = q.l, k = q.k;
         float v = x[q.n];
         if (absdev) v = fabs(v - centre);
         const float f = (v - lo) * inv_width;
-        if (f >= 0.0f && f < (float)NBINS) atomic_inc(&lh[(int)f]);
+        if (f >= 0.0f && f < (float)NBINS) {
+#if INTERLEAVE
+            atomic_inc(&lh[(int)f]);
+#else
+            lh[SLOT((int)f)] += 1;
+#endif
+        }
     }
     barrier(CLK_LOCAL_MEM_FENCE);
-    for (int b = lid; b < NBINS; b += WG)
-        if (lh[b]) atomic_add(&hist[b], lh[b]);
+    for (int b = lid; b < NBINS; b += WG) {
+#if INTERLEAVE
+        const int c = lh[b];
+#else
+        int c = 0;
+        for (int w = 0; w < WG; ++w) c += lh[w * NBINS + b];
+#endif
+        if (c) atomic_add(&hist[b], c);
+    }
+    #undef SLOT
 }
 
 inline float robust_w(const float x, const int kind) {

@@ -1,6 +1,7 @@
 """Wall-clock timings of estimate_motion / detect_change per backend (median of runs after a warm-up).
 
-Usage: python perf/reference_timing.py [--repeat N] [--backends numpy opencl ...]
+Usage: python perf/reference_timing.py [--repeat N] [--backends numpy opencl ...] [--cases synthetic hci]
+       [--stages plain robust detect]
 """
 
 from __future__ import annotations
@@ -33,12 +34,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--backends", nargs="+", default=["numpy"])
+    ap.add_argument("--cases", nargs="+", default=["synthetic", "hci"], choices=["synthetic", "hci"])
+    ap.add_argument("--stages", nargs="+", default=["plain", "robust", "detect"], choices=["plain", "robust", "detect"])
     args = ap.parse_args()
     cases = []
-    c = synth.make_scene("moving-object", shape=(9, 9, 96, 96))
-    cases.append(("synthetic moving-object 9x9x96x96x1", c.L0, c.L1, c.intrinsics))
+    if "synthetic" in args.cases:
+        c = synth.make_scene("moving-object", shape=(9, 9, 96, 96))
+        cases.append(("synthetic moving-object 9x9x96x96x1", c.L0, c.L1, c.intrinsics))
     hci = DATA / "lf" / "hci_antinous"
-    if hci.exists():
+    if "hci" in args.cases and hci.exists():
         from lfkernels.io import load_lightfield
 
         L = load_lightfield(hci, grayscale=True).L
@@ -51,11 +55,17 @@ def main() -> None:
     for name, L0, L1, K in cases:
         rays = L0.size
         for be in args.backends:
-            plain = timed(lambda: estimate_motion(L0, L1, K, robust=False, backend=be), args.repeat)
-            rob = timed(lambda: estimate_motion(L0, L1, K, robust=True, backend=be), args.repeat)
-            det = timed(lambda: detect_change(L0, L1, K, backend=be), args.repeat)
-            cell = lambda t: f"{t[0]:.2f} s ({t[1]:.2f}-{t[2]:.2f})"  # noqa: E731
-            print(f"| {name} | {rays / 1e6:.2f} M | {be} | {cell(plain)} | {cell(rob)} | {cell(det)} |", flush=True)
+            fns = {"plain": lambda: estimate_motion(L0, L1, K, robust=False, backend=be),
+                   "robust": lambda: estimate_motion(L0, L1, K, robust=True, backend=be),
+                   "detect": lambda: detect_change(L0, L1, K, backend=be)}
+            cells = []
+            for stage in ("plain", "robust", "detect"):
+                if stage in args.stages:
+                    t = timed(fns[stage], args.repeat)
+                    cells.append(f"{t[0]:.2f} s ({t[1]:.2f}-{t[2]:.2f})")
+                else:
+                    cells.append("")
+            print(f"| {name} | {rays / 1e6:.2f} M | {be} | {' | '.join(cells)} |", flush=True)
 
 
 if __name__ == "__main__":
