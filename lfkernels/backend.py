@@ -21,6 +21,10 @@ from .reference.normal import NormalEquations
 __all__ = ["Backend", "DeviceArray", "Frames", "to_device", "tile_slices", "register_backend", "get_backend", "available_backends", "BACKENDS"]
 
 
+#: The gradient fields of stage 1, by name.
+GRADIENTS = ("L_s", "L_t", "L_u", "L_v", "L_tau")
+
+
 @dataclass
 class Frames:
     """A frame pair prepared by a backend: gradients computed, ready for rows and reductions.
@@ -166,8 +170,8 @@ class Backend(ABC):
         """A handle as a host float64 array of shape (T, S, V, U, C)."""
 
     @abstractmethod
-    def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
-        """The gradient fields as host arrays ``{"L_s", "L_t", "L_u", "L_v", "L_tau"}``."""
+    def gradients(self, frames: Frames, names=GRADIENTS) -> Dict[str, np.ndarray]:
+        """The gradient fields ``names`` (any of ``"L_s", "L_t", "L_u", "L_v", "L_tau"``) as host arrays."""
 
     def synchronize(self) -> None:
         """Wait until every queued operation has finished (for timing); a no-op on synchronous backends."""

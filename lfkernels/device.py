@@ -14,7 +14,7 @@ from typing import Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
 
-from .backend import Backend, Frames, tile_slices
+from .backend import GRADIENTS, Backend, Frames, tile_slices
 from .lightfield import Intrinsics
 from .reference.filters import AXES, FilterBank
 from .reference.gradients import filter_axis
@@ -353,8 +353,13 @@ class KernelBackend(Backend):
     def to_numpy(self, frames: Frames, handle) -> np.ndarray:
         return self._download(handle, frames.shape).astype(np.float64)
 
-    def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
+    def gradients(self, frames: Frames, names=GRADIENTS) -> Dict[str, np.ndarray]:
         self.compute_gradients(frames)
-        g = {k: self.to_numpy(frames, frames.data["g"][k]) for k in OUTPUTS}
-        L_s, L_t, L_u, L_v = frames.intrinsics.chain_rule(g["L_i"], g["L_j"], g["L_k"], g["L_l"])
-        return {"L_s": L_s, "L_t": L_t, "L_u": L_u, "L_v": L_v, "L_tau": g["L_tau"]}
+        out = {}
+        if "L_tau" in names:
+            out["L_tau"] = self.to_numpy(frames, frames.data["g"]["L_tau"])
+        if set(names) - {"L_tau"}:  # the ray gradients need all four index gradients
+            g = {k: self.to_numpy(frames, frames.data["g"][k]) for k in OUTPUTS[:4]}
+            ray = frames.intrinsics.chain_rule(g["L_i"], g["L_j"], g["L_k"], g["L_l"])
+            out.update({k: v for k, v in zip(GRADIENTS[:4], ray) if k in names})
+        return {k: out[k] for k in names}

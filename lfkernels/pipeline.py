@@ -400,7 +400,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         if tw.shape != (6,) or not np.all(np.isfinite(tw)):
             raise ValueError(f"twist: expected 6 finite values, got {twist!r}")
     R = be.to_numpy(frames, be.residual(frames, tw))
-    L_tau = be.gradients(frames)["L_tau"]
+    L_tau = be.gradients(frames, ("L_tau",))["L_tau"]
     use = frames.use
     cm = change_mask(R, frames.margin, threshold, k)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]

@@ -6,7 +6,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from ..backend import Backend, Frames, tile_slices
+from ..backend import GRADIENTS, Backend, Frames, tile_slices
 from ..lightfield import Intrinsics
 from .constraint import constraint_columns
 from .filters import FilterBank
@@ -83,6 +83,6 @@ class NumpyBackend(Backend):
     def to_numpy(self, frames: Frames, handle) -> np.ndarray:
         return np.asarray(handle, dtype=np.float64)
 
-    def gradients(self, frames: Frames) -> Dict[str, np.ndarray]:
+    def gradients(self, frames: Frames, names=GRADIENTS) -> Dict[str, np.ndarray]:
         g: Gradients = frames.data["g"]
-        return {n: getattr(g, n) for n in ("L_s", "L_t", "L_u", "L_v", "L_tau")}
+        return {n: getattr(g, n) for n in names}
