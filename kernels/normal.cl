@@ -55,9 +55,12 @@ inline void accumulate(double acc[28], const float a[6], const double ww, const 
 
 __kernel void normal_partials(__global const float *Li, __global const float *Lj, __global const float *Lk,
                               __global const float *Ll, __global const float *Ltau, __global const float *w,
-                              const int weighted, const slab_t sl, __constant const float *G,
+                              const int weighted, __global const float *prior, const int has_prior,
+                              const float inv_cs, const int kind, const slab_t sl, __constant const float *G,
                               __constant const float *hray, const float D, const float invD,
                               __global double *partials) {
+    /* weighted: 0 none; 1 weights w; 2 IRLS weights straight from the residual w = R:
+     * ψ(R/(cσ))/(R/(cσ)) · prior (robust.cl), so the weights are never stored during the iterations. */
     const int lid = get_local_id(0);
     double acc[28];
     for (int p = 0; p < 28; ++p) acc[p] = 0.0;
@@ -67,7 +70,10 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         const int n = q.n;
         float a[6];
         ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
-        accumulate(acc, a, weighted ? (double)w[n] : 1.0, (double)Ltau[n]);
+        float ww = 1.0f;
+        if (weighted == 1) ww = w[n];
+        if (weighted == 2) ww = robust_w(w[n] * inv_cs, kind) * (has_prior ? prior[n] : 1.0f);
+        accumulate(acc, a, (double)ww, (double)Ltau[n]);
     }
     WRITE_PARTIAL(acc, partials)
 }

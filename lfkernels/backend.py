@@ -169,6 +169,13 @@ class Backend(ABC):
     def to_numpy(self, frames: Frames, handle) -> np.ndarray:
         """A handle as a host float64 array of shape (T, S, V, U, C)."""
 
+    def fetch(self, frames: Frames, handle) -> Callable[[], np.ndarray]:
+        """A callable that returns :meth:`to_numpy` of ``handle`` later (for lazily downloaded results).
+
+        It keeps alive only what the download needs, not the frames' gradient fields.
+        """
+        return lambda: self.to_numpy(frames, handle)
+
     @abstractmethod
     def gradients(self, frames: Frames, names=GRADIENTS) -> Dict[str, np.ndarray]:
         """The gradient fields ``names`` (any of ``"L_s", "L_t", "L_u", "L_v", "L_tau"``) as host arrays."""

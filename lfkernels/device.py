@@ -21,7 +21,7 @@ from .reference.gradients import filter_axis
 from .reference.normal import NormalEquations, unpack
 from .reference.robust import TUNING
 
-__all__ = ["KernelBackend", "Bands", "band_tables", "geometry_tables", "select_rank", "select_ranks", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
+__all__ = ["KernelBackend", "RobustWeights", "Bands", "band_tables", "geometry_tables", "select_rank", "select_ranks", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
            "OUTPUTS", "slab_bounds", "slab_size"]
 
 #: Robust weight functions as the kernels number them.
@@ -176,6 +176,21 @@ def select_median(count: Callable[[float, float, int], np.ndarray], n: int, lo: 
     return float(np.mean(select_ranks(count, ks, lo, hi)))
 
 
+@dataclass(frozen=True)
+class RobustWeights:
+    """IRLS weights kept as their recipe, ``w = ψ(R/(cσ))/(R/(cσ)) · prior`` on the used rays.
+
+    The normal-equation kernels evaluate them on the fly from the residual, so during the iterations
+    no weight array is written or cleared; :meth:`KernelBackend.to_numpy` materialises them.
+    """
+
+    R: object
+    prior: object
+    inv_cs: float
+    code: int
+    bounds: Tuple[int, ...]
+
+
 class KernelBackend(Backend):
     """The stage logic of every kernel backend, over a handful of device primitives.
 
@@ -312,19 +327,33 @@ class KernelBackend(Backend):
 
     def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
         scale = self.robust_scale(frames, residual_handle)
-        n = frames.data["n"]
-        use = frames.use
         if not scale > 0:
             # More than half the rays fit exactly: keep those, as the reference does (rare; on the host).
-            w = ((self.to_numpy(frames, residual_handle) == 0.0) & use).astype(np.float64)
+            w = ((self.to_numpy(frames, residual_handle) == 0.0) & frames.use).astype(np.float64)
             if prior_handle is not None:
                 w *= self.to_numpy(frames, prior_handle)
             return self._upload(w), scale
+        return RobustWeights(residual_handle, prior_handle, 1.0 / (TUNING[kind] * scale), ROBUST_CODES[kind],
+                             slab_bounds(frames.shape, frames.margin)), scale
+
+    @staticmethod
+    def _weight_args(weights, dummy):
+        """``(mode, w, prior, has_prior, inv_cs, kind)`` of the normal-equation kernels (normal.cl)."""
+        if weights is None:
+            return 0, dummy, dummy, 0, 0.0, 0
+        if isinstance(weights, RobustWeights):
+            has = weights.prior is not None
+            return 2, weights.R, weights.prior if has else dummy, int(has), weights.inv_cs, weights.code
+        return 1, weights, dummy, 0, 0.0, 0
+
+    def _materialise(self, frames: Frames, handle):
+        if not isinstance(handle, RobustWeights):
+            return handle
+        n = frames.data["n"]
         w = self._alloc(n)
         self._zero(w, n)
-        self._weights(residual_handle, prior_handle, 1.0 / (TUNING[kind] * scale), ROBUST_CODES[kind], w,
-                      slab_bounds(frames.shape, frames.margin))
-        return w, scale
+        self._weights(handle.R, handle.prior, handle.inv_cs, handle.code, w, handle.bounds)
+        return w
 
     def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:
         inv_cs = 1.0 / (TUNING[kind] * scale) if scale > 0 else 0.0
@@ -350,8 +379,13 @@ class KernelBackend(Backend):
     def upload(self, frames: Frames, array: np.ndarray):
         return self._upload(np.broadcast_to(array, frames.shape))
 
+    def fetch(self, frames: Frames, handle):
+        stub = Frames(backend=self, shape=frames.shape, intrinsics=frames.intrinsics, form=frames.form,
+                      margin=frames.margin, data={"n": frames.data["n"]})  # not the gradient fields
+        return lambda: self.to_numpy(stub, handle)
+
     def to_numpy(self, frames: Frames, handle) -> np.ndarray:
-        return self._download(handle, frames.shape).astype(np.float64)
+        return self._download(self._materialise(frames, handle), frames.shape).astype(np.float64)
 
     def gradients(self, frames: Frames, names=GRADIENTS) -> Dict[str, np.ndarray]:
         self.compute_gradients(frames)

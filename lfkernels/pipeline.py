@@ -17,7 +17,7 @@ the twist changes by less than ``tol`` relative (measured in the equilibrated co
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -62,6 +62,8 @@ class MotionEstimate:
         The twist after every solve.
     weights : ndarray (T, S, V, U, C) or None
         Final IRLS weights (None for plain least squares); 0 outside the used rays (the margin).
+        Fetched from the backend on first access: until then a kernel backend keeps the final
+        residual in its memory, and an estimate whose weights nobody reads costs no download.
     scale : float
         Final MAD scale of the residual (NaN for plain least squares).
     normal : NormalEquations
@@ -76,11 +78,17 @@ class MotionEstimate:
     iterations: int
     converged: bool
     history: List[np.ndarray]
-    weights: Optional[np.ndarray]
+    _weights: object = field(repr=False)      # ndarray, None, or a callable that fetches them
     scale: float
     normal: NormalEquations
     backend: str
     robust: Union[bool, str]
+
+    @property
+    def weights(self) -> Optional[np.ndarray]:
+        if callable(self._weights):
+            self._weights = self._weights()
+        return self._weights
 
     def as_dict(self) -> dict:
         """The twist by component name, e.g. ``{"q_x": ..., "w_z": ...}``."""
@@ -232,7 +240,7 @@ def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: floa
         if it > 1 and step < tol:
             converged = True
             break
-    weights_out = be.to_numpy(frames, w) if w is not None else None
+    weights_out = be.fetch(frames, w) if w is not None else None
     return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind)
 
 
@@ -289,7 +297,7 @@ def _result(frames, sol: Solution, ne, iterations, converged, history, weights, 
         warnings.warn(f"estimate_motion: {sol.reason}; returning a NaN twist", IllPosedWarning, stacklevel=3)
     return MotionEstimate(twist=sol.twist, ok=sol.ok, reason=sol.reason, condition=sol.condition,
                           eigenvalues=sol.eigenvalues, iterations=iterations, converged=converged and sol.ok,
-                          history=history, weights=weights, scale=scale, normal=ne, backend=frames.backend.name,
+                          history=history, _weights=weights, scale=scale, normal=ne, backend=frames.backend.name,
                           robust=robust)
 
 

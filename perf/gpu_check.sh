@@ -11,3 +11,5 @@ LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_backends.py -q -rs -p
   | tail -15 | tee "$out/parity_opencl_nvidia.txt"
 python -m perf --size small hci illum sweep --backends warp-cuda opencl:gpu --no-opencv --repeat 10 --quiet \
   --out "$out/perf" 2>&1 | tail -5
+python perf/overhead.py --backend warp-cuda 2>&1 | tee "$out/overhead_warp.txt"
+python perf/overhead.py --backend opencl:gpu 2>&1 | tee "$out/overhead_opencl.txt"

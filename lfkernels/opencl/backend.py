@@ -21,7 +21,7 @@ from ..device import NBINS, KernelBackend
 
 WG = 64
 ENV = "LFKERNELS_OPENCL_DEVICE"
-SOURCES = ("common.cl", "gradients.cl", "normal.cl", "robust.cl")
+SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 _SLAB_FIELDS = ["T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"]
 SLAB_DTYPE = np.dtype([(f, np.int32) for f in _SLAB_FIELDS])
 BANDS_DTYPE = np.dtype([(f, np.int32, (4,)) for f in ("n", "W", "offP", "offD", "offlo")])
@@ -198,12 +198,12 @@ class OpenCLBackend(KernelBackend):
                                    *data["geom"])
         return parts.sum(axis=0)  # index order: deterministic
 
-    def _normal_acc(self, data, weights_handle, bounds) -> np.ndarray:
+    def _normal_acc(self, data, weights, bounds) -> np.ndarray:
         g = data["g"]
-        w = weights_handle if weights_handle is not None else g["L_tau"]
+        mode, w, prior, has_prior, inv_cs, kind = self._weight_args(weights, g["L_tau"])
         parts = self._run_partials(self.k["normal_partials"], (self.groups, 28), np.float64, g["L_i"], g["L_j"],
-                                   g["L_k"], g["L_l"], g["L_tau"], w, np.int32(weights_handle is not None),
-                                   self._slab(bounds), *data["geom"])
+                                   g["L_k"], g["L_l"], g["L_tau"], w, np.int32(mode), prior, np.int32(has_prior),
+                                   np.float32(inv_cs), np.int32(kind), self._slab(bounds), *data["geom"])
         return parts.sum(axis=0)  # index order: deterministic
 
     def _residual(self, data, twist, bounds, R) -> None:

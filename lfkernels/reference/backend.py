@@ -80,6 +80,9 @@ class NumpyBackend(Backend):
     def upload(self, frames: Frames, array: np.ndarray):
         return np.asarray(array, dtype=np.float64)
 
+    def fetch(self, frames: Frames, handle):
+        return lambda: handle  # already a host array
+
     def to_numpy(self, frames: Frames, handle) -> np.ndarray:
         return np.asarray(handle, dtype=np.float64)
 

@@ -128,12 +128,12 @@ class WarpBackend(KernelBackend):
                              block_dim=self.block, device=self.device)
         return parts.numpy().sum(axis=0)
 
-    def _normal_acc(self, data, weights_handle, bounds) -> np.ndarray:
+    def _normal_acc(self, data, weights, bounds) -> np.ndarray:
         g = data["g"]
-        w = weights_handle if weights_handle is not None else g["L_tau"]
+        mode, w, prior, has_prior, inv_cs, kind = self._weight_args(weights, g["L_tau"])
         return self._partials(self.K.normal_partials, [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w,
-                                                       int(weights_handle is not None), self._slab(bounds),
-                                                       *data["geom"]])
+                                                       int(mode), prior, int(has_prior), float(inv_cs), int(kind),
+                                                       self._slab(bounds), *data["geom"]])
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
         st, taps, los = data["dev_bands"]

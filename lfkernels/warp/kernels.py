@@ -198,6 +198,21 @@ def ray_row(G: wp.array(dtype=float), hr: wp.array(dtype=float), D: float, invD:
                              s * Lt - t * Ls + u * Lv - v * Lu)
 
 
+@wp.func
+def robust_w(x: float, kind: int):
+    if kind == 0:
+        return 1.0 / (1.0 + x * x)
+    if kind == 1:
+        ax = wp.abs(x)
+        if ax <= 1.0:
+            return 1.0
+        return 1.0 / ax
+    x2 = x * x
+    if x2 < 1.0:
+        return (1.0 - x2) * (1.0 - x2)
+    return 0.0
+
+
 vec28d = wp.types.vector(length=28, dtype=wp.float64)
 
 
@@ -225,10 +240,12 @@ def widen(a: wp.spatial_vector):
 @wp.kernel
 def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
                     Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), w: wp.array(dtype=float), weighted: int,
+                    prior: wp.array(dtype=float), has_prior: int, inv_cs: float, kind: int,
                     sl: Slab, G: wp.array(dtype=float), hr: wp.array(dtype=float), D: float, invD: float,
                     interleave: int, block: int, partials: wp.array(dtype=vec28d)):
     """Block ``blk`` folds its threads' rays into M (21), r (6), E (1) in float64; the block's tile
-    sum is one partial. Launched tiled (``block`` threads a block on CUDA; 1 on the CPU)."""
+    sum is one partial. Launched tiled (``block`` threads a block on CUDA; 1 on the CPU).
+    ``weighted``: 0 none, 1 weights ``w``, 2 IRLS weights from the residual ``w = R`` (normal.cl)."""
     blk, lane = wp.tid()
     rng = ray_range(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
     M = wp.spatial_matrixd()
@@ -238,9 +255,14 @@ def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp
         ix = slab_ijkl(sl, r)
         n = ix[4]
         ad = widen(ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2]))
-        ww = wp.float64(1.0)
+        wf = float(1.0)
         if weighted == 1:
-            ww = wp.float64(w[n])
+            wf = w[n]
+        if weighted == 2:
+            wf = robust_w(w[n] * inv_cs, kind)
+            if has_prior == 1:
+                wf = wf * prior[n]
+        ww = wp.float64(wf)
         bt = wp.float64(Ltau[n])
         wa = ww * ad
         M = M + wp.outer(wa, ad)
@@ -318,21 +340,6 @@ def histogram(x: wp.array(dtype=float), sl: Slab, absdev: int, centre: float, lo
         f = (v - lo) * inv_width
         if f >= 0.0 and f < float(nbins):
             wp.atomic_add(hist, int(f), 1)
-
-
-@wp.func
-def robust_w(x: float, kind: int):
-    if kind == 0:
-        return 1.0 / (1.0 + x * x)
-    if kind == 1:
-        ax = wp.abs(x)
-        if ax <= 1.0:
-            return 1.0
-        return 1.0 / ax
-    x2 = x * x
-    if x2 < 1.0:
-        return (1.0 - x2) * (1.0 - x2)
-    return 0.0
 
 
 @wp.func
