@@ -213,7 +213,8 @@ class KernelBackend(Backend):
         return self._upload(arr)
 
     def _native(self, L, name: str):
-        """``(handle, shape (T, S, V, U, C), ndim)`` of a native device array, or None if ``L`` is not one."""
+        """``(handle, shape (T, S, V, U, C), ndim, min, max)`` of a native device array checked for
+        NaN/inf on the device, or None if ``L`` is not one (``_wrap`` recognises it)."""
         got = self._wrap(L, name)
         if got is None:
             return None
@@ -244,8 +245,12 @@ class KernelBackend(Backend):
             cache.clear()  # one geometry at a time: a video keeps its shape
             cache[key] = (bands, self._bands(bands))
         bands, dev = cache[key]
-        G, hray, D, invD = geometry_tables(intrinsics)
-        data = {"in": (L0, L1), "bands": bands, "dev_bands": dev, "geom": self._geometry(G, hray, D, invD),
+        gkey = (intrinsics.H.tobytes(), float(intrinsics.D))
+        gcache = self.__dict__.setdefault("_geom_cache", {})
+        if gkey not in gcache:  # one camera at a time, uploaded once
+            gcache.clear()
+            gcache[gkey] = self._geometry(*geometry_tables(intrinsics))
+        data = {"in": (L0, L1), "bands": bands, "dev_bands": dev, "geom": gcache[gkey],
                 "n": int(np.prod(shape)), "g": None, "views": None}
         return Frames(backend=self, shape=shape, intrinsics=intrinsics, form=form, margin=margin, data=data)
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -161,6 +162,18 @@ def _margin(margin, bank: FilterBank, shape) -> Tuple[int, int, int, int]:
     return tuple(vals)
 
 
+@lru_cache(maxsize=8)
+def _named_bank(filters: str, sigma) -> FilterBank:
+    return make_filter_bank(filters, sigma)
+
+
+def _bank(filters, sigma) -> FilterBank:
+    """The filter bank; named ones are built once (they are immutable), not per frame pair."""
+    if isinstance(filters, str) and (sigma is None or isinstance(sigma, (int, float))):
+        return _named_bank(filters, sigma)
+    return make_filter_bank(filters, sigma)
+
+
 def _pair_on(L0, L1, intrinsics, backend) -> Tuple[Backend, DeviceArray, DeviceArray]:
     """The backend and both frames in its memory, validated (host arrays are uploaded here)."""
     if not isinstance(intrinsics, Intrinsics):
@@ -192,7 +205,7 @@ def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, 
         raise ValueError(f"border: expected one of {BORDER_MODES}, got {border!r}")
     if form not in FORMS:
         raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
-    bank = make_filter_bank(filters, sigma)
+    bank = _bank(filters, sigma)
     from .reference.gradients import check_filter_support
 
     check_filter_support(A.shape, bank)
