@@ -17,8 +17,9 @@ from ..device import NBINS, KernelBackend, slab_size
 
 #: Reduction threads on CUDA (fixed: the partials' order, hence the sum, never changes).
 CUDA_THREADS = 16384
-#: Threads a block of the tiled normal-equation reductions, and blocks per multiprocessor.
-CUDA_BLOCK = 256
+#: Threads a block of the tiled normal-equation reductions (128 × 28 doubles = 28 KiB of shared memory
+#: for the tile sum, under the 48 KiB static limit) and blocks per multiprocessor.
+CUDA_BLOCK = 128
 BLOCKS_PER_SM = 4
 
 
