@@ -1,0 +1,131 @@
+"""Frame-to-frame odometry over an RGB-D sequence, and pose errors against ground truth.
+
+Used by ``lfkernels tof-odometry`` and ``perf/tof_compare.py``::
+
+    from lfkernels.tof import io, trajectory
+    seq = io.load_rgbd_folder("rgbd/icl_livingroom1")
+    run = trajectory.track(seq, robust=True)
+    run.poses          # camera-to-world 4×4 per frame (the first is seq's first ground-truth pose, or I)
+    run.steps          # per pair: PairResult(a, b, matrix, ok, reason, seconds, iterations, error)
+
+Composition: with ``T_k`` the pose of camera ``k + 1`` in camera ``k``'s frame (the twist of
+:func:`lfkernels.tof.estimate_motion`, DESIGN.md §2), ``P_{k+1} = P_k · T_k`` — the inverse of the
+relation ``T = inv(P_a) · P_b`` of ``trajectory.log`` ground truth (:func:`.io.relative_pose`). A pair
+whose estimate is not ``ok`` contributes the identity (the camera is assumed not to have moved) and
+is flagged, never skipped: the trajectory keeps one pose per frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, List, Optional, Tuple
+
+import numpy as np
+
+from .io import RGBDFolder, relative_pose
+from .odometry import estimate_motion
+
+__all__ = ["pose_error", "PairResult", "Track", "track"]
+
+
+def pose_error(T_est, T_true) -> Tuple[float, float]:
+    """``(translation error, rotation error)`` of a relative pose: ``|q̂ - q|`` (same unit as the poses)
+    and the angle of ``R̂ᵀ R`` (radians). NaN for a non-finite estimate."""
+    A = np.asarray(T_est, dtype=np.float64)
+    B = np.asarray(T_true, dtype=np.float64)
+    if A.shape != (4, 4) or B.shape != (4, 4):
+        raise ValueError(f"T_est, T_true: expected 4×4 matrices, got {A.shape} and {B.shape}")
+    if not np.all(np.isfinite(A)):
+        return float("nan"), float("nan")
+    t = float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
+    c = np.clip((np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return t, float(np.arccos(c))
+
+
+@dataclass
+class PairResult:
+    """One consecutive pair ``a → b`` of :func:`track`.
+
+    ``matrix`` is the estimated pose of frame ``b`` in frame ``a`` (identity when not ``ok``);
+    ``true`` the ground-truth one (or None); ``error`` = :func:`pose_error` (metres, radians) or None.
+    """
+
+    a: int
+    b: int
+    matrix: np.ndarray
+    ok: bool
+    reason: str
+    seconds: float
+    iterations: int
+    true: Optional[np.ndarray] = None
+    error: Optional[Tuple[float, float]] = None
+
+
+@dataclass
+class Track:
+    """Result of :func:`track`: one camera-to-world pose per frame and the per-pair records."""
+
+    poses: List[np.ndarray]
+    steps: List[PairResult] = field(default_factory=list)
+
+    @property
+    def failed(self) -> List[PairResult]:
+        return [s for s in self.steps if not s.ok]
+
+    def median_error(self) -> Tuple[float, float]:
+        """Median translation (m) and rotation (rad) error over the pairs with ground truth and an ok estimate."""
+        e = np.array([s.error for s in self.steps if s.error is not None and s.ok], dtype=np.float64)
+        if e.size == 0:
+            return float("nan"), float("nan")
+        return float(np.median(e[:, 0])), float(np.median(e[:, 1]))
+
+    def median_seconds(self) -> float:
+        return float(np.median([s.seconds for s in self.steps])) if self.steps else float("nan")
+
+
+def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[np.ndarray] = None,
+          progress: Optional[Callable[[PairResult], None]] = None, **options) -> Track:
+    """Run :func:`~lfkernels.tof.estimate_motion` over the consecutive pairs of ``seq``.
+
+    Parameters
+    ----------
+    seq : RGBDFolder
+    max_pairs : int, optional
+        Stop after this many pairs (``max_pairs + 1`` poses).
+    start : (4, 4), optional
+        Pose of the first frame (default: the first ground-truth pose if ``seq`` has ground truth,
+        else the identity), so the trajectory is in the ground truth's world frame.
+    progress : callable, optional
+        Called with each :class:`PairResult` as it is done.
+    **options
+        Passed to :func:`~lfkernels.tof.estimate_motion` (``robust``, ``one_shot``, ...).
+    """
+    n = len(seq)
+    if n < 2:
+        raise ValueError(f"DIR: {seq.path} has {n} frame(s); odometry needs at least 2")
+    if max_pairs is not None and max_pairs < 1:
+        raise ValueError(f"max_pairs: expected a positive integer, got {max_pairs!r}")
+    pairs = list(seq.pairs())[:max_pairs]
+    if start is None:
+        start = seq.poses[0] if seq.poses is not None else np.eye(4)
+    P = np.asarray(start, dtype=np.float64).copy()
+    out = Track(poses=[P.copy()])
+    prev = seq.frame(pairs[0][0])
+    for a, b in pairs:
+        cur = seq.frame(b)
+        t0 = time.perf_counter()
+        est = estimate_motion(prev[0], prev[1], cur[0], cur[1], seq.K, **options)
+        dt = time.perf_counter() - t0
+        T = est.matrix if est.ok else np.eye(4)
+        rec = PairResult(a, b, T, bool(est.ok), est.reason if not est.ok else "", dt, int(est.iterations))
+        if seq.poses is not None:
+            rec.true = relative_pose(seq.poses[a], seq.poses[b])
+            rec.error = pose_error(T, rec.true) if est.ok else None
+        P = P @ T
+        out.poses.append(P.copy())
+        out.steps.append(rec)
+        if progress is not None:
+            progress(rec)
+        prev = cur
+    return out
