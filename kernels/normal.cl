@@ -100,42 +100,15 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
     WRITE_PARTIAL(acc, partials)
 }
 
-/* Order-preserving map of a float to an int (for atomic min/max): negative floats reverse their bits. */
-inline int ordered_key(const float f) {
-    const int b = as_int(f);
-    return b >= 0 ? b : b ^ 0x7fffffff;
-}
-
 __kernel void residual(__global const float *Li, __global const float *Lj, __global const float *Lk,
                        __global const float *Ll, __global const float *Ltau, const slab_t sl,
                        __constant const float *G, __constant const float *hray, const float D, const float invD,
                        const float q0, const float q1, const float q2, const float q3, const float q4, const float q5,
-                       __global float *R, __global int *range) {
-    /* R = L_τ - a·ṽ for every ray of the slab (the whole array, or the used rays only), and the slab's
-     * min / max of R as ordered keys in range[0..1] (work-group reduction, one atomic per group):
-     * the MAD's histogram selection needs no separate min/max pass. */
-    __local float lo[WG], hi[WG];
-    const int lid = get_local_id(0);
+                       __global float *R) {
+    /* R = L_τ - a·ṽ for every ray of the slab (the whole array, or the used rays only) */
     int j, i, l, k, n;
-    float r_lo = INFINITY, r_hi = -INFINITY;
-    if (slab_ray3(sl, &j, &i, &l, &k, &n)) {
-        float a[6];
-        ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
-        const float r = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);
-        R[n] = r;
-        r_lo = r_hi = r;
-    }
-    lo[lid] = r_lo;
-    hi[lid] = r_hi;
-    for (int off = WG / 2; off > 0; off >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (lid < off) {
-            lo[lid] = fmin(lo[lid], lo[lid + off]);
-            hi[lid] = fmax(hi[lid], hi[lid + off]);
-        }
-    }
-    if (lid == 0 && lo[0] <= hi[0]) {
-        atomic_min(&range[0], ordered_key(lo[0]));
-        atomic_max(&range[1], ordered_key(hi[0]));
-    }
+    if (!slab_ray3(sl, &j, &i, &l, &k, &n)) return;
+    float a[6];
+    ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+    R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);
 }

@@ -312,26 +312,15 @@ class KernelBackend(Backend):
         self.compute_gradients(frames)
         R = self._alloc(frames.data["n"])
         bounds = slab_bounds(frames.shape, frames.margin if used_only else (0, 0, 0, 0))
-        rng = self._residual(frames.data, np.asarray(twist, dtype=np.float64), bounds, R)
-        # The kernel may find the slab's min / max of R as it goes (OpenCL): then the MAD of this
-        # residual needs no min/max pass. Only the latest residual's range is kept.
-        self._last_range = (R, bounds, rng) if rng is not None else None
+        self._residual(frames.data, np.asarray(twist, dtype=np.float64), bounds, R)
         return R
-
-    def _range(self, handle, bounds) -> Tuple[float, float]:
-        """(min, max) of ``handle`` over ``bounds``: from its residual kernel if it recorded them."""
-        last = self.__dict__.get("_last_range")
-        if last is not None and last[0] is handle and last[1] == bounds:
-            return last[2]()
-        lo, hi, _ = self._minmax(handle, bounds)
-        return lo, hi
 
     # ------------------------------------------------------------------ stage 5
     def mad(self, frames: Frames, residual_handle) -> Tuple[float, float]:
         """``(median(R), 1.4826 · median(|R - median(R)|))`` over the used slab, by histogram selection."""
         bounds = slab_bounds(frames.shape, frames.margin)
         n = frames.n_used
-        lo, hi = self._range(residual_handle, bounds)
+        lo, hi, _ = self._minmax(residual_handle, bounds)
         med = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, False, 0.0, a, iw, nb), n, lo, hi)
         top = max(hi - med, med - lo, 0.0)
         mad = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, True, med, a, iw, nb), n, 0.0,

@@ -206,24 +206,11 @@ class OpenCLBackend(KernelBackend):
                                    np.float32(inv_cs), np.int32(kind), self._slab(bounds), *data["geom"])
         return parts.sum(axis=0)  # index order: deterministic
 
-    def _residual(self, data, twist, bounds, R):
-        """R on the slab; returns a callable giving the slab's (min, max) of R (read when asked)."""
+    def _residual(self, data, twist, bounds, R) -> None:
         g = data["g"]
-        rng = np.array([np.iinfo(np.int32).max, np.iinfo(np.int32).min], dtype=np.int32)
-        range_buf = self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE | self.cl.mem_flags.COPY_HOST_PTR,
-                                   hostbuf=rng)
         self.k["residual"](self.queue, *self._slab_grid(bounds), g["L_i"], g["L_j"], g["L_k"],
                            g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], *[np.float32(x) for x in twist],
-                           R, range_buf)
-
-        def read() -> Tuple[float, float]:
-            out = np.empty(2, dtype=np.int32)
-            self.cl.enqueue_copy(self.queue, out, range_buf)
-            bits = np.where(out >= 0, out, out ^ np.int32(0x7FFFFFFF)).astype(np.int32)
-            lo, hi = bits.view(np.float32)
-            return float(lo), float(hi)
-
-        return read
+                           R)
 
     def _minmax(self, x, bounds) -> Tuple[float, float, float]:
         parts = self._run_partials(self.k["minmax_partials"], (self.groups, 3), np.float32, x, self._slab(bounds))

@@ -147,7 +147,6 @@ class WarpBackend(KernelBackend):
         tw = self.wp.spatial_vector(*[float(x) for x in twist])
         self._launch(self.K.residual, slab_size(bounds), [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"],
                                                           self._slab(bounds), *data["geom"], tw, R])
-        return None  # no range recorded: the MAD runs its own min/max pass
 
     def _minmax(self, x, bounds) -> Tuple[float, float, float]:
         parts = self.wp.empty((self.threads, 3), dtype=float, device=self.device)
