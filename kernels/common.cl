@@ -42,15 +42,16 @@ inline int slab_index(const slab_t sl, int r, int *j, int *i, int *l, int *k) {
     return flat_index(sl, *j, *i, *l, *k, c);
 }
 
-/* The ray of a (k·C + c, l - l0, view) launch over a slab (elementwise kernels); false past the row's end. */
-inline bool slab_ray3(const slab_t sl, int *j, int *i, int *l, int *k, int *n) {
-    const int kc = get_global_id(0), ni = sl.i1 - sl.i0, q = get_global_id(2);
-    if (kc >= (sl.k1 - sl.k0) * sl.C) return false;
+/* The pixel of a (k - k0, l - l0, view) launch over a slab (elementwise kernels, which loop over the
+ * colours c = 0..C-1 at n0 + c); false past the row's end. No division varies along dim 0. */
+inline bool slab_pixel3(const slab_t sl, int *j, int *i, int *l, int *k, int *n0) {
+    const int kk = get_global_id(0), ni = sl.i1 - sl.i0, q = get_global_id(2);
+    if (kk >= sl.k1 - sl.k0) return false;
     *l = sl.l0 + get_global_id(1);
     *i = sl.i0 + q % ni;
     *j = sl.j0 + q / ni;
-    *k = sl.k0 + kc / sl.C;
-    *n = flat_index(sl, *j, *i, *l, *k, kc % sl.C);
+    *k = sl.k0 + kk;
+    *n0 = flat_index(sl, *j, *i, *l, *k, 0);
     return true;
 }
 

@@ -106,9 +106,11 @@ __kernel void residual(__global const float *Li, __global const float *Lj, __glo
                        const float q0, const float q1, const float q2, const float q3, const float q4, const float q5,
                        __global float *R) {
     /* R = L_τ - a·ṽ for every ray of the slab (the whole array, or the used rays only) */
-    int j, i, l, k, n;
-    if (!slab_ray3(sl, &j, &i, &l, &k, &n)) return;
-    float a[6];
-    ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
-    R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);
+    int j, i, l, k, n0;
+    if (!slab_pixel3(sl, &j, &i, &l, &k, &n0)) return;
+    for (int n = n0; n < n0 + sl.C; ++n) {
+        float a[6];
+        ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+        R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);
+    }
 }

@@ -106,11 +106,13 @@ __kernel void robust_weights(__global const float *R, __global const float *prio
                              const float inv_cs, const int kind, const slab_t sl, __global float *w) {
     /* w = ψ(R/(cσ))/(R/(cσ)) · prior on the rays of the slab (the host zeroes w elsewhere);
      * inv_cs = 1/(cσ) (σ > 0, checked on the host) */
-    int j, i, l, k, n;
-    if (!slab_ray3(sl, &j, &i, &l, &k, &n)) return;
-    float v = robust_w(R[n] * inv_cs, kind);
-    if (has_prior) v *= prior[n];
-    w[n] = v;
+    int j, i, l, k, n0;
+    if (!slab_pixel3(sl, &j, &i, &l, &k, &n0)) return;
+    for (int n = n0; n < n0 + sl.C; ++n) {
+        float v = robust_w(R[n] * inv_cs, kind);
+        if (has_prior) v *= prior[n];
+        w[n] = v;
+    }
 }
 
 __kernel void loss_partials(__global const float *R, __global const float *prior, const int has_prior,

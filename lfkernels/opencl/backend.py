@@ -155,9 +155,9 @@ class OpenCLBackend(KernelBackend):
         return ((n0 + WG - 1) // WG * WG, n1, n2), (WG, 1, 1)
 
     def _slab_grid(self, bounds):
-        """The (k·C + c, l, view) launch of an elementwise kernel over a slab (common.cl: slab_ray3)."""
+        """The (k, l, view) launch of an elementwise kernel over a slab (common.cl: slab_pixel3)."""
         C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds[4:]
-        return self._grid((k1 - k0) * C, l1 - l0, (j1 - j0) * (i1 - i0))
+        return self._grid(k1 - k0, l1 - l0, (j1 - j0) * (i1 - i0))
 
     def _reduction(self):
         return (self.groups * WG,), (WG,)
