@@ -7,7 +7,9 @@ stage is repeated and the median, minimum and maximum are kept. Derived figures:
 
 * rays/s = samples (T·S·V·U·C) / median; frame pairs/s = 1 / median for the end-to-end stages;
 * GB/s = minimal bytes / median, the minimal bytes of a stage being each input read once and each
-  output written once in float32 (table ``BYTES_PER_SAMPLE``);
+  output written once in float32 (table ``BYTES_PER_SAMPLE``), per sample of the light field — or,
+  for the stages that only read the used rays (``USED_ONLY``: the rows of the rays with full filter
+  support, 25 of 81 views at 9×9), per used ray;
 * roofline fraction = GB/s / copy bandwidth, the copy bandwidth measured with the same backend in
   the same run (``Backend.copy_bandwidth``: its own buffer copy, read + write).
 
@@ -49,6 +51,8 @@ BYTES_PER_SAMPLE = {
     "opencv-sepFilter2D": 4 * (2 + 3),  # per view: read both frames, write three 2D-filtered fields
 }
 STAGES = tuple(k for k in BYTES_PER_SAMPLE if k != "opencv-sepFilter2D")
+#: Stages whose input is the used rays only (the margin's rays never enter the normal equations).
+USED_ONLY = ("rows+reduction", "irls-iteration")
 END_TO_END = ("estimate-plain", "estimate-robust", "detect-change")
 
 
@@ -95,9 +99,9 @@ def _timed(fn: Callable[[], object], sync: Callable[[], None], repeat: int):
     return first, times
 
 
-def _stage_fns(be, L0, L1, K) -> Dict[str, Callable[[], object]]:
-    """The timed calls. Every stage after ``upload`` starts from frames already in the backend's
-    memory (:func:`lfkernels.to_device`), as a camera pipeline that keeps its frames there would."""
+def _stage_fns(be, L0, L1, K):
+    """``(used rays, {stage: timed call})``. Every stage after ``upload`` starts from frames already
+    in the backend's memory (:func:`lfkernels.to_device`), as a camera pipeline that keeps them there."""
     from .backend import to_device
     from .pipeline import detect_change, estimate_motion, prepare_frames
     from .reference.normal import solve
@@ -109,8 +113,8 @@ def _stage_fns(be, L0, L1, K) -> Dict[str, Callable[[], object]]:
     tw = solve(ne, max_condition=np.inf).twist
     tw = np.where(np.isfinite(tw), tw, 0.0)
 
-    def irls():
-        R = be.residual(frames, tw)
+    def irls():  # as the pipeline's iteration: residual and MAD on the used rays
+        R = be.residual(frames, tw, used_only=True)
         w, _ = be.robust_weights(frames, R, "cauchy")
         return solve(be.normal_equations(frames, w), max_condition=np.inf)
 
@@ -119,7 +123,7 @@ def _stage_fns(be, L0, L1, K) -> Dict[str, Callable[[], object]]:
         be.compute_gradients(f)
         return f
 
-    return {
+    return frames.n_used, {
         "upload": lambda: (to_device(L0, be), to_device(L1, be)),
         "gradients": grads,
         "rows+reduction": lambda: be.normal_equations(frames),
@@ -190,12 +194,13 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 bar.set_postfix_str(f"{bname} {size_name}: copy")
                 copy_bw = be.copy_bandwidth(COPY_FLOATS)
                 bar.update()
-                fns = _stage_fns(be, L0, L1, K)
+                n_used, fns = _stage_fns(be, L0, L1, K)
                 for stage in stages:
                     bar.set_postfix_str(f"{bname} {size_name}: {stage}")
                     reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
                     first, times = _timed(fns[stage], be.synchronize, reps)
-                    records.append(_record(bname, be, stage, size_name, shape, n, first, times, copy_bw))
+                    records.append(_record(bname, be, stage, size_name, shape, n_used if stage in USED_ONLY else n,
+                                           first, times, copy_bw))
                     bar.update()
             if opencv and "gradients" in stages:
                 bar.set_postfix_str(f"opencv {size_name}")
