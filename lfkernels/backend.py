@@ -16,7 +16,6 @@ import numpy as np
 
 from .lightfield import Intrinsics
 from .reference.filters import FilterBank
-from .reference.normal import NormalEquations
 
 __all__ = ["Backend", "DeviceArray", "Frames", "to_device", "tile_slices", "register_backend", "get_backend", "available_backends", "BACKENDS"]
 

@@ -172,7 +172,7 @@ def render(scene: Scene, intrinsics: Intrinsics, shape: Sequence[int] = DEFAULT_
     acc = np.zeros((int(np.prod(shape)), C))
     for o, d in _camera_rays(intrinsics, shape, n):
         ow, dw = o @ R.T + q, d @ R.T
-        lab, xy = _trace(scene, ow, dw, time)
+        lab, _, xy = trace(scene, ow, dw, time)
         for idx, pl in enumerate(scene.planes):
             sel = lab == idx
             if np.any(sel):
@@ -182,8 +182,9 @@ def render(scene: Scene, intrinsics: Intrinsics, shape: Sequence[int] = DEFAULT_
     return L, labels
 
 
-def _trace(scene: Scene, ow: np.ndarray, dw: np.ndarray, time: float):
-    """Nearest plane hit by each world ray: labels (N,) (-1 for none) and plane coordinates per plane."""
+def trace(scene: Scene, ow: np.ndarray, dw: np.ndarray, time: float):
+    """Nearest plane hit by each world ray ``ow + λ dw``: labels (N,) (-1 for none), the ray parameter
+    λ (N,) (inf for none) and the plane coordinates of every plane's hit (a list of (N, 2))."""
     best = np.full(ow.shape[0], np.inf)
     lab = np.full(ow.shape[0], -1, dtype=np.int64)
     coords = []
@@ -201,14 +202,14 @@ def _trace(scene: Scene, ow: np.ndarray, dw: np.ndarray, time: float):
         best = np.where(closer, lam, best)
         lab = np.where(closer, idx, lab)
         coords.append(xy)
-    return lab, coords
+    return lab, best, coords
 
 
 def render_labels(scene: Scene, intrinsics: Intrinsics, shape, pose: Pose, time: float = 0.0) -> np.ndarray:
     """Index of the plane seen by each pixel-centre ray (-1 for none), shape (T, S, V, U)."""
     R, q = pose
     o, d = next(_camera_rays(intrinsics, shape, 1))
-    lab, _ = _trace(scene, o @ R.T + q, d @ R.T, time)
+    lab, _, _ = trace(scene, o @ R.T + q, d @ R.T, time)
     return lab.reshape(tuple(shape))
 
 

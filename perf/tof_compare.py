@@ -275,7 +275,7 @@ def main(argv=None) -> int:
            "processor": platform.processor() or platform.machine(), "command": " ".join(sys.argv),
            "loadavg_at_start": os.getloadavg() if hasattr(os, "getloadavg") else None}
     report = {"env": env, "synthetic_noise": SYNTH_NOISE, "opencv_pose": "T = inv(Rt), Rt * X_src = X_dst"}
-    md = [f"# RGB-D ego-motion: lfkernels.tof vs cv2.Odometry\n",
+    md = ["# RGB-D ego-motion: lfkernels.tof vs cv2.Odometry\n",
           f"OpenCV {cv2.__version__} ({cv2.getNumThreads()} threads), NumPy {np.__version__}, "
           f"{os.cpu_count()} CPU cores; median over pairs; time = the estimator call alone, best of "
           f"{args.repeat} per pair.\n"]

@@ -11,7 +11,7 @@ from ..lightfield import Intrinsics
 from .constraint import constraint_columns
 from .filters import FilterBank
 from .gradients import Gradients, gradients
-from .normal import NormalEquations, normal_equations
+from .normal import normal_equations
 from .residual import residual
 from .robust import mad_scale, robust_loss, robust_weights
 

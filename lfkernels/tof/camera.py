@@ -207,3 +207,19 @@ def as_intensity(I, name: str = "I") -> np.ndarray:
     if not np.all(np.isfinite(out)):
         raise ValueError(f"{name}: intensity contains NaN or infinite values")
     return out
+
+
+def check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale: Optional[float] = None):
+    """Validate an intensity + depth frame pair and its intrinsics (rules of :func:`as_intensity`,
+    :func:`as_depth`, :func:`check_intrinsics`); every image must have ``I0``'s shape.
+
+    Returns ``(I0, I1, Z0, valid0, Z1, valid1, K)``.
+    """
+    I0 = as_intensity(I0, "I0")
+    I1 = as_intensity(I1, "I1")
+    check_shape(I1, I0.shape, "I1", "I0")
+    Z0, v0 = as_depth(Z0, "Z0", depth_scale)
+    Z1, v1 = as_depth(Z1, "Z1", depth_scale)
+    check_shape(Z0, I0.shape, "Z0", "I0")
+    check_shape(Z1, I0.shape, "Z1", "I0")
+    return I0, I1, Z0, v0, Z1, v1, check_intrinsics(K)

@@ -79,7 +79,7 @@ from ..reference.normal import NormalEquations, Solution, normal_equations, solv
 from ..reference.robust import ROBUST_KINDS, mad_scale, robust_loss, robust_weights
 from ._image import (bilinear, downsample_depth, downsample_intensity, image_gradients, window_all,
                      window_spread)
-from .camera import as_depth, as_intensity, backproject, check_intrinsics, check_shape, project, scale_intrinsics
+from .camera import backproject, check_intrinsics, check_rgbd_pair, check_shape, project, scale_intrinsics
 
 __all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "Odometry", "estimate_motion", "point_gradients",
            "constraint_rows", "range_sigma"]
@@ -512,14 +512,7 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     -------
     Odometry
     """
-    I0 = as_intensity(I0, "I0")
-    I1 = as_intensity(I1, "I1")
-    check_shape(I1, I0.shape, "I1", "I0")
-    Z0, v0 = as_depth(Z0, "Z0", depth_scale)
-    Z1, v1 = as_depth(Z1, "Z1", depth_scale)
-    check_shape(Z0, I0.shape, "Z0", "I0")
-    check_shape(Z1, I0.shape, "Z1", "I0")
-    K = check_intrinsics(K)
+    I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale)
     if robust not in (True, False) and robust not in ROBUST_KINDS:
         raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
     kind = None if (one_shot or robust is False) else (DEFAULT_ROBUST if robust is True else robust)

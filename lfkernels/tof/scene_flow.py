@@ -29,7 +29,7 @@ from typing import Optional
 import numpy as np
 
 from ._image import box_sum, image_gradients, window_all, window_spread
-from .camera import as_depth, as_intensity, backproject, check_intrinsics, check_shape
+from .camera import backproject, check_rgbd_pair, check_shape
 from .odometry import KINECT_SIGMA, NOISE_MODELS, _filter_pair, point_gradients, range_sigma
 
 __all__ = ["SceneFlow", "scene_flow"]
@@ -85,14 +85,7 @@ def scene_flow(I0, Z0, I1, Z1, K, *, window: int = 9, noise: str = "kinect", int
     -------
     SceneFlow
     """
-    I0 = as_intensity(I0, "I0")
-    I1 = as_intensity(I1, "I1")
-    check_shape(I1, I0.shape, "I1", "I0")
-    Z0, v0 = as_depth(Z0, "Z0", depth_scale)
-    Z1, v1 = as_depth(Z1, "Z1", depth_scale)
-    check_shape(Z0, I0.shape, "Z0", "I0")
-    check_shape(Z1, I0.shape, "Z1", "I0")
-    K = check_intrinsics(K)
+    I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale)
     window = int(window)
     if window < 3 or window % 2 != 1:
         raise ValueError(f"window: expected an odd size >= 3, got {window!r}")

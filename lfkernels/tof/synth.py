@@ -27,7 +27,7 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from ..geometry import pose_from_twist
-from ..synth import Plane, Scene, Texture
+from ..synth import Plane, Scene, Texture, trace
 from .camera import backproject, check_intrinsics, intrinsics_matrix, pixel_grid
 
 __all__ = ["RGBDCase", "make_rgbd_scene", "render_rgbd", "room_scene", "rigid_flow"]
@@ -105,28 +105,6 @@ def room_scene(rng: np.random.Generator, focal: float, *, textured: bool = True)
     return Scene([wall, floor, front, side])
 
 
-def _trace(scene: Scene, o: np.ndarray, d: np.ndarray, time: float):
-    """Nearest hit of rays ``o + λ d`` (world frame): labels (N,), ray parameter λ (N,), plane coords."""
-    best = np.full(d.shape[0], np.inf)
-    lab = np.full(d.shape[0], -1, dtype=np.int64)
-    coords = []
-    for idx, pl in enumerate(scene.planes):
-        p0 = pl.p0 + time * pl.velocity
-        nrm = pl.normal
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = ((p0 - o) @ nrm) / (d @ nrm)
-        ok = np.isfinite(lam) & (lam > 0)
-        rel = o + np.where(ok, lam, 0.0)[:, None] * d - p0
-        xy = np.stack([rel @ pl.e1, rel @ pl.e2], axis=1)
-        if pl.half is not None:
-            ok &= (np.abs(xy[:, 0]) <= pl.half[0]) & (np.abs(xy[:, 1]) <= pl.half[1])
-        closer = ok & (lam < best)
-        best = np.where(closer, lam, best)
-        lab = np.where(closer, idx, lab)
-        coords.append(xy)
-    return lab, best, coords
-
-
 def render_rgbd(scene: Scene, K, shape: Sequence[int], pose=None, time: float = 0.0,
                 supersample: int = 2) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render ``(I, Z, labels)`` of a camera at ``pose = (R, q)`` (camera-to-world; identity default).
@@ -147,13 +125,13 @@ def render_rgbd(scene: Scene, K, shape: Sequence[int], pose=None, time: float = 
     for dy in offs:
         for dx in offs:
             d = backproject(np.ones((H, W)), K, x + dx, y + dy).reshape(-1, 3)  # z = 1 in camera frame
-            lab, _, xy = _trace(scene, o, d @ R.T, time)
+            lab, _, xy = trace(scene, o, d @ R.T, time)
             for idx, pl in enumerate(scene.planes):
                 sel = lab == idx
                 if np.any(sel):
                     acc[sel] += pl.texture(xy[idx][sel])[:, 0]
     d = backproject(np.ones((H, W)), K, x, y).reshape(-1, 3)
-    lab, lam, _ = _trace(scene, o, d @ R.T, time)
+    lab, lam, _ = trace(scene, o, d @ R.T, time)
     Z = np.where(lab >= 0, lam, np.nan).reshape(H, W)  # d has z = 1, so λ is the depth
     return (acc / (n * n)).reshape(H, W), Z, lab.reshape(H, W)
 
