@@ -262,3 +262,22 @@ def test_native_device_arrays_are_wrapped_and_checked():
     w_bad = wp.array(bad[..., 0] if bad.ndim == 5 else bad, dtype=float, device="cpu")
     with pytest.raises(ValueError, match="non-finite"):
         to_device(w_bad, wcpu)
+
+
+def test_warp_kernels_compile_for_cuda(tmp_path):
+    """The CUDA build of every Warp kernel (tile reductions included) compiles, GPU or not (NVRTC)."""
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    import lfkernels.warp.kernels as K
+
+    try:
+        paths = wp.compile_aot_module(K, arch=90, module_dir=str(tmp_path), use_ptx=True)
+    except RuntimeError as exc:  # a Warp build without NVRTC cannot compile for CUDA at all
+        if "nvrtc" in str(exc).lower() or "cuda" in str(exc).lower() and "not" in str(exc).lower():
+            pytest.skip(f"Warp cannot compile CUDA here: {exc}")
+        raise
+    ptx = paths[0].read_text(errors="replace")
+    for name in ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "histogram"):
+        assert f".entry {name}_" in ptx, name

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import warp as wp
 
+# Forward kernels only: nothing here is differentiated (halves the compile time and the module).
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.struct
 class Slab:
