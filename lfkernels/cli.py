@@ -1,4 +1,4 @@
-"""The ``lfkernels`` command line: ``demo``, ``detect``, ``bench``, ``tof-odometry`` and ``tof-demo``.
+"""The ``lfkernels`` command line: ``demo``, ``detect``, ``bench``, ``eval``, ``golden``, ``tof-odometry``, ``tof-demo``.
 
 Run ``lfkernels COMMAND --help`` for each command's options.
 """
@@ -399,6 +399,27 @@ def _positive_int(minimum: int):
     return parse
 
 
+# ------------------------------------------------------------------------------------------- eval
+def cmd_eval(args) -> int:
+    import time
+
+    from . import eval as ev
+    from .backend import get_backend
+
+    be = get_backend(args.backend)  # a bad name fails here
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    if args.name == "all":
+        reports = ev.run_all(out, quick=args.quick, backend=be,
+                             progress=lambda name: print(f"[{time.perf_counter() - t0:7.1f} s] {name}", flush=True))
+    else:
+        reports = [ev.run(args.name, out, quick=args.quick, backend=be)]
+    for r in reports:
+        print(f"\n## {r.title}\n\n{r.markdown.strip()}")
+    print(f"\nreports written to {out} ({time.perf_counter() - t0:.1f} s, backend {be.name})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfkernels", description="Closed-form ego-motion and change detection "
                                 "from moving light-field cameras.")
@@ -481,8 +502,22 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_tof_demo)
 
-    # Listed for --help; main() hands "bench ..." to lfkernels.bench before this parser runs.
+    from .eval import EXPERIMENTS
+
+    e = sub.add_parser("eval", help="the evaluation suite: the paper's experiments (eval all | eval NAME)",
+                       description="Run an experiment of the evaluation suite (or all of them), writing a markdown "
+                       "report, its numbers (JSON) and PNG plots into --out; 'all' adds an index README.md. "
+                       "Experiments: " + ", ".join(EXPERIMENTS) + ".")
+    e.add_argument("name", choices=["all", *EXPERIMENTS], metavar="NAME", help="all, or one of: " + ", ".join(EXPERIMENTS))
+    e.add_argument("--out", default="lfkernels-eval", help="output folder (default: ./lfkernels-eval)")
+    e.add_argument("--quick", action="store_true", help="small scenes and few samples: seconds (the CI mode)")
+    e.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())}; default auto")
+    e.set_defaults(func=cmd_eval)
+
+    # Listed for --help; main() hands "bench ..." / "golden ..." to their own parsers before this one runs.
     sub.add_parser("bench", help="benchmark every stage and backend (the perf/ harness; bench --help)")
+    sub.add_parser("golden", help="golden vectors of every stage for a port, and --check of a backend against "
+                   "them (golden --help)")
     return p
 
 
@@ -493,6 +528,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         from .bench import main as bench_main
 
         return bench_main(argv[1:])
+    if argv[:1] == ["golden"]:
+        from .golden import main as golden_main
+
+        return golden_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):

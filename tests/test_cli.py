@@ -15,7 +15,7 @@ def run(*args):
     return subprocess.run([sys.executable, "-m", "lfkernels", *args], capture_output=True, text=True, timeout=600)
 
 
-@pytest.mark.parametrize("cmd", [[], ["demo"], ["detect"], ["tof-odometry"], ["tof-demo"]])
+@pytest.mark.parametrize("cmd", [[], ["demo"], ["detect"], ["eval"], ["tof-odometry"], ["tof-demo"]])
 def test_help_of_every_command(cmd):
     p = run(*cmd, "--help")
     assert p.returncode == 0 and "usage: lfkernels" in p.stdout
@@ -23,7 +23,7 @@ def test_help_of_every_command(cmd):
 
 def test_every_subcommand_is_listed():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert set(sub.choices) == {"demo", "detect", "bench", "tof-odometry", "tof-demo"}
+    assert set(sub.choices) == {"demo", "detect", "bench", "eval", "golden", "tof-odometry", "tof-demo"}
 
 
 def test_demo_prints_tables_and_writes_figures(tmp_path):
