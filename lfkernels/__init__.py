@@ -17,6 +17,7 @@ Submodules: :mod:`lfkernels.reference` (NumPy float64 golden model of every stag
 
 from .backend import Backend, DeviceArray, available_backends, get_backend, register_backend, to_device
 from .lightfield import Intrinsics, RayCoordinates, as_lightfield
+from .depth import DisparityEstimate, disparity_from_gradients
 from .pipeline import ChangeDetection, IllPosedWarning, MotionEstimate, detect_change, estimate_motion
 from .reference.constraint import TWIST_NAMES
 from .reference.filters import FilterBank, FilterPair, make_filter_bank
@@ -25,7 +26,7 @@ from .render import render_components, render_motion, render_static
 __version__ = "0.1.0"
 
 __all__ = [
-    "Backend", "ChangeDetection", "DeviceArray", "FilterBank", "FilterPair", "IllPosedWarning", "Intrinsics", "MotionEstimate",
+    "Backend", "ChangeDetection", "DeviceArray", "DisparityEstimate", "disparity_from_gradients", "FilterBank", "FilterPair", "IllPosedWarning", "Intrinsics", "MotionEstimate",
     "RayCoordinates", "TWIST_NAMES", "as_lightfield", "available_backends", "detect_change", "estimate_motion",
     "get_backend", "make_filter_bank", "register_backend", "render_components", "render_motion", "render_static",
     "to_device",
