@@ -151,6 +151,11 @@ def _case_scores(case: synth.SceneCase, backend) -> Dict[str, np.ndarray]:
     return {"scores": scores, "margin": chg.margin, "twist_est": chg.twist}
 
 
+def _md(text: str) -> str:
+    """``text`` safe inside a markdown table cell (``|`` escaped)."""
+    return text.replace("|", "\\|")
+
+
 def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     """Run the comparison; write ``vs-stereo_roc_<case>.png`` into ``out`` and return the report."""
     out = Path(out)
@@ -216,7 +221,7 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
         "|---|" + "---|" * (2 * len(CASES)),
     ]
     for det in dets:
-        lines.append(f"| {det} | " + " | ".join(cell(results[k][det]["auc"]) for k in CASES) + " | "
+        lines.append(f"| {_md(det)} | " + " | ".join(cell(results[k][det]["auc"]) for k in CASES) + " | "
                      + " | ".join(cell(results[k][det]["f1"]) for k in CASES) + " |")
     lines += ["", "Cases (at f = 100 px; quick mode doubles them at f = 50 px): "
               + "; ".join(f"{desc}: twist {list(tw)}, object {list(ob)} m" for desc, tw, ob in CASES.values())]
