@@ -62,5 +62,5 @@ def test_quick_run(tmp_path):
     assert res["b"][resid]["auc"][0] > 0.9
     # Aligned motion is what stereo cannot tell from structure: it loses to the residual in (b).
     assert rep.data["residual_auc"]["b"] > rep.data["best_stereo_auc"]["b"]
-    assert "| plenoptic |R| (robust) |" in rep.markdown
+    assert "| plenoptic \\|R\\| (robust) |" in rep.markdown   # | escaped in a table cell
     json.loads((tmp_path / "vs-stereo.json").read_text())

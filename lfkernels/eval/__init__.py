@@ -20,7 +20,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List
 
-__all__ = ["Report", "EXPERIMENTS", "experiment", "run", "run_all"]
+__all__ = ["Report", "EXPERIMENTS", "experiment", "run", "run_all", "data_dir"]
+
+
+def data_dir():
+    """The shared data folder (with ``lf/``, ``rgbd/``, ``tof/``), or None when absent.
+
+    ``$LFKERNELS_DATA`` if set, else ``../shared/data`` from the working directory (a checkout's root,
+    where the CLI and the tests run), else beside the source tree of this package (a checkout used with
+    ``PYTHONPATH``). An installed package has no fixed place beside it, hence the first two.
+    """
+    import os
+
+    env = os.environ.get("LFKERNELS_DATA")
+    candidates = [Path(env)] if env else []
+    candidates += [Path.cwd().parent / "shared" / "data", Path(__file__).resolve().parents[2].parent / "shared" / "data"]
+    for c in candidates:
+        if (c / "lf").is_dir():
+            return c
+    return None
 
 
 @dataclass

@@ -42,14 +42,13 @@ rotation alone would produce — ``≤ 0.15 px``.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from . import Report
+from . import Report, data_dir
 
 NAME = "apparent-motion"
 TITLE = "Apparent motion: power of the naive difference L_τ and of the plenoptic residual R (dB)"
@@ -66,17 +65,6 @@ TARGET_ROT_PX = 0.15
 #: (data README). The Lytro capture's is not given: the view width is used, as ``lfkernels detect``
 #: does; the px-equivalent rotation is, to first order, independent of that choice (ω scales as 1/f).
 HCI_FOCAL_PX = 100.0 / 35.0 * 512.0
-
-
-def data_dir() -> Optional[Path]:
-    """``$LFKERNELS_DATA`` or ``../shared/data`` beside the repository root; None when absent."""
-    env = os.environ.get("LFKERNELS_DATA")
-    candidates = [Path(env)] if env else []
-    candidates.append(Path(__file__).resolve().parents[2].parent / "shared" / "data")
-    for c in candidates:
-        if (c / "lf").is_dir():
-            return c
-    return None
 
 
 # ------------------------------------------------------------------------------ built-in scenes

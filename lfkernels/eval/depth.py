@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import Report
+from . import Report, data_dir
 
 NAME = "depth"
 TITLE = "Depth from 4D gradients (HCI antinous, MSE×100 and BadPix(0.07))"
@@ -32,7 +32,6 @@ BADPIX_THRESHOLD = 0.07
 #: integer shears are exact sample shifts, no interpolation blur (lfkernels.depth.shear).
 SWEEP = tuple(float(x) for x in range(-4, 5))
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "lf" / "hci_antinous"
 
 
 def mse100(d: np.ndarray, gt: np.ndarray, border: int = BORDER) -> float:
@@ -76,7 +75,9 @@ def run(out: Path, *, quick: bool = False, backend="auto", data: Path = None) ->
     from ..io import load_hci_disparity, load_lightfield
 
     out = Path(out)
-    folder = Path(data) if data is not None else DATA
+    root = data_dir()
+    folder = Path(data) if data is not None else (root / "lf" / "hci_antinous" if root is not None else
+                                                   Path("../shared/data/lf/hci_antinous"))
     if not (folder / "gt_disp_lowres.pfm").is_file():
         note = (f"Skipped: the HCI scene is not available ({folder} with `gt_disp_lowres.pfm` is absent; "
                 "it ships beside the repository in `../shared/data`).")
