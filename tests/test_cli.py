@@ -15,7 +15,7 @@ def run(*args):
     return subprocess.run([sys.executable, "-m", "lfkernels", *args], capture_output=True, text=True, timeout=600)
 
 
-@pytest.mark.parametrize("cmd", [[], ["demo"], ["detect"], ["eval"], ["tof-odometry"], ["tof-demo"]])
+@pytest.mark.parametrize("cmd", [[], ["demo"], ["detect"], ["eval"], ["golden"], ["tof-odometry"], ["tof-demo"]])
 def test_help_of_every_command(cmd):
     p = run(*cmd, "--help")
     assert p.returncode == 0 and "usage: lfkernels" in p.stdout
