@@ -268,12 +268,17 @@ def check_pair(L0, L1, intrinsics) -> tuple:
         raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
     A, a0, a1 = _checked(L0, "L0")
     B, b0, b1 = _checked(L1, "L1")
-    if A.shape != B.shape:
-        raise ValueError(f"L0 and L1: shapes differ, {A.shape[:4] if A.shape[4] == 1 else A.shape} vs "
-                         f"{B.shape[:4] if B.shape[4] == 1 else B.shape}")
+    check_same(A.shape, (a0, a1), B.shape, (b0, b1))
     if A.dtype != B.dtype:
         dtype = np.result_type(A.dtype, B.dtype)
         A, B = A.astype(dtype), B.astype(dtype)
-    if a0 == a1 and b0 == b1:
-        raise ValueError("L0 and L1: both light fields are constant; there is no texture to estimate motion from")
     return A, B
+
+
+def check_same(shape0, range0, shape1, range1) -> None:
+    """Refuse a frame pair of different (T, S, V, U, C) shapes, or two constant frames (``range`` = (min, max))."""
+    if tuple(shape0) != tuple(shape1):
+        raise ValueError(f"L0 and L1: shapes differ, {shape0[:4] if shape0[4] == 1 else shape0} vs "
+                         f"{shape1[:4] if shape1[4] == 1 else shape1}")
+    if range0[0] == range0[1] and range1[0] == range1[1]:
+        raise ValueError("L0 and L1: both light fields are constant; there is no texture to estimate motion from")

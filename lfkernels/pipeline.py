@@ -24,7 +24,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from .backend import Backend, DeviceArray, Frames, get_backend
-from .lightfield import Intrinsics
+from .lightfield import Intrinsics, check_same
 from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
@@ -184,11 +184,7 @@ def _pair_on(L0, L1, intrinsics, backend) -> Tuple[Backend, DeviceArray, DeviceA
     else:
         be = get_backend(backend)
     A, B = be.to_device(L0, "L0"), be.to_device(L1, "L1")
-    if A.shape != B.shape:
-        raise ValueError(f"L0 and L1: shapes differ, {A.shape[:4] if A.shape[4] == 1 else A.shape} vs "
-                         f"{B.shape[:4] if B.shape[4] == 1 else B.shape}")
-    if A.lo == A.hi and B.lo == B.hi:
-        raise ValueError("L0 and L1: both light fields are constant; there is no texture to estimate motion from")
+    check_same(A.shape, (A.lo, A.hi), B.shape, (B.lo, B.hi))
     return be, A, B
 
 

@@ -11,24 +11,16 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 from lfkernels import estimate_motion, get_backend, to_device
-from lfkernels.bench import SIZES, bench_pair
+from lfkernels.bench import SIZES, _timed, bench_pair
 from lfkernels.device import slab_bounds
 from lfkernels.pipeline import prepare_frames
 
 
 def median_time(fn, sync, n=20):
-    fn()
-    sync()
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        sync()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    """Median of ``n`` synchronised calls after a warm-up (the harness's own timer)."""
+    return statistics.median(_timed(fn, sync, n)[1])
 
 
 def main() -> None:
@@ -58,7 +50,7 @@ def main() -> None:
     print(f"  view_filter (used)   {t_vf * 1e3:8.3f} ms")
     print(f"  normal_fused         {t_nf * 1e3:8.3f} ms (incl. partials download)")
     print(f"  prepare_frames       {t_prep * 1e3:8.3f} ms (validation, bands, geometry)")
-    print(f"  rest (solve, result) {(total - t_vf - t_nf - t_prep) * 1e3:8.3f} ms")
+    print(f"  rest (solve, result) {(total - t_vf - t_nf - t_prep) * 1e3:8.3f} ms (difference of medians: noisy)")
 
 
 if __name__ == "__main__":
