@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The GPU run: parity tests on every backend there (Warp CUDA, OpenCL on the NVIDIA driver), then the
 # benchmark harness and the host/device split of a plain estimate on both GPU backends.
+# The golden vectors of a port (lfkernels golden) are checked on both GPU backends too.
 # Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|all]
 set -u
 export WARP_CACHE_PATH=/tmp/warpcache
@@ -11,6 +12,11 @@ if [ "$what" != bench ]; then
   python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider 2>&1 | tail -25 | tee "$out/parity_default.txt"
   LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider -k opencl 2>&1 \
     | tail -15 | tee "$out/parity_opencl_nvidia.txt"
+  # golden vectors written with the float64 reference, then checked stage by stage on both GPU backends
+  python -m lfkernels golden --out /tmp/golden-gpu > /dev/null
+  for b in warp-cuda opencl:gpu; do
+    echo "== golden --check --backend $b"; python -m lfkernels golden --check /tmp/golden-gpu --backend "$b" 2>&1 | tail -40
+  done | tee "$out/golden_gpu.txt"
 fi
 if [ "$what" != parity ]; then
   python perf/overhead.py --backend warp-cuda 2>&1 | tail -6 | tee "$out/overhead_warp.txt"
