@@ -21,7 +21,7 @@ from .reference.gradients import filter_axis
 from .reference.normal import NormalEquations, unpack
 from .reference.robust import TUNING
 
-__all__ = ["KernelBackend", "RobustWeights", "Bands", "band_tables", "geometry_tables", "select_rank", "select_ranks", "select_median", "ROBUST_CODES", "NBINS", "LEVELS",
+__all__ = ["KernelBackend", "RobustWeights", "Bands", "band_tables", "geometry_tables", "select_rank", "select_ranks", "select_ranks_many", "select_median", "median_ranks", "ROBUST_CODES", "NBINS", "LEVELS",
            "OUTPUTS", "slab_bounds", "slab_size"]
 
 #: Robust weight functions as the kernels number them.
@@ -139,29 +139,62 @@ def select_ranks(count: Callable[[float, float, int], np.ndarray], ks: Sequence[
     splits it again; ranks that share a bin share its histogram pass (the two middle ranks of a
     median nearly always do). A result is its final bin's centre, within ``(hi - lo)·nbins^-levels / 2``.
     """
-    span = float(hi) - float(lo)
-    # Widen the top so the maximum itself falls inside the last bin.
-    top = float(hi) + max(abs(span), abs(float(hi)), 1e-30) * 1e-6
-    groups = [(float(lo), top, 0, list(ks))]          # (lo, hi, values below lo, ranks inside)
+    def count_many(rows):
+        return [count(a, iw, nbins) for _, a, iw in rows]
+
+    return select_ranks_many(count_many, [(ks, lo, hi)], nbins, levels)[0]
+
+
+def select_ranks_many(count_many: Callable[[List[Tuple[int, float, float]]], Sequence[np.ndarray]],
+                      problems: Sequence[Tuple[Sequence[int], float, float]], nbins: int = NBINS,
+                      levels: int = LEVELS) -> List[List[float]]:
+    """:func:`select_ranks` for several independent problems ``(ks, lo, hi)`` at once.
+
+    ``count_many(rows)`` gets every histogram a level needs, ``rows = [(problem, lo, inv_width)]``,
+    and returns their counts (one array of ``nbins`` each) — one device pass per level for all the
+    problems together (e.g. both residual channels of every start candidate of the ToF path).
+    """
+    state = []   # per problem: [(lo, hi, values below lo, ranks inside)]
+    for ks, lo, hi in problems:
+        span = float(hi) - float(lo)
+        # Widen the top so the maximum itself falls inside the last bin.
+        top = float(hi) + max(abs(span), abs(float(hi)), 1e-30) * 1e-6
+        state.append([(float(lo), top, 0, list(ks))])
     for _ in range(levels):
-        refined = []
-        for glo, ghi, below, gks in groups:
-            width = (ghi - glo) / nbins
-            if not width > 0:
-                refined.append((glo, ghi, below, gks))
-                continue
-            hist = np.asarray(count(glo, 1.0 / width, nbins), dtype=np.int64)
+        rows, where = [], []
+        for p, groups in enumerate(state):
+            for g, (glo, ghi, _, _) in enumerate(groups):
+                width = (ghi - glo) / nbins
+                if width > 0:
+                    rows.append((p, glo, 1.0 / width))
+                    where.append((p, g, width))
+        hists = count_many(rows) if rows else []
+        refined = [list(groups) for groups in state]
+        done = {}
+        for (p, g, width), hist in zip(where, hists):
+            glo, ghi, below, gks = state[p][g]
+            hist = np.asarray(hist, dtype=np.int64)
             cum = below + np.cumsum(hist)
             by_bin: Dict[int, List[int]] = {}
             for k in gks:
                 # float rounding at bin edges can leave a few values uncounted: clamp to the last bin
                 b = min(int(np.searchsorted(cum, k, side="right")), nbins - 1)
                 by_bin.setdefault(b, []).append(k)
-            for b, bks in sorted(by_bin.items()):
-                refined.append((glo + b * width, glo + (b + 1) * width, int(cum[b] - hist[b]), bks))
-        groups = refined
-    value = {k: 0.5 * (glo + ghi) for glo, ghi, _, gks in groups for k in gks}
-    return [value[k] for k in ks]
+            done[(p, g)] = [(glo + b * width, glo + (b + 1) * width, int(cum[b] - hist[b]), bks)
+                            for b, bks in sorted(by_bin.items())]
+        for p, groups in enumerate(state):
+            refined[p] = [sub for g, grp in enumerate(groups) for sub in done.get((p, g), [grp])]
+        state = refined
+    out = []
+    for (ks, _, _), groups in zip(problems, state):
+        value = {k: 0.5 * (glo + ghi) for glo, ghi, _, gks in groups for k in gks}
+        out.append([value[k] for k in ks])
+    return out
+
+
+def median_ranks(n: int) -> List[int]:
+    """The ranks whose mean is ``numpy.median`` of ``n`` values: the middle one, or the two middle ones."""
+    return [n // 2] if n % 2 else [n // 2 - 1, n // 2]
 
 
 def select_rank(count: Callable[[float, float, int], np.ndarray], k: int, lo: float, hi: float,
@@ -172,8 +205,7 @@ def select_rank(count: Callable[[float, float, int], np.ndarray], k: int, lo: fl
 
 def select_median(count: Callable[[float, float, int], np.ndarray], n: int, lo: float, hi: float) -> float:
     """``numpy.median`` of ``n`` device values in ``[lo, hi]``: the middle rank, or the mean of the two."""
-    ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
-    return float(np.mean(select_ranks(count, ks, lo, hi)))
+    return float(np.mean(select_ranks(count, median_ranks(n), lo, hi)))
 
 
 @dataclass(frozen=True)

@@ -29,8 +29,8 @@ KERNELS = ("view_filter", "space_filter", "normal_partials", "normal_fused", "re
            "histogram", "robust_weights", "loss_partials")
 
 
-def kernel_source() -> str:
-    """The OpenCL C program: ``kernels/*.cl`` concatenated in dependency order.
+def kernel_source(names=SOURCES) -> str:
+    """The OpenCL C program: the files ``names`` of ``kernels/`` concatenated in dependency order.
 
     Installed, the sources are the package data ``lfkernels.kernels``; run from a checkout
     (``PYTHONPATH=.``), they are read from the repository's ``kernels/`` folder.
@@ -39,7 +39,7 @@ def kernel_source() -> str:
         folder = resources.files("lfkernels.kernels")
     except ModuleNotFoundError:
         folder = Path(__file__).resolve().parents[2] / "kernels"
-    return "\n".join(folder.joinpath(name).read_text() for name in SOURCES)
+    return "\n".join(folder.joinpath(name).read_text() for name in names)
 
 
 def list_devices():

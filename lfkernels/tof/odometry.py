@@ -214,22 +214,27 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     # One-shot solutions of small tiles are crude (a linearisation at zero motion on a few hundred
     # pixels): polish every candidate by a few global IRLS steps before scoring it, so that the
     # score compares basins of attraction rather than raw linearisations.
-    refined = []
-    for p in poses:
-        for _ in range(START_REFINE):
-            li = st.linearise(prob, p)
-            sol = solve(st.normal(li, st.scales(li), kind), max_condition=max_condition)
+    # The candidates go through the stages together (one batch per step).
+    active = list(range(len(poses)))
+    lins = st.linearise_many(prob, poses)
+    for _ in range(START_REFINE):
+        if not active:
+            break
+        sub = [lins[i] for i in active]
+        nes = st.normal_many(sub, st.scales_many(sub), kind)
+        still = []
+        for i, ne in zip(active, nes):
+            sol = solve(ne, max_condition=max_condition)
             solves += 1
-            if not sol.ok:
-                break
-            p = compose(p, pose_from_twist(sol.twist))
-        refined.append(p)
-    poses = refined
-    lins = [st.linearise(prob, p) for p in poses]
-    sc = np.array([st.scales(li) for li in lins])
+            if sol.ok:
+                poses[i] = compose(poses[i], pose_from_twist(sol.twist))
+                still.append(i)
+        active = still
+        lins = st.linearise_many(prob, poses)
+    sc = np.array(st.scales_many(lins))
     ref = [float(np.nanmin(col)) if np.any(col > 0) else 1.0 for col in sc.T]
     ref = [r if r > 0 else 1.0 for r in ref]
-    costs = [st.cost(li, ref, kind) for li in lins]
+    costs = st.cost_many(lins, ref, kind)
     return poses[int(np.argmin(costs))], solves
 
 

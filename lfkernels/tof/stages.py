@@ -35,7 +35,20 @@ from ._image import bilinear, downsample_depth, downsample_intensity, image_grad
 from .camera import backproject, project, scale_intrinsics
 from .rows import constraint_rows
 
-__all__ = ["ToFStages", "NumpyToF", "get_tof_stages", "TOF_BACKENDS"]
+__all__ = ["ToFStages", "NumpyToF", "get_tof_stages", "TOF_BACKENDS", "SNAP_PX", "snap"]
+
+#: Warped coordinates within this many pixels of an integer are taken as that integer. At zero
+#: motion (the first step, and the one-shot solve) every pixel maps onto a pixel centre, and which
+#: four neighbours the bilinear sample — and its validity test — uses would otherwise depend on the
+#: last bit of the projection: float64 here and float32 in the kernels put ~5 % of the pixels next
+#: to invalid depth on different sides. Snapping moves ≤ 1e-3 px.
+SNAP_PX = 1e-3
+
+
+def snap(x: np.ndarray) -> np.ndarray:
+    """``x`` with values within :data:`SNAP_PX` of an integer set to it."""
+    r = np.rint(x)
+    return np.where(np.abs(x - r) < SNAP_PX, r, x)
 
 
 class ToFStages(ABC):
@@ -71,6 +84,28 @@ class ToFStages(ABC):
     @abstractmethod
     def outputs(self, lin, scales: Sequence[float], kind: Optional[str]) -> Tuple[Optional[np.ndarray], np.ndarray]:
         """``(weights (H, W, 2) or None when not robust, used pixels (H, W))`` of the last linearisation."""
+
+    @abstractmethod
+    def level_arrays(self, level) -> Dict[str, np.ndarray]:
+        """One pyramid level as host arrays: ``I, I_x, I_y, Z, Z_x, Z_y, sigma_Z`` (float64) and ``valid``.
+
+        Pixels within the filter radius of the border are never valid; their values are unspecified
+        (the kernels do not compute them).
+        """
+
+    # Batches: the robust start linearises, scales, solves and scores every candidate pose together. A
+    # backend may run a batch in one launch per stage (OpenCL); these defaults loop.
+    def linearise_many(self, prob, poses) -> list:
+        return [self.linearise(prob, p) for p in poses]
+
+    def scales_many(self, lins) -> List[List[float]]:
+        return [self.scales(li) for li in lins]
+
+    def normal_many(self, lins, scales_list, kind: Optional[str]) -> List[NormalEquations]:
+        return [self.normal(li, sc, kind) for li, sc in zip(lins, scales_list)]
+
+    def cost_many(self, lins, ref_scales: Sequence[float], kind: str) -> List[float]:
+        return [self.cost(li, ref_scales, kind) for li in lins]
 
 
 # ------------------------------------------------------------------------------------------ levels
@@ -166,7 +201,7 @@ class _Problem:
         R, q = pose
         Xp = (self.X0 - q) @ R            # Rᵀ (X₀ - q), row-vector form
         x1, y1 = project(Xp, self.f1.K)
-        vals, ok = bilinear(self.stack1, self.f1.valid, x1, y1)
+        vals, ok = bilinear(self.stack1, self.f1.valid, snap(x1), snap(y1))
         ok &= Xp[:, 2] > 0
         # Mean of frame 0's gradient at x and frame 1's at x' (ESM, module docstring).
         gI_x = 0.5 * (self.g0[:, 0] + vals[:, 1])
@@ -264,6 +299,10 @@ class NumpyToF(ToFStages):
 
     def problem(self, f0, f1, channels):
         return _Problem(f0, f1, channels)
+
+    def level_arrays(self, level):
+        return {"I": level.I, "I_x": level.I_x, "I_y": level.I_y, "Z": level.Z, "Z_x": level.Z_x, "Z_y": level.Z_y,
+                "sigma_Z": level.sigma_Z, "valid": level.valid}
 
     def linearise(self, prob, pose):
         return prob.linearise(pose)

@@ -1,0 +1,399 @@
+"""The ToF / RGB-D stages (:class:`lfkernels.tof.stages.ToFStages`) as OpenCL kernels (``kernels/tof.cl``).
+
+Runs on the context of an :class:`~lfkernels.opencl.backend.OpenCLBackend` (PoCL on the CPU, or a
+GPU driver) and finds the MAD scales by histogram selection (:func:`lfkernels.device.select_median`, as the
+light-field path; NaN residuals — pixels without a valid warp — fall in no bin).
+Storage and per-pixel arithmetic are float32, the 28 accumulators float64; work-group partials are
+added on the host in index order, so a result is the same from run to run on one device.
+
+Per level a frame is one float8 per pixel (``tof.cl``); per linearisation two residual planes stay on
+the device. What crosses to the host per iteration: the min/max and histogram counts of the scales,
+the 30 doubles of each work-group's partial, and nothing else until :meth:`OpenCLToF.outputs`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Tuple
+
+import numpy as np
+
+from ..device import ROBUST_CODES, median_ranks, select_ranks_many
+from ..reference.normal import NormalEquations, unpack
+from ..reference.robust import TUNING, robust_loss
+from ..tof.camera import scale_intrinsics
+from ..tof.stages import SNAP_PX, ToFStages
+from .backend import SOURCES as LF_SOURCES
+from .backend import WG, OpenCLBackend
+
+__all__ = ["OpenCLToF"]
+
+#: Histogram bins and passes of the MAD selection: 4096² ≈ 1.7e7 bins resolve 6e-8 of a residual range.
+TOF_NBINS = 4096
+TOF_LEVELS = 2
+
+#: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
+SOURCES = LF_SOURCES + ("tof.cl",)
+KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_residual", "tof_normal", "tof_cost", "tof_weights", "tof_minmax",
+           "tof_hist")
+
+
+@dataclass
+class _Level:
+    K: np.ndarray
+    shape: Tuple[int, int]          # (H, W)
+    data: object                    # float8 per pixel (tof.cl)
+    usable: np.ndarray              # (H, W) bool, host copy
+    cam: np.ndarray                 # the camera as a float8 argument (tof.cl)
+    k: Dict[str, object]            # the kernels (built for the level's filter radius)
+
+    @property
+    def n_valid(self) -> int:
+        return int(np.count_nonzero(self.usable))
+
+    @property
+    def n_pixels(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+
+@dataclass
+class _Prob:
+    f0: _Level
+    f1: _Level
+    channels: str
+    n: int
+    use: Tuple[bool, bool]          # intensity, range
+
+
+class OpenCLToF(ToFStages):
+    """Every ToF stage as an OpenCL kernel on ``backend``'s device."""
+
+    name = "opencl"
+
+    def __init__(self, backend: OpenCLBackend) -> None:
+        if not isinstance(backend, OpenCLBackend):
+            raise TypeError(f"backend: expected an OpenCLBackend, got {type(backend).__name__}")
+        self.be = backend
+        self.cl = backend.cl
+        self._programs: Dict[int, Dict[str, object]] = {}
+
+    # ------------------------------------------------------------------ plumbing
+    def _kernels(self, radius: int) -> Dict[str, object]:
+        """The ToF program for filters of ``radius`` (built once per radius)."""
+        if radius not in self._programs:
+            from .backend import kernel_source
+
+            src = kernel_source(SOURCES)
+            opts = [f"-DWG={WG}", "-DNBINS=1024", f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if self.be.is_cpu else 1}", f"-DTOF_R={radius}", f"-DTOF_BUILTINS={int(self.be.is_cpu)}",
+                    f"-DTOF_SNAP={SNAP_PX!r}f"]
+            prg = self.cl.Program(self.be.ctx, src).build(options=opts)
+            self._programs[radius] = {n: getattr(prg, n) for n in KERNELS}
+        return self._programs[radius]
+
+    def _buf(self, nbytes: int):
+        return self.cl.Buffer(self.be.ctx, self.cl.mem_flags.READ_WRITE, size=max(int(nbytes), 4))
+
+    def _put(self, arr: np.ndarray):
+        a = np.ascontiguousarray(arr)
+        return self.cl.Buffer(self.be.ctx, self.cl.mem_flags.READ_WRITE | self.cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+
+    def _grid(self, W: int, H: int):
+        return ((W + WG - 1) // WG * WG, H), (WG, 1)
+
+    @staticmethod
+    def _cam(K) -> np.ndarray:
+        fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+        return np.array([fx, s, cx, fy, cy, 1.0 / fx, 1.0 / fy, 0.0], dtype=np.float32)
+
+    # ------------------------------------------------------------------ stages
+    def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump):
+        k = self._kernels(pair.radius)
+        q = self.be.queue
+        P, D = _vec(pair.prefilter, 8), _vec(pair.derivative, 8)
+        H, W = np.shape(I)
+        bI = self._put(np.asarray(I, dtype=np.float32))
+        bZ = self._put(np.where(valid, Z, 0.0).astype(np.float32))
+        bV = self._put(np.asarray(valid, dtype=np.uint8))
+        bS = self._put(np.asarray(sigma, dtype=np.float32))
+        out, masks = [], []
+        for lev in range(levels):
+            if lev:
+                h, w = H // 2, W // 2
+                nI, nZ, nV, nS = self._buf(4 * h * w), self._buf(4 * h * w), self._buf(h * w), self._buf(4 * h * w)
+                k["tof_down"](q, *self._grid(w, h), bI, bZ, bV, bS, np.int32(W), np.int32(w), np.int32(h),
+                              np.float32(max_jump), nI, nZ, nV, nS)
+                bI, bZ, bV, bS, H, W = nI, nZ, nV, nS, h, w
+                K = scale_intrinsics(K, 0.5)
+            rows, data, use = self._buf(32 * H * W), self._buf(32 * H * W), self._buf(H * W)
+            k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, bV, np.int32(W), np.int32(H), P, D, rows)
+            k["tof_cols"](q, *self._grid(W, H), rows, bZ, bS, np.int32(W), np.int32(H), P, D, np.float32(max_jump),
+                          data, use)
+            mask = np.empty((H, W), dtype=np.uint8)
+            self.cl.enqueue_copy(q, mask, use, is_blocking=False)
+            masks.append(mask)
+            out.append(_Level(np.asarray(K, dtype=np.float64), (H, W), data, mask, _vec(self._cam(K), 8), k))
+        q.finish()
+        for lev, m in zip(out, masks):
+            lev.usable = m.astype(bool)
+        return out
+
+    def level_arrays(self, level):
+        H, W = level.shape
+        a = np.empty((H, W, 8), dtype=np.float32)
+        self.cl.enqueue_copy(self.be.queue, a, level.data)
+        a = a.astype(np.float64)
+        names = ("I", "I_x", "I_y", "Z", "Z_x", "Z_y", "sigma_Z")
+        out = {n: a[..., i] for i, n in enumerate(names)}
+        out["valid"] = a[..., 7] != 0
+        return out
+
+    def problem(self, f0, f1, channels):
+        return _Prob(f0, f1, channels, f0.n_valid, (channels in ("both", "intensity"), channels in ("both", "range")))
+
+    # ---- linearisations, in batches of candidate poses
+    def linearise(self, prob, pose):
+        return self.linearise_many(prob, [pose])[0]
+
+    def linearise_many(self, prob, poses):
+        k = prob.f0.k
+        H, W = prob.f0.shape
+        H1, W1 = prob.f1.shape
+        K, N = len(poses), H * W
+        table = np.zeros((K, 16), dtype=np.float32)
+        for i, (R, t) in enumerate(poses):
+            table[i, :9] = np.asarray(R, np.float64).ravel()
+            table[i, 9:12] = t
+        pose_buf = self._put(table)
+        r = self._buf(4 * 2 * K * N)
+        (gx, gy), (lx, ly) = self._grid(W, H)
+        k["tof_residual"](self.be.queue, (gx, gy, K), (lx, ly, 1), prob.f0.data, np.int32(W), np.int32(H),
+                          prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, pose_buf, r)
+        mm = self._minmax(k, r, N, 2 * K).reshape(K, 2, 3)
+        batch = _Batch(prob, K, pose_buf, r, mm)
+        return [_Lin(batch, i) for i in range(K)]
+
+    def _small_groups(self, planes: int):
+        """Global and local size of the scale kernels over ``planes``: one-item groups on a CPU (tof.cl)."""
+        if self.be.is_cpu:
+            return (self.be.groups, planes), (1, 1)
+        return (self.be.groups * WG, planes), (WG, 1)
+
+    def _minmax(self, k, r, N: int, planes: int) -> np.ndarray:
+        """``(min, max, number of finite values)`` of each of ``planes`` residual planes, (planes, 3)."""
+        gs, ls = self._small_groups(planes)
+        groups = gs[0] // ls[0]
+        parts = np.empty((planes, groups, 4), dtype=np.float32)
+        buf = self._buf(parts.nbytes)
+        k["tof_minmax"](self.be.queue, gs, ls, r, np.int32(N), buf)
+        self.cl.enqueue_copy(self.be.queue, parts, buf)
+        return np.stack([parts[..., 0].min(axis=1), parts[..., 1].max(axis=1),
+                         parts[..., 2].astype(np.float64).sum(axis=1)], axis=-1)
+
+    def _histograms(self, k, r, N: int, plane, param) -> np.ndarray:
+        """Counts (len(plane), TOF_NBINS) of the planes ``plane`` with ``param`` (lo, 1/width, centre, absdev)."""
+        gs, ls = self._small_groups(len(plane))
+        hist = self._buf(4 * TOF_NBINS * len(plane))
+        self.cl.enqueue_fill_buffer(self.be.queue, hist, np.int32(0), 0, 4 * TOF_NBINS * len(plane))
+        k["tof_hist"](self.be.queue, gs, ls, r, np.int32(N), self._put(np.asarray(plane, np.int32)),
+                      self._put(np.asarray(param, np.float32)), hist)
+        out = np.empty((len(plane), TOF_NBINS), dtype=np.int32)
+        self.cl.enqueue_copy(self.be.queue, out, hist)
+        return out
+
+    def _planes(self, lin: "_Lin"):
+        """``(slot, plane index in the batch buffer)`` of each used channel of ``lin``."""
+        return [(c, 2 * lin.k + c) for c in (0, 1) if lin.prob.use[c]]
+
+    def scales(self, lin):
+        return self.scales_many([lin])[0]
+
+    def scales_many(self, lins):
+        out: List[List[float]] = [[] for _ in lins]
+        for batch, idx in _by_batch(lins):
+            k, N = batch.prob.f0.k, batch.prob.f0.n_pixels
+            where = []       # median problems: (lin index, plane, count, lo, hi)
+            for i in idx:
+                for c, pl in self._planes(lins[i]):
+                    lo, hi, n = batch.minmax[lins[i].k, c]
+                    where.append((i, pl, int(n), lo, hi))
+            todo = [w for w in where if w[2] > 0]
+
+            def count(rows, absdev, centres):
+                planes = [todo[p][1] for p, _, _ in rows]
+                param = [(a, iw, centres[p], float(absdev)) for p, a, iw in rows]
+                return self._histograms(k, batch.r, N, planes, param)
+
+            meds = select_ranks_many(lambda rows: count(rows, False, [0.0] * len(todo)),
+                                     [(median_ranks(n), lo, hi) for _, _, n, lo, hi in todo], TOF_NBINS, TOF_LEVELS)
+            med = [float(np.mean(m)) for m in meds]
+            tops = [max(hi - m, m - lo, 0.0) for (_, _, _, lo, hi), m in zip(todo, med)]
+            mads = select_ranks_many(lambda rows: count(rows, True, med),
+                                     [(median_ranks(n), 0.0, t) for (_, _, n, _, _), t in zip(todo, tops)],
+                                     TOF_NBINS, TOF_LEVELS)
+            scale = {(w[0], w[1]): 1.4826 * float(np.mean(m)) for w, m in zip(todo, mads)}
+            for i, pl, n, _, _ in where:
+                out[i].append(scale.get((i, pl), float("nan")))
+        return out
+
+    def _tiny(self, lin: "_Lin", plane: int) -> float:
+        # stages._tiny_scale: a MAD of 0 (more than half the residuals exactly 0) — the RMS, or 1 (rare; host)
+        N = lin.prob.f0.n_pixels
+        r = np.empty(N, dtype=np.float32)
+        self.cl.enqueue_copy(self.be.queue, r, lin.batch.r, src_offset=4 * N * plane)
+        r = r[np.isfinite(r)].astype(np.float64)
+        rms = float(np.sqrt(np.mean(r * r))) if r.size else 0.0
+        return rms if rms > 0 else 1.0
+
+    def _weight_params(self, lin: "_Lin", scales, kind) -> np.ndarray:
+        """``(1/scale_I, 1/scale_Z, 1/c, mode, live_I, live_Z, 1/√live, 0)`` of tof.cl's tof_robust."""
+        wp = np.zeros(8, dtype=np.float32)
+        live = []
+        for (c, pl), sc in zip(self._planes(lin), scales):
+            wp[c] = 1.0 / (sc if sc > 0 else self._tiny(lin, pl))
+            if sc > 0:
+                wp[4 + c] = 1.0
+                live.append(c)
+        if kind:
+            wp[2] = 1.0 / TUNING[kind]
+            wp[3] = 2.0 if len(live) > 1 else 1.0
+            wp[6] = 1.0 / np.sqrt(max(len(live), 1))
+        return wp
+
+    def normal(self, lin, scales, kind, tiles=None):
+        if tiles is None:
+            return self.normal_many([lin], [scales], kind)[0]
+        ny, nx = tiles
+        H, W = lin.prob.f0.shape
+        # pixels of tile (a, b): ⌊ny·y/H⌋ = a ⇔ y ∈ [⌈aH/ny⌉, ⌈(a+1)H/ny⌉)
+        ys = [-(-a * H // ny) for a in range(ny + 1)]
+        xs = [-(-b * W // nx) for b in range(nx + 1)]
+        rects = [(xs[b], xs[b + 1], ys[a], ys[a + 1]) for a in range(ny) for b in range(nx)]
+        return self._normal_launch(lin.batch, [lin.k], [scales], kind, rects)
+
+    def normal_many(self, lins, scales_list, kind):
+        out = [None] * len(lins)
+        for batch, idx in _by_batch(lins):
+            W, H = batch.prob.f0.shape[1], batch.prob.f0.shape[0]
+            nes = self._normal_launch(batch, [lins[i].k for i in idx], [scales_list[i] for i in idx], kind,
+                                      [(0, W, 0, H)])
+            for i, ne in zip(idx, nes):
+                out[i] = ne
+        return out
+
+    def _normal_launch(self, batch: "_Batch", ks, scales_list, kind, rects) -> List[NormalEquations]:
+        """Normal equations of the candidates ``ks`` of a batch (one rect), or of one candidate per rect."""
+        prob = batch.prob
+        k = prob.f0.k
+        H, W = prob.f0.shape
+        H1, W1 = prob.f1.shape
+        wps = np.zeros((batch.K, 8), dtype=np.float32)
+        for kc, sc in zip(ks, scales_list):
+            wps[kc] = self._weight_params(_Lin(batch, kc), sc, kind)
+        wps = self._put(wps)
+        # one launch over the candidates k0..k0+nk-1 covering ks (any gaps are computed and dropped)
+        k0, nk = min(ks), max(ks) - min(ks) + 1
+        groups = self.be.groups
+        parts = self._buf(8 * 30 * groups * nk * len(rects))
+        for t, (x0, x1, y0, y1) in enumerate(rects):
+            if x1 <= x0 or y1 <= y0:
+                self.cl.enqueue_fill_buffer(self.be.queue, parts, np.float64(0), 8 * 30 * groups * t, 8 * 30 * groups)
+                continue
+            k["tof_normal"](self.be.queue, (groups * WG, nk), (WG, 1), prob.f0.data, np.int32(W), np.int32(H),
+                            prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, batch.pose_buf, batch.r, wps,
+                            np.int32(k0), np.int32(ROBUST_CODES[kind] if kind else 0), np.int32(prob.use[0]),
+                            np.int32(prob.use[1]), np.int32(x0), np.int32(x1), np.int32(y0), np.int32(y1),
+                            np.int32(t * groups), parts)
+        acc = np.empty((len(rects), nk, groups, 30), dtype=np.float64)
+        self.cl.enqueue_copy(self.be.queue, acc, parts)
+        if len(rects) > 1:
+            return [_ne(a[0].sum(axis=0)) for a in acc]        # one candidate, per rect (tiles)
+        return [_ne(acc[0, kc - k0].sum(axis=0)) for kc in ks]  # index order: deterministic
+
+    def cost(self, lin, ref_scales, kind):
+        return self.cost_many([lin], ref_scales, kind)[0]
+
+    def cost_many(self, lins, ref_scales, kind):
+        out = [0.0] * len(lins)
+        for batch, idx in _by_batch(lins):
+            prob = batch.prob
+            k, N = prob.f0.k, prob.f0.n_pixels
+            wps = np.zeros((batch.K, 4), dtype=np.float32)
+            for c, ref in zip([c for c in (0, 1) if prob.use[c]], ref_scales):
+                wps[:, c] = 1.0 / ref
+            wps[:, 2] = 1.0 / TUNING[kind]
+            wps[:, 3] = 1.0 / sum(prob.use)
+            groups = self.be.groups
+            parts = np.empty((batch.K, groups), dtype=np.float64)
+            buf = self._buf(parts.nbytes)
+            k["tof_cost"](self.be.queue, (groups * WG, batch.K), (WG, 1), batch.r, np.int32(N), self._put(wps),
+                          np.int32(ROBUST_CODES[kind]), np.int32(prob.use[0]), np.int32(prob.use[1]), buf)
+            self.cl.enqueue_copy(self.be.queue, parts, buf)
+            rho3 = robust_loss(np.array([3.0]), 1.0, kind)
+            for i in idx:
+                lost = prob.n - lins[i].n_ok   # pixels carried out of view cost ρ(3) each (stages._robust_cost)
+                out[i] = float(parts[lins[i].k].sum()) + lost * rho3
+        return out
+
+    def outputs(self, lin, scales, kind):
+        k = lin.prob.f0.k
+        H, W = lin.prob.f0.shape
+        N = H * W
+        w2, used = self._buf(8 * N), self._buf(N)
+        wp = self._weight_params(lin, scales, kind) if kind else np.zeros(8, dtype=np.float32)
+        k["tof_weights"](self.be.queue, ((N + WG - 1) // WG * WG,), (WG,), lin.batch.r, np.int32(lin.k), np.int32(N),
+                         _vec(wp, 8), np.int32(ROBUST_CODES[kind] if kind else 0), w2, used)
+        mask = np.empty((H, W), dtype=np.uint8)
+        self.cl.enqueue_copy(self.be.queue, mask, used)
+        if not kind:
+            return None, mask.astype(bool)
+        w = np.empty((H, W, 2), dtype=np.float32)
+        self.cl.enqueue_copy(self.be.queue, w, w2)
+        w = w.astype(np.float64)
+        for c in (0, 1):
+            if not lin.prob.use[c]:
+                w[..., c] = 0.0
+        return w, mask.astype(bool)
+
+
+@dataclass
+class _Batch:
+    prob: _Prob
+    K: int
+    pose_buf: object
+    r: object                       # 2K planes of N residuals (tof.cl)
+    minmax: np.ndarray              # (K, 2, 3): lo, hi, finite count per candidate and plane
+
+
+@dataclass
+class _Lin:
+    batch: _Batch
+    k: int
+
+    @property
+    def prob(self) -> _Prob:
+        return self.batch.prob
+
+    @property
+    def n_ok(self) -> int:
+        return int(self.batch.minmax[self.k, 0, 2])
+
+
+def _by_batch(lins) -> List[Tuple[_Batch, List[int]]]:
+    """Indices of ``lins`` grouped by the batch they belong to (in order)."""
+    groups: Dict[int, Tuple[_Batch, List[int]]] = {}
+    for i, lin in enumerate(lins):
+        groups.setdefault(id(lin.batch), (lin.batch, []))[1].append(i)
+    return list(groups.values())
+
+
+def _vec(values, n: int) -> np.ndarray:
+    """``values`` (at most n) zero-padded as an OpenCL ``floatn`` passed by value."""
+    import pyopencl.cltypes as clt
+
+    v = np.zeros(n, dtype=np.float32)
+    v[:len(values)] = np.asarray(values, dtype=np.float64)
+    return np.array(tuple(v), dtype=getattr(clt, f"float{n}"))
+
+
+def _ne(acc: np.ndarray) -> NormalEquations:
+    return unpack(acc[:28], n=int(round(acc[29])), sum_w=float(acc[28]))

@@ -1,0 +1,177 @@
+"""The ToF / RGB-D stages as OpenCL kernels (lfkernels.opencl.tof) against the NumPy float64 reference.
+
+Tolerances: the kernels store float32 and accumulate float64, so stage outputs agree with the
+reference to float32 rounding of their inputs (relative 1e-5 … 1e-4 on the fields, 1e-4 on the
+normal equations), and an estimate converged by both to the same fixed point agrees to well below
+its own error (5 µm, 5 µrad here, against errors of 0.1–0.5 mm of either).
+"""
+
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from lfkernels import tof
+from lfkernels.reference.filters import central_difference, farid_simoncelli_5
+from lfkernels.reference.normal import pack
+from lfkernels.tof.camera import check_rgbd_pair
+from lfkernels.tof.odometry import range_sigma
+from lfkernels.tof.stages import NumpyToF, get_tof_stages
+
+pytest.importorskip("pyopencl")
+
+
+@lru_cache(maxsize=None)
+def opencl():
+    try:
+        return get_tof_stages("opencl")
+    except Exception as exc:  # noqa: BLE001 - no OpenCL device here
+        pytest.skip(f"no OpenCL device: {exc}")
+
+
+@lru_cache(maxsize=None)
+def case(fraction=0.0, seed=0):
+    return tof.make_rgbd_scene(object_fraction=fraction, range_noise=1.425e-3, intensity_noise=0.005, seed=seed)
+
+
+def prepared(c, levels=2, pair=None, noise="kinect"):
+    pair = pair or farid_simoncelli_5()
+    I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    s0 = range_sigma(Z0, noise, I0 if noise == "tof" else None)
+    s1 = range_sigma(Z1, noise, I1 if noise == "tof" else None)
+    out = {}
+    for st in (NumpyToF(), opencl()):
+        out[st.name] = (st, st.pyramid(I0, Z0, v0, s0, K, levels, pair, 0.1), st.pyramid(I1, Z1, v1, s1, K, levels, pair, 0.1))
+    return out
+
+
+@pytest.mark.parametrize("pair", [farid_simoncelli_5(), central_difference()], ids=["farid5", "central"])
+def test_pyramid_levels_match_reference(pair):
+    c = case(0.3)
+    p = prepared(c, levels=3, pair=pair)
+    (ref, r0, _), (cl, k0, _) = p["numpy"], p["opencl"]
+    R = pair.radius
+    for lr, lk in zip(r0, k0):
+        a, b = ref.level_arrays(lr), cl.level_arrays(lk)
+        assert np.array_equal(a["valid"], b["valid"])
+        assert lr.n_valid == lk.n_valid > 0
+        inner = (slice(R, -R), slice(R, -R))
+        v = a["valid"]
+        for name in ("I", "I_x", "I_y", "Z", "Z_x", "Z_y"):
+            x, y = a[name][inner], b[name][inner]
+            scale = np.abs(x).max()
+            assert np.abs(x - y).max() <= 2e-6 * scale + 1e-7, name
+        np.testing.assert_allclose(b["sigma_Z"][v], a["sigma_Z"][v], rtol=1e-6)
+        assert np.all(np.isinf(b["sigma_Z"][~v]))
+        np.testing.assert_allclose(lk.K, lr.K)
+
+
+@lru_cache(maxsize=None)
+def linearised(fraction=0.3, channels="both"):
+    p = prepared(case(fraction))
+    pose = tof.estimate_motion(case(fraction).I0, case(fraction).Z0, case(fraction).I1, case(fraction).Z1,
+                               case(fraction).K, robust=False, levels=1, iterations=1).pose
+    out = {}
+    for name, (st, f0, f1) in p.items():
+        prob = st.problem(f0[0], f1[0], channels)
+        out[name] = (st, prob, st.linearise(prob, pose))
+    return out
+
+
+@pytest.mark.parametrize("channels", ["both", "intensity", "range"])
+def test_linearise_scales_match_reference(channels):
+    lin = linearised(0.3, channels)
+    (ref, pr, lr), (cl, pk, lk) = lin["numpy"], lin["opencl"]
+    assert pk.n == pr.n and lk.n_ok == lr.n_ok
+    # histogram selection resolves 6e-8 of the residual range; float32 residuals ~1e-6 relative
+    np.testing.assert_allclose(cl.scales(lk), ref.scales(lr), rtol=2e-4)
+
+
+@pytest.mark.parametrize("kind", [None, "tukey", "cauchy", "huber"])
+@pytest.mark.parametrize("channels", ["both", "range"])
+def test_normal_equations_match_reference(kind, channels):
+    lin = linearised(0.3, channels)
+    (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
+    sc = ref.scales(lr)
+    a, b = ref.normal(lr, sc, kind), cl.normal(lk, sc, kind)
+    assert a.n == b.n
+    np.testing.assert_allclose(b.sum_w, a.sum_w, rtol=1e-4)
+    pa, pb = pack(a), pack(b)
+    assert np.abs(pa - pb).max() <= 1e-4 * np.abs(pa).max()
+
+
+def test_tiles_sum_to_the_whole_and_match_reference():
+    lin = linearised(0.3)
+    (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
+    sc = ref.scales(lr)
+    ta, tb = ref.normal(lr, sc, None, tiles=(4, 4)), cl.normal(lk, sc, None, tiles=(4, 4))
+    assert len(ta) == len(tb) == 16
+    for a, b in zip(ta, tb):
+        assert a.n == b.n
+        if a.n:
+            assert np.abs(pack(a) - pack(b)).max() <= 1e-4 * np.abs(pack(a)).max()
+    whole = cl.normal(lk, sc, None)
+    assert np.abs(pack(sum(tb[1:], tb[0])) - pack(whole)).max() <= 1e-9 * np.abs(pack(whole)).max()
+
+
+def test_batched_candidates_equal_single_linearisations():
+    p = prepared(case(0.3))
+    st, f0, f1 = p["opencl"]
+    prob = st.problem(f0[1], f1[1], "both")
+    rng = np.random.default_rng(0)
+    from lfkernels.geometry import pose_from_twist
+
+    poses = [pose_from_twist(rng.normal(0, [0.01] * 3 + [0.005] * 3)) for _ in range(5)]
+    many = st.linearise_many(prob, poses)
+    scs = st.scales_many(many)
+    nes = st.normal_many(many[1:4], scs[1:4], "tukey")
+    costs = st.cost_many(many, scs[0], "tukey")
+    for i, pose in enumerate(poses):
+        one = st.linearise(prob, pose)
+        assert st.scales(one) == scs[i]
+        assert st.cost(one, scs[0], "tukey") == pytest.approx(costs[i], rel=1e-12)
+        if 1 <= i < 4:
+            np.testing.assert_array_equal(pack(st.normal(one, scs[i], "tukey")), pack(nes[i - 1]))
+
+
+def test_robust_cost_matches_reference():
+    lin = linearised(0.3)
+    (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
+    sc = ref.scales(lr)
+    for kind in ("tukey", "cauchy", "huber"):
+        assert cl.cost(lk, sc, kind) == pytest.approx(ref.cost(lr, sc, kind), rel=1e-5)
+
+
+def test_outputs_match_reference():
+    lin = linearised(0.3)
+    (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
+    sc = ref.scales(lr)
+    wa, va = ref.outputs(lr, sc, "tukey")
+    wb, vb = cl.outputs(lk, sc, "tukey")
+    assert np.array_equal(va, vb)
+    np.testing.assert_allclose(wb, wa, atol=1e-4)     # float32 weights
+    assert cl.outputs(lk, sc, None)[0] is None
+
+
+@pytest.mark.parametrize("kw", [dict(robust=True), dict(robust=False), dict(one_shot=True),
+                                dict(robust="cauchy", channels="intensity"), dict(robust=True, channels="range"),
+                                dict(robust=True, noise="uniform")],
+                         ids=["robust", "plain", "one-shot", "cauchy-intensity", "range", "uniform"])
+def test_estimate_motion_opencl_matches_numpy(kw):
+    opencl()
+    c = case(0.3, seed=1)
+    a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, **kw)
+    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="opencl", **kw)
+    assert a.ok and b.ok
+    assert np.abs(a.twist[:3] - b.twist[:3]).max() < 5e-6
+    assert np.abs(a.twist[3:] - b.twist[3:]).max() < 5e-6
+    assert b.levels == a.levels and b.valid.shape == a.valid.shape
+    assert np.mean(a.valid != b.valid) < 1e-3          # a pixel on a bilinear-support edge may flip
+    if a.weights is not None:
+        assert np.mean(np.abs(a.weights - b.weights) > 1e-3) < 1e-3
+
+
+def test_unknown_tof_backend_named():
+    c = case()
+    with pytest.raises(ValueError, match="backend"):
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="warp-cuda")
