@@ -298,5 +298,13 @@ def _register_builtin() -> None:
     register_backend("warp-cpu", warp_cpu)
     register_backend("warp-cuda", warp_cuda)
 
+    def fixed(option=None):
+        # the integer model: "fixed", "fixed:B", "fixed:B,W" or "fixed:name=value,..." (lfkernels.fixed.parse_option)
+        from .fixed.backend import FixedBackend, parse_option
+
+        return FixedBackend(**parse_option(option)) if option else FixedBackend()
+
+    register_backend("fixed", fixed)
+
 
 _register_builtin()
