@@ -168,13 +168,15 @@ def select_ranks_many(count_many: Callable[[List[Tuple[int, float, float]]], Seq
                 if width > 0:
                     rows.append((p, glo, 1.0 / width))
                     where.append((p, g, width))
-        hists = count_many(rows) if rows else []
+        if not rows:
+            break
+        hists = np.asarray(count_many(rows), dtype=np.int64).reshape(len(rows), nbins)
+        cums = np.cumsum(hists, axis=1, dtype=np.int64)   # all rows at once: a level may hold ~50 problems
         refined = [list(groups) for groups in state]
         done = {}
-        for (p, g, width), hist in zip(where, hists):
+        for (p, g, width), hist, cum in zip(where, hists, cums):
             glo, ghi, below, gks = state[p][g]
-            hist = np.asarray(hist, dtype=np.int64)
-            cum = below + np.cumsum(hist)
+            cum = cum + below
             by_bin: Dict[int, List[int]] = {}
             for k in gks:
                 # float rounding at bin edges can leave a few values uncounted: clamp to the last bin

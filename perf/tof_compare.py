@@ -3,13 +3,16 @@
 Usage::
 
     python perf/tof_compare.py [--data ../shared/data] [--out tof-compare] [--fractions 0.1 0.2 0.3]
-                               [--seeds 3] [--repeat 3] [--no-plot] [--skip-icl] [--skip-synthetic]
+                               [--seeds 3] [--repeat 3] [--backends numpy opencl] [--no-plot]
+                               [--skip-icl] [--skip-synthetic]
 
 Methods (every one on every pair):
 
 * ``ours robust`` — ``tof.estimate_motion(..., robust=True)`` (Tukey IRLS, pyramid, re-warping),
 * ``ours plain`` — ``robust=False`` (noise-weighted least squares, pyramid, re-warping),
 * ``ours one-shot`` — ``one_shot=True`` (the paper's single closed-form solve),
+  each on every backend of ``--backends`` (``numpy``: the float64 reference; ``opencl``: the kernels of
+  ``kernels/tof.cl`` on PoCL — named ``ours robust [opencl]`` etc.),
 * ``cv2 RGB_DEPTH`` / ``cv2 DEPTH`` — ``cv2.Odometry(cv2.OdometryType_RGB_DEPTH | _DEPTH, settings,
   cv2.OdometryAlgoType_COMMON)`` with default settings except the camera matrix, fed float32 depth in
   metres (0 = invalid; float metres also avoid OpenCV's silent ÷5000 for depth maxima above 10) and
@@ -64,7 +67,7 @@ from lfkernels.tof.trajectory import pose_error  # noqa: E402
 
 OURS = {"ours robust": {"robust": True}, "ours plain": {"robust": False}, "ours one-shot": {"one_shot": True}}
 CV_TYPES = {"cv2 RGB_DEPTH": "OdometryType_RGB_DEPTH", "cv2 DEPTH": "OdometryType_DEPTH"}
-METHODS = list(OURS) + list(CV_TYPES)
+METHODS = list(OURS) + list(CV_TYPES)     # extended by make_estimators with the other backends
 #: Synthetic noise: Kinect v1 range noise, 8-bit-like intensity noise.
 SYNTH_NOISE = {"noise": "kinect", "range_noise": KINECT_SIGMA, "intensity_noise": 0.004}
 
@@ -92,15 +95,16 @@ def _matrix(twist) -> np.ndarray:
     return T
 
 
-def make_estimators() -> Dict[str, Callable[[Pair], dict]]:
+def make_estimators(backends=("numpy",)) -> Dict[str, Callable[[Pair], dict]]:
     """``name -> f(pair) -> {"T": 4×4 pose of camera 1 in camera 0 (NaN if failed), "ok", "raw"?}``."""
     out: Dict[str, Callable[[Pair], dict]] = {}
-    for name, kw in OURS.items():
-        def ours(p: Pair, kw=kw):
-            est = tof.estimate_motion(p.I0, p.Z0, p.I1, p.Z1, p.K, **kw)
-            return {"T": est.matrix if est.ok else np.full((4, 4), np.nan), "ok": bool(est.ok),
-                    "solves": int(est.iterations)}
-        out[name] = ours
+    for be in backends:
+        for name, kw in OURS.items():
+            def ours(p: Pair, kw=kw, be=be):
+                est = tof.estimate_motion(p.I0, p.Z0, p.I1, p.Z1, p.K, backend=be, **kw)
+                return {"T": est.matrix if est.ok else np.full((4, 4), np.nan), "ok": bool(est.ok),
+                        "solves": int(est.iterations)}
+            out[name if be == "numpy" else f"{name} [{be}]"] = ours
     for name, attr in CV_TYPES.items():
         typ = getattr(cv2, attr)
 
@@ -117,6 +121,7 @@ def make_estimators() -> Dict[str, Callable[[Pair], dict]]:
             T = np.linalg.inv(Rt) if ok else np.full((4, 4), np.nan)
             return {"T": T, "ok": bool(ok), "raw": Rt}
         out[name] = cv
+    METHODS[:] = list(out)
     return out
 
 
@@ -218,7 +223,7 @@ def plot(path: Path, icl: Dict[str, dict], by_frac: Dict[float, Dict[str, dict]]
     ncol = (1 if icl else 0) + (1 if by_frac else 0)
     fig, axes = plt.subplots(1, ncol, figsize=(6.5 * ncol, 4.2), constrained_layout=True, squeeze=False)
     axes = list(axes[0])
-    colours = dict(zip(METHODS, ["tab:green", "tab:orange", "tab:olive", "tab:blue", "tab:purple"]))
+    colours = {m: plt.get_cmap("tab10")(i % 10) for i, m in enumerate(METHODS)}
     if icl:
         ax = axes.pop(0)
         ms = list(icl)
@@ -253,6 +258,8 @@ def main(argv=None) -> int:
                    help="moving-object image fractions of the synthetic pairs (0 is always added)")
     p.add_argument("--seeds", type=int, default=3, help="synthetic scenes per fraction (default 3)")
     p.add_argument("--repeat", type=int, default=3, help="timed calls per method and pair, the best counts (default 3)")
+    p.add_argument("--backends", nargs="+", default=["numpy", "opencl"],
+                   help="where our estimator runs (numpy, opencl, opencl:<device>; default numpy opencl)")
     p.add_argument("--no-plot", action="store_true", help="no PNG")
     p.add_argument("--skip-icl", action="store_true")
     p.add_argument("--skip-synthetic", action="store_true")
@@ -269,7 +276,7 @@ def main(argv=None) -> int:
         if not args.quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    est = make_estimators()
+    est = make_estimators(args.backends)
     env = {"python": platform.python_version(), "numpy": np.__version__, "opencv": cv2.__version__,
            "cpu_count": os.cpu_count(), "cv2_threads": cv2.getNumThreads(), "machine": platform.machine(),
            "processor": platform.processor() or platform.machine(), "command": " ".join(sys.argv),

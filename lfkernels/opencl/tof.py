@@ -31,6 +31,8 @@ __all__ = ["OpenCLToF"]
 #: Histogram bins and passes of the MAD selection: 4096² ≈ 1.7e7 bins resolve 6e-8 of a residual range.
 TOF_NBINS = 4096
 TOF_LEVELS = 2
+#: Values per work-group (at least) in the min/max and histogram kernels.
+PLANE_RUN = 32768
 
 #: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
 SOURCES = LF_SOURCES + ("tof.cl",)
@@ -111,9 +113,11 @@ class OpenCLToF(ToFStages):
         q = self.be.queue
         P, D = _vec(pair.prefilter, 8), _vec(pair.derivative, 8)
         H, W = np.shape(I)
+        Zf = np.zeros(np.shape(Z), dtype=np.float32)
+        np.copyto(Zf, Z, casting="unsafe", where=valid)          # 0 where invalid, one pass
         bI = self._put(np.asarray(I, dtype=np.float32))
-        bZ = self._put(np.where(valid, Z, 0.0).astype(np.float32))
-        bV = self._put(np.asarray(valid, dtype=np.uint8))
+        bZ = self._put(Zf)
+        bV = self._put(np.ascontiguousarray(valid, dtype=bool).view(np.uint8))
         bS = self._put(np.asarray(sigma, dtype=np.float32))
         out, masks = [], []
         for lev in range(levels):
@@ -172,15 +176,19 @@ class OpenCLToF(ToFStages):
         batch = _Batch(prob, K, pose_buf, r, mm)
         return [_Lin(batch, i) for i in range(K)]
 
-    def _small_groups(self, planes: int):
-        """Global and local size of the scale kernels over ``planes``: one-item groups on a CPU (tof.cl)."""
+    def _small_groups(self, planes: int, N: int):
+        """Global and local size of the scale kernels over ``planes`` of ``N`` values: one-item groups on a
+        CPU (tof.cl), and no more groups per plane than runs of PLANE_RUN values — each group clears and
+        merges a whole histogram, which for the robust start's 54 small planes would cost more than
+        counting them."""
+        groups = max(1, min(self.be.groups, -(-N // PLANE_RUN)))
         if self.be.is_cpu:
-            return (self.be.groups, planes), (1, 1)
-        return (self.be.groups * WG, planes), (WG, 1)
+            return (groups, planes), (1, 1)
+        return (groups * WG, planes), (WG, 1)
 
     def _minmax(self, k, r, N: int, planes: int) -> np.ndarray:
         """``(min, max, number of finite values)`` of each of ``planes`` residual planes, (planes, 3)."""
-        gs, ls = self._small_groups(planes)
+        gs, ls = self._small_groups(planes, N)
         groups = gs[0] // ls[0]
         parts = np.empty((planes, groups, 4), dtype=np.float32)
         buf = self._buf(parts.nbytes)
@@ -191,7 +199,7 @@ class OpenCLToF(ToFStages):
 
     def _histograms(self, k, r, N: int, plane, param) -> np.ndarray:
         """Counts (len(plane), TOF_NBINS) of the planes ``plane`` with ``param`` (lo, 1/width, centre, absdev)."""
-        gs, ls = self._small_groups(len(plane))
+        gs, ls = self._small_groups(len(plane), N)
         hist = self._buf(4 * TOF_NBINS * len(plane))
         self.cl.enqueue_fill_buffer(self.be.queue, hist, np.int32(0), 0, 4 * TOF_NBINS * len(plane))
         k["tof_hist"](self.be.queue, gs, ls, r, np.int32(N), self._put(np.asarray(plane, np.int32)),

@@ -173,12 +173,13 @@ def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None) -> Tuple[n
     if depth_scale is not None:
         out = out / float(depth_scale)
     finite = np.isfinite(out)
-    if np.any(out[finite] < 0):
-        raise ValueError(f"{name}: negative depth values ({np.min(out[finite]):g}); invalid samples must be 0 or NaN")
+    negative = (out < 0) & finite          # -inf is invalid, not negative
+    if np.any(negative):
+        raise ValueError(f"{name}: negative depth values ({np.min(out[negative]):g}); invalid samples must be 0 or NaN")
     valid = finite & (out > 0)
     if not np.any(valid):
         raise ValueError(f"{name}: no valid depth (every sample is 0, NaN or infinite)")
-    zmax = float(np.max(out[valid]))
+    zmax = float(np.max(out, where=valid, initial=0.0))
     if depth_scale is None and zmax > MAX_METRIC_DEPTH:
         raise ValueError(f"{name}: maximum depth {zmax:g} looks like millimetres (> {MAX_METRIC_DEPTH:g} m); "
                          "pass depth in metres or an explicit depth_scale (raw units per metre, e.g. 1000)")
