@@ -8,25 +8,51 @@
  * partials in index order. The N×6 row matrix never exists in memory. No division anywhere (1/D is
  * passed in).
  *
- * geom (float[25]): G (16, row-major: [L_s, L_t, L_u, L_v] = G [L_i, L_j, L_k, L_l]),
- *                   H rows 0-3 cols 0-4 would not fit: the ray coordinates are s = hs . (i, j, k, l, 1)
- *                   etc., passed as hray (float[20], rows s, t, u, v), plus D and 1/D in geom[16..17].
+ * Geometry, by value: G (float16, row-major: [L_s, L_t, L_u, L_v] = G [L_i, L_j, L_k, L_l]); the ray
+ * coordinates s = hs . (i, j, k, l, 1) etc. from hray (20 floats, rows s, t, u, v) as h0 (float16) and
+ * h1 (float4); D and 1/D. By value, not __constant arrays: PoCL reloads a __constant table every ray
+ * (it cannot prove the loop leaves it unchanged).
+ *
+ * CPU devices (INTERLEAVE = 0) take normal_partials' rays 8 at a time as float8 lanes (ROWS_SIMD,
+ * below): rows + reduction on the HCI pair 66 → 15 ms on PoCL (perf/rows_cost.py).
  */
 
-inline void ray_row(__constant const float *G, __constant const float *hray, const float D, const float invD,
+inline void ray_row(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
                     const float Li, const float Lj, const float Lk, const float Ll,
                     const int i, const int j, const int k, const int l, float a[6]) {
-    const float Ls = G[0] * Li + G[1] * Lj + G[2] * Lk + G[3] * Ll;
-    const float Lt = G[4] * Li + G[5] * Lj + G[6] * Lk + G[7] * Ll;
-    const float Lu = G[8] * Li + G[9] * Lj + G[10] * Lk + G[11] * Ll;
-    const float Lv = G[12] * Li + G[13] * Lj + G[14] * Lk + G[15] * Ll;
+    const float Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;
+    const float Lt = G.s4 * Li + G.s5 * Lj + G.s6 * Lk + G.s7 * Ll;
+    const float Lu = G.s8 * Li + G.s9 * Lj + G.sa * Lk + G.sb * Ll;
+    const float Lv = G.sc * Li + G.sd * Lj + G.se * Lk + G.sf * Ll;
     const float fi = (float)i, fj = (float)j, fk = (float)k, fl = (float)l;
-    const float s = hray[0] * fi + hray[1] * fj + hray[2] * fk + hray[3] * fl + hray[4];
-    const float t = hray[5] * fi + hray[6] * fj + hray[7] * fk + hray[8] * fl + hray[9];
-    const float u = hray[10] * fi + hray[11] * fj + hray[12] * fk + hray[13] * fl + hray[14];
-    const float v = hray[15] * fi + hray[16] * fj + hray[17] * fk + hray[18] * fl + hray[19];
+    const float s = h0.s0 * fi + h0.s1 * fj + h0.s2 * fk + h0.s3 * fl + h0.s4;
+    const float t = h0.s5 * fi + h0.s6 * fj + h0.s7 * fk + h0.s8 * fl + h0.s9;
+    const float u = h0.sa * fi + h0.sb * fj + h0.sc * fk + h0.sd * fl + h0.se;
+    const float v = h0.sf * fi + h1.s0 * fj + h1.s1 * fk + h1.s2 * fl + h1.s3;
     const float Lz = -(u * Ls + v * Lt) * invD;
     const float Q = (u * Lu + v * Lv) * invD;
+    a[0] = Ls;
+    a[1] = Lt;
+    a[2] = Lz;
+    a[3] = t * Lz - D * Lv - v * Q;
+    a[4] = -s * Lz + D * Lu + u * Q;
+    a[5] = s * Lt - t * Ls + u * Lv - v * Lu;
+}
+
+/* ray_row for 8 rays of one (j, i, l) row at k = fk (lanes) — the CPU's explicit-vector path */
+inline void ray_row8(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+                     const float8 Li, const float8 Lj, const float8 Lk, const float8 Ll,
+                     const float fi, const float fj, const float8 fk, const float fl, float8 a[6]) {
+    const float8 Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;
+    const float8 Lt = G.s4 * Li + G.s5 * Lj + G.s6 * Lk + G.s7 * Ll;
+    const float8 Lu = G.s8 * Li + G.s9 * Lj + G.sa * Lk + G.sb * Ll;
+    const float8 Lv = G.sc * Li + G.sd * Lj + G.se * Lk + G.sf * Ll;
+    const float8 s = h0.s2 * fk + (h0.s0 * fi + h0.s1 * fj + h0.s3 * fl + h0.s4);
+    const float8 t = h0.s7 * fk + (h0.s5 * fi + h0.s6 * fj + h0.s8 * fl + h0.s9);
+    const float8 u = h0.sc * fk + (h0.sa * fi + h0.sb * fj + h0.sd * fl + h0.se);
+    const float8 v = h1.s1 * fk + (h0.sf * fi + h1.s0 * fj + h1.s2 * fl + h1.s3);
+    const float8 Lz = -(u * Ls + v * Lt) * invD;
+    const float8 Q = (u * Lu + v * Lv) * invD;
     a[0] = Ls;
     a[1] = Lt;
     a[2] = Lz;
@@ -56,8 +82,8 @@ inline void accumulate(double acc[28], const float a[6], const double ww, const 
 __kernel void normal_partials(__global const float *Li, __global const float *Lj, __global const float *Lk,
                               __global const float *Ll, __global const float *Ltau, __global const float *w,
                               const int weighted, __global const float *prior, const int has_prior,
-                              const float inv_cs, const int kind, const slab_t sl, __constant const float *G,
-                              __constant const float *hray, const float D, const float invD,
+                              const float inv_cs, const int kind, const slab_t sl, const float16 G,
+                              const float16 h0, const float4 h1, const float D, const float invD,
                               __global double *partials) {
     /* weighted: 0 none; 1 weights w; 2 IRLS weights straight from the residual w = R:
      * ψ(R/(cσ))/(R/(cσ)) · prior (robust.cl), so the weights are never stored during the iterations. */
@@ -65,11 +91,73 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
     double acc[28];
     for (int p = 0; p < 28; ++p) acc[p] = 0.0;
     ray_cursor q;
-    for (ray_begin(sl, &q); q.r < q.end; ray_next(sl, &q)) {
+    ray_begin(sl, &q);
+#ifndef ROWS_SIMD
+#define ROWS_SIMD 1
+#endif
+#if !INTERLEAVE && ROWS_SIMD
+    if (sl.C == 1) {
+        /* CPU: PoCL vectorises across work-items, never the chunk loop of a reduction — so the rays of
+         * this chunk are taken 8 at a time as float8 lanes along k (contiguous in memory), their products
+         * summed per lane in float8 over one k-segment (≤ U/8 steps), then added to the float64
+         * accumulators. Tails of a segment go through the scalar path below. */
+        while (q.r < q.end) {
+            const int seg = min(sl.k1 - q.k, q.end - q.r);      /* rays left on this (j, i, l) row */
+            const int nv = seg / 8;
+            if (nv) {
+                float8 s8[28];
+                for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
+                const float fj = (float)q.j, fi = (float)q.i, fl = (float)q.l;
+                for (int v8 = 0; v8 < nv; ++v8) {
+                    const int n = q.n + 8 * v8;
+                    const float8 fk = (float8)((float)(q.k + 8 * v8)) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+                    float8 a[6], ww;
+                    ray_row8(G, h0, h1, D, invD, vload8(0, Li + n), vload8(0, Lj + n), vload8(0, Lk + n),
+                             vload8(0, Ll + n), fi, fj, fk, fl, a);
+                    ww = (float8)(1.0f);
+                    if (weighted == 1) ww = vload8(0, w + n);
+                    if (weighted == 2) {
+                        ww = robust_w8(vload8(0, w + n) * inv_cs, kind);
+                        if (has_prior) ww *= vload8(0, prior + n);
+                    }
+                    const float8 b = vload8(0, Ltau + n);
+                    int qq = 0;
+                    for (int p2 = 0; p2 < 6; ++p2) {
+                        const float8 wa = ww * a[p2];
+                        for (int m = p2; m < 6; ++m) s8[qq++] += wa * a[m];
+                        s8[21 + p2] += wa * b;
+                    }
+                    s8[27] += ww * b * b;
+                }
+                for (int p = 0; p < 28; ++p) {
+                    const double8 d = convert_double8(s8[p]);
+                    acc[p] += ((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7));
+                }
+                /* advance the cursor over the vectorised rays (they never cross the row's end) */
+                q.r += 8 * nv;
+                q.k += 8 * nv;
+                q.n += 8 * nv;
+                if (q.k >= sl.k1 && q.r < q.end) { q.r -= 1; q.k -= 1; q.n -= 1; ray_next(sl, &q); }
+            }
+            /* the segment's tail (< 8 rays), scalar */
+            for (int t = 0; t < seg - 8 * nv && q.r < q.end; ++t) {
+                float a[6];
+                const int n = q.n;
+                ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], q.i, q.j, q.k, q.l, a);
+                float ww = 1.0f;
+                if (weighted == 1) ww = w[n];
+                if (weighted == 2) ww = robust_w(w[n] * inv_cs, kind) * (has_prior ? prior[n] : 1.0f);
+                accumulate(acc, a, (double)ww, (double)Ltau[n]);
+                ray_next(sl, &q);
+            }
+        }
+    }
+#endif
+    for (; q.r < q.end; ray_next(sl, &q)) {
         const int j = q.j, i = q.i, l = q.l, k = q.k;
         const int n = q.n;
         float a[6];
-        ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+        ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
         float ww = 1.0f;
         if (weighted == 1) ww = w[n];
         if (weighted == 2) ww = robust_w(w[n] * inv_cs, kind) * (has_prior ? prior[n] : 1.0f);
@@ -81,7 +169,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
 __kernel void normal_fused(__global const float *A, __global const float *B, __global const float *Cc,
                            __global const float *E, const bands_t b, __global const float *taps,
                            __global const int *los, const int vj0, const int vi0, const int vni,
-                           const slab_t sl, __constant const float *G, __constant const float *hray,
+                           const slab_t sl, const float16 G, const float16 h0, const float4 h1,
                            const float D, const float invD, __global double *partials) {
     /* The unweighted system straight from the view-filtered intermediates (gradients.cl) of the
      * views [vj0, ..) × [vi0, vi0 + vni): the space filter runs in registers, the five gradient
@@ -94,7 +182,7 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
         const int j = q.j, i = q.i, l = q.l, k = q.k;
         float g[5], a[6];
         space_grads(A, B, Cc, E, b, taps, los, sl.C, (j - vj0) * vni + (i - vi0), l, k, q.c, g);
-        ray_row(G, hray, D, invD, g[0], g[1], g[2], g[3], i, j, k, l, a);
+        ray_row(G, h0, h1, D, invD, g[0], g[1], g[2], g[3], i, j, k, l, a);
         accumulate(acc, a, 1.0, (double)g[4]);
     }
     WRITE_PARTIAL(acc, partials)
@@ -102,7 +190,7 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
 
 __kernel void residual(__global const float *Li, __global const float *Lj, __global const float *Lk,
                        __global const float *Ll, __global const float *Ltau, const slab_t sl,
-                       __constant const float *G, __constant const float *hray, const float D, const float invD,
+                       const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
                        const float q0, const float q1, const float q2, const float q3, const float q4, const float q5,
                        __global float *R) {
     /* R = L_τ - a·ṽ for every ray of the slab (the whole array, or the used rays only) */
@@ -110,7 +198,7 @@ __kernel void residual(__global const float *Li, __global const float *Lj, __glo
     if (!slab_pixel3(sl, &j, &i, &l, &k, &n0)) return;
     for (int n = n0; n < n0 + sl.C; ++n) {
         float a[6];
-        ray_row(G, hray, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+        ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
         R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);
     }
 }

@@ -94,6 +94,14 @@ inline float robust_w(const float x, const int kind) {
     return x2 < 1.0f ? (1.0f - x2) * (1.0f - x2) : 0.0f;
 }
 
+inline float8 robust_w8(const float8 x, const int kind) {
+    /* robust_w on 8 lanes (the CPU's explicit-vector reduction path, normal.cl) */
+    const float8 x2 = x * x;
+    if (kind == 0) return 1.0f / (1.0f + x2);
+    if (kind == 1) return select(1.0f / fabs(x), (float8)(1.0f), isless(fabs(x), (float8)(1.0f)) | isequal(fabs(x), (float8)(1.0f)));
+    return select((float8)(0.0f), (1.0f - x2) * (1.0f - x2), isless(x2, (float8)(1.0f)));
+}
+
 inline double robust_rho(const double x, const int kind) {
     const double x2 = x * x;
     if (kind == 0) return 0.5 * log1p(x2);

@@ -1,8 +1,10 @@
 """What bounds the fused rows + reduction kernel on an OpenCL device: memory, or arithmetic?
 
-Times ``normal_partials`` on the ``hci`` benchmark pair three ways, with the same loads and launch:
-as built (rows folded into 28 float64 accumulators), with the accumulation replaced by one float64 sum
-(loads + row formation only), and with float32 products summed in float64. Usage:
+Times ``normal_partials`` on the ``hci`` benchmark pair: as built (on a CPU device, 8 rays at a time as
+float8 lanes, products summed per lane over a k-segment, then in float64), then the one-ray-per-step
+scalar path (``-DROWS_SIMD=0``) three ways, with the same loads and launch: rows folded into 28 float64
+accumulators, the accumulation replaced by one float64 sum (loads + row formation only), and float32
+products summed in float64. Usage:
 ``python perf/rows_cost.py [opencl device]`` (default: the backend's default device, PoCL).
 """
 
@@ -21,8 +23,9 @@ from lfkernels.pipeline import prepare_frames
 
 ACCUMULATE = "        accumulate(acc, a, (double)ww, (double)Ltau[n]);"
 VARIANTS = {
-    "loads + rows, one float64 sum": "        acc[0] += (double)(ww * (a[0] + a[1] + a[2] + a[3] + a[4] + a[5]) + Ltau[n]);",
-    "28 float32 products, float64 sums": (
+    "scalar path (ROWS_SIMD=0)": ACCUMULATE,
+    "scalar: loads + rows, one float64 sum": "        acc[0] += (double)(ww * (a[0] + a[1] + a[2] + a[3] + a[4] + a[5]) + Ltau[n]);",
+    "scalar: 28 float32 products, f64 sums": (
         "        { const float wf = ww; int qq = 0; for (int p = 0; p < 6; ++p) for (int m = p; m < 6; ++m) "
         "acc[qq++] += (double)(wf * a[p] * a[m]); for (int p = 0; p < 6; ++p) acc[21 + p] += (double)(wf * a[p] * "
         "Ltau[n]); acc[27] += (double)(wf * Ltau[n] * Ltau[n]); }"),
@@ -54,10 +57,10 @@ def main() -> None:
     nbytes = 20 * f.n_used
     print(f"{be.label}; {f.n_used} used rays, {nbytes / 1e6:.0f} MB read; copy bandwidth {bw / 1e9:.1f} GB/s")
     t = median_ms()
-    print(f"as built (28 float64 accumulators)  {t:7.1f} ms  {100 * nbytes / (t * 1e-3) / bw:5.1f} % of roofline")
+    print(f"{'as built':36s} {t:7.1f} ms  {100 * nbytes / (t * 1e-3) / bw:5.1f} % of roofline")
     src = ob.kernel_source()
     assert ACCUMULATE in src
-    opts = [f"-DWG={ob.WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={0 if be.is_cpu else 1}"]
+    opts = [f"-DWG={ob.WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={0 if be.is_cpu else 1}", "-DROWS_SIMD=0"]
     built = be.k["normal_partials"]
     try:
         for name, line in VARIANTS.items():

@@ -171,7 +171,12 @@ class OpenCLBackend(KernelBackend):
 
     # ------------------------------------------------------------------ launches
     def _geometry(self, G, hray, D, invD):
-        return (self._const(G), self._const(hray), np.float32(D), np.float32(invD))
+        """The geometry as by-value kernel arguments (normal.cl): G float16, hray as float16 + float4."""
+        import pyopencl.cltypes as clt
+
+        h = np.asarray(hray, dtype=np.float32)
+        return (np.array(tuple(np.asarray(G, np.float32)), dtype=clt.float16), np.array(tuple(h[:16]), dtype=clt.float16),
+                np.array(tuple(h[16:20]), dtype=clt.float4), np.float32(D), np.float32(invD))
 
     def _bands(self, bands):
         st = np.array([bands.struct], dtype=BANDS_DTYPE)[0]
