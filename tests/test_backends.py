@@ -258,7 +258,7 @@ def test_native_device_arrays_are_wrapped_and_checked():
 
     wcpu = get_backend("warp-cpu")
     with pytest.raises(ValueError, match="4D warp array"):
-        to_device(wp.array(c.L0.astype(np.float32).reshape(-1)), wcpu, name="L0")
+        to_device(wp.array(c.L0.astype(np.float32).reshape(-1), device="cpu"), wcpu, name="L0")
     w_bad = wp.array(bad[..., 0] if bad.ndim == 5 else bad, dtype=float, device="cpu")
     with pytest.raises(ValueError, match="non-finite"):
         to_device(w_bad, wcpu)
