@@ -57,6 +57,51 @@ def main() -> None:
             print(f"  {attr} x{f:<5} ({getattr(be, attr):6d})   normal_fused {t_nf * 1e3:7.3f} ms   "
                   f"normal_partials {t_np * 1e3:7.3f} ms")
         setattr(be, attr, base)
+    if any(b.startswith("opencl") for b in args.backends):
+        kernel_times(next(b for b in args.backends if b.startswith("opencl")), args.size)
+
+
+def kernel_times(name: str = "opencl:gpu", size: str = "hci") -> None:
+    """OpenCL only: device time of each kernel (profiling events) inside one plain estimate and one
+    rows + reduction call, against the wall time of the call — what is kernel, what is host and sync."""
+    import time
+
+    import pyopencl as cl
+
+    from lfkernels import estimate_motion
+
+    be = get_backend(name)
+    be.queue = cl.CommandQueue(be.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    events = []
+    for kname, kern in list(be.k.items()):
+        def wrapped(*a, _k=kern, _n=kname, **kw):
+            ev = _k(*a, **kw)
+            events.append((_n, ev))
+            return ev
+        be.k[kname] = wrapped
+    L0, L1, K = bench_pair(SIZES[size])
+    D0, D1 = to_device(L0, be), to_device(L1, be)
+    frames = prepare_frames(D0, D1, K)
+    bounds = slab_bounds(frames.shape, frames.margin)
+    be.compute_gradients(frames)
+    calls = {"estimate_motion plain": lambda: estimate_motion(D0, D1, K, robust=False),
+             "rows + reduction (normal_partials)": lambda: be._normal_acc(frames.data, None, bounds)}
+    for label, fn in calls.items():
+        fn()
+        be.synchronize()
+        walls, kern = [], {}
+        for _ in range(10):
+            events.clear()
+            t0 = time.perf_counter()
+            fn()
+            be.synchronize()
+            walls.append(time.perf_counter() - t0)
+            for n, ev in events:
+                kern.setdefault(n, []).append((ev.profile.end - ev.profile.start) * 1e-9)
+        wall = statistics.median(walls)
+        per = {n: statistics.median(v) * len(v) / 10 for n, v in kern.items()}
+        print(f"  {label}: wall {wall * 1e3:.3f} ms, kernels {sum(per.values()) * 1e3:.3f} ms "
+              + ", ".join(f"{n} {t * 1e3:.3f}" for n, t in per.items()))
 
 
 if __name__ == "__main__":

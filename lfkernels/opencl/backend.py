@@ -92,6 +92,12 @@ class OpenCLBackend(KernelBackend):
             raise RuntimeError(f"backend 'opencl': device {self.device.name!r} lacks cl_khr_fp64 (double accumulators)")
         self.ctx = cl.Context([self.device])
         self.queue = cl.CommandQueue(self.ctx)
+        from pyopencl.tools import ImmediateAllocator, MemoryPool
+
+        # Scratch buffers (view fields, gradients, residuals, partials) come from a pool and go back to it
+        # when their last reference dies: a repeated estimate then neither allocates nor page-faults
+        # fresh memory (the H100's plain estimate spent more time outside its kernels than in them).
+        self.pool = MemoryPool(ImmediateAllocator(self.queue))
         self.is_cpu = bool(self.device.type & cl.device_type.CPU)
         opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={0 if self.is_cpu else 1}"]
         self.prg = cl.Program(self.ctx, kernel_source()).build(options=opts)
@@ -102,7 +108,7 @@ class OpenCLBackend(KernelBackend):
 
     # ------------------------------------------------------------------ buffers
     def _alloc(self, n: int):
-        return self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE, size=max(4 * int(n), 4))
+        return self.pool.allocate(max(4 * int(n), 4))
 
     def _upload(self, arr: np.ndarray):
         a = np.ascontiguousarray(arr, dtype=np.float32)
@@ -164,7 +170,7 @@ class OpenCLBackend(KernelBackend):
 
     def _run_partials(self, kernel, shape, dtype, *args) -> np.ndarray:
         out = np.empty(shape, dtype=dtype)
-        buf = self.cl.Buffer(self.ctx, self.cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        buf = self.pool.allocate(out.nbytes)
         kernel(self.queue, *self._reduction(), *args, buf)
         self.cl.enqueue_copy(self.queue, out, buf)
         return out
@@ -222,7 +228,7 @@ class OpenCLBackend(KernelBackend):
         return float(parts[:, 0].min()), float(parts[:, 1].max()), float(parts[:, 2].astype(np.float64).sum())
 
     def _histogram(self, x, bounds, absdev: bool, centre: float, lo: float, inv_width: float, nbins: int):
-        hist = self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE, size=4 * NBINS)
+        hist = self.pool.allocate(4 * NBINS)
         self.cl.enqueue_fill_buffer(self.queue, hist, np.int32(0), 0, 4 * NBINS)
         self.k["histogram"](self.queue, *self._reduction(), x, self._slab(bounds), np.int32(absdev),
                             np.float32(centre), np.float32(lo), np.float32(inv_width), hist)

@@ -93,7 +93,7 @@ class OpenCLToF(ToFStages):
         return self._programs[radius]
 
     def _buf(self, nbytes: int):
-        return self.cl.Buffer(self.be.ctx, self.cl.mem_flags.READ_WRITE, size=max(int(nbytes), 4))
+        return self.be.pool.allocate(max(int(nbytes), 4))     # the backend's pool (opencl/backend.py)
 
     def _put(self, arr: np.ndarray):
         a = np.ascontiguousarray(arr)
