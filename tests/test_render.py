@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import scene
-from lfkernels import render_components, render_motion, render_static, synth
-from lfkernels.geometry import pose_from_twist
+from lfkernels import render_components, render_motion, render_static
 
 
 def test_render_motion_predicts_the_true_render():
