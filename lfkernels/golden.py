@@ -37,6 +37,22 @@ The stages and their formulas (``DESIGN.md`` §2–3, ``lfkernels/reference/``):
 Tolerances are those of ``tests/test_backends.py`` (kernels store float32 and accumulate float64),
 with the derived ones (power table, mask score and threshold) bounded from them; each manifest
 entry states its rule (:data:`RULES`).
+
+**Bit-exact vectors of the fixed-point model.** ``write_golden(DIR, fixed=SPEC)`` (``golden --out DIR
+--fixed [SPEC]``, SPEC as in ``backend="fixed:SPEC"``) writes, *in addition to* every float entry above
+(same scene, same float32 input), the integer words of :mod:`lfkernels.fixed` for every stage it
+models, in the stages ``fixed_input`` (codes q0, q1 and the range they span), ``fixed_taps``
+(integer taps, band matrices), ``fixed_gradients`` (M2, Δ, every distinct 1D pass output over the
+whole field, the five index gradients), ``fixed_geometry`` (G' rows, s, t, ũ, ṽ of the used rays),
+``fixed_rows`` (ray gradients, Q̃, a, b of the used rays in the ray order above), ``fixed_normal``
+(pre-shifts k_xy, the 28 integer sums whole and per tile, the dequantisation scales),
+``fixed_solve`` (the dequantised twist) and ``fixed_irls`` (the quantised weights at that twist
+and the weighted 28 sums). Integer entries have rule ``exact``, the narrowest (u)int8/16/32/64
+holding their format and ``qformat`` (:func:`_qformat`; a list along ``qformat_axis`` where the
+formats differ per column or per accumulator); ``manifest["fixed"]`` holds the whole
+configuration. ``check_golden(DIR, "fixed")`` rebuilds that model, re-quantises the stored float32
+input (compared with q0, q1), runs the integer path from the *stored* codes and compares every
+integer word exactly (float backends check the float entries and report the integer ones n/a).
 """
 
 from __future__ import annotations
@@ -45,7 +61,7 @@ import argparse
 import hashlib
 import json
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
@@ -62,7 +78,7 @@ from .reference.residual import DEFAULT_MASK_K, change_mask, power_db, residual
 from .reference.robust import TUNING, mad_scale, robust_weights
 from .synth import SCENES, make_scene
 
-__all__ = ["write_golden", "check_golden", "StageResult", "GoldenError", "RULES", "FORMAT", "main"]
+__all__ = ["write_golden", "check_golden", "StageResult", "GoldenError", "RULES", "FORMAT", "FIXED_STAGES", "main"]
 
 #: Version of the directory layout and manifest schema.
 FORMAT = 1
@@ -91,6 +107,11 @@ MAD_RTOL = 1e-4         # MAD scale: float32 cancellation near zero; histogram s
 WEIGHT_ATOL = 1e-3      # weights inherit the float32 residual error divided by sigma
 WACC_RTOL = 1e-4        # weighted accumulators, through the weights
 TWIST_RTOL = 1e-4       # the twist of the issue, end to end
+FIXED_TWIST_RTOL = 1e-9  # fixed vectors: the float64 host solve of exact integer sums (LAPACK rounding only)
+
+#: Stages of the fixed model's bit-exact words (``write_golden(..., fixed=SPEC)``), in manifest order.
+FIXED_STAGES = ("fixed_input", "fixed_taps", "fixed_gradients", "fixed_geometry", "fixed_rows", "fixed_normal",
+                "fixed_solve", "fixed_irls")
 
 
 class GoldenError(ValueError):
@@ -151,7 +172,7 @@ def _view_pass(x: np.ndarray, bank: FilterBank, derivative_axis: Optional[str], 
 
 
 def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] = (9, 9, 32, 32), channels: int = 1,
-                 seed: int = 0) -> dict:
+                 seed: int = 0, fixed=None) -> dict:
     """Render ``scene`` and write the golden vectors of every stage into ``out_dir``; returns the manifest.
 
     Parameters
@@ -166,9 +187,15 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
     channels : 1 or 3
     seed : int
         Texture seed of the scene.
+    fixed : None, str, dict or FixedBackend
+        Also write the bit-exact integer words of the fixed-point model (module docstring): an option
+        string as in ``backend="fixed:<option>"`` (``""`` or ``"fixed"``: the defaults, ``"10,48"``,
+        ``"10,acc_bits=40"``), a dict of its parameters, or a :class:`lfkernels.fixed.FixedBackend`
+        (for an ``input_range`` other than ``"pair"``). None (default): float entries only.
     """
     from . import __version__
 
+    fixed_be = None if fixed is None else _fixed_backend(fixed)  # a bad option fails before any rendering
     if scene not in SCENES:
         raise ValueError(f"scene: unknown scene {scene!r}; expected one of {SCENES}")
     shape = tuple(int(n) for n in shape)
@@ -389,8 +416,399 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
         "rules": RULES,
         "entries": w.entries,
     }
+    if fixed_be is not None:
+        manifest["fixed"] = _write_fixed(w, fixed_be, L0, L1, K, bank, border, margin, (nv, nu))
+        manifest["conventions"]["roles"] += ("; fixed_input.q0/q1: fed to the fixed model's integer path, and "
+                                             "compared with the fixed model's quantisation of input.L0/L1")
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return manifest
+
+
+# ---------------------------------------------------------------------------------------- fixed-point vectors
+def _fixed_backend(fixed, input_range=None):
+    """A :class:`lfkernels.fixed.FixedBackend` from ``write_golden``'s ``fixed`` argument."""
+    from .fixed.backend import FixedBackend, parse_option
+
+    if isinstance(fixed, FixedBackend):
+        if input_range is not None:
+            raise ValueError("input_range: give it to the FixedBackend itself")
+        return fixed
+    if isinstance(fixed, dict):
+        params = dict(fixed)
+    elif isinstance(fixed, str):
+        spec = fixed.strip()
+        spec = "" if spec == "fixed" else spec[len("fixed:"):] if spec.startswith("fixed:") else spec
+        params = parse_option(spec)
+    else:
+        raise TypeError(f"fixed: expected an option string, a dict or a FixedBackend, got {type(fixed).__name__}")
+    return FixedBackend(**params, **({} if input_range is None else {"input_range": tuple(input_range)}))
+
+
+def _qformat(f) -> dict:
+    """A word's format for the manifest: value = integer · 2^-frac, |integer| <= bound."""
+    return {"name": f.name, "q": f.qformat, "signed": bool(f.signed), "int_bits": int(f.int_bits),
+            "frac": int(f.frac), "bits": int(f.bits), "bound": int(f.bound), "max_value": float(f.max_value)}
+
+
+def _int_dtype(fmts) -> str:
+    """The narrowest of (u)int8/16/32/64 that holds every format of ``fmts`` exactly."""
+    signed = any(f.signed for f in fmts)
+    need = max(f.bits + (1 if signed and not f.signed else 0) for f in fmts)
+    for width in (8, 16, 32, 64):
+        if need <= width:
+            return ("<i" if signed else "<u") + str(width // 8)
+    raise ValueError(f"a word of {need} bits does not fit 64")  # impossible: the model refuses > 62-bit bounds
+
+
+def _pass_key(prefix: tuple) -> str:
+    """File-safe name of a gradient-stage word: ``M2``, ``Delta``, ``PsDt_M``, ..., the index gradients ``L_*``."""
+    from .fixed.gradients import CHAINS
+
+    src = {"M": "M", "Δ": "Delta"}[prefix[0]]
+    if len(prefix) == 1:
+        return {"M": "M2", "Δ": "Delta"}[prefix[0]]
+    for g, chain in CHAINS.items():
+        if chain == prefix:
+            return g
+    return "".join(f"{kind}{a}" for a, kind in reversed(prefix[1:])) + "_" + src
+
+
+def _fixed_words(dp: dict) -> List[tuple]:
+    """``(stage, name, array, formats, axis, role, description, extra)`` of every integer word of ``dp``
+    (:meth:`lfkernels.fixed.FixedBackend.datapath`), in manifest order: what ``write_golden`` stores and
+    ``check_golden`` compares. ``formats`` is one Fmt, or one per index along ``axis``."""
+    from .fixed.gradients import CHAINS, INDEX_GRADIENTS, pass_name
+    from .fixed.normal import PAIRS
+    from .fixed.qformat import Fmt
+
+    rows = dp["rows"]
+    shp = rows[6].x.shape
+
+    def flat(x):  # a used-slab word in the kernels' ray order (c fastest, then k, l, i, j)
+        return np.broadcast_to(x, shp).reshape(-1)
+
+    out: List[tuple] = []
+
+    def add(stage, name, x, fmts, desc, axis=None, role="expected", **extra):
+        out.append((stage, name, x, fmts, axis, role, desc, extra))
+
+    code = "ADC code q = floor((x - lo)(2^B - 1)/(hi - lo) + 1/2) of"
+    add("fixed_input", "q0", dp["q0"].x, dp["q0"].fmt, f"{code} input.L0 (T, S, V, U, C)", role="input")
+    add("fixed_input", "q1", dp["q1"].x, dp["q1"].fmt, f"{code} input.L1 (T, S, V, U, C)", role="input")
+    for a in AXES:
+        P, D = dp["taps"][a]
+        add("fixed_taps", f"P_{a}", P.x, P.fmt, f"integer prefilter taps of axis {a} (correlation; sum P = 2^F)")
+        add("fixed_taps", f"D_{a}", D.x, D.fmt, f"integer derivative taps of axis {a} (sum m D_m = 2^F)")
+    F = P.fmt.frac
+    for a in AXES:
+        for kind in ("P", "D"):
+            band = dp["bands"][(a, kind)]
+            add("fixed_taps", f"band_{kind}_{a}", band.band, Fmt(f"band {kind}{a}", F, int(np.abs(band.band).max())),
+                f"{kind}_{a} on the {band.band.shape[0]} samples of axis {a}, border folded in: y[n] = "
+                f"rshift(sum_w band[n, w] x[lo[n] + w], F + f_in - G)")
+            add("fixed_taps", f"lo_{kind}_{a}", band.lo, Fmt(f"lo {kind}{a}", 0, int(band.lo.max()), False),
+                f"lo[n] of band_{kind}_{a} (first input sample of output n)")
+    for prefix, wd in dp["passes"].items():
+        name = _pass_key(prefix)
+        if len(prefix) == 1:
+            desc = {"M": "M2 = q0 + q1 (M = M2/2, exact)", "Δ": "Delta = q1 - q0 (exact)"}[prefix[0]]
+        else:
+            desc = (f"{pass_name(prefix)}: 1D pass along {prefix[-1][0]} of "
+                    f"{_pass_key(prefix[:-1])}, whole field (T, S, V, U, C)")
+        extra = {}
+        if name in INDEX_GRADIENTS:
+            desc = f"index gradient {name} = {pass_name(CHAINS[name])}, whole field (T, S, V, U, C)"
+            extra["qformat_used_slab"] = _qformat(dp["slab_fmts"][name])
+        add("fixed_gradients", name, wd.x, wd.fmt, desc, **extra)
+    G = dp["chain"]
+    add("fixed_geometry", "chain", np.stack([g.x for g in G]), [g.fmt for g in G],
+        "G' = diag(1, 1, D, D) H4^-T (4 x 4, one format per row): (L_s, L_t, D L_u, D L_v) = G' (L_i, L_j, L_k, L_l)",
+        axis=0)
+    geo = dp["geometry"]
+    add("fixed_geometry", "rays", np.stack([flat(geo[k].x) for k in ("s", "t", "ũ", "ṽ")], axis=-1),
+        [geo[k].fmt for k in ("s", "t", "ũ", "ṽ")],
+        "(s, t, u~ = u/D, v~ = v/D) of each used ray (N x 4, one format per column), ray order", axis=1)
+    ray = dp["ray"]
+    add("fixed_rows", "ray_grad", np.stack([flat(ray[k].x) for k in ("L_s", "L_t", "L_ũ", "L_ṽ")], axis=-1),
+        [ray[k].fmt for k in ("L_s", "L_t", "L_ũ", "L_ṽ")],
+        "(L_s, L_t, L_u~ = D L_u, L_v~ = D L_v) = G' (L_i, L_j, L_k, L_l) of each used ray (N x 4)", axis=1)
+    add("fixed_rows", "Q", flat(dp["Q"].x), dp["Q"].fmt, "Q~ = u~ L_u~ + v~ L_v~ (= D Q) of each used ray")
+    add("fixed_rows", "a", np.stack([flat(r.x) for r in rows[:6]], axis=-1), [r.fmt for r in rows[:6]],
+        "row words a (N x 6, one format per column): [L_s, L_t, L_z = -(u~ L_s + v~ L_t), t L_z - L_v~ - v~ Q~, "
+        "-s L_z + L_u~ + u~ Q~, s L_t - t L_s + u~ L_v~ - v~ L_u~], ray order", axis=1)
+    add("fixed_rows", "b", flat(rows[6].x), rows[6].fmt, "b = L_tau re-rounded to the row word, ray order")
+    acc = dp["acc"]
+    add("fixed_normal", "shifts", np.array(acc.shifts, np.int64), Fmt("k_xy", 0, max(acc.shifts), False),
+        "pre-accumulation shift k_xy of each accumulator: S_xy = sum_rays rshift(x y, k_xy)")
+    add("fixed_normal", "acc", dp["sums"], list(acc.fmts),
+        "the 28 integer sums S_xy [M upper row-major (21), r (6), E], pairs of row words " +
+        " ".join(f"{x}{y}" for x, y in PAIRS) + " (a0..a5 = 0..5, b = 6); value = S * scale", axis=0)
+    add("fixed_normal", "n", [dp["n"]], Fmt("n", 0, dp["n"], False), "rays folded in (N)")
+    if "tiles" in dp:
+        add("fixed_normal", "tiles", dp["tiles"], list(acc.fmts),
+            "28 integer sums of each tile (n_v x n_u x 28; the whole slab's shifts: the tiles sum to acc exactly; "
+            "bounds in normal.tile_bounds)", axis=2)
+        add("fixed_normal", "tiles_n", dp["tiles_n"], Fmt("n", 0, int(dp["tiles_n"].max()), False),
+            "rays folded into each tile")
+    if "weighted" in dp:
+        wt = dp["weighted"]
+        wb = dp["weight_bits"]
+        e = wt["e"]
+        add("fixed_irls", "w_q", flat(wt["w_q"]), Fmt("w_q", wb - e, 1 << wb, False),
+            f"quantised {ROBUST} weights of the used rays at fixed_solve.twist (host float64 residual, MAD and "
+            "weights of the fixed model, w_q = rha(w 2^(weight_bits - e))), ray order; fed to the weighted sums",
+            role="input")
+        add("fixed_irls", "w_exp", [e], Fmt("e", 0, abs(e), e < 0), "block exponent e of the weights", role="input")
+        add("fixed_irls", "acc", wt["sums"], [replace(f, name=f"Sw{f.name[1:]}", frac=f.frac - e) for f in acc.fmts],
+            "weighted 28 integer sums: sum_rays rshift(rshift(w_q x, weight_bits) y, k_xy); value = S * scale",
+            axis=0)
+    return out
+
+
+def _fixed_float(dp: dict) -> List[tuple]:
+    """``(stage, name, value, rule, description)`` of the float64 words of the fixed vectors."""
+    from .reference.normal import unpack
+
+    def twist(S, scale, n, sum_w):  # as FixedBackend.normal_equations, then the host's solve
+        return solve(unpack(np.array([float(s) for s in S]) * scale, n, sum_w))
+
+    out = [("fixed_input", "range", list(dp["range"]), _tol("exact"),
+            "(lo, hi) the codes 0 .. 2^B - 1 span; LSB = (hi - lo)/(2^B - 1)"),
+           ("fixed_normal", "scale", dp["scale"], _tol("exact"),
+            "dequantisation of acc: value = S * 2^(k_xy - f_x - f_y) * LSB^2 (float64, what the host solves)"),
+           ("fixed_solve", "twist", twist(dp["sums"], dp["scale"], dp["n"], float(dp["n"])),
+            _tol("rel_norm", rtol=FIXED_TWIST_RTOL), "dequantised twist: host float64 solve of acc * scale")]
+    if "weighted" in dp:
+        wt = dp["weighted"]
+        out += [("fixed_irls", "scale", wt["scale"], _tol("exact"), "dequantisation of the weighted sums (scale 2^e)"),
+                ("fixed_irls", "twist", twist(wt["sums"], wt["scale"], dp["n"], wt["sum_w"]),
+                 _tol("rel_norm", rtol=FIXED_TWIST_RTOL), "next twist: host float64 solve of the weighted sums")]
+    return out
+
+
+def _fixed_run(be, frames, tiles, weight_words=None) -> dict:
+    dp = be.datapath(frames, tiles=tiles, weight_words=weight_words)
+    dp["weight_bits"] = be.params["weight_bits"]
+    return dp
+
+
+def _write_fixed(w: "_Writer", be, L0, L1, K, bank, border, margin, tiles) -> dict:
+    """Write the fixed model's words (:func:`_fixed_words`) and return the manifest's ``fixed`` section."""
+    from .fixed.normal import PAIRS
+    from .pipeline import prepare_frames
+
+    frames = prepare_frames(L0, L1, K, backend=be, filters=bank, border=border, margin=margin, form="ray")
+    ne = be.normal_equations(frames)
+    sol = solve(ne)
+    if not sol.ok:
+        raise ValueError(f"fixed: the {be.name} normal equations are refused ({sol.reason}); choose a larger size "
+                         "or wider words")
+    R_h = be.residual(frames, sol.twist)
+    w_h, _ = be.robust_weights(frames, R_h, ROBUST)
+    dp = _fixed_run(be, frames, tiles, be.weight_words(frames, w_h))
+    # the words are the model's: its own float outputs follow from them bit for bit
+    tl = be.normal_equations(frames, tiles=tiles)
+    wne = be.normal_equations(frames, w_h)
+    assert np.array_equal(dp["sums"].astype(np.float64) * dp["scale"], pack(ne))
+    assert np.array_equal(dp["tiles"].astype(np.float64) * dp["scale"], np.array([[pack(t) for t in r] for r in tl]))
+    assert np.array_equal(dp["tiles"].sum(axis=(0, 1)), dp["sums"])
+    assert np.array_equal(dp["weighted"]["sums"].astype(np.float64) * dp["weighted"]["scale"], pack(wne))
+    floats = {(st, nm): (v, tol, desc) for st, nm, v, tol, desc in _fixed_float(dp)}
+    assert np.array_equal(floats[("fixed_solve", "twist")][0].twist, sol.twist)
+    if not floats[("fixed_irls", "twist")][0].ok:
+        raise ValueError(f"fixed: the {be.name} weighted normal equations are refused")
+
+    def put_float(stage, name):
+        v, tol, desc = floats.pop((stage, name))
+        w.add(stage, name, v.twist if hasattr(v, "twist") else v, "<f8", desc, tol, model="fixed")
+
+    n_int = 0
+    for stage in FIXED_STAGES:  # stage by stage, float words where they belong
+        if (stage, "range") in floats:
+            put_float(stage, "range")
+        for st, name, x, fmts, axis, role, desc, extra in _fixed_words(dp):
+            if st != stage:
+                continue
+            fl = [fmts] if axis is None else list(fmts)
+            arr = np.asarray(x, dtype=np.int64)
+            _assert_within(arr, fl, axis, f"{st}.{name}")
+            qf = _qformat(fmts) if axis is None else [_qformat(f) for f in fl]
+            more = {} if axis is None else {"qformat_axis": axis}
+            w.add(st, name, arr, _int_dtype(fl), desc, _tol("exact"), role=role, model="fixed", qformat=qf,
+                  **more, **extra)
+            n_int += 1
+        for st, nm in [k for k in floats if k[0] == stage]:
+            put_float(st, nm)
+    lo, hi = dp["range"]
+    return {
+        "model": "lfkernels.fixed (bit-exact integer Q-format model, backend='fixed')",
+        "spec": be.name,
+        "params": dict(be.params),
+        "input_range": be.input_range if be.input_range == "pair" else list(be.input_range),
+        "range": [float(lo), float(hi)],
+        "lsb": float(dp["lsb"]),
+        "filters": "farid5", "border": border, "margin": list(margin), "form": "ray", "tiles": list(tiles),
+        "robust": ROBUST,
+        "stages": list(FIXED_STAGES),
+        "integer_entries": n_int,
+        "rounding": "round half away from zero: rshift(X, k) = sign(X) floor((|X| + 2^(k-1)) / 2^k); k <= 0 an "
+                    "exact left shift; nothing saturates or clamps",
+        "conventions": {
+            "qformat": "value = integer * 2^-frac (gradient words in input LSBs); q = sQi.f / uQi.f: signed / "
+                       "unsigned, i integer bits (sign excluded), f fraction bits; bits = word width (sign "
+                       "included); |integer| <= bound by construction",
+            "qformat_axis": "where present, qformat is a list: one format per index along that axis",
+            "dtype": "the narrowest of (u)int8/16/32/64 holding the format (compare integers, not bytes, across "
+                     "dtypes); rule 'exact': max |x - ref| must be 0",
+            "ray_order": "fixed_geometry.rays, fixed_rows.*, fixed_irls.w_q: the used rays in the order of rows.index",
+            "accumulators": "fixed_normal.acc pairs (x, y) of row words in the order of normal.acc; "
+                            + " ".join(f"{x}{y}" for x, y in PAIRS),
+            "check": "check_golden(DIR, 'fixed') rebuilds the model from 'params' and 'input_range', quantises "
+                     "input.L0/L1 (compared with q0, q1), runs the integer path from the stored q0, q1 and the "
+                     "weighted sums from the stored w_q, and compares every integer entry exactly",
+        },
+        "formats": be.formats(frames),
+    }
+
+
+def _assert_within(arr: np.ndarray, fmts: list, axis, key: str) -> None:
+    # a word outside its derived format would be a bug of the model, not of the golden file
+    parts = [arr] if axis is None else [np.take(arr, i, axis=axis) for i in range(arr.shape[axis])]
+    assert len(parts) == len(fmts), key
+    for part, f in zip(parts, fmts):
+        if part.size:
+            assert int(np.abs(part).max()) <= f.bound and (f.signed or int(part.min()) >= 0), (key, f)
+
+
+def _compare_int(entry: dict, x, ref: np.ndarray, note: str = "") -> StageResult:
+    """Integer words compared exactly, in Python integers (no float64 rounding above 2^53)."""
+    key = (entry["stage"], entry["name"])
+    x = np.asarray(x)
+    if x.shape != ref.shape:
+        return StageResult(*key, "FAIL", float("nan"), float("nan"), "exact", f"shape {x.shape} != stored {ref.shape}")
+    if x.dtype.kind not in "iu":
+        return StageResult(*key, "FAIL", float("nan"), float("nan"), "exact", f"not integer words ({x.dtype})")
+    xi, ri = x.astype(np.int64), ref.astype(np.int64)
+    neq = xi != ri
+    n = int(neq.sum())
+    peak = max((abs(int(v)) for v in (ri.max(), ri.min())), default=0) if ri.size else 0
+    if n == 0:
+        return StageResult(*key, "pass", 0.0, 0.0, "exact", note)
+    dif = np.abs(xi[neq].astype(object) - ri[neq].astype(object))
+    max_abs = int(dif.max())
+    first = tuple(int(i) for i in np.argwhere(neq)[0])
+    text = (f"{n} of {neq.size} words differ; first at {first}: {int(xi[first])} != stored {int(ri[first])}"
+            + (f"; {note}" if note else ""))
+    return StageResult(*key, "FAIL", float(max_abs), max_abs / peak if peak else float("inf"), "exact", text)
+
+
+def _stored_setup(arr: Dict[str, np.ndarray]):
+    """Frames, camera, filter bank and margin of a golden directory's stored inputs."""
+    L0, L1 = np.array(arr["input.L0"]), np.array(arr["input.L1"])
+    K = Intrinsics(np.array(arr["input.H"]), float(arr["input.D"][0]))
+    bank = FilterBank(**{a: FilterPair(np.array(arr[f"filters.P_{a}"]), np.array(arr[f"filters.D_{a}"]))
+                         for a in AXES})
+    margin = tuple(int(m) for m in arr["input.margin"])
+    return L0, L1, K, bank, margin
+
+
+def _fixed_for(cfg: dict, backend, directory) -> object:
+    """The fixed model of ``cfg`` (``manifest["fixed"]``); ``backend`` must be it (or plain ``"fixed"``)."""
+    from .fixed.backend import FixedBackend
+
+    rng = cfg["input_range"]
+    stored = FixedBackend(**cfg["params"], input_range=rng if rng == "pair" else tuple(rng))
+    if isinstance(backend, str) and backend.strip() == "fixed":
+        return stored
+    be = backend if isinstance(backend, FixedBackend) else get_backend(backend)
+    diffs = [f"{k}={be.params[k]} (stored {v})" for k, v in stored.params.items() if be.params[k] != v]
+    if be.input_range != stored.input_range:
+        diffs.append(f"input_range={be.input_range!r} (stored {stored.input_range!r})")
+    if diffs:
+        raise GoldenError(f"{directory}: the bit-exact vectors were written by {cfg['spec']}; backend {be.name} "
+                          f"differs in {', '.join(diffs)}. Integer words hold for one configuration only: check with "
+                          f"--backend fixed (the stored configuration) or write new vectors with --fixed SPEC")
+    return be
+
+
+def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], backend) -> List[StageResult]:
+    """:func:`check_golden` of the fixed model against the bit-exact entries (module docstring)."""
+    from .pipeline import prepare_frames
+
+    cfg = manifest["fixed"]
+    be = _fixed_for(cfg, backend, directory)
+    entries = {f"{e['stage']}.{e['name']}": e for e in manifest["entries"] if e.get("model") == "fixed"}
+    n_float = len(manifest["entries"]) - len(entries)
+    results = [StageResult("integrity", f"{len(manifest['entries'])} files", "pass", 0.0, 0.0, "sha256",
+                           "every .bin matches"),
+               StageResult("float", f"{n_float} entries", "n/a", float("nan"), float("nan"), "",
+                           "the float64 reference's entries: the fixed model's quantisation error is far above "
+                           "their tolerances by design (check them with a float backend)")]
+    seen = set()
+
+    def cmp_int(key, x, note=""):
+        seen.add(key)
+        if key not in entries:
+            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"), "exact",
+                                       "produced by the model but not in the manifest"))
+        else:
+            results.append(_compare_int(entries[key], x, arr[key], note))
+
+    def cmp_float(key, x, note=""):
+        seen.add(key)
+        if key not in entries:
+            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"), "",
+                                       "produced by the model but not in the manifest"))
+        else:
+            results.append(_compare(entries[key], x, arr[key], note))
+
+    L0, L1, K, bank, margin = _stored_setup(arr)
+    border, tiles = cfg["border"], tuple(cfg["tiles"])
+    # the ADC on the stored float32 frames
+    adc = prepare_frames(L0, L1, K, backend=be, filters=bank, border=border, margin=margin, form="ray")
+    cmp_float("fixed_input.range", list(adc.data["range"]), "min/max of input.L0, input.L1" if
+              be.input_range == "pair" else "the configured input_range")
+    for i, n in enumerate(("q0", "q1")):
+        cmp_int(f"fixed_input.{n}", adc.data["q"][i], f"quantisation of input.L{i}")
+    # the integer path from the stored codes, the weighted sums from the stored weights
+    try:
+        frames = be.prepare_codes(arr["fixed_input.q0"], arr["fixed_input.q1"], tuple(arr["fixed_input.range"]),
+                                  L0.shape, K, bank, border, margin)
+    except ValueError as exc:
+        results.append(StageResult("fixed_gradients", "datapath", "FAIL", float("nan"), float("nan"), "",
+                                   f"the stored codes cannot be run: {exc}"))
+        return results
+    ww = (arr["fixed_irls.w_q"], int(arr["fixed_irls.w_exp"][0])) if "fixed_irls.w_q" in arr else None
+    dp = _fixed_run(be, frames, tiles, ww)
+    own = None
+    if ww is not None:  # the host's float64 weights at the stored twist, quantised by the model
+        R_h = be.residual(frames, np.array(arr["fixed_solve.twist"]))
+        w_h, _ = be.robust_weights(frames, R_h, cfg.get("robust", ROBUST))
+        own = be.weight_words(frames, w_h)
+    for st, name, x, fmts, axis, role, desc, extra in _fixed_words(dp):
+        key = f"{st}.{name}"
+        if key in seen:
+            continue
+        if key == "fixed_irls.w_q":
+            cmp_int(key, own[0].reshape(-1), "host float64 weights at fixed_solve.twist, quantised")
+        elif key == "fixed_irls.w_exp":
+            cmp_int(key, np.array([own[1]]))
+        else:
+            cmp_int(key, np.asarray(x, dtype=np.int64))
+    for st, name, v, tol, desc in _fixed_float(dp):
+        key = f"{st}.{name}"
+        if key in seen:
+            continue
+        if hasattr(v, "twist"):
+            cmp_float(key, v.twist, "" if v.ok else f"solve refused: {v.reason}")
+        else:
+            cmp_float(key, v)
+    for key in entries:
+        if key not in seen:
+            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"), "",
+                                       "in the manifest but not produced by the model"))
+    order = {st: k for k, st in enumerate(("integrity", "float") + FIXED_STAGES)}
+    return sorted(results, key=lambda r: order.get(r.stage, len(order)))  # stable: manifest order within a stage
 
 
 # ---------------------------------------------------------------------------------------- checking
@@ -522,6 +940,12 @@ def check_golden(directory, backend) -> List[StageResult]:
 
     Every ``.bin`` file is first checked against its sha256 in the manifest; if any was altered or
     is missing, only those failures are returned (stage ``"integrity"``) and nothing is run.
+
+    A directory written with ``fixed=SPEC`` and a fixed backend (``"fixed"``: the stored
+    configuration; ``"fixed:SPEC"`` or a FixedBackend must equal it, else :class:`GoldenError`):
+    the bit-exact integer words are compared exactly, stage by stage (module docstring), and the
+    float entries are reported ``n/a`` as one line. A float backend on such a directory checks the
+    float entries and reports the integer ones ``n/a``.
     Index gradients are compared through ``[L_i, L_j, L_k, L_l] = H4ᵀ [L_s, L_t, L_u, L_v]`` of the
     backend's ray gradients (the interface returns ray gradients). Entries of role ``reference``
     (view-pass fields, rows) are not produced by the interface and are reported ``n/a``.
@@ -534,24 +958,29 @@ def check_golden(directory, backend) -> List[StageResult]:
     """
     from .pipeline import prepare_frames
 
+    from .fixed.backend import FixedBackend
+
     be = get_backend(backend)  # an unknown name fails here, before any file is read
     d = Path(directory)
     manifest, arr, bad = _load(d)
     n_files = len(manifest["entries"])
     if bad:
         return bad
+    is_fixed = isinstance(be, FixedBackend)
+    if is_fixed and "fixed" in manifest:
+        return _check_fixed(d, manifest, arr, backend)
     results = [StageResult("integrity", f"{n_files} files", "pass", 0.0, 0.0, "sha256", "every .bin matches")]
+    if is_fixed:
+        results.append(StageResult("fixed", "no integer vectors", "n/a", float("nan"), float("nan"), "",
+                                   "this directory has float vectors only: the fixed model's quantisation error is "
+                                   "far above their tolerances by design (write bit-exact ones with --fixed SPEC)"))
     entries = {f"{e['stage']}.{e['name']}": e for e in manifest["entries"]}
 
     def cmp(key, x, note="", extra=None):
         results.append(_compare(entries[key], x, arr[key], note, extra))
 
     opts = manifest["options"]
-    L0, L1 = np.array(arr["input.L0"]), np.array(arr["input.L1"])
-    K = Intrinsics(np.array(arr["input.H"]), float(arr["input.D"][0]))
-    bank = FilterBank(**{a: FilterPair(np.array(arr[f"filters.P_{a}"]), np.array(arr[f"filters.D_{a}"]))
-                         for a in AXES})
-    margin = tuple(int(m) for m in arr["input.margin"])
+    L0, L1, K, bank, margin = _stored_setup(arr)
     # host tables rebuilt from the stored taps and camera: a port that reads them reads what the kernels get
     bands = band_tables(bank, L0.shape, opts["border"])
     G, hray, _, _ = geometry_tables(K)
@@ -619,6 +1048,10 @@ def check_golden(directory, backend) -> List[StageResult]:
     cmp("irls.twist", wsol.twist, "" if wsol.ok else f"solve refused: {wsol.reason}")
     results.append(StageResult("irls", "median", "n/a", float("nan"), float("nan"), "",
                                "robust_scale returns the MAD only"))
+    if "fixed" in manifest:
+        n_int = sum(e.get("model") == "fixed" for e in manifest["entries"])
+        results.append(StageResult("fixed", f"{n_int} entries", "n/a", float("nan"), float("nan"), "",
+                                   f"bit-exact words of {manifest['fixed']['spec']}: check them with --backend fixed"))
     return results
 
 
@@ -650,7 +1083,13 @@ def _parser() -> argparse.ArgumentParser:
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--out", metavar="DIR", help="write the golden vectors and manifest.json into DIR")
     mode.add_argument("--check", metavar="DIR", help="re-run --backend on DIR's inputs and compare every stage")
-    p.add_argument("--backend", metavar="B", help="with --check: numpy, opencl[:device], warp-cpu, warp-cuda[:N]")
+    p.add_argument("--backend", metavar="B", help="with --check: numpy, opencl[:device], warp-cpu, warp-cuda[:N], "
+                   "fixed (default for a directory written with --fixed)")
+    p.add_argument("--fixed", nargs="?", const="", metavar="SPEC",
+                   help="with --out: also write the bit-exact integer words of the fixed-point model; SPEC as in "
+                        "backend='fixed:SPEC' (e.g. 10, 10,48, 10,acc_bits=40; default: the fixed defaults)")
+    p.add_argument("--input-range", nargs=2, type=float, metavar=("LO", "HI"),
+                   help="with --fixed: the range the input codes span (default: min/max of the frame pair)")
     p.add_argument("--scene", default="moving-object", choices=SCENES, help="built-in scene (default moving-object)")
     p.add_argument("--size", nargs=2, type=int, metavar=("V", "U"), default=(32, 32), help="pixels (default 32 32)")
     p.add_argument("--views", nargs=2, type=int, metavar=("T", "S"), default=(9, 9), help="views (default 9 9)")
@@ -659,24 +1098,44 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _has_fixed(directory) -> bool:
+    """Whether ``directory``'s manifest holds bit-exact vectors of the fixed model (False if unreadable)."""
+    try:
+        return "fixed" in json.loads((Path(directory) / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+
+
 def main(argv: Optional[List[str]] = None) -> int:
-    """``golden --out DIR [...]`` → 0; ``golden --check DIR --backend B`` → 0 all pass, 1 a stage failed
-    (or a file was altered); 2 a usage error (unknown backend, not a golden directory, bad sizes)."""
+    """``golden --out DIR [--fixed [SPEC]] [...]`` → 0; ``golden --check DIR [--backend B]`` → 0 all pass,
+    1 a stage failed (or a file was altered); 2 a usage error (unknown backend, not a golden directory,
+    bad sizes, a fixed SPEC other than the stored one). ``--backend`` defaults to ``fixed`` for a
+    directory written with ``--fixed``."""
     p = _parser()
     args = p.parse_args(argv)
     try:
         if args.out is not None:
             if args.backend is not None:
                 p.error("--backend goes with --check (the golden vectors come from the float64 reference)")
+            if args.input_range is not None and args.fixed is None:
+                p.error("--input-range goes with --fixed")
             T, S = args.views
             V, U = args.size
-            m = write_golden(args.out, scene=args.scene, shape=(T, S, V, U), channels=args.channels, seed=args.seed)
+            fixed = None if args.fixed is None else _fixed_backend(args.fixed, args.input_range)
+            m = write_golden(args.out, scene=args.scene, shape=(T, S, V, U), channels=args.channels, seed=args.seed,
+                             fixed=fixed)
             total = sum(e["nbytes"] for e in m["entries"])
-            print(f"wrote {len(m['entries'])} arrays ({total / 2**20:.1f} MiB of .bin, each also as .npy) and "
+            extra = f", {m['fixed']['integer_entries']} of them bit-exact integer words of {m['fixed']['spec']}" \
+                if "fixed" in m else ""
+            print(f"wrote {len(m['entries'])} arrays{extra} ({total / 2**20:.1f} MiB of .bin, each also as .npy) and "
                   f"manifest.json to {args.out}")
             return 0
+        if args.fixed is not None or args.input_range is not None:
+            p.error("--fixed and --input-range go with --out (--check reads the configuration from the manifest)")
         if args.backend is None:
-            p.error("--check needs --backend B")
+            if not _has_fixed(args.check):
+                p.error("--check needs --backend B")
+            args.backend = "fixed"
         results = check_golden(args.check, args.backend)
     except (ValueError, TypeError, FileNotFoundError, RuntimeError) as exc:
         print(f"lfkernels golden: error: {exc}", file=sys.stderr)

@@ -7,7 +7,7 @@ stage                                  arithmetic
 =====================================  =====================================================================
 input quantisation (``prepare``)       float64 ADC model ``q = ⌊(x − lo)(2^B − 1)/(hi − lo) + ½⌋``, then integer
 M2 = q0 + q1, Δ = q1 − q0              integer, exact
-16 separable 1D passes → L_i..L_τ      integer (int64), taps with ``tap_bits`` fraction bits, rounding to
+17 separable 1D passes → L_i..L_τ      integer (int64), taps with ``tap_bits`` fraction bits, rounding to
                                        ``grad_frac`` fraction bits after every pass
 chain rule → L_s, L_t, D·L_u, D·L_v    integer (``normal_equations``, used rays), ``coef_bits`` coefficients,
                                        ``row_bits`` words
@@ -27,19 +27,19 @@ them. Deterministic to the bit: integer NumPy (int64, proven not to overflow) in
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from typing import Dict, List, Tuple, Union
+from dataclasses import dataclass, field, replace
+from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
 from ..backend import Frames, tile_slices
 from ..lightfield import Intrinsics
 from ..reference.backend import NumpyBackend
-from ..reference.filters import FilterBank
+from ..reference.filters import AXES, FilterBank
 from ..reference.gradients import Gradients
 from ..reference.normal import NormalEquations, unpack
-from .gradients import CHAINS, INDEX_GRADIENTS, GradientPlan, int_gradients, quantise_input
-from .normal import AccPlan, acc_plan, accumulate, chain_words, geometry_words, ray_gradient_words, row_words
+from .gradients import CHAINS, INDEX_GRADIENTS, GradientPlan, int_gradients, int_passes, quantise_input
+from .normal import PAIRS, AccPlan, acc_plan, accumulate, chain_words, geometry_words, ray_gradient_words, row_words
 from .qformat import Fmt, Word, format_table
 
 __all__ = ["FixedBackend", "parse_option", "PARAMS", "DEFAULTS"]
@@ -114,6 +114,10 @@ class _RowPlan:
     row_fmts: List[Fmt]
     formats: Dict[str, Fmt]
     acc: AccPlan
+    # the intermediate words of the row stage, kept for :meth:`FixedBackend.datapath`
+    chain: List[Word] = field(default_factory=list)
+    ray: Dict[str, Word] = field(default_factory=dict)
+    extra: Dict[str, Word] = field(default_factory=dict)
 
 
 class FixedBackend(NumpyBackend):
@@ -187,11 +191,35 @@ class FixedBackend(NumpyBackend):
         if form != "ray":
             raise ValueError(f"form: backend 'fixed' implements the division-free ray-space form only, got {form!r} "
                              "(the Lambertian form divides; use backend='numpy')")
-        shape = tuple(shape)
         p = self.params
         lo, hi = self._range(L0, L1)
         q0 = quantise_input(L0, lo, hi, p["input_bits"], "L0")
         q1 = quantise_input(L1, lo, hi, p["input_bits"], "L1")
+        return self.prepare_codes(q0, q1, (lo, hi), shape, intrinsics, bank, border, margin, form)
+
+    def prepare_codes(self, q0, q1, input_range: Tuple[float, float], shape, intrinsics: Intrinsics,
+                      bank: FilterBank, border: str, margin: Tuple[int, int, int, int], form: str = "ray") -> Frames:
+        """:meth:`prepare` from the input codes (what the ADC delivers): the integer path from ``q0``, ``q1``.
+
+        ``input_range = (lo, hi)`` is what the codes ``0 .. 2^B − 1`` span (it sets the LSB ``Δx``, used
+        only to dequantise). Codes that are not integers in ``[0, 2^B − 1]`` of ``shape`` raise a ValueError.
+        """
+        if form != "ray":
+            raise ValueError(f"form: backend 'fixed' implements the division-free ray-space form only, got {form!r}")
+        shape = tuple(int(n) for n in shape)
+        p = self.params
+        top = (1 << p["input_bits"]) - 1
+        codes = []
+        for name, q in (("q0", q0), ("q1", q1)):
+            q = np.asarray(q)
+            if q.shape != shape or q.dtype.kind not in "iu":
+                raise ValueError(f"{name}: expected integer codes of shape {shape}, got {q.dtype} {q.shape}")
+            q = np.asarray(q, dtype=np.int64)
+            if q.size and (int(q.min()) < 0 or int(q.max()) > top):
+                raise ValueError(f"{name}: codes outside [0, {top}] (input_bits={p['input_bits']})")
+            codes.append(q)
+        q0, q1 = codes
+        lo, hi = (float(x) for x in input_range)
         lsb = (hi - lo) / ((1 << p["input_bits"]) - 1)
         gplan = GradientPlan.build(shape, bank, border, p["input_bits"], p["tap_bits"], p["grad_frac"])
         idx_fmts = gplan.output_fmts()
@@ -238,9 +266,11 @@ class FixedBackend(NumpyBackend):
             formats.update({k: w.fmt for k, w in geo.items()})
             widths = self._widths("row_bits", "coef_bits", "grad_frac")
             ray = ray_gradient_words(idx, G, p["row_bits"], widths, formats)
-            words = row_words(ray, idx["L_tau"], geo, p["row_bits"], widths, formats)
+            extra: Dict[str, Word] = {}
+            words = row_words(ray, idx["L_tau"], geo, p["row_bits"], widths, formats, extra)
             acc = acc_plan([w.fmt for w in words], frames.n_used, p["acc_bits"])
-            data["rows"] = {key: (_RowPlan(sl, geo, [w.fmt for w in words], formats, acc), words)}  # one slab kept
+            data["rows"] = {key: (_RowPlan(sl, geo, [w.fmt for w in words], formats, acc, G, ray, extra),
+                                  words)}  # one slab kept
         return data["rows"][key]
 
     def normal_equations(self, frames: Frames, weights_handle=None, tiles=None):
@@ -271,6 +301,79 @@ class FixedBackend(NumpyBackend):
         e = max(0, int(np.ceil(np.log2(wmax)))) if wmax > 0 else 0
         y = w * 2.0 ** (self.params["weight_bits"] - e)
         return np.floor(y + 0.5).astype(np.int64), e
+
+    def weight_words(self, frames: Frames, weights_handle) -> Tuple[np.ndarray, int]:
+        """The quantised weights of the used slab and their block exponent, ``(w_q, e)``, exactly as
+        :meth:`normal_equations` forms them from ``weights_handle`` (value ``w_q·2^(e − weight_bits)``)."""
+        plan, _ = self._row_plan(frames)
+        return self._weights(np.broadcast_to(weights_handle, frames.shape)[plan.sl])
+
+    def datapath(self, frames: Frames, tiles: Optional[Tuple[int, int]] = None,
+                 weight_words: Optional[Tuple[np.ndarray, int]] = None) -> dict:
+        """Every integer word of the model for ``frames``, with its format (bit-exact golden vectors).
+
+        Computed by the model's own functions (the gradient passes are re-run unfreed by
+        :func:`~lfkernels.fixed.gradients.int_passes` and asserted equal to the kept index
+        gradients); nothing here changes a result. Keys:
+
+        ``q0, q1`` (Word: codes), ``range`` (lo, hi), ``lsb``; ``taps`` {axis: (P, D) Words};
+        ``bands`` {(axis, "P"/"D"): IntBand}; ``passes`` {chain prefix: Word}, the sources M2, Δ and every
+        distinct pass output over the whole field (full-length prefixes: the index gradients);
+        ``slab_fmts`` {index gradient: its format over the used slab}; ``chain`` (4 Words, G' rows);
+        ``geometry`` {s, t, ũ, ṽ: Word} (broadcastable to the used slab); ``ray`` {L_s, L_t, L_ũ, L_ṽ: Word};
+        ``Q`` (Word Q̃); ``rows`` (7 Words a0..a5, b over the used slab); ``acc`` (AccPlan: shifts, formats);
+        ``sums`` (28 int64), ``n``, ``scale`` (28 float64: value = sum·scale, in the light field's units²);
+        with ``tiles=(n_v, n_u)``: ``tiles`` (n_v, n_u, 28) int64 with the whole slab's shifts, ``tiles_n``;
+        with ``weight_words=(w_q, e)`` (:meth:`weight_words`): ``weighted`` {w_q, e, sums, scale, sum_w}.
+        """
+        data = frames.data
+        p = self.params
+        gplan: GradientPlan = data["plan"]
+        q0, q1 = data["q"]
+        memo = int_passes(q0, q1, gplan)
+        for g in INDEX_GRADIENTS:  # the very words the model keeps (a failure is a bug in this model)
+            assert np.array_equal(memo[CHAINS[g]], data["int"]["index"][g].x), g
+        plan, words = self._row_plan(frames)
+        B, F = p["input_bits"], p["tap_bits"]
+        code = Fmt("input q", 0, (1 << B) - 1, False, "ADC code")
+        taps = {}
+        for a in AXES:
+            P, D = gplan.taps[a]
+            taps[a] = (Word(P, Fmt(f"taps P{a}", F, int(np.abs(P).max()), True)),
+                       Word(D, Fmt(f"taps D{a}", F, int(np.abs(D).max()), True)))
+        region_shape = words[6].x.shape
+        lsb2 = data["lsb"] ** 2
+        scale = plan.acc.scales([f.frac for f in plan.row_fmts]) * lsb2
+        out = {"q0": Word(q0, replace(code, name="q0")), "q1": Word(q1, replace(code, name="q1")),
+               "range": data["range"], "lsb": data["lsb"], "taps": taps, "bands": dict(gplan.bands),
+               "passes": {k: Word(x, gplan.fmt(k)) for k, x in memo.items()},
+               "slab_fmts": {g: plan.formats[g] for g in INDEX_GRADIENTS},
+               "chain": list(plan.chain), "geometry": dict(plan.geo), "ray": dict(plan.ray),
+               "Q": plan.extra["Q̃"], "rows": list(words), "acc": plan.acc,
+               "sums": self._int_sums(accumulate(words, plan.acc)), "n": int(np.prod(region_shape)),
+               "scale": scale}
+        if tiles is not None:
+            V, U = region_shape[2:4]
+            vsl, usl = tile_slices(V, tiles[0]), tile_slices(U, tiles[1])
+            sums = [[self._int_sums(accumulate(words, plan.acc, region=(slice(None), slice(None), vs, us)))
+                     for us in usl] for vs in vsl]
+            out["tiles"] = np.array(sums, dtype=np.int64).reshape(len(vsl), len(usl), len(PAIRS))
+            T_, S_, _, _, C_ = region_shape
+            out["tiles_n"] = np.array([[T_ * S_ * (vs.stop - vs.start) * (us.stop - us.start) * C_ for us in usl]
+                                       for vs in vsl], dtype=np.int64)
+        if weight_words is not None:
+            w_q, e = weight_words
+            w_q = np.asarray(w_q, dtype=np.int64).reshape(region_shape)
+            wb = p["weight_bits"]
+            out["weighted"] = {"w_q": w_q, "e": int(e),
+                               "sums": self._int_sums(accumulate(words, plan.acc, w_q, wb)),
+                               "scale": scale * 2.0 ** int(e),
+                               "sum_w": float(w_q.sum()) * 2.0 ** (int(e) - wb)}
+        return out
+
+    @staticmethod
+    def _int_sums(S) -> np.ndarray:
+        return np.array([int(s) for s in S], dtype=np.int64)  # |S| <= 2^(W-1) - 1 <= 2^63 - 1
 
     # ------------------------------------------------------------------ reports
     def gradient_error_bounds(self, frames: Frames, bank: FilterBank, border: str = "odd") -> Dict[str, float]:

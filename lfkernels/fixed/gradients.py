@@ -34,7 +34,7 @@ from ..reference.gradients import filter_axis
 from .qformat import Fmt, rshift, rshift_int
 
 __all__ = ["quantise_input", "quantise_taps", "IntBand", "int_band", "pass_rows", "GradientPlan", "int_gradients",
-           "SOURCES", "CHAINS", "INDEX_GRADIENTS"]
+           "int_passes", "pass_name", "SOURCES", "CHAINS", "INDEX_GRADIENTS"]
 
 _AXIS = {"t": 0, "s": 1, "v": 2, "u": 3}
 #: Index gradients in the kernels' order, and the chain of passes (source, then (axis, P or D)) of each.
@@ -226,6 +226,11 @@ class GradientPlan:
         return max(max(abs(lo), abs(hi)) for lo, hi in self.raw.values())
 
 
+def pass_name(prefix: tuple) -> str:
+    """The word a chain prefix stands for, operators right to left: ``("M", ("t", "D"), ("s", "P"))`` → "Ps Dt M"."""
+    return _prefix_name(prefix)
+
+
 def _prefix_name(prefix: tuple) -> str:
     if len(prefix) == 1:
         return {"M": "M2 = q0+q1", "Δ": "Δ = q1-q0"}[prefix[0]]
@@ -271,6 +276,23 @@ def int_gradients(q0: np.ndarray, q1: np.ndarray, plan: GradientPlan) -> Dict[st
                 memo.pop(chain[:k], None)
         memo.pop(chain, None)
     return out
+
+
+def int_passes(q0: np.ndarray, q1: np.ndarray, plan: GradientPlan) -> Dict[tuple, np.ndarray]:
+    """Every word of the gradient stage, keyed by chain prefix: the sources ``("M",)`` = M2 = q0 + q1 and
+    ``("Δ",)`` = q1 − q0, then each distinct pass output (shared prefixes once), in :data:`CHAINS` order.
+
+    The same passes as :func:`int_gradients` (same bands, shifts and order), none freed: the
+    full-length prefixes are the five index gradients. For golden vectors (``lfkernels.golden``).
+    """
+    memo = {("M",): q0 + q1, ("Δ",): q1 - q0}
+    for chain in CHAINS.values():
+        for k in range(2, len(chain) + 1):
+            prefix = chain[:k]
+            if prefix not in memo:
+                memo[prefix] = filter_pass(memo[prefix[:-1]], plan.bands[prefix[-1]], _AXIS[prefix[-1][0]],
+                                           plan.shift(prefix))
+    return memo
 
 
 def _dense(n: int, taps, border: str, singleton: float) -> np.ndarray:

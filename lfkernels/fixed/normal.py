@@ -96,8 +96,11 @@ def geometry_words(intrinsics: Intrinsics, shape, sl: Tuple[slice, ...], coef_bi
 
 
 def row_words(ray: Dict[str, Word], b: Word, geo: Dict[str, Word], row_bits: int, widths: str,
-              formats: Optional[Dict[str, Fmt]] = None) -> List[Word]:
-    """The six row words and b (module docstring), each one rounding to a signed ``row_bits`` word."""
+              formats: Optional[Dict[str, Fmt]] = None, extra: Optional[Dict[str, Word]] = None) -> List[Word]:
+    """The six row words and b (module docstring), each one rounding to a signed ``row_bits`` word.
+
+    ``extra`` (optional) collects the intermediate word ``"Q̃"`` (it does not change the result).
+    """
     Ls, Lt, Lu, Lv = ray["L_s"], ray["L_t"], ray["L_ũ"], ray["L_ṽ"]
     s, t, u, v = geo["s"], geo["t"], geo["ũ"], geo["ṽ"]
     Lz = combine("a2 = L_z", [(-1, u, Ls), (-1, v, Lt)], row_bits, widths, formats, "−(ũ L_s + ṽ L_t)")
@@ -107,6 +110,8 @@ def row_words(ray: Dict[str, Word], b: Word, geo: Dict[str, Word], row_bits: int
     a5 = combine("a5", [(1, s, Lt), (-1, t, Ls), (1, u, Lv), (-1, v, Lu)], row_bits, widths, formats,
                  "s L_t − t L_s + ũ L_ṽ − ṽ L_ũ")
     bw = combine("b = L_tau", [(1, None, b)], row_bits, widths, formats, "L_τ re-rounded to the row word")
+    if extra is not None:
+        extra["Q̃"] = Q
     return [Ls, Lt, Lz, a3, a4, a5, bw]
 
 
