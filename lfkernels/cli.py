@@ -201,9 +201,10 @@ def _bar(total: int, desc: str, quiet: bool, unit: str = "pair"):
 
 
 def _tof_mode(args) -> dict:
+    kw = {"backend": getattr(args, "backend", None) or "numpy"}
     if args.one_shot:
-        return {"one_shot": True}
-    return {"robust": not args.plain}
+        return {**kw, "one_shot": True}
+    return {**kw, "robust": not args.plain}
 
 
 def _tof_mode_name(args) -> str:
@@ -272,7 +273,13 @@ def cmd_tof_odometry(args) -> int:
     out.write(f"lfkernels {__version__} tof-odometry: {folder} ({len(seq)} frames of {I0.shape[1]}x{I0.shape[0]}, "
               f"depth scale {seq.depth_scale:g} per metre, "
               f"{'ground truth trajectory.log' if seq.poses is not None else 'no ground truth'})\n")
-    out.write(f"estimator: {_tof_mode_name(args)}; {n_pairs} consecutive pair(s)\n")
+    from .tof.stages import get_tof_stages
+
+    try:
+        get_tof_stages(args.backend)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"--backend: {str(exc).removeprefix('backend: ')}") from None
+    out.write(f"estimator: {_tof_mode_name(args)} on {args.backend}; {n_pairs} consecutive pair(s)\n")
     with _bar(n_pairs, "lfkernels tof-odometry", args.quiet) as bar:
         def progress(rec):
             bar.set_postfix_str(f"{rec.a}->{rec.b} {'ok' if rec.ok else 'FAILED'} {rec.seconds:.2f}s")
@@ -487,6 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "ICL-NUIM / TUM's 640x480 default)")
     o.add_argument("--max-pairs", type=_positive_int(1), default=None, metavar="N",
                    help="process only the first N pairs")
+    o.add_argument("--backend", default="numpy", metavar="B",
+                   help="where the ToF stages run: numpy (the float64 reference, default), opencl (PoCL on the "
+                   "CPU), opencl:gpu or opencl:<device name>")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(func=cmd_tof_odometry, plain=False)
 

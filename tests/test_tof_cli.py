@@ -131,3 +131,20 @@ def test_tof_odometry_on_icl_two_pairs(tmp_path, capsys):
     assert t < 3e-3 and np.degrees(r) < 0.05, (t, np.degrees(r))      # measured: ~1 mm, 0.02° after 2 pairs
     median = next(line for line in text.splitlines() if line.startswith("median error"))
     assert float(median.split("translation ")[1].split(" mm")[0]) < 1.0
+
+
+def test_tof_odometry_on_the_opencl_kernels_matches_numpy(synthetic_folder, tmp_path, capsys):
+    pytest.importorskip("pyopencl")
+    root, _ = synthetic_folder
+    out = {}
+    for be in ("numpy", "opencl"):
+        code = main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--out", str(tmp_path / f"{be}.txt"),
+                     "--quiet", "--backend", be])
+        text = capsys.readouterr().out
+        assert code == 0, text
+        assert f"on {be};" in text
+        out[be] = io.read_tum_trajectory(tmp_path / f"{be}.txt")[1]
+    for A, B in zip(out["numpy"], out["opencl"]):
+        assert np.abs(A[:3, 3] - B[:3, 3]).max() < 1e-5
+    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--quiet", "--backend", "warp-cuda"]) == 1
+    assert "--backend" in capsys.readouterr().err
