@@ -60,7 +60,8 @@ __kernel void tof_rows(__global const float *I, __global const float *Z, __globa
     const int x = get_global_id(0) + TOF_R, y = get_global_id(1);
     if (x >= W - TOF_R || y >= H) return;
     const int n = y * W + x;
-    const float P[5] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4}, D[5] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4};
+    const float P[7] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4, Pv.s5, Pv.s6};
+    const float D[7] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4, Dv.s5, Dv.s6};   /* 2·TOF_R + 1 ≤ 7 taps */
     float pi = 0.0f, di = 0.0f, pz = 0.0f, dz = 0.0f, lo = INFINITY, hi = -INFINITY;
     int all = 1;
     for (int m = 0; m < 2 * TOF_R + 1; ++m) {
@@ -89,7 +90,8 @@ __kernel void tof_cols(__global const float8 *rows, __global const float *Z, __g
         usable[n] = 0;
         return;
     }
-    const float P[5] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4}, D[5] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4};
+    const float P[7] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4, Pv.s5, Pv.s6};
+    const float D[7] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4, Dv.s5, Dv.s6};   /* 2·TOF_R + 1 ≤ 7 taps */
     float4 p = (float4)(0.0f), d = (float4)(0.0f);
     float lo = INFINITY, hi = -INFINITY, all = 1.0f;
     for (int m = 0; m < 2 * TOF_R + 1; ++m) {

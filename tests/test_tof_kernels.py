@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from lfkernels import tof
-from lfkernels.reference.filters import central_difference, farid_simoncelli_5
+from lfkernels.reference.filters import central_difference, farid_simoncelli_5, gaussian_derivative
 from lfkernels.reference.normal import pack
 from lfkernels.tof.camera import check_rgbd_pair
 from lfkernels.tof.odometry import range_sigma
@@ -45,7 +45,8 @@ def prepared(c, levels=2, pair=None, noise="kinect"):
     return out
 
 
-@pytest.mark.parametrize("pair", [farid_simoncelli_5(), central_difference()], ids=["farid5", "central"])
+@pytest.mark.parametrize("pair", [farid_simoncelli_5(), central_difference(), gaussian_derivative(1.0, radius=3)],
+                         ids=["farid5", "central", "gauss7"])
 def test_pyramid_levels_match_reference(pair):
     c = case(0.3)
     p = prepared(c, levels=3, pair=pair)
@@ -175,3 +176,9 @@ def test_unknown_tof_backend_named():
     c = case()
     with pytest.raises(ValueError, match="backend"):
         tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="warp-cuda")
+
+
+def test_filters_longer_than_seven_taps_refused_by_the_kernels():
+    c = case()
+    with pytest.raises(ValueError, match="filters: the OpenCL ToF kernels take filters of 3 to 7 taps"):
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=opencl(), filters=gaussian_derivative(1.5, radius=4))

@@ -1,8 +1,9 @@
 """The ToF / RGB-D stages (:class:`lfkernels.tof.stages.ToFStages`) as OpenCL kernels (``kernels/tof.cl``).
 
 Runs on the context of an :class:`~lfkernels.opencl.backend.OpenCLBackend` (PoCL on the CPU, or a
-GPU driver) and finds the MAD scales by histogram selection (:func:`lfkernels.device.select_median`, as the
-light-field path; NaN residuals — pixels without a valid warp — fall in no bin).
+GPU driver) and finds the MAD scales by histogram selection as the light-field path does
+(:func:`lfkernels.device.select_ranks_many`: every plane of a batch in one pass per level; NaN
+residuals — pixels without a valid warp — fall in no bin). Filters of up to 7 taps (radius 3).
 Storage and per-pixel arithmetic are float32, the 28 accumulators float64; work-group partials are
 added on the host in index order, so a result is the same from run to run on one device.
 
@@ -18,7 +19,7 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
-from ..device import ROBUST_CODES, median_ranks, select_ranks_many
+from ..device import NBINS, ROBUST_CODES, median_ranks, select_ranks_many
 from ..reference.normal import NormalEquations, unpack
 from ..reference.robust import TUNING, robust_loss
 from ..tof.camera import scale_intrinsics
@@ -33,6 +34,8 @@ TOF_NBINS = 4096
 TOF_LEVELS = 2
 #: Values per work-group (at least) in the min/max and histogram kernels.
 PLANE_RUN = 32768
+#: Longest filter of the level kernels: 2·3 + 1 = 7 taps (tof.cl's private tap arrays).
+MAX_RADIUS = 3
 
 #: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
 SOURCES = LF_SOURCES + ("tof.cl",)
@@ -82,12 +85,16 @@ class OpenCLToF(ToFStages):
     # ------------------------------------------------------------------ plumbing
     def _kernels(self, radius: int) -> Dict[str, object]:
         """The ToF program for filters of ``radius`` (built once per radius)."""
+        if not 1 <= radius <= MAX_RADIUS:
+            raise ValueError(f"filters: the OpenCL ToF kernels take filters of 3 to {2 * MAX_RADIUS + 1} taps, "
+                             f"got {2 * radius + 1} (use backend='numpy' for longer ones)")
         if radius not in self._programs:
             from .backend import kernel_source
 
             src = kernel_source(SOURCES)
-            opts = [f"-DWG={WG}", "-DNBINS=1024", f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if self.be.is_cpu else 1}", f"-DTOF_R={radius}", f"-DTOF_BUILTINS={int(self.be.is_cpu)}",
-                    f"-DTOF_SNAP={SNAP_PX!r}f"]
+            opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
+                    f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if self.be.is_cpu else 1}", f"-DTOF_R={radius}",
+                    f"-DTOF_BUILTINS={int(self.be.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f"]
             prg = self.cl.Program(self.be.ctx, src).build(options=opts)
             self._programs[radius] = {n: getattr(prg, n) for n in KERNELS}
         return self._programs[radius]
