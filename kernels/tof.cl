@@ -20,8 +20,8 @@
  *
  * Linearisations come in batches of K candidate poses (the robust start's candidates in one
  * launch): residuals are 2K planes of N = W·H floats, r[2k] = b_I and r[2k+1] = b_Z/σ_Z, NaN where the pixel is
- * not usable in frame 0 or its warp has no valid bilinear support (the histogram kernels of
- * robust.cl skip NaN, so the MAD is taken over the valid pixels without a compaction).
+ * not usable in frame 0 or its warp has no valid bilinear support (tof_minmax and tof_hist skip NaN,
+ * so the MAD is taken over the valid pixels without a compaction).
  */
 
 #ifndef TOF_R
@@ -197,8 +197,9 @@ __kernel void tof_residual(__global const float8 *f0, const int W0, const int H0
 }
 
 /* Robust part of the weights from the normalised residuals x_c = r_c / scale_c (stages._weights):
- * w[4] = (ch_I, ch_Z, inv_c, mode) with ch_c = 1 / scale_c of a used channel (0: unused), mode 0 none,
- * 1 per channel, 2 joint (one weight from |x| / sqrt(live channels), live = scale > 0: w[4..5]). */
+ * w = (1/scale_I, 1/scale_Z, 1/c, mode, live_I, live_Z, 1/sqrt(live channels), 0), 1/scale_c = 0 for an
+ * unused channel; mode 0 none, 1 per channel, 2 joint (one weight from |x| over the live channels —
+ * those with a scale > 0). */
 TOF_INLINE float tof_w(const float x2, const int kind) {
     /* robust.cl's robust_w as a function of x² (no square root but for Huber) */
     if (kind == 0) return 1.0f / (1.0f + x2);
