@@ -84,3 +84,23 @@ def test_azure_kinect_ir_deconvolution_runs_on_real_data():
     f = dc.richardson_lucy(A, dc.scattering_psf(0.7, 8.0, 0.1), 10)
     assert np.all(np.isfinite(f)) and np.all(f >= 0)
     assert abs(f.sum() / A.sum() - 1) < 0.05
+
+
+@pytest.mark.parametrize("kind", ["amplitude", "complex", "radial"])
+def test_opencl_kernels_match_the_fft_reference(kind):
+    """kernels/deconv.cl (direct convolution, float32) against the float64 FFT reference: 2e-5 relative."""
+    pytest.importorskip("pyopencl")
+    c, rho, f = tof_scene()
+    psf = dc.scattering_psf(0.7, 2.0, 0.3)
+    if kind == "radial":
+        psf = dc.RadialPSF([dc.gaussian_psf(1.0, 3), dc.gaussian_psf(2.0, 3)], [0.0, 100.0], (c.K[0, 2], c.K[1, 2]))
+    g = dc.blur(c.A0 if kind == "amplitude" else f, psf)
+    a = dc.richardson_lucy(g, psf, 10)
+    b = dc.richardson_lucy(g, psf, 10, backend="opencl")
+    assert np.iscomplexobj(b) == np.iscomplexobj(a)
+    assert np.abs(a - b).max() <= 2e-5 * np.abs(a).max()
+
+
+def test_unknown_deconvolution_backend_named():
+    with pytest.raises(ValueError, match="backend"):
+        dc.richardson_lucy(np.ones((8, 8)), dc.gaussian_psf(1.0), 2, backend="warp-cuda")

@@ -246,8 +246,23 @@ def _rl(g: np.ndarray, op: _Operator, iterations: int, eps: float) -> np.ndarray
     return f
 
 
+def _rl_planes(planes, psf, op: _Operator, iterations: int, eps: float, backend) -> list:
+    """RL of each non-negative plane: the NumPy/FFT reference, or the OpenCL kernels (``kernels/deconv.cl``)."""
+    name = "numpy" if backend is None else backend
+    if not isinstance(name, str) or name.partition(":")[0] not in ("numpy", "opencl"):
+        raise ValueError(f"backend: expected 'numpy' or 'opencl[:device]', got {backend!r}")
+    if name == "numpy":
+        return [_rl(p, op, iterations, eps) for p in planes]
+    from ..backend import get_backend
+    from ..opencl.deconv import richardson_lucy_planes
+
+    kernels = psf.kernels if isinstance(psf, RadialPSF) else [_check_psf(psf)]
+    alpha = op.alpha if isinstance(psf, RadialPSF) else None
+    return list(richardson_lucy_planes(get_backend(name), np.stack(planes), kernels, alpha, iterations, eps))
+
+
 def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, *,
-                    offset: Optional[float] = None, eps: float = 1e-12) -> np.ndarray:
+                    offset: Optional[float] = None, eps: float = 1e-12, backend: Optional[str] = None) -> np.ndarray:
     """Richardson–Lucy deconvolution of an amplitude image or a complex ToF signal.
 
     Parameters
@@ -264,6 +279,10 @@ def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, 
         Complex input only: the bucket offset ``B`` (default ``max |g|``; module docstring).
     eps : float
         Denominators below ``eps`` count as zero (no signal there to redistribute).
+    backend : {"numpy", "opencl", "opencl:<device>"}, optional
+        ``numpy`` (default): the float64 FFT reference; ``opencl``: direct convolution kernels
+        (``kernels/deconv.cl``, float32), same boundary rules — for PSFs of moderate size (the cost
+        is the PSF's area per pixel).
 
     Returns
     -------
@@ -281,11 +300,11 @@ def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, 
         g = g.astype(np.float64)
         if np.any(g < 0):
             raise ValueError("g: Richardson-Lucy needs non-negative data (pass a complex signal for phasors)")
-        return _rl(g, op, int(iterations), eps)
+        return _rl_planes([g], psf, op, int(iterations), eps, backend)[0]
     B = float(np.max(np.abs(g))) if offset is None else float(offset)
     if not B >= float(np.max(np.abs(g))):
         raise ValueError(f"offset: must be at least max|g| = {np.max(np.abs(g)):g} to keep the buckets "
                          f"non-negative, got {offset!r}")
     buckets = [B + np.real(g * np.exp(-0.5j * np.pi * k)) for k in range(4)]
-    c = [_rl(np.maximum(b, 0.0), op, int(iterations), eps) for b in buckets]
+    c = _rl_planes([np.maximum(b, 0.0) for b in buckets], psf, op, int(iterations), eps, backend)
     return 0.5 * ((c[0] - c[2]) + 1j * (c[1] - c[3]))
