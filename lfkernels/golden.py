@@ -746,30 +746,23 @@ def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], ba
                            "their tolerances by design (check them with a float backend)")]
     seen = set()
 
-    def cmp_int(key, x, note=""):
+    def cmp(key, x, note="", exact=True):
+        """Integer words exactly (``_compare_int``), host floats by their entry's rule (``_compare``)."""
         seen.add(key)
         if key not in entries:
-            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"), "exact",
-                                       "produced by the model but not in the manifest"))
+            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"),
+                                       "exact" if exact else "", "produced by the model but not in the manifest"))
         else:
-            results.append(_compare_int(entries[key], x, arr[key], note))
-
-    def cmp_float(key, x, note=""):
-        seen.add(key)
-        if key not in entries:
-            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"), "",
-                                       "produced by the model but not in the manifest"))
-        else:
-            results.append(_compare(entries[key], x, arr[key], note))
+            results.append((_compare_int if exact else _compare)(entries[key], x, arr[key], note))
 
     L0, L1, K, bank, margin = _stored_setup(arr)
     border, tiles = cfg["border"], tuple(cfg["tiles"])
     # the ADC on the stored float32 frames
     adc = prepare_frames(L0, L1, K, backend=be, filters=bank, border=border, margin=margin, form="ray")
-    cmp_float("fixed_input.range", list(adc.data["range"]), "min/max of input.L0, input.L1" if
-              be.input_range == "pair" else "the configured input_range")
+    cmp("fixed_input.range", list(adc.data["range"]), exact=False, note="min/max of input.L0, input.L1" if
+        be.input_range == "pair" else "the configured input_range")
     for i, n in enumerate(("q0", "q1")):
-        cmp_int(f"fixed_input.{n}", adc.data["q"][i], f"quantisation of input.L{i}")
+        cmp(f"fixed_input.{n}", adc.data["q"][i], f"quantisation of input.L{i}")
     # the integer path from the stored codes, the weighted sums from the stored weights
     try:
         frames = be.prepare_codes(arr["fixed_input.q0"], arr["fixed_input.q1"], tuple(arr["fixed_input.range"]),
@@ -790,19 +783,19 @@ def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], ba
         if key in seen:
             continue
         if key == "fixed_irls.w_q":
-            cmp_int(key, own[0].reshape(-1), "host float64 weights at fixed_solve.twist, quantised")
+            cmp(key, own[0].reshape(-1), "host float64 weights at fixed_solve.twist, quantised")
         elif key == "fixed_irls.w_exp":
-            cmp_int(key, np.array([own[1]]))
+            cmp(key, np.array([own[1]]))
         else:
-            cmp_int(key, np.asarray(x, dtype=np.int64))
+            cmp(key, np.asarray(x, dtype=np.int64))
     for st, name, v, tol, desc in _fixed_float(dp):
         key = f"{st}.{name}"
         if key in seen:
             continue
         if hasattr(v, "twist"):
-            cmp_float(key, v.twist, "" if v.ok else f"solve refused: {v.reason}")
+            cmp(key, v.twist, "" if v.ok else f"solve refused: {v.reason}", exact=False)
         else:
-            cmp_float(key, v)
+            cmp(key, v, exact=False)
     for key in entries:
         if key not in seen:
             results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"), "",
