@@ -8,7 +8,7 @@
  *   s6 σ_Z                — relative range noise (INFINITY where the pixel is not usable)
  *   s7 usable             — 1 or 0 (depth valid over the filter support, no depth edge in it)
  * so that a bilinear sample of frame 1 is four float8 loads. Built by tof_rows + tof_cols from the
- * level's raw inputs (I, Z with 0 = invalid, valid, σ), and tof_down makes the next level's inputs.
+ * level's raw inputs (I, Z with 0 = invalid, σ), and tof_down makes the next level's inputs.
  * Border pixels (within TOF_R of the edge) are zero and never usable.
  *
  * Camera: cam = (f_x, s, c_x, f_y, c_y, 1/f_x, 1/f_y, 0); pose: R (row-major, s0-s8) then q (s9-sb),
@@ -20,7 +20,7 @@
  *
  * Linearisations come in batches of K candidate poses (the robust start's candidates in one
  * launch): residuals are 2K planes of N = W·H floats, r[2k] = b_I and r[2k+1] = b_Z/σ_Z, NaN where the pixel is
- * not usable in frame 0 or its warp has no valid bilinear support (tof_minmax and tof_hist skip NaN,
+ * not usable in frame 0 or its warp has no valid bilinear support (tof_hist skips NaN,
  * so the MAD is taken over the valid pixels without a compaction).
  */
 
@@ -42,6 +42,12 @@
 #define TOF_ABS fabs
 #define TOF_INLINE inline
 #endif
+/* Work-group size of tof_normal (the host passes it): small on CPUs, where each work-item runs its own
+ * float8 loop and every work-item more costs a clear, a flush and a tree step of 60 doubles (at 64 a
+ * group, the robust start's 27 jobs of 80×60 pixels took 2.8 ms; most of it that overhead). */
+#ifndef TOF_WG
+#define TOF_WG WG
+#endif
 #ifndef TOF_SNAP
 #define TOF_SNAP 1e-3f
 #endif
@@ -52,18 +58,19 @@
  * stages._make_frame), so the level kernels compute the interior only: tof_rows skips the border
  * columns, tof_cols writes zeros (usable = 0) on the border. No border extension is evaluated — the
  * reference's odd extension only ever reaches values no estimate reads. Min/max by select, not
- * fmin/fmax (NaN-aware, not vectorised by PoCL: 3× slower measured). */
-__kernel void tof_rows(__global const float *I, __global const float *Z, __global const uchar *valid,
-                       const int W, const int H, const float8 Pv, const float8 Dv, __global float8 *rows) {
-    /* Along x: P_x I, D_x I, P_x Zf, D_x Zf (Zf = Z where valid, else 0), the min and max of Zf over
-     * x-r..x+r, and 1 where that window is all valid. */
+ * fmin/fmax (NaN-aware, not vectorised by PoCL: 3× slower measured). Depth is valid where Z > 0 (the
+ * host passes 0 for invalid depth). Two separable passes, not one over the (2R+1)² window: PoCL ran
+ * the direct 5×5 form ~3× slower (11 ms against 4 ms for a VGA level, measured). */
+__kernel void tof_rows(__global const float *I, __global const float *Z, const int W, const int H,
+                       const float8 Pv, const float8 Dv, __global float8 *rows) {
+    /* Along x: P_x I, D_x I, P_x Z, D_x Z (Z = 0 where invalid) and the min and max of Z over
+     * x-r..x+r (all valid ⇔ min > 0). */
     const int x = get_global_id(0) + TOF_R, y = get_global_id(1);
     if (x >= W - TOF_R || y >= H) return;
     const int n = y * W + x;
     const float P[7] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4, Pv.s5, Pv.s6};
     const float D[7] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4, Dv.s5, Dv.s6};   /* 2·TOF_R + 1 ≤ 7 taps */
     float pi = 0.0f, di = 0.0f, pz = 0.0f, dz = 0.0f, lo = INFINITY, hi = -INFINITY;
-    int all = 1;
     for (int m = 0; m < 2 * TOF_R + 1; ++m) {
         const float iv = I[n + m - TOF_R], zv = Z[n + m - TOF_R];
         pi += P[m] * iv;
@@ -72,16 +79,15 @@ __kernel void tof_rows(__global const float *I, __global const float *Z, __globa
         dz += D[m] * zv;
         lo = zv < lo ? zv : lo;
         hi = zv > hi ? zv : hi;
-        all &= (int)valid[n + m - TOF_R];
     }
-    rows[n] = (float8)(pi, di, pz, dz, lo, hi, (float)all, 0.0f);
+    rows[n] = (float8)(pi, di, pz, dz, lo, hi, 0.0f, 0.0f);
 }
 
 __kernel void tof_cols(__global const float8 *rows, __global const float *Z, __global const float *sigma,
                        const int W, const int H, const float8 Pv, const float8 Dv, const float max_jump,
                        __global float8 *level, __global uchar *usable) {
-    /* Along y: I = P_y P_x I, I_x = P_y D_x I, I_y = D_y P_x I (and Z); usable = window all valid,
-     * max - min of Zf over it <= max_jump · Zf, σ finite and > 0 (stages._make_frame). */
+    /* Along y: I = P_y P_x I, I_x = P_y D_x I, I_y = D_y P_x I (and Z); usable = every depth of the
+     * window valid, max − min of Z over it ≤ max_jump · Z, σ finite and > 0 (stages._make_frame). */
     const int x = get_global_id(0), y = get_global_id(1);
     if (x >= W || y >= H) return;
     const int n = y * W + x;
@@ -93,27 +99,27 @@ __kernel void tof_cols(__global const float8 *rows, __global const float *Z, __g
     const float P[7] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4, Pv.s5, Pv.s6};
     const float D[7] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4, Dv.s5, Dv.s6};   /* 2·TOF_R + 1 ≤ 7 taps */
     float4 p = (float4)(0.0f), d = (float4)(0.0f);
-    float lo = INFINITY, hi = -INFINITY, all = 1.0f;
+    float lo = INFINITY, hi = -INFINITY;
     for (int m = 0; m < 2 * TOF_R + 1; ++m) {
         const float8 r = rows[n + (m - TOF_R) * W];
         p += P[m] * r.s0123;
         d += D[m] * r.s0123;
         lo = r.s4 < lo ? r.s4 : lo;
         hi = r.s5 > hi ? r.s5 : hi;
-        all *= r.s6;
     }
     const float s = sigma[n];
-    const bool ok = all != 0.0f && (hi - lo) <= max_jump * Z[n] && s < INFINITY && s > 0.0f;   /* NaN: false */
+    /* every depth of the window valid ⇔ its minimum > 0 (invalid depth is 0) */
+    const bool ok = lo > 0.0f && (hi - lo) <= max_jump * Z[n] && s < INFINITY && s > 0.0f;   /* NaN: false */
     /* p = (P_y P_x I, P_y D_x I, P_y P_x Z, P_y D_x Z), d = (D_y P_x I, ., D_y P_x Z, .) */
     level[n] = (float8)(p.s0, p.s1, d.s0, p.s2, p.s3, d.s2, ok ? s : INFINITY, ok ? 1.0f : 0.0f);
     usable[n] = ok ? 1 : 0;
 }
 
-__kernel void tof_down(__global const float *I, __global const float *Z, __global const uchar *valid,
-                       __global const float *sigma, const int W, const int w, const int h, const float max_jump,
-                       __global float *I2, __global float *Z2, __global uchar *valid2, __global float *sigma2) {
+__kernel void tof_down(__global const float *I, __global const float *Z, __global const float *sigma, const int W,
+                       const int w, const int h, const float max_jump, __global float *I2, __global float *Z2,
+                       __global float *sigma2) {
     /* 2×2 blocks (_image.downsample_intensity / downsample_depth): the intensity mean; the mean of the
-     * valid depths, the block dropped when it has none or they spread by more than max_jump · mean;
+     * valid depths (Z > 0), 0 where the block has none or they spread by more than max_jump · mean;
      * σ: the mean of its finite values (others 0), INFINITY where the block is dropped or σ is 0. */
     const int x = get_global_id(0), y = get_global_id(1);
     if (x >= w || y >= h) return;
@@ -124,8 +130,8 @@ __kernel void tof_down(__global const float *I, __global const float *Z, __globa
         si += I[n[k]];
         const float s = sigma[n[k]];
         if (TOF_FINITE(s)) ss += s;
-        if (valid[n[k]]) {
-            const float z = Z[n[k]];
+        const float z = Z[n[k]];
+        if (z > 0.0f) {
             sz += z;
             lo = fmin(lo, z);
             hi = fmax(hi, z);
@@ -138,7 +144,6 @@ __kernel void tof_down(__global const float *I, __global const float *Z, __globa
     const float s2 = 0.25f * ss;
     I2[o] = 0.25f * si;
     Z2[o] = ok ? mean : 0.0f;
-    valid2[o] = ok ? 1 : 0;
     sigma2[o] = (ok && s2 > 0.0f) ? s2 : INFINITY;
 }
 
@@ -172,28 +177,6 @@ TOF_INLINE bool tof_warp(__global const float8 *f1, const int W1, const int H1, 
     const float ax = x1 - fx0, ay = y1 - fy0;
     *val = (1.0f - ay) * ((1.0f - ax) * v00 + ax * v01) + ay * ((1.0f - ax) * v10 + ax * v11);
     return inside && v00.s7 != 0.0f && v01.s7 != 0.0f && v10.s7 != 0.0f && v11.s7 != 0.0f;
-}
-
-__kernel void tof_residual(__global const float8 *f0, const int W0, const int H0, __global const float8 *f1,
-                           const int W1, const int H1, const float8 cam, __global const float16 *poses,
-                           __global float *r) {
-    /* For candidate pose k = get_global_id(2): planes r[2k] = b_I = I₁(x') − I₀(x) and
-     * r[2k + 1] = b_Z / σ_Z = (Z₁(x') − X'_z) / σ_Z of N = W0·H0 pixels each, NaN where unused. */
-    const int x = get_global_id(0), y = get_global_id(1), kc = get_global_id(2);
-    if (x >= W0 || y >= H0) return;
-    const int n = y * W0 + x, N = W0 * H0;
-    const float16 pose = poses[kc];
-    __global float *rI = r + 2 * kc * N, *rZ = rI + N;
-    const float8 p = f0[n];
-    float bi = NAN, bz = NAN;
-    float3 X;
-    float8 v;
-    if (p.s7 != 0.0f && tof_warp(f1, W1, H1, cam, pose, (float)x, (float)y, p.s3, &X, &v)) {
-        bi = v.s0 - p.s0;
-        bz = (v.s3 - X.z) / p.s6;
-    }
-    rI[n] = bi;
-    rZ[n] = bz;
 }
 
 /* Robust part of the weights from the normalised residuals x_c = r_c / scale_c (stages._weights):
@@ -236,7 +219,7 @@ TOF_INLINE void tof_row(const float3 X, const float dx, const float dy, const fl
     a[5] = X.x * g1 - X.y * g0;
 }
 
-/* Fold one row into the accumulators as an outer product: with a' = (a_0..a_5, b, 0),
+/* Fold one row into a channel's accumulators as an outer product: with a' = (a_0..a_5, b, 0),
  * acc[p] += (w a'_p) a' for p = 0..6 — M in acc[0..5].s0-s5, r in acc[0..5].s6, E = acc[6].s6 —
  * 7 double8 multiply-adds instead of 28 scalar ones (the lower triangle comes free). */
 TOF_INLINE void tof_acc(double8 acc[7], const float a[6], const float w, const float b) {
@@ -251,63 +234,9 @@ TOF_INLINE void tof_acc(double8 acc[7], const float a[6], const float w, const f
     acc[6] += wv.s6 * v;
 }
 
-__kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, __global const float8 *f1,
-                         const int W1, const int H1, const float8 cam, __global const float16 *poses,
-                         __global const float *r, __global const float8 *wps, const int k0, const int kind,
-                         const int use_I, const int use_Z, const int x0, const int x1, const int y0, const int y1,
-                         const int part0, __global double *partials) {
-    /* The 28 accumulators + Σw + n of both channels over the pixels [x0, x1) × [y0, y1), from the warp
-     * at `pose` (rows) and the residuals r of tof_residual at the same pose (weights):
-     * w_c = rob_c · (1/scale_c)² / σ_c². Each work-item takes a contiguous run of pixels; the
-     * work-group sums in a fixed tree and writes one partial of 30 doubles at
-     * part0 + (k − k0)·groups + group, for candidate k = k0 + get_global_id(1). */
-    const int lid = get_local_id(0), kc = k0 + get_global_id(1), N = W0 * H0;
-    const float16 pose = poses[kc];
-    const float8 wp = wps[kc];
-    __global const float *rI = r + 2 * kc * N, *rZ = rI + N;
-    double8 acc[7];
-    for (int p = 0; p < 7; ++p) acc[p] = (double8)(0.0);
-    double sw = 0.0, cnt = 0.0;
-    const int w = x1 - x0, npx = w * (y1 - y0);
-    const int g = get_global_id(0), G = get_global_size(0);
-    int beg, end, step;
-    if (INTERLEAVE) { beg = g; end = npx; step = G; }
-    else { const int chunk = (npx + G - 1) / G; beg = min(npx, g * chunk); end = min(npx, (g + 1) * chunk); step = 1; }
-    int y = y0 + beg / w, x = x0 + beg % w;        /* one division per work-item, then stepping */
-    const int dy = step / w, dx = step % w;
-    for (int t = beg; t < end; t += step) {
-        const int n = y * W0 + x;
-        const float ri = rI[n];
-        const float8 p = f0[n];
-        float3 X;
-        float8 v;
-        /* rI is NaN where the pixel is unused in frame 0 or has no valid warp (tof_residual) */
-        if (TOF_FINITE(ri) && tof_warp(f1, W1, H1, cam, pose, (float)x, (float)y, p.s3, &X, &v)) {
-            float robI, robZ;
-            tof_robust(ri, rZ[n], wp, kind, &robI, &robZ);
-            float a[6];
-            if (use_I) {
-                tof_row(X, 0.5f * (p.s1 + v.s1), 0.5f * (p.s2 + v.s2), cam, 0.0f, a);
-                const float ww = robI * wp.s0 * wp.s0;
-                tof_acc(acc, a, ww, v.s0 - p.s0);
-                sw += ww;
-                cnt += 1.0;
-            }
-            if (use_Z) {
-                tof_row(X, 0.5f * (p.s4 + v.s4), 0.5f * (p.s5 + v.s5), cam, 1.0f, a);
-                const float is = 1.0f / p.s6;
-                const float ww = robZ * wp.s1 * wp.s1 * is * is;
-                tof_acc(acc, a, ww, v.s3 - X.z);
-                sw += ww;
-                cnt += 1.0;
-            }
-        }
-        x += dx;
-        y += dy;
-        if (x >= x1) { x -= w; ++y; }
-    }
-    /* the 28 accumulators in normal.cl's order (M upper triangle row-major, r, E), then Σw, n */
-    double out[30];
+/* A channel's 30 partial values from its outer-product accumulators (normal.cl's order: M upper
+ * triangle row-major, r, E; then Σw, n) */
+TOF_INLINE void tof_unpack(const double8 acc[7], const double sw, const double cnt, double out[30]) {
     int q = 0;
     for (int i = 0; i < 6; ++i) {
         const double row[8] = {acc[i].s0, acc[i].s1, acc[i].s2, acc[i].s3, acc[i].s4, acc[i].s5, acc[i].s6, acc[i].s7};
@@ -315,10 +244,321 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
     }
     out[21] = acc[0].s6; out[22] = acc[1].s6; out[23] = acc[2].s6; out[24] = acc[3].s6; out[25] = acc[4].s6;
     out[26] = acc[5].s6; out[27] = acc[6].s6; out[28] = sw; out[29] = cnt;
-    __local double scratch[30 * WG];
-    for (int p = 0; p < 30; ++p) scratch[p * WG + lid] = out[p];
-    GROUP_SUM(scratch, 30)
-    if (lid < 30) partials[(part0 + get_group_id(1) * get_num_groups(0) + get_group_id(0)) * 30 + lid] = scratch[lid * WG];
+}
+
+/* ---- 8 pixels as float8 lanes (CPU devices: PoCL vectorises across work-items but never a
+ * work-item's reduction loop, so the loop of tof_normal takes 8 pixels of an image row at a time) */
+
+/* channel c of 8 consecutive float8 records (array of structures → one vector per channel) */
+#define TOF_SOA(q, c) ((float8)(q[0].c, q[1].c, q[2].c, q[3].c, q[4].c, q[5].c, q[6].c, q[7].c))
+
+/* rint for |x| < 2^22 by the 1.5·2^23 trick (exact, round-half-even, no call); larger |x| give some
+ * value as far outside any image, which the inside test rejects */
+TOF_INLINE float8 tof_rint8(const float8 x) { return (x + 12582912.0f) - 12582912.0f; }
+
+TOF_INLINE float8 tof_w8(const float8 x2, const int kind) {
+    /* tof_w, 8 lanes */
+    if (kind == 0) return 1.0f / (1.0f + x2);
+    if (kind == 1) return select(1.0f / sqrt(x2), (float8)(1.0f), x2 <= 1.0f);
+    return select((float8)(0.0f), (1.0f - x2) * (1.0f - x2), x2 < 1.0f);
+}
+
+/* the bilinear sample of lane L (tof_warp's arithmetic, the four records of frame 1 as float8) and
+ * the product of their usable flags */
+#define TOF_LANE(L)                                                                                   \
+    {                                                                                                 \
+        const int i0 = i00.s##L;                                                                      \
+        const float8 a00 = f1[i0], a01 = f1[i0 + 1], a10 = f1[i0 + W1], a11 = f1[i0 + W1 + 1];        \
+        const float bx = ax.s##L, by = ay.s##L;                                                       \
+        smp[L] = (1.0f - by) * ((1.0f - bx) * a00 + bx * a01) + by * ((1.0f - bx) * a10 + bx * a11);  \
+        smp[L].s7 = a00.s7 * a01.s7 * a10.s7 * a11.s7;                                                \
+    }
+
+/* Rows (a = [G, X × G], tof_row) of 8 pixels, accumulated per lane into s[30] (28 + Σw + n) */
+TOF_INLINE void tof_acc8(float8 s[30], const float8 Xx, const float8 Xy, const float8 Xz, const float8 dx,
+                         const float8 dy, const float8 cam, const float gz, const float8 w, const float8 b,
+                         const float8 n) {
+    const float8 iz = 1.0f / Xz;
+    const float8 xc = (cam.s0 * Xx + cam.s1 * Xy) * iz, yc = cam.s3 * Xy * iz;
+    float8 a[6];
+    a[0] = cam.s0 * dx * iz;
+    a[1] = (cam.s1 * dx + cam.s3 * dy) * iz;
+    a[2] = -(xc * dx + yc * dy) * iz - gz;
+    a[3] = Xy * a[2] - Xz * a[1];
+    a[4] = Xz * a[0] - Xx * a[2];
+    a[5] = Xx * a[1] - Xy * a[0];
+    int q = 0;
+    for (int p = 0; p < 6; ++p) {
+        const float8 wa = w * a[p];
+        for (int m = p; m < 6; ++m) s[q++] += wa * a[m];
+        s[21 + p] += wa * b;
+    }
+    s[27] += w * b * b;
+    s[28] += w;
+    s[29] += n;
+}
+
+TOF_INLINE void tof_flush8(float8 s[30], double acc[30]) {
+    for (int p = 0; p < 30; ++p) {
+        const double8 d = convert_double8(s[p]);
+        acc[p] += ((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7));
+        s[p] = (float8)(0.0f);
+    }
+}
+
+/* smallest / largest lane (lanes never NaN here) */
+TOF_INLINE float tof_min8(const float8 v) {
+    const float4 m4 = fmin(v.lo, v.hi);
+    const float2 m2 = fmin(m4.lo, m4.hi);
+    return fmin(m2.x, m2.y);
+}
+TOF_INLINE float tof_max8(const float8 v) {
+    const float4 m4 = fmax(v.lo, v.hi);
+    const float2 m2 = fmax(m4.lo, m4.hi);
+    return fmax(m2.x, m2.y);
+}
+
+/* Per-work-item state of tof_normal: both channels' outer-product accumulators (scalar path), their
+ * Σw and n, the 30 sums of the float8 path, and the residual planes' (min, max, count) when fused. */
+typedef struct {
+    double8 accI[7], accZ[7];
+    double swI, swZ, cI, cZ;
+    double aI[30], aZ[30];
+    float lo[2], hi[2], n;
+} tof_sums;
+
+/* One pixel of tof_normal, scalar (tails of the float8 path; GPUs) */
+TOF_INLINE void tof_pixel(tof_sums *S, __global const float8 *f0, __global const float8 *f1, const int W1,
+                          const int H1, const float8 cam, const float16 pose, const float8 wp, const int kind,
+                          const int use_I, const int use_Z, const int fused, __global float *rI,
+                          __global float *rZ, const int x, const int y, const int n) {
+    const float8 p = f0[n];
+    float3 X;
+    float8 v;
+    /* not fused: rI is NaN where the residual pass found no valid warp — checked too, so that a last-bit
+     * disagreement between two evaluations of the warp can never bring a NaN into the sums */
+    if (p.s7 != 0.0f && (fused || TOF_FINITE(rI[n])) &&
+        tof_warp(f1, W1, H1, cam, pose, (float)x, (float)y, p.s3, &X, &v)) {
+        const float bi = v.s0 - p.s0, bz = v.s3 - X.z, is = 1.0f / p.s6;
+        float wI, wZ;
+        if (fused) {
+            const float rz = bz * is;
+            rI[n] = bi;
+            rZ[n] = rz;
+            S->lo[0] = fmin(S->lo[0], bi); S->hi[0] = fmax(S->hi[0], bi);
+            S->lo[1] = fmin(S->lo[1], rz); S->hi[1] = fmax(S->hi[1], rz);
+            S->n += 1.0f;
+            wI = 1.0f;
+            wZ = is * is;
+        } else {
+            float robI, robZ;
+            tof_robust(rI[n], rZ[n], wp, kind, &robI, &robZ);
+            wI = robI * wp.s0 * wp.s0;
+            wZ = robZ * wp.s1 * wp.s1 * is * is;
+        }
+        float a[6];
+        if (use_I) {
+            tof_row(X, 0.5f * (p.s1 + v.s1), 0.5f * (p.s2 + v.s2), cam, 0.0f, a);
+            tof_acc(S->accI, a, wI, bi);
+            S->swI += wI;
+            S->cI += 1.0;
+        }
+        if (use_Z) {
+            tof_row(X, 0.5f * (p.s4 + v.s4), 0.5f * (p.s5 + v.s5), cam, 1.0f, a);
+            tof_acc(S->accZ, a, wZ, bz);
+            S->swZ += wZ;
+            S->cZ += 1.0;
+        }
+    } else if (fused) {
+        rI[n] = NAN;
+        rZ[n] = NAN;
+    }
+}
+
+/* Pixels [n, n + 8) of image row y (x = xx … xx + 7) of tof_normal as float8 lanes, their products
+ * summed per lane into sI / sZ (CPU devices) */
+TOF_INLINE void tof_pixels8(float8 sI[30], float8 sZ[30], float8 lo[2], float8 hi[2], float8 *cnt,
+                            __global const float8 *f0, __global const float8 *f1, const int W1, const int H1,
+                            const float8 cam, const float16 pose, const float8 wp, const int kind, const int use_I,
+                            const int use_Z, const int fused, __global float *rI, __global float *rZ, const int xx,
+                            const float yn, const int n) {
+    float8 q0[8];
+    for (int l = 0; l < 8; ++l) q0[l] = f0[n + l];
+    const float8 I0 = TOF_SOA(q0, s0), Ix0 = TOF_SOA(q0, s1), Iy0 = TOF_SOA(q0, s2), Z0 = TOF_SOA(q0, s3);
+    const float8 Zx0 = TOF_SOA(q0, s4), Zy0 = TOF_SOA(q0, s5), sg0 = TOF_SOA(q0, s6), us0 = TOF_SOA(q0, s7);
+    /* tof_warp, 8 lanes */
+    const float8 iota = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+    const float8 xn = ((float8)((float)xx) + iota - cam.s2 - cam.s1 * yn) * cam.s5;
+    const float8 dX = xn * Z0 - pose.s9, dY = yn * Z0 - pose.sa, dZ = Z0 - pose.sb;
+    float8 Xx = pose.s0 * dX + pose.s3 * dY + pose.s6 * dZ;
+    float8 Xy = pose.s1 * dX + pose.s4 * dY + pose.s7 * dZ;
+    float8 Xz = pose.s2 * dX + pose.s5 * dY + pose.s8 * dZ;
+    const int8 front = Xz > 0.0f;
+    const float8 izp = 1.0f / select((float8)(1.0f), Xz, front);
+    const float8 xp = cam.s0 * Xx * izp + cam.s1 * Xy * izp + cam.s2, yp = cam.s3 * Xy * izp + cam.s4;
+    const float8 rx = tof_rint8(xp), ry = tof_rint8(yp);
+    const float8 ex = xp - rx, ey = yp - ry;
+    const float8 sx = select(xp, rx, (ex < TOF_SNAP) & (ex > -TOF_SNAP));
+    const float8 sy = select(yp, ry, (ey < TOF_SNAP) & (ey > -TOF_SNAP));
+    const int8 inside = front & (sx >= 0.0f) & (sy >= 0.0f) & (sx < (float)(W1 - 1)) & (sy < (float)(H1 - 1));
+    const float8 cx = select((float8)(0.0f), sx, inside), cy = select((float8)(0.0f), sy, inside);
+    const int8 ix = convert_int8(cx), iy = convert_int8(cy);
+    const int8 i00 = iy * W1 + ix;
+    const float8 ax = cx - convert_float8(ix), ay = cy - convert_float8(iy);
+    float8 smp[8];
+    TOF_LANE(0) TOF_LANE(1) TOF_LANE(2) TOF_LANE(3) TOF_LANE(4) TOF_LANE(5) TOF_LANE(6) TOF_LANE(7)
+    const float8 I1 = TOF_SOA(smp, s0), Ix1 = TOF_SOA(smp, s1), Iy1 = TOF_SOA(smp, s2), Z1 = TOF_SOA(smp, s3);
+    const float8 Zx1 = TOF_SOA(smp, s4), Zy1 = TOF_SOA(smp, s5), us1 = TOF_SOA(smp, s7);
+    int8 ok = inside & (us0 != 0.0f) & (us1 != 0.0f);
+    float8 r0 = (float8)(0.0f), r1 = (float8)(0.0f);
+    if (!fused) {
+        /* as tof_pixel: also require the residual of the residual pass to be finite */
+        r0 = vload8(0, rI + n);
+        r1 = vload8(0, rZ + n);
+        ok &= (r0 - r0) == 0.0f;
+    }
+    /* unused lanes: X = (0, 0, 1) and weight 0, so that no inf or NaN enters the sums */
+    Xx = select((float8)(0.0f), Xx, ok);
+    Xy = select((float8)(0.0f), Xy, ok);
+    Xz = select((float8)(1.0f), Xz, ok);
+    const float8 one = select((float8)(0.0f), (float8)(1.0f), ok);
+    const float8 isg = select((float8)(0.0f), 1.0f / sg0, ok);
+    const float8 bI = select((float8)(0.0f), I1 - I0, ok), bZ = select((float8)(0.0f), Z1 - Xz, ok);
+    float8 wI, wZ;
+    if (fused) {
+        const float8 rz = bZ * isg;
+        vstore8(select((float8)(NAN), bI, ok), 0, rI + n);
+        vstore8(select((float8)(NAN), rz, ok), 0, rZ + n);
+        lo[0] = select(lo[0], bI, ok & (bI < lo[0]));
+        hi[0] = select(hi[0], bI, ok & (bI > hi[0]));
+        lo[1] = select(lo[1], rz, ok & (rz < lo[1]));
+        hi[1] = select(hi[1], rz, ok & (rz > hi[1]));
+        wI = one;
+        wZ = isg * isg;
+    } else {
+        /* tof_robust, 8 lanes */
+        const float8 xI = select((float8)(0.0f), r0, ok) * wp.s0, xZ = select((float8)(0.0f), r1, ok) * wp.s1;
+        const int mode = (int)wp.s3;
+        const float c2 = wp.s2 * wp.s2;
+        float8 robI = one, robZ = one;
+        if (mode == 2) {
+            robI = one * tof_w8((wp.s4 * xI * xI + wp.s5 * xZ * xZ) * wp.s6 * wp.s6 * c2, kind);
+            robZ = robI;
+        } else if (mode == 1) {
+            robI = one * tof_w8(xI * xI * c2, kind);
+            robZ = one * tof_w8(xZ * xZ * c2, kind);
+        }
+        wI = robI * wp.s0 * wp.s0;
+        wZ = robZ * wp.s1 * wp.s1 * isg * isg;
+    }
+    *cnt += one;
+    if (use_I) tof_acc8(sI, Xx, Xy, Xz, 0.5f * (Ix0 + Ix1), 0.5f * (Iy0 + Iy1), cam, 0.0f, wI, bI, one);
+    if (use_Z) tof_acc8(sZ, Xx, Xy, Xz, 0.5f * (Zx0 + Zx1), 0.5f * (Zy0 + Zy1), cam, 1.0f, wZ, bZ, one);
+}
+
+__kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, __global const float8 *f1,
+                         const int W1, const int H1, const float8 cam, __global const float16 *poses,
+                         __global float *r, __global const float8 *wps, __global const int8 *jobs, const int kind,
+                         const int use_I, const int use_Z, const int fused, __global double *partials,
+                         __global float8 *ranges) {
+    /* Job j = get_global_id(1): candidate k = jobs[j].s0 over the pixels [x0, x1) × [y0, y1) =
+     * jobs[j].s1234. For each channel c its 28 accumulators + Σw + n, from the rows of the warp at
+     * pose k and the weights
+     *   fused = 0: w_c = rob_c · (1/scale_c)² / σ_c², rob from the residuals r of a residual pass at this pose;
+     *   fused = 1: w_I = 1, w_Z = 1/σ_Z² (plain least squares, the scales applied on the host:
+     *              M = M_I/s_I² + M_Z/s_Z²), and the residual planes of candidate k written here
+     *              (r[2k] = b_I, r[2k+1] = b_Z/σ_Z, NaN where unused: header comment), with each
+     *              work-group's (min, max, count) of both planes in ranges[j·groups + group] — one
+     *              pass for residuals, their ranges and the rows; with use_I = use_Z = 0 only the
+     *              residuals and their ranges (the linearisation of a robust estimate).
+     * The work-group (TOF_WG work-items) sums in a fixed tree and writes 60 doubles (intensity's 30,
+     * then range's) at (j·groups + group)·60. A work-item takes a contiguous run of the rect's pixels (CPU: 8 at a
+     * time as float8 lanes, a row's tail scalar) or every G-th pixel (GPU). */
+    __local double scratch[60 * TOF_WG];
+    __local float rlo[2 * TOF_WG], rhi[2 * TOF_WG], rn[TOF_WG];
+    const int lid = get_local_id(0), j = get_global_id(1), N = W0 * H0;
+    const int8 job = jobs[j];
+    const int kc = job.s0, x0 = job.s1, x1 = job.s2, y0 = job.s3, y1 = job.s4;
+    const float16 pose = poses[kc];
+    const float8 wp = wps[kc];
+    __global float *rI = r + 2 * kc * N, *rZ = rI + N;
+    tof_sums S;
+    for (int p = 0; p < 7; ++p) { S.accI[p] = (double8)(0.0); S.accZ[p] = (double8)(0.0); }
+    for (int p = 0; p < 30; ++p) { S.aI[p] = 0.0; S.aZ[p] = 0.0; }
+    S.swI = S.swZ = S.cI = S.cZ = 0.0;
+    S.lo[0] = S.lo[1] = INFINITY;
+    S.hi[0] = S.hi[1] = -INFINITY;
+    S.n = 0.0f;
+    const int w = x1 - x0, npx = w * (y1 - y0);
+    const int g = get_global_id(0), G = get_global_size(0);
+    int beg, end, step;
+    if (INTERLEAVE) { beg = g; end = npx; step = G; }
+    else { const int chunk = (npx + G - 1) / G; beg = min(npx, g * chunk); end = min(npx, (g + 1) * chunk); step = 1; }
+    int y = y0 + beg / w, x = x0 + beg % w;        /* one division per work-item, then stepping */
+#if !INTERLEAVE
+    float8 sI[30], sZ[30], lo[2], hi[2], cnt = (float8)(0.0f);
+    for (int p = 0; p < 30; ++p) { sI[p] = (float8)(0.0f); sZ[p] = (float8)(0.0f); }
+    lo[0] = lo[1] = (float8)(INFINITY);
+    hi[0] = hi[1] = (float8)(-INFINITY);
+    for (int t = beg; t < end;) {
+        const int seg = min(x1 - x, end - t);     /* pixels left on this image row */
+        const int nv = seg / 8;
+        const float yn = ((float)y - cam.s4) * cam.s6;
+        for (int v8 = 0; v8 < nv; ++v8)
+            tof_pixels8(sI, sZ, lo, hi, &cnt, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ,
+                        x + 8 * v8, yn, y * W0 + x + 8 * v8);
+        if (nv) {
+            /* per-lane float sums of at most one image row (W/8 terms), then float64 */
+            tof_flush8(sI, S.aI);
+            tof_flush8(sZ, S.aZ);
+        }
+        for (int xx = x + 8 * nv; xx < x + seg; ++xx)
+            tof_pixel(&S, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ, xx, y, y * W0 + xx);
+        t += seg;
+        x = x0;
+        ++y;
+    }
+    S.lo[0] = fmin(S.lo[0], tof_min8(lo[0]));
+    S.lo[1] = fmin(S.lo[1], tof_min8(lo[1]));
+    S.hi[0] = fmax(S.hi[0], tof_max8(hi[0]));
+    S.hi[1] = fmax(S.hi[1], tof_max8(hi[1]));
+    {
+        const double8 c = convert_double8(cnt);
+        S.n += (float)(((c.s0 + c.s1) + (c.s2 + c.s3)) + ((c.s4 + c.s5) + (c.s6 + c.s7)));
+    }
+#else
+    const int dy = step / w, dx = step % w;
+    for (int t = beg; t < end; t += step) {
+        tof_pixel(&S, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ, x, y, y * W0 + x);
+        x += dx;
+        y += dy;
+        if (x >= x1) { x -= w; ++y; }
+    }
+#endif
+    double out[30];
+    tof_unpack(S.accI, S.swI, S.cI, out);
+    for (int p = 0; p < 30; ++p) scratch[p * TOF_WG + lid] = out[p] + S.aI[p];
+    tof_unpack(S.accZ, S.swZ, S.cZ, out);
+    for (int p = 0; p < 30; ++p) scratch[(30 + p) * TOF_WG + lid] = out[p] + S.aZ[p];
+    /* the group's sums, and (meaningful when fused) the (min, max, count) of both residual planes,
+     * in a fixed tree */
+    rlo[lid] = S.lo[0]; rlo[TOF_WG + lid] = S.lo[1]; rhi[lid] = S.hi[0]; rhi[TOF_WG + lid] = S.hi[1]; rn[lid] = S.n;
+    for (int off = TOF_WG / 2; off > 0; off >>= 1) {
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (lid < off) {
+            for (int p = 0; p < 60; ++p) scratch[p * TOF_WG + lid] += scratch[p * TOF_WG + lid + off];
+            for (int c = 0; c < 2; ++c) {
+                rlo[c * TOF_WG + lid] = fmin(rlo[c * TOF_WG + lid], rlo[c * TOF_WG + lid + off]);
+                rhi[c * TOF_WG + lid] = fmax(rhi[c * TOF_WG + lid], rhi[c * TOF_WG + lid + off]);
+            }
+            rn[lid] += rn[lid + off];
+        }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    const int part = j * get_num_groups(0) + get_group_id(0);
+    for (int p = lid; p < 60; p += TOF_WG) partials[part * 60 + p] = scratch[p * TOF_WG];
+    if (fused && lid == 0)
+        ranges[part] = (float8)(rlo[0], rhi[0], rn[0], rlo[TOF_WG], rhi[TOF_WG], rn[0], 0.0f, 0.0f);
 }
 
 __kernel void tof_cost(__global const float *r, const int N, __global const float4 *wps, const int kind,
@@ -369,36 +609,6 @@ inline void tof_span(const int N, int *beg, int *end, int *step) {
     const int g = get_global_id(0), G = get_global_size(0);
     if (INTERLEAVE) { *beg = g; *end = N; *step = G; }
     else { const int chunk = (N + G - 1) / G; *beg = min(N, g * chunk); *end = min(N, (g + 1) * chunk); *step = 1; }
-}
-
-__kernel void tof_minmax(__global const float *planes, const int N, __global float4 *partials) {
-    /* per work-group of plane p = get_global_id(1) (N values at planes + p·N): (min, max, finite count) */
-    __global const float *x = planes + get_global_id(1) * N;
-    __local float lo_[WG], hi_[WG], cnt_[WG];
-    const int lid = get_local_id(0), ls = get_local_size(0);
-    float lo = INFINITY, hi = -INFINITY, cnt = 0.0f;
-    int beg, end, step;
-    tof_span(N, &beg, &end, &step);
-    for (int n = beg; n < end; n += step) {
-        const float v = x[n];
-        const bool f = TOF_FINITE(v);
-        lo = (f && v < lo) ? v : lo;
-        hi = (f && v > hi) ? v : hi;
-        cnt += f ? 1.0f : 0.0f;
-    }
-    lo_[lid] = lo;
-    hi_[lid] = hi;
-    cnt_[lid] = cnt;
-    for (int off = ls / 2; off > 0; off >>= 1) {
-        barrier(CLK_LOCAL_MEM_FENCE);
-        if (lid < off) {
-            lo_[lid] = fmin(lo_[lid], lo_[lid + off]);
-            hi_[lid] = fmax(hi_[lid], hi_[lid + off]);
-            cnt_[lid] += cnt_[lid + off];
-        }
-    }
-    barrier(CLK_LOCAL_MEM_FENCE);
-    if (lid == 0) partials[get_group_id(1) * get_num_groups(0) + get_group_id(0)] = (float4)(lo_[0], hi_[0], cnt_[0], 0.0f);
 }
 
 __kernel void tof_hist(__global const float *planes, const int N, __global const int *plane,

@@ -112,7 +112,9 @@ def test_tiles_sum_to_the_whole_and_match_reference():
         if a.n:
             assert np.abs(pack(a) - pack(b)).max() <= 1e-4 * np.abs(pack(a)).max()
     whole = cl.normal(lk, sc, None)
-    assert np.abs(pack(sum(tb[1:], tb[0])) - pack(whole)).max() <= 1e-9 * np.abs(pack(whole)).max()
+    # Not bit-equal: on a CPU the kernel sums each image row's products in float32 lanes before
+    # float64, and a tile cuts rows where the whole image does not (relative ~1e-9 measured).
+    assert np.abs(pack(sum(tb[1:], tb[0])) - pack(whole)).max() <= 1e-7 * np.abs(pack(whole)).max()
 
 
 def test_batched_candidates_equal_single_linearisations():

@@ -15,7 +15,7 @@ the 30 doubles of each work-group's partial, and nothing else until :meth:`OpenC
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -34,13 +34,21 @@ TOF_NBINS = 4096
 TOF_LEVELS = 2
 #: Values per work-group (at least) in the min/max and histogram kernels.
 PLANE_RUN = 32768
+#: Planes of at most this many pixels get their MAD on the host, exactly, from a download of the residuals
+#: (a sort per plane): below it a histogram pass — clearing and merging TOF_NBINS bins per plane, four
+#: passes — costs more than the values it counts (the robust start's 54 planes of 80×60 pixels: 2.8 ms
+#: sorted on the host against 13.5 ms by histogram selection on PoCL).
+HOST_SELECT = 32768
+#: Pixels a work-item of tof_normal takes at least, on a CPU (OpenCLToF._groups), and its work-group
+#: size there (tof.cl: TOF_WG; GPUs take the backend's WG).
+MIN_RUN = 256
+CPU_WG = 8
 #: Longest filter of the level kernels: 2·3 + 1 = 7 taps (tof.cl's private tap arrays).
 MAX_RADIUS = 3
 
 #: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
 SOURCES = LF_SOURCES + ("tof.cl",)
-KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_residual", "tof_normal", "tof_cost", "tof_weights", "tof_minmax",
-           "tof_hist")
+KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_normal", "tof_cost", "tof_weights", "tof_hist")
 
 
 @dataclass
@@ -68,6 +76,7 @@ class _Prob:
     channels: str
     n: int
     use: Tuple[bool, bool]          # intensity, range
+    fused: bool                     # plain least squares: linearise also accumulates (tof_normal, fused = 1)
 
 
 class OpenCLToF(ToFStages):
@@ -81,6 +90,7 @@ class OpenCLToF(ToFStages):
         self.be = backend
         self.cl = backend.cl
         self._programs: Dict[int, Dict[str, object]] = {}
+        self._wg = CPU_WG if backend.is_cpu else WG        # tof_normal's work-group size (tof.cl: TOF_WG)
 
     # ------------------------------------------------------------------ plumbing
     def _kernels(self, radius: int) -> Dict[str, object]:
@@ -94,7 +104,7 @@ class OpenCLToF(ToFStages):
             src = kernel_source(SOURCES)
             opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
                     f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if self.be.is_cpu else 1}", f"-DTOF_R={radius}",
-                    f"-DTOF_BUILTINS={int(self.be.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f"]
+                    f"-DTOF_BUILTINS={int(self.be.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}"]
             prg = self.cl.Program(self.be.ctx, src).build(options=opts)
             self._programs[radius] = {n: getattr(prg, n) for n in KERNELS}
         return self._programs[radius]
@@ -120,23 +130,24 @@ class OpenCLToF(ToFStages):
         q = self.be.queue
         P, D = _vec(pair.prefilter, 8), _vec(pair.derivative, 8)
         H, W = np.shape(I)
+        # Depth 0 where invalid (one pass): the kernels take Z > 0 as valid (as_depth's valid samples
+        # are finite and positive), so no mask is uploaded.
         Zf = np.zeros(np.shape(Z), dtype=np.float32)
-        np.copyto(Zf, Z, casting="unsafe", where=valid)          # 0 where invalid, one pass
+        np.copyto(Zf, Z, casting="unsafe", where=valid)
         bI = self._put(np.asarray(I, dtype=np.float32))
         bZ = self._put(Zf)
-        bV = self._put(np.ascontiguousarray(valid, dtype=bool).view(np.uint8))
         bS = self._put(np.asarray(sigma, dtype=np.float32))
         out, masks = [], []
         for lev in range(levels):
             if lev:
                 h, w = H // 2, W // 2
-                nI, nZ, nV, nS = self._buf(4 * h * w), self._buf(4 * h * w), self._buf(h * w), self._buf(4 * h * w)
-                k["tof_down"](q, *self._grid(w, h), bI, bZ, bV, bS, np.int32(W), np.int32(w), np.int32(h),
-                              np.float32(max_jump), nI, nZ, nV, nS)
-                bI, bZ, bV, bS, H, W = nI, nZ, nV, nS, h, w
+                nI, nZ, nS = self._buf(4 * h * w), self._buf(4 * h * w), self._buf(4 * h * w)
+                k["tof_down"](q, *self._grid(w, h), bI, bZ, bS, np.int32(W), np.int32(w), np.int32(h),
+                              np.float32(max_jump), nI, nZ, nS)
+                bI, bZ, bS, H, W = nI, nZ, nS, h, w
                 K = scale_intrinsics(K, 0.5)
             rows, data, use = self._buf(32 * H * W), self._buf(32 * H * W), self._buf(H * W)
-            k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, bV, np.int32(W), np.int32(H), P, D, rows)
+            k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, np.int32(W), np.int32(H), P, D, rows)
             k["tof_cols"](q, *self._grid(W, H), rows, bZ, bS, np.int32(W), np.int32(H), P, D, np.float32(max_jump),
                           data, use)
             mask = np.empty((H, W), dtype=np.uint8)
@@ -158,8 +169,11 @@ class OpenCLToF(ToFStages):
         out["valid"] = a[..., 7] != 0
         return out
 
-    def problem(self, f0, f1, channels):
-        return _Prob(f0, f1, channels, f0.n_valid, (channels in ("both", "intensity"), channels in ("both", "range")))
+    def problem(self, f0, f1, channels, robust=True):
+        # Not robust: the weights are 1/(scale_c σ_c)², so each channel's normal equations can be summed
+        # with 1/σ_c² during the warp and scaled once the MAD scales are known (one pass, not three).
+        return _Prob(f0, f1, channels, f0.n_valid, (channels in ("both", "intensity"), channels in ("both", "range")),
+                     not robust)
 
     # ---- linearisations, in batches of candidate poses
     def linearise(self, prob, pose):
@@ -176,11 +190,13 @@ class OpenCLToF(ToFStages):
             table[i, 9:12] = t
         pose_buf = self._put(table)
         r = self._buf(4 * 2 * K * N)
-        (gx, gy), (lx, ly) = self._grid(W, H)
-        k["tof_residual"](self.be.queue, (gx, gy, K), (lx, ly, 1), prob.f0.data, np.int32(W), np.int32(H),
-                          prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, pose_buf, r)
-        mm = self._minmax(k, r, N, 2 * K).reshape(K, 2, 3)
-        batch = _Batch(prob, K, pose_buf, r, mm)
+        # One pass: residual planes and their ranges; for a plain problem also both channels' sums.
+        jobs = [(i, 0, W, 0, H) for i in range(K)]
+        acc, ranges = self._normal_launch(prob, pose_buf, r, None, jobs, None, fused=True)
+        lo = ranges[..., [0, 3]].min(axis=1)
+        hi = ranges[..., [1, 4]].max(axis=1)
+        cnt = ranges[..., [2, 5]].astype(np.float64).sum(axis=1)
+        batch = _Batch(prob, K, pose_buf, r, np.stack([lo, hi, cnt], axis=-1), acc if prob.fused else None)
         return [_Lin(batch, i) for i in range(K)]
 
     def _small_groups(self, planes: int, N: int):
@@ -192,17 +208,6 @@ class OpenCLToF(ToFStages):
         if self.be.is_cpu:
             return (groups, planes), (1, 1)
         return (groups * WG, planes), (WG, 1)
-
-    def _minmax(self, k, r, N: int, planes: int) -> np.ndarray:
-        """``(min, max, number of finite values)`` of each of ``planes`` residual planes, (planes, 3)."""
-        gs, ls = self._small_groups(planes, N)
-        groups = gs[0] // ls[0]
-        parts = np.empty((planes, groups, 4), dtype=np.float32)
-        buf = self._buf(parts.nbytes)
-        k["tof_minmax"](self.be.queue, gs, ls, r, np.int32(N), buf)
-        self.cl.enqueue_copy(self.be.queue, parts, buf)
-        return np.stack([parts[..., 0].min(axis=1), parts[..., 1].max(axis=1),
-                         parts[..., 2].astype(np.float64).sum(axis=1)], axis=-1)
 
     def _histograms(self, k, r, N: int, plane, param) -> np.ndarray:
         """Counts (len(plane), TOF_NBINS) of the planes ``plane`` with ``param`` (lo, 1/width, centre, absdev)."""
@@ -226,6 +231,13 @@ class OpenCLToF(ToFStages):
         out: List[List[float]] = [[] for _ in lins]
         for batch, idx in _by_batch(lins):
             k, N = batch.prob.f0.k, batch.prob.f0.n_pixels
+            if N <= HOST_SELECT:
+                planes = [(i, pl) for i in idx for _, pl in self._planes(lins[i])]
+                r = np.empty((2 * batch.K, N), dtype=np.float32)
+                self.cl.enqueue_copy(self.be.queue, r, batch.r)
+                for (i, _), sc in zip(planes, _mad_scales(r[[pl for _, pl in planes]])):
+                    out[i].append(sc)
+                continue
             where = []       # median problems: (lin index, plane, count, lo, hi)
             for i in idx:
                 for c, pl in self._planes(lins[i]):
@@ -282,47 +294,67 @@ class OpenCLToF(ToFStages):
         # pixels of tile (a, b): ⌊ny·y/H⌋ = a ⇔ y ∈ [⌈aH/ny⌉, ⌈(a+1)H/ny⌉)
         ys = [-(-a * H // ny) for a in range(ny + 1)]
         xs = [-(-b * W // nx) for b in range(nx + 1)]
-        rects = [(xs[b], xs[b + 1], ys[a], ys[a + 1]) for a in range(ny) for b in range(nx)]
-        return self._normal_launch(lin.batch, [lin.k], [scales], kind, rects)
+        jobs = [(lin.k, xs[b], xs[b + 1], ys[a], ys[a + 1]) for a in range(ny) for b in range(nx)]
+        acc, _ = self._normal_launch(lin.prob, lin.batch.pose_buf, lin.batch.r, {lin.k: scales}, jobs, kind)
+        return [_ne(a) for a in acc]
 
     def normal_many(self, lins, scales_list, kind):
         out = [None] * len(lins)
         for batch, idx in _by_batch(lins):
-            W, H = batch.prob.f0.shape[1], batch.prob.f0.shape[0]
-            nes = self._normal_launch(batch, [lins[i].k for i in idx], [scales_list[i] for i in idx], kind,
-                                      [(0, W, 0, H)])
-            for i, ne in zip(idx, nes):
-                out[i] = ne
+            if batch.acc is not None and not kind:
+                # accumulated by the fused warp with 1/σ_c² (linearise_many): scale each channel by
+                # 1/scale_c² (_weight_params' scale, the RMS where the MAD is 0)
+                for i in idx:
+                    f = self._weight_params(lins[i], scales_list[i], None)[:2].astype(np.float64) ** 2
+                    out[i] = _ne(batch.acc[lins[i].k], f)
+                continue
+            H, W = batch.prob.f0.shape
+            jobs = [(lins[i].k, 0, W, 0, H) for i in idx]
+            acc, _ = self._normal_launch(batch.prob, batch.pose_buf, batch.r,
+                                         {lins[i].k: scales_list[i] for i in idx}, jobs, kind)
+            for i, a in zip(idx, acc):
+                out[i] = _ne(a)
         return out
 
-    def _normal_launch(self, batch: "_Batch", ks, scales_list, kind, rects) -> List[NormalEquations]:
-        """Normal equations of the candidates ``ks`` of a batch (one rect), or of one candidate per rect."""
-        prob = batch.prob
+    def _normal_launch(self, prob: _Prob, pose_buf, r, scales: Optional[Dict[int, Sequence[float]]], jobs, kind,
+                       fused: bool = False):
+        """tof_normal over ``jobs`` = [(candidate, x0, x1, y0, y1)], one launch: the 60 summed partials of
+        each job (both channels' 30, index order: deterministic) and, when fused, each work-group's
+        (min, max, count) of the residual planes it wrote, (jobs, groups, 8). ``fused`` on a robust
+        problem writes the residuals only (no rows are summed)."""
         k = prob.f0.k
         H, W = prob.f0.shape
         H1, W1 = prob.f1.shape
-        wps = np.zeros((batch.K, 8), dtype=np.float32)
-        for kc, sc in zip(ks, scales_list):
-            wps[kc] = self._weight_params(_Lin(batch, kc), sc, kind)
-        wps = self._put(wps)
-        # one launch over the candidates k0..k0+nk-1 covering ks (any gaps are computed and dropped)
-        k0, nk = min(ks), max(ks) - min(ks) + 1
-        groups = self.be.groups
-        parts = self._buf(8 * 30 * groups * nk * len(rects))
-        for t, (x0, x1, y0, y1) in enumerate(rects):
-            if x1 <= x0 or y1 <= y0:
-                self.cl.enqueue_fill_buffer(self.be.queue, parts, np.float64(0), 8 * 30 * groups * t, 8 * 30 * groups)
-                continue
-            k["tof_normal"](self.be.queue, (groups * WG, nk), (WG, 1), prob.f0.data, np.int32(W), np.int32(H),
-                            prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, batch.pose_buf, batch.r, wps,
-                            np.int32(k0), np.int32(ROBUST_CODES[kind] if kind else 0), np.int32(prob.use[0]),
-                            np.int32(prob.use[1]), np.int32(x0), np.int32(x1), np.int32(y0), np.int32(y1),
-                            np.int32(t * groups), parts)
-        acc = np.empty((len(rects), nk, groups, 30), dtype=np.float64)
-        self.cl.enqueue_copy(self.be.queue, acc, parts)
-        if len(rects) > 1:
-            return [_ne(a[0].sum(axis=0)) for a in acc]        # one candidate, per rect (tiles)
-        return [_ne(acc[0, kc - k0].sum(axis=0)) for kc in ks]  # index order: deterministic
+        n_cand = 1 + max(j[0] for j in jobs)
+        wps = np.zeros((n_cand, 8), dtype=np.float32)
+        for kc, sc in (scales or {}).items():
+            wps[kc] = self._weight_params(_Lin(_Batch(prob, n_cand, pose_buf, r, None), kc), sc, kind)
+        table = np.zeros((len(jobs), 8), dtype=np.int32)
+        table[:, :5] = jobs
+        groups = self._groups(max((x1 - x0) * (y1 - y0) for _, x0, x1, y0, y1 in jobs))
+        parts = self._buf(8 * 60 * groups * len(jobs))
+        ranges = self._buf(32 * groups * len(jobs))
+        accumulate = not fused or prob.fused
+        k["tof_normal"](self.be.queue, (groups * self._wg, len(jobs)), (self._wg, 1), prob.f0.data, np.int32(W), np.int32(H),
+                        prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, pose_buf, r, self._put(wps),
+                        self._put(table), np.int32(ROBUST_CODES[kind] if kind else 0),
+                        np.int32(prob.use[0] and accumulate), np.int32(prob.use[1] and accumulate), np.int32(fused),
+                        parts, ranges)
+        acc = np.empty((len(jobs), groups, 60), dtype=np.float64)
+        self.cl.enqueue_copy(self.be.queue, acc, parts, is_blocking=not fused)
+        rng = None
+        if fused:
+            rng = np.empty((len(jobs), groups, 8), dtype=np.float32)
+            self.cl.enqueue_copy(self.be.queue, rng, ranges)
+        return acc.sum(axis=1), rng
+
+    def _groups(self, npx: int) -> int:
+        """Work-groups of a tof_normal job of ``npx`` pixels: the backend's fixed number, but on a CPU no
+        more than give each work-item MIN_RUN pixels — each work-item clears, flushes and tree-sums 60
+        doubles, which at the robust start's 80×60 pixels would cost more than its pixels."""
+        if not self.be.is_cpu:
+            return self.be.groups
+        return max(1, min(self.be.groups, -(-npx // (self._wg * MIN_RUN))))
 
     def cost(self, lin, ref_scales, kind):
         return self.cost_many([lin], ref_scales, kind)[0]
@@ -377,6 +409,7 @@ class _Batch:
     pose_buf: object
     r: object                       # 2K planes of N residuals (tof.cl)
     minmax: np.ndarray              # (K, 2, 3): lo, hi, finite count per candidate and plane
+    acc: Optional[np.ndarray] = None  # (K, 60): fused linearisation's per-channel sums with 1/σ_c² (tof_normal)
 
 
 @dataclass
@@ -410,5 +443,23 @@ def _vec(values, n: int) -> np.ndarray:
     return np.array(tuple(v), dtype=getattr(clt, f"float{n}"))
 
 
-def _ne(acc: np.ndarray) -> NormalEquations:
-    return unpack(acc[:28], n=int(round(acc[29])), sum_w=float(acc[28]))
+def _mad_scales(r: np.ndarray) -> List[float]:
+    """``1.4826·median(|x − median(x)|)`` of each row's finite values (reference.robust.mad_scale; NaN for a
+    row without any): both medians from a sort per row (NaN sorts last). The deviations are float32 like
+    the residuals (the median rounded to float32: a relative 6e-8), which sorts 1.4× faster than float64."""
+    n = np.count_nonzero(np.isfinite(r), axis=1)
+    rows = np.arange(r.shape[0])
+    lo, hi = np.maximum(n - 1, 0) // 2, n // 2
+    s = np.sort(r, axis=1)
+    med = 0.5 * (s[rows, lo].astype(np.float64) + s[rows, hi])
+    d = np.abs(r - med.astype(np.float32)[:, None])      # NaN stays NaN and sorts last
+    d.sort(axis=1)
+    mad = 0.5 * (d[rows, lo].astype(np.float64) + d[rows, hi])
+    return [1.4826 * float(m) if c else float("nan") for m, c in zip(mad, n)]
+
+
+def _ne(acc: np.ndarray, factors=(1.0, 1.0)) -> NormalEquations:
+    """The normal equations of tof_normal's 60 sums: ``f_I · (intensity's 29) + f_Z · (range's 29)``, n added."""
+    fI, fZ = factors
+    a = fI * acc[:29] + fZ * acc[30:59]
+    return unpack(a[:28], n=int(round(acc[29] + acc[59])), sum_w=float(a[28]))

@@ -342,7 +342,7 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     lin, lin_level, prob = None, -1, None
     scales = [float("nan"), float("nan")]
     for lev in range(n_levels - 1, -1, -1):
-        prob = st.problem(p0[lev], p1[lev], channels)
+        prob = st.problem(p0[lev], p1[lev], channels, robust=kind is not None)
         if prob.n < 6:
             continue
         if kind and lev == n_levels - 1:

@@ -61,8 +61,13 @@ class ToFStages(ABC):
         """Levels 0 (finest) … ``levels − 1`` of one frame; each has ``.K``, ``.shape`` and ``.n_valid``."""
 
     @abstractmethod
-    def problem(self, f0, f1, channels: str):
-        """The usable pixels of level ``f0`` (frame 0) against ``f1``; has ``.n`` (their number)."""
+    def problem(self, f0, f1, channels: str, robust: bool = True):
+        """The usable pixels of level ``f0`` (frame 0) against ``f1``; has ``.n`` (their number).
+
+        ``robust=False`` says that every :meth:`normal` of this problem will be plain least squares
+        (``kind=None``, weights ``1/(scale_c σ_c)²``): a backend may then accumulate each channel's
+        normal equations during :meth:`linearise` and only scale them in :meth:`normal`.
+        """
 
     @abstractmethod
     def linearise(self, prob, pose):
@@ -297,7 +302,7 @@ class NumpyToF(ToFStages):
     def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump):
         return _pyramid(I, Z, valid, sigma, K, levels, pair, max_jump)
 
-    def problem(self, f0, f1, channels):
+    def problem(self, f0, f1, channels, robust=True):
         return _Problem(f0, f1, channels)
 
     def level_arrays(self, level):
