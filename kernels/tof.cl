@@ -62,7 +62,7 @@
  * host passes 0 for invalid depth). Two separable passes, not one over the (2R+1)² window: PoCL ran
  * the direct 5×5 form ~3× slower (11 ms against 4 ms for a VGA level, measured). */
 __kernel void tof_rows(__global const float *I, __global const float *Z, const int W, const int H,
-                       const float8 Pv, const float8 Dv, __global float8 *rows) {
+                       const float8 Pv, const float8 Dv, __global float4 *rows, __global float2 *span) {
     /* Along x: P_x I, D_x I, P_x Z, D_x Z (Z = 0 where invalid) and the min and max of Z over
      * x-r..x+r (all valid ⇔ min > 0). */
     const int x = get_global_id(0) + TOF_R, y = get_global_id(1);
@@ -80,10 +80,12 @@ __kernel void tof_rows(__global const float *I, __global const float *Z, const i
         lo = zv < lo ? zv : lo;
         hi = zv > hi ? zv : hi;
     }
-    rows[n] = (float8)(pi, di, pz, dz, lo, hi, 0.0f, 0.0f);
+    rows[n] = (float4)(pi, di, pz, dz);      /* 24 B a pixel, not one float8 of 32: a memory-bound pass */
+    span[n] = (float2)(lo, hi);
 }
 
-__kernel void tof_cols(__global const float8 *rows, __global const float *Z, __global const float *sigma,
+__kernel void tof_cols(__global const float4 *rows, __global const float2 *span, __global const float *Z,
+                       __global const float *sigma,
                        const int W, const int H, const float8 Pv, const float8 Dv, const float max_jump,
                        __global float8 *level, __global uchar *usable) {
     /* Along y: I = P_y P_x I, I_x = P_y D_x I, I_y = D_y P_x I (and Z); usable = every depth of the
@@ -101,11 +103,12 @@ __kernel void tof_cols(__global const float8 *rows, __global const float *Z, __g
     float4 p = (float4)(0.0f), d = (float4)(0.0f);
     float lo = INFINITY, hi = -INFINITY;
     for (int m = 0; m < 2 * TOF_R + 1; ++m) {
-        const float8 r = rows[n + (m - TOF_R) * W];
-        p += P[m] * r.s0123;
-        d += D[m] * r.s0123;
-        lo = r.s4 < lo ? r.s4 : lo;
-        hi = r.s5 > hi ? r.s5 : hi;
+        const float4 r = rows[n + (m - TOF_R) * W];
+        const float2 z = span[n + (m - TOF_R) * W];
+        p += P[m] * r;
+        d += D[m] * r;
+        lo = z.x < lo ? z.x : lo;
+        hi = z.y > hi ? z.y : hi;
     }
     const float s = sigma[n];
     /* every depth of the window valid ⇔ its minimum > 0 (invalid depth is 0) */
@@ -129,14 +132,13 @@ __kernel void tof_down(__global const float *I, __global const float *Z, __globa
     for (int k = 0; k < 4; ++k) {
         si += I[n[k]];
         const float s = sigma[n[k]];
-        if (TOF_FINITE(s)) ss += s;
+        ss += TOF_FINITE(s) ? s : 0.0f;
         const float z = Z[n[k]];
-        if (z > 0.0f) {
-            sz += z;
-            lo = fmin(lo, z);
-            hi = fmax(hi, z);
-            ++cnt;
-        }
+        const bool v = z > 0.0f;             /* selects, not a branch and fmin/fmax calls (PoCL) */
+        sz += v ? z : 0.0f;
+        lo = (v && z < lo) ? z : lo;
+        hi = (v && z > hi) ? z : hi;
+        cnt += v ? 1 : 0;
     }
     const int o = y * w + x;
     const float mean = cnt ? sz / (float)cnt : 0.0f;

@@ -91,3 +91,28 @@ def test_shape_errors_name_the_argument():
         normal_equations(A[:, :5], b)
     with pytest.raises(ValueError, match="w: expected"):
         normal_equations(A, b, np.ones(3))
+
+
+def test_solve_many_is_solve_of_each():
+    # Batched LAPACK calls run the same routine per matrix: results bit-identical to solve(), the
+    # refused systems with solve()'s reasons.
+    from lfkernels.reference.normal import NormalEquations, solve_many
+
+    rng = np.random.default_rng(0)
+    nes = []
+    for _ in range(12):
+        A = rng.normal(size=(200, 6)) * rng.uniform(0.1, 10, 6)
+        nes.append(normal_equations(A, rng.normal(size=200), rng.uniform(0, 1, 200)))
+    nes.append(normal_equations(np.zeros((10, 6)), np.ones(10)))                 # no gradient
+    A = rng.normal(size=(200, 6))
+    A[:, 5] = A[:, 4] * (1 + 1e-9)
+    nes.append(normal_equations(A, rng.normal(size=200)))                        # ill-conditioned
+    nes.append(NormalEquations(np.full((6, 6), np.nan), np.zeros(6), 0.0, 100, 1.0))
+    nes.append(normal_equations(rng.normal(size=(3, 6)), rng.normal(size=3)))   # too few rays
+    one, many = [solve(ne) for ne in nes], solve_many(nes)
+    assert [s.ok for s in many] == [True] * 12 + [False] * 4
+    for a, b in zip(one, many):
+        assert (a.ok, a.reason) == (b.ok, b.reason)
+        assert np.array_equal(a.twist, b.twist, equal_nan=True)
+        assert np.array_equal(a.eigenvalues, b.eigenvalues, equal_nan=True)
+    assert solve_many([]) == []

@@ -83,6 +83,7 @@ class OpenCLToF(ToFStages):
     """Every ToF stage as an OpenCL kernel on ``backend``'s device."""
 
     name = "opencl"
+    dtype = np.float32
 
     def __init__(self, backend: OpenCLBackend) -> None:
         if not isinstance(backend, OpenCLBackend):
@@ -146,9 +147,9 @@ class OpenCLToF(ToFStages):
                               np.float32(max_jump), nI, nZ, nS)
                 bI, bZ, bS, H, W = nI, nZ, nS, h, w
                 K = scale_intrinsics(K, 0.5)
-            rows, data, use = self._buf(32 * H * W), self._buf(32 * H * W), self._buf(H * W)
-            k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, np.int32(W), np.int32(H), P, D, rows)
-            k["tof_cols"](q, *self._grid(W, H), rows, bZ, bS, np.int32(W), np.int32(H), P, D, np.float32(max_jump),
+            rows, span, data, use = self._buf(16 * H * W), self._buf(8 * H * W), self._buf(32 * H * W), self._buf(H * W)
+            k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, np.int32(W), np.int32(H), P, D, rows, span)
+            k["tof_cols"](q, *self._grid(W, H), rows, span, bZ, bS, np.int32(W), np.int32(H), P, D, np.float32(max_jump),
                           data, use)
             mask = np.empty((H, W), dtype=np.uint8)
             self.cl.enqueue_copy(q, mask, use, is_blocking=False)

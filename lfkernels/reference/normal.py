@@ -15,7 +15,7 @@ metres and radians — do not distort the condition number), checks it, and solv
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import List, Optional, Sequence
 
 import numpy as np
 
@@ -168,3 +168,43 @@ def solve(ne: NormalEquations, max_condition: float = 1e8, min_rays: int = 6) ->
     y = np.linalg.solve(C, S * ne.r)
     x = np.linalg.solve(C.T, y)
     return Solution(S * x, eig, cond, True, "", S)
+
+
+def solve_many(nes: Sequence[NormalEquations], max_condition: float = 1e8, min_rays: int = 6) -> List[Solution]:
+    """:func:`solve` of each system, the well-posed ones in one batched LAPACK call per step (the ToF
+    robust start solves ~100 systems per estimate; one at a time that was ~40 µs each, mostly Python).
+
+    Same checks and results as :func:`solve` (each batched routine runs the same LAPACK code per matrix);
+    a system that fails any check goes through :func:`solve` itself for its reason.
+    """
+    out: List[Optional[Solution]] = [None] * len(nes)
+    if not nes:
+        return []
+    M = np.stack([np.asarray(ne.M, dtype=np.float64) for ne in nes])
+    r = np.stack([np.asarray(ne.r, dtype=np.float64) for ne in nes])
+    n = np.array([ne.n for ne in nes])
+    diag = np.diagonal(M, axis1=1, axis2=2)
+    dmax = diag.max(axis=1)
+    good = (np.isfinite(M).all(axis=(1, 2)) & np.isfinite(r).all(axis=1) & (n >= min_rays) & (dmax > 0)
+            & (diag > 1e-12 * np.maximum(dmax, np.finfo(float).tiny)[:, None]).all(axis=1))
+    idx = np.flatnonzero(good)
+    if idx.size:
+        S = 1.0 / np.sqrt(diag[idx])
+        Mt = M[idx] * S[:, :, None] * S[:, None, :]
+        eig = np.linalg.eigvalsh(Mt)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cond = np.where(eig[:, 0] > 0, eig[:, -1] / eig[:, 0], np.inf)
+        ok = cond <= max_condition
+        if ok.any():
+            try:
+                C = np.linalg.cholesky(Mt[ok])
+            except np.linalg.LinAlgError:
+                ok[:] = False     # one of them is not positive definite: each on its own below
+            else:
+                y = np.linalg.solve(C, (S[ok] * r[idx[ok]])[..., None])
+                x = np.linalg.solve(np.swapaxes(C, 1, 2), y)[..., 0]
+                for m, i in enumerate(idx[ok]):
+                    k = int(np.flatnonzero(idx == i)[0])
+                    out[i] = Solution(S[k] * x[m], eig[k], float(cond[k]), True, "", S[k])
+    return [o if o is not None else solve(ne, max_condition, min_rays) for o, ne in zip(out, nes)]
+

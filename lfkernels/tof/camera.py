@@ -138,8 +138,9 @@ def check_shape(arr: np.ndarray, shape: Tuple[int, ...], name: str, ref_name: st
         raise ValueError(f"{name}: shape {tuple(np.shape(arr))} does not match {ref_name} {tuple(shape)}")
 
 
-def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None) -> Tuple[np.ndarray, np.ndarray]:
-    """Depth in metres (float64) and its validity mask.
+def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None,
+             dtype=np.float64) -> Tuple[np.ndarray, np.ndarray]:
+    """Depth in metres and its validity mask.
 
     Parameters
     ----------
@@ -151,10 +152,12 @@ def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None) -> Tuple[n
         returned. Without it, integer depth and float depth with a maximum above
         :data:`MAX_METRIC_DEPTH` are refused: they look like millimetres, and guessing a scale (as
         OpenCV's odometry does for maxima above 10) silently corrupts metric results.
+    dtype : float64 (default) or float32
+        Of the returned depth (float32 for the kernel backends, which store float32).
 
     Returns
     -------
-    Z : ndarray (H, W) float64 — NaN where invalid
+    Z : ndarray (H, W) of ``dtype`` — NaN where invalid
     valid : ndarray (H, W) bool — finite and positive samples
     """
     arr = np.asarray(Z)
@@ -169,17 +172,28 @@ def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None) -> Tuple[n
     elif np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name}: integer depth (dtype {arr.dtype}) needs an explicit depth_scale in raw units "
                          "per metre (1000 for millimetres, 5000 for TUM RGB-D)")
-    out = arr.astype(np.float64)
+    out = arr.astype(dtype)
     if depth_scale is not None:
-        out = out / float(depth_scale)
-    finite = np.isfinite(out)
-    negative = (out < 0) & finite          # -inf is invalid, not negative
-    if np.any(negative):
-        raise ValueError(f"{name}: negative depth values ({np.min(out[negative]):g}); invalid samples must be 0 or NaN")
-    valid = finite & (out > 0)
-    if not np.any(valid):
+        out /= dtype(depth_scale) if dtype is np.float32 else float(depth_scale)
+    # Fast path (one min and one max that skip NaN): no negative and no infinite sample, so the valid
+    # samples are exactly those > 0. Otherwise the slow path finds and names what is wrong.
+    with np.errstate(invalid="ignore"):
+        lo, hi = (float(np.nanmin(out)), float(np.nanmax(out))) if out.size and not np.all(np.isnan(out)) \
+            else (np.nan, np.nan)
+    if lo >= 0 and np.isfinite(hi):
+        with np.errstate(invalid="ignore"):
+            valid = out > 0
+        zmax = hi
+    else:
+        finite = np.isfinite(out)
+        negative = (out < 0) & finite          # -inf is invalid, not negative
+        if np.any(negative):
+            raise ValueError(f"{name}: negative depth values ({np.min(out[negative]):g}); invalid samples must "
+                             "be 0 or NaN")
+        valid = finite & (out > 0)
+        zmax = float(np.max(out, where=valid, initial=0.0))
+    if not zmax > 0:
         raise ValueError(f"{name}: no valid depth (every sample is 0, NaN or infinite)")
-    zmax = float(np.max(out, where=valid, initial=0.0))
     if depth_scale is None and zmax > MAX_METRIC_DEPTH:
         raise ValueError(f"{name}: maximum depth {zmax:g} looks like millimetres (> {MAX_METRIC_DEPTH:g} m); "
                          "pass depth in metres or an explicit depth_scale (raw units per metre, e.g. 1000)")
@@ -187,8 +201,9 @@ def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None) -> Tuple[n
     return out, valid
 
 
-def as_intensity(I, name: str = "I") -> np.ndarray:
-    """Intensity as float64: ``uint8`` / ``uint16`` scaled to [0, 1], float passed through.
+def as_intensity(I, name: str = "I", dtype=np.float64) -> np.ndarray:
+    """Intensity as float (``dtype``: float64 by default, float32 for the kernel backends): ``uint8`` /
+    ``uint16`` scaled to [0, 1], float passed through.
 
     A single channel (H, W) is required: convert colour first (:func:`lfkernels.tof.io.to_gray`), so
     that the channel order (RGB vs OpenCV's BGR) is never guessed.
@@ -198,29 +213,32 @@ def as_intensity(I, name: str = "I") -> np.ndarray:
         raise ValueError(f"{name}: expected a single-channel (H, W) intensity image, got shape {arr.shape} "
                          "(convert colour with lfkernels.tof.io.to_gray)")
     if arr.dtype in _INT_FULL_SCALE:
-        return arr.astype(np.float64) / _INT_FULL_SCALE[arr.dtype]
+        out = arr.astype(dtype)
+        out /= _INT_FULL_SCALE[arr.dtype]
+        return out
     if arr.dtype == bool or np.iscomplexobj(arr) or not np.issubdtype(arr.dtype, np.number):
         raise ValueError(f"{name}: expected uint8, uint16 or float intensity, got dtype {arr.dtype}")
     if np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name}: integer intensity of dtype {arr.dtype} has no defined full scale; "
                          "pass uint8, uint16 or float")
-    out = arr.astype(np.float64)
-    if not np.all(np.isfinite(out)):
-        raise ValueError(f"{name}: intensity contains NaN or infinite values")
+    out = arr.astype(dtype)
+    if not np.isfinite(np.sum(out, dtype=np.float64)):     # one pass; NaN and ±inf make the sum non-finite
+        if not np.all(np.isfinite(out)):
+            raise ValueError(f"{name}: intensity contains NaN or infinite values")
     return out
 
 
-def check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale: Optional[float] = None):
+def check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale: Optional[float] = None, dtype=np.float64):
     """Validate an intensity + depth frame pair and its intrinsics (rules of :func:`as_intensity`,
     :func:`as_depth`, :func:`check_intrinsics`); every image must have ``I0``'s shape.
 
-    Returns ``(I0, I1, Z0, valid0, Z1, valid1, K)``.
+    Returns ``(I0, I1, Z0, valid0, Z1, valid1, K)``, images of ``dtype``.
     """
-    I0 = as_intensity(I0, "I0")
-    I1 = as_intensity(I1, "I1")
+    I0 = as_intensity(I0, "I0", dtype)
+    I1 = as_intensity(I1, "I1", dtype)
     check_shape(I1, I0.shape, "I1", "I0")
-    Z0, v0 = as_depth(Z0, "Z0", depth_scale)
-    Z1, v1 = as_depth(Z1, "Z1", depth_scale)
+    Z0, v0 = as_depth(Z0, "Z0", depth_scale, dtype)
+    Z1, v1 = as_depth(Z1, "Z1", depth_scale, dtype)
     check_shape(Z0, I0.shape, "Z0", "I0")
     check_shape(Z1, I0.shape, "Z1", "I0")
     return I0, I1, Z0, v0, Z1, v1, check_intrinsics(K)
