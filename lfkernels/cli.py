@@ -496,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="process only the first N pairs")
     o.add_argument("--backend", default="numpy", metavar="B",
                    help="where the ToF stages run: numpy (the float64 reference, default), opencl (PoCL on the "
-                   "CPU), opencl:gpu or opencl:<device name>")
+                   "CPU), opencl:gpu, opencl:<device name>, warp-cpu, warp-cuda or warp-cuda:<ordinal>")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(func=cmd_tof_odometry, plain=False)
 

@@ -2,7 +2,7 @@
 # The GPU run: parity tests on every backend there (Warp CUDA, OpenCL on the NVIDIA driver), then the
 # benchmark harness and the host/device split of a plain estimate on both GPU backends.
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
-# estimator's kernels are timed there (perf/tof_speed.py).
+# estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
 # Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|all]
 set -u
 export WARP_CACHE_PATH=/tmp/warpcache
@@ -13,8 +13,10 @@ if [ "$what" != bench ]; then
   python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider 2>&1 | tail -25 | tee "$out/parity_default.txt"
   LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider -k opencl 2>&1 \
     | tail -15 | tee "$out/parity_opencl_nvidia.txt"
-  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_tof_kernels.py -q -rs -p no:cacheprovider 2>&1 \
-    | tail -8 | tee -a "$out/parity_opencl_nvidia.txt"
+  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py -q -rs \
+    -p no:cacheprovider 2>&1 | tail -8 | tee -a "$out/parity_opencl_nvidia.txt"
+  # the ToF stages and Richardson-Lucy in Warp, on warp-cpu and warp-cuda
+  python -m pytest tests/test_tof_warp.py -q -rs -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_warp.txt"
   # golden vectors written with the float64 reference, then checked stage by stage on both GPU backends
   python -m lfkernels golden --out /tmp/golden-gpu > /dev/null
   for b in warp-cuda opencl:gpu; do
@@ -27,5 +29,6 @@ if [ "$what" != parity ]; then
   python -m perf --size small hci illum sweep --backends warp-cuda opencl:gpu --no-opencv --repeat 5 --quiet \
     --out "$out/perf" 2>&1 | tail -3
   # the ToF / RGB-D estimator's OpenCL kernels on the GPU (synthetic VGA pair; no OpenCV there)
-  python perf/tof_speed.py --backends opencl:gpu opencl --repeat 5 2>&1 | grep -v Warning | tee "$out/tof_speed.txt"
+  python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 2>&1 | grep -v Warning \
+    | tee "$out/tof_speed.txt"
 fi

@@ -146,5 +146,5 @@ def test_tof_odometry_on_the_opencl_kernels_matches_numpy(synthetic_folder, tmp_
         out[be] = io.read_tum_trajectory(tmp_path / f"{be}.txt")[1]
     for A, B in zip(out["numpy"], out["opencl"]):
         assert np.abs(A[:3, 3] - B[:3, 3]).max() < 1e-5
-    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--quiet", "--backend", "warp-cuda"]) == 1
+    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--quiet", "--backend", "vulkan"]) == 1
     assert "--backend" in capsys.readouterr().err

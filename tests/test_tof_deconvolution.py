@@ -103,4 +103,4 @@ def test_opencl_kernels_match_the_fft_reference(kind):
 
 def test_unknown_deconvolution_backend_named():
     with pytest.raises(ValueError, match="backend"):
-        dc.richardson_lucy(np.ones((8, 8)), dc.gaussian_psf(1.0), 2, backend="warp-cuda")
+        dc.richardson_lucy(np.ones((8, 8)), dc.gaussian_psf(1.0), 2, backend="vulkan")

@@ -177,7 +177,7 @@ def test_estimate_motion_opencl_matches_numpy(kw):
 def test_unknown_tof_backend_named():
     c = case()
     with pytest.raises(ValueError, match="backend"):
-        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="warp-cuda")
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="vulkan")
 
 
 def test_filters_longer_than_seven_taps_refused_by_the_kernels():

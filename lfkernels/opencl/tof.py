@@ -23,7 +23,7 @@ from ..device import NBINS, ROBUST_CODES, median_ranks, select_ranks_many
 from ..reference.normal import NormalEquations, unpack
 from ..reference.robust import TUNING, robust_loss
 from ..tof.camera import scale_intrinsics
-from ..tof.stages import SNAP_PX, ToFStages
+from ..tof.stages import SNAP_PX, ToFStages, tile_rects, tiny_scale, weight_params
 from .backend import SOURCES as LF_SOURCES
 from .backend import WG, OpenCLBackend
 
@@ -113,6 +113,13 @@ class OpenCLToF(ToFStages):
     def _buf(self, nbytes: int):
         return self.be.pool.allocate(max(int(nbytes), 4))     # the backend's pool (opencl/backend.py)
 
+    def _upload(self, arr: np.ndarray):
+        """A pool buffer holding ``arr``, copied without blocking (keep ``arr`` alive until the queue is
+        finished): pooled memory is already mapped, a fresh buffer per image costs its page faults."""
+        buf = self._buf(arr.nbytes)
+        self.cl.enqueue_copy(self.be.queue, buf, arr, is_blocking=False)
+        return buf
+
     def _put(self, arr: np.ndarray):
         a = np.ascontiguousarray(arr)
         return self.cl.Buffer(self.be.ctx, self.cl.mem_flags.READ_WRITE | self.cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
@@ -135,9 +142,8 @@ class OpenCLToF(ToFStages):
         # are finite and positive), so no mask is uploaded.
         Zf = np.zeros(np.shape(Z), dtype=np.float32)
         np.copyto(Zf, Z, casting="unsafe", where=valid)
-        bI = self._put(np.asarray(I, dtype=np.float32))
-        bZ = self._put(Zf)
-        bS = self._put(np.asarray(sigma, dtype=np.float32))
+        host = [np.ascontiguousarray(I, dtype=np.float32), Zf, np.ascontiguousarray(sigma, dtype=np.float32)]
+        bI, bZ, bS = (self._upload(a) for a in host)     # `host` stays alive until q.finish() below
         out, masks = [], []
         for lev in range(levels):
             if lev:
@@ -181,9 +187,7 @@ class OpenCLToF(ToFStages):
         return self.linearise_many(prob, [pose])[0]
 
     def linearise_many(self, prob, poses):
-        k = prob.f0.k
         H, W = prob.f0.shape
-        H1, W1 = prob.f1.shape
         K, N = len(poses), H * W
         table = np.zeros((K, 16), dtype=np.float32)
         for i, (R, t) in enumerate(poses):
@@ -264,38 +268,21 @@ class OpenCLToF(ToFStages):
         return out
 
     def _tiny(self, lin: "_Lin", plane: int) -> float:
-        # stages._tiny_scale: a MAD of 0 (more than half the residuals exactly 0) — the RMS, or 1 (rare; host)
+        # a MAD of 0 (more than half the residuals exactly 0): the plane's RMS (rare; on the host)
         N = lin.prob.f0.n_pixels
         r = np.empty(N, dtype=np.float32)
         self.cl.enqueue_copy(self.be.queue, r, lin.batch.r, src_offset=4 * N * plane)
-        r = r[np.isfinite(r)].astype(np.float64)
-        rms = float(np.sqrt(np.mean(r * r))) if r.size else 0.0
-        return rms if rms > 0 else 1.0
+        return tiny_scale(r)
 
     def _weight_params(self, lin: "_Lin", scales, kind) -> np.ndarray:
-        """``(1/scale_I, 1/scale_Z, 1/c, mode, live_I, live_Z, 1/√live, 0)`` of tof.cl's tof_robust."""
-        wp = np.zeros(8, dtype=np.float32)
-        live = []
-        for (c, pl), sc in zip(self._planes(lin), scales):
-            wp[c] = 1.0 / (sc if sc > 0 else self._tiny(lin, pl))
-            if sc > 0:
-                wp[4 + c] = 1.0
-                live.append(c)
-        if kind:
-            wp[2] = 1.0 / TUNING[kind]
-            wp[3] = 2.0 if len(live) > 1 else 1.0
-            wp[6] = 1.0 / np.sqrt(max(len(live), 1))
-        return wp
+        """stages.weight_params of tof.cl's tof_robust"""
+        planes = self._planes(lin)
+        return weight_params([c for c, _ in planes], scales, lambda i: self._tiny(lin, planes[i][1]), kind)
 
     def normal(self, lin, scales, kind, tiles=None):
         if tiles is None:
             return self.normal_many([lin], [scales], kind)[0]
-        ny, nx = tiles
-        H, W = lin.prob.f0.shape
-        # pixels of tile (a, b): ⌊ny·y/H⌋ = a ⇔ y ∈ [⌈aH/ny⌉, ⌈(a+1)H/ny⌉)
-        ys = [-(-a * H // ny) for a in range(ny + 1)]
-        xs = [-(-b * W // nx) for b in range(nx + 1)]
-        jobs = [(lin.k, xs[b], xs[b + 1], ys[a], ys[a + 1]) for a in range(ny) for b in range(nx)]
+        jobs = [(lin.k, *rect) for rect in tile_rects(lin.prob.f0.shape, tiles)]
         acc, _ = self._normal_launch(lin.prob, lin.batch.pose_buf, lin.batch.r, {lin.k: scales}, jobs, kind)
         return [_ne(a) for a in acc]
 

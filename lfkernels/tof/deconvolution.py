@@ -247,18 +247,30 @@ def _rl(g: np.ndarray, op: _Operator, iterations: int, eps: float) -> np.ndarray
 
 
 def _rl_planes(planes, psf, op: _Operator, iterations: int, eps: float, backend) -> list:
-    """RL of each non-negative plane: the NumPy/FFT reference, or the OpenCL kernels (``kernels/deconv.cl``)."""
+    """RL of each non-negative plane: the NumPy/FFT reference, or the OpenCL (``kernels/deconv.cl``) or Warp
+    (:mod:`lfkernels.warp.deconv`) kernels."""
     name = "numpy" if backend is None else backend
-    if not isinstance(name, str) or name.partition(":")[0] not in ("numpy", "opencl"):
-        raise ValueError(f"backend: expected 'numpy' or 'opencl[:device]', got {backend!r}")
+    base = name.partition(":")[0] if isinstance(name, str) else None
+    if base not in ("numpy", "opencl", "warp-cpu", "warp-cuda"):
+        raise ValueError(f"backend: expected 'numpy', 'opencl[:device]', 'warp-cpu' or 'warp-cuda[:N]', "
+                         f"got {backend!r}")
     if name == "numpy":
         return [_rl(p, op, iterations, eps) for p in planes]
     from ..backend import get_backend
-    from ..opencl.deconv import richardson_lucy_planes
 
+    if base == "opencl":
+        from ..opencl.deconv import richardson_lucy_planes
+
+        be = get_backend(name)
+    else:
+        try:
+            be = get_backend(name)
+        except RuntimeError as exc:   # e.g. warp-cuda without a CUDA device: an unusable value here
+            raise ValueError(f"backend: {name!r} does not start here: {exc}") from None
+        from ..warp.deconv import richardson_lucy_planes
     kernels = psf.kernels if isinstance(psf, RadialPSF) else [_check_psf(psf)]
     alpha = op.alpha if isinstance(psf, RadialPSF) else None
-    return list(richardson_lucy_planes(get_backend(name), np.stack(planes), kernels, alpha, iterations, eps))
+    return list(richardson_lucy_planes(be, np.stack(planes), kernels, alpha, iterations, eps))
 
 
 def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, *,
@@ -279,10 +291,11 @@ def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, 
         Complex input only: the bucket offset ``B`` (default ``max |g|``; module docstring).
     eps : float
         Denominators below ``eps`` count as zero (no signal there to redistribute).
-    backend : {"numpy", "opencl", "opencl:<device>"}, optional
+    backend : {"numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"}, optional
         ``numpy`` (default): the float64 FFT reference; ``opencl``: direct convolution kernels
         (``kernels/deconv.cl``, float32), same boundary rules — for PSFs of moderate size (the cost
-        is the PSF's area per pixel).
+        is the PSF's area per pixel); ``warp-cpu`` / ``warp-cuda``: the same kernels in Warp
+        (:mod:`lfkernels.warp.deconv`; on the CPU a serial loop on one core).
 
     Returns
     -------

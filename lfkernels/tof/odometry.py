@@ -75,7 +75,7 @@ import numpy as np
 
 from ..geometry import compose, pose_from_twist, twist_from_pose
 from ..reference.filters import FilterPair, central_difference, farid_simoncelli_5
-from ..reference.normal import NormalEquations, Solution, solve
+from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
 from .camera import check_rgbd_pair, check_shape
 from .rows import constraint_rows, point_gradients
@@ -106,10 +106,13 @@ def range_sigma(Z: np.ndarray, noise: str, amplitude: Optional[np.ndarray] = Non
     ``"tof"``: ``1/A`` (ToF range variance ∝ 1/amplitude²; A ≤ 0 → infinite, the pixel gets no
     range weight); ``"kinect"``: ``Z²`` (variance ∝ Z⁴); ``"uniform"``: 1.
     """
+    Z = np.asarray(Z)
+    if Z.dtype not in (np.float32, np.float64):
+        Z = Z.astype(np.float64)
     if noise == "kinect":
-        return np.asarray(Z, dtype=np.float64) ** 2
+        return Z * Z
     if noise == "uniform":
-        return np.ones(np.shape(Z))
+        return np.ones(np.shape(Z), dtype=Z.dtype)
     if noise == "tof":
         if amplitude is None:
             raise ValueError("amplitude: the 'tof' noise model needs the amplitude image")
@@ -205,10 +208,9 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
             blocks.append(sum((tiles[i] for i in ids[1:]), tiles[ids[0]]))
     total = sum(tiles[1:], tiles[0])
     poses = [start_pose]
-    solves = 0
-    for ne in [total] + blocks + tiles:
-        sol = solve(ne, max_condition=max_condition)
-        solves += 1
+    systems = [total] + blocks + tiles
+    solves = len(systems)
+    for sol in solve_many(systems, max_condition=max_condition):
         if sol.ok:
             poses.append(compose(start_pose, pose_from_twist(sol.twist)))
     # One-shot solutions of small tiles are crude (a linearisation at zero motion on a few hundred
@@ -223,9 +225,8 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
         sub = [lins[i] for i in active]
         nes = st.normal_many(sub, st.scales_many(sub), kind)
         still = []
-        for i, ne in zip(active, nes):
-            sol = solve(ne, max_condition=max_condition)
-            solves += 1
+        solves += len(nes)
+        for i, sol in zip(active, solve_many(nes, max_condition=max_condition)):
             if sol.ok:
                 poses[i] = compose(poses[i], pose_from_twist(sol.twist))
                 still.append(i)
@@ -292,15 +293,17 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         pixels of frame 1 at the finest level.
     init : 6 floats, optional
         Initial twist (e.g. the previous frame's motion).
-    backend : {"numpy", "opencl", "opencl:<device>"} or ToFStages, optional
-        Where the stages run (:mod:`lfkernels.tof.stages`): the float64 NumPy reference (default) or
-        the OpenCL kernels (PoCL on the CPU, or a GPU; float32 storage, float64 accumulators).
+    backend : {"numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"} or ToFStages, optional
+        Where the stages run (:mod:`lfkernels.tof.stages`): the float64 NumPy reference (default), the
+        OpenCL kernels (PoCL on the CPU, or a GPU) or the Warp kernels (Warp's CPU device — a serial
+        loop on one core — or CUDA device N); both kernel ports store float32 and accumulate float64.
 
     Returns
     -------
     Odometry
     """
-    I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale)
+    st = get_tof_stages(backend)
+    I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale, st.dtype)
     if robust not in (True, False) and robust not in ROBUST_KINDS:
         raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
     kind = None if (one_shot or robust is False) else (DEFAULT_ROBUST if robust is True else robust)
@@ -314,7 +317,7 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         raise ValueError(f"max_depth_jump: expected a positive fraction, got {max_depth_jump!r}")
     pair = _filter_pair(filters)
     if noise == "tof":
-        A = I0 if amplitude is None else np.asarray(amplitude, dtype=np.float64)
+        A = I0 if amplitude is None else np.asarray(amplitude, dtype=st.dtype)
         check_shape(A, I0.shape, "amplitude", "I0")
         s0 = range_sigma(Z0, "tof", A)
         s1 = np.ones_like(Z1)  # frame 1's σ is not used: rows live on frame 0's pixels
@@ -328,7 +331,6 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
             raise ValueError(f"levels: {levels!r} leaves a coarsest level too small for the filters "
                              f"(image {I0.shape})")
     iters = _per_level(iterations, n_levels) if not one_shot else [1]
-    st = get_tof_stages(backend)
     p0 = st.pyramid(I0, Z0, v0, s0, K, n_levels, pair, max_depth_jump)
     p1 = st.pyramid(I1, Z1, v1, s1, K, n_levels, pair, max_depth_jump)
     if p0[0].n_valid == 0:

@@ -35,7 +35,8 @@ from ._image import bilinear, downsample_depth, downsample_intensity, image_grad
 from .camera import backproject, project, scale_intrinsics
 from .rows import constraint_rows
 
-__all__ = ["ToFStages", "NumpyToF", "get_tof_stages", "TOF_BACKENDS", "SNAP_PX", "snap"]
+__all__ = ["ToFStages", "NumpyToF", "get_tof_stages", "TOF_BACKENDS", "SNAP_PX", "snap", "tile_rects", "tiny_scale",
+           "weight_params"]
 
 #: Warped coordinates within this many pixels of an integer are taken as that integer. At zero
 #: motion (the first step, and the one-shot solve) every pixel maps onto a pixel centre, and which
@@ -55,6 +56,9 @@ class ToFStages(ABC):
     """The stages of the ToF / RGB-D estimator (module docstring). Handles are backend-private."""
 
     name = "abstract"
+    #: Float type of the images the pipeline validates and hands to :meth:`pyramid` (a kernel backend
+    #: that stores float32 takes float32, which saves a float64 copy of every input image).
+    dtype = np.float64
 
     @abstractmethod
     def pyramid(self, I, Z, valid, sigma, K, levels: int, pair: FilterPair, max_jump: float) -> list:
@@ -348,18 +352,63 @@ class NumpyToF(ToFStages):
         return weights.reshape(H, W, 2), valid.reshape(H, W)
 
 
+# ------------------------------------------------------------------------------------------ for kernel ports
+def tile_rects(shape: Tuple[int, int], tiles: Tuple[int, int]) -> List[Tuple[int, int, int, int]]:
+    """``(x0, x1, y0, y1)`` of each tile (row-major) of :meth:`ToFStages.normal`'s ``tiles``: pixel (x, y) is in
+    tile ``(⌊n_y·y/H⌋, ⌊n_x·x/W⌋)``, i.e. tile (a, b) has ``y ∈ [⌈aH/n_y⌉, ⌈(a+1)H/n_y⌉)`` (and so for x)."""
+    H, W = shape
+    ny, nx = tiles
+    ys = [-(-a * H // ny) for a in range(ny + 1)]
+    xs = [-(-b * W // nx) for b in range(nx + 1)]
+    return [(xs[b], xs[b + 1], ys[a], ys[a + 1]) for a in range(ny) for b in range(nx)]
+
+
+def tiny_scale(r: np.ndarray) -> float:
+    """:func:`_tiny_scale` of a kernel port's residual plane (NaN where unused): the RMS of its finite
+    values, or 1 when they are all 0."""
+    v = r[np.isfinite(r)].astype(np.float64)
+    rms = float(np.sqrt(np.mean(v * v))) if v.size else 0.0
+    return rms if rms > 0 else 1.0
+
+
+def weight_params(slots: Sequence[int], scales: Sequence[float], tiny, kind: Optional[str]) -> np.ndarray:
+    """The 8 weight parameters of the kernel ports' robust weights (:func:`_weights`):
+    ``(1/scale_I, 1/scale_Z, 1/c, mode, live_I, live_Z, 1/√live, 0)``.
+
+    ``slots[i]`` (0 intensity, 1 range) is the channel of ``scales[i]``; ``tiny(i)`` the fallback scale of
+    channel i where its MAD is 0 (:func:`tiny_scale`). ``mode``: 0 no robust weights, 1 per channel,
+    2 joint over the live channels (those with a scale > 0).
+    """
+    from ..reference.robust import TUNING
+
+    wp = np.zeros(8, dtype=np.float32)
+    live = []
+    for i, (c, sc) in enumerate(zip(slots, scales)):
+        wp[c] = 1.0 / (sc if sc > 0 else tiny(i))
+        if sc > 0:
+            wp[4 + c] = 1.0
+            live.append(c)
+    if kind:
+        wp[2] = 1.0 / TUNING[kind]
+        wp[3] = 2.0 if len(live) > 1 else 1.0
+        wp[6] = 1.0 / np.sqrt(max(len(live), 1))
+    return wp
+
+
 def _channel_slots(channels: str) -> List[int]:
     """Slot (0 intensity, 1 range) of each channel of a linearisation, in order."""
     return [0, 1] if channels == "both" else ([0] if channels == "intensity" else [1])
 
 
-#: ``backend=`` names of :func:`get_tof_stages` (``"opencl:<device>"`` picks an OpenCL device).
-TOF_BACKENDS = ("numpy", "opencl")
+#: ``backend=`` names of :func:`get_tof_stages` (``"opencl:<device>"`` picks an OpenCL device,
+#: ``"warp-cuda:N"`` a CUDA device).
+TOF_BACKENDS = ("numpy", "opencl", "warp-cpu", "warp-cuda")
 _stages: Dict[str, ToFStages] = {}
 
 
 def get_tof_stages(backend: Union[str, ToFStages, None]) -> ToFStages:
-    """The stages of ``backend``: ``"numpy"`` (default, None), ``"opencl[:device]"``, or an instance."""
+    """The stages of ``backend``: ``"numpy"`` (default, None), ``"opencl[:device]"``, ``"warp-cpu"``,
+    ``"warp-cuda[:N]"``, or an instance."""
     if isinstance(backend, ToFStages):
         return backend
     name = "numpy" if backend is None else backend
@@ -368,10 +417,20 @@ def get_tof_stages(backend: Union[str, ToFStages, None]) -> ToFStages:
     base = name.partition(":")[0]
     if base not in TOF_BACKENDS:
         raise ValueError(f"backend: the ToF stages run on {TOF_BACKENDS} (opencl takes a device: "
-                         f"'opencl:<name>'), got {backend!r}")
+                         f"'opencl:<name>', warp-cuda an ordinal: 'warp-cuda:1'), got {backend!r}")
     if name not in _stages:
         if base == "numpy":
             _stages[name] = NumpyToF()
+        elif base.startswith("warp"):
+            from ..backend import get_backend
+
+            try:
+                be = get_backend(name)
+            except RuntimeError as exc:   # e.g. warp-cuda without a CUDA device: an unusable value here
+                raise ValueError(f"backend: {name!r} does not start here: {exc}") from None
+            from ..warp.tof import WarpToF  # warp only when asked for
+
+            _stages[name] = WarpToF(be)
         else:
             from ..backend import get_backend
             from ..opencl.tof import OpenCLToF  # pyopencl only when asked for
