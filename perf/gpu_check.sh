@@ -3,12 +3,21 @@
 # benchmark harness and the host/device split of a plain estimate on both GPU backends.
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
-# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|all]
+# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|all]
+# (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp)
 set -u
 export WARP_CACHE_PATH=/tmp/warpcache
 out=${OUT:-/tmp}
 what=${1:-all}
 nvidia-smi -L | tee "$out/gpu.txt"
+if [ "$what" = tof ]; then
+  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py -q -rs \
+    -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_opencl_nvidia.txt"
+  python -m pytest tests/test_tof_warp.py -q -rs -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_warp.txt"
+  python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --out "$out/tof_speed.json" 2>&1 \
+    | grep -v Warning | tee "$out/tof_speed.txt"
+  exit 0
+fi
 if [ "$what" != bench ]; then
   python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider 2>&1 | tail -25 | tee "$out/parity_default.txt"
   LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider -k opencl 2>&1 \
