@@ -80,12 +80,21 @@ def linearised(fraction=0.3, channels="both"):
 
 
 @pytest.mark.parametrize("channels", ["both", "intensity", "range"])
-def test_linearise_scales_match_reference(channels):
+@pytest.mark.parametrize("host_select", [True, False], ids=["sorted-on-host", "histograms"])
+def test_linearise_scales_match_reference(channels, host_select, monkeypatch):
+    # Both ways to the MAD: planes this small are sorted on the host; forcing HOST_SELECT to 0 takes
+    # the device histograms that planes of the finest VGA level go through.
+    import lfkernels.opencl.tof as cltof
+
+    if not host_select:
+        monkeypatch.setattr(cltof, "HOST_SELECT", 0)
     lin = linearised(0.3, channels)
     (ref, pr, lr), (cl, pk, lk) = lin["numpy"], lin["opencl"]
     assert pk.n == pr.n and lk.n_ok == lr.n_ok
     # histogram selection resolves 6e-8 of the residual range; float32 residuals ~1e-6 relative
     np.testing.assert_allclose(cl.scales(lk), ref.scales(lr), rtol=2e-4)
+    many = cl.scales_many([lk, lk])
+    assert many[0] == many[1] == cl.scales(lk)
 
 
 @pytest.mark.parametrize("kind", [None, "tukey", "cauchy", "huber"])
@@ -99,6 +108,27 @@ def test_normal_equations_match_reference(kind, channels):
     np.testing.assert_allclose(b.sum_w, a.sum_w, rtol=1e-4)
     pa, pb = pack(a), pack(b)
     assert np.abs(pa - pb).max() <= 1e-4 * np.abs(pa).max()
+
+
+@pytest.mark.parametrize("channels", ["both", "intensity", "range"])
+def test_plain_problem_fuses_rows_into_the_warp(channels):
+    # robust=False: linearise sums each channel's rows with 1/σ² in the same pass as the residuals, and
+    # normal() only scales them by 1/s_c² — the same normal equations as the weighted second pass.
+    p = prepared(case(0.3))
+    (ref, r0, r1), (cl, k0, k1) = p["numpy"], p["opencl"]
+    c = case(0.3)
+    pose = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, robust=False, levels=1, iterations=1).pose
+    pr, fused, weighted = ref.problem(r0[0], r1[0], channels), cl.problem(k0[0], k1[0], channels, robust=False), \
+        cl.problem(k0[0], k1[0], channels)
+    lr, lf, lw = ref.linearise(pr, pose), cl.linearise(fused, pose), cl.linearise(weighted, pose)
+    assert lf.n_ok == lw.n_ok == lr.n_ok
+    sc = ref.scales(lr)
+    a, b, c = ref.normal(lr, sc, None), cl.normal(lf, sc, None), cl.normal(lw, sc, None)
+    assert a.n == b.n == c.n
+    for x in (b, c):
+        assert np.abs(pack(x) - pack(a)).max() <= 1e-4 * np.abs(pack(a)).max()
+        np.testing.assert_allclose(x.sum_w, a.sum_w, rtol=1e-4)
+    np.testing.assert_allclose(cl.scales(lf), cl.scales(lw), rtol=0, atol=0)   # the same residuals
 
 
 def test_tiles_sum_to_the_whole_and_match_reference():

@@ -37,8 +37,9 @@ PLANE_RUN = 32768
 #: Planes of at most this many pixels get their MAD on the host, exactly, from a download of the residuals
 #: (a sort per plane): below it a histogram pass — clearing and merging TOF_NBINS bins per plane, four
 #: passes — costs more than the values it counts (the robust start's 54 planes of 80×60 pixels: 2.8 ms
-#: sorted on the host against 13.5 ms by histogram selection on PoCL).
-HOST_SELECT = 32768
+#: sorted on the host against 13.5 ms by histogram selection on PoCL; two planes of 320×240: 1.2 against
+#: 1.8 ms; at 640×480 the histograms win).
+HOST_SELECT = 1 << 17
 #: Pixels a work-item of tof_normal takes at least, on a CPU (OpenCLToF._groups), and its work-group
 #: size there (tof.cl: TOF_WG; GPUs take the backend's WG).
 MIN_RUN = 256
