@@ -156,8 +156,8 @@ class OpenCLToF(ToFStages):
                 K = scale_intrinsics(K, 0.5)
             rows, span, data, use = self._buf(16 * H * W), self._buf(8 * H * W), self._buf(32 * H * W), self._buf(H * W)
             k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, np.int32(W), np.int32(H), P, D, rows, span)
-            k["tof_cols"](q, *self._grid(W, H), rows, span, bZ, bS, np.int32(W), np.int32(H), P, D, np.float32(max_jump),
-                          data, use)
+            k["tof_cols"](q, *self._grid(W, H), rows, span, bZ, bS, np.int32(W), np.int32(H), P, D,
+                          np.float32(max_jump), data, use)
             mask = np.empty((H, W), dtype=np.uint8)
             self.cl.enqueue_copy(q, mask, use, is_blocking=False)
             masks.append(mask)
@@ -324,9 +324,9 @@ class OpenCLToF(ToFStages):
         parts = self._buf(8 * 60 * groups * len(jobs))
         ranges = self._buf(32 * groups * len(jobs))
         accumulate = not fused or prob.fused
-        k["tof_normal"](self.be.queue, (groups * self._wg, len(jobs)), (self._wg, 1), prob.f0.data, np.int32(W), np.int32(H),
-                        prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, pose_buf, r, self._put(wps),
-                        self._put(table), np.int32(ROBUST_CODES[kind] if kind else 0),
+        k["tof_normal"](self.be.queue, (groups * self._wg, len(jobs)), (self._wg, 1), prob.f0.data, np.int32(W),
+                        np.int32(H), prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, pose_buf, r,
+                        self._put(wps), self._put(table), np.int32(ROBUST_CODES[kind] if kind else 0),
                         np.int32(prob.use[0] and accumulate), np.int32(prob.use[1] and accumulate), np.int32(fused),
                         parts, ranges)
         acc = np.empty((len(jobs), groups, 60), dtype=np.float64)

@@ -354,8 +354,9 @@ class NumpyToF(ToFStages):
 
 # ------------------------------------------------------------------------------------------ for kernel ports
 def tile_rects(shape: Tuple[int, int], tiles: Tuple[int, int]) -> List[Tuple[int, int, int, int]]:
-    """``(x0, x1, y0, y1)`` of each tile (row-major) of :meth:`ToFStages.normal`'s ``tiles``: pixel (x, y) is in
-    tile ``(⌊n_y·y/H⌋, ⌊n_x·x/W⌋)``, i.e. tile (a, b) has ``y ∈ [⌈aH/n_y⌉, ⌈(a+1)H/n_y⌉)`` (and so for x)."""
+    """``(x0, x1, y0, y1)`` of each tile (row-major) of :meth:`ToFStages.normal`'s ``tiles``: pixel (x, y) is
+    in tile ``(⌊n_y·y/H⌋, ⌊n_x·x/W⌋)``, i.e. tile (a, b) has ``y ∈ [⌈aH/n_y⌉, ⌈(a+1)H/n_y⌉)`` (and so for
+    x)."""
     H, W = shape
     ny, nx = tiles
     ys = [-(-a * H // ny) for a in range(ny + 1)]
