@@ -222,7 +222,8 @@ def as_intensity(I, name: str = "I", dtype=np.float64) -> np.ndarray:
         raise ValueError(f"{name}: integer intensity of dtype {arr.dtype} has no defined full scale; "
                          "pass uint8, uint16 or float")
     out = arr.astype(dtype)
-    if not np.isfinite(np.sum(out, dtype=np.float64)):     # one pass; NaN and ±inf make the sum non-finite
+    # one pass: NaN and ±inf make the sum non-finite (so may an overflow: then the exact check decides)
+    if not np.isfinite(np.sum(out)):
         if not np.all(np.isfinite(out)):
             raise ValueError(f"{name}: intensity contains NaN or infinite values")
     return out
