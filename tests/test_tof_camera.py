@@ -107,3 +107,16 @@ def test_uint16_intensity_is_converted(pair):
     I1 = np.clip(c.I1 * 65535, 0, 65535).astype(np.uint16)
     est = tof.estimate_motion(I0, c.Z0, I1, c.Z1, c.K)
     assert est.ok and np.linalg.norm(est.twist[:3] - c.twist[:3]) < 2e-3
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_intensity_with_nan_or_inf_refused_huge_finite_kept(dtype):
+    img = np.full((4, 5), 0.5, dtype=dtype)
+    for bad in (np.nan, np.inf, -np.inf):
+        b = img.copy()
+        b[2, 3] = bad
+        with pytest.raises(ValueError, match="I0: intensity contains NaN or infinite values"):
+            camera.as_intensity(b, "I0", dtype)
+    # finite values whose sum overflows: the one-pass check falls back to the exact one
+    huge = np.full((4, 5), np.finfo(dtype).max / 2, dtype=dtype)
+    assert np.array_equal(camera.as_intensity(huge, "I0", dtype), huge)

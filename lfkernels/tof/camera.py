@@ -223,7 +223,9 @@ def as_intensity(I, name: str = "I", dtype=np.float64) -> np.ndarray:
                          "pass uint8, uint16 or float")
     out = arr.astype(dtype)
     # one pass: NaN and ±inf make the sum non-finite (so may an overflow: then the exact check decides)
-    if not np.isfinite(np.sum(out)):
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = np.sum(out)
+    if not np.isfinite(total):
         if not np.all(np.isfinite(out)):
             raise ValueError(f"{name}: intensity contains NaN or infinite values")
     return out
