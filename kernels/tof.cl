@@ -226,7 +226,7 @@ TOF_INLINE void tof_row(const float3 X, const float dx, const float dy, const fl
 /* Fold one row into a channel's accumulators as an outer product: with a' = (a_0..a_5, b, 0),
  * acc[p] += (w a'_p) a' for p = 0..6 — M in acc[0..5].s0-s5, r in acc[0..5].s6, E = acc[6].s6 —
  * 7 double8 multiply-adds instead of 28 scalar ones (the lower triangle comes free). */
-TOF_INLINE void tof_acc(double8 acc[7], const float a[6], const float w, const float b) {
+TOF_INLINE void tof_acc(__private double8 *acc, const float a[6], const float w, const float b) {
     const double8 v = convert_double8((float8)(a[0], a[1], a[2], a[3], a[4], a[5], b, 0.0f));
     const double8 wv = (double)w * v;
     acc[0] += wv.s0 * v;
@@ -332,7 +332,7 @@ typedef struct {
 } tof_sums;
 
 /* One pixel of tof_normal, scalar (tails of the float8 path; GPUs) */
-TOF_INLINE void tof_pixel(tof_sums *S, __global const float8 *f0, __global const float8 *f1, const int W1,
+TOF_INLINE void tof_pixel(__private tof_sums *S, __global const float8 *f0, __global const float8 *f1, const int W1,
                           const int H1, const float8 cam, const float16 pose, const float8 wp, const int kind,
                           const int use_I, const int use_Z, const int fused, __global float *rI,
                           __global float *rZ, const int x, const int y, const int n) {

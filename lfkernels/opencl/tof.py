@@ -44,6 +44,9 @@ HOST_SELECT = 1 << 17
 #: size there (tof.cl: TOF_WG; GPUs take the backend's WG).
 MIN_RUN = 256
 CPU_WG = 8
+#: The same on a GPU: the 60 doubles of every work-group are downloaded, so the robust start's 27 jobs of
+#: 80×60 pixels at the backend's 2112 groups each (H100) moved 27 MB per launch.
+GPU_MIN_RUN = 8
 #: Longest filter of the level kernels: 2·3 + 1 = 7 taps (tof.cl's private tap arrays).
 MAX_RADIUS = 3
 
@@ -338,12 +341,12 @@ class OpenCLToF(ToFStages):
         return acc.sum(axis=1), rng
 
     def _groups(self, npx: int) -> int:
-        """Work-groups of a tof_normal job of ``npx`` pixels: the backend's fixed number, but on a CPU no
-        more than give each work-item MIN_RUN pixels — each work-item clears, flushes and tree-sums 60
-        doubles, which at the robust start's 80×60 pixels would cost more than its pixels."""
-        if not self.be.is_cpu:
-            return self.be.groups
-        return max(1, min(self.be.groups, -(-npx // (self._wg * MIN_RUN))))
+        """Work-groups of a tof_normal job of ``npx`` pixels: the backend's fixed number, but no more than
+        give each work-item MIN_RUN (CPU) or GPU_MIN_RUN pixels — each work-item clears, flushes and
+        tree-sums 60 doubles, and each group's are downloaded: at the robust start's 80×60 pixels
+        that would cost more than the pixels."""
+        run = MIN_RUN if self.be.is_cpu else GPU_MIN_RUN
+        return max(1, min(self.be.groups, -(-npx // (self._wg * run))))
 
     def cost(self, lin, ref_scales, kind):
         return self.cost_many([lin], ref_scales, kind)[0]
