@@ -1,15 +1,20 @@
 """The ToF / RGB-D stages (:class:`lfkernels.tof.stages.ToFStages`) as OpenCL kernels (``kernels/tof.cl``).
 
 Runs on the context of an :class:`~lfkernels.opencl.backend.OpenCLBackend` (PoCL on the CPU, or a
-GPU driver) and finds the MAD scales by histogram selection as the light-field path does
-(:func:`lfkernels.device.select_ranks_many`: every plane of a batch in one pass per level; NaN
-residuals — pixels without a valid warp — fall in no bin). Filters of up to 7 taps (radius 3).
-Storage and per-pixel arithmetic are float32, the 28 accumulators float64; work-group partials are
-added on the host in index order, so a result is the same from run to run on one device.
+GPU driver). One kernel, ``tof_normal``, warps frame 0's pixels into frame 1 and writes the residual
+planes with their ranges; for plain least squares it also sums both channels' rows in that pass
+(weights ``1/σ_c²``, scaled by ``1/s_c²`` on the host once the MAD ``s_c`` is known), for a robust
+step it runs again with the weights. The MAD scales come from histogram selection as in the light-
+field path (:func:`lfkernels.device.select_ranks_many`: every plane of a batch in one pass per level;
+NaN residuals — pixels without a valid warp — fall in no bin) or, for planes of at most
+:data:`HOST_SELECT` pixels, from a sort on the host. Filters of up to 7 taps (radius 3). Storage and
+per-pixel arithmetic are float32, the accumulators float64; work-group partials are added on the
+host in index order, so a result is the same from run to run on one device.
 
 Per level a frame is one float8 per pixel (``tof.cl``); per linearisation two residual planes stay on
-the device. What crosses to the host per iteration: the min/max and histogram counts of the scales,
-the 30 doubles of each work-group's partial, and nothing else until :meth:`OpenCLToF.outputs`.
+the device. What crosses to the host per step: the ranges and 60 doubles of each work-group, the
+histogram counts of the scales (or, for small planes, the planes), and nothing else until
+:meth:`OpenCLToF.outputs`.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ __all__ = ["OpenCLToF"]
 #: Histogram bins and passes of the MAD selection: 4096² ≈ 1.7e7 bins resolve 6e-8 of a residual range.
 TOF_NBINS = 4096
 TOF_LEVELS = 2
-#: Values per work-group (at least) in the min/max and histogram kernels.
+#: Values per work-group (at least) in the histogram kernel.
 PLANE_RUN = 32768
 #: Planes of at most this many pixels get their MAD on the host, exactly, from a download of the residuals
 #: (a sort per plane): below it a histogram pass — clearing and merging TOF_NBINS bins per plane, four
