@@ -82,7 +82,7 @@ def test_tof_odometry_on_a_synthetic_folder_both_formats(synthetic_folder, tmp_p
 def test_tof_odometry_reports_a_failed_pair_and_continues_with_identity(synthetic_folder, tmp_path, capsys,
                                                                         monkeypatch):
     root, poses = synthetic_folder
-    real = trajectory.estimate_motion
+    real = trajectory.estimate_frames
     calls = []
 
     def fail_second(*a, **k):
@@ -92,7 +92,7 @@ def test_tof_odometry_reports_a_failed_pair_and_continues_with_identity(syntheti
             est = dataclasses.replace(est, ok=False, reason="forced failure", twist=np.full(6, np.nan))
         return est
 
-    monkeypatch.setattr(trajectory, "estimate_motion", fail_second)
+    monkeypatch.setattr(trajectory, "estimate_frames", fail_second)
     code = main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--out", str(tmp_path / "t.txt"), "--quiet",
                  "--format", "tum"])
     text = capsys.readouterr().out

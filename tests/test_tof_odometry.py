@@ -142,3 +142,71 @@ def test_icl_consecutive_pairs_median_error_below_1mm_and_002deg():
     # measured here: 0.32–0.50 mm and 0.008–0.014° per pair (motion 2.3–2.6 cm, 0.74–0.77°)
     assert np.median(e[:, 0]) <= 1e-3, e[:, 0]
     assert np.degrees(np.median(e[:, 1])) <= 0.02, np.degrees(e[:, 1])
+
+
+# ------------------------------------------------------------------------------------ prepared frames
+@pytest.mark.parametrize("kw", [{}, {"robust": False}, {"one_shot": True}, {"noise": "tof"}, {"noise": "uniform"}],
+                         ids=["robust", "plain", "one-shot", "tof", "uniform"])
+def test_prepared_frames_give_estimate_motions_result(kw):
+    # estimate_motion is prepare_frame on both frames + estimate_frames: bit-identical twists (one-shot
+    # uses level 0 of frames prepared with their full pyramids, too)
+    c = room(0.3, 0)
+    frame_kw = {k: v for k, v in kw.items() if k == "noise"}
+    solve_kw = {k: v for k, v in kw.items() if k != "noise"}
+    a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, **kw)
+    F0 = tof.prepare_frame(c.I0, c.Z0, c.K, **frame_kw)
+    F1 = tof.prepare_frame(c.I1, c.Z1, c.K, **frame_kw)
+    b = tof.estimate_frames(F0, F1, **solve_kw)
+    assert a.ok and b.ok
+    assert np.array_equal(a.twist, b.twist) and a.iterations == b.iterations
+    assert np.array_equal(a.valid, b.valid)
+
+
+def test_prepared_frames_must_match():
+    c = room(0.0, 0)
+    F0 = tof.prepare_frame(c.I0, c.Z0, c.K)
+    with pytest.raises(ValueError, match="F1: levels"):
+        tof.estimate_frames(F0, tof.prepare_frame(c.I1, c.Z1, c.K, levels=1))
+    with pytest.raises(ValueError, match="F1: noise"):
+        tof.estimate_frames(F0, tof.prepare_frame(c.I1, c.Z1, c.K, noise="uniform"))
+    with pytest.raises(ValueError, match="F1: intrinsics"):
+        tof.estimate_frames(F0, tof.prepare_frame(c.I1, c.Z1, c.K * [[1.01], [1.0], [1.0]]))
+    with pytest.raises(ValueError, match="F1: filters"):
+        tof.estimate_frames(F0, tof.prepare_frame(c.I1, c.Z1, c.K, filters="central"))
+    with pytest.raises(TypeError, match="F1: expected an RGBDFrame"):
+        tof.estimate_frames(F0, (c.I1, c.Z1))
+    with pytest.raises(ValueError, match="Z: shape"):
+        tof.prepare_frame(c.I0, c.Z0[:-1], c.K)
+    with pytest.raises(ValueError, match="Z: maximum depth"):
+        tof.prepare_frame(c.I0, 1000 * c.Z0, c.K)
+
+
+def test_track_prepares_each_frame_once_and_matches_pairwise(tmp_path, monkeypatch):
+    # a 4-frame folder: track() builds 4 pyramids (not 6), and its steps are estimate_motion's pair by pair
+    import cv2
+
+    from lfkernels.tof import io, trajectory
+
+    root = tmp_path / "seq"
+    (root / "color").mkdir(parents=True)
+    (root / "depth").mkdir()
+    frames = []
+    for i in range(4):
+        c = tof.make_rgbd_scene(seed=i, range_noise=0.0, intensity_noise=0.0)
+        I, Z = (c.I0, c.Z0) if i % 2 == 0 else (c.I1, c.Z1)
+        cv2.imwrite(str(root / "color" / f"{i:05d}.png"), np.clip(np.round(255 * I), 0, 255).astype(np.uint8))
+        cv2.imwrite(str(root / "depth" / f"{i:05d}.png"), np.nan_to_num(np.round(1000 * Z)).astype(np.uint16))
+    seq = io.load_rgbd_folder(root, K=c.K)
+    frames = [seq.frame(i) for i in range(4)]
+    made = []
+    real = trajectory.prepare_frame
+    monkeypatch.setattr(trajectory, "prepare_frame", lambda *a, **k: made.append(1) or real(*a, **k))
+    run = trajectory.track(seq, robust=False)
+    assert len(made) == 4 and len(run.steps) == 3
+    for s, (a, b) in zip(run.steps, seq.pairs()):
+        est = tof.estimate_motion(*frames[a], *frames[b], seq.K, robust=False)
+        assert s.ok == est.ok
+        if est.ok:
+            assert np.array_equal(s.matrix, est.matrix)
+    with pytest.raises(ValueError, match="amplitude"):
+        trajectory.track(seq, amplitude=frames[0][0])

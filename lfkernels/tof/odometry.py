@@ -77,12 +77,12 @@ from ..geometry import compose, pose_from_twist, twist_from_pose
 from ..reference.filters import FilterPair, central_difference, farid_simoncelli_5
 from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
-from .camera import check_rgbd_pair, check_shape
+from .camera import as_depth, as_intensity, check_intrinsics, check_rgbd_pair, check_shape
 from .rows import constraint_rows, point_gradients
 from .stages import ToFStages, get_tof_stages
 
-__all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "Odometry", "estimate_motion", "point_gradients",
-           "constraint_rows", "range_sigma"]
+__all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "Odometry", "RGBDFrame", "estimate_motion", "estimate_frames",
+           "prepare_frame", "point_gradients", "constraint_rows", "range_sigma"]
 
 NOISE_MODELS = ("tof", "kinect", "uniform")
 CHANNELS = ("both", "intensity", "range")
@@ -320,21 +320,124 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         A = I0 if amplitude is None else np.asarray(amplitude, dtype=st.dtype)
         check_shape(A, I0.shape, "amplitude", "I0")
         s0 = range_sigma(Z0, "tof", A)
-        s1 = np.ones_like(Z1)  # frame 1's σ is not used: rows live on frame 0's pixels
+        # Frame 1's σ only decides which of its pixels a warp may sample (σ finite and > 0): its own
+        # amplitude — its intensity, as prepare_frame takes it — or, when `amplitude` (frame 0's) is
+        # given, every pixel.
+        s1 = range_sigma(Z1, "tof", I1) if amplitude is None else np.ones_like(Z1)
     else:
         s0, s1 = range_sigma(Z0, noise), range_sigma(Z1, noise)
+    n_levels = _n_levels(levels, one_shot, I0.shape, pair)
+    f0 = _frame(st, I0, Z0, v0, s0, K, n_levels, pair, max_depth_jump, noise)
+    f1 = _frame(st, I1, Z1, v1, s1, K, n_levels, pair, max_depth_jump, noise)
+    return _estimate(f0, f1, kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, "Z0")
+
+
+# ------------------------------------------------------------------------------------------ frames
+@dataclass
+class RGBDFrame:
+    """A validated intensity + depth frame and its pyramid on one backend (:func:`prepare_frame`).
+
+    Frame ``k`` of a sequence is frame 1 of pair ``(k − 1, k)`` and frame 0 of pair ``(k, k + 1)``: prepared
+    once, it serves both (:func:`estimate_frames`), so a sequence builds one pyramid per frame, not two.
+    """
+
+    shape: Tuple[int, int]
+    K: np.ndarray
+    stages: ToFStages
+    pyramid: list
+    filters: FilterPair
+    max_depth_jump: float
+    noise: str
+
+    @property
+    def levels(self) -> int:
+        return len(self.pyramid)
+
+
+def _frame(st, I, Z, valid, sigma, K, n_levels, pair, max_depth_jump, noise) -> RGBDFrame:
+    return RGBDFrame(tuple(I.shape), K, st, st.pyramid(I, Z, valid, sigma, K, n_levels, pair, max_depth_jump), pair,
+                     float(max_depth_jump), noise)
+
+
+def _n_levels(levels, one_shot: bool, shape, pair: FilterPair) -> int:
     if one_shot:
-        n_levels = 1
+        return 1
+    n = _auto_levels(shape) if levels is None else int(levels)
+    if n < 1 or (min(shape) >> (n - 1)) < 4 * pair.radius + 2:
+        raise ValueError(f"levels: {levels!r} leaves a coarsest level too small for the filters (image {tuple(shape)})")
+    return n
+
+
+def prepare_frame(I, Z, K, *, noise: str = "kinect", amplitude=None, depth_scale: Optional[float] = None,
+                  levels: Optional[int] = None, filters: Union[str, FilterPair] = "farid5",
+                  max_depth_jump: float = 0.1, backend: Union[str, ToFStages, None] = None) -> RGBDFrame:
+    """Validate one intensity + depth frame and build its pyramid on ``backend`` (for :func:`estimate_frames`).
+
+    The arguments mean what they mean in :func:`estimate_motion` (``I``, ``Z``: one frame; ``amplitude``:
+    its amplitude for ``noise="tof"``, default ``I``). Use ``levels=1`` for ``one_shot`` estimates.
+    """
+    st = get_tof_stages(backend)
+    I = as_intensity(I, "I", st.dtype)
+    Z, valid = as_depth(Z, "Z", depth_scale, st.dtype)
+    check_shape(Z, I.shape, "Z", "I")
+    K = check_intrinsics(K)
+    if noise not in NOISE_MODELS:
+        raise ValueError(f"noise: expected one of {NOISE_MODELS}, got {noise!r}")
+    if not (0 < max_depth_jump):
+        raise ValueError(f"max_depth_jump: expected a positive fraction, got {max_depth_jump!r}")
+    pair = _filter_pair(filters)
+    if noise == "tof":
+        A = I if amplitude is None else np.asarray(amplitude, dtype=st.dtype)
+        check_shape(A, I.shape, "amplitude", "I")
+        sigma = range_sigma(Z, "tof", A)
     else:
-        n_levels = _auto_levels(I0.shape) if levels is None else int(levels)
-        if n_levels < 1 or (min(I0.shape) >> (n_levels - 1)) < 4 * pair.radius + 2:
-            raise ValueError(f"levels: {levels!r} leaves a coarsest level too small for the filters "
-                             f"(image {I0.shape})")
+        sigma = range_sigma(Z, noise)
+    return _frame(st, I, Z, valid, sigma, K, _n_levels(levels, False, I.shape, pair), pair, max_depth_jump, noise)
+
+
+def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = True,
+                    iterations: Union[int, Sequence[int]] = 20, tol: float = 1e-3, one_shot: bool = False,
+                    channels: str = "both", max_condition: float = 1e8, min_overlap: float = 0.2,
+                    init: Optional[Sequence[float]] = None) -> Odometry:
+    """:func:`estimate_motion` between two prepared frames (:func:`prepare_frame`): the same estimate, without
+    validating and building the pyramids again — frame-to-frame odometry prepares each frame once.
+
+    Both frames must come from the same backend with the same intrinsics, shape, pyramid levels,
+    filters, ``max_depth_jump`` and noise model. ``one_shot`` uses level 0 only.
+    """
+    for name, F in (("F0", F0), ("F1", F1)):
+        if not isinstance(F, RGBDFrame):
+            raise TypeError(f"{name}: expected an RGBDFrame from prepare_frame, got {type(F).__name__}")
+    if F1.stages is not F0.stages:
+        raise ValueError(f"F1: prepared on backend {F1.stages.name!r}, F0 on another ({F0.stages.name!r}); "
+                         "prepare both frames on one backend")
+    for what, a, b in (("shape", F0.shape, F1.shape), ("levels", F0.levels, F1.levels),
+                       ("max_depth_jump", F0.max_depth_jump, F1.max_depth_jump), ("noise", F0.noise, F1.noise)):
+        if a != b:
+            raise ValueError(f"F1: {what} {b!r} does not match F0's {a!r} (prepare both frames alike)")
+    if not (np.array_equal(F0.filters.prefilter, F1.filters.prefilter)
+            and np.array_equal(F0.filters.derivative, F1.filters.derivative)):
+        raise ValueError(f"F1: filters {F1.filters.name!r} differ from F0's {F0.filters.name!r}")
+    if not np.array_equal(F0.K, F1.K):
+        raise ValueError("F1: intrinsics K differ from F0's (prepare both frames with one K)")
+    if robust not in (True, False) and robust not in ROBUST_KINDS:
+        raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
+    kind = None if (one_shot or robust is False) else (DEFAULT_ROBUST if robust is True else robust)
+    if channels not in CHANNELS:
+        raise ValueError(f"channels: expected one of {CHANNELS}, got {channels!r}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: expected a positive number, got {tol!r}")
+    return _estimate(F0, F1, kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, "F0")
+
+
+def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, channels, max_condition, min_overlap,
+              init, name0: str) -> Odometry:
+    """The coarse-to-fine IRLS of :func:`estimate_motion` on two frames' pyramids."""
+    st, p0, p1 = f0.stages, f0.pyramid, f1.pyramid
+    n_levels = 1 if one_shot else f0.levels
     iters = _per_level(iterations, n_levels) if not one_shot else [1]
-    p0 = st.pyramid(I0, Z0, v0, s0, K, n_levels, pair, max_depth_jump)
-    p1 = st.pyramid(I1, Z1, v1, s1, K, n_levels, pair, max_depth_jump)
     if p0[0].n_valid == 0:
-        raise ValueError("Z0: no pixel has valid depth over the gradient filter's support "
+        raise ValueError(f"{name0}: no pixel has valid depth over the gradient filter's support "
                          "(depth too sparse or all edges)")
     pose = (np.eye(3), np.zeros(3)) if init is None else pose_from_twist(np.asarray(init, dtype=np.float64))
     history: List[np.ndarray] = []
@@ -366,7 +469,7 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
                 converged = True
                 break
     # ---- the result at the finest level
-    H, W = I0.shape
+    H, W = f0.shape
     twist = twist_from_pose(*pose)
     if sol is None or lin is None or lin_level != 0:
         return Odometry(np.full(6, np.nan), False, "too few usable pixels at the finest pyramid level", float("inf"),

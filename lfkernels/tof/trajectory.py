@@ -24,7 +24,7 @@ from typing import Callable, List, Optional, Tuple
 import numpy as np
 
 from .io import RGBDFolder, relative_pose
-from .odometry import estimate_motion
+from .odometry import estimate_frames, prepare_frame
 
 __all__ = ["pose_error", "PairResult", "Track", "track"]
 
@@ -88,6 +88,11 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
           progress: Optional[Callable[[PairResult], None]] = None, **options) -> Track:
     """Run :func:`~lfkernels.tof.estimate_motion` over the consecutive pairs of ``seq``.
 
+    Each frame is validated and gets its pyramid once (:func:`~lfkernels.tof.prepare_frame`), then serves
+    as frame 1 of one pair and frame 0 of the next (:func:`~lfkernels.tof.estimate_frames`): the same
+    estimates as ``estimate_motion`` pair by pair, one pyramid per frame instead of two. A pair's
+    ``seconds`` are its new frame's preparation plus the estimate.
+
     Parameters
     ----------
     seq : RGBDFolder
@@ -99,7 +104,9 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
     progress : callable, optional
         Called with each :class:`PairResult` as it is done.
     **options
-        Passed to :func:`~lfkernels.tof.estimate_motion` (``robust``, ``one_shot``, ...).
+        As for :func:`~lfkernels.tof.estimate_motion` (``robust``, ``one_shot``, ``noise``, ``backend``, ...),
+        except ``amplitude`` (one image cannot serve a sequence; ``noise="tof"`` takes each frame's
+        intensity as its amplitude).
     """
     n = len(seq)
     if n < 2:
@@ -111,11 +118,20 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
         start = seq.poses[0] if seq.poses is not None else np.eye(4)
     P = np.asarray(start, dtype=np.float64).copy()
     out = Track(poses=[P.copy()])
-    prev = seq.frame(pairs[0][0])
+    if "amplitude" in options:
+        raise ValueError("amplitude: one amplitude image cannot serve a sequence (noise='tof' takes each frame's "
+                         "intensity)")
+    frame_keys = ("noise", "depth_scale", "levels", "filters", "max_depth_jump", "backend")
+    fopt = {k: options.pop(k) for k in frame_keys if k in options}
+    if options.get("one_shot"):
+        fopt["levels"] = 1
+
+    prev = prepare_frame(*seq.frame(pairs[0][0]), seq.K, **fopt)
     for a, b in pairs:
-        cur = seq.frame(b)
+        I, Z = seq.frame(b)                       # reading the files is not timed
         t0 = time.perf_counter()
-        est = estimate_motion(prev[0], prev[1], cur[0], cur[1], seq.K, **options)
+        cur = prepare_frame(I, Z, seq.K, **fopt)
+        est = estimate_frames(prev, cur, **options)
         dt = time.perf_counter() - t0
         T = est.matrix if est.ok else np.eye(4)
         rec = PairResult(a, b, T, bool(est.ok), est.reason if not est.ok else "", dt, int(est.iterations))
