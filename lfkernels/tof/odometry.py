@@ -272,7 +272,9 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         Range noise model (module docstring). ``"tof"`` uses ``amplitude`` (default: the
         intensities ``I0``, which for a ToF camera are the amplitude).
     amplitude : array_like (H, W), optional
-        Amplitude of frame 0 for ``noise="tof"``.
+        Amplitude of frame 0 for ``noise="tof"``. Without it each frame's intensity is its amplitude,
+        and a warp samples frame 1 only where that is positive (as with :func:`prepare_frame`); with
+        it, frame 1 everywhere.
     depth_scale : float, optional
         Raw depth units per metre (1000 for millimetres), applied to both depth maps.
     one_shot : bool
