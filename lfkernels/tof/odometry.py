@@ -306,28 +306,13 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     """
     st = get_tof_stages(backend)
     I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale, st.dtype)
-    if robust not in (True, False) and robust not in ROBUST_KINDS:
-        raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
-    kind = None if (one_shot or robust is False) else (DEFAULT_ROBUST if robust is True else robust)
-    if noise not in NOISE_MODELS:
-        raise ValueError(f"noise: expected one of {NOISE_MODELS}, got {noise!r}")
-    if channels not in CHANNELS:
-        raise ValueError(f"channels: expected one of {CHANNELS}, got {channels!r}")
-    if not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol: expected a positive number, got {tol!r}")
-    if not (0 < max_depth_jump):
-        raise ValueError(f"max_depth_jump: expected a positive fraction, got {max_depth_jump!r}")
-    pair = _filter_pair(filters)
-    if noise == "tof":
-        A = I0 if amplitude is None else np.asarray(amplitude, dtype=st.dtype)
-        check_shape(A, I0.shape, "amplitude", "I0")
-        s0 = range_sigma(Z0, "tof", A)
-        # Frame 1's σ only decides which of its pixels a warp may sample (σ finite and > 0): its own
-        # amplitude — its intensity, as prepare_frame takes it — or, when `amplitude` (frame 0's) is
-        # given, every pixel.
-        s1 = range_sigma(Z1, "tof", I1) if amplitude is None else np.ones_like(Z1)
-    else:
-        s0, s1 = range_sigma(Z0, noise), range_sigma(Z1, noise)
+    kind = _solver_kind(robust, one_shot, channels, tol)
+    pair = _frame_options(noise, max_depth_jump, filters)
+    s0 = _frame_sigma(I0, Z0, noise, amplitude, "I0")
+    # Frame 1's σ only decides which of its pixels a warp may sample (σ finite and > 0): its own
+    # amplitude — its intensity, as prepare_frame takes it — or, when `amplitude` (frame 0's) is given,
+    # every pixel.
+    s1 = np.ones_like(Z1) if noise == "tof" and amplitude is not None else _frame_sigma(I1, Z1, noise, None, "I1")
     n_levels = _n_levels(levels, one_shot, I0.shape, pair)
     f0 = _frame(st, I0, Z0, v0, s0, K, n_levels, pair, max_depth_jump, noise)
     f1 = _frame(st, I1, Z1, v1, s1, K, n_levels, pair, max_depth_jump, noise)
@@ -361,6 +346,35 @@ def _frame(st, I, Z, valid, sigma, K, n_levels, pair, max_depth_jump, noise) -> 
                      float(max_depth_jump), noise)
 
 
+def _solver_kind(robust, one_shot: bool, channels: str, tol: float) -> Optional[str]:
+    """The IRLS weight function (None: least squares) after checking the solver's options."""
+    if robust not in (True, False) and robust not in ROBUST_KINDS:
+        raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
+    if channels not in CHANNELS:
+        raise ValueError(f"channels: expected one of {CHANNELS}, got {channels!r}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: expected a positive number, got {tol!r}")
+    return None if (one_shot or robust is False) else (DEFAULT_ROBUST if robust is True else robust)
+
+
+def _frame_options(noise: str, max_depth_jump: float, filters) -> FilterPair:
+    """The filter pair after checking a frame's options."""
+    if noise not in NOISE_MODELS:
+        raise ValueError(f"noise: expected one of {NOISE_MODELS}, got {noise!r}")
+    if not (0 < max_depth_jump):
+        raise ValueError(f"max_depth_jump: expected a positive fraction, got {max_depth_jump!r}")
+    return _filter_pair(filters)
+
+
+def _frame_sigma(I, Z, noise: str, amplitude, name: str) -> np.ndarray:
+    """A frame's relative range noise (:func:`range_sigma`); ``"tof"``: from ``amplitude``, default ``I``."""
+    if noise != "tof":
+        return range_sigma(Z, noise)
+    A = I if amplitude is None else np.asarray(amplitude, dtype=I.dtype)
+    check_shape(A, I.shape, "amplitude", name)
+    return range_sigma(Z, "tof", A)
+
+
 def _n_levels(levels, one_shot: bool, shape, pair: FilterPair) -> int:
     if one_shot:
         return 1
@@ -383,17 +397,8 @@ def prepare_frame(I, Z, K, *, noise: str = "kinect", amplitude=None, depth_scale
     Z, valid = as_depth(Z, "Z", depth_scale, st.dtype)
     check_shape(Z, I.shape, "Z", "I")
     K = check_intrinsics(K)
-    if noise not in NOISE_MODELS:
-        raise ValueError(f"noise: expected one of {NOISE_MODELS}, got {noise!r}")
-    if not (0 < max_depth_jump):
-        raise ValueError(f"max_depth_jump: expected a positive fraction, got {max_depth_jump!r}")
-    pair = _filter_pair(filters)
-    if noise == "tof":
-        A = I if amplitude is None else np.asarray(amplitude, dtype=st.dtype)
-        check_shape(A, I.shape, "amplitude", "I")
-        sigma = range_sigma(Z, "tof", A)
-    else:
-        sigma = range_sigma(Z, noise)
+    pair = _frame_options(noise, max_depth_jump, filters)
+    sigma = _frame_sigma(I, Z, noise, amplitude, "I")
     return _frame(st, I, Z, valid, sigma, K, _n_levels(levels, False, I.shape, pair), pair, max_depth_jump, noise)
 
 
@@ -422,13 +427,7 @@ def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = 
         raise ValueError(f"F1: filters {F1.filters.name!r} differ from F0's {F0.filters.name!r}")
     if not np.array_equal(F0.K, F1.K):
         raise ValueError("F1: intrinsics K differ from F0's (prepare both frames with one K)")
-    if robust not in (True, False) and robust not in ROBUST_KINDS:
-        raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
-    kind = None if (one_shot or robust is False) else (DEFAULT_ROBUST if robust is True else robust)
-    if channels not in CHANNELS:
-        raise ValueError(f"channels: expected one of {CHANNELS}, got {channels!r}")
-    if not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol: expected a positive number, got {tol!r}")
+    kind = _solver_kind(robust, one_shot, channels, tol)
     return _estimate(F0, F1, kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, "F0")
 
 
