@@ -347,11 +347,18 @@ def histogram(x: wp.array(dtype=float), sl: Slab, absdev: int, centre: float, lo
 
 @wp.func
 def robust_rho(x: wp.float64, kind: int):
+    """Loss ``ρ(x)`` (robust.cl): Cauchy ``½ log1p(x²)``, Huber ``½x²`` / ``|x| − ½``,
+    Tukey ``(1 − (1 − x²)³)/6`` for ``x² < 1``, else ``1/6``."""
     x2 = x * x
     one = wp.float64(1.0)
     half = wp.float64(0.5)
     if kind == 0:
-        return half * wp.log(one + x2)
+        # log1p(x²) = log(u) − ((u − 1) − x²)/u with u = 1 + x² (Warp has no log1p): exact to rounding for
+        # small x², where log(1 + x²) alone would lose the low bits
+        u = one + x2
+        if u == one:
+            return half * x2
+        return half * (wp.log(u) - ((u - one) - x2) / u)
     if kind == 1:
         ax = wp.abs(x)
         if ax <= one:

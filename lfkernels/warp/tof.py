@@ -48,6 +48,7 @@ from ..reference.robust import TUNING, mad_scale, robust_loss
 from ..tof.camera import scale_intrinsics
 from ..tof.stages import SNAP_PX, ToFStages, tile_rects, tiny_scale, weight_params
 from .backend import WarpBackend
+from .kernels import robust_rho
 
 __all__ = ["WarpToF", "MAX_RADIUS"]
 
@@ -299,23 +300,23 @@ def span(g: int, G: int, n: int, interleave: int):
 
 
 @wp.func
-def pack30(M: wp.spatial_matrixd, rv: wp.spatial_vectord, E: wp.float64, sw: wp.float64, cnt: wp.float64):
-    """M (upper triangle, row-major), r, E — the 28 accumulators of normal.cl's order — then Σw, n."""
-    v = vec30d()
+def fold_row(acc: vec30d, a: wp.spatial_vectord, w: wp.float64, b: wp.float64):
+    """``acc`` plus one row: ``w a aᵀ`` (upper triangle, row-major), ``w a b``, ``w b²`` — the 28 accumulators
+    in normal.cl's order — then ``w`` and 1 (Σw, n)."""
+    wa = w * a
     k = int(0)
     for i in range(6):
         for m in range(i, 6):
-            v[k] = M[i, m]
+            acc[k] = acc[k] + wa[i] * a[m]
             k += 1
     for i in range(6):
-        v[21 + i] = rv[i]
-    v[27] = E
-    v[28] = sw
-    v[29] = cnt
-    return v
+        acc[21 + i] = acc[21 + i] + wa[i] * b
+    acc[27] = acc[27] + (w * b) * b
+    acc[28] = acc[28] + w
+    acc[29] = acc[29] + wp.float64(1.0)
+    return acc
 
 
-# ------------------------------------------------------------------------------------------ reductions
 @wp.kernel
 def tof_normal(f0: wp.array(dtype=vec8), W0: int, H0: int, f1: wp.array(dtype=vec8), W1: int, H1: int, cam: vec8,
                Rs: wp.array(dtype=wp.mat33), qs: wp.array(dtype=wp.vec3), r: wp.array(dtype=float),
@@ -341,11 +342,7 @@ def tof_normal(f0: wp.array(dtype=vec8), W0: int, H0: int, f1: wp.array(dtype=ve
     wpar = wps[kc]
     bI = 2 * kc * N
     bZ = bI + N
-    M = wp.spatial_matrixd()
-    rv = wp.spatial_vectord()
-    E = wp.float64(0.0)
-    sw = wp.float64(0.0)
-    cnt = wp.float64(0.0)
+    acc = vec30d()
     rng = span(blk * block + lane, nblocks * block, npx, interleave)
     for t in range(rng[0], rng[1], rng[2]):
         y = y0 + t // w
@@ -360,54 +357,14 @@ def tof_normal(f0: wp.array(dtype=vec8), W0: int, H0: int, f1: wp.array(dtype=ve
                 rob = tof_robust(ri, r[bZ + n], wpar, kind)
                 if use_I != 0:
                     ad = widen(tof_row(X, 0.5 * (p[1] + v[1]), 0.5 * (p[2] + v[2]), cam, 0.0))
-                    ww = rob[0] * wpar[0] * wpar[0]
-                    wd = wp.float64(ww)
-                    bd = wp.float64(v[0] - p[0])
-                    wa = wd * ad
-                    M = M + wp.outer(wa, ad)
-                    rv = rv + wa * bd
-                    E = E + (wd * bd) * bd
-                    sw = sw + wd
-                    cnt = cnt + wp.float64(1.0)
+                    acc = fold_row(acc, ad, wp.float64(rob[0] * wpar[0] * wpar[0]), wp.float64(v[0] - p[0]))
                 if use_Z != 0:
                     ad = widen(tof_row(X, 0.5 * (p[4] + v[4]), 0.5 * (p[5] + v[5]), cam, 1.0))
                     inv_s = 1.0 / p[6]
-                    ww = rob[1] * wpar[1] * wpar[1] * inv_s * inv_s
-                    wd = wp.float64(ww)
-                    bd = wp.float64(v[3] - X[2])
-                    wa = wd * ad
-                    M = M + wp.outer(wa, ad)
-                    rv = rv + wa * bd
-                    E = E + (wd * bd) * bd
-                    sw = sw + wd
-                    cnt = cnt + wp.float64(1.0)
-    tl = wp.tile(pack30(M, rv, E, sw, cnt), preserve_type=True)
+                    acc = fold_row(acc, ad, wp.float64(rob[1] * wpar[1] * wpar[1] * inv_s * inv_s),
+                                   wp.float64(v[3] - X[2]))
+    tl = wp.tile(acc, preserve_type=True)
     wp.tile_store(partials, wp.tile_sum(tl), offset=job * nblocks + blk)
-
-
-@wp.func
-def robust_rho(x: wp.float64, kind: int):
-    """Loss ``ρ(x)`` (robust.cl): Cauchy ``½ log1p(x²)``, Huber ``½x²`` / ``|x| − ½``,
-    Tukey ``(1 − (1 − x²)³)/6`` for ``x² < 1``, else ``1/6``."""
-    x2 = x * x
-    one = wp.float64(1.0)
-    half = wp.float64(0.5)
-    if kind == 0:
-        # log1p(x²) = log(u) − ((u − 1) − x²)/u with u = 1 + x² (Warp has no log1p): exact to rounding for
-        # small x², where log(1 + x²) alone would lose the low bits
-        u = one + x2
-        if u == one:
-            return half * x2
-        return half * (wp.log(u) - ((u - one) - x2) / u)
-    if kind == 1:
-        ax = wp.abs(x)
-        if ax <= one:
-            return half * x2
-        return ax - half
-    if x2 < one:
-        u = one - x2
-        return (one - u * u * u) / wp.float64(6.0)
-    return one / wp.float64(6.0)
 
 
 @wp.kernel
