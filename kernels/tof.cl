@@ -8,7 +8,10 @@
  *   s6 σ_Z                — relative range noise (INFINITY where the pixel is not usable)
  *   s7 usable             — 1 or 0 (depth valid over the filter support, no depth edge in it)
  * so that a bilinear sample of frame 1 is four float8 loads. Built by tof_rows + tof_cols from the
- * level's raw inputs (I, Z with 0 = invalid, σ), and tof_down makes the next level's inputs.
+ * level's raw inputs (I; Z, valid where Z > 0 — invalid samples may be 0 or NaN, read as 0; σ), and
+ * tof_down makes the next level's inputs. σ of the finest input comes from a buffer or, for the
+ * models that are functions of Z, from Z itself (sigma_mode: TOF_SIGMA_BUFFER, _Z2 = Z² (Kinect),
+ * _ONE = 1 (uniform)), which saves the host a pass and an upload of a full image.
  * Border pixels (within TOF_R of the edge) are zero and never usable.
  *
  * Camera: cam = (f_x, s, c_x, f_y, c_y, 1/f_x, 1/f_y, 0); pose: R (row-major, s0-s8) then q (s9-sb),
@@ -53,13 +56,20 @@
 #endif
 /* finite without a call: x - x is 0 for finite x, NaN for ±inf and NaN (IEEE, no fast-math) */
 #define TOF_FINITE(x) ((x) - (x) == 0.0f)
+/* an input depth sample: valid where > 0, else 0 (NaN > 0 is false) */
+#define TOF_DEPTH(z) ((z) > 0.0f ? (z) : 0.0f)
+#define TOF_SIGMA_BUFFER 0
+#define TOF_SIGMA_Z2 1
+#define TOF_SIGMA_ONE 2
+/* σ of input pixel n with (sanitised) depth z */
+#define TOF_SIGMA(mode, sigma, n, z) ((mode) == TOF_SIGMA_BUFFER ? (sigma)[n] : ((mode) == TOF_SIGMA_Z2 ? (z) * (z) : 1.0f))
 
 /* Pixels within TOF_R of the image border are never usable (the filter window leaves the image;
  * stages._make_frame), so the level kernels compute the interior only: tof_rows skips the border
  * columns, tof_cols writes zeros (usable = 0) on the border. No border extension is evaluated — the
  * reference's odd extension only ever reaches values no estimate reads. Min/max by select, not
- * fmin/fmax (NaN-aware, not vectorised by PoCL: 3× slower measured). Depth is valid where Z > 0 (the
- * host passes 0 for invalid depth). Two separable passes, not one over the (2R+1)² window: PoCL ran
+ * fmin/fmax (NaN-aware, not vectorised by PoCL: 3× slower measured). Depth is valid where Z > 0
+ * (TOF_DEPTH: the host passes 0 or NaN for invalid depth). Two separable passes, not one over the (2R+1)² window: PoCL ran
  * the direct 5×5 form ~3× slower (11 ms against 4 ms for a VGA level, measured), and an explicit
  * float8 form of it (8 pixels of a row per work-item, row sums recomputed instead of stored) took
  * 3.0–3.6 ms against the pair's 2.0 ms — although a pass that only writes the 9.8 MB level takes 0.5. */
@@ -74,7 +84,7 @@ __kernel void tof_rows(__global const float *I, __global const float *Z, const i
     const float D[7] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4, Dv.s5, Dv.s6};   /* 2·TOF_R + 1 ≤ 7 taps */
     float pi = 0.0f, di = 0.0f, pz = 0.0f, dz = 0.0f, lo = INFINITY, hi = -INFINITY;
     for (int m = 0; m < 2 * TOF_R + 1; ++m) {
-        const float iv = I[n + m - TOF_R], zv = Z[n + m - TOF_R];
+        const float iv = I[n + m - TOF_R], zv = TOF_DEPTH(Z[n + m - TOF_R]);
         pi += P[m] * iv;
         di += D[m] * iv;
         pz += P[m] * zv;
@@ -87,7 +97,7 @@ __kernel void tof_rows(__global const float *I, __global const float *Z, const i
 }
 
 __kernel void tof_cols(__global const float4 *rows, __global const float2 *span, __global const float *Z,
-                       __global const float *sigma,
+                       __global const float *sigma, const int sigma_mode,
                        const int W, const int H, const float8 Pv, const float8 Dv, const float max_jump,
                        __global float8 *level, __global uchar *usable) {
     /* Along y: I = P_y P_x I, I_x = P_y D_x I, I_y = D_y P_x I (and Z); usable = every depth of the
@@ -112,17 +122,18 @@ __kernel void tof_cols(__global const float4 *rows, __global const float2 *span,
         lo = z.x < lo ? z.x : lo;
         hi = z.y > hi ? z.y : hi;
     }
-    const float s = sigma[n];
+    const float zn = TOF_DEPTH(Z[n]);
+    const float s = TOF_SIGMA(sigma_mode, sigma, n, zn);
     /* every depth of the window valid ⇔ its minimum > 0 (invalid depth is 0) */
-    const bool ok = lo > 0.0f && (hi - lo) <= max_jump * Z[n] && s < INFINITY && s > 0.0f;   /* NaN: false */
+    const bool ok = lo > 0.0f && (hi - lo) <= max_jump * zn && s < INFINITY && s > 0.0f;   /* NaN: false */
     /* p = (P_y P_x I, P_y D_x I, P_y P_x Z, P_y D_x Z), d = (D_y P_x I, ., D_y P_x Z, .) */
     level[n] = (float8)(p.s0, p.s1, d.s0, p.s2, p.s3, d.s2, ok ? s : INFINITY, ok ? 1.0f : 0.0f);
     usable[n] = ok ? 1 : 0;
 }
 
-__kernel void tof_down(__global const float *I, __global const float *Z, __global const float *sigma, const int W,
-                       const int w, const int h, const float max_jump, __global float *I2, __global float *Z2,
-                       __global float *sigma2) {
+__kernel void tof_down(__global const float *I, __global const float *Z, __global const float *sigma,
+                       const int sigma_mode, const int W, const int w, const int h, const float max_jump,
+                       __global float *I2, __global float *Z2, __global float *sigma2) {
     /* 2×2 blocks (_image.downsample_intensity / downsample_depth): the intensity mean; the mean of the
      * valid depths (Z > 0), 0 where the block has none or they spread by more than max_jump · mean;
      * σ: the mean of its finite values (others 0), INFINITY where the block is dropped or σ is 0. */
@@ -133,9 +144,9 @@ __kernel void tof_down(__global const float *I, __global const float *Z, __globa
     int cnt = 0;
     for (int k = 0; k < 4; ++k) {
         si += I[n[k]];
-        const float s = sigma[n[k]];
+        const float z = TOF_DEPTH(Z[n[k]]);
+        const float s = TOF_SIGMA(sigma_mode, sigma, n[k], z);
         ss += TOF_FINITE(s) ? s : 0.0f;
-        const float z = Z[n[k]];
         const bool v = z > 0.0f;             /* selects, not a branch and fmin/fmax calls (PoCL) */
         sz += v ? z : 0.0f;
         lo = (v && z < lo) ? z : lo;

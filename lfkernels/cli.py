@@ -202,6 +202,8 @@ def _bar(total: int, desc: str, quiet: bool, unit: str = "pair"):
 
 def _tof_mode(args) -> dict:
     kw = {"backend": getattr(args, "backend", None) or "numpy"}
+    if getattr(args, "finest_level", 0):
+        kw["finest_level"] = args.finest_level
     if args.one_shot:
         return {**kw, "one_shot": True}
     return {**kw, "robust": not args.plain}
@@ -279,7 +281,8 @@ def cmd_tof_odometry(args) -> int:
         get_tof_stages(args.backend)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"--backend: {str(exc).removeprefix('backend: ')}") from None
-    out.write(f"estimator: {_tof_mode_name(args)} on {args.backend}; {n_pairs} consecutive pair(s)\n")
+    level = f", finest level {args.finest_level} (1/{2 ** args.finest_level} resolution)" if args.finest_level else ""
+    out.write(f"estimator: {_tof_mode_name(args)} on {args.backend}{level}; {n_pairs} consecutive pair(s)\n")
     with _bar(n_pairs, "lfkernels tof-odometry", args.quiet) as bar:
         def progress(rec):
             bar.set_postfix_str(f"{rec.a}->{rec.b} {'ok' if rec.ok else 'FAILED'} {rec.seconds:.2f}s")
@@ -492,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
                    help="pinhole intrinsics in pixels, 0-based principal point (default 525,525,319.5,239.5: "
                    "ICL-NUIM / TUM's 640x480 default)")
+    o.add_argument("--finest-level", type=_positive_int(0), default=0, metavar="L",
+                   help="finest pyramid level iterated: 0 full resolution (default), 1 half resolution "
+                   "(about a quarter of the work, slightly less accurate)")
     o.add_argument("--max-pairs", type=_positive_int(1), default=None, metavar="N",
                    help="process only the first N pairs")
     o.add_argument("--backend", default="numpy", metavar="B",

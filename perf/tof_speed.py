@@ -3,7 +3,7 @@
 Usage::
 
     python perf/tof_speed.py [--backends numpy opencl opencl:gpu warp-cpu warp-cuda] [--shape 480 640]
-                             [--icl DIR] [--repeat 5] [--stages] [--out FILE.json]
+                             [--icl DIR] [--repeat 5] [--stages] [--finest-level L] [--out FILE.json]
 
 The pair is a synthetic RGB-D scene (:func:`lfkernels.tof.make_rgbd_scene`, Kinect-like noise, a moving
 object on 20 % of the image) at ``--shape``, or with ``--icl`` the first two frames of an ICL-NUIM folder
@@ -12,7 +12,7 @@ one-shot. Reported: the median and minimum of ``--repeat`` calls after one untim
 builds), the translation error against the ground truth, and the twist difference from the first
 backend's. ``--stages`` then times each stage of one more run per mode, the device synchronised after
 every stage call (so the stages do not overlap and their sum exceeds the plain wall time): where an
-estimate's time goes. The comparison with OpenCV (same pairs, accuracy tables) is ``perf/tof_compare.py``.
+estimate's time goes. ``--finest-level 1`` runs every mode with ``finest_level=1`` (half resolution). The comparison with OpenCV (same pairs, accuracy tables) is ``perf/tof_compare.py``.
 """
 
 from __future__ import annotations
@@ -45,10 +45,12 @@ def main(argv=None) -> int:
     ap.add_argument("--icl", help="an ICL-NUIM folder: time its frames 0 → 1 instead of the synthetic pair")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--stages", action="store_true", help="also time each stage (synchronised) of one run per mode")
+    ap.add_argument("--finest-level", type=int, default=0, metavar="L", help="estimate_motion's finest_level")
     ap.add_argument("--out", help="write the records as JSON here")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error("--repeat: expected >= 1")
+    modes = {m: {**kw, "finest_level": args.finest_level} for m, kw in MODES.items()}
     if args.icl:
         from lfkernels.tof import io
 
@@ -67,7 +69,7 @@ def main(argv=None) -> int:
     print("| backend | mode | median [ms] | min [ms] | t err [mm] | Δ vs first backend [mm] |")
     print("|---|---|---|---|---|---|")
     for be in args.backends:
-        for mode, kw in MODES.items():
+        for mode, kw in modes.items():
             try:
                 est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=be, **kw)   # warm-up, builds
             except Exception as exc:  # noqa: BLE001 - a backend that cannot start here is reported
@@ -81,14 +83,14 @@ def main(argv=None) -> int:
             err = 1e3 * float(np.linalg.norm(est.twist[:3] - c.twist[:3]))
             ref.setdefault(mode, est.twist)
             diff = 1e3 * float(np.abs(est.twist[:3] - ref[mode][:3]).max())
-            rec = {"backend": be, "mode": mode, "shape": [H, W], "median_s": float(np.median(ts)),
+            rec = {"backend": be, "mode": mode, "shape": [H, W], "finest_level": args.finest_level, "median_s": float(np.median(ts)),
                    "min_s": float(np.min(ts)), "t_err_mm": err, "diff_vs_first_mm": diff, "ok": bool(est.ok)}
             records.append(rec)
             print(f"| {be} | {mode} | {1e3 * rec['median_s']:.1f} | {1e3 * rec['min_s']:.1f} | {err:.3f} | {diff:.2e} |")
     if args.stages:
         print("\nstages (synchronised after each call; ms per estimate, calls in brackets):")
         for be in args.backends:
-            for mode, kw in MODES.items():
+            for mode, kw in modes.items():
                 try:
                     t = stage_times(c, be, kw)
                 except Exception as exc:  # noqa: BLE001 - reported like the timings above

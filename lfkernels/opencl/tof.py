@@ -55,6 +55,9 @@ GPU_MIN_RUN = 8
 #: Longest filter of the level kernels: 2·3 + 1 = 7 taps (tof.cl's private tap arrays).
 MAX_RADIUS = 3
 
+#: ``sigma`` names of :meth:`OpenCLToF.pyramid` computed on the device from Z (tof.cl: TOF_SIGMA_Z2, _ONE).
+_SIGMA_MODES = {"kinect": 1, "uniform": 2}
+
 #: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
 SOURCES = LF_SOURCES + ("tof.cl",)
 KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_normal", "tof_cost", "tof_weights", "tof_hist")
@@ -129,6 +132,14 @@ class OpenCLToF(ToFStages):
         self.cl.enqueue_copy(self.be.queue, buf, arr, is_blocking=False)
         return buf
 
+    def _input(self, arr: np.ndarray):
+        """A device buffer with the host image ``arr`` (C-contiguous; keep it alive and unchanged until the
+        queue is finished): on a CPU device the image itself (USE_HOST_PTR: PoCL reads it in place — a
+        copy of a VGA float image cost 0.1–0.3 ms and a worker's time), elsewhere a pooled copy."""
+        if self.be.is_cpu:
+            return self.cl.Buffer(self.be.ctx, self.cl.mem_flags.READ_ONLY | self.cl.mem_flags.USE_HOST_PTR, hostbuf=arr)
+        return self._upload(arr)
+
     def _put(self, arr: np.ndarray):
         a = np.ascontiguousarray(arr)
         return self.cl.Buffer(self.be.ctx, self.cl.mem_flags.READ_WRITE | self.cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
@@ -142,36 +153,45 @@ class OpenCLToF(ToFStages):
         return np.array([fx, s, cx, fy, cy, 1.0 / fx, 1.0 / fy, 0.0], dtype=np.float32)
 
     # ------------------------------------------------------------------ stages
-    def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump):
+    def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump, first=0):
         k = self._kernels(pair.radius)
         q = self.be.queue
         P, D = _vec(pair.prefilter, 8), _vec(pair.derivative, 8)
         H, W = np.shape(I)
-        # Depth 0 where invalid (one pass): the kernels take Z > 0 as valid (as_depth's valid samples
-        # are finite and positive), so no mask is uploaded.
-        Zf = np.zeros(np.shape(Z), dtype=np.float32)
-        np.copyto(Zf, Z, casting="unsafe", where=valid)
-        host = [np.ascontiguousarray(I, dtype=np.float32), Zf, np.ascontiguousarray(sigma, dtype=np.float32)]
-        bI, bZ, bS = (self._upload(a) for a in host)     # `host` stays alive until q.finish() below
+        # The kernels take Z > 0 as valid (as_depth's valid samples are finite and positive; invalid
+        # ones, NaN, read as 0), so neither a mask nor a zero-filled copy is uploaded; σ of the models
+        # that are functions of Z is computed from it (tof.cl: sigma_mode).
+        mode = _SIGMA_MODES.get(sigma, 0) if isinstance(sigma, str) else 0
+        if isinstance(sigma, str) and not mode:
+            raise ValueError(f"sigma: expected a noise model of {tuple(_SIGMA_MODES)} or an array, got {sigma!r}")
+        host = [np.ascontiguousarray(I, dtype=np.float32), np.ascontiguousarray(Z, dtype=np.float32)]
+        if not mode:
+            host.append(np.ascontiguousarray(sigma, dtype=np.float32))
+        bufs = [self._input(a) for a in host]            # `host` stays alive until q.finish() below
+        bI, bZ = bufs[:2]
+        bS = bufs[2] if not mode else bZ                 # (unread unless mode is 0)
         out, masks = [], []
         for lev in range(levels):
             if lev:
                 h, w = H // 2, W // 2
                 nI, nZ, nS = self._buf(4 * h * w), self._buf(4 * h * w), self._buf(4 * h * w)
-                k["tof_down"](q, *self._grid(w, h), bI, bZ, bS, np.int32(W), np.int32(w), np.int32(h),
+                k["tof_down"](q, *self._grid(w, h), bI, bZ, bS, np.int32(mode), np.int32(W), np.int32(w), np.int32(h),
                               np.float32(max_jump), nI, nZ, nS)
-                bI, bZ, bS, H, W = nI, nZ, nS, h, w
+                bI, bZ, bS, H, W, mode = nI, nZ, nS, h, w, 0
                 K = scale_intrinsics(K, 0.5)
+            if lev < first:                  # only downsampled on the way to the coarser levels
+                out.append(None)
+                continue
             rows, span, data, use = self._buf(16 * H * W), self._buf(8 * H * W), self._buf(32 * H * W), self._buf(H * W)
             k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, np.int32(W), np.int32(H), P, D, rows, span)
-            k["tof_cols"](q, *self._grid(W, H), rows, span, bZ, bS, np.int32(W), np.int32(H), P, D,
+            k["tof_cols"](q, *self._grid(W, H), rows, span, bZ, bS, np.int32(mode), np.int32(W), np.int32(H), P, D,
                           np.float32(max_jump), data, use)
             mask = np.empty((H, W), dtype=np.uint8)
             self.cl.enqueue_copy(q, mask, use, is_blocking=False)
             masks.append(mask)
             out.append(_Level(np.asarray(K, dtype=np.float64), (H, W), data, mask, _vec(self._cam(K), 8), k))
         q.finish()
-        for lev, m in zip(out, masks):
+        for lev, m in zip(out[first:], masks):
             lev.usable = m.astype(bool)
         return out
 
@@ -442,17 +462,42 @@ def _vec(values, n: int) -> np.ndarray:
 
 def _mad_scales(r: np.ndarray) -> List[float]:
     """``1.4826·median(|x − median(x)|)`` of each row's finite values (reference.robust.mad_scale; NaN for a
-    row without any): both medians from a sort per row (NaN sorts last). The deviations are float32 like
-    the residuals (the median rounded to float32: a relative 6e-8), which sorts 1.4× faster than float64."""
+    row without any), from one sort per row (NaN sorts last; float32 sorts 1.4× faster than float64).
+
+    The deviations need no second sort: with ``v`` a row's sorted finite values and ``p`` of them ≤ the
+    median m, the deviations are two ascending runs, ``m − v[p−1], m − v[p−2], …`` and ``v[p] − m,
+    v[p+1] − m, …``, whose k-th smallest is a bisection (:func:`_kth_of_two`; two planes of 320×240:
+    0.57 ms against 1.05 with a second sort). The deviations are float32 like the residuals (the median
+    rounded to float32: a relative 6e-8): the values, and so the result, of sorting ``|x − m|``."""
     n = np.count_nonzero(np.isfinite(r), axis=1)
-    rows = np.arange(r.shape[0])
-    lo, hi = np.maximum(n - 1, 0) // 2, n // 2
     s = np.sort(r, axis=1)
-    med = 0.5 * (s[rows, lo].astype(np.float64) + s[rows, hi])
-    d = np.abs(r - med.astype(np.float32)[:, None])      # NaN stays NaN and sorts last
-    d.sort(axis=1)
-    mad = 0.5 * (d[rows, lo].astype(np.float64) + d[rows, hi])
-    return [1.4826 * float(m) if c else float("nan") for m, c in zip(mad, n)]
+    out = []
+    for row, c in zip(s, n):
+        if not c:
+            out.append(float("nan"))
+            continue
+        lo, hi = (c - 1) // 2, c // 2
+        m = np.float32(0.5 * (float(row[lo]) + float(row[hi])))
+        v = row[:c]
+        p = int(np.searchsorted(v, m, side="right"))
+        below = m - v[p - 1::-1] if p else v[:0]          # ascending deviations of the values ≤ m
+        above = v[p:] - m
+        out.append(1.4826 * 0.5 * (float(_kth_of_two(below, above, lo)) + float(_kth_of_two(below, above, hi))))
+    return out
+
+
+def _kth_of_two(a: np.ndarray, b: np.ndarray, k: int):
+    """The k-th smallest (0-based) of the union of the ascending arrays ``a`` and ``b``: bisection on the
+    number i of them taken from ``a``, ``O(log n)``."""
+    lo, hi = max(0, k + 1 - len(b)), min(k + 1, len(a))
+    while lo < hi:
+        i = (lo + hi) // 2
+        if a[i] < b[k - i]:        # a[i] is below the largest of the k + 1 smallest: take more of a
+            lo = i + 1
+        else:
+            hi = i
+    i, j = lo, k + 1 - lo
+    return max(a[i - 1], b[j - 1]) if i and j else (a[i - 1] if i else b[j - 1])
 
 
 def _ne(acc: np.ndarray, factors=(1.0, 1.0)) -> NormalEquations:

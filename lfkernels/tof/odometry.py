@@ -79,7 +79,7 @@ from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
 from .camera import as_depth, as_intensity, check_intrinsics, check_rgbd_pair, check_shape
 from .rows import constraint_rows, point_gradients
-from .stages import ToFStages, get_tof_stages
+from .stages import ToFStages, get_tof_stages, model_sigma
 
 __all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "Odometry", "RGBDFrame", "estimate_motion", "estimate_frames",
            "prepare_frame", "point_gradients", "constraint_rows", "range_sigma"]
@@ -109,10 +109,8 @@ def range_sigma(Z: np.ndarray, noise: str, amplitude: Optional[np.ndarray] = Non
     Z = np.asarray(Z)
     if Z.dtype not in (np.float32, np.float64):
         Z = Z.astype(np.float64)
-    if noise == "kinect":
-        return Z * Z
-    if noise == "uniform":
-        return np.ones(np.shape(Z), dtype=Z.dtype)
+    if noise in ("kinect", "uniform"):
+        return model_sigma(Z, noise)
     if noise == "tof":
         if amplitude is None:
             raise ValueError("amplitude: the 'tof' noise model needs the amplitude image")
@@ -144,8 +142,9 @@ class Odometry:
     weights : ndarray (H, W, 2) or None
         Final IRLS weights in [0, 1] of the intensity (``[..., 0]``) and range (``[..., 1]``)
         constraint at each pixel of frame 0; 0 where the pixel was not used. None unless robust.
+        At the resolution of ``finest_level`` (``(H >> l, W >> l)``).
     valid : ndarray (H, W) bool
-        Pixels of frame 0 whose constraints entered the last solve.
+        Pixels of frame 0 whose constraints entered the last solve (at ``finest_level``'s resolution).
     scale : (float, float)
         Final MAD scale of the intensity and range residuals (after noise normalisation).
     history : list of ndarray
@@ -170,6 +169,7 @@ class Odometry:
     levels: int
     normal: Optional[NormalEquations]
     robust: Union[bool, str]
+    finest_level: int = 0
     eigenvalues: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
 
     @property
@@ -245,7 +245,8 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
                     amplitude=None, depth_scale: Optional[float] = None, one_shot: bool = False,
                     channels: str = "both", filters: Union[str, FilterPair] = "farid5",
                     max_depth_jump: float = 0.1, max_condition: float = 1e8, min_overlap: float = 0.2,
-                    init: Optional[Sequence[float]] = None, backend: Union[str, ToFStages, None] = None) -> Odometry:
+                    init: Optional[Sequence[float]] = None, finest_level: int = 0,
+                    backend: Union[str, ToFStages, None] = None) -> Odometry:
     """Camera motion between two intensity + depth frames (ToF or RGB-D).
 
     Parameters
@@ -263,8 +264,14 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         noise-weighted least squares (still iterated and re-warped unless ``one_shot``).
     levels : int, optional
         Pyramid levels (default: halve until the short side is below 80 px: 4 at VGA).
+    finest_level : int
+        The finest level iterated: 0 (default) full resolution; 1 stops at half resolution — level 0
+        is then only block-averaged into level 1 (no gradients, no warps), about a quarter of the
+        work, at some accuracy (ICL-NUIM, plain: 0.25 mm / 0.005° against 0.16 mm / 0.0035° median;
+        ``perf/tof_compare.py``). ``weights`` and ``valid`` come at that level's resolution.
     iterations : int or sequence
-        Maximum Gauss–Newton / IRLS iterations per level (a sequence: finest level first).
+        Maximum Gauss–Newton / IRLS iterations per level (a sequence: one per level iterated,
+        ``finest_level`` first).
     tol : float
         Stop a level when a step changes the predicted residuals by less than ``tol`` noise
         standard deviations (RMS): ``√(Δᵀ M Δ / Σw) < tol``.
@@ -278,9 +285,9 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     depth_scale : float, optional
         Raw depth units per metre (1000 for millimetres), applied to both depth maps.
     one_shot : bool
-        The paper's closed form: one noise-weighted least-squares solve at full resolution from
-        zero motion — no pyramid, no warping, no IRLS (``robust`` is not applied). Accurate for
-        motions well below a pixel.
+        The paper's closed form: one noise-weighted least-squares solve at full resolution (at
+        ``finest_level``) from zero motion — no pyramid, no warping, no IRLS (``robust`` is not
+        applied). Accurate for motions well below a pixel.
     channels : {"both", "intensity", "range"}
         Which constraints to use.
     filters : {"farid5", "central"} or FilterPair
@@ -312,10 +319,10 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     # Frame 1's σ only decides which of its pixels a warp may sample (σ finite and > 0): its own
     # amplitude — its intensity, as prepare_frame takes it — or, when `amplitude` (frame 0's) is given,
     # every pixel.
-    s1 = np.ones_like(Z1) if noise == "tof" and amplitude is not None else _frame_sigma(I1, Z1, noise, None, "I1")
-    n_levels = _n_levels(levels, one_shot, I0.shape, pair)
-    f0 = _frame(st, I0, Z0, v0, s0, K, n_levels, pair, max_depth_jump, noise)
-    f1 = _frame(st, I1, Z1, v1, s1, K, n_levels, pair, max_depth_jump, noise)
+    s1 = "uniform" if noise == "tof" and amplitude is not None else _frame_sigma(I1, Z1, noise, None, "I1")
+    n_levels, finest = _n_levels(levels, one_shot, I0.shape, pair, finest_level)
+    f0 = _frame(st, I0, Z0, v0, s0, K, n_levels, finest, pair, max_depth_jump, noise)
+    f1 = _frame(st, I1, Z1, v1, s1, K, n_levels, finest, pair, max_depth_jump, noise)
     return _estimate(f0, f1, kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, "Z0")
 
 
@@ -331,19 +338,20 @@ class RGBDFrame:
     shape: Tuple[int, int]
     K: np.ndarray
     stages: ToFStages
-    pyramid: list
+    pyramid: list                   # None below finest_level (only downsampled)
     filters: FilterPair
     max_depth_jump: float
     noise: str
+    finest_level: int = 0
 
     @property
     def levels(self) -> int:
         return len(self.pyramid)
 
 
-def _frame(st, I, Z, valid, sigma, K, n_levels, pair, max_depth_jump, noise) -> RGBDFrame:
-    return RGBDFrame(tuple(I.shape), K, st, st.pyramid(I, Z, valid, sigma, K, n_levels, pair, max_depth_jump), pair,
-                     float(max_depth_jump), noise)
+def _frame(st, I, Z, valid, sigma, K, n_levels, finest, pair, max_depth_jump, noise) -> RGBDFrame:
+    return RGBDFrame(tuple(I.shape), K, st, st.pyramid(I, Z, valid, sigma, K, n_levels, pair, max_depth_jump, finest),
+                     pair, float(max_depth_jump), noise, finest)
 
 
 def _solver_kind(robust, one_shot: bool, channels: str, tol: float) -> Optional[str]:
@@ -366,31 +374,39 @@ def _frame_options(noise: str, max_depth_jump: float, filters) -> FilterPair:
     return _filter_pair(filters)
 
 
-def _frame_sigma(I, Z, noise: str, amplitude, name: str) -> np.ndarray:
-    """A frame's relative range noise (:func:`range_sigma`); ``"tof"``: from ``amplitude``, default ``I``."""
+def _frame_sigma(I, Z, noise: str, amplitude, name: str):
+    """A frame's relative range noise for :meth:`ToFStages.pyramid`: ``"tof"``: :func:`range_sigma` of
+    ``amplitude`` (default ``I``); the models that are functions of Z by name (the stage computes them)."""
     if noise != "tof":
-        return range_sigma(Z, noise)
+        return noise
     A = I if amplitude is None else np.asarray(amplitude, dtype=I.dtype)
     check_shape(A, I.shape, "amplitude", name)
     return range_sigma(Z, "tof", A)
 
 
-def _n_levels(levels, one_shot: bool, shape, pair: FilterPair) -> int:
-    if one_shot:
-        return 1
-    n = _auto_levels(shape) if levels is None else int(levels)
+def _n_levels(levels, one_shot: bool, shape, pair: FilterPair, finest_level) -> Tuple[int, int]:
+    """``(pyramid levels, finest level iterated)`` after checking them (``one_shot``: down to the finest only)."""
+    if isinstance(finest_level, (bool, np.bool_)) or not isinstance(finest_level, (int, np.integer)) or finest_level < 0:
+        raise ValueError(f"finest_level: expected a non-negative integer, got {finest_level!r}")
+    finest = int(finest_level)
+    n = finest + 1 if one_shot else (_auto_levels(shape) if levels is None else int(levels))
+    if not one_shot and finest >= n:
+        raise ValueError(f"finest_level: expected 0 … {n - 1} (the pyramid has {n} levels), got {finest_level!r}")
     if n < 1 or (min(shape) >> (n - 1)) < 4 * pair.radius + 2:
-        raise ValueError(f"levels: {levels!r} leaves a coarsest level too small for the filters (image {tuple(shape)})")
-    return n
+        what, value = ("finest_level", finest_level) if one_shot else ("levels", levels)
+        raise ValueError(f"{what}: {value!r} leaves a level too small for the filters (image {tuple(shape)})")
+    return n, finest
 
 
 def prepare_frame(I, Z, K, *, noise: str = "kinect", amplitude=None, depth_scale: Optional[float] = None,
                   levels: Optional[int] = None, filters: Union[str, FilterPair] = "farid5",
-                  max_depth_jump: float = 0.1, backend: Union[str, ToFStages, None] = None) -> RGBDFrame:
+                  max_depth_jump: float = 0.1, finest_level: int = 0,
+                  backend: Union[str, ToFStages, None] = None) -> RGBDFrame:
     """Validate one intensity + depth frame and build its pyramid on ``backend`` (for :func:`estimate_frames`).
 
     The arguments mean what they mean in :func:`estimate_motion` (``I``, ``Z``: one frame; ``amplitude``:
-    its amplitude for ``noise="tof"``, default ``I``). Use ``levels=1`` for ``one_shot`` estimates.
+    its amplitude for ``noise="tof"``, default ``I``). Use ``levels=finest_level + 1`` for ``one_shot``
+    estimates (one_shot solves at the frames' ``finest_level``).
     """
     st = get_tof_stages(backend)
     I = as_intensity(I, "I", st.dtype)
@@ -399,7 +415,8 @@ def prepare_frame(I, Z, K, *, noise: str = "kinect", amplitude=None, depth_scale
     K = check_intrinsics(K)
     pair = _frame_options(noise, max_depth_jump, filters)
     sigma = _frame_sigma(I, Z, noise, amplitude, "I")
-    return _frame(st, I, Z, valid, sigma, K, _n_levels(levels, False, I.shape, pair), pair, max_depth_jump, noise)
+    n_levels, finest = _n_levels(levels, False, I.shape, pair, finest_level)
+    return _frame(st, I, Z, valid, sigma, K, n_levels, finest, pair, max_depth_jump, noise)
 
 
 def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = True,
@@ -410,7 +427,8 @@ def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = 
     validating and building the pyramids again — frame-to-frame odometry prepares each frame once.
 
     Both frames must come from the same backend with the same intrinsics, shape, pyramid levels,
-    filters, ``max_depth_jump`` and noise model. ``one_shot`` uses level 0 only.
+    ``finest_level``, filters, ``max_depth_jump`` and noise model. ``one_shot`` uses the frames' finest
+    level only.
     """
     for name, F in (("F0", F0), ("F1", F1)):
         if not isinstance(F, RGBDFrame):
@@ -419,6 +437,7 @@ def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = 
         raise ValueError(f"F1: prepared on backend {F1.stages.name!r}, F0 on another ({F0.stages.name!r}); "
                          "prepare both frames on one backend")
     for what, a, b in (("shape", F0.shape, F1.shape), ("levels", F0.levels, F1.levels),
+                       ("finest_level", F0.finest_level, F1.finest_level),
                        ("max_depth_jump", F0.max_depth_jump, F1.max_depth_jump), ("noise", F0.noise, F1.noise)):
         if a != b:
             raise ValueError(f"F1: {what} {b!r} does not match F0's {a!r} (prepare both frames alike)")
@@ -435,9 +454,10 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
               init, name0: str) -> Odometry:
     """The coarse-to-fine IRLS of :func:`estimate_motion` on two frames' pyramids."""
     st, p0, p1 = f0.stages, f0.pyramid, f1.pyramid
-    n_levels = 1 if one_shot else f0.levels
-    iters = _per_level(iterations, n_levels) if not one_shot else [1]
-    if p0[0].n_valid == 0:
+    finest = f0.finest_level
+    n_levels = finest + 1 if one_shot else f0.levels
+    iters = [1] if one_shot else _per_level(iterations, n_levels - finest)   # iters[l - finest]: level l
+    if p0[finest].n_valid == 0:
         raise ValueError(f"{name0}: no pixel has valid depth over the gradient filter's support "
                          "(depth too sparse or all edges)")
     pose = (np.eye(3), np.zeros(3)) if init is None else pose_from_twist(np.asarray(init, dtype=np.float64))
@@ -447,7 +467,9 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
     ne = None
     lin, lin_level, prob = None, -1, None
     scales = [float("nan"), float("nan")]
-    for lev in range(n_levels - 1, -1, -1):
+    for lev in range(n_levels - 1, finest - 1, -1):
+        if one_shot and lev > finest:
+            continue
         prob = st.problem(p0[lev], p1[lev], channels, robust=kind is not None)
         if prob.n < 6:
             continue
@@ -455,7 +477,7 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
             pose, k = _robust_start(st, prob, kind, max_condition, pose)
             n_solves += k
         converged = False
-        for _ in range(iters[lev]):
+        for _ in range(iters[lev - finest]):
             lin, lin_level = st.linearise(prob, pose), lev
             scales = st.scales(lin)
             ne = st.normal(lin, scales, kind)
@@ -470,12 +492,12 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
                 converged = True
                 break
     # ---- the result at the finest level
-    H, W = f0.shape
+    H, W = p0[finest].shape
     twist = twist_from_pose(*pose)
-    if sol is None or lin is None or lin_level != 0:
+    if sol is None or lin is None or lin_level != finest:
         return Odometry(np.full(6, np.nan), False, "too few usable pixels at the finest pyramid level", float("inf"),
                         n_solves, False, None, np.zeros((H, W), dtype=bool), (float("nan"),) * 2, history, n_levels,
-                        None, kind or False)
+                        None, kind or False, finest)
     weights, valid = st.outputs(lin, scales, kind)
     overlap = lin.n_ok / max(prob.n, 1)
     ok, reason = sol.ok, sol.reason
@@ -486,7 +508,7 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
     return Odometry(twist=twist if ok else np.full(6, np.nan), ok=ok, reason=reason, condition=sol.condition,
                     iterations=n_solves, converged=converged and ok, weights=weights, valid=valid,
                     scale=(sc.get(0, float("nan")), sc.get(1, float("nan"))), history=history, levels=n_levels,
-                    normal=ne, robust=kind or False, eigenvalues=sol.eigenvalues)
+                    normal=ne, robust=kind or False, finest_level=finest, eigenvalues=sol.eigenvalues)
 
 
 def _filter_pair(filters) -> FilterPair:

@@ -36,7 +36,7 @@ from .camera import backproject, project, scale_intrinsics
 from .rows import constraint_rows
 
 __all__ = ["ToFStages", "NumpyToF", "get_tof_stages", "TOF_BACKENDS", "SNAP_PX", "snap", "tile_rects", "tiny_scale",
-           "weight_params"]
+           "weight_params", "model_sigma"]
 
 #: Warped coordinates within this many pixels of an integer are taken as that integer. At zero
 #: motion (the first step, and the one-shot solve) every pixel maps onto a pixel centre, and which
@@ -44,6 +44,16 @@ __all__ = ["ToFStages", "NumpyToF", "get_tof_stages", "TOF_BACKENDS", "SNAP_PX",
 #: last bit of the projection: float64 here and float32 in the kernels put ~5 % of the pixels next
 #: to invalid depth on different sides. Snapping moves ≤ 1e-3 px.
 SNAP_PX = 1e-3
+
+
+def model_sigma(Z: np.ndarray, model: str) -> np.ndarray:
+    """The relative range noise of a model that is a function of depth: ``"kinect"`` Z² (variance ∝ Z⁴),
+    ``"uniform"`` 1 (:func:`lfkernels.tof.odometry.range_sigma`)."""
+    if model == "kinect":
+        return Z * Z
+    if model == "uniform":
+        return np.ones(np.shape(Z), dtype=Z.dtype)
+    raise ValueError(f"sigma: expected 'kinect', 'uniform' or an array, got {model!r}")
 
 
 def snap(x: np.ndarray) -> np.ndarray:
@@ -61,8 +71,14 @@ class ToFStages(ABC):
     dtype = np.float64
 
     @abstractmethod
-    def pyramid(self, I, Z, valid, sigma, K, levels: int, pair: FilterPair, max_jump: float) -> list:
-        """Levels 0 (finest) … ``levels − 1`` of one frame; each has ``.K``, ``.shape`` and ``.n_valid``."""
+    def pyramid(self, I, Z, valid, sigma, K, levels: int, pair: FilterPair, max_jump: float, first: int = 0) -> list:
+        """Levels 0 (finest) … ``levels − 1`` of one frame; each has ``.K``, ``.shape`` and ``.n_valid``.
+
+        ``sigma``: the relative range noise per pixel, or the name of a model that is a function of the
+        depth, ``"kinect"`` (Z²) or ``"uniform"`` (1) (:func:`model_sigma`; a kernel backend computes it
+        where it reads Z). Levels below ``first`` are only downsampled on the way to the coarser ones
+        (no gradients, no mask): their entries are None.
+        """
 
     @abstractmethod
     def problem(self, f0, f1, channels: str, robust: bool = True):
@@ -157,8 +173,8 @@ def _make_frame(I, Z, valid_Z, sigma_Z, K, pair: FilterPair, max_jump: float) ->
     return _Frame(K, Ip, Ix, Iy, Zp, Zx, Zy, ok, np.where(ok, sigma_Z, np.inf))
 
 
-def _pyramid(I, Z, valid, sigma, K, levels: int, pair, max_jump) -> List[_Frame]:
-    out = []
+def _pyramid(I, Z, valid, sigma, K, levels: int, pair, max_jump, first: int = 0) -> List[Optional[_Frame]]:
+    out: List[Optional[_Frame]] = []
     for lev in range(levels):
         if lev:
             I = downsample_intensity(I)
@@ -166,7 +182,7 @@ def _pyramid(I, Z, valid, sigma, K, levels: int, pair, max_jump) -> List[_Frame]
             sigma = downsample_intensity(np.where(np.isfinite(sigma), sigma, 0.0))
             sigma = np.where(valid & (sigma > 0), sigma, np.inf)
             K = scale_intrinsics(K, 0.5)
-        out.append(_make_frame(I, Z, valid, sigma, K, pair, max_jump))
+        out.append(_make_frame(I, Z, valid, sigma, K, pair, max_jump) if lev >= first else None)
     return out
 
 
@@ -303,8 +319,10 @@ class NumpyToF(ToFStages):
 
     name = "numpy"
 
-    def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump):
-        return _pyramid(I, Z, valid, sigma, K, levels, pair, max_jump)
+    def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump, first=0):
+        if isinstance(sigma, str):
+            sigma = model_sigma(Z, sigma)
+        return _pyramid(I, Z, valid, sigma, K, levels, pair, max_jump, first)
 
     def problem(self, f0, f1, channels, robust=True):
         return _Problem(f0, f1, channels)

@@ -121,10 +121,10 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
     if "amplitude" in options:
         raise ValueError("amplitude: one amplitude image cannot serve a sequence (noise='tof' takes each frame's "
                          "intensity)")
-    frame_keys = ("noise", "depth_scale", "levels", "filters", "max_depth_jump", "backend")
+    frame_keys = ("noise", "depth_scale", "levels", "filters", "max_depth_jump", "finest_level", "backend")
     fopt = {k: options.pop(k) for k in frame_keys if k in options}
     if options.get("one_shot"):
-        fopt["levels"] = 1
+        fopt["levels"] = 1 + fopt.get("finest_level", 0)
 
     prev = prepare_frame(*seq.frame(pairs[0][0]), seq.K, **fopt)
     for a, b in pairs:

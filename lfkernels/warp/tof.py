@@ -46,7 +46,7 @@ from ..device import ROBUST_CODES
 from ..reference.normal import NormalEquations, unpack
 from ..reference.robust import TUNING, mad_scale, robust_loss
 from ..tof.camera import scale_intrinsics
-from ..tof.stages import SNAP_PX, ToFStages, tile_rects, tiny_scale, weight_params
+from ..tof.stages import SNAP_PX, ToFStages, model_sigma, tile_rects, tiny_scale, weight_params
 from .backend import WarpBackend
 from .kernels import robust_rho
 
@@ -528,13 +528,15 @@ class WarpToF(ToFStages):
         return cls._vec8([fx, s, cx, fy, cy, 1.0 / fx, 1.0 / fy, 0.0])
 
     # ------------------------------------------------------------------ stages
-    def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump):
+    def pyramid(self, I, Z, valid, sigma, K, levels, pair, max_jump, first=0):
         R = pair.radius
         if not 1 <= R <= MAX_RADIUS:
             raise ValueError(f"filters: the Warp ToF kernels take filters of 3 to {2 * MAX_RADIUS + 1} taps, "
                              f"got {2 * R + 1} (use backend='numpy' for longer ones)")
         P, D = self._vec8(pair.prefilter), self._vec8(pair.derivative)
         H, W = np.shape(I)
+        if isinstance(sigma, str):                               # a model of Z (stages.model_sigma)
+            sigma = model_sigma(Z, sigma)
         Zf = np.zeros(np.shape(Z), dtype=np.float32)
         np.copyto(Zf, Z, casting="unsafe", where=valid)          # 0 where invalid, one pass
         bI = self._put(np.asarray(I, dtype=np.float32).ravel())
@@ -550,6 +552,9 @@ class WarpToF(ToFStages):
                 self._launch(tof_down, (h, w), [bI, bZ, bV, bS, W, w, float(max_jump), nI, nZ, nV, nS])
                 bI, bZ, bV, bS, H, W = nI, nZ, nV, nS, h, w
                 K = scale_intrinsics(K, 0.5)
+            if lev < first:                  # only downsampled on the way to the coarser levels
+                out.append(None)
+                continue
             rows = wp.empty(H * W, dtype=vec8, device=self.device)
             data = wp.empty(H * W, dtype=vec8, device=self.device)
             use = wp.empty(H * W, dtype=wp.uint8, device=self.device)
@@ -558,7 +563,7 @@ class WarpToF(ToFStages):
             self._launch(tof_cols, (H, W), [rows, bZ, bS, W, H, R, P, D, float(max_jump), data, use])
             uses.append(use)
             out.append(_Level(np.asarray(K, dtype=np.float64), (H, W), data, None, self._cam(K)))
-        for lev, use in zip(out, uses):                  # one synchronisation, after every launch
+        for lev, use in zip(out[first:], uses):          # one synchronisation, after every launch
             lev.usable = use.numpy().reshape(lev.shape).astype(bool)
         return out
 
