@@ -42,6 +42,44 @@ def kernel_source(names=SOURCES) -> str:
     return "\n".join(folder.joinpath(name).read_text() for name in names)
 
 
+#: Build option that keeps the kernels' argument types (for :func:`typed_kernels`).
+ARG_INFO = "-cl-kernel-arg-info"
+
+
+def typed_kernels(prg, names, structs=None) -> dict:
+    """``{name: kernel}`` of ``prg`` with the types of their by-value arguments set
+    (``set_scalar_arg_dtypes``, from the argument info of a program built with :data:`ARG_INFO`);
+    ``structs``: the NumPy dtype of each struct type passed by value (by its OpenCL name).
+
+    Why: pyopencl then packs a launch's scalars in one go. Untyped, every NumPy scalar argument cost
+    ~6 µs and every ``float8`` ~18 µs of host time on PoCL (an 11-argument launch 64 µs against 9;
+    the ToF estimate's 25 launches spent ~2 ms in their argument lists, measured).
+    """
+    import pyopencl as cl
+    import pyopencl.cltypes as clt
+
+    out = {}
+    for n in names:
+        k = getattr(prg, n)
+        types = []
+        for i in range(k.num_args):
+            name = k.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip()
+            qual = k.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER)
+            if name.endswith("*") or qual != cl.kernel_arg_address_qualifier.PRIVATE:
+                types.append(None)                       # a buffer or local memory
+            elif name in (structs or {}):
+                types.append(structs[name])
+            elif hasattr(clt, name):
+                types.append(getattr(clt, name))         # float8, float16, ...
+            else:
+                types.append(np.dtype({"int": np.int32, "uint": np.uint32, "float": np.float32, "double": np.float64,
+                                       "long": np.int64, "ulong": np.uint64, "char": np.int8, "uchar": np.uint8,
+                                       "short": np.int16, "ushort": np.uint16}[name]))
+        k.set_scalar_arg_dtypes(types)
+        out[n] = k
+    return out
+
+
 def list_devices():
     """``[(label, device)]`` for every OpenCL device; label = ``"<platform>: <device>"``."""
     import pyopencl as cl
@@ -99,9 +137,9 @@ class OpenCLBackend(KernelBackend):
         # fresh memory (the H100's plain estimate spent more time outside its kernels than in them).
         self.pool = MemoryPool(ImmediateAllocator(self.queue))
         self.is_cpu = bool(self.device.type & cl.device_type.CPU)
-        opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={0 if self.is_cpu else 1}"]
+        opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={0 if self.is_cpu else 1}", ARG_INFO]
         self.prg = cl.Program(self.ctx, kernel_source()).build(options=opts)
-        self.k = {n: getattr(self.prg, n) for n in KERNELS}
+        self.k = typed_kernels(self.prg, KERNELS, {"slab_t": SLAB_DTYPE, "bands_t": BANDS_DTYPE})
         # Reductions: a fixed number of work-groups, so partials (and their sum) never change order.
         self.groups = max(1, (4 if self.is_cpu else 16) * self.device.max_compute_units)
         self.label = f"{self.device.platform.name.strip()}: {self.device.name.strip()}"

@@ -11,7 +11,7 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
-from .backend import WG, OpenCLBackend, kernel_source
+from .backend import ARG_INFO, WG, OpenCLBackend, kernel_source, typed_kernels
 
 __all__ = ["richardson_lucy_planes"]
 
@@ -21,8 +21,8 @@ KERNELS = ("rl_ratio", "rl_norm", "rl_update")
 
 def _kernels(be: OpenCLBackend) -> Dict[str, object]:
     if id(be) not in _programs:
-        prg = be.cl.Program(be.ctx, kernel_source(("deconv.cl",))).build()
-        _programs[id(be)] = {n: getattr(prg, n) for n in KERNELS}
+        prg = be.cl.Program(be.ctx, kernel_source(("deconv.cl",))).build(options=[ARG_INFO])
+        _programs[id(be)] = typed_kernels(prg, KERNELS)
     return _programs[id(be)]
 
 

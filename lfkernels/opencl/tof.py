@@ -68,9 +68,21 @@ class _Level:
     K: np.ndarray
     shape: Tuple[int, int]          # (H, W)
     data: object                    # float8 per pixel (tof.cl)
-    usable: np.ndarray              # (H, W) bool, host copy
+    mask: np.ndarray                # (H, W) uint8, the host copy of tof_cols' usable (filled by `event`)
     cam: np.ndarray                 # the camera as a float8 argument (tof.cl)
     k: Dict[str, object]            # the kernels (built for the level's filter radius)
+    event: object = None            # the mask's download, until it is waited for
+    inputs: object = None           # host images the pyramid's kernels read in place (alive until `event`)
+    _usable: Optional[np.ndarray] = None
+
+    @property
+    def usable(self) -> np.ndarray:
+        """(H, W) bool, host copy. The pyramid does not wait for its kernels: the first look does (so the
+        host validates the next frame while the device builds this one's levels)."""
+        if self._usable is None:
+            self.event.wait()
+            self._usable, self.event, self.inputs = self.mask.view(bool), None, None
+        return self._usable
 
     @property
     def n_valid(self) -> int:
@@ -112,14 +124,14 @@ class OpenCLToF(ToFStages):
             raise ValueError(f"filters: the OpenCL ToF kernels take filters of 3 to {2 * MAX_RADIUS + 1} taps, "
                              f"got {2 * radius + 1} (use backend='numpy' for longer ones)")
         if radius not in self._programs:
-            from .backend import kernel_source
+            from .backend import ARG_INFO, kernel_source, typed_kernels
 
             src = kernel_source(SOURCES)
             opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
                     f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if self.be.is_cpu else 1}", f"-DTOF_R={radius}",
-                    f"-DTOF_BUILTINS={int(self.be.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}"]
+                    f"-DTOF_BUILTINS={int(self.be.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}", ARG_INFO]
             prg = self.cl.Program(self.be.ctx, src).build(options=opts)
-            self._programs[radius] = {n: getattr(prg, n) for n in KERNELS}
+            self._programs[radius] = typed_kernels(prg, KERNELS)
         return self._programs[radius]
 
     def _buf(self, nbytes: int):
@@ -170,7 +182,7 @@ class OpenCLToF(ToFStages):
         bufs = [self._input(a) for a in host]            # `host` stays alive until q.finish() below
         bI, bZ = bufs[:2]
         bS = bufs[2] if not mode else bZ                 # (unread unless mode is 0)
-        out, masks = [], []
+        out = []
         for lev in range(levels):
             if lev:
                 h, w = H // 2, W // 2
@@ -187,12 +199,8 @@ class OpenCLToF(ToFStages):
             k["tof_cols"](q, *self._grid(W, H), rows, span, bZ, bS, np.int32(mode), np.int32(W), np.int32(H), P, D,
                           np.float32(max_jump), data, use)
             mask = np.empty((H, W), dtype=np.uint8)
-            self.cl.enqueue_copy(q, mask, use, is_blocking=False)
-            masks.append(mask)
-            out.append(_Level(np.asarray(K, dtype=np.float64), (H, W), data, mask, _vec(self._cam(K), 8), k))
-        q.finish()
-        for lev, m in zip(out[first:], masks):
-            lev.usable = m.astype(bool)
+            ev = self.cl.enqueue_copy(q, mask, use, is_blocking=False)
+            out.append(_Level(np.asarray(K, dtype=np.float64), (H, W), data, mask, _vec(self._cam(K), 8), k, ev, host))
         return out
 
     def level_arrays(self, level):
@@ -225,12 +233,14 @@ class OpenCLToF(ToFStages):
         pose_buf = self._put(table)
         r = self._buf(4 * 2 * K * N)
         # One pass: residual planes and their ranges; for a plain problem also both channels' sums.
+        # Planes that scales() sorts on the host come down with them (one synchronisation, not two).
         jobs = [(i, 0, W, 0, H) for i in range(K)]
-        acc, ranges = self._normal_launch(prob, pose_buf, r, None, jobs, None, fused=True)
+        host_r = np.empty((2 * K, N), dtype=np.float32) if N <= HOST_SELECT else None
+        acc, ranges = self._normal_launch(prob, pose_buf, r, None, jobs, None, fused=True, host_r=host_r)
         lo = ranges[..., [0, 3]].min(axis=1)
         hi = ranges[..., [1, 4]].max(axis=1)
         cnt = ranges[..., [2, 5]].astype(np.float64).sum(axis=1)
-        batch = _Batch(prob, K, pose_buf, r, np.stack([lo, hi, cnt], axis=-1), acc if prob.fused else None)
+        batch = _Batch(prob, K, pose_buf, r, np.stack([lo, hi, cnt], axis=-1), acc if prob.fused else None, host_r)
         return [_Lin(batch, i) for i in range(K)]
 
     def _small_groups(self, planes: int, N: int):
@@ -265,11 +275,9 @@ class OpenCLToF(ToFStages):
         out: List[List[float]] = [[] for _ in lins]
         for batch, idx in _by_batch(lins):
             k, N = batch.prob.f0.k, batch.prob.f0.n_pixels
-            if N <= HOST_SELECT:
+            if batch.host_r is not None:          # N <= HOST_SELECT: downloaded with the linearisation
                 planes = [(i, pl) for i in idx for _, pl in self._planes(lins[i])]
-                r = np.empty((2 * batch.K, N), dtype=np.float32)
-                self.cl.enqueue_copy(self.be.queue, r, batch.r)
-                for (i, _), sc in zip(planes, _mad_scales(r[[pl for _, pl in planes]])):
+                for (i, _), sc in zip(planes, _mad_scales(batch.host_r[[pl for _, pl in planes]])):
                     out[i].append(sc)
                 continue
             where = []       # median problems: (lin index, plane, count, lo, hi)
@@ -334,11 +342,12 @@ class OpenCLToF(ToFStages):
         return out
 
     def _normal_launch(self, prob: _Prob, pose_buf, r, scales: Optional[Dict[int, Sequence[float]]], jobs, kind,
-                       fused: bool = False):
+                       fused: bool = False, host_r: Optional[np.ndarray] = None):
         """tof_normal over ``jobs`` = [(candidate, x0, x1, y0, y1)], one launch: the 60 summed partials of
         each job (both channels' 30, index order: deterministic) and, when fused, each work-group's
         (min, max, count) of the residual planes it wrote, (jobs, groups, 8). ``fused`` on a robust
-        problem writes the residuals only (no rows are summed)."""
+        problem writes the residuals only (no rows are summed). ``host_r``: download the residual
+        planes into it too."""
         k = prob.f0.k
         H, W = prob.f0.shape
         H1, W1 = prob.f1.shape
@@ -361,6 +370,8 @@ class OpenCLToF(ToFStages):
         self.cl.enqueue_copy(self.be.queue, acc, parts, is_blocking=not fused)
         rng = None
         if fused:
+            if host_r is not None:
+                self.cl.enqueue_copy(self.be.queue, host_r, r, is_blocking=False)
             rng = np.empty((len(jobs), groups, 8), dtype=np.float32)
             self.cl.enqueue_copy(self.be.queue, rng, ranges)
         return acc.sum(axis=1), rng
@@ -427,6 +438,7 @@ class _Batch:
     r: object                       # 2K planes of N residuals (tof.cl)
     minmax: np.ndarray              # (K, 2, 3): lo, hi, finite count per candidate and plane
     acc: Optional[np.ndarray] = None  # (K, 60): fused linearisation's per-channel sums with 1/σ_c² (tof_normal)
+    host_r: Optional[np.ndarray] = None  # (2K, N): host copy of r, for planes of at most HOST_SELECT pixels
 
 
 @dataclass
