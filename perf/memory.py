@@ -8,7 +8,6 @@ Each backend runs in its own process. Usage: python perf/memory.py [backend ...]
 from __future__ import annotations
 
 import json
-import resource
 import subprocess
 import sys
 

@@ -3,8 +3,8 @@
 Usage::
 
     python perf/tof_compare.py [--data ../shared/data] [--out tof-compare] [--fractions 0.1 0.2 0.3]
-                               [--seeds 3] [--repeat 3] [--backends numpy opencl] [--no-plot]
-                               [--skip-icl] [--skip-synthetic]
+                               [--seeds 3] [--repeat 3] [--backends numpy opencl] [--finest-levels 0 1]
+                               [--no-plot] [--skip-icl] [--skip-synthetic]
 
 Methods (every one on every pair):
 
@@ -12,7 +12,8 @@ Methods (every one on every pair):
 * ``ours plain`` — ``robust=False`` (noise-weighted least squares, pyramid, re-warping),
 * ``ours one-shot`` — ``one_shot=True`` (the paper's single closed-form solve),
   each on every backend of ``--backends`` (``numpy``: the float64 reference; ``opencl``: the kernels of
-  ``kernels/tof.cl`` on PoCL — named ``ours robust [opencl]`` etc.),
+  ``kernels/tof.cl`` on PoCL — named ``ours robust [opencl]`` etc.) and at every ``--finest-levels``
+  (``finest_level=1``, the estimate at half resolution, is named ``ours robust ½``),
 * ``cv2 RGB_DEPTH`` / ``cv2 DEPTH`` — ``cv2.Odometry(cv2.OdometryType_RGB_DEPTH | _DEPTH, settings,
   cv2.OdometryAlgoType_COMMON)`` with default settings except the camera matrix, fed float32 depth in
   metres (0 = invalid; float metres also avoid OpenCV's silent ÷5000 for depth maxima above 10) and
@@ -30,6 +31,13 @@ each pair; medians over pairs. Time: wall-clock of the estimator call alone (fra
 ``compute`` including its own frame preparation): the best of ``--repeat`` calls per pair (robust to
 other load on a shared machine), median over pairs, after one untimed warm-up call per method. Both
 libraries use their default threading on this machine (the load average is recorded in the JSON).
+
+Tracking time (ICL): frame-to-frame odometry prepares each frame once, and both libraries can: ours
+``tof.prepare_frame`` + ``tof.estimate_frames``, OpenCV ``cv2.OdometryFrame`` + ``Odometry.prepareFrame``
++ ``compute(srcFrame, dstFrame)`` (checked to give the same ``Rt`` as ``compute`` on the images). A pair's
+tracking time is its new frame's preparation plus the estimate (the previous frame prepared already):
+best of ``--repeat``, median over pairs; the estimates are those of the pair timings (the same
+numbers, checked in the JSON's ``tracking_twist_diff``).
 
 Data: the consecutive ICL-NUIM pairs of ``rgbd/icl_livingroom1`` (ground truth ``trajectory.log``),
 then synthetic pairs (:func:`lfkernels.tof.make_rgbd_scene`, 160×120, camera motion 2.7 cm / 0.45°,
@@ -66,6 +74,8 @@ from lfkernels.tof.odometry import KINECT_SIGMA  # noqa: E402
 from lfkernels.tof.trajectory import pose_error  # noqa: E402
 
 OURS = {"ours robust": {"robust": True}, "ours plain": {"robust": False}, "ours one-shot": {"one_shot": True}}
+#: Suffix of a method name per finest level.
+LEVEL_NAME = {0: "", 1: " ½", 2: " ¼"}
 CV_TYPES = {"cv2 RGB_DEPTH": "OdometryType_RGB_DEPTH", "cv2 DEPTH": "OdometryType_DEPTH"}
 METHODS = list(OURS) + list(CV_TYPES)     # extended by make_estimators with the other backends
 #: Synthetic noise: Kinect v1 range noise, 8-bit-like intensity noise.
@@ -95,16 +105,24 @@ def _matrix(twist) -> np.ndarray:
     return T
 
 
-def make_estimators(backends=("numpy",)) -> Dict[str, Callable[[Pair], dict]]:
+def _ours_name(name: str, be: str, level: int) -> str:
+    return name + LEVEL_NAME[level] + ("" if be == "numpy" else f" [{be}]")
+
+
+def _result(est) -> dict:
+    return {"T": est.matrix if est.ok else np.full((4, 4), np.nan), "ok": bool(est.ok), "solves": int(est.iterations)}
+
+
+def make_estimators(backends=("numpy",), levels=(0,)) -> Dict[str, Callable[[Pair], dict]]:
     """``name -> f(pair) -> {"T": 4×4 pose of camera 1 in camera 0 (NaN if failed), "ok", "raw"?}``."""
     out: Dict[str, Callable[[Pair], dict]] = {}
     for be in backends:
-        for name, kw in OURS.items():
-            def ours(p: Pair, kw=kw, be=be):
-                est = tof.estimate_motion(p.I0, p.Z0, p.I1, p.Z1, p.K, backend=be, **kw)
-                return {"T": est.matrix if est.ok else np.full((4, 4), np.nan), "ok": bool(est.ok),
-                        "solves": int(est.iterations)}
-            out[name if be == "numpy" else f"{name} [{be}]"] = ours
+        for lev in levels:
+            for name, kw in OURS.items():
+                def ours(p: Pair, kw=kw, be=be, lev=lev):
+                    return _result(tof.estimate_motion(p.I0, p.Z0, p.I1, p.Z1, p.K, backend=be, finest_level=lev,
+                                                       **kw))
+                out[_ours_name(name, be, lev)] = ours
     for name, attr in CV_TYPES.items():
         typ = getattr(cv2, attr)
 
@@ -122,6 +140,65 @@ def make_estimators(backends=("numpy",)) -> Dict[str, Callable[[Pair], dict]]:
             return {"T": T, "ok": bool(ok), "raw": Rt}
         out[name] = cv
     METHODS[:] = list(out)
+    return out
+
+
+def make_trackers(backends=("numpy",), levels=(0,)) -> Dict[str, tuple]:
+    """``name -> (prepare(I, Z, grey, depth32, K) -> frame, estimate(frame0, frame1) -> result)``: frame-to-frame
+    use, each frame prepared once (module docstring)."""
+    out: Dict[str, tuple] = {}
+    for be in backends:
+        for lev in levels:
+            for name, kw in OURS.items():
+                fkw = {"backend": be, "finest_level": lev, **({"levels": lev + 1} if kw.get("one_shot") else {})}
+
+                def prep(I, Z, g, d, K, fkw=fkw):
+                    return tof.prepare_frame(I, Z, K, **fkw)
+
+                def est(F0, F1, kw=kw):
+                    return _result(tof.estimate_frames(F0, F1, **kw))
+                out[_ours_name(name, be, lev)] = (prep, est)
+    for name, attr in CV_TYPES.items():
+        typ = getattr(cv2, attr)
+        odo = {}
+
+        def prep(I, Z, g, d, K, typ=typ, odo=odo):
+            if "o" not in odo:
+                s = cv2.OdometrySettings()
+                s.setCameraMatrix(np.asarray(K, np.float32))
+                odo["o"] = cv2.Odometry(typ, s, cv2.OdometryAlgoType_COMMON)
+            f = cv2.OdometryFrame(d) if typ == cv2.OdometryType_DEPTH else cv2.OdometryFrame(d, g)
+            odo["o"].prepareFrame(f)
+            return f
+
+        def est(F0, F1, odo=odo):
+            ok, Rt = odo["o"].compute(F0, F1)
+            return {"T": np.linalg.inv(np.asarray(Rt, np.float64)) if ok else np.full((4, 4), np.nan), "ok": bool(ok)}
+        out[name] = (prep, est)
+    return out
+
+
+def run_tracking(pairs: List[Pair], trackers, repeat: int, log) -> Dict[str, dict]:
+    """Per method: the median over consecutive ``pairs`` of the best-of-``repeat`` time to prepare a pair's new
+    frame and estimate against the previous (prepared) one; and each pair's pose."""
+    out: Dict[str, dict] = {}
+    for m, (prep, est) in trackers.items():
+        p0 = pairs[0]
+        prev = prep(p0.I0, p0.Z0, p0.g0, p0.d0, p0.K)
+        est(prev, prep(p0.I1, p0.Z1, p0.g1, p0.d1, p0.K))          # untimed warm-up
+        secs, poses = [], []
+        for p in pairs:
+            times = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                cur = prep(p.I1, p.Z1, p.g1, p.d1, p.K)
+                r = est(prev, cur)
+                times.append(time.perf_counter() - t0)
+            secs.append(min(times))
+            poses.append(r["T"].tolist())
+            prev = cur
+        out[m] = {"seconds": float(np.median(secs)), "per_pair_seconds": secs, "T": poses}
+        log(f"tracking {m}: {1e3 * out[m]['seconds']:.1f} ms / pair")
     return out
 
 
@@ -185,14 +262,18 @@ def _f(x, fmt):
     return "–" if x != x else format(x, fmt)
 
 
-def icl_table(summ: Dict[str, dict]) -> str:
+def icl_table(summ: Dict[str, dict], track: Dict[str, dict]) -> str:
     ref = summ["cv2 RGB_DEPTH"]["seconds"]
-    lines = ["| method | t err median [mm] | rot err median [°] | t err max [mm] | time / pair median [s] | "
-             "speed vs cv2 RGB_DEPTH | ok pairs |", "|---|---|---|---|---|---|---|"]
+    tref = track.get("cv2 RGB_DEPTH", {}).get("seconds", float("nan"))
+    lines = ["| method | t err median [mm] | rot err median [°] | t err max [mm] | time / pair median [ms] | "
+             "speed vs cv2 RGB_DEPTH | tracking: time / pair [ms] | tracking: speed vs cv2 RGB_DEPTH | ok pairs |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for m, s in summ.items():
+        t = track.get(m, {}).get("seconds", float("nan"))
         lines.append(f"| {m} | {_f(s['t_err_mm'], '.3f')} | {_f(s['rot_err_deg'], '.4f')} | "
-                     f"{_f(s['t_err_mm_max'], '.3f')} | {_f(s['seconds'], '.3f')} | "
-                     f"{_f(ref / s['seconds'], '.2f')}× | {s['ok']}/{s['pairs']} |")
+                     f"{_f(s['t_err_mm_max'], '.3f')} | {_f(1e3 * s['seconds'], '.1f')} | "
+                     f"{_f(ref / s['seconds'], '.2f')}× | {_f(1e3 * t, '.1f')} | {_f(tref / t, '.2f')}× | "
+                     f"{s['ok']}/{s['pairs']} |")
     return "\n".join(lines)
 
 
@@ -260,6 +341,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=int, default=3, help="timed calls per method and pair, the best counts (default 3)")
     p.add_argument("--backends", nargs="+", default=["numpy", "opencl"],
                    help="where our estimator runs (numpy, opencl, opencl:<device>; default numpy opencl)")
+    p.add_argument("--finest-levels", type=int, nargs="+", default=[0, 1], choices=sorted(LEVEL_NAME),
+                   help="finest_level of our estimates (default 0 1: full and half resolution)")
+    p.add_argument("--no-tracking", action="store_true", help="no tracking times on ICL")
     p.add_argument("--no-plot", action="store_true", help="no PNG")
     p.add_argument("--skip-icl", action="store_true")
     p.add_argument("--skip-synthetic", action="store_true")
@@ -276,7 +360,7 @@ def main(argv=None) -> int:
         if not args.quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    est = make_estimators(args.backends)
+    est = make_estimators(args.backends, args.finest_levels)
     env = {"python": platform.python_version(), "numpy": np.__version__, "opencv": cv2.__version__,
            "cpu_count": os.cpu_count(), "cv2_threads": cv2.getNumThreads(), "machine": platform.machine(),
            "processor": platform.processor() or platform.machine(), "command": " ".join(sys.argv),
@@ -296,7 +380,12 @@ def main(argv=None) -> int:
             res = run_pairs(pairs, est, args.repeat, "ICL", log)
             icl_s = {m: summary(r) for m, r in res.items()}
             report["icl"] = {"pairs": [p.name for p in pairs], "per_pair": res, "summary": icl_s}
-            md += [f"## ICL-NUIM living room 1: {len(pairs)} consecutive pairs (640×480)\n", icl_table(icl_s), ""]
+            track = {} if args.no_tracking else run_tracking(
+                pairs, make_trackers(args.backends, args.finest_levels), args.repeat, log)
+            for m, t in track.items():      # the same estimates as the pair calls (largest pose entry difference)
+                t["tracking_twist_diff"] = float(np.nanmax(np.abs(np.array(t["T"]) - np.array([r["T"] for r in res[m]]))))
+            report["icl"]["tracking"] = track
+            md += [f"## ICL-NUIM living room 1: {len(pairs)} consecutive pairs (640×480)\n", icl_table(icl_s, track), ""]
             conv = [(r["t_err_mm"], r["if_Rt_were_the_pose"]["t_err_mm"]) for r in res["cv2 RGB_DEPTH"] if r["ok"]]
             if conv:
                 a, b = np.median(conv, axis=0)

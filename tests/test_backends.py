@@ -281,3 +281,29 @@ def test_warp_kernels_compile_for_cuda(tmp_path):
     ptx = paths[0].read_text(errors="replace")
     for name in ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "histogram"):
         assert f".entry {name}_" in ptx, name
+
+
+def test_opencl_kernels_take_typed_scalar_arguments():
+    # typed_kernels sets every kernel's by-value argument types from the program's argument info, so a
+    # launch packs plain Python numbers (an untyped kernel refuses them) — the fast launch path
+    pytest.importorskip("pyopencl")
+    import pyopencl as cl
+    import pyopencl.cltypes as clt
+
+    from lfkernels.opencl.backend import ARG_INFO, typed_kernels
+
+    be = get_backend("opencl")
+    src = ("typedef struct { int a, b; } pair_t;\n"
+           "__kernel void f(__global float *o, const int n, const float s, const float8 v, const pair_t p) {"
+           " o[0] = n * s + v.s3 + p.b; }")
+    prg = cl.Program(be.ctx, src).build(options=[ARG_INFO])
+    k = typed_kernels(prg, ["f"], {"pair_t": np.dtype([("a", np.int32), ("b", np.int32)])})["f"]
+    out = np.zeros(1, np.float32)
+    buf = cl.Buffer(be.ctx, cl.mem_flags.READ_WRITE, 4)
+    v = np.array(tuple(float(i) for i in range(8)), dtype=clt.float8)
+    p = np.array((1, 10), dtype=[("a", np.int32), ("b", np.int32)])
+    k(be.queue, (1,), None, buf, 3, 0.5, v, p)
+    cl.enqueue_copy(be.queue, out, buf)
+    assert out[0] == 3 * 0.5 + 3.0 + 10
+    with pytest.raises(Exception):
+        cl.Kernel(prg, "f")(be.queue, (1,), None, buf, 3, 0.5, v, p)  # untyped: a Python int is refused

@@ -148,3 +148,13 @@ def test_tof_odometry_on_the_opencl_kernels_matches_numpy(synthetic_folder, tmp_
         assert np.abs(A[:3, 3] - B[:3, 3]).max() < 1e-5
     assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--quiet", "--backend", "vulkan"]) == 1
     assert "--backend" in capsys.readouterr().err
+
+
+def test_tof_odometry_at_half_resolution(synthetic_folder, tmp_path, capsys):
+    root, _ = synthetic_folder
+    code = main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--out", str(tmp_path / "h.txt"), "--quiet",
+                 "--plain", "--finest-level", "1"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "finest level 1 (1/2 resolution)" in text
+    assert len(io.read_tum_trajectory(tmp_path / "h.txt")[1]) >= 2

@@ -188,8 +188,10 @@ def test_outputs_match_reference():
 
 @pytest.mark.parametrize("kw", [dict(robust=True), dict(robust=False), dict(one_shot=True),
                                 dict(robust="cauchy", channels="intensity"), dict(robust=True, channels="range"),
-                                dict(robust=True, noise="uniform")],
-                         ids=["robust", "plain", "one-shot", "cauchy-intensity", "range", "uniform"])
+                                dict(robust=True, noise="uniform"), dict(robust=True, finest_level=1),
+                                dict(robust=False, finest_level=1), dict(robust=True, noise="tof")],
+                         ids=["robust", "plain", "one-shot", "cauchy-intensity", "range", "uniform", "robust-half",
+                              "plain-half", "tof"])
 def test_estimate_motion_opencl_matches_numpy(kw):
     opencl()
     c = case(0.3, seed=1)
@@ -214,3 +216,77 @@ def test_filters_longer_than_seven_taps_refused_by_the_kernels():
     c = case()
     with pytest.raises(ValueError, match="filters: the OpenCL ToF kernels take filters of 3 to 7 taps"):
         tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=opencl(), filters=gaussian_derivative(1.5, radius=4))
+
+
+def test_pyramid_below_first_is_only_downsampled():
+    # first=1: no entry for level 0, and levels 1… equal those of the full pyramid (bit for bit)
+    c = case(0.3)
+    I0, _, Z0, v0, _, _, K = check_rgbd_pair(c.I0, c.Z0, c.I1, c.Z1, c.K, dtype=np.float32)
+    pair = farid_simoncelli_5()
+    for st in (NumpyToF(), opencl()):
+        full = st.pyramid(I0, Z0, v0, "kinect", K, 3, pair, 0.1)
+        part = st.pyramid(I0, Z0, v0, "kinect", K, 3, pair, 0.1, first=1)
+        assert part[0] is None and len(part) == 3
+        for a, b in zip(full[1:], part[1:]):
+            x, y = st.level_arrays(a), st.level_arrays(b)
+            for name in x:
+                assert np.array_equal(x[name], y[name]), (st.name, name)
+
+
+@pytest.mark.parametrize("model", ["kinect", "uniform"])
+def test_noise_models_of_depth_computed_in_the_kernels(model):
+    # sigma given by name (computed where the kernels read Z) = the array of range_sigma; invalid depth may be
+    # NaN or 0 for the kernels (read as 0)
+    c = case(0.3)
+    Zh = c.Z0.copy()
+    Zh[40:55, 60:90] = np.nan                                  # holes: a block and scattered pixels
+    Zh[np.random.default_rng(3).random(Zh.shape) < 0.02] = 0.0
+    I0, _, Z0, v0, _, _, K = check_rgbd_pair(c.I0, Zh, c.I1, c.Z1, c.K, dtype=np.float32)
+    assert 0.02 < np.mean(~v0) < 0.2 and np.isnan(Z0[~v0]).all()
+    pair = farid_simoncelli_5()
+    st = opencl()
+    ref = st.pyramid(I0, Z0, v0, range_sigma(Z0, model), K, 3, pair, 0.1)
+    Zz = np.where(v0, Z0, 0.0).astype(np.float32)
+    for Zin in (Z0, Zz):
+        got = st.pyramid(I0, Zin, v0, model, K, 3, pair, 0.1)
+        for a, b in zip(ref, got):
+            x, y = st.level_arrays(a), st.level_arrays(b)
+            v = x["valid"]
+            assert np.array_equal(v, y["valid"])
+            for name in x:
+                assert np.array_equal(x[name][v], y[name][v]), name
+    with pytest.raises(ValueError, match="sigma: expected a noise model"):
+        st.pyramid(I0, Z0, v0, "tof", K, 2, pair, 0.1)
+
+
+def test_host_mad_from_one_sort_equals_sorting_the_deviations():
+    # opencl.tof._mad_scales takes the deviations' median by bisection over two sorted runs: the same
+    # order statistics as sorting |x - m| (ties, all-equal rows, NaN gaps, empty rows, one value)
+    from lfkernels.opencl.tof import _mad_scales
+
+    def by_sorting(r):
+        out = []
+        for row in r:
+            v = row[np.isfinite(row)]
+            if not v.size:
+                out.append(float("nan"))
+                continue
+            s = np.sort(v)
+            lo, hi = (v.size - 1) // 2, v.size // 2
+            m = np.float32(0.5 * (float(s[lo]) + float(s[hi])))
+            d = np.sort(np.abs(v - m))
+            out.append(1.4826 * 0.5 * (float(d[lo]) + float(d[hi])))
+        return out
+
+    rng = np.random.default_rng(7)
+    for _ in range(400):
+        r = (rng.standard_normal((3, int(rng.integers(1, 80)))) * rng.choice([1e-3, 1.0, 50.0])).astype(np.float32)
+        if rng.random() < 0.5:
+            r = np.round(r * 4) / 4                              # ties
+        if rng.random() < 0.2:
+            r[1] = r[1, 0]                                       # a row of equal values
+        r[rng.random(r.shape) < rng.random() * 0.7] = np.nan
+        if rng.random() < 0.1:
+            r[2] = np.nan                                        # a row without any value
+        a, b = by_sorting(r), _mad_scales(r)
+        assert all(x == y or (x != x and y != y) for x, y in zip(a, b)), (a, b, r)

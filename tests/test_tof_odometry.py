@@ -145,14 +145,15 @@ def test_icl_consecutive_pairs_median_error_below_1mm_and_002deg():
 
 
 # ------------------------------------------------------------------------------------ prepared frames
-@pytest.mark.parametrize("kw", [{}, {"robust": False}, {"one_shot": True}, {"noise": "tof"}, {"noise": "uniform"}],
-                         ids=["robust", "plain", "one-shot", "tof", "uniform"])
+@pytest.mark.parametrize("kw", [{}, {"robust": False}, {"one_shot": True}, {"noise": "tof"}, {"noise": "uniform"},
+                                {"robust": False, "finest_level": 1}, {"one_shot": True, "finest_level": 1}],
+                         ids=["robust", "plain", "one-shot", "tof", "uniform", "plain-half", "one-shot-half"])
 def test_prepared_frames_give_estimate_motions_result(kw):
     # estimate_motion is prepare_frame on both frames + estimate_frames: bit-identical twists (one-shot
     # uses level 0 of frames prepared with their full pyramids, too)
     c = room(0.3, 0)
-    frame_kw = {k: v for k, v in kw.items() if k == "noise"}
-    solve_kw = {k: v for k, v in kw.items() if k != "noise"}
+    frame_kw = {k: v for k, v in kw.items() if k in ("noise", "finest_level")}
+    solve_kw = {k: v for k, v in kw.items() if k not in frame_kw}
     a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, **kw)
     F0 = tof.prepare_frame(c.I0, c.Z0, c.K, **frame_kw)
     F1 = tof.prepare_frame(c.I1, c.Z1, c.K, **frame_kw)
@@ -173,6 +174,8 @@ def test_prepared_frames_must_match():
         tof.estimate_frames(F0, tof.prepare_frame(c.I1, c.Z1, c.K * [[1.01], [1.0], [1.0]]))
     with pytest.raises(ValueError, match="F1: filters"):
         tof.estimate_frames(F0, tof.prepare_frame(c.I1, c.Z1, c.K, filters="central"))
+    with pytest.raises(ValueError, match="F1: finest_level 1 does not match F0's 0"):
+        tof.estimate_frames(F0, tof.prepare_frame(c.I1, c.Z1, c.K, finest_level=1))
     with pytest.raises(TypeError, match="F1: expected an RGBDFrame"):
         tof.estimate_frames(F0, (c.I1, c.Z1))
     with pytest.raises(ValueError, match="Z: shape"):
@@ -210,3 +213,62 @@ def test_track_prepares_each_frame_once_and_matches_pairwise(tmp_path, monkeypat
             assert np.array_equal(s.matrix, est.matrix)
     with pytest.raises(ValueError, match="amplitude"):
         trajectory.track(seq, amplitude=frames[0][0])
+
+
+# ------------------------------------------------------------------------------------ finest level
+def test_finest_level_estimates_at_half_resolution():
+    # finest_level=1 iterates levels n-1 … 1 only: the result is at half resolution, and equals an estimate
+    # on frames block-averaged by hand (2×2 means, depth blocks with an edge dropped) with K scaled —
+    # exactly under uniform range noise (Kinect's σ = Z² is block-averaged by the pyramid, not squared
+    # from the averaged depth: 1e-9 apart)
+    from lfkernels.tof._image import downsample_depth, downsample_intensity
+    from lfkernels.tof.camera import scale_intrinsics
+
+    c = tof.make_rgbd_scene(shape=(240, 320), focal=300.0, range_noise=KINECT, intensity_noise=0.005, seed=2)
+    est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, robust=False, finest_level=1, noise="uniform")
+    assert est.ok and est.finest_level == 1 and est.levels == 3
+    assert est.valid.shape == (120, 160) and est.weights is None
+
+    def half(I, Z):
+        v = np.isfinite(Z) & (Z > 0)
+        Zd, vd = downsample_depth(np.where(v, Z, 0.0), v, 0.1)
+        return downsample_intensity(I), np.where(vd, Zd, 0.0)
+
+    ref = tof.estimate_motion(*half(c.I0, c.Z0), *half(c.I1, c.Z1), scale_intrinsics(c.K, 0.5), robust=False,
+                              levels=2, noise="uniform")
+    np.testing.assert_allclose(est.twist, ref.twist, rtol=0, atol=1e-12)
+    t, r = terr(est, c)
+    assert t < 1e-3 and np.degrees(r) < 0.02, (t, np.degrees(r))
+    rob = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=1)
+    assert rob.ok and rob.weights.shape == (120, 160, 2)
+    one = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, one_shot=True, finest_level=1)
+    assert one.ok and one.levels == 2 and one.iterations == 1 and one.valid.shape == (120, 160)
+
+
+def test_finest_level_refused_when_out_of_range():
+    c = room(0.0, 0)          # 160×120: 2 levels
+    for bad in (-1, 1.5, True, "1"):
+        with pytest.raises(ValueError, match="finest_level: expected a non-negative integer"):
+            tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=bad)
+    with pytest.raises(ValueError, match=r"finest_level: expected 0 … 1 \(the pyramid has 2 levels\), got 2"):
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=2)
+    with pytest.raises(ValueError, match="finest_level: 4 leaves a level too small"):
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=4, one_shot=True)
+    with pytest.raises(ValueError, match=r"iterations: expected one value or 1"):
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=1, iterations=[5, 5])
+
+
+def test_icl_at_half_resolution_median_error_below_1mm_and_002deg():
+    # the fast setting of the speed comparison (perf/tof_compare.py: "ours plain ½"); measured here
+    # 0.25 mm / 0.005° median (full resolution: 0.16 mm / 0.0035°)
+    from lfkernels.tof import io
+
+    seq = io.load_rgbd_folder(requires_data("rgbd", "icl_livingroom1"))
+    e = []
+    for a, b in seq.pairs():
+        est = tof.estimate_motion(*seq.frame(a), *seq.frame(b), seq.K, robust=False, finest_level=1)
+        gt = seq.true_twist(a, b)
+        assert est.ok, est.reason
+        e.append((np.linalg.norm(est.twist[:3] - gt[:3]), np.linalg.norm(est.twist[3:] - gt[3:])))
+    e = np.array(e)
+    assert np.median(e[:, 0]) <= 1e-3 and np.degrees(np.median(e[:, 1])) <= 0.02, e

@@ -62,22 +62,32 @@ def typed_kernels(prg, names, structs=None) -> dict:
     for n in names:
         k = getattr(prg, n)
         types = []
-        for i in range(k.num_args):
-            name = k.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip()
-            qual = k.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER)
+        try:
+            info = [(k.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip(),
+                     k.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER)) for i in range(k.num_args)]
+        except cl.Error:                # a driver without argument info: untyped (slower launches, same results)
+            out[n] = k
+            continue
+        for name, qual in info:
+            name = name.removeprefix("struct ").strip()
             if name.endswith("*") or qual != cl.kernel_arg_address_qualifier.PRIVATE:
                 types.append(None)                       # a buffer or local memory
             elif name in (structs or {}):
                 types.append(structs[name])
+            elif name in _SCALARS:
+                types.append(np.dtype(_SCALARS[name]))
             elif hasattr(clt, name):
                 types.append(getattr(clt, name))         # float8, float16, ...
-            else:
-                types.append(np.dtype({"int": np.int32, "uint": np.uint32, "float": np.float32, "double": np.float64,
-                                       "long": np.int64, "ulong": np.uint64, "char": np.int8, "uchar": np.uint8,
-                                       "short": np.int16, "ushort": np.uint16}[name]))
-        k.set_scalar_arg_dtypes(types)
+            else:                                        # a type this table lacks: untyped, as above
+                break
+        else:
+            k.set_scalar_arg_dtypes(types)
         out[n] = k
     return out
+
+
+_SCALARS = {"int": np.int32, "uint": np.uint32, "float": np.float32, "double": np.float64, "long": np.int64,
+            "ulong": np.uint64, "char": np.int8, "uchar": np.uint8, "short": np.int16, "ushort": np.uint16}
 
 
 def list_devices():

@@ -175,15 +175,17 @@ def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None,
     out = arr.astype(dtype)
     if depth_scale is not None:
         out /= dtype(depth_scale) if dtype is np.float32 else float(depth_scale)
-    # Fast path (one min and one max that skip NaN): no negative and no infinite sample, so the valid
-    # samples are exactly those > 0. Otherwise the slow path finds and names what is wrong.
-    with np.errstate(invalid="ignore"):
-        lo, hi = (float(np.nanmin(out)), float(np.nanmax(out))) if out.size and not np.all(np.isnan(out)) \
-            else (np.nan, np.nan)
+    # Fast path (one min and one max that skip NaN — fmin/fmax give NaN only when every sample is NaN):
+    # no negative and no infinite sample, so the valid samples are exactly those > 0. Otherwise the
+    # slow path finds and names what is wrong.
+    lo, hi = (float(np.fmin.reduce(out, axis=None)), float(np.fmax.reduce(out, axis=None))) if out.size \
+        else (np.nan, np.nan)
     if lo >= 0 and np.isfinite(hi):
         with np.errstate(invalid="ignore"):
             valid = out > 0
         zmax = hi
+        if lo > 0:                  # the invalid samples are NaN already
+            return _depth_limits(out, valid, zmax, depth_scale, name)
     else:
         finite = np.isfinite(out)
         negative = (out < 0) & finite          # -inf is invalid, not negative
@@ -192,12 +194,16 @@ def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None,
                              "be 0 or NaN")
         valid = finite & (out > 0)
         zmax = float(np.max(out, where=valid, initial=0.0))
+    np.copyto(out, np.nan, where=~valid)
+    return _depth_limits(out, valid, zmax, depth_scale, name)
+
+
+def _depth_limits(out, valid, zmax: float, depth_scale, name: str):
     if not zmax > 0:
         raise ValueError(f"{name}: no valid depth (every sample is 0, NaN or infinite)")
     if depth_scale is None and zmax > MAX_METRIC_DEPTH:
         raise ValueError(f"{name}: maximum depth {zmax:g} looks like millimetres (> {MAX_METRIC_DEPTH:g} m); "
                          "pass depth in metres or an explicit depth_scale (raw units per metre, e.g. 1000)")
-    out[~valid] = np.nan
     return out, valid
 
 

@@ -77,7 +77,7 @@ from ..geometry import compose, pose_from_twist, twist_from_pose
 from ..reference.filters import FilterPair, central_difference, farid_simoncelli_5
 from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
-from .camera import as_depth, as_intensity, check_intrinsics, check_rgbd_pair, check_shape
+from .camera import as_depth, as_intensity, check_intrinsics, check_shape
 from .rows import constraint_rows, point_gradients
 from .stages import ToFStages, get_tof_stages, model_sigma
 
@@ -312,16 +312,24 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     Odometry
     """
     st = get_tof_stages(backend)
-    I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale, st.dtype)
     kind = _solver_kind(robust, one_shot, channels, tol)
     pair = _frame_options(noise, max_depth_jump, filters)
-    s0 = _frame_sigma(I0, Z0, noise, amplitude, "I0")
+    K = check_intrinsics(K)
+    # The rules of check_rgbd_pair, frame by frame: a kernel backend builds frame 0's pyramid while the
+    # host validates frame 1 (the shapes are all checked first).
+    I0 = as_intensity(I0, "I0", st.dtype)
+    for name, arr in (("Z0", Z0), ("I1", I1), ("Z1", Z1)):
+        check_shape(arr, I0.shape, name, "I0")
+    Z0, v0 = as_depth(Z0, "Z0", depth_scale, st.dtype)
+    n_levels, finest = _n_levels(levels, one_shot, I0.shape, pair, finest_level)
+    f0 = _frame(st, I0, Z0, v0, _frame_sigma(I0, Z0, noise, amplitude, "I0"), K, n_levels, finest, pair,
+                max_depth_jump, noise)
+    I1 = as_intensity(I1, "I1", st.dtype)
+    Z1, v1 = as_depth(Z1, "Z1", depth_scale, st.dtype)
     # Frame 1's σ only decides which of its pixels a warp may sample (σ finite and > 0): its own
     # amplitude — its intensity, as prepare_frame takes it — or, when `amplitude` (frame 0's) is given,
     # every pixel.
     s1 = "uniform" if noise == "tof" and amplitude is not None else _frame_sigma(I1, Z1, noise, None, "I1")
-    n_levels, finest = _n_levels(levels, one_shot, I0.shape, pair, finest_level)
-    f0 = _frame(st, I0, Z0, v0, s0, K, n_levels, finest, pair, max_depth_jump, noise)
     f1 = _frame(st, I1, Z1, v1, s1, K, n_levels, finest, pair, max_depth_jump, noise)
     return _estimate(f0, f1, kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, "Z0")
 
