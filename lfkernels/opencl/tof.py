@@ -413,6 +413,10 @@ class OpenCLToF(ToFStages):
         k = lin.prob.f0.k
         H, W = lin.prob.f0.shape
         N = H * W
+        host_r = lin.batch.host_r
+        if not kind and host_r is not None:
+            # the used pixels are those with a finite residual (tof_weights' `used`), on the host copy
+            return None, np.isfinite(host_r[2 * lin.k]).reshape(H, W)
         w2, used = self._buf(8 * N), self._buf(N)
         wp = self._weight_params(lin, scales, kind) if kind else np.zeros(8, dtype=np.float32)
         k["tof_weights"](self.be.queue, ((N + WG - 1) // WG * WG,), (WG,), lin.batch.r, np.int32(lin.k), np.int32(N),
