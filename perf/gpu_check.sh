@@ -4,7 +4,7 @@
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
 # Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|all]
-# (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp)
+# (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution)
 set -u
 export WARP_CACHE_PATH=/tmp/warpcache
 out=${OUT:-/tmp}
@@ -16,6 +16,8 @@ if [ "$what" = tof ]; then
   python -m pytest tests/test_tof_warp.py -q -rs -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_warp.txt"
   python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
+  python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --finest-level 1 \
+    --out "$out/tof_speed_half.json" 2>&1 | grep -v Warning | tee "$out/tof_speed_half.txt"
   exit 0
 fi
 if [ "$what" != bench ]; then
