@@ -295,32 +295,40 @@ def synth_table(by_frac: Dict[float, Dict[str, dict]]) -> str:
     return "\n".join(lines)
 
 
-def plot(path: Path, icl: Dict[str, dict], by_frac: Dict[float, Dict[str, dict]]) -> None:
+def plot(path: Path, icl: Dict[str, dict], by_frac: Dict[float, Dict[str, dict]], backend: str) -> None:
+    """Bars of ``backend``'s methods and OpenCV's (every backend gives the same errors)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    mine = [m for m in METHODS if m.startswith("cv2") or (m.endswith(f" [{backend}]") if backend != "numpy"
+                                                           else "[" not in m)]
+    icl = {m: icl[m] for m in mine if m in icl}
+    by_frac = {f: {m: v[m] for m in mine} for f, v in by_frac.items()}
+    methods = mine
+
     ncol = (1 if icl else 0) + (1 if by_frac else 0)
     fig, axes = plt.subplots(1, ncol, figsize=(6.5 * ncol, 4.2), constrained_layout=True, squeeze=False)
     axes = list(axes[0])
-    colours = {m: plt.get_cmap("tab10")(i % 10) for i, m in enumerate(METHODS)}
+    colours = {m: plt.get_cmap("tab10")(i % 10) for i, m in enumerate(methods)}
     if icl:
         ax = axes.pop(0)
         ms = list(icl)
         ax.bar(range(len(ms)), [icl[m]["t_err_mm"] for m in ms], color=[colours[m] for m in ms])
         for i, m in enumerate(ms):
-            ax.text(i, icl[m]["t_err_mm"], f"{icl[m]['seconds']:.2f} s", ha="center", va="bottom", fontsize=8)
-        ax.set_xticks(range(len(ms)), ms, rotation=20)
+            ax.text(i, icl[m]["t_err_mm"], f"{1e3 * icl[m]['seconds']:.0f} ms", ha="center", va="bottom", fontsize=8)
+        ax.set_xticks(range(len(ms)), [m.replace(f" [{backend}]", "") for m in ms], rotation=30, ha="right")
         ax.set_ylabel("median translation error [mm]")
-        ax.set_title("ICL-NUIM living room 1, consecutive pairs\n(labels: median time per pair)")
+        ax.set_title(f"ICL-NUIM living room 1, consecutive pairs, ours on {backend}\n"
+                     "(labels: median time per pair; ½: finest_level=1)")
     if by_frac:
         ax = axes.pop(0)
         fr = list(by_frac)
-        w = 0.8 / len(METHODS)
-        for j, m in enumerate(METHODS):
-            ax.bar(np.arange(len(fr)) + (j - (len(METHODS) - 1) / 2) * w,
-                   [max(by_frac[f][m]["t_err_mm"], 1e-3) for f in fr], w, label=m, color=colours[m])
+        w = 0.8 / len(methods)
+        for j, m in enumerate(methods):
+            ax.bar(np.arange(len(fr)) + (j - (len(methods) - 1) / 2) * w,
+                   [max(by_frac[f][m]["t_err_mm"], 1e-3) for f in fr], w, label=m.replace(f" [{backend}]", ""), color=colours[m])
         ax.set_yscale("log")
         ax.set_xticks(range(len(fr)), [f"{100 * f:.0f} %" for f in fr])
         ax.set_xlabel("image fraction covered by the moving object")
@@ -410,7 +418,7 @@ def main(argv=None) -> int:
     (out / "tof_compare.md").write_text(text + "\n")
     (out / "tof_compare.json").write_text(json.dumps(report, indent=1))
     if not args.no_plot and (icl_s or by_frac):
-        plot(out / "tof_compare.png", icl_s, by_frac)
+        plot(out / "tof_compare.png", icl_s, by_frac, next((b for b in args.backends if b != "numpy"), "numpy"))
     log(f"written: {out.resolve()}/tof_compare.{{md,json{',png' if not args.no_plot else ''}}}")
     return 0
 
