@@ -30,3 +30,32 @@ def test_bench_cli_forwards_to_the_harness():
     p = subprocess.run([sys.executable, "-m", "lfkernels", "bench", "--help"], capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 0 and "--backends" in p.stdout
+
+
+def test_tof_compare_runs_on_icl_and_tracking_gives_the_pair_estimates(tmp_path):
+    # the RGB-D comparison against cv2.Odometry: ICL pairs and one synthetic column, ours on the kernels at
+    # half resolution; tracking (each frame prepared once, both libraries) must reproduce the pair estimates
+    import pytest
+
+    from conftest import requires_data
+
+    pytest.importorskip("pyopencl")
+    data = requires_data("rgbd", "icl_livingroom1").parents[1]
+    cmd = [sys.executable, "perf/tof_compare.py", "--data", str(data), "--backends", "opencl", "--finest-levels", "1",
+           "--repeat", "1", "--fractions", "0.3", "--seeds", "1", "--out", str(tmp_path), "--quiet"]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads((tmp_path / "tof_compare.json").read_text())
+    icl = rep["icl"]["summary"]
+    assert set(icl) == {"ours robust ½ [opencl]", "ours plain ½ [opencl]", "ours one-shot ½ [opencl]",
+                        "cv2 RGB_DEPTH", "cv2 DEPTH"}
+    assert icl["ours plain ½ [opencl]"]["t_err_mm"] < 1.0 and icl["ours plain ½ [opencl]"]["ok"] == 4
+    for m, t in rep["icl"]["tracking"].items():
+        assert t["tracking_twist_diff"] < 1e-9, m          # same estimates, frames prepared once
+        assert t["seconds"] > 0
+    syn = rep["synthetic"]["0.3"]["summary"]
+    # 160×120 estimated at 80×60: robust ~0.6–2 mm, plain ~28 mm (the object's pull)
+    assert syn["ours robust ½ [opencl]"]["t_err_mm"] < 5.0 < syn["ours plain ½ [opencl]"]["t_err_mm"]
+    md = (tmp_path / "tof_compare.md").read_text()
+    assert "tracking: speed vs cv2 RGB_DEPTH" in md
+    assert (tmp_path / "tof_compare.png").stat().st_size > 5000
