@@ -69,8 +69,8 @@
  * columns, tof_cols writes zeros (usable = 0) on the border. No border extension is evaluated — the
  * reference's odd extension only ever reaches values no estimate reads. Min/max by select, not
  * fmin/fmax (NaN-aware, not vectorised by PoCL: 3× slower measured). Depth is valid where Z > 0
- * (TOF_DEPTH: the host passes 0 or NaN for invalid depth). Two separable passes, not one over the (2R+1)² window: PoCL ran
- * the direct 5×5 form ~3× slower (11 ms against 4 ms for a VGA level, measured), and an explicit
+ * (TOF_DEPTH: the host passes 0 or NaN for invalid depth). Two separable passes, not one over the
+ * (2R+1)² window: PoCL ran the direct 5×5 form ~3× slower (11 ms against 4 ms for a VGA level, measured), and an explicit
  * float8 form of it (8 pixels of a row per work-item, row sums recomputed instead of stored) took
  * 3.0–3.6 ms against the pair's 2.0 ms — although a pass that only writes the 9.8 MB level takes 0.5. */
 __kernel void tof_rows(__global const float *I, __global const float *Z, const int W, const int H,

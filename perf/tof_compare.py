@@ -17,7 +17,11 @@ Methods (every one on every pair):
 * ``cv2 RGB_DEPTH`` / ``cv2 DEPTH`` — ``cv2.Odometry(cv2.OdometryType_RGB_DEPTH | _DEPTH, settings,
   cv2.OdometryAlgoType_COMMON)`` with default settings except the camera matrix, fed float32 depth in
   metres (0 = invalid; float metres also avoid OpenCV's silent ÷5000 for depth maxima above 10) and
-  the 8-bit grey image.
+  the 8-bit grey image;
+* ``cv2 RGB_DEPTH ½`` (with ``--finest-levels`` 1) — the same on half-resolution frames, for a like-for-like
+  view of our ½ methods: 2×2 block means of the grey image and of the valid depths (blocks whose depths
+  spread by more than 10 % dropped, as our pyramid does) and the intrinsics of that level, made
+  *before* the timed call (OpenCV is not charged for them).
 
 Pose convention of OpenCV (checked against ground truth on every ICL pair; both ways are in the
 JSON): ``ok, Rt = odometry.compute(depth_a, gray_a, depth_b, gray_b)`` returns ``Rt`` with
@@ -93,6 +97,20 @@ class Pair:
         self.d1 = np.nan_to_num(Z1, nan=0.0).astype(np.float32)
         self.g0 = g0 if g0 is not None else _to_u8(I0)
         self.g1 = g1 if g1 is not None else _to_u8(I1)
+        self._half = None
+
+    def half(self):
+        """``(d0, g0, d1, g1, K)`` at half resolution (module docstring: ``cv2 RGB_DEPTH ½``), made once."""
+        if self._half is None:
+            from lfkernels.tof._image import downsample_depth, downsample_intensity
+            from lfkernels.tof.camera import scale_intrinsics
+
+            def frame(d, g):
+                Zd, vd = downsample_depth(d.astype(np.float64), d > 0, 0.1)
+                gh = np.round(downsample_intensity(g.astype(np.float64))).astype(np.uint8)
+                return np.where(vd, Zd, 0.0).astype(np.float32), gh
+            self._half = (*frame(self.d0, self.g0), *frame(self.d1, self.g1), scale_intrinsics(self.K, 0.5))
+        return self._half
 
 
 def _to_u8(I) -> np.ndarray:
@@ -123,17 +141,18 @@ def make_estimators(backends=("numpy",), levels=(0,)) -> Dict[str, Callable[[Pai
                     return _result(tof.estimate_motion(p.I0, p.Z0, p.I1, p.Z1, p.K, backend=be, finest_level=lev,
                                                        **kw))
                 out[_ours_name(name, be, lev)] = ours
-    for name, attr in CV_TYPES.items():
+    for name, attr, half in _cv_methods(levels):
         typ = getattr(cv2, attr)
 
-        def cv(p: Pair, typ=typ):
+        def cv(p: Pair, typ=typ, half=half):
+            d0, g0, d1, g1, K = p.half() if half else (p.d0, p.g0, p.d1, p.g1, p.K)
             s = cv2.OdometrySettings()
-            s.setCameraMatrix(p.K.astype(np.float32))
+            s.setCameraMatrix(K.astype(np.float32))
             odo = cv2.Odometry(typ, s, cv2.OdometryAlgoType_COMMON)
             if typ == cv2.OdometryType_DEPTH:
-                ok, Rt = odo.compute(p.d0, p.d1)
+                ok, Rt = odo.compute(d0, d1)
             else:
-                ok, Rt = odo.compute(p.d0, p.g0, p.d1, p.g1)
+                ok, Rt = odo.compute(d0, g0, d1, g1)
             Rt = np.asarray(Rt, np.float64)
             # Rt · X_a = X_b (module docstring): the pose of camera b in camera a is inv(Rt).
             T = np.linalg.inv(Rt) if ok else np.full((4, 4), np.nan)
@@ -143,26 +162,37 @@ def make_estimators(backends=("numpy",), levels=(0,)) -> Dict[str, Callable[[Pai
     return out
 
 
+def _cv_methods(levels):
+    """``(name, cv2 odometry type, half resolution)`` of the OpenCV methods."""
+    out = [(name, attr, False) for name, attr in CV_TYPES.items()]
+    if 1 in levels:
+        out.append(("cv2 RGB_DEPTH ½", CV_TYPES["cv2 RGB_DEPTH"], True))
+    return out
+
+
 def make_trackers(backends=("numpy",), levels=(0,)) -> Dict[str, tuple]:
-    """``name -> (prepare(I, Z, grey, depth32, K) -> frame, estimate(frame0, frame1) -> result)``: frame-to-frame
-    use, each frame prepared once (module docstring)."""
+    """``name -> (prepare(pair, which) -> frame, estimate(frame0, frame1) -> result)``: frame-to-frame use,
+    each frame prepared once (module docstring); ``which`` is 0 or 1, the pair's frame."""
     out: Dict[str, tuple] = {}
     for be in backends:
         for lev in levels:
             for name, kw in OURS.items():
                 fkw = {"backend": be, "finest_level": lev, **({"levels": lev + 1} if kw.get("one_shot") else {})}
 
-                def prep(I, Z, g, d, K, fkw=fkw):
-                    return tof.prepare_frame(I, Z, K, **fkw)
+                def prep(p, which, fkw=fkw):
+                    I, Z = (p.I0, p.Z0) if which == 0 else (p.I1, p.Z1)
+                    return tof.prepare_frame(I, Z, p.K, **fkw)
 
                 def est(F0, F1, kw=kw):
                     return _result(tof.estimate_frames(F0, F1, **kw))
                 out[_ours_name(name, be, lev)] = (prep, est)
-    for name, attr in CV_TYPES.items():
+    for name, attr, half in _cv_methods(levels):
         typ = getattr(cv2, attr)
         odo = {}
 
-        def prep(I, Z, g, d, K, typ=typ, odo=odo):
+        def prep(p, which, typ=typ, odo=odo, half=half):
+            d0, g0, d1, g1, K = p.half() if half else (p.d0, p.g0, p.d1, p.g1, p.K)
+            d, g = (d0, g0) if which == 0 else (d1, g1)
             if "o" not in odo:
                 s = cv2.OdometrySettings()
                 s.setCameraMatrix(np.asarray(K, np.float32))
@@ -184,14 +214,15 @@ def run_tracking(pairs: List[Pair], trackers, repeat: int, log) -> Dict[str, dic
     out: Dict[str, dict] = {}
     for m, (prep, est) in trackers.items():
         p0 = pairs[0]
-        prev = prep(p0.I0, p0.Z0, p0.g0, p0.d0, p0.K)
-        est(prev, prep(p0.I1, p0.Z1, p0.g1, p0.d1, p0.K))          # untimed warm-up
+        prev = prep(p0, 0)
+        est(prev, prep(p0, 1))          # untimed warm-up
         secs, poses = [], []
         for p in pairs:
+            p.half()                     # cv2 ½'s inputs are made untimed
             times = []
             for _ in range(repeat):
                 t0 = time.perf_counter()
-                cur = prep(p.I1, p.Z1, p.g1, p.d1, p.K)
+                cur = prep(p, 1)
                 r = est(prev, cur)
                 times.append(time.perf_counter() - t0)
             secs.append(min(times))
@@ -207,6 +238,7 @@ def run_pairs(pairs: List[Pair], estimators, repeat: int, label: str, log) -> Di
     for m, f in estimators.items():           # untimed warm-up (imports, allocations, OpenCV threads)
         f(pairs[0])
     for k, p in enumerate(pairs):
+        p.half()                         # cv2 ½'s inputs are made untimed (module docstring)
         for m, f in estimators.items():
             times = []
             for _ in range(repeat):

@@ -48,7 +48,8 @@ def test_tof_compare_runs_on_icl_and_tracking_gives_the_pair_estimates(tmp_path)
     rep = json.loads((tmp_path / "tof_compare.json").read_text())
     icl = rep["icl"]["summary"]
     assert set(icl) == {"ours robust ½ [opencl]", "ours plain ½ [opencl]", "ours one-shot ½ [opencl]",
-                        "cv2 RGB_DEPTH", "cv2 DEPTH"}
+                        "cv2 RGB_DEPTH", "cv2 DEPTH", "cv2 RGB_DEPTH ½"}
+    assert icl["cv2 RGB_DEPTH ½"]["ok"] == 4 and icl["cv2 RGB_DEPTH ½"]["t_err_mm"] < 10
     assert icl["ours plain ½ [opencl]"]["t_err_mm"] < 1.0 and icl["ours plain ½ [opencl]"]["ok"] == 4
     for m, t in rep["icl"]["tracking"].items():
         assert t["tracking_twist_diff"] < 1e-9, m          # same estimates, frames prepared once

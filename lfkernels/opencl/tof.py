@@ -179,7 +179,7 @@ class OpenCLToF(ToFStages):
         host = [np.ascontiguousarray(I, dtype=np.float32), np.ascontiguousarray(Z, dtype=np.float32)]
         if not mode:
             host.append(np.ascontiguousarray(sigma, dtype=np.float32))
-        bufs = [self._input(a) for a in host]            # `host` stays alive until q.finish() below
+        bufs = [self._input(a) for a in host]            # `host` lives in the levels until their masks arrive
         bI, bZ = bufs[:2]
         bS = bufs[2] if not mode else bZ                 # (unread unless mode is 0)
         out = []

@@ -476,8 +476,6 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
     lin, lin_level, prob = None, -1, None
     scales = [float("nan"), float("nan")]
     for lev in range(n_levels - 1, finest - 1, -1):
-        if one_shot and lev > finest:
-            continue
         prob = st.problem(p0[lev], p1[lev], channels, robust=kind is not None)
         if prob.n < 6:
             continue
