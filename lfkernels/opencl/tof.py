@@ -68,20 +68,24 @@ class _Level:
     K: np.ndarray
     shape: Tuple[int, int]          # (H, W)
     data: object                    # float8 per pixel (tof.cl)
-    mask: np.ndarray                # (H, W) uint8, the host copy of tof_cols' usable (filled by `event`)
+    use: object                     # tof_cols' usable mask (uchar per pixel), on the device
     cam: np.ndarray                 # the camera as a float8 argument (tof.cl)
     k: Dict[str, object]            # the kernels (built for the level's filter radius)
-    event: object = None            # the mask's download, until it is waited for
-    inputs: object = None           # host images the pyramid's kernels read in place (alive until `event`)
+    queue: object = None
+    inputs: object = None           # host images the pyramid's kernels read in place (alive until `usable`)
     _usable: Optional[np.ndarray] = None
 
     @property
     def usable(self) -> np.ndarray:
-        """(H, W) bool, host copy. The pyramid does not wait for its kernels: the first look does (so the
-        host validates the next frame while the device builds this one's levels)."""
+        """(H, W) bool, host copy. The pyramid waits for none of its kernels (a read on PoCL waits for the
+        queue, "non-blocking" ones too): the first look here does, so the host validates the next frame
+        while the device builds this one's levels."""
         if self._usable is None:
-            self.event.wait()
-            self._usable, self.event, self.inputs = self.mask.view(bool), None, None
+            import pyopencl as cl
+
+            mask = np.empty(self.shape, dtype=np.uint8)
+            cl.enqueue_copy(self.queue, mask, self.use)
+            self._usable, self.use, self.inputs = mask.view(bool), None, None
         return self._usable
 
     @property
@@ -198,9 +202,7 @@ class OpenCLToF(ToFStages):
             k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), bI, bZ, np.int32(W), np.int32(H), P, D, rows, span)
             k["tof_cols"](q, *self._grid(W, H), rows, span, bZ, bS, np.int32(mode), np.int32(W), np.int32(H), P, D,
                           np.float32(max_jump), data, use)
-            mask = np.empty((H, W), dtype=np.uint8)
-            ev = self.cl.enqueue_copy(q, mask, use, is_blocking=False)
-            out.append(_Level(np.asarray(K, dtype=np.float64), (H, W), data, mask, _vec(self._cam(K), 8), k, ev, host))
+            out.append(_Level(np.asarray(K, dtype=np.float64), (H, W), data, use, _vec(self._cam(K), 8), k, q, host))
         return out
 
     def level_arrays(self, level):
