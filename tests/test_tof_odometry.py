@@ -52,6 +52,29 @@ def test_moving_object_30_percent_robust_within_2x_static_while_plain_fails(seed
     assert np.median(w[obj]) < 0.1 < 0.8 < np.median(w[bg])
 
 
+def test_a_near_tie_of_the_robust_start_is_decided_at_the_next_finer_level(monkeypatch):
+    # Scene seed 9 with a 30 % object: at 80×60 pixels the object's candidates cost 4 % less than the
+    # background's (measured), and the start picked the object (92 mm error); scored again at 160×120
+    # the background's candidate wins. A static scene's candidates share one basin: no second scoring.
+    from lfkernels.tof import odometry
+
+    c = room(0.3, 9)
+    t, r = terr(tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K), c)
+    assert t < 1e-3 and np.degrees(r) < 0.02, (t, np.degrees(r))
+    monkeypatch.setattr(odometry, "START_TIE", -1.0)          # no candidate counts as tied: the old start
+    assert terr(tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K), c)[0] > 0.05
+    monkeypatch.undo()
+    calls = []
+    real = odometry._start_costs
+    monkeypatch.setattr(odometry, "_start_costs", lambda *a: calls.append(len(a[1])) or real(*a))
+    s = room(0.0, 0)
+    tof.estimate_motion(s.I0, s.Z0, s.I1, s.Z1, s.K)
+    assert len(calls) == 1                                    # scored once, at the coarsest level
+    calls.clear()
+    tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    assert len(calls) == 2 and 1 < calls[1] < calls[0]        # the tied, distinct candidates again
+
+
 def test_cauchy_is_dragged_by_a_near_object_tukey_is_not():
     # Documents DEFAULT_ROBUST: with σ_Z ∝ Z² the near object's range rows weigh much more.
     c = room(0.3, 0)

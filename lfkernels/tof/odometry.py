@@ -60,7 +60,9 @@ the iterations start from the best of several candidates (zero motion or ``init`
 solution, and the solutions of each tile of a 4×4 tiling and of each 2×2 block of tiles), each
 polished by :data:`START_REFINE` global IRLS steps and scored by its robust cost at a common scale —
 a moving object that captures the global least-squares fit does not capture a tile that sees only
-background. Pixels are masked (never used) where the depth is
+background. Candidates of other basins whose cost comes within :data:`START_TIE` of the best are
+scored again at the next finer level, where texture that the coarsest level blurs tells a wrong
+motion from the right one. Pixels are masked (never used) where the depth is
 invalid within the gradient filter's support, where the depth spreads by more than
 ``max_depth_jump · Z`` over that support (occlusion edges: the gradient there is not a surface
 slope), or where the warped sample's bilinear neighbours are not all valid.
@@ -73,7 +75,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..geometry import compose, pose_from_twist, twist_from_pose
+from ..geometry import compose, invert, pose_from_twist, twist_from_pose
 from ..reference.filters import FilterPair, central_difference, farid_simoncelli_5
 from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
@@ -97,6 +99,13 @@ START_TILES = (4, 4)
 DEFAULT_ROBUST = "tukey"
 #: IRLS steps that polish each start candidate before it is scored.
 START_REFINE = 3
+#: Candidates whose robust cost at the coarsest level is within this fraction of the best one's are
+#: scored again at the next finer level, when their poses differ (a near-tie: see _robust_start).
+START_TIE = 0.1
+#: Tied candidates whose pose differs from the best one's by less than this predicted RMS change of the
+#: normalised residuals (noise standard deviations; ``_spread`` with the best one's normal equations) are
+#: in its basin: no second scoring for them.
+START_SAME = 2.0
 
 
 
@@ -196,8 +205,9 @@ def _auto_levels(shape) -> int:
 
 
 
-def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_pose) -> Tuple[tuple, int]:
-    """Least-median-style start of IRLS at the coarsest level (module docstring)."""
+def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_pose, finer=None) -> Tuple[tuple, int]:
+    """Least-median-style start of IRLS at the coarsest level (module docstring); ``finer``: the problem of
+    the next finer level, where near-ties are scored again (None: there is none)."""
     lin = st.linearise(prob, start_pose)
     tiles = st.normal(lin, st.scales(lin), None, tiles=START_TILES)
     ny, nx = START_TILES
@@ -219,6 +229,7 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     # The candidates go through the stages together (one batch per step).
     active = list(range(len(poses)))
     lins = st.linearise_many(prob, poses)
+    last = {}                                # each candidate's last normal equations
     for _ in range(START_REFINE):
         if not active:
             break
@@ -226,17 +237,42 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
         nes = st.normal_many(sub, st.scales_many(sub), kind)
         still = []
         solves += len(nes)
-        for i, sol in zip(active, solve_many(nes, max_condition=max_condition)):
+        for i, ne, sol in zip(active, nes, solve_many(nes, max_condition=max_condition)):
+            last[i] = ne
             if sol.ok:
                 poses[i] = compose(poses[i], pose_from_twist(sol.twist))
                 still.append(i)
         active = still
         lins = st.linearise_many(prob, poses)
+    costs = _start_costs(st, lins, kind)
+    best = int(np.argmin(costs))
+    # A near-tie between different poses: at 80×60 pixels a smooth texture lets a wrong motion explain
+    # the background almost as well as the right one (a 30 % moving object, 1 scene in 10: costs within
+    # 4 %, the object's candidate lower), which the next level's finer texture tells apart (there: 1124
+    # against ≥ 1744). Score those candidates there, once; when they all lie in the best one's basin
+    # (a static scene) there is nothing to decide.
+    tied = [i for i in range(len(poses)) if costs[i] <= (1 + START_TIE) * costs[best]]
+    other = [i for i in tied if best in last and _spread(last[best], poses[best], poses[i]) > START_SAME]
+    if finer is not None and other:
+        cand = [best] + other
+        best = cand[int(np.argmin(_start_costs(st, st.linearise_many(finer, [poses[i] for i in cand]), kind)))]
+    return poses[best], solves
+
+
+def _start_costs(st: ToFStages, lins, kind: str) -> List[float]:
+    """Robust costs of start candidates at a common scale (each channel's smallest among them)."""
     sc = np.array(st.scales_many(lins))
     ref = [float(np.nanmin(col)) if np.any(col > 0) else 1.0 for col in sc.T]
     ref = [r if r > 0 else 1.0 for r in ref]
-    costs = st.cost_many(lins, ref, kind)
-    return poses[int(np.argmin(costs))], solves
+    return st.cost_many(lins, ref, kind)
+
+
+def _spread(ne: NormalEquations, a, b) -> float:
+    """``√(Δᵀ M Δ / n)``: the RMS change of the normalised residuals (in noise standard deviations: the
+    weights of ``ne`` are ``w_robust/(s σ)²``) that ``ne`` predicts between poses ``a`` and ``b`` (Δ: the twist
+    of ``b`` relative to ``a``), over its ``n`` rows."""
+    d = twist_from_pose(*compose(invert(a), b))
+    return float(np.sqrt(max(d @ ne.M @ d, 0.0) / max(ne.n, 1)))
 
 
 # ------------------------------------------------------------------------------------------ public
@@ -480,7 +516,8 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
         if prob.n < 6:
             continue
         if kind and lev == n_levels - 1:
-            pose, k = _robust_start(st, prob, kind, max_condition, pose)
+            finer = st.problem(p0[lev - 1], p1[lev - 1], channels, robust=True) if lev > finest else None
+            pose, k = _robust_start(st, prob, kind, max_condition, pose, finer)
             n_solves += k
         converged = False
         for _ in range(iters[lev - finest]):
