@@ -57,7 +57,7 @@ of each pixel's joint normalised residual ``x = √((x_I² + x_Z²)/2)``, ``x_c 
 evaluated at every warp: one weight per pixel for both rows, because an independently moving surface
 violates both constraints (the bivariate weighting of Kerl et al., ICRA 2013). At the coarsest level
 the iterations start from the best of several candidates (zero motion or ``init``, the least-squares
-solution, and the solutions of each tile of a 4×4 tiling and of each 2×2 block of tiles), each
+solution, and the solutions of each tile of a 4×4 tiling), each
 polished by :data:`START_REFINE` global IRLS steps and scored by its robust cost at a common scale —
 a moving object that captures the global least-squares fit does not capture a tile that sees only
 background. Candidates of other basins whose cost comes within :data:`START_TIE` of the best are
@@ -210,15 +210,12 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     the next finer level, where near-ties are scored again (None: there is none)."""
     lin = st.linearise(prob, start_pose)
     tiles = st.normal(lin, st.scales(lin), None, tiles=START_TILES)
-    ny, nx = START_TILES
-    blocks = []
-    for a in range(ny - 1):
-        for c in range(nx - 1):
-            ids = [(a + i) * nx + c + j for i in (0, 1) for j in (0, 1)]
-            blocks.append(sum((tiles[i] for i in ids[1:]), tiles[ids[0]]))
     total = sum(tiles[1:], tiles[0])
     poses = [start_pose]
-    systems = [total] + blocks + tiles
+    # Whole image and tiles; the 9 blocks of 2×2 tiles that the light-field start adds changed no
+    # estimate here (80 synthetic pairs: 5 object positions, 15 and 30 % of the image, with and without
+    # texture; the ICL pairs) and cost a third of the start.
+    systems = [total] + tiles
     solves = len(systems)
     for sol in solve_many(systems, max_condition=max_condition):
         if sol.ok:
