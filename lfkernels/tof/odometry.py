@@ -159,10 +159,12 @@ class Odometry:
     history : list of ndarray
         The twist after every solve.
     levels : int
-        Pyramid levels used.
+        Pyramid levels built (``levels − 1`` … ``finest_level`` were iterated).
     normal : NormalEquations
         The last normal equations.
     robust : bool or str
+    finest_level : int
+        The finest level iterated (``estimate_motion``'s option).
     """
 
     twist: np.ndarray
