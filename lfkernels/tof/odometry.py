@@ -351,15 +351,15 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     pair = _frame_options(noise, max_depth_jump, filters)
     K = check_intrinsics(K)
     # The rules of check_rgbd_pair, frame by frame: a kernel backend builds frame 0's pyramid while the
-    # host validates frame 1 (the shapes are all checked first).
+    # host validates frame 1's depth (intensities and shapes are all checked first).
     I0 = as_intensity(I0, "I0", st.dtype)
-    for name, arr in (("Z0", Z0), ("I1", I1), ("Z1", Z1)):
+    I1 = as_intensity(I1, "I1", st.dtype)
+    for name, arr in (("I1", I1), ("Z0", Z0), ("Z1", Z1)):
         check_shape(arr, I0.shape, name, "I0")
     Z0, v0 = as_depth(Z0, "Z0", depth_scale, st.dtype)
     n_levels, finest = _n_levels(levels, one_shot, I0.shape, pair, finest_level)
     f0 = _frame(st, I0, Z0, v0, _frame_sigma(I0, Z0, noise, amplitude, "I0"), K, n_levels, finest, pair,
                 max_depth_jump, noise)
-    I1 = as_intensity(I1, "I1", st.dtype)
     Z1, v1 = as_depth(Z1, "Z1", depth_scale, st.dtype)
     # Frame 1's σ only decides which of its pixels a warp may sample (σ finite and > 0): its own
     # amplitude — its intensity, as prepare_frame takes it — or, when `amplitude` (frame 0's) is given,
