@@ -202,8 +202,10 @@ def test_outputs_match_reference(dev):
     (dict(one_shot=True), 0.3, TWIST_ATOL),
     (dict(robust="cauchy", channels="intensity"), 0.3, TWIST_ATOL),
     (dict(robust=True, channels="range"), 0.3, TWIST_ATOL),
-    (dict(robust=True, noise="uniform"), 0.3, TWIST_ATOL)],
-    ids=["robust", "plain", "plain-static", "one-shot", "cauchy-intensity", "range", "uniform"])
+    (dict(robust=True, noise="uniform"), 0.3, TWIST_ATOL),
+    (dict(robust=True, finest_level=1), 0.3, TWIST_ATOL),
+    (dict(robust=True, noise="tof"), 0.3, TWIST_ATOL)],
+    ids=["robust", "plain", "plain-static", "one-shot", "cauchy-intensity", "range", "uniform", "robust-half", "tof"])
 def test_estimate_motion_warp_matches_numpy(dev, kw, fraction, tol):
     stages(dev)
     c = tof.make_rgbd_scene(object_fraction=fraction, range_noise=1.425e-3, intensity_noise=0.005, seed=1)
