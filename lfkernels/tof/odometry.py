@@ -308,8 +308,10 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         Maximum Gauss–Newton / IRLS iterations per level (a sequence: one per level iterated,
         ``finest_level`` first).
     tol : float
-        Stop a level when a step changes the predicted residuals by less than ``tol`` noise
-        standard deviations (RMS): ``√(Δᵀ M Δ / Σw) < tol``.
+        Stop a level when a step changes the predicted residuals by less than ``tol``:
+        ``√(Δᵀ M Δ / Σw) < tol``, the RMS change weighted by the rows' weights ``w_robust/(s σ)²`` —
+        in the residuals' own units (intensity, range in metres), not in noise standard deviations
+        (dividing by ``Σw`` undoes the normalisation; ``√(Δᵀ M Δ / n)`` would be those).
     noise : {"kinect", "tof", "uniform"}
         Range noise model (module docstring). ``"tof"`` uses ``amplitude`` (default: the
         intensities ``I0``, which for a ToF camera are the amplitude).
