@@ -475,7 +475,9 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
                          const int W1, const int H1, const float8 cam, __global const float16 *poses,
                          __global float *r, __global const float8 *wps, __global const int8 *jobs, const int kind,
                          const int use_I, const int use_Z, const int fused, __global double *partials,
-                         __global float8 *ranges) {
+                         const int ranges_at) {
+    /* the ranges follow the partials in one buffer (one download): from double ranges_at on */
+    __global float8 *ranges = (__global float8 *)(partials + ranges_at);
     /* Job j = get_global_id(1): candidate k = jobs[j].s0 over the pixels [x0, x1) × [y0, y1) =
      * jobs[j].s1234. For each channel c its 28 accumulators + Σw + n, from the rows of the warp at
      * pose k and the weights

@@ -360,22 +360,21 @@ class OpenCLToF(ToFStages):
         table = np.zeros((len(jobs), 8), dtype=np.int32)
         table[:, :5] = jobs
         groups = self._groups(max((x1 - x0) * (y1 - y0) for _, x0, x1, y0, y1 in jobs))
-        parts = self._buf(8 * 60 * groups * len(jobs))
-        ranges = self._buf(32 * groups * len(jobs))
+        n_acc = 60 * groups * len(jobs)                  # doubles; then 8 floats of ranges per group
+        block = self._buf(8 * n_acc + 32 * groups * len(jobs))
         accumulate = not fused or prob.fused
         k["tof_normal"](self.be.queue, (groups * self._wg, len(jobs)), (self._wg, 1), prob.f0.data, np.int32(W),
                         np.int32(H), prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, pose_buf, r,
                         self._put(wps), self._put(table), np.int32(ROBUST_CODES[kind] if kind else 0),
                         np.int32(prob.use[0] and accumulate), np.int32(prob.use[1] and accumulate), np.int32(fused),
-                        parts, ranges)
-        acc = np.empty((len(jobs), groups, 60), dtype=np.float64)
-        self.cl.enqueue_copy(self.be.queue, acc, parts, is_blocking=not fused)
-        rng = None
-        if fused:
-            if host_r is not None:
-                self.cl.enqueue_copy(self.be.queue, host_r, r, is_blocking=False)
-            rng = np.empty((len(jobs), groups, 8), dtype=np.float32)
-            self.cl.enqueue_copy(self.be.queue, rng, ranges)
+                        block, np.int32(n_acc))
+        if fused and host_r is not None:
+            self.cl.enqueue_copy(self.be.queue, host_r, r, is_blocking=False)
+        # one download (every read waits for the queue on PoCL): the partials, and the ranges when fused
+        host = np.empty(8 * n_acc + (32 * groups * len(jobs) if fused else 0), dtype=np.uint8)
+        self.cl.enqueue_copy(self.be.queue, host, block)
+        acc = host[:8 * n_acc].view(np.float64).reshape(len(jobs), groups, 60)
+        rng = host[8 * n_acc:].view(np.float32).reshape(len(jobs), groups, 8) if fused else None
         return acc.sum(axis=1), rng
 
     def _groups(self, npx: int) -> int:
