@@ -360,7 +360,8 @@ def plot(path: Path, icl: Dict[str, dict], by_frac: Dict[float, Dict[str, dict]]
         w = 0.8 / len(methods)
         for j, m in enumerate(methods):
             ax.bar(np.arange(len(fr)) + (j - (len(methods) - 1) / 2) * w,
-                   [max(by_frac[f][m]["t_err_mm"], 1e-3) for f in fr], w, label=m.replace(f" [{backend}]", ""), color=colours[m])
+                   [max(by_frac[f][m]["t_err_mm"], 1e-3) for f in fr], w, label=m.replace(f" [{backend}]", ""),
+                   color=colours[m])
         ax.set_yscale("log")
         ax.set_xticks(range(len(fr)), [f"{100 * f:.0f} %" for f in fr])
         ax.set_xlabel("image fraction covered by the moving object")
@@ -423,9 +424,11 @@ def main(argv=None) -> int:
             track = {} if args.no_tracking else run_tracking(
                 pairs, make_trackers(args.backends, args.finest_levels), args.repeat, log)
             for m, t in track.items():      # the same estimates as the pair calls (largest pose entry difference)
-                t["tracking_twist_diff"] = float(np.nanmax(np.abs(np.array(t["T"]) - np.array([r["T"] for r in res[m]]))))
+                diff = np.abs(np.array(t["T"]) - np.array([r["T"] for r in res[m]]))
+                t["tracking_twist_diff"] = float(np.nanmax(diff)) if np.isfinite(diff).any() else float("nan")
             report["icl"]["tracking"] = track
-            md += [f"## ICL-NUIM living room 1: {len(pairs)} consecutive pairs (640×480)\n", icl_table(icl_s, track), ""]
+            md += [f"## ICL-NUIM living room 1: {len(pairs)} consecutive pairs (640×480)\n", icl_table(icl_s, track),
+                   ""]
             conv = [(r["t_err_mm"], r["if_Rt_were_the_pose"]["t_err_mm"]) for r in res["cv2 RGB_DEPTH"] if r["ok"]]
             if conv:
                 a, b = np.median(conv, axis=0)

@@ -133,7 +133,8 @@ class OpenCLToF(ToFStages):
             src = kernel_source(SOURCES)
             opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
                     f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if self.be.is_cpu else 1}", f"-DTOF_R={radius}",
-                    f"-DTOF_BUILTINS={int(self.be.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}", ARG_INFO]
+                    f"-DTOF_BUILTINS={int(self.be.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}",
+                    ARG_INFO]
             prg = self.cl.Program(self.be.ctx, src).build(options=opts)
             self._programs[radius] = typed_kernels(prg, KERNELS)
         return self._programs[radius]
@@ -153,7 +154,8 @@ class OpenCLToF(ToFStages):
         queue is finished): on a CPU device the image itself (USE_HOST_PTR: PoCL reads it in place — a
         copy of a VGA float image cost 0.1–0.3 ms and a worker's time), elsewhere a pooled copy."""
         if self.be.is_cpu:
-            return self.cl.Buffer(self.be.ctx, self.cl.mem_flags.READ_ONLY | self.cl.mem_flags.USE_HOST_PTR, hostbuf=arr)
+            mf = self.cl.mem_flags
+            return self.cl.Buffer(self.be.ctx, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=arr)
         return self._upload(arr)
 
     def _put(self, arr: np.ndarray):

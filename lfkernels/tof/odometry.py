@@ -431,7 +431,8 @@ def _frame_sigma(I, Z, noise: str, amplitude, name: str):
 
 def _n_levels(levels, one_shot: bool, shape, pair: FilterPair, finest_level) -> Tuple[int, int]:
     """``(pyramid levels, finest level iterated)`` after checking them (``one_shot``: down to the finest only)."""
-    if isinstance(finest_level, (bool, np.bool_)) or not isinstance(finest_level, (int, np.integer)) or finest_level < 0:
+    integer = isinstance(finest_level, (int, np.integer)) and not isinstance(finest_level, (bool, np.bool_))
+    if not integer or finest_level < 0:
         raise ValueError(f"finest_level: expected a non-negative integer, got {finest_level!r}")
     finest = int(finest_level)
     n = finest + 1 if one_shot else (_auto_levels(shape) if levels is None else int(levels))
