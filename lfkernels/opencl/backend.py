@@ -53,7 +53,7 @@ def typed_kernels(prg, names, structs=None) -> dict:
 
     Why: pyopencl then packs a launch's scalars in one go. Untyped, every NumPy scalar argument cost
     ~6 µs and every ``float8`` ~18 µs of host time on PoCL (an 11-argument launch 64 µs against 9;
-    the ToF estimate's 25 launches spent ~2 ms in their argument lists, measured).
+    a half-resolution ToF estimate, 25 launches, 7.8–8.0 ms typed against 8.6–9.2 ms untyped).
     """
     import pyopencl as cl
     import pyopencl.cltypes as clt
