@@ -17,7 +17,8 @@ import numpy as np
 
 from lfkernels import Intrinsics, detect_change, estimate_motion, synth
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: The shared data folder: ``$LFKERNELS_DATA`` when set, else ``../shared/data`` beside the repository.
+DATA = Path(os.environ.get("LFKERNELS_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 
 def timed(fn, repeat: int):

@@ -374,7 +374,8 @@ def plot(path: Path, icl: Dict[str, dict], by_frac: Dict[float, Dict[str, dict]]
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--data", default=str(ROOT.parent / "shared" / "data"), help="the shared data folder")
+    p.add_argument("--data", default=os.environ.get("LFKERNELS_DATA") or str(ROOT.parent / "shared" / "data"),
+                   help="the shared data folder (default $LFKERNELS_DATA, else ../shared/data beside the repository)")
     p.add_argument("--out", default="tof-compare", help="output folder (JSON, markdown, PNG)")
     p.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.2, 0.3],
                    help="moving-object image fractions of the synthetic pairs (0 is always added)")

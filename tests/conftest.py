@@ -5,6 +5,7 @@ Scenes are rendered once per session (rendering dominates the suite's time).
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -12,9 +13,15 @@ import numpy as np
 import pytest
 
 from lfkernels import synth
+from lfkernels.eval import DATA_ENV
 
-#: ``../shared/data`` beside the repository root (absent on a user's fresh machine).
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: The shared data folder: ``$LFKERNELS_DATA`` when set (an empty folder hides the data, as on a user's
+#: fresh machine), else ``../shared/data`` beside the repository root (absent on a user's fresh machine).
+_FROM_ENV = bool(os.environ.get(DATA_ENV))
+DATA = Path(os.environ.get(DATA_ENV) or Path(__file__).resolve().parents[1].parent / "shared" / "data")
+# The library (lfkernels.eval.data_dir) and the subprocesses of the tests read the same variable: set it
+# so that every part of the suite sees the same folder, whatever the working directory.
+os.environ[DATA_ENV] = str(DATA)
 
 #: Size of the scenes of the accuracy tests: 9×9 views of 64×64 pixels.
 TEST_SHAPE = (9, 9, 64, 64)
@@ -43,5 +50,7 @@ def requires_data(*parts: str) -> Path:
     """The path of a real data set, or skip the test with the reason."""
     path = DATA.joinpath(*parts)
     if not path.exists():
-        pytest.skip(f"real data not available: {path} is absent (it ships beside the repository in ../shared/data)")
+        where = (f"${DATA_ENV} is {DATA}" if _FROM_ENV else
+                 f"it ships beside the repository in ../shared/data, or set ${DATA_ENV}")
+        pytest.skip(f"real data not available: {path} is absent ({where})")
     return path

@@ -7,11 +7,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import DATA, requires_data  # $LFKERNELS_DATA, else ../shared/data
 
 from lfkernels.io import (LightFieldData, load_hci_disparity, load_lightfield, read_pfm,
                           save_lightfield_npy, write_pfm)
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 HCI_ANTINOUS = DATA / "lf" / "hci_antinous"
 LYTRO_2067 = DATA / "lf" / "lytro_2067"
 
@@ -381,13 +381,11 @@ def test_hci_disparity_colour_refused(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------
-# Real data (../shared/data beside the repository root)
+# Real data ($LFKERNELS_DATA, else ../shared/data beside the repository root)
 
 
 def _require(folder: Path) -> Path:
-    if not folder.is_dir():
-        pytest.skip(f"real data not available: {folder} is absent (see shared/data/README.md)")
-    return folder
+    return requires_data(*folder.relative_to(DATA).parts)
 
 
 @pytest.fixture(scope="module")

@@ -20,23 +20,31 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List
 
-__all__ = ["Report", "EXPERIMENTS", "experiment", "run", "run_all", "data_dir"]
+__all__ = ["Report", "EXPERIMENTS", "experiment", "run", "run_all", "data_dir", "DATA_ENV"]
+
+#: The environment variable naming the shared data folder (read by :func:`data_dir` and the tests).
+DATA_ENV = "LFKERNELS_DATA"
 
 
 def data_dir():
     """The shared data folder (with ``lf/``, ``rgbd/``, ``tof/``), or None when absent.
 
-    ``$LFKERNELS_DATA`` if set, else ``../shared/data`` from the working directory (a checkout's root,
-    where the CLI and the tests run), else beside the source tree of this package (a checkout used with
-    ``PYTHONPATH``). An installed package has no fixed place beside it, hence the first two.
+    ``$LFKERNELS_DATA`` when set: then it is the only place looked at, so pointing it at an empty folder
+    hides the data (what a user's fresh machine sees; the tests read the same variable). Unset, the
+    folder is ``../shared/data`` from the working directory (a checkout's root, where the CLI and the
+    tests run), else beside the source tree of this package (a checkout used with ``PYTHONPATH``). An
+    installed package has no fixed place beside it, hence the first two.
     """
     import os
 
-    env = os.environ.get("LFKERNELS_DATA")
-    candidates = [Path(env)] if env else []
-    candidates += [Path.cwd().parent / "shared" / "data", Path(__file__).resolve().parents[2].parent / "shared" / "data"]
+    env = os.environ.get(DATA_ENV)
+    if env:
+        candidates = [Path(env)]
+    else:
+        candidates = [Path.cwd().parent / "shared" / "data",
+                      Path(__file__).resolve().parents[2].parent / "shared" / "data"]
     for c in candidates:
-        if (c / "lf").is_dir():
+        if any((c / sub).is_dir() for sub in ("lf", "rgbd", "tof")):
             return c
     return None
 

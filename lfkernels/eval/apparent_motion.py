@@ -169,8 +169,8 @@ def _real_pairs(quick: bool) -> Tuple[List[dict], str]:
 
     root = data_dir()
     if root is None:
-        return [], ("Real light fields skipped: `../shared/data/lf` is absent (set `LFKERNELS_DATA` to a folder "
-                    "holding `lf/hci_antinous` and `lf/lytro_2067`).")
+        return [], ("Real light fields skipped: no data folder (`$LFKERNELS_DATA` when set, else `../shared/data`; "
+                    "set `LFKERNELS_DATA` to a folder holding `lf/hci_antinous` and `lf/lytro_2067`).")
     sets = [("hci_antinous", HCI_FOCAL_PX)] if quick else [("hci_antinous", HCI_FOCAL_PX), ("lytro_2067", None)]
     out, notes = [], []
     for name, focal in sets:

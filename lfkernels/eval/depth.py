@@ -8,8 +8,9 @@ Goldluecke, ACCV 2016), both over the image with a 15-pixel border excluded:
     BadPix(t)  = 100 · mean(|d − gt| > t)   (percent of pixels), t = 0.07
 
 Rows: the one-shot linear estimate (no shear) and the shear sweep + one per-pixel refinement for a
-few window sizes and gradient filters. The data is ``../shared/data/lf/hci_antinous`` beside the
-repository; without it the report says so and nothing is scored. Quick mode: a 128×128 crop of the
+few window sizes and gradient filters. The data is ``lf/hci_antinous`` of the shared data folder
+(``$LFKERNELS_DATA``, else ``../shared/data`` beside the repository); without it the report says so and
+nothing is scored. Quick mode: a 128×128 crop of the
 centre, two rows.
 """
 
@@ -76,10 +77,16 @@ def run(out: Path, *, quick: bool = False, backend="auto", data: Path = None) ->
 
     out = Path(out)
     root = data_dir()
-    folder = Path(data) if data is not None else (root / "lf" / "hci_antinous" if root is not None else
-                                                   Path("../shared/data/lf/hci_antinous"))
-    if not (folder / "gt_disp_lowres.pfm").is_file():
-        note = (f"Skipped: the HCI scene is not available ({folder} with `gt_disp_lowres.pfm` is absent; "
+    if data is not None:
+        folder = Path(data)
+    elif root is not None:
+        folder = root / "lf" / "hci_antinous"
+    else:
+        folder = None
+    if folder is None or not (folder / "gt_disp_lowres.pfm").is_file():
+        where = (f"{folder} with `gt_disp_lowres.pfm` is absent" if folder is not None else
+                 "no data folder: `$LFKERNELS_DATA` or `../shared/data` holding `lf/hci_antinous`")
+        note = (f"Skipped: the HCI scene is not available ({where}; "
                 "it ships beside the repository in `../shared/data`).")
         return Report(NAME, TITLE, note, [], {"skipped": True, "reason": note})
     L = load_lightfield(folder, grayscale=True, dtype=np.float64).L
