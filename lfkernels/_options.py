@@ -92,10 +92,10 @@ def robust_kind(value, kinds: Sequence[str], default: str):
 
 def solver_options(tol, max_condition, *, max_iter=None, max_iter_name: str = "max_iter"):
     """The iterative solver's options, checked once for the light-field and ToF entry points:
-    ``tol`` > 0 finite, ``max_condition`` ≥ 1 finite (a condition number is ≥ 1), ``max_iter`` a
-    positive integer (None where it is not an option)."""
+    ``tol`` > 0 finite, ``max_condition`` ≥ 1 (a condition number is ≥ 1; ``inf`` turns the test off),
+    ``max_iter`` a positive integer (None where it is not an option)."""
     tol = real("tol", tol, 0.0, lo_open=True)
-    max_condition = real("max_condition", max_condition, 1.0)
+    max_condition = real("max_condition", max_condition, 1.0, finite=False)
     if max_iter is not None:
         max_iter = integer(max_iter_name, max_iter, 1)
     return tol, max_condition, max_iter

@@ -23,6 +23,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from . import _options as opt
 from .backend import Backend, DeviceArray, Frames, get_backend
 from .lightfield import Intrinsics, check_same
 from .reference.constraint import FORMS, TWIST_NAMES
@@ -32,12 +33,42 @@ from .reference.normal import NormalEquations, Solution, solve
 from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
 from .reference.robust import ROBUST_KINDS
 
-__all__ = ["MotionEstimate", "ChangeDetection", "estimate_motion", "detect_change", "IllPosedWarning",
-           "prepare_frames"]
+__all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
+           "prepare_frames", "MAX_MISFIT"]
+
+#: Default ``max_misfit``: refuse an estimate whose inlier residual is this fraction of what two unrelated
+#: frames would leave (:class:`FitQuality`); see docs/reliability.md for the measured separation.
+MAX_MISFIT = 0.8
 
 
 class IllPosedWarning(RuntimeWarning):
-    """The normal equations were refused (textureless or degenerate input); the twist is NaN."""
+    """The estimate was refused (``ok=False``): ill-posed input (textureless, degenerate) or a motion
+    model that does not explain the data; the twist is NaN and ``reason`` says why."""
+
+
+@dataclass(frozen=True)
+class FitQuality:
+    """How well the motion model explains the data, from the last (weighted) normal equations.
+
+    With the final weights ``w`` (IRLS weight × prior; 1 for plain least squares) over the used rays:
+
+    * ``explained = 1 − Σ w R² / Σ w L_τ²``: the fraction of the (weighted) change power the camera
+      motion explains. Near 0 for a static camera (``L_τ`` is noise), so it is reported, not tested.
+    * ``misfit = √(Σ w R² / Σ w |∇ₙL|²)``: the inlier residual expressed as an equivalent misalignment in
+      samples (``∇ₙL``: the gradient in index units; its power comes from the diagonal of ``M`` through
+      the chain rule, :func:`_gradient_power`).
+    * ``misfit_ratio = misfit / misfit_unrelated``, where ``misfit_unrelated = 2 / √(Σ_a (‖d_a‖/‖p_a‖)²)``
+      is the misfit that two unrelated white-noise frames leave with these filters (prefilter ``p_a``,
+      derivative ``d_a`` of each axis with a derivative). About 1 when the frames do not match (a frame
+      against zeros, unrelated or independent noise images, a shift far beyond the linear range);
+      well below 1 when the model explains the change. ``ok`` is False above ``max_misfit``.
+
+    All three come from the 28 accumulators of the last solve: no pass over the data.
+    """
+
+    explained: float
+    misfit: float
+    misfit_ratio: float
 
 
 @dataclass
@@ -69,6 +100,13 @@ class MotionEstimate:
         Final MAD scale of the residual (NaN for plain least squares).
     normal : NormalEquations
         The last normal equations (``n`` = rays used).
+    backend : str
+        The backend that ran the stages.
+    robust : False or str
+        The IRLS weight function (False: plain least squares).
+    quality : FitQuality or None
+        How well the motion explains the data (None when the solve was refused); ``ok`` is False when
+        ``quality.misfit_ratio`` exceeds ``max_misfit``.
     """
 
     twist: np.ndarray
@@ -84,6 +122,7 @@ class MotionEstimate:
     normal: NormalEquations
     backend: str
     robust: Union[bool, str]
+    quality: Optional[FitQuality] = None
 
     @property
     def weights(self) -> Optional[np.ndarray]:
@@ -147,12 +186,7 @@ def _margin(margin, bank: FilterBank, shape) -> Tuple[int, int, int, int]:
         # the twist by tens of percent. The default keeps the rows honest.
         vals = [bank[a].radius if shape[i] > 1 else 0 for i, a in enumerate(AXES)]
     else:
-        arr = np.atleast_1d(np.asarray(margin))
-        if arr.shape == (1,):
-            arr = np.repeat(arr, 4)
-        if arr.shape != (4,) or not np.all(arr >= 0) or not np.all(arr == np.round(arr)):
-            raise ValueError(f"margin: expected None or one or four non-negative integers (t, s, v, u), got {margin!r}")
-        vals = [int(x) for x in arr]
+        vals = _margin_values(margin)
     for i, a in enumerate(AXES):
         if shape[i] - 2 * vals[i] < 1:
             raise ValueError(
@@ -160,6 +194,18 @@ def _margin(margin, bank: FilterBank, shape) -> Tuple[int, int, int, int]:
                 f"(the {bank[a].name} filter's support); use a shorter filter (filters={{'{a}': 'central', ...}}) "
                 "or margin=0")
     return tuple(vals)
+
+
+def _margin_values(margin) -> List[int]:
+    """``margin`` (one or four non-negative integers) as four ints, or ValueError/TypeError naming it."""
+    items = list(margin) if isinstance(margin, (list, tuple, np.ndarray)) else [margin]
+    if len(items) not in (1, 4):
+        raise ValueError(f"margin: expected None or one or four non-negative integers (t, s, v, u), got {margin!r}")
+    try:
+        vals = [opt.integer("margin", x, 0) for x in items]
+    except (TypeError, ValueError):
+        raise ValueError(f"margin: expected None or one or four non-negative integers (t, s, v, u), got {margin!r}") from None
+    return vals * 4 if len(vals) == 1 else vals
 
 
 @lru_cache(maxsize=8)
@@ -208,7 +254,54 @@ def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, 
     m = _margin(margin, bank, A.shape)
     frames = be.prepare(A.handle, B.handle, A.shape, intrinsics, bank, border, m, form)
     frames.ndim = A.ndim
+    frames.misfit_unrelated = _misfit_unrelated(bank, A.shape)
     return frames
+
+
+def _misfit_unrelated(bank: FilterBank, shape) -> float:
+    """``2 / √(Σ_a (‖d_a‖/‖p_a‖)²)`` over the axes with a derivative: the :class:`FitQuality` misfit of two
+    unrelated white-noise frames (``R ≈ L_τ = P Δ`` against the gradients of ``M = (L0 + L1)/2``)."""
+    gain = sum((np.linalg.norm(bank[a].derivative) / np.linalg.norm(bank[a].prefilter)) ** 2
+               for i, a in enumerate(AXES) if shape[i] > 1)
+    return 2.0 / np.sqrt(gain) if gain > 0 else float("inf")
+
+
+def _gradient_power(ne: NormalEquations, intrinsics: Intrinsics) -> float:
+    """``Σ w |∇ₙL|²`` (index units) from the normal matrix: the ray gradients are, to first order in the
+    ray coordinates, ``∇_φL ≈ (a_0, a_1, a_4/D, −a_3/D)`` (the q_x, q_y, ω_y, ω_x columns, docs/design.md §3),
+    and ``∇ₙL = H₄ᵀ ∇_φL``; so ``Σ w |∇ₙL|² ≈ tr(Jᵀ H₄ H₄ᵀ J M)``."""
+    D = float(intrinsics.D)
+    J = np.zeros((4, 6))
+    J[0, 0] = J[1, 1] = 1.0
+    J[2, 4], J[3, 3] = 1.0 / D, -1.0 / D
+    H4 = intrinsics.H[:4, :4]
+    return float(np.trace(J.T @ H4 @ H4.T @ J @ ne.M))
+
+
+def fit_quality(frames: Frames, ne: NormalEquations, twist: np.ndarray) -> FitQuality:
+    """The :class:`FitQuality` of ``twist`` under the (weighted) normal equations ``ne``."""
+    cost = max(ne.cost(twist), 0.0)      # Σ w R²; the expansion can round below zero on a perfect fit
+    explained = 1.0 - cost / ne.E if ne.E > 0 else 1.0
+    power = _gradient_power(ne, frames.intrinsics)
+    misfit = float(np.sqrt(cost / power)) if power > 0 else float("inf")
+    return FitQuality(explained=float(explained), misfit=misfit,
+                      misfit_ratio=float(misfit / getattr(frames, "misfit_unrelated", float("inf"))))
+
+
+def _degenerate(frames: Frames) -> str:
+    """Why the used rays cannot determine a twist on any backend (empty when they can).
+
+    A single used pixel row (or column) sees no variation of ``v`` (``u``): rotation about the image's
+    other axis is then told from translation only by second-order terms, and the float and integer
+    backends disagreed on such systems (see docs/reliability.md).
+    """
+    T, S, V, U, _ = frames.shape
+    mt, ms, mv, mu = frames.margin
+    for axis, n, m in (("v", V, mv), ("u", U, mu)):
+        if n - 2 * m < 2:
+            return (f"only {n - 2 * m} usable sample(s) along axis {axis} ({n} samples, margin {m} at each end): "
+                    "a single pixel row or column cannot separate rotation from translation")
+    return ""
 
 
 def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray) -> float:
@@ -218,19 +311,15 @@ def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray) -> float
     return float(np.linalg.norm(d) / max(np.linalg.norm(a), np.finfo(float).tiny))
 
 
-def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: float, max_condition: float,
-              weights: Optional[np.ndarray]) -> MotionEstimate:
+def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
+              weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT) -> MotionEstimate:
+    """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
-    kind = None
-    if robust:
-        kind = "cauchy" if robust is True else robust
-        if kind not in ROBUST_KINDS:
-            raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
     if kind is None:
         ne = be.normal_equations(frames, prior)
         sol = solve(ne, max_condition=max_condition)
-        return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False)
+        return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
     twist, R, w, scale = _robust_start(frames, kind, prior, max_condition)
     history: List[np.ndarray] = []
     converged = False
@@ -250,7 +339,7 @@ def _estimate(frames: Frames, robust: Union[bool, str], max_iter: int, tol: floa
             converged = True
             break
     weights_out = be.fetch(frames, w) if w is not None else None
-    return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind)
+    return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit)
 
 
 #: Tiles of the (v, u) image for the robust start: 4×4 tiles, candidates from every 2×2 block.
@@ -301,19 +390,40 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
     return candidates[best], R, w, scale
 
 
-def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust) -> MotionEstimate:
-    if not sol.ok:
-        warnings.warn(f"estimate_motion: {sol.reason}; returning a NaN twist", IllPosedWarning, stacklevel=3)
-    return MotionEstimate(twist=sol.twist, ok=sol.ok, reason=sol.reason, condition=sol.condition,
-                          eigenvalues=sol.eigenvalues, iterations=iterations, converged=converged and sol.ok,
+def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust,
+            max_misfit: float = MAX_MISFIT) -> MotionEstimate:
+    ok, reason, twist = sol.ok, sol.reason, sol.twist
+    quality = fit_quality(frames, ne, sol.twist) if sol.ok else None
+    degenerate = _degenerate(frames)
+    if degenerate:
+        ok, reason = False, degenerate
+    elif ok and not quality.misfit_ratio <= max_misfit:
+        ok, reason = False, (f"the camera motion does not explain the change: the inlier residual is "
+                             f"{quality.misfit_ratio:.2f} of what unrelated frames leave (max_misfit = {max_misfit:g}; "
+                             "frames that do not overlap, or a motion beyond the linear model's range)")
+    if not ok:
+        twist = np.full(6, np.nan)
+        warnings.warn(f"estimate_motion: {reason}; returning a NaN twist", IllPosedWarning, stacklevel=3)
+    return MotionEstimate(twist=twist, ok=ok, reason=reason, condition=sol.condition,
+                          eigenvalues=sol.eigenvalues, iterations=iterations, converged=converged and ok,
                           history=history, _weights=weights, scale=scale, normal=ne, backend=frames.backend.name,
-                          robust=robust)
+                          robust=robust, quality=quality)
+
+
+def _options(robust, max_iter, tol, max_condition, max_misfit) -> Tuple[Optional[str], int, float, float, float]:
+    """The solver's options checked once, by name, before any work: ``(kind, max_iter, tol, max_condition,
+    max_misfit)`` with ``kind`` the IRLS weight function (None: plain least squares)."""
+    kind = opt.robust_kind(robust, ROBUST_KINDS, "cauchy")
+    tol, max_condition, max_iter = opt.solver_options(tol, max_condition, max_iter=max_iter)
+    max_misfit = opt.real("max_misfit", max_misfit, 0.0, lo_open=True, finite=False)
+    return kind, max_iter, tol, max_condition, max_misfit
 
 
 def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, Backend] = None,
                     robust: Union[bool, str] = True, filters="farid5", sigma=None, border: str = "odd",
                     margin=None, form: str = "ray", max_iter: int = 20, tol: float = 1e-5,
-                    max_condition: float = 1e8, weights: Optional[np.ndarray] = None) -> MotionEstimate:
+                    max_condition: float = 1e8, weights: Optional[np.ndarray] = None,
+                    max_misfit: float = MAX_MISFIT) -> MotionEstimate:
     """Closed-form camera ego-motion between two light fields (plenoptic flow).
 
     Parameters
@@ -344,23 +454,26 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     form : {"ray", "lambertian"}
         Constraint form (DESIGN.md §3).
     max_iter, tol : int, float
-        IRLS stopping rule.
+        IRLS stopping rule (``max_iter`` ≥ 1, ``tol`` > 0).
     max_condition : float
         Refuse (NaN twist, ``ok=False``, an :class:`IllPosedWarning`) when the equilibrated normal
-        matrix is worse conditioned than this.
+        matrix is worse conditioned than this (≥ 1; ``inf``: never).
     weights : array_like, optional
-        Prior per-ray weights, shape of ``L0`` (with colour axis), e.g. 0 on a known-bad region.
+        Prior per-ray weights, shape of ``L0`` (with colour axis), e.g. 0 on a known-bad region. Only
+        their ratios matter: they are divided by their maximum before they reach a backend.
+    max_misfit : float
+        Refuse (as for ``max_condition``) when the inlier residual exceeds this fraction of what two
+        unrelated frames leave (:class:`FitQuality`; ``inf``: never).
 
     Returns
     -------
     MotionEstimate
     """
+    kind, max_iter, tol, max_condition, max_misfit = _options(robust, max_iter, tol, max_condition, max_misfit)
     frames = prepare_frames(L0, L1, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
                             margin=margin, form=form)
     w = _prior(weights, frames)
-    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
-        raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
-    return _estimate(frames, robust, int(max_iter), float(tol), float(max_condition), w)
+    return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit)
 
 
 def _prior(weights, frames: Frames) -> Optional[np.ndarray]:
@@ -375,14 +488,18 @@ def _prior(weights, frames: Frames) -> Optional[np.ndarray]:
         raise ValueError(f"weights: expected shape {frames.shape[:4]} or {frames.shape}, got {np.shape(weights)}") from None
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError("weights: expected finite non-negative values")
-    return np.ascontiguousarray(w)
+    top = float(w.max()) if w.size else 0.0
+    if not top > 0:
+        raise ValueError("weights: all prior weights are zero (no ray could enter the estimate)")
+    # Only ratios matter; scaled to a maximum of 1 so no backend's float32 or fixed-point copy over- or underflows.
+    return np.ascontiguousarray(w / top)
 
 
 def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[float]] = None,
                   backend: Union[None, str, Backend] = None, robust: Union[bool, str] = True, filters="farid5",
                   sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
                   k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
-                  max_condition: float = 1e8) -> ChangeDetection:
+                  max_condition: float = 1e8, max_misfit: float = MAX_MISFIT) -> ChangeDetection:
     """Change detection from a moving light-field camera.
 
     Estimates the camera motion (unless ``twist`` is given), then the residual
@@ -395,27 +512,28 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     twist : 6 floats, optional
         Use this camera motion instead of estimating it.
     threshold : float, optional
-        Absolute threshold on the view-aggregated residual magnitude.
+        Absolute threshold on the view-aggregated residual magnitude (finite, ≥ 0).
     k : float
-        Multiplier of the robust default threshold.
+        Multiplier of the robust default threshold (finite, ≥ 0).
 
     Returns
     -------
     ChangeDetection
     """
+    kind, max_iter, tol, max_condition, max_misfit = _options(robust, max_iter, tol, max_condition, max_misfit)
+    tw = None if twist is None else opt.twist6("twist", twist)
+    if threshold is not None:
+        threshold = opt.real("threshold", threshold, 0.0)
+    k = opt.real("k", k, 0.0)
     frames = prepare_frames(L0, L1, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
                             margin=margin, form=form)
     be = frames.backend
     est = None
-    if twist is None:
-        est = _estimate(frames, robust, int(max_iter), float(tol), float(max_condition), None)
+    if tw is None:
+        est = _estimate(frames, kind, max_iter, tol, max_condition, None, max_misfit)
         if not est.ok:
             raise ValueError(f"detect_change: cannot estimate the camera motion: {est.reason}")
         tw = est.twist
-    else:
-        tw = np.asarray(twist, dtype=np.float64)
-        if tw.shape != (6,) or not np.all(np.isfinite(tw)):
-            raise ValueError(f"twist: expected 6 finite values, got {twist!r}")
     R = be.to_numpy(frames, be.residual(frames, tw))
     L_tau = be.gradients(frames, ("L_tau",))["L_tau"]
     use = frames.use
