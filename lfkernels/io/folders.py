@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 import os
 import re
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple, Union
@@ -105,8 +107,11 @@ def load_lightfield(path: PathLike, *, grayscale: bool = False,
     ValueError
         If a folder holds neither layout, the view grid is incomplete (non-square HCI count,
         missing index, hole in an ``RR_CC`` grid, mixed ``NAME`` prefixes, duplicate views), the
-        views differ in shape or dtype, an image cannot be read, the array has the wrong rank or
-        sample type, or ``dtype`` is not floating. Messages name the offending file or index.
+        views differ in shape or dtype, an image cannot be read, a ``.npy``/``.npz`` file is corrupt,
+        truncated, pickled or lacks ``L``, the array has the wrong rank, no samples or a sample type
+        other than uint8, uint16 or floating (bool, complex, other integers are refused, not cast),
+        a sample is NaN or infinite (also a float64 value beyond ``dtype``'s range), or ``dtype`` is
+        not floating. Messages name the offending file or index.
     """
     path = Path(path)
     out_dtype = _float_dtype(dtype)
@@ -172,12 +177,20 @@ def save_lightfield_npy(path: PathLike, L: np.ndarray) -> Path:
     Raises
     ------
     ValueError
-        If ``L`` is not 4D or 5D.
+        If ``L`` is not 4D or 5D, holds no samples, has a sample type :func:`load_lightfield` refuses
+        (anything but uint8, uint16 and floating) or NaN / infinite samples.
     """
     arr = np.asarray(L)
     if arr.ndim not in (4, 5):
         raise ValueError(f"save_lightfield_npy: L must be 4D (T, S, V, U) or 5D (T, S, V, U, C), "
                          f"got shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"save_lightfield_npy: L holds no samples (shape {arr.shape})")
+    if arr.dtype not in _INT_FULL_SCALE and arr.dtype.kind != "f":
+        raise ValueError(f"save_lightfield_npy: L has dtype {arr.dtype}; load_lightfield reads uint8, uint16 or "
+                         "floating samples only")
+    if arr.dtype.kind == "f":
+        _check_finite(arr, "save_lightfield_npy: L")
     path = Path(path)
     if path.suffix != ".npy":
         path = path.with_name(path.name + ".npy")
@@ -281,6 +294,7 @@ def _read_views(grid: ViewGrid, dtype: np.dtype, grayscale: bool) -> np.ndarray:
                                  f"{first_path.name} ({first.shape}, {first.dtype}); all views "
                                  f"must match")
             view = _to_float(img, dtype, p)
+            _check_finite(view, p)
             L[t, s] = _luminance(view, p) if grayscale else view
     return L
 
@@ -299,23 +313,43 @@ def _read_image(path: Path) -> np.ndarray:
     raise ValueError(f"{path}: expected 1, 3 or 4 channels, got {img.shape[2]}")
 
 
+def _read_array(path: Path) -> np.ndarray:
+    """The array of a ``.npy`` file or the key ``"L"`` of a ``.npz`` file; a corrupt, truncated, pickled or
+    keyless file raises ValueError naming it (the file is closed in every case)."""
+    npz = path.suffix.lower() == ".npz"
+    try:
+        with open(path, "rb") as fh:
+            got = np.load(fh, allow_pickle=False)
+            if isinstance(got, np.ndarray):
+                if npz:
+                    raise ValueError(f"{path}: a .npz must be a zip archive of arrays (key 'L'), this is a .npy file")
+                return got
+            with got as archive:   # an NpzFile (a zip archive), whatever the suffix says
+                if not npz:
+                    raise ValueError(f"{path}: expected a single array in the .npy file, got a zip (.npz) archive")
+                if "L" not in archive.files:
+                    raise ValueError(f"{path}: .npz has no key 'L' (keys: {archive.files})")
+                return archive["L"]
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith(f"{path}: ") else f"{path}: cannot read the array ({msg})") from None
+    except (zipfile.BadZipFile, zlib.error, EOFError) as exc:   # corrupt or truncated: not the file system's error
+        kind = ".npz (zip)" if npz else ".npy"
+        raise ValueError(f"{path}: not a readable {kind} file ({type(exc).__name__}: {exc})") from None
+
+
 def _load_array_file(path: Path, dtype: np.dtype, grayscale: bool) -> np.ndarray:
     """Read ``L`` from a ``.npy`` file or the key ``"L"`` of a ``.npz`` file, as 5D."""
-    if path.suffix.lower() == ".npz":
-        with np.load(path, allow_pickle=False) as archive:
-            if "L" not in archive.files:
-                raise ValueError(f"{path}: .npz has no key 'L' (keys: {archive.files})")
-            arr = archive["L"]
-    else:
-        arr = np.load(path, allow_pickle=False)
-        if not isinstance(arr, np.ndarray):
-            raise ValueError(f"{path}: expected a single array in the .npy file")
+    arr = _read_array(path)
     if arr.ndim == 4:
         arr = arr[..., None]
     elif arr.ndim != 5:
         raise ValueError(f"{path}: expected a 4D L[t, s, v, u] or 5D L[t, s, v, u, c] array, got "
                          f"shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"{path}: the light field holds no samples (shape {arr.shape})")
     L = _to_float(arr, dtype, path)
+    _check_finite(L, path)
     return _luminance(L, path) if grayscale else L
 
 
@@ -324,9 +358,20 @@ def _to_float(arr: np.ndarray, dtype: np.dtype, source: Path) -> np.ndarray:
     if arr.dtype in _INT_FULL_SCALE:
         return arr.astype(dtype) / dtype.type(_INT_FULL_SCALE[arr.dtype])
     if arr.dtype.kind == "f":
-        return arr.astype(dtype, copy=False)
-    raise ValueError(f"{source}: unsupported sample type {arr.dtype}; expected uint8, uint16 or "
-                     f"floating")
+        with np.errstate(over="ignore"):   # a value beyond dtype's range becomes inf: _check_finite names it
+            return arr.astype(dtype, copy=False)
+    what = {"b": "boolean", "c": "complex", "O": "object", "i": "signed integer", "u": "unsigned integer"}
+    raise ValueError(f"{source}: unsupported sample type {arr.dtype} ({what.get(arr.dtype.kind, 'not numeric')}); "
+                     "expected uint8, uint16 or floating")
+
+
+def _check_finite(L: np.ndarray, source) -> None:
+    """Refuse NaN or infinite samples (also a float64 value beyond the range of the output dtype)."""
+    lo, hi = float(np.min(L)), float(np.max(L))   # NaN propagates into both: two reductions, no mask
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        n = int(L.size - np.count_nonzero(np.isfinite(L)))
+        raise ValueError(f"{source}: {n} samples are NaN, infinite or beyond the range of {L.dtype} (a light field "
+                         "must be finite)")
 
 
 def _luminance(x: np.ndarray, source: Path) -> np.ndarray:

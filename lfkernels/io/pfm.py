@@ -113,7 +113,9 @@ def write_pfm(path: PathLike, array: np.ndarray, *, little_endian: bool = True) 
         The ``.pfm`` file to create (overwritten if present).
     array : array_like
         Shape ``(H, W)`` or ``(H, W, 1)`` (written as grey ``Pf``) or ``(H, W, 3)`` (RGB, written
-        as colour ``PF``), rows top-to-bottom. Cast to float32.
+        as colour ``PF``), rows top-to-bottom, real: float (cast to float32, rounded; NaN and
+        infinities are stored as they are) or integer (exactly representable in float32, magnitude
+        at most 2^24).
     little_endian : bool, optional
         Sample byte order (default True, written as scale ``-1``); False writes big-endian, scale
         ``1``.
@@ -121,9 +123,30 @@ def write_pfm(path: PathLike, array: np.ndarray, *, little_endian: bool = True) 
     Raises
     ------
     ValueError
-        If ``array`` has another shape.
+        If ``array`` has another shape; is complex (PFM stores real samples: write the real and
+        imaginary parts as two files), boolean or not numeric; holds integers float32 cannot
+        represent exactly; or holds finite values beyond the float32 range (they would become
+        infinite). Nothing is written then.
     """
+    if not isinstance(little_endian, (bool, np.bool_)):
+        raise TypeError(f"write_pfm: little_endian must be True or False, got {little_endian!r}")
     arr = np.asarray(array)
+    kind = arr.dtype.kind
+    if kind == "c":
+        raise ValueError(f"write_pfm: array is complex ({arr.dtype}); PFM stores real samples: write "
+                         "array.real and array.imag as two files")
+    if kind not in "iuf":
+        raise ValueError(f"write_pfm: array must be real numbers (float or integer), got dtype {arr.dtype}")
+    if kind in "iu" and arr.size:
+        peak = max(abs(int(arr.min())), abs(int(arr.max())))
+        if peak > 2 ** 24:   # beyond the float32 significand: not every integer is exact
+            raise ValueError(f"write_pfm: integer samples up to {peak} in magnitude are not exact in float32 "
+                             "(at most 2^24); convert them yourself if rounding is intended")
+    if kind == "f" and arr.dtype.itemsize > 4 and arr.size:
+        finite = np.abs(arr[np.isfinite(arr)])
+        if finite.size and float(finite.max()) > float(np.finfo(np.float32).max):
+            raise ValueError(f"write_pfm: finite samples up to {float(finite.max()):.3g} are beyond the float32 "
+                             "range and would be stored as infinity")
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[:, :, 0]
     if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)) or arr.size == 0:

@@ -18,7 +18,10 @@ Nothing here is needed by the estimators, and nothing reads ``../shared/data`` u
 
 from __future__ import annotations
 
+import math
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, List, Optional, Sequence, Tuple, Union
@@ -79,11 +82,21 @@ def read_depth(path: PathLike, depth_scale: float = 1000.0) -> np.ndarray:
     """A 16-bit depth PNG as metres (float64), NaN where invalid (raw 0).
 
     ``depth_scale`` = raw units per metre: 1000 for ICL-NUIM / Open3D / Azure Kinect millimetres,
-    5000 for TUM RGB-D.
+    5000 for TUM RGB-D. Only single-channel uint16 images are read: an 8-bit image (a preview or a
+    visualisation) spans a few metres at most in millimetres and is refused by name, as are colour,
+    signed and float images (pass float depth in metres to the estimators as an array instead).
     """
     raw = _imread(path)
-    if raw.ndim != 2 or not np.issubdtype(raw.dtype, np.integer):
-        raise ValueError(f"path: {path} is not a single-channel integer depth image (got {raw.dtype}, {raw.shape})")
+    if raw.ndim != 2:
+        raise ValueError(f"path: {path} is not a single-channel depth image (shape {raw.shape}); expected a "
+                         "16-bit (uint16) grey PNG in raw units of depth_scale per metre")
+    if raw.dtype == np.uint8:
+        raise ValueError(f"path: {path} is an 8-bit depth image: it cannot hold millimetres (or depth_scale units; "
+                         "its range ends at 255); expected a 16-bit (uint16) PNG in raw units of depth_scale per "
+                         "metre, or float metres passed as an array")
+    if raw.dtype != np.uint16:
+        raise ValueError(f"path: {path} holds {raw.dtype} samples; expected a 16-bit (uint16) depth PNG in raw "
+                         "units of depth_scale per metre, or float metres passed as an array")
     Z, _ = as_depth(raw, "depth", depth_scale)
     return Z
 
@@ -156,6 +169,11 @@ def load_rgbd_folder(path: PathLike, *, K=None, depth_scale: float = 1000.0) -> 
         if not color or len(color) != len(depth):
             raise ValueError(f"path: {root} needs color/ and depth/ with the same number of images "
                              f"(found {len(color)} and {len(depth)})")
+    for kind, files in (("depth", depth), ("color", color)):
+        for f in files:
+            if not f.is_file():
+                raise FileNotFoundError(f"path: {root}: the {kind} image {f.relative_to(root)} "
+                                        f"{'listed in rgbd.match ' if match.is_file() else ''}does not exist")
     traj = root / "trajectory.log"
     poses = None
     if traj.is_file():
@@ -180,8 +198,15 @@ def read_trajectory_log(path: PathLike) -> List[Tuple[Tuple[int, int, int], np.n
         rows = lines[k + 1:k + 5]
         if any(len(r) != 4 for r in rows):
             raise ValueError(f"{path}: lines {k + 2}-{k + 5}: expected a 4×4 matrix")
-        P = np.array([[float(x) for x in r] for r in rows])
-        out.append((tuple(int(h) for h in head), P))
+        try:
+            header = tuple(int(h) for h in head)
+            P = np.array([[float(x) for x in r] for r in rows])
+        except ValueError:
+            raise ValueError(f"{path}: lines {k + 1}-{k + 5}: expected a header of 3 integers and a 4×4 matrix of "
+                             f"numbers, got {' '.join(head)!r} ...") from None
+        if not np.all(np.isfinite(P)):
+            raise ValueError(f"{path}: lines {k + 2}-{k + 5}: the pose holds NaN or infinite values")
+        out.append((header, P))
     return out
 
 
@@ -244,7 +269,14 @@ def read_tum_trajectory(path: PathLike) -> Tuple[np.ndarray, List[np.ndarray]]:
         parts = s.split()
         if len(parts) != 8:
             raise ValueError(f"{path}:{n}: expected 'timestamp tx ty tz qx qy qz qw', got {s!r}")
-        v = [float(x) for x in parts]
+        try:
+            v = [float(x) for x in parts]
+        except ValueError:
+            raise ValueError(f"{path}:{n}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', got {s!r}") from None
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"{path}:{n}: NaN or infinite value in {s!r}")
+        if math.hypot(*v[4:8]) == 0.0:
+            raise ValueError(f"{path}:{n}: the quaternion (qx, qy, qz, qw) is zero")
         P = np.eye(4)
         P[:3, :3] = quaternion_to_matrix(v[4:8])
         P[:3, 3] = v[1:4]
@@ -306,12 +338,32 @@ def load_azure_kinect_npz(path: PathLike) -> ToFCapture:
     counts as float64 — as a ToF *amplitude* its scale only matters relatively (noise weights).
     """
     p = Path(path)
-    with np.load(p) as d:
-        missing = {"depth_mm", "ir"} - set(d.files)
-        if missing:
-            raise ValueError(f"path: {p} lacks {sorted(missing)} (has {d.files})")
-        depth_raw, ir = d["depth_mm"], d["ir"]
+    if not p.is_file():
+        raise FileNotFoundError(f"path: no such file: {p}")
+    try:
+        with open(p, "rb") as fh:
+            d = np.load(fh, allow_pickle=False)
+            if isinstance(d, np.ndarray):
+                raise ValueError(f"path: {p} is a .npy array, not an .npz archive with depth_mm and ir")
+            with d:
+                missing = {"depth_mm", "ir"} - set(d.files)
+                if missing:
+                    raise ValueError(f"path: {p} lacks {sorted(missing)} (has {d.files})")
+                depth_raw, ir = d["depth_mm"], d["ir"]
+    except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+        raise ValueError(f"path: {p} is not a readable .npz (zip) file ({type(exc).__name__}: {exc})") from None
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith("path: ") else f"path: {p}: cannot read the archive ({msg})") from None
     if depth_raw.shape != ir.shape:
         raise ValueError(f"path: depth_mm {depth_raw.shape} and ir {ir.shape} differ in shape")
+    if depth_raw.dtype.kind in "iu" and depth_raw.dtype.itemsize == 1:
+        raise ValueError(f"depth_mm: {p} holds 8-bit depth ({depth_raw.dtype}): it cannot hold millimetres; "
+                         "expected uint16 millimetres")
+    if ir.dtype.kind not in "iuf":
+        raise ValueError(f"ir: {p} holds {ir.dtype} samples; expected a real (integer or float) active brightness")
     Z, _ = as_depth(depth_raw, "depth_mm", 1000.0)
-    return ToFCapture(depth=Z, amplitude=ir.astype(np.float64), path=p)
+    amp = ir.astype(np.float64)
+    if not np.all(np.isfinite(amp)):
+        raise ValueError(f"ir: {p} holds NaN or infinite active brightness")
+    return ToFCapture(depth=Z, amplitude=amp, path=p)
