@@ -19,7 +19,6 @@ least a two-pass design (gradients, then rows + reduction) must move.
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import statistics
@@ -178,12 +177,21 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     bad = set(stages) - set(STAGES)
     if bad:
         raise ValueError(f"--stages: unknown stage(s) {sorted(bad)}; expected {', '.join(STAGES)}")
+    from .backend import available_backends
+
+    unknown = [b for b in backends if not isinstance(b, str) or (b != "auto" and b.partition(":")[0]
+                                                                  not in available_backends())]
+    if unknown:   # a typo is an error, not a backend that is merely unavailable here
+        raise ValueError(f"--backends: unknown backend(s) {unknown}; expected any of auto, "
+                         f"{', '.join(available_backends())} (opencl:<device>, warp-cuda:<ordinal>)")
     bes = []
     for name in backends:
         try:
             bes.append((name, get_backend(name)))
         except Exception as exc:  # noqa: BLE001 - report, keep going
             print(f"# backend {name}: not available here ({exc})", file=sys.stderr)
+    if not bes:
+        raise RuntimeError(f"--backends: none of {list(backends)} starts here: nothing to measure")
     records = []
     total = len(shapes) * (len(bes) * (len(stages) + 1) + int(opencv and "gradients" in stages))
     with tqdm(total=total, desc="bench", unit="run", disable=not progress, file=sys.stderr) as bar:
@@ -298,24 +306,31 @@ def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Opti
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m perf (or lfkernels bench)", description="Benchmark every stage and the pipeline, "
-                                 "referenced to the copy-bandwidth roofline of each backend.")
+    """``lfkernels bench`` / ``python -m perf``: 0 measured, 2 a usage error (one line on stderr: an unknown
+    size, stage or backend, no requested backend that starts here, an --out that is not a folder)."""
+    from .cli import ArgumentParser, check_out_dir
+
+    ap = ArgumentParser(prog="lfkernels bench", description="Benchmark every stage and the pipeline, "
+                        "referenced to the copy-bandwidth roofline of each backend (also python -m perf).")
     ap.add_argument("--size", nargs="+", default=["small"], help="small, hci, illum and/or sweep (default small)")
     ap.add_argument("--backends", nargs="+", default=["numpy", "opencl", "warp-cpu", "warp-cuda", "opencl:gpu"],
-                    help="backends to measure (unavailable ones are reported and skipped)")
+                    help="backends to measure (unavailable ones are reported and skipped; an unknown name, or none "
+                    "that starts here, is an error)")
     ap.add_argument("--stages", nargs="+", default=list(STAGES), help=f"any of {', '.join(STAGES)}")
-    ap.add_argument("--repeat", type=int, default=5, help="timed repetitions after the first call (default 5)")
+    ap.add_argument("--repeat", type=int, default=5, help="timed repetitions after the first call, >= 1 (default 5)")
     ap.add_argument("--no-opencv", action="store_true", help="skip the OpenCV comparison of the gradient stage")
-    ap.add_argument("--out", default="perf-results", help="folder for results.json, results.md, throughput.png")
+    ap.add_argument("--out", default="perf-results", help="folder for results.json, results.md, throughput.png "
+                    "(checked before anything is measured; those files in it are replaced)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.repeat < 1:
-        ap.error("--repeat: expected >= 1")
+        ap.error(f"argument --repeat: expected an integer >= 1, got {args.repeat}")
     try:
+        out = check_out_dir(args.out)
         records = run(args.size, args.backends, args.stages, args.repeat, not args.no_opencv, not args.quiet)
-    except ValueError as exc:
-        ap.error(str(exc))
-    out = Path(args.out)
+    except (ValueError, RuntimeError) as exc:
+        print(f"lfkernels bench: error: {exc}", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.machine(), "python": platform.python_version(),
             "numpy": np.__version__}

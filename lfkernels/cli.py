@@ -1,11 +1,20 @@
 """The ``lfkernels`` command line: ``demo``, ``detect``, ``bench``, ``eval``, ``golden``, ``tof-odometry``, ``tof-demo``.
 
 Run ``lfkernels COMMAND --help`` for each command's options.
+
+Exit codes: 0 success; 1 a result that failed (a golden stage, every pair of an odometry run); 2 a usage
+error — bad arguments, unreadable or malformed input, an unknown backend or one that cannot start, an
+output path that cannot be written — reported as one line ``lfkernels COMMAND: error: MESSAGE`` naming
+the argument, with no traceback (``LFKERNELS_DEBUG=1`` re-raises to show one). Every argument, input
+file and output path is checked before anything is computed: an output folder (``--out DIR``) must be a
+folder or creatable (the command's own files in it are replaced); ``tof-odometry --out FILE`` refuses an
+existing file unless ``--overwrite``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -37,6 +46,90 @@ def _print_power_table(rows, out) -> None:
         out.write(f"  {name:28s} {p['L_tau']:11.3f} {p['R']:9.3f} {p['ratio']:11.3f}\n")
 
 
+# ------------------------------------------------------------------------------------------- checks
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with errors on one line, ``PROG: error: MESSAGE (see PROG --help)``, exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _arg_message(exc: BaseException, name: str, prefixes=()) -> str:
+    """``exc``'s message with the library's argument name (``backend: ``, ``path: ``...) replaced by ``name``."""
+    msg = str(exc)
+    for pre in prefixes:
+        if msg.startswith(pre + ": "):
+            msg = msg[len(pre) + 2:]
+            break
+    return f"{name}: {msg}"
+
+
+def _get_backend(name: str):
+    """The light-field backend of ``--backend`` (a bad name fails before any work, naming ``--backend``)."""
+    from .backend import get_backend
+
+    try:
+        return get_backend(name)
+    except (ValueError, TypeError, RuntimeError, OSError, ImportError) as exc:
+        raise ValueError(_arg_message(exc, "--backend", ("backend", f"backend {name!r}"))) from None
+
+
+def _writable_parent(p: Path, arg: str) -> None:
+    """Refuse an output path whose nearest existing ancestor is not a writable folder."""
+    q = p.absolute().parent
+    while not q.exists():
+        q = q.parent
+    if not q.is_dir():
+        raise ValueError(f"{arg}: cannot create {p}: {q} is not a folder")
+    if not os.access(q, os.W_OK | os.X_OK):
+        raise ValueError(f"{arg}: cannot create {p}: {q} is not writable")
+
+
+def check_out_dir(path, arg: str = "--out") -> Path:
+    """An output folder, checked before any work: it is a folder, or it can be created (files of the
+    command's own names inside it are replaced)."""
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise ValueError(f"{arg}: {p} exists and is not a folder (give a folder for the outputs)")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise ValueError(f"{arg}: {p} is not writable")
+        return p
+    _writable_parent(p, arg)
+    return p
+
+
+def check_out_file(path, arg: str = "--out", overwrite: bool = False) -> Path:
+    """An output file, checked before any work: not a folder, not an existing file unless ``overwrite``,
+    in a folder that exists or can be created."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{arg}: {p} is a folder; give a file name")
+    if p.exists() and not overwrite:
+        raise ValueError(f"{arg}: {p} exists; pass --overwrite to replace it")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ValueError(f"{arg}: {p} is not writable")
+    _writable_parent(p, arg)
+    return p
+
+
+def _number(lo=None, *, lo_open: bool = False):
+    """An argparse type: a finite float in ``lo …`` (open end where asked); the message names the option."""
+    from . import _options
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        try:
+            return _options.real("x", v, lo, lo_open=lo_open)
+        except (ValueError, TypeError) as exc:
+            raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[1]) from None
+
+    return parse
+
+
 # ------------------------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
     from tqdm import tqdm
@@ -47,10 +140,8 @@ def cmd_demo(args) -> int:
     from .reference.constraint import TWIST_NAMES
     from .reference.residual import change_mask
 
-    from .backend import get_backend
-
-    be = get_backend(args.backend)   # a bad name fails here, before any rendering
-    out_dir = Path(args.out)
+    out_dir = check_out_dir(args.out)
+    be = _get_backend(args.backend)   # a bad name fails here, before any rendering
     out_dir.mkdir(parents=True, exist_ok=True)
     shape = (args.views, args.views, args.size, args.size)
     n_pairs = args.frames - 1
@@ -114,20 +205,38 @@ def cmd_detect(args) -> int:
     from .reference.constraint import TWIST_NAMES
     from .reference.residual import change_mask
 
-    first = _crop(load_lightfield(args.first, grayscale=args.gray).L, args.crop)
+    # every argument is checked, in the order of the usage line, before the light fields are read
+    for name, path in (("first", args.first), ("second", args.second)):
+        if path is not None and not Path(path).exists():
+            raise FileNotFoundError(f"{name}: no such file or folder: {path}")
     if args.second is not None and args.view_shift is not None:
-        raise SystemExit("lfkernels detect: give either a second light field or --view-shift, not both")
+        raise ValueError("second: give either a second light field or --view-shift, not both")
+    if args.second is None and args.view_shift is None:
+        raise ValueError("second: need a second light field, or --view-shift s|t to pair the views of one")
+    crop = _parse_crop(args.crop)
+    out_dir = check_out_dir(args.out) if args.out else None
+    be = _get_backend(args.backend)
+
+    def load(name, path):
+        try:
+            L = load_lightfield(path, grayscale=args.gray).L
+        except (ValueError, TypeError, OSError) as exc:
+            raise ValueError(_arg_message(exc, name, ("load_lightfield",))) from None
+        return _crop(L, crop, args.crop)
+
+    first = load("first", args.first)
     if args.second is not None:
-        L0, L1 = first, _crop(load_lightfield(args.second, grayscale=args.gray).L, args.crop)
+        L0, L1 = first, load("second", args.second)
+        if L0.shape != L1.shape:
+            raise ValueError(f"second: {args.second} holds a {'x'.join(map(str, L1.shape))} light field, first "
+                             f"{args.first} a {'x'.join(map(str, L0.shape))} one; they must match")
     elif args.view_shift == "s":
         L0, L1 = first[:, :-1], first[:, 1:]       # the camera moved one view step along +s
-    elif args.view_shift == "t":
-        L0, L1 = first[:-1], first[1:]             # one view step along +t
     else:
-        raise SystemExit("lfkernels detect: need a second light field, or --view-shift s|t to pair the views of one")
+        L0, L1 = first[:-1], first[1:]             # one view step along +t
     focal = args.focal_px if args.focal_px is not None else float(L0.shape[3])
     K = Intrinsics.rectified(args.baseline, focal, L0.shape, D=1.0)
-    res = detect_change(L0, L1, K, robust=not args.plain, backend=args.backend, threshold=args.threshold)
+    res = detect_change(L0, L1, K, robust=not args.plain, backend=be, threshold=args.threshold)
     out = sys.stdout
     out.write(f"light field {'x'.join(map(str, L0.shape))}, baseline {args.baseline:g}, focal {focal:g} px\n")
     out.write("twist  " + "  ".join(f"{n:>8s}" for n in TWIST_NAMES) + "\n")
@@ -138,8 +247,8 @@ def cmd_detect(args) -> int:
                   f"{e.normal.n} rays\n")
     _print_power_table([("robust" if not args.plain else "plain", res.power_db)], out)
     out.write(f"changed pixels: {int(res.mask.sum())} of {res.mask.size} (threshold {res.threshold:.4g})\n")
-    if args.out:
-        d = Path(args.out)
+    if out_dir is not None:
+        d = out_dir
         d.mkdir(parents=True, exist_ok=True)
         naive = change_mask(res.L_tau.reshape(L0.shape), res.margin)
         change_figure(d / "change.png", L0, res.L_tau, res.residual, res.mask, naive.mask,
@@ -150,17 +259,27 @@ def cmd_detect(args) -> int:
     return 0
 
 
-def _crop(L: np.ndarray, spec: Optional[str]) -> np.ndarray:
-    """``L[:, :, v0:v1, u0:u1]`` for ``spec = "v0:v1,u0:u1"``; the whole light field for None."""
+def _parse_crop(spec: Optional[str]) -> Optional[tuple]:
+    """``(v0, v1, u0, u1)`` of ``--crop v0:v1,u0:u1``; None for None."""
     if spec is None:
-        return L
+        return None
     try:
         (v0, v1), (u0, u1) = (tuple(int(x) for x in part.split(":")) for part in spec.split(","))
     except ValueError:
         raise ValueError(f"--crop: expected 'v0:v1,u0:u1' (pixel rows and columns), got {spec!r}") from None
+    if not (0 <= v0 < v1 and 0 <= u0 < u1):
+        raise ValueError(f"--crop: expected 0 <= v0 < v1 and 0 <= u0 < u1, got {spec!r}")
+    return v0, v1, u0, u1
+
+
+def _crop(L: np.ndarray, window: Optional[tuple], spec: Optional[str] = None) -> np.ndarray:
+    """``L[:, :, v0:v1, u0:u1]`` for ``window = (v0, v1, u0, u1)``; the whole light field for None."""
+    if window is None:
+        return L
+    v0, v1, u0, u1 = window
     V, U = L.shape[2], L.shape[3]
-    if not (0 <= v0 < v1 <= V and 0 <= u0 < u1 <= U):
-        raise ValueError(f"--crop: window {spec!r} is not inside the {V}x{U} views")
+    if not (v1 <= V and u1 <= U):
+        raise ValueError(f"--crop: window {spec or window!r} is not inside the {V}x{U} views")
     return L[:, :, v0:v1, u0:u1]
 
 
@@ -240,6 +359,8 @@ def cmd_tof_odometry(args) -> int:
     from .tof.camera import MAX_METRIC_DEPTH
     from .tof.trajectory import pose_error, track
 
+    from .tof.stages import get_tof_stages
+
     folder = Path(args.dir)
     if not folder.is_dir():
         raise FileNotFoundError(f"DIR: not a folder: {folder}")
@@ -248,13 +369,16 @@ def cmd_tof_odometry(args) -> int:
                          f"got {args.depth_scale!r}")
     K = _parse_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     try:
+        get_tof_stages(args.backend)
+    except (ValueError, TypeError, RuntimeError, OSError, ImportError) as exc:
+        raise ValueError(_arg_message(exc, "--backend", ("backend",))) from None
+    try:
         seq = io.load_rgbd_folder(folder, K=K, depth_scale=1000.0 if args.depth_scale is None else args.depth_scale)
-    except (ValueError, FileNotFoundError) as exc:
-        msg = str(exc)
-        raise type(exc)(f"DIR: {msg[6:] if msg.startswith('path: ') else msg}") from None
-    if len(seq) < 2:
-        raise ValueError(f"DIR: {folder} has {len(seq)} frame(s); odometry needs at least 2")
-    I0, Z0 = seq.frame(0)
+        if len(seq) < 2:
+            raise ValueError(f"path: {folder} has {len(seq)} frame(s); odometry needs at least 2")
+        I0, Z0 = seq.frame(0)
+    except (ValueError, TypeError, OSError) as exc:
+        raise ValueError(_arg_message(exc, "DIR", ("path",))) from None
     if np.any(np.isfinite(Z0)) and np.nanmax(Z0) > MAX_METRIC_DEPTH:
         raise ValueError(f"--depth-scale: {seq.depth_scale:g} raw units per metre gives depths up to "
                          f"{np.nanmax(Z0):.4g} m in frame 0 (> {MAX_METRIC_DEPTH:g} m); millimetre PNGs need 1000, "
@@ -268,19 +392,12 @@ def cmd_tof_odometry(args) -> int:
         fmt = "log" if out_path is not None and out_path.suffix == ".log" else "tum"
     if out_path is None:
         out_path = Path("lfkernels-odometry.log" if fmt == "log" else "lfkernels-odometry.txt")
-    if out_path.is_dir():
-        raise ValueError(f"--out: {out_path} is a folder; give a file name")
+    check_out_file(out_path, "--out", args.overwrite)   # before the estimate, not after it
     n_pairs = len(seq) - 1 if args.max_pairs is None else min(args.max_pairs, len(seq) - 1)
     out = sys.stdout
     out.write(f"lfkernels {__version__} tof-odometry: {folder} ({len(seq)} frames of {I0.shape[1]}x{I0.shape[0]}, "
               f"depth scale {seq.depth_scale:g} per metre, "
               f"{'ground truth trajectory.log' if seq.poses is not None else 'no ground truth'})\n")
-    from .tof.stages import get_tof_stages
-
-    try:
-        get_tof_stages(args.backend)
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"--backend: {str(exc).removeprefix('backend: ')}") from None
     level = f", finest level {args.finest_level} (1/{2 ** args.finest_level} resolution)" if args.finest_level else ""
     out.write(f"estimator: {_tof_mode_name(args)} on {args.backend}{level}; {n_pairs} consecutive pair(s)\n")
     with _bar(n_pairs, "lfkernels tof-odometry", args.quiet) as bar:
@@ -288,7 +405,15 @@ def cmd_tof_odometry(args) -> int:
             bar.set_postfix_str(f"{rec.a}->{rec.b} {'ok' if rec.ok else 'FAILED'} {rec.seconds:.2f}s")
             bar.update()
 
-        run = track(seq, max_pairs=n_pairs, progress=progress, **_tof_mode(args))
+        try:
+            run = track(seq, max_pairs=n_pairs, progress=progress, **_tof_mode(args))
+        except (ValueError, OSError) as exc:
+            msg = str(exc)
+            if msg.startswith("finest_level: "):
+                raise ValueError(_arg_message(exc, "--finest-level", ("finest_level",))) from None
+            if msg.startswith("path: "):   # a later frame's file (the loaders name their argument 'path')
+                raise ValueError(_arg_message(exc, "DIR", ("path",))) from None
+            raise
     gt = seq.poses is not None
     head = f"  {'pair':>9s}  {'|t| [mm]':>9s}  {'rot [deg]':>9s}"   # the estimated motion
     if gt:
@@ -323,8 +448,7 @@ def cmd_tof_odometry(args) -> int:
             out.write(f"  {rec.a} -> {rec.b}: {rec.reason}\n")
     else:
         out.write("failed pairs: none\n")
-    if out_path.parent and not out_path.parent.exists():
-        out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "log":
         io.write_trajectory_log(out_path, run.poses)
     else:
@@ -345,9 +469,7 @@ def cmd_tof_demo(args) -> int:
     from .tof.figures import odometry_figure
     from .tof.trajectory import pose_error
 
-    out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ValueError(f"--out: {out_dir} exists and is not a folder")
+    out_dir = check_out_dir(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = []
     with _bar(5, "lfkernels tof-demo", args.quiet, unit="step") as bar:
@@ -414,10 +536,9 @@ def cmd_eval(args) -> int:
     import time
 
     from . import eval as ev
-    from .backend import get_backend
 
-    be = get_backend(args.backend)  # a bad name fails here
-    out = Path(args.out)
+    out = check_out_dir(args.out)
+    be = _get_backend(args.backend)  # a bad name fails here, before any experiment runs
     t0 = time.perf_counter()
     if args.name == "all":
         reports = ev.run_all(out, quick=args.quick, backend=be,
@@ -431,8 +552,12 @@ def cmd_eval(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lfkernels", description="Closed-form ego-motion and change detection "
-                                "from moving light-field cameras.")
+    p = ArgumentParser(prog="lfkernels", description="Closed-form ego-motion and change detection "
+                       "from moving light-field cameras.",
+                       epilog="Exit codes: 0 success, 1 a failed result (a golden stage, every odometry pair), 2 a "
+                       "usage error (one line 'lfkernels COMMAND: error: ...' naming the argument; "
+                       "LFKERNELS_DEBUG=1 shows the traceback). Arguments, inputs and output paths are checked "
+                       "before anything is computed.")
     p.add_argument("--version", action="version", version=f"lfkernels {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -446,7 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--size", type=_positive_int(16), default=96, help="pixels per view side (default 96)")
     d.add_argument("--views", type=_positive_int(5), default=9, help="views per side (default 9)")
     d.add_argument("--channels", type=int, choices=(1, 3), default=1, help="1 (grey) or 3 (RGB)")
-    d.add_argument("--seed", type=int, default=0, help="texture seed (default 0)")
+    d.add_argument("--seed", type=_positive_int(0), default=0, help="texture seed (default 0)")
     d.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())} "
                    "(opencl:<device name>, warp-cuda:<ordinal>); default auto = the fastest that starts here")
     d.add_argument("--no-figures", action="store_true", help="print the tables only")
@@ -461,15 +586,20 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("first", help="the light field at time 0")
     t.add_argument("second", nargs="?", help="the light field at time 1")
     t.add_argument("--view-shift", choices=("s", "t"), help="pair views [:, :-1] with [:, 1:] (s) or rows (t)")
-    t.add_argument("--baseline", type=float, default=1.0, help="view spacing (default 1: view-step units)")
-    t.add_argument("--focal-px", type=float, default=None, help="focal length in pixels (default: view width)")
+    t.add_argument("--baseline", type=_number(0.0, lo_open=True), default=1.0,
+                   help="view spacing, > 0 (default 1: view-step units)")
+    t.add_argument("--focal-px", type=_number(0.0, lo_open=True), default=None,
+                   help="focal length in pixels, > 0 (default: view width)")
     t.add_argument("--gray", action="store_true", help="convert to luminance first")
     t.add_argument("--crop", default=None, metavar="V0:V1,U0:U1", help="use only this pixel window of every view")
     t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
-    t.add_argument("--threshold", type=float, default=None, help="absolute mask threshold (default: robust)")
+    t.add_argument("--threshold", type=_number(0.0), default=None,
+                   help="absolute mask threshold, >= 0 (default: robust)")
     t.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())} "
                    "(opencl:<device name>, warp-cuda:<ordinal>); default auto")
-    t.add_argument("--out", default=None, help="folder for a figure, mask.npy and score.npy")
+    t.add_argument("--out", default=None, metavar="DIR", help="folder for a figure, mask.npy and score.npy (created; "
+                   "checked before anything is computed: an existing file is refused; those three files in it are "
+                   "replaced)")
     t.set_defaults(func=cmd_detect)
 
     o = sub.add_parser("tof-odometry", help="camera trajectory of an RGB-D folder (ToF / RGB-D ego-motion)",
@@ -483,6 +613,8 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("dir", metavar="DIR", help="the RGB-D folder")
     o.add_argument("--out", default=None, metavar="FILE", help="trajectory file (default: ./lfkernels-odometry.txt, "
                    "or .log with --format log)")
+    o.add_argument("--overwrite", action="store_true", help="replace FILE if it exists (without it an existing "
+                   "FILE is refused before anything is computed)")
     o.add_argument("--format", choices=("tum", "log"), default=None,
                    help="tum or log (trajectory.log); default: log if FILE ends in .log, else tum")
     m = o.add_mutually_exclusive_group()
@@ -508,13 +640,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     g = sub.add_parser("tof-demo", help="synthetic RGB-D pair with a moving object: robust vs plain ego-motion",
                        description="Render a synthetic RGB-D frame pair (a room of textured planes, a known camera "
-                       f"motion, an independently moving object covering {100 * TOF_DEMO_OBJECT:.0f} %% of the "
+                       f"motion, an independently moving object covering {100 * TOF_DEMO_OBJECT:.0f} % of the "
                        "image), estimate the camera motion robustly (IRLS), by plain least squares and by the "
                        "one-shot closed form, print the errors against the true twist (and the robust error "
                        "without the object), score the rejected pixels against the true moving object and write "
                        "a PNG figure (intensity, depth, robust weights, detected object).")
     g.add_argument("--out", default="lfkernels-tof-demo", help="folder for the figure (default: ./lfkernels-tof-demo)")
-    g.add_argument("--seed", type=int, default=0, help="texture seed (default 0)")
+    g.add_argument("--seed", type=_positive_int(0), default=0, help="texture seed (default 0)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_tof_demo)
 
@@ -537,27 +669,51 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Errors of bad input and of the environment (a missing file, an unknown backend, a backend that cannot
+#: start): reported on one line, as a usage error. Anything else is a bug and keeps its traceback.
+USAGE_ERRORS = (ValueError, TypeError, OSError, RuntimeError)
+
+
+def report_error(command: str, exc: BaseException) -> int:
+    """Print ``lfkernels COMMAND: error: MESSAGE`` (one line) to stderr and return 2."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    msg = " ".join(lines) or type(exc).__name__
+    print(f"lfkernels {command}: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _guarded(command: str, fn, *args) -> int:
+    """``fn(*args)`` with every usage error on one line (exit code 2); ``LFKERNELS_DEBUG=1`` re-raises."""
+    try:
+        return int(fn(*args) or 0)
+    except USAGE_ERRORS as exc:
+        if os.environ.get("LFKERNELS_DEBUG", "") not in ("", "0"):
+            raise
+        return report_error(command, exc)
+    except KeyboardInterrupt:
+        print(f"lfkernels {command}: interrupted", file=sys.stderr)
+        return 130
+
+
 def main(argv: Optional[List[str]] = None) -> int:
+    """Run one command: 0 success, 1 a result that failed (a golden stage, every pair of an odometry run),
+    2 a usage error (one line on stderr naming the argument, no traceback; ``LFKERNELS_DEBUG=1`` re-raises)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["bench"]:
         # The harness has its own parser (shared with python -m perf): hand it every argument.
         from .bench import main as bench_main
 
-        return bench_main(argv[1:])
+        return _guarded("bench", bench_main, argv[1:])
     if argv[:1] == ["golden"]:
         from .golden import main as golden_main
 
-        return golden_main(argv[1:])
+        return _guarded("golden", golden_main, argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()
         return 2
-    try:
-        return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError, RuntimeError) as exc:
-        print(f"lfkernels {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+    return _guarded(args.command, args.func, args)
 
 
 if __name__ == "__main__":  # pragma: no cover

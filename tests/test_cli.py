@@ -54,10 +54,10 @@ def test_detect_on_npy_pair(tmp_path, capsys):
 
 
 def test_detect_reports_bad_input(tmp_path, capsys):
-    assert main(["detect", str(tmp_path / "missing")]) == 1
+    assert main(["detect", str(tmp_path / "missing")]) == 2
     assert "missing" in capsys.readouterr().err
     np.save(tmp_path / "a.npy", np.random.default_rng(0).random((5, 5, 8, 8)))
-    assert main(["detect", str(tmp_path / "a.npy"), "--view-shift", "s", "--crop", "9:1,0:4"]) == 1
+    assert main(["detect", str(tmp_path / "a.npy"), "--view-shift", "s", "--crop", "9:1,0:4"]) == 2
     assert "--crop" in capsys.readouterr().err
 
 

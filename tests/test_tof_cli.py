@@ -104,15 +104,15 @@ def test_tof_odometry_reports_a_failed_pair_and_continues_with_identity(syntheti
 
 def test_tof_odometry_bad_arguments(synthetic_folder, tmp_path, capsys):
     root, _ = synthetic_folder
-    assert main(["tof-odometry", str(tmp_path / "missing")]) == 1
+    assert main(["tof-odometry", str(tmp_path / "missing")]) == 2
     assert "DIR" in capsys.readouterr().err
-    assert main(["tof-odometry", str(root), "--quiet"]) == 1                 # 160x120 with the 640x480 default K
+    assert main(["tof-odometry", str(root), "--quiet"]) == 2                 # 160x120 with the 640x480 default K
     assert "--intrinsics" in capsys.readouterr().err
-    assert main(["tof-odometry", str(root), "--intrinsics", "1,2,3"]) == 1
+    assert main(["tof-odometry", str(root), "--intrinsics", "1,2,3"]) == 2
     assert "--intrinsics" in capsys.readouterr().err
-    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--depth-scale", "-5"]) == 1
+    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--depth-scale", "-5"]) == 2
     assert "--depth-scale" in capsys.readouterr().err
-    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--depth-scale", "1"]) == 1   # mm taken as m
+    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--depth-scale", "1"]) == 2   # mm taken as m
     assert "--depth-scale" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["tof-odometry", str(root), "--max-pairs", "0"])
@@ -146,7 +146,7 @@ def test_tof_odometry_on_the_opencl_kernels_matches_numpy(synthetic_folder, tmp_
         out[be] = io.read_tum_trajectory(tmp_path / f"{be}.txt")[1]
     for A, B in zip(out["numpy"], out["opencl"]):
         assert np.abs(A[:3, 3] - B[:3, 3]).max() < 1e-5
-    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--quiet", "--backend", "vulkan"]) == 1
+    assert main(["tof-odometry", str(root), "--intrinsics", K_TEXT, "--quiet", "--backend", "vulkan"]) == 2
     assert "--backend" in capsys.readouterr().err
 
 
