@@ -35,8 +35,16 @@ The stages and their formulas (``DESIGN.md`` §2–3, ``lfkernels/reference/``):
    candidate search over tiles, pipeline logic rather than a kernel stage, and is not reproduced).
 
 Tolerances are those of ``tests/test_backends.py`` (kernels store float32 and accumulate float64),
-with the derived ones (power table, mask score and threshold) bounded from them; each manifest
-entry states its rule (:data:`RULES`).
+with the derived ones (power table, mask score and threshold) bounded from them (:data:`DERIVED`).
+Each manifest entry states its rule and tolerance for a port to read, but **a check never reads
+them**: :data:`RULE_TABLE` (with :data:`CONSTANTS`, :data:`DERIVED`, :data:`RULES`) is the only
+source. The manifest records those rules (``rules``, ``comparison``) and their sha256
+(``rules_sha256``, :data:`RULES_SHA256`); ``check_golden`` refuses (:class:`GoldenError`) a manifest
+whose recorded rules do not hash to its ``rules_sha256``, whose ``rules_sha256`` is not this library's
+(other rules: regenerate), or any entry whose recorded tolerance is not the one the library derives
+(an edited ``rtol`` never loosens a check). It also validates the schema first — every required
+key and type, the complete set of entries of the scene with their roles, dtypes and shapes, the
+options, ``.bin`` sizes and ``.npy`` copies — each problem as a one-line error.
 
 **Bit-exact vectors of the fixed-point model.** ``write_golden(DIR, fixed=SPEC)`` (``golden --out DIR
 --fixed [SPEC]``, SPEC as in ``backend="fixed:SPEC"``) writes, *in addition to* every float entry above
@@ -67,6 +75,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from . import _options as _opt
 from .backend import GRADIENTS, get_backend, tile_slices
 from .device import band_tables, geometry_tables
 from .lightfield import Intrinsics
@@ -78,7 +87,8 @@ from .reference.residual import DEFAULT_MASK_K, change_mask, power_db, residual
 from .reference.robust import TUNING, mad_scale, robust_weights
 from .synth import SCENES, make_scene
 
-__all__ = ["write_golden", "check_golden", "StageResult", "GoldenError", "RULES", "FORMAT", "FIXED_STAGES", "main"]
+__all__ = ["write_golden", "check_golden", "StageResult", "GoldenError", "RULES", "RULE_TABLE", "CONSTANTS", "DERIVED",
+           "RULES_SHA256", "FORMAT", "FIXED_STAGES", "main"]
 
 #: Version of the directory layout and manifest schema.
 FORMAT = 1
@@ -118,19 +128,135 @@ class GoldenError(ValueError):
     """A golden directory that cannot be used: missing files, a wrong format, altered files."""
 
 
+# ---------------------------------------------------------------------------------------- comparison rules
+# M, r and E have different units (M ~ a², r ~ a·b, E ~ b²): each is compared against its own max.
+_ACC_GROUPS = [["M", 0, 21], ["r", 21, 27], ["E", 27, 28]]
+_ROW_GROUPS = [[f"a{k}", k, k + 1] for k in range(6)]
+
+#: The comparison rule of every entry: ``"stage.name"`` (or ``"stage.*"``, or ``"fixed_*.*"`` for every
+#: fixed-model stage) -> ``(rule, parameters)``. A string parameter names a bound derived from the stored
+#: reference values (:data:`DERIVED`). The checker takes every tolerance from here, never from the manifest.
+RULE_TABLE = {
+    "input.*": ("exact", {}),
+    "filters.*": ("exact", {}),
+    "tables.*": ("exact", {}),
+    "gradients.*": ("rel_max", {"rtol": GRAD_RTOL}),
+    "rows.index": ("exact", {}),
+    "rows.rays": ("exact", {}),
+    "rows.a": ("rel_max", {"rtol": GRAD_RTOL, "groups": _ROW_GROUPS}),
+    "rows.b": ("rel_max", {"rtol": GRAD_RTOL}),
+    "normal.tile_bounds": ("exact", {}),
+    "normal.tiles": ("rel_max", {"rtol": ACC_RTOL, "groups": _ACC_GROUPS}),
+    "normal.tiles_n": ("exact", {}),
+    "normal.acc": ("rel_max", {"rtol": ACC_RTOL, "groups": _ACC_GROUPS}),
+    "normal.n": ("exact", {}),
+    "solve.twist": ("rel_norm", {"rtol": TWIST_RTOL}),
+    "residual.R": ("abs", {"atol": "eps_R"}),
+    "residual.power_db": ("abs", {"atol": "power_db"}),
+    "mask.score": ("abs", {"atol": "eps_R"}),
+    "mask.threshold": ("abs", {"atol": "threshold"}),
+    "mask.mask": ("mask", {"atol": "mask"}),
+    "irls.median": ("none", {}),
+    "irls.scale": ("rel_max", {"rtol": MAD_RTOL}),
+    "irls.weights": ("abs", {"atol": WEIGHT_ATOL}),
+    "irls.acc": ("rel_max", {"rtol": WACC_RTOL, "groups": _ACC_GROUPS}),
+    "irls.twist": ("rel_norm", {"rtol": TWIST_RTOL}),
+    "fixed_solve.twist": ("rel_norm", {"rtol": FIXED_TWIST_RTOL}),
+    "fixed_irls.twist": ("rel_norm", {"rtol": FIXED_TWIST_RTOL}),
+    "fixed_*.*": ("exact", {}),
+}
+#: Bounds derived from the stored reference values (over the used rays where a mean is taken).
+DERIVED = {
+    "eps_R": "RES_ATOL_OF_LTAU * max|gradients.L_tau|",
+    "power_db": "[b(L_tau, GRAD_RTOL * max|L_tau|), b(R, eps_R), their sum], b(x, e) = 10 log10(1 + (2 e rms(x) "
+                "+ e^2) / mean(x^2)) over the used rays: |mean((x+e)^2) - mean(x^2)| <= 2 e rms(x) + e^2",
+    "threshold": "(1 + 2 DEFAULT_MASK_K 1.4826) eps_R: the score is a median of sqrt(mean_c R^2), both "
+                 "1-Lipschitz in the max norm, and med + k 1.4826 MAD moves by at most that factor",
+    "mask": "eps_R + threshold",
+}
+#: Bumped whenever a derived bound's formula changes (the formulas are code; their text is in DERIVED).
+RULES_VERSION = 1
+CONSTANTS = {"GRAD_RTOL": GRAD_RTOL, "ACC_RTOL": ACC_RTOL, "RES_ATOL_OF_LTAU": RES_ATOL_OF_LTAU,
+             "MAD_RTOL": MAD_RTOL, "WEIGHT_ATOL": WEIGHT_ATOL, "WACC_RTOL": WACC_RTOL, "TWIST_RTOL": TWIST_RTOL,
+             "FIXED_TWIST_RTOL": FIXED_TWIST_RTOL, "DEFAULT_MASK_K": DEFAULT_MASK_K, "TILES": list(TILES)}
+
+
+def _rules_material(rules, comparison) -> dict:
+    """What the rules hash covers: the rule texts, the rule table, the constants, the derived bounds."""
+    return {"format": FORMAT, "rules": rules, "version": comparison.get("version"),
+            "constants": comparison.get("constants"), "table": comparison.get("table"),
+            "derived": comparison.get("derived")}
+
+
+def _sha256_json(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _comparison() -> dict:
+    """The manifest's ``comparison`` section: this library's rules (JSON types only)."""
+    return json.loads(json.dumps({"version": RULES_VERSION, "constants": CONSTANTS,
+                                  "table": {k: list(v) for k, v in RULE_TABLE.items()}, "derived": DERIVED}))
+
+
+#: sha256 of this library's comparison rules (:func:`_rules_material`); a manifest recording another is refused.
+RULES_SHA256 = _sha256_json(_rules_material(RULES, _comparison()))
+
+
+def _rule_of(key: str) -> tuple:
+    stage = key.split(".", 1)[0]
+    for k in (key, f"{stage}.*", "fixed_*.*" if stage.startswith("fixed_") else None):
+        if k in RULE_TABLE:
+            return RULE_TABLE[k]
+    raise GoldenError(f"{key}: no comparison rule for this entry")
+
+
+def _derived_bounds(arr: Dict[str, np.ndarray]) -> dict:
+    """The :data:`DERIVED` bounds from the stored ``gradients.L_tau``, ``residual.R`` and ``input.margin``."""
+    L_tau = np.asarray(arr["gradients.L_tau"], np.float64)
+    R = np.asarray(arr["residual.R"], np.float64)
+    mt, ms, mv, mu = (int(m) for m in arr["input.margin"])
+    T, S, V, U = L_tau.shape[:4]
+    use = np.zeros(L_tau.shape, dtype=bool)
+    use[mt:T - mt, ms:S - ms, mv:V - mv, mu:U - mu] = True
+    peak = float(np.abs(L_tau).max())
+    eps_r = RES_ATOL_OF_LTAU * peak
+
+    def db_bound(x, e):
+        ms_ = float(np.mean(x[use] ** 2))
+        return float(10.0 * np.log10(1.0 + (2.0 * e * np.sqrt(ms_) + e * e) / ms_))
+
+    p_tol = [db_bound(L_tau, GRAD_RTOL * peak), db_bound(R, eps_r)]
+    p_tol.append(p_tol[0] + p_tol[1])
+    thr_tol = (1.0 + 2.0 * DEFAULT_MASK_K * 1.4826) * eps_r
+    return {"eps_R": eps_r, "power_db": p_tol, "threshold": thr_tol, "mask": eps_r + thr_tol}
+
+
+def _library_tolerances(keys, arr: Dict[str, np.ndarray]) -> Dict[str, dict]:
+    """The tolerance of each entry of ``keys``, from :data:`RULE_TABLE` (and the stored values ``arr``)."""
+    bounds = None
+    out = {}
+    for key in keys:
+        rule, params = _rule_of(key)
+        kw = {}
+        for name, v in params.items():
+            if isinstance(v, str):
+                bounds = bounds if bounds is not None else _derived_bounds(arr)
+                v = bounds[v]
+            kw[name] = v
+        out[key] = json.loads(json.dumps(_tol(rule, **kw)))  # JSON types, as a manifest holds them
+    return out
+
+
 # ---------------------------------------------------------------------------------------- writing
-def _acc_groups() -> list:
-    # M, r and E have different units (M ~ a², r ~ a·b, E ~ b²): each is compared against its own max.
-    return [["M", 0, 21], ["r", 21, 27], ["E", 27, 28]]
-
-
 class _Writer:
     def __init__(self, out: Path):
         self.out = out
         self.entries: List[dict] = []
+        self.arrays: Dict[str, np.ndarray] = {}
 
-    def add(self, stage: str, name: str, arr, dtype: str, description: str, tolerance: dict,
-            role: str = "expected", **extra) -> np.ndarray:
+    def add(self, stage: str, name: str, arr, dtype: str, description: str, role: str = "expected",
+            **extra) -> np.ndarray:
+        """Write one entry; its tolerance is filled in by :meth:`finish` (the library's, from the stored values)."""
         dt = np.dtype(dtype).newbyteorder("<")
         a = np.ascontiguousarray(np.asarray(arr).astype(dt, copy=False))
         base = f"{stage}.{name}"
@@ -141,10 +267,16 @@ class _Writer:
                  "files": {"npy": f"{base}.npy", "bin": f"{base}.bin"},
                  "dtype": dt.str, "shape": list(a.shape), "byte_order": "little", "order": "C",
                  "nbytes": len(raw), "sha256": hashlib.sha256(raw).hexdigest(),
-                 "tolerance": tolerance, "description": description}
+                 "tolerance": None, "description": description}
         entry.update(extra)
         self.entries.append(entry)
+        self.arrays[base] = a
         return a
+
+    def finish(self) -> None:
+        tols = _library_tolerances([f"{e['stage']}.{e['name']}" for e in self.entries], self.arrays)
+        for e in self.entries:
+            e["tolerance"] = tols[f"{e['stage']}.{e['name']}"]
 
 
 def _tol(rule: str, **kw) -> dict:
@@ -157,6 +289,85 @@ def _tol(rule: str, **kw) -> dict:
 def _default_margin(bank: FilterBank, shape) -> tuple:
     # The pipeline's default (lfkernels.pipeline._margin): each axis' filter radius, 0 on a singleton axis.
     return tuple(bank[a].radius if shape[i] > 1 else 0 for i, a in enumerate(AXES))
+
+
+def _geometry(scene: dict) -> tuple:
+    """``(field shape, margin, N used rays, tiles)`` of a manifest's ``scene`` (the writer's choices)."""
+    T, S, V, U = scene["shape"]
+    C = scene["channels"]
+    margin = _default_margin(make_filter_bank("farid5"), (T, S, V, U, C))
+    mt, ms, mv, mu = margin
+    n = max(T - 2 * mt, 0) * max(S - 2 * ms, 0) * max(V - 2 * mv, 0) * max(U - 2 * mu, 0) * C
+    return [T, S, V, U, C], list(margin), n, [min(TILES[0], V - 2 * mv), min(TILES[1], U - 2 * mu)]
+
+
+def _library_options(scene: dict) -> dict:
+    """The ``options`` :func:`write_golden` records for ``scene`` (a checked manifest must hold them)."""
+    _, margin, _, tiles = _geometry(scene)
+    return {"filters": "farid5", "border": "odd", "margin": margin, "form": "ray", "robust": ROBUST,
+            "tuning": TUNING[ROBUST], "mask_k": DEFAULT_MASK_K, "tiles": tiles}
+
+
+def _float_schema(scene: dict) -> Dict[str, tuple]:
+    """``{"stage.name": (role, dtype, shape)}`` of every entry of the float64 reference, in manifest order."""
+    F, margin, n, (nv, nu) = _geometry(scene)
+    T, S, V, U, C = F
+    bank = make_filter_bank("farid5")
+    bands = band_tables(bank, tuple(F), "odd")
+    sch: Dict[str, tuple] = {}
+
+    def put(key, dtype, shape, role="expected"):
+        sch[key] = (role, dtype, list(shape))
+
+    for k in ("L0", "L1"):
+        put(f"input.{k}", "<f4", F, "input")
+    put("input.H", "<f8", (5, 5), "input")
+    put("input.D", "<f8", (1,), "input")
+    put("input.margin", "<i4", (4,), "input")
+    for a in AXES:
+        put(f"filters.P_{a}", "<f8", bank[a].prefilter.shape, "input")
+        put(f"filters.D_{a}", "<f8", bank[a].derivative.shape, "input")
+    put("tables.band_taps", "<f4", np.shape(bands.taps), "input")
+    put("tables.band_lo", "<i4", np.shape(bands.los), "input")
+    put("tables.band_struct", "<i4", np.shape(bands.struct), "input")
+    put("tables.G", "<f4", (16,), "input")
+    put("tables.hray", "<f4", (20,), "input")
+    for k in ("A_PtPsM", "B_DtPsM", "C_PtDsM", "E_PtPsDelta"):
+        put(f"gradients.view_{k}", "<f8", F, "reference")
+    for k in ("L_i", "L_j", "L_k", "L_l", "L_tau", "L_s", "L_t", "L_u", "L_v"):
+        put(f"gradients.{k}", "<f8", F)
+    put("rows.index", "<i4", (n, 5), "reference")
+    put("rows.rays", "<f8", (n, 4), "reference")
+    put("rows.a", "<f8", (n, 6), "reference")
+    put("rows.b", "<f8", (n,), "reference")
+    put("normal.tile_bounds", "<i4", (nv, nu, 4), "reference")
+    put("normal.tiles", "<f8", (nv, nu, 28))
+    put("normal.tiles_n", "<i8", (nv, nu))
+    put("normal.acc", "<f8", (28,))
+    put("normal.n", "<i8", (1,))
+    put("solve.twist", "<f8", (6,))
+    put("residual.R", "<f8", F)
+    put("residual.power_db", "<f8", (3,))
+    put("mask.score", "<f8", (V, U))
+    put("mask.threshold", "<f8", (1,))
+    put("mask.mask", "|u1", (V, U))
+    put("irls.median", "<f8", (1,), "reference")
+    put("irls.scale", "<f8", (1,))
+    put("irls.weights", "<f8", F)
+    put("irls.acc", "<f8", (28,))
+    put("irls.twist", "<f8", (6,))
+    return sch
+
+
+def _fixed_schema(scene: dict) -> Dict[str, tuple]:
+    """``{"stage.name": (role, dtype kind(s), shape)}`` of the fixed entries ``check_golden`` reads before it runs
+    the model (the rest must be exactly the words the model produces, checked after the run)."""
+    F, _, n, _ = _geometry(scene)
+    return {"fixed_input.q0": ("input", "iu", F), "fixed_input.q1": ("input", "iu", F),
+            "fixed_input.range": ("expected", "f", [2]), "fixed_irls.w_q": ("input", "iu", [n]),
+            "fixed_irls.w_exp": ("input", "iu", [1]), "fixed_solve.twist": ("expected", "f", [6]),
+            "fixed_irls.twist": ("expected", "f", [6]), "fixed_normal.scale": ("expected", "f", [28]),
+            "fixed_irls.scale": ("expected", "f", [28])}
 
 
 def _view_pass(x: np.ndarray, bank: FilterBank, derivative_axis: Optional[str], border: str) -> np.ndarray:
@@ -198,11 +409,20 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
     fixed_be = None if fixed is None else _fixed_backend(fixed)  # a bad option fails before any rendering
     if scene not in SCENES:
         raise ValueError(f"scene: unknown scene {scene!r}; expected one of {SCENES}")
-    shape = tuple(int(n) for n in shape)
+    try:
+        shape = tuple(shape)
+    except TypeError:
+        raise TypeError(f"shape: expected (T, S, V, U), got {shape!r}") from None
     if len(shape) != 4:
         raise ValueError(f"shape: expected (T, S, V, U), got {shape}")
+    shape = tuple(_opt.integer(f"shape[{k}]", n, 1) for k, n in enumerate(shape))
+    channels = _opt.integer("channels", channels, 1)
+    if channels not in (1, 3):
+        raise ValueError(f"channels: expected 1 or 3, got {channels}")
+    seed = _opt.integer("seed", seed, 0)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out_dir: {out} exists and is not a folder")
     case = make_scene(scene, shape=shape, channels=channels, seed=seed)
     K = case.intrinsics
     bank = make_filter_bank("farid5")
@@ -220,38 +440,34 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
     slab = (slice(mt, T - mt), slice(ms, S - ms), slice(mv, V - mv), slice(mu, U - mu))
     use = np.zeros(L0.shape, dtype=bool)
     use[slab] = True
+    out.mkdir(parents=True, exist_ok=True)
     w = _Writer(out)
 
     # ---- inputs
-    w.add("input", "L0", L0, "<f4", "frame at tau0, L[t, s, v, u, c] (float32: the port's input)",
-          _tol("exact"), role="input")
-    w.add("input", "L1", L1, "<f4", "frame at tau1, L[t, s, v, u, c]", _tol("exact"), role="input")
+    w.add("input", "L0", L0, "<f4", "frame at tau0, L[t, s, v, u, c] (float32: the port's input)", role="input")
+    w.add("input", "L1", L1, "<f4", "frame at tau1, L[t, s, v, u, c]", role="input")
     w.add("input", "H", K.H, "<f8", "5x5 intrinsics, [s, t, u, v, 1] = H [i, j, k, l, 1], 0-based indices",
-          _tol("exact"), role="input")
-    w.add("input", "D", [K.D], "<f8", "plane separation D: a ray leaves (s, t, 0) in direction (u, v, D)",
-          _tol("exact"), role="input")
+          role="input")
+    w.add("input", "D", [K.D], "<f8", "plane separation D: a ray leaves (s, t, 0) in direction (u, v, D)", role="input")
     w.add("input", "margin", margin, "<i4", "samples without full filter support at each end of (t, s, v, u)",
-          _tol("exact"), role="input")
+          role="input")
     for a in AXES:
         w.add("filters", f"P_{a}", bank[a].prefilter, "<f8",
-              f"prefilter taps of axis {a} (correlation: y[n] = sum_m h[m] x[n + m - r]; sum h = 1)",
-              _tol("exact"), role="input")
+              f"prefilter taps of axis {a} (correlation: y[n] = sum_m h[m] x[n + m - r]; sum h = 1)", role="input")
         w.add("filters", f"D_{a}", bank[a].derivative, "<f8",
-              f"derivative taps of axis {a} (correlation; sum_m h[m] (m - r) = 1)", _tol("exact"), role="input")
+              f"derivative taps of axis {a} (correlation; sum_m h[m] (m - r) = 1)", role="input")
     bands = band_tables(bank, L0.shape, border)
     w.add("tables", "band_taps", bands.taps, "<f4",
           "every 1D filter as a banded matrix, border folded in: for t, s, v, u in turn P_a then D_a, each "
-          "n_a x W_a row-major; y[n] = sum_w band[n, w] x[lo[n] + w] (lfkernels.device.band_tables)",
-          _tol("exact"), role="input")
-    w.add("tables", "band_lo", bands.los, "<i4", "lo[n] of each axis (t, s, v, u concatenated)",
-          _tol("exact"), role="input")
+          "n_a x W_a row-major; y[n] = sum_w band[n, w] x[lo[n] + w] (lfkernels.device.band_tables)", role="input")
+    w.add("tables", "band_lo", bands.los, "<i4", "lo[n] of each axis (t, s, v, u concatenated)", role="input")
     w.add("tables", "band_struct", np.array(bands.struct), "<i4",
           "rows n[4], W[4], offP[4], offD[4], offlo[4] (the kernels' bands_t; offsets into band_taps / band_lo)",
-          _tol("exact"), role="input")
+          role="input")
     G, hray, _, _ = geometry_tables(K)
-    w.add("tables", "G", G, "<f4", "chain-rule matrix H4^-T (4x4 row-major, float32)", _tol("exact"), role="input")
+    w.add("tables", "G", G, "<f4", "chain-rule matrix H4^-T (4x4 row-major, float32)", role="input")
     w.add("tables", "hray", hray, "<f4", "rows 0-3 of H (4x5 row-major, float32): ray coordinates of a sample",
-          _tol("exact"), role="input")
+          role="input")
 
     # ---- stage 1: gradients
     L0d, L1d = L0.astype(np.float64), L1.astype(np.float64)
@@ -261,7 +477,7 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
     for n, x in view.items():
         w.add("gradients", f"view_{n}", x, "<f8",
               f"view pass (the kernels' view_filter) {n.split('_')[1]}, M = (L0+L1)/2, Delta = L1-L0; the pixel "
-              "pass (v, u) of these gives the index gradients", _tol("rel_max", rtol=GRAD_RTOL), role="reference")
+              "pass (v, u) of these gives the index gradients", role="reference")
     idx = {"L_i": _apply(mid, bank, "s", border), "L_j": _apply(mid, bank, "t", border),
            "L_k": _apply(mid, bank, "u", border), "L_l": _apply(mid, bank, "v", border)}
     g = gradients(L0d, L1d, K, bank, border)
@@ -271,13 +487,10 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
     formula = {"L_i": "P_t D_s P_v P_u M", "L_j": "D_t P_s P_v P_u M", "L_k": "P_t P_s P_v D_u M",
                "L_l": "P_t P_s D_v P_u M", "L_tau": "P_t P_s P_v P_u (L1 - L0)"}
     for n in ("L_i", "L_j", "L_k", "L_l"):
-        w.add("gradients", n, idx[n], "<f8", f"index gradient {n} = {formula[n]} (T, S, V, U, C)",
-              _tol("rel_max", rtol=GRAD_RTOL))
-    w.add("gradients", "L_tau", g.L_tau, "<f8", f"temporal derivative L_tau = {formula['L_tau']}",
-          _tol("rel_max", rtol=GRAD_RTOL))
+        w.add("gradients", n, idx[n], "<f8", f"index gradient {n} = {formula[n]} (T, S, V, U, C)")
+    w.add("gradients", "L_tau", g.L_tau, "<f8", f"temporal derivative L_tau = {formula['L_tau']}")
     for n in ("L_s", "L_t", "L_u", "L_v"):
-        w.add("gradients", n, ray[n], "<f8", f"ray gradient {n}: [L_s, L_t, L_u, L_v] = H4^-T [L_i, L_j, L_k, L_l]",
-              _tol("rel_max", rtol=GRAD_RTOL))
+        w.add("gradients", n, ray[n], "<f8", f"ray gradient {n}: [L_s, L_t, L_u, L_v] = H4^-T [L_i, L_j, L_k, L_l]")
 
     # ---- stage 2: rows of the used rays, in the kernels' slab order (c, k, l, i, j fastest first)
     rays = K.rays(L0.shape)
@@ -289,17 +502,14 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
     coords = np.stack([np.broadcast_to(getattr(rays, n), (T, S, V, U))[slab] for n in ("s", "t", "u", "v")], axis=-1)
     coords = np.repeat(coords.reshape(-1, 1, 4), C, axis=1).reshape(-1, 4)
     order = "c fastest, then k (u), l (v), i (s), j (t): the C order of the used slab of L[t, s, v, u, c]"
-    w.add("rows", "index", index, "<i4", f"(j, i, l, k, c) of each used ray; N rows, {order}", _tol("exact"),
+    w.add("rows", "index", index, "<i4", f"(j, i, l, k, c) of each used ray; N rows, {order}",
           role="reference")
-    w.add("rows", "rays", coords, "<f8", "(s, t, u, v) of each used ray, same order", _tol("exact"), role="reference")
-    row_groups = [[f"a{k}", k, k + 1] for k in range(6)]
+    w.add("rows", "rays", coords, "<f8", "(s, t, u, v) of each used ray, same order", role="reference")
     w.add("rows", "a", A, "<f8",
           "constraint rows a (N x 6): [L_s, L_t, L_z, t L_z - D L_v - v Q, -s L_z + D L_u + u Q, "
           "s L_t - t L_s + u L_v - v L_u], L_z = -(u L_s + v L_t)/D, Q = (u L_u + v L_v)/D; not exposed by the "
-          "Backend interface (rows live in registers): for a port's own diff",
-          _tol("rel_max", rtol=GRAD_RTOL, groups=row_groups), role="reference")
-    w.add("rows", "b", b, "<f8", "right-hand sides b = L_tau of the used rays, same order",
-          _tol("rel_max", rtol=GRAD_RTOL), role="reference")
+          "Backend interface (rows live in registers): for a port's own diff", role="reference")
+    w.add("rows", "b", b, "<f8", "right-hand sides b = L_tau of the used rays, same order", role="reference")
 
     # ---- stage 3: normal equations, per tile and whole
     ne = normal_equations(A, b)
@@ -317,15 +527,14 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
             bounds[p, q] = (mv + vs.start, mv + vs.stop, mu + us.start, mu + us.stop)
     w.add("normal", "tile_bounds", bounds, "<i4",
           f"[l0, l1, k0, k1) of each tile of the {nv}x{nu} tiling of the used (v, u) slab (all used views)",
-          _tol("exact"), role="reference")
+          role="reference")
     w.add("normal", "tiles", tiles, "<f8",
-          f"28 accumulators of each tile ({nv} x {nu} x 28; tile_slices: contiguous, the first ones longer)",
-          _tol("rel_max", rtol=ACC_RTOL, groups=_acc_groups()))
-    w.add("normal", "tiles_n", tiles_n, "<i8", "rays folded into each tile", _tol("exact"))
+          f"28 accumulators of each tile ({nv} x {nu} x 28; tile_slices: contiguous, the first ones longer)")
+    w.add("normal", "tiles_n", tiles_n, "<i8", "rays folded into each tile")
     w.add("normal", "acc", pack(ne), "<f8",
           "the 28 accumulators [M_00..M_55 upper row-major (21), r_0..r_5, E], M = sum a a^T, r = sum a b, "
-          "E = sum b^2", _tol("rel_max", rtol=ACC_RTOL, groups=_acc_groups()))
-    w.add("normal", "n", [ne.n], "<i8", "rays folded in (N)", _tol("exact"))
+          "E = sum b^2")
+    w.add("normal", "n", [ne.n], "<i8", "rays folded in (N)")
 
     # ---- stage 4: solve
     sol = solve(ne)
@@ -333,39 +542,22 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
         raise ValueError(f"scene {scene!r} at {shape}: the normal equations are refused ({sol.reason}); "
                          "choose a larger size")
     twist = w.add("solve", "twist", sol.twist, "<f8",
-                  f"(q_x, q_y, q_z, w_x, w_y, w_z) solving M v = r (equilibrated Cholesky; cond {sol.condition:.3g})",
-                  _tol("rel_norm", rtol=TWIST_RTOL))
+                  f"(q_x, q_y, q_z, w_x, w_y, w_z) solving M v = r (equilibrated Cholesky; cond {sol.condition:.3g})")
 
     # ---- stage 5: residual, power table, change mask
     R = residual(g, rays, twist, "ray")
-    eps_r = RES_ATOL_OF_LTAU * float(np.abs(g.L_tau).max())
     w.add("residual", "R", R, "<f8", "R = L_tau - a . v at solve.twist, every ray (T, S, V, U, C)",
-          _tol("abs", atol=eps_r), atol_rule=f"{RES_ATOL_OF_LTAU:g} * max|L_tau|")
+          atol_rule=DERIVED["eps_R"])
     pw = power_db(g.L_tau, R, use)
-    # dB error bound from a per-ray error e: |mean((x+e)^2) - mean(x^2)| <= 2 e rms(x) + e^2.
-    eps_t = GRAD_RTOL * float(np.abs(g.L_tau).max())
-
-    def db_bound(x, e):
-        ms_ = float(np.mean(x[use] ** 2))
-        return float(10.0 * np.log10(1.0 + (2.0 * e * np.sqrt(ms_) + e * e) / ms_))
-
-    p_tol = [db_bound(g.L_tau, eps_t), db_bound(R, eps_r)]
-    p_tol.append(p_tol[0] + p_tol[1])
     w.add("residual", "power_db", [pw["L_tau"], pw["R"], pw["ratio"]], "<f8",
           "power table over the used rays, dB: [P(L_tau), P(R), P(L_tau) - P(R)], P(x) = 10 log10(mean x^2)",
-          _tol("abs", atol=p_tol),
-          atol_rule="10 log10(1 + (2 e rms + e^2)/ms) with e the per-ray bound of L_tau (gradients) or R")
+          atol_rule=DERIVED["power_db"])
     cm = change_mask(R, margin)
-    # The score is a median (1-Lipschitz in the max norm) of sqrt(mean_c R^2) (1-Lipschitz too): its
-    # error is at most R's; the threshold med + k 1.4826 MAD moves by at most (1 + 2 k 1.4826) times that.
-    thr_tol = (1.0 + 2.0 * DEFAULT_MASK_K * 1.4826) * eps_r
     w.add("mask", "score", cm.score, "<f8",
-          "rho(v, u) = median over the used views of sqrt(mean_c R^2); 0 outside the used pixels",
-          _tol("abs", atol=eps_r))
+          "rho(v, u) = median over the used views of sqrt(mean_c R^2); 0 outside the used pixels")
     w.add("mask", "threshold", [cm.threshold], "<f8",
-          f"median(rho) + {DEFAULT_MASK_K:g} * 1.4826 * MAD(rho) over the used pixels", _tol("abs", atol=thr_tol))
-    w.add("mask", "mask", cm.mask, "u1", "change mask rho > threshold (V, U), 1 = changed",
-          _tol("mask", atol=eps_r + thr_tol))
+          f"median(rho) + {DEFAULT_MASK_K:g} * 1.4826 * MAD(rho) over the used pixels")
+    w.add("mask", "mask", cm.mask, "u1", "change mask rho > threshold (V, U), 1 = changed")
 
     # ---- stage 6: one IRLS iteration from solve.twist
     used_R = R[use]
@@ -376,17 +568,12 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
     wsol = solve(wne)
     if not wsol.ok:
         raise ValueError(f"scene {scene!r} at {shape}: the weighted normal equations are refused ({wsol.reason})")
-    w.add("irls", "median", [med], "<f8", "median(R) over the used rays (the centre of the MAD)",
-          _tol("none"), role="reference")
-    w.add("irls", "scale", [sigma], "<f8", "sigma = 1.4826 * median(|R - median(R)|) over the used rays",
-          _tol("rel_max", rtol=MAD_RTOL))
+    w.add("irls", "median", [med], "<f8", "median(R) over the used rays (the centre of the MAD)", role="reference")
+    w.add("irls", "scale", [sigma], "<f8", "sigma = 1.4826 * median(|R - median(R)|) over the used rays")
     w.add("irls", "weights", wts, "<f8",
-          f"{ROBUST} weights w = 1/(1 + (R/(c sigma))^2), c = {TUNING[ROBUST]}, 0 outside the used rays",
-          _tol("abs", atol=WEIGHT_ATOL))
-    w.add("irls", "acc", pack(wne), "<f8", "weighted 28 accumulators (M = sum w a a^T, r = sum w a b, E = sum w b^2)",
-          _tol("rel_max", rtol=WACC_RTOL, groups=_acc_groups()))
-    w.add("irls", "twist", wsol.twist, "<f8", f"next twist: solve of the weighted system (cond {wsol.condition:.3g})",
-          _tol("rel_norm", rtol=TWIST_RTOL))
+          f"{ROBUST} weights w = 1/(1 + (R/(c sigma))^2), c = {TUNING[ROBUST]}, 0 outside the used rays")
+    w.add("irls", "acc", pack(wne), "<f8", "weighted 28 accumulators (M = sum w a a^T, r = sum w a b, E = sum w b^2)")
+    w.add("irls", "twist", wsol.twist, "<f8", f"next twist: solve of the weighted system (cond {wsol.condition:.3g})")
 
     manifest = {
         "format": FORMAT,
@@ -414,12 +601,19 @@ def write_golden(out_dir, *, scene: str = "moving-object", shape: Sequence[int] 
                      "own diff, not produced by the Backend interface",
         },
         "rules": RULES,
+        "comparison": _comparison(),
+        "rules_sha256": RULES_SHA256,
         "entries": w.entries,
     }
+    schema = _float_schema(manifest["scene"])
+    written = {f"{e['stage']}.{e['name']}": (e["role"], e["dtype"], e["shape"]) for e in w.entries}
+    assert written == schema, "the writer and _float_schema disagree"
+    assert manifest["options"] == _library_options(manifest["scene"])
     if fixed_be is not None:
         manifest["fixed"] = _write_fixed(w, fixed_be, L0, L1, K, bank, border, margin, (nv, nu))
         manifest["conventions"]["roles"] += ("; fixed_input.q0/q1: fed to the fixed model's integer path, and "
                                              "compared with the fixed model's quantisation of input.L0/L1")
+    w.finish()
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return manifest
 
@@ -566,23 +760,23 @@ def _fixed_words(dp: dict) -> List[tuple]:
 
 
 def _fixed_float(dp: dict) -> List[tuple]:
-    """``(stage, name, value, rule, description)`` of the float64 words of the fixed vectors."""
+    """``(stage, name, value, description)`` of the float64 words of the fixed vectors."""
     from .reference.normal import unpack
 
     def twist(S, scale, n, sum_w):  # as FixedBackend.normal_equations, then the host's solve
         return solve(unpack(np.array([float(s) for s in S]) * scale, n, sum_w))
 
-    out = [("fixed_input", "range", list(dp["range"]), _tol("exact"),
+    out = [("fixed_input", "range", list(dp["range"]),
             "(lo, hi) the codes 0 .. 2^B - 1 span; LSB = (hi - lo)/(2^B - 1)"),
-           ("fixed_normal", "scale", dp["scale"], _tol("exact"),
+           ("fixed_normal", "scale", dp["scale"],
             "dequantisation of acc: value = S * 2^(k_xy - f_x - f_y) * LSB^2 (float64, what the host solves)"),
            ("fixed_solve", "twist", twist(dp["sums"], dp["scale"], dp["n"], float(dp["n"])),
-            _tol("rel_norm", rtol=FIXED_TWIST_RTOL), "dequantised twist: host float64 solve of acc * scale")]
+            "dequantised twist: host float64 solve of acc * scale")]
     if "weighted" in dp:
         wt = dp["weighted"]
-        out += [("fixed_irls", "scale", wt["scale"], _tol("exact"), "dequantisation of the weighted sums (scale 2^e)"),
+        out += [("fixed_irls", "scale", wt["scale"], "dequantisation of the weighted sums (scale 2^e)"),
                 ("fixed_irls", "twist", twist(wt["sums"], wt["scale"], dp["n"], wt["sum_w"]),
-                 _tol("rel_norm", rtol=FIXED_TWIST_RTOL), "next twist: host float64 solve of the weighted sums")]
+                 "next twist: host float64 solve of the weighted sums")]
     return out
 
 
@@ -613,14 +807,14 @@ def _write_fixed(w: "_Writer", be, L0, L1, K, bank, border, margin, tiles) -> di
     assert np.array_equal(dp["tiles"].astype(np.float64) * dp["scale"], np.array([[pack(t) for t in r] for r in tl]))
     assert np.array_equal(dp["tiles"].sum(axis=(0, 1)), dp["sums"])
     assert np.array_equal(dp["weighted"]["sums"].astype(np.float64) * dp["weighted"]["scale"], pack(wne))
-    floats = {(st, nm): (v, tol, desc) for st, nm, v, tol, desc in _fixed_float(dp)}
+    floats = {(st, nm): (v, desc) for st, nm, v, desc in _fixed_float(dp)}
     assert np.array_equal(floats[("fixed_solve", "twist")][0].twist, sol.twist)
     if not floats[("fixed_irls", "twist")][0].ok:
         raise ValueError(f"fixed: the {be.name} weighted normal equations are refused")
 
     def put_float(stage, name):
-        v, tol, desc = floats.pop((stage, name))
-        w.add(stage, name, v.twist if hasattr(v, "twist") else v, "<f8", desc, tol, model="fixed")
+        v, desc = floats.pop((stage, name))
+        w.add(stage, name, v.twist if hasattr(v, "twist") else v, "<f8", desc, model="fixed")
 
     n_int = 0
     for stage in FIXED_STAGES:  # stage by stage, float words where they belong
@@ -634,7 +828,7 @@ def _write_fixed(w: "_Writer", be, L0, L1, K, bank, border, margin, tiles) -> di
             _assert_within(arr, fl, axis, f"{st}.{name}")
             qf = _qformat(fmts) if axis is None else [_qformat(f) for f in fl]
             more = {} if axis is None else {"qformat_axis": axis}
-            w.add(st, name, arr, _int_dtype(fl), desc, _tol("exact"), role=role, model="fixed", qformat=qf,
+            w.add(st, name, arr, _int_dtype(fl), desc, role=role, model="fixed", qformat=qf,
                   **more, **extra)
             n_int += 1
         for st, nm in [k for k in floats if k[0] == stage]:
@@ -717,7 +911,11 @@ def _fixed_for(cfg: dict, backend, directory) -> object:
     from .fixed.backend import FixedBackend
 
     rng = cfg["input_range"]
-    stored = FixedBackend(**cfg["params"], input_range=rng if rng == "pair" else tuple(rng))
+    try:
+        stored = FixedBackend(**cfg["params"], input_range=rng if rng == "pair" else tuple(rng))
+    except (TypeError, ValueError) as exc:
+        raise GoldenError(f"{directory / 'manifest.json'}: fixed.params / fixed.input_range do not make a fixed "
+                          f"model ({exc})") from None
     if isinstance(backend, str) and backend.strip() == "fixed":
         return stored
     be = backend if isinstance(backend, FixedBackend) else get_backend(backend)
@@ -731,7 +929,8 @@ def _fixed_for(cfg: dict, backend, directory) -> object:
     return be
 
 
-def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], backend) -> List[StageResult]:
+def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], backend,
+                 tols: Dict[str, dict]) -> List[StageResult]:
     """:func:`check_golden` of the fixed model against the bit-exact entries (module docstring)."""
     from .pipeline import prepare_frames
 
@@ -747,13 +946,12 @@ def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], ba
     seen = set()
 
     def cmp(key, x, note="", exact=True):
-        """Integer words exactly (``_compare_int``), host floats by their entry's rule (``_compare``)."""
+        """Integer words exactly (``_compare_int``), host floats by the library's rule (``_compare``)."""
         seen.add(key)
-        if key not in entries:
-            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"),
-                                       "exact" if exact else "", "produced by the model but not in the manifest"))
+        if exact:
+            results.append(_compare_int(entries[key], x, arr[key], note))
         else:
-            results.append((_compare_int if exact else _compare)(entries[key], x, arr[key], note))
+            results.append(_compare(key, tols[key], x, arr[key], note))
 
     L0, L1, K, bank, margin = _stored_setup(arr)
     border, tiles = cfg["border"], tuple(cfg["tiles"])
@@ -771,14 +969,29 @@ def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], ba
         results.append(StageResult("fixed_gradients", "datapath", "FAIL", float("nan"), float("nan"), "",
                                    f"the stored codes cannot be run: {exc}"))
         return results
-    ww = (arr["fixed_irls.w_q"], int(arr["fixed_irls.w_exp"][0])) if "fixed_irls.w_q" in arr else None
-    dp = _fixed_run(be, frames, tiles, ww)
-    own = None
-    if ww is not None:  # the host's float64 weights at the stored twist, quantised by the model
-        R_h = be.residual(frames, np.array(arr["fixed_solve.twist"]))
-        w_h, _ = be.robust_weights(frames, R_h, cfg.get("robust", ROBUST))
-        own = be.weight_words(frames, w_h)
-    for st, name, x, fmts, axis, role, desc, extra in _fixed_words(dp):
+    ww = (arr["fixed_irls.w_q"], int(arr["fixed_irls.w_exp"][0]))
+    try:
+        dp = _fixed_run(be, frames, tiles, ww)
+    except ValueError as exc:
+        results.append(StageResult("fixed_irls", "w_q", "FAIL", float("nan"), float("nan"), "",
+                                   f"the stored weights cannot be run: {exc}"))
+        return results
+    words = _fixed_words(dp)
+    floats = _fixed_float(dp)
+    produced = [f"{w_[0]}.{w_[1]}" for w_ in words] + [f"{f[0]}.{f[1]}" for f in floats]
+    missing = [k for k in produced if k not in entries]
+    unknown = [k for k in entries if k not in produced]
+    if missing or unknown:
+        what = (f"entry {missing[0]} is missing" if missing else
+                f"entry {unknown[0]} is not a word of the fixed model {be.name}")
+        more = len(missing) + len(unknown) - 1
+        raise GoldenError(f"{directory / 'manifest.json'}: {what}{f' (and {more} more differences)' if more else ''}; "
+                          f"the model writes {len(produced)} fixed entries (regenerate with golden --out --fixed)")
+    # the host's float64 weights at the stored twist, quantised by the model
+    R_h = be.residual(frames, np.array(arr["fixed_solve.twist"]))
+    w_h, _ = be.robust_weights(frames, R_h, cfg.get("robust", ROBUST))
+    own = be.weight_words(frames, w_h)
+    for st, name, x, fmts, axis, role, desc, extra in words:
         key = f"{st}.{name}"
         if key in seen:
             continue
@@ -788,7 +1001,7 @@ def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], ba
             cmp(key, np.array([own[1]]))
         else:
             cmp(key, np.asarray(x, dtype=np.int64))
-    for st, name, v, tol, desc in _fixed_float(dp):
+    for st, name, v, desc in floats:
         key = f"{st}.{name}"
         if key in seen:
             continue
@@ -796,10 +1009,6 @@ def _check_fixed(directory: Path, manifest: dict, arr: Dict[str, np.ndarray], ba
             cmp(key, v.twist, "" if v.ok else f"solve refused: {v.reason}", exact=False)
         else:
             cmp(key, v, exact=False)
-    for key in entries:
-        if key not in seen:
-            results.append(StageResult(*key.split(".", 1), "FAIL", float("nan"), float("nan"), "",
-                                       "in the manifest but not produced by the model"))
     order = {st: k for k, st in enumerate(("integrity", "float") + FIXED_STAGES)}
     return sorted(results, key=lambda r: order.get(r.stage, len(order)))  # stable: manifest order within a stage
 
@@ -831,52 +1040,241 @@ class StageResult:
         return asdict(self)
 
 
+_ROLES = ("input", "expected", "reference")
+#: Required keys of a manifest entry and their JSON types.
+_ENTRY_KEYS = {"stage": str, "name": str, "role": str, "files": dict, "dtype": str, "shape": list, "nbytes": int,
+               "sha256": str, "tolerance": dict}
+_HEX = frozenset("0123456789abcdef")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _validate(manifest, path: Path) -> Dict[str, dict]:
+    """Check ``manifest`` against this library's schema and rules; return its entries by ``"stage.name"``.
+
+    Raises :class:`GoldenError` with one line naming the first problem: a missing or mistyped key,
+    other comparison rules (:data:`RULES_SHA256`), options or a scene this library does not write, an
+    entry missing, unknown or duplicated, or an entry whose role, dtype or shape is not the scene's.
+    """
+    def bad(msg):
+        raise GoldenError(f"{path}: {msg}")
+
+    if not isinstance(manifest, dict):
+        bad(f"expected a JSON object, got {type(manifest).__name__}")
+    if manifest.get("format") != FORMAT:
+        bad(f"format {manifest.get('format')!r}, this lfkernels reads format {FORMAT}")
+    rec = manifest.get("rules_sha256")
+    if not isinstance(rec, str):
+        bad("no rules_sha256: the comparison rules this directory was written under are not recorded "
+            "(regenerate with golden --out)")
+    comp = manifest.get("comparison")
+    if not isinstance(comp, dict) or _sha256_json(_rules_material(manifest.get("rules"), comp)) != rec:
+        bad("the recorded comparison rules ('rules', 'comparison') do not hash to rules_sha256: one of them was "
+            "edited (regenerate with golden --out)")
+    if rec != RULES_SHA256:
+        bad(f"written under other comparison rules (rules_sha256 {rec[:12]}..., this lfkernels "
+            f"{RULES_SHA256[:12]}...): a check uses this library's tolerances only; regenerate with golden --out")
+    scene = manifest.get("scene")
+    if not isinstance(scene, dict):
+        bad("no 'scene' object")
+    shp = scene.get("shape")
+    if not (isinstance(shp, list) and len(shp) == 4 and all(_is_int(n) and n >= 1 for n in shp)):
+        bad(f"scene.shape: expected 4 positive integers (T, S, V, U), got {shp!r}")
+    if scene.get("channels") not in (1, 3) or not _is_int(scene.get("channels")):
+        bad(f"scene.channels: expected 1 or 3, got {scene.get('channels')!r}")
+    opts, lib = manifest.get("options"), _library_options(scene)
+    if not isinstance(opts, dict):
+        bad("no 'options' object")
+    for k in sorted(set(lib) | set(opts)):
+        if opts.get(k, "<absent>") != lib.get(k, "<absent>"):
+            bad(f"options.{k} is {opts.get(k, '<absent>')!r}; this lfkernels writes {lib.get(k, '<absent>')!r} "
+                f"for a {'x'.join(map(str, shp))} scene (edited?)")
+    if "entries" not in manifest:
+        bad("no 'entries' list")
+    entries = manifest["entries"]
+    if not isinstance(entries, list) or not entries:
+        bad(f"'entries' must be a non-empty list, got {entries!r:.40}")
+    by_key: Dict[str, dict] = {}
+    for i, e in enumerate(entries):
+        where = f"entries[{i}]"
+        if not isinstance(e, dict):
+            bad(f"{where}: expected an object, got {type(e).__name__}")
+        if isinstance(e.get("stage"), str) and isinstance(e.get("name"), str):
+            where = f"entry {e['stage']}.{e['name']}"
+        for k, typ in _ENTRY_KEYS.items():
+            if k not in e:
+                bad(f"{where}: no '{k}'")
+            if not isinstance(e[k], typ) or (typ is int and isinstance(e[k], bool)):
+                bad(f"{where}: '{k}' must be a JSON {typ.__name__}, got {e[k]!r:.40}")
+        key = f"{e['stage']}.{e['name']}"
+        if key in by_key:
+            bad(f"{where} appears twice")
+        if e["role"] not in _ROLES:
+            bad(f"{where}: role {e['role']!r} is not one of {_ROLES}")
+        if e["files"] != {"npy": f"{key}.npy", "bin": f"{key}.bin"}:
+            bad(f"{where}: files must be {{'npy': '{key}.npy', 'bin': '{key}.bin'}}, got {e['files']!r:.80}")
+        try:
+            dt = np.dtype(e["dtype"])
+        except TypeError:
+            bad(f"{where}: dtype {e['dtype']!r} is not a NumPy dtype")
+        if dt.kind not in "iuf" or dt.str != e["dtype"] or dt.str[0] not in "<|":
+            bad(f"{where}: dtype {e['dtype']!r}: expected a little-endian integer or float dtype ('<f8', '<i4', '|u1')")
+        if not all(_is_int(n) and n >= 0 for n in e["shape"]):
+            bad(f"{where}: shape must be a list of non-negative integers, got {e['shape']!r:.60}")
+        need = int(np.prod(e["shape"], dtype=np.int64)) * dt.itemsize
+        if e["nbytes"] != need:
+            bad(f"{where}: nbytes {e['nbytes']} != {need}, what shape {e['shape']} of {e['dtype']} holds")
+        if len(e["sha256"]) != 64 or not set(e["sha256"]) <= _HEX:
+            bad(f"{where}: sha256 must be 64 lower-case hex digits")
+        if e["tolerance"].get("rule") not in RULES:
+            bad(f"{where}: tolerance.rule {e['tolerance'].get('rule')!r} is not one of {tuple(RULES)}")
+        fixed_stage = e["stage"].startswith("fixed_")
+        if fixed_stage != (e.get("model") == "fixed") or (fixed_stage and e["stage"] not in FIXED_STAGES):
+            bad(f"{where}: an entry of the fixed model has a stage of {FIXED_STAGES} and model 'fixed', and only it")
+        by_key[key] = e
+    T, S, V, U = shp
+    scene_text = f"{T}x{S}x{V}x{U} scene, {scene['channels']} channel(s)"
+    schema = _float_schema(scene)
+    missing = [k for k in schema if k not in by_key]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        bad(f"entry {missing[0]} is missing{more}: the float64 reference writes {len(schema)} entries "
+            "(regenerate with golden --out)")
+    for k in by_key:
+        if not k.startswith("fixed_") and k not in schema:
+            bad(f"entry {k} is not an entry of the float64 reference")
+    for k, (role, dtype, shape) in schema.items():
+        e = by_key[k]
+        if e["role"] != role:
+            bad(f"entry {k}: role {e['role']!r}, expected {role!r}")
+        if e["dtype"] != dtype:
+            bad(f"entry {k}: dtype {e['dtype']!r}, this entry is {dtype!r}")
+        if e["shape"] != shape:
+            bad(f"entry {k}: shape {e['shape']}, the {scene_text} gives {shape}")
+    fixed_keys = [k for k in by_key if k.startswith("fixed_")]
+    if "fixed" in manifest:
+        cfg = manifest["fixed"]
+        if not isinstance(cfg, dict):
+            bad("'fixed' must be an object")
+        for k, typ in (("spec", str), ("params", dict), ("border", str), ("tiles", list)):
+            if not isinstance(cfg.get(k), typ):
+                bad(f"fixed.{k}: expected a JSON {typ.__name__}, got {cfg.get(k)!r:.40}")
+        rng = cfg.get("input_range")
+        if not (rng == "pair" or (isinstance(rng, list) and len(rng) == 2 and
+                                  all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+                                      for x in rng))):
+            bad(f"fixed.input_range: expected 'pair' or [lo, hi], got {rng!r:.40}")
+        for k in ("border", "tiles"):
+            if cfg[k] != opts[k]:
+                bad(f"fixed.{k} is {cfg[k]!r}, options.{k} is {opts[k]!r}")
+        if cfg.get("robust", ROBUST) != ROBUST:
+            bad(f"fixed.robust is {cfg.get('robust')!r}; this lfkernels writes {ROBUST!r}")
+        for k, (role, kinds, shape) in _fixed_schema(scene).items():
+            if k not in by_key:
+                bad(f"entry {k} is missing: the fixed model's check starts from it "
+                    "(regenerate with golden --out --fixed)")
+            e = by_key[k]
+            if e["role"] != role or np.dtype(e["dtype"]).kind not in kinds or e["shape"] != shape:
+                bad(f"entry {k}: role {e['role']!r}, dtype {e['dtype']!r}, shape {e['shape']}; expected role "
+                    f"{role!r}, a{'n integer' if kinds == 'iu' else ' float'} dtype, shape {shape} ({scene_text})")
+        floats = {"fixed_input.range", "fixed_normal.scale", "fixed_solve.twist", "fixed_irls.scale",
+                  "fixed_irls.twist"}
+        for k in fixed_keys:
+            if k not in floats and np.dtype(by_key[k]["dtype"]).kind not in "iu":
+                bad(f"entry {k}: dtype {by_key[k]['dtype']!r}; the fixed model's words are integers")
+    elif fixed_keys:
+        bad(f"entry {fixed_keys[0]} is a word of the fixed model, but the manifest has no 'fixed' section")
+    return by_key
+
+
 def _load(directory: Path):
-    """The manifest and its arrays read from the ``.bin`` files, with a list of integrity failures."""
+    """The manifest (validated: :func:`_validate`) and its arrays read from the ``.bin`` files, with a list of
+    integrity failures."""
     path = directory / "manifest.json"
     if not path.is_file():
         raise GoldenError(f"{directory}: no manifest.json (not a golden directory; write one with write_golden)")
     try:
         manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise GoldenError(f"{path}: not valid JSON ({exc})") from None
-    if manifest.get("format") != FORMAT:
-        raise GoldenError(f"{path}: format {manifest.get('format')!r}, this lfkernels reads format {FORMAT}")
+    by_key = _validate(manifest, path)
     arrays: Dict[str, np.ndarray] = {}
     bad: List[StageResult] = []
-    for e in manifest["entries"]:
-        key = f"{e['stage']}.{e['name']}"
+
+    def fail(key, tol, note):
+        bad.append(StageResult("integrity", key, "FAIL", float("nan"), float("nan"), tol, note))
+
+    for key, e in by_key.items():
         f = directory / e["files"]["bin"]
         if not f.is_file():
-            bad.append(StageResult("integrity", key, "FAIL", float("nan"), float("nan"), "sha256",
-                                   f"missing file {f.name}"))
+            fail(key, "sha256", f"missing file {f.name}")
             continue
         raw = f.read_bytes()
+        if len(raw) != e["nbytes"]:
+            fail(key, "size", f"{f.name} holds {len(raw)} bytes, the manifest's {e['shape']} of {e['dtype']} "
+                              f"{e['nbytes']}")
+            continue
         digest = hashlib.sha256(raw).hexdigest()
         if digest != e["sha256"]:
-            bad.append(StageResult("integrity", key, "FAIL", float("nan"), float("nan"), "sha256",
-                                   f"{f.name} altered: sha256 {digest[:12]}… != manifest {e['sha256'][:12]}…"))
+            fail(key, "sha256", f"{f.name} altered: sha256 {digest[:12]}… != manifest {e['sha256'][:12]}…")
             continue
         a = np.frombuffer(raw, dtype=np.dtype(e["dtype"])).reshape(e["shape"])
         # the .npy is a convenience copy of the same bytes: an edited .npy would mislead a port too
         g = directory / e["files"]["npy"]
         try:
-            same = g.is_file() and np.load(g, allow_pickle=False).astype(a.dtype).tobytes() == raw
+            b = np.load(g, allow_pickle=False) if g.is_file() else None
         except Exception:  # noqa: BLE001 - any unreadable .npy (truncated, pickled, garbage) is a failure
-            same = False
-        if not same:
-            bad.append(StageResult("integrity", key, "FAIL", float("nan"), float("nan"), "npy == bin",
-                                   f"{g.name} missing or differs from {f.name}"))
+            b = None
+        if b is None or b.tobytes() != raw:
+            fail(key, "npy == bin", f"{g.name} missing, unreadable or its bytes differ from {f.name}")
+            continue
+        if b.dtype != a.dtype or b.shape != a.shape:
+            fail(key, "npy == bin", f"{g.name} holds {b.dtype.str} {list(b.shape)}, the manifest says {e['dtype']} "
+                                    f"{e['shape']}")
             continue
         arrays[key] = a
+    if not bad:
+        stored = [int(m) for m in arrays["input.margin"]]
+        if stored != manifest["options"]["margin"]:
+            raise GoldenError(f"{path}: input.margin holds {stored}, options.margin is {manifest['options']['margin']}")
     return manifest, arrays, bad
 
 
-def _compare(entry: dict, x, ref: np.ndarray, note: str = "", extra: Optional[dict] = None) -> StageResult:
-    """Compare ``x`` with the stored ``ref`` by the entry's rule (:data:`RULES`)."""
-    tol = entry["tolerance"]
+def _same_tolerance(a, b) -> bool:
+    """Recorded and library tolerances agree: the same rule and groups, every bound within float64 rounding
+    (a derived bound summed in another order on another machine differs in its last bits)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_tolerance(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same_tolerance(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in (a, b)):
+            return False
+        return abs(a - b) <= 1e-9 * max(abs(a), abs(b))
+    return type(a) is type(b) and a == b
+
+
+def _tolerance_text(t: dict) -> str:
+    return ", ".join(f"{k} {v!r:.60}" for k, v in t.items() if k != "text")
+
+
+def _library_tolerances_of(path: Path, by_key: Dict[str, dict], arr: Dict[str, np.ndarray]) -> Dict[str, dict]:
+    """The library's tolerance of every entry; a manifest recording another one is refused (:class:`GoldenError`)."""
+    tols = _library_tolerances(list(by_key), arr)
+    for key, e in by_key.items():
+        if not _same_tolerance(e["tolerance"], tols[key]):
+            raise GoldenError(f"{path}: the recorded tolerance of {key} ({_tolerance_text(e['tolerance'])}) is not "
+                              f"this lfkernels' ({_tolerance_text(tols[key])}): a check uses the library's tolerances, "
+                              "never the manifest's; the manifest was edited (regenerate with golden --out)")
+    return tols
+
+
+def _compare(key: str, tol: dict, x, ref: np.ndarray, note: str = "", extra: Optional[dict] = None) -> StageResult:
+    """Compare ``x`` with the stored ``ref`` of entry ``key`` by the library's tolerance ``tol`` (:data:`RULES`)."""
     rule = tol["rule"]
-    key = (entry["stage"], entry["name"])
+    key = tuple(key.split(".", 1))
     x = np.asarray(x, np.float64)
     r = np.asarray(ref, np.float64)
     if x.shape != r.shape:
@@ -917,7 +1315,7 @@ def _compare(entry: dict, x, ref: np.ndarray, note: str = "", extra: Optional[di
         text = "differ only where |score-thr| ≤ {:.2g}".format(float(tol["atol"]))
         note = note or f"{n_diff} of {diff.size} pixels differ" + (" (all borderline)" if n_diff and ok else "")
     else:
-        raise GoldenError(f"{entry['stage']}.{entry['name']}: unknown comparison rule {rule!r}")
+        raise GoldenError(f"{'.'.join(key)}: unknown comparison rule {rule!r}")
     return StageResult(*key, "pass" if ok else "FAIL", max_abs, max_rel, text, note)
 
 
@@ -931,8 +1329,11 @@ def check_golden(directory, backend) -> List[StageResult]:
     stage (the residual and the IRLS iteration use the stored twist), so an error shows where it
     arises instead of propagating.
 
-    Every ``.bin`` file is first checked against its sha256 in the manifest; if any was altered or
-    is missing, only those failures are returned (stage ``"integrity"``) and nothing is run.
+    The manifest is first validated (module docstring: schema, complete entries, the library's rules
+    and tolerances, else :class:`GoldenError`); the tolerances used are the library's
+    (:data:`RULE_TABLE`), never the manifest's. Every ``.bin`` file is then checked against its size
+    and sha256 in the manifest (and its ``.npy`` copy against it); if any was altered or is missing,
+    only those failures are returned (stage ``"integrity"``) and nothing is run.
 
     A directory written with ``fixed=SPEC`` and a fixed backend (``"fixed"``: the stored
     configuration; ``"fixed:SPEC"`` or a FixedBackend must equal it, else :class:`GoldenError`):
@@ -947,7 +1348,8 @@ def check_golden(directory, backend) -> List[StageResult]:
     ------
     ValueError
         An unknown backend name (:func:`lfkernels.get_backend`'s message), or a directory that is
-        not a golden directory (:class:`GoldenError`).
+        not a golden directory of this library (:class:`GoldenError`: no or invalid manifest, an
+        entry missing or of the wrong shape, other comparison rules, an edited tolerance).
     """
     from .pipeline import prepare_frames
 
@@ -959,18 +1361,19 @@ def check_golden(directory, backend) -> List[StageResult]:
     n_files = len(manifest["entries"])
     if bad:
         return bad
+    entries = {f"{e['stage']}.{e['name']}": e for e in manifest["entries"]}
+    tols = _library_tolerances_of(d / "manifest.json", entries, arr)
     is_fixed = isinstance(be, FixedBackend)
     if is_fixed and "fixed" in manifest:
-        return _check_fixed(d, manifest, arr, backend)
+        return _check_fixed(d, manifest, arr, backend, tols)
     results = [StageResult("integrity", f"{n_files} files", "pass", 0.0, 0.0, "sha256", "every .bin matches")]
     if is_fixed:
         results.append(StageResult("fixed", "no integer vectors", "n/a", float("nan"), float("nan"), "",
                                    "this directory has float vectors only: the fixed model's quantisation error is "
                                    "far above their tolerances by design (write bit-exact ones with --fixed SPEC)"))
-    entries = {f"{e['stage']}.{e['name']}": e for e in manifest["entries"]}
 
     def cmp(key, x, note="", extra=None):
-        results.append(_compare(entries[key], x, arr[key], note, extra))
+        results.append(_compare(key, tols[key], x, arr[key], note, extra))
 
     opts = manifest["options"]
     L0, L1, K, bank, margin = _stored_setup(arr)
@@ -1069,8 +1472,31 @@ def format_results(results: List[StageResult], title: str = "") -> str:
 
 
 # ---------------------------------------------------------------------------------------- CLI
+def _count(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (the message names the option)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {v}")
+        return v
+
+    return parse
+
+
+def _finite(text: str) -> float:
+    try:
+        return _opt.real("x", float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}") from None
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    from .cli import ArgumentParser
+
+    p = ArgumentParser(
         prog="lfkernels golden",
         description="Write golden vectors of every stage (--out DIR), or check a backend against them (--check DIR).")
     mode = p.add_mutually_exclusive_group(required=True)
@@ -1081,13 +1507,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fixed", nargs="?", const="", metavar="SPEC",
                    help="with --out: also write the bit-exact integer words of the fixed-point model; SPEC as in "
                         "backend='fixed:SPEC' (e.g. 10, 10,48, 10,acc_bits=40; default: the fixed defaults)")
-    p.add_argument("--input-range", nargs=2, type=float, metavar=("LO", "HI"),
+    p.add_argument("--input-range", nargs=2, type=_finite, metavar=("LO", "HI"),
                    help="with --fixed: the range the input codes span (default: min/max of the frame pair)")
     p.add_argument("--scene", default="moving-object", choices=SCENES, help="built-in scene (default moving-object)")
-    p.add_argument("--size", nargs=2, type=int, metavar=("V", "U"), default=(32, 32), help="pixels (default 32 32)")
-    p.add_argument("--views", nargs=2, type=int, metavar=("T", "S"), default=(9, 9), help="views (default 9 9)")
+    p.add_argument("--size", nargs=2, type=_count(1), metavar=("V", "U"), default=(32, 32),
+                   help="pixels (default 32 32)")
+    p.add_argument("--views", nargs=2, type=_count(1), metavar=("T", "S"), default=(9, 9), help="views (default 9 9)")
     p.add_argument("--channels", type=int, default=1, choices=(1, 3), help="colour channels (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="texture seed (default 0)")
+    p.add_argument("--seed", type=_count(0), default=0, help="texture seed (default 0)")
     return p
 
 
@@ -1114,9 +1541,17 @@ def main(argv: Optional[List[str]] = None) -> int:
                 p.error("--input-range goes with --fixed")
             T, S = args.views
             V, U = args.size
+            if Path(args.out).exists() and not Path(args.out).is_dir():
+                raise ValueError(f"--out: {args.out} exists and is not a folder")
             fixed = None if args.fixed is None else _fixed_backend(args.fixed, args.input_range)
-            m = write_golden(args.out, scene=args.scene, shape=(T, S, V, U), channels=args.channels, seed=args.seed,
-                             fixed=fixed)
+            try:
+                m = write_golden(args.out, scene=args.scene, shape=(T, S, V, U), channels=args.channels,
+                                 seed=args.seed, fixed=fixed)
+            except ValueError as exc:
+                msg = str(exc)
+                if msg.startswith(("shape", "scene ")) or "filter support" in msg:   # the size: --views, --size
+                    raise ValueError(f"--views {T} {S} --size {V} {U}: {msg}") from None
+                raise
             total = sum(e["nbytes"] for e in m["entries"])
             extra = f", {m['fixed']['integer_entries']} of them bit-exact integer words of {m['fixed']['spec']}" \
                 if "fixed" in m else ""
@@ -1130,9 +1565,10 @@ def main(argv: Optional[List[str]] = None) -> int:
                 p.error("--check needs --backend B")
             args.backend = "fixed"
         results = check_golden(args.check, args.backend)
-    except (ValueError, TypeError, FileNotFoundError, RuntimeError) as exc:
-        print(f"lfkernels golden: error: {exc}", file=sys.stderr)
-        return 2
+    except (ValueError, TypeError, OSError, RuntimeError) as exc:
+        from .cli import report_error
+
+        return report_error("golden", exc)
     print(format_results(results, f"golden check of {args.check} on backend {args.backend}"))
     if any(r.stage == "integrity" and r.status == "FAIL" for r in results):
         print("golden files were altered or are missing: nothing was run (regenerate with --out)", file=sys.stderr)
