@@ -308,7 +308,7 @@ def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Opti
 def main(argv: Optional[List[str]] = None) -> int:
     """``lfkernels bench`` / ``python -m perf``: 0 measured, 2 a usage error (one line on stderr: an unknown
     size, stage or backend, no requested backend that starts here, an --out that is not a folder)."""
-    from .cli import ArgumentParser, check_out_dir
+    from .cli import ArgumentParser, check_out_dir, make_out_dir
 
     ap = ArgumentParser(prog="lfkernels bench", description="Benchmark every stage and the pipeline, "
                         "referenced to the copy-bandwidth roofline of each backend (also python -m perf).")
@@ -326,12 +326,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.repeat < 1:
         ap.error(f"argument --repeat: expected an integer >= 1, got {args.repeat}")
     try:
-        out = check_out_dir(args.out)
+        out = check_out_dir(args.out, create=True)
         records = run(args.size, args.backends, args.stages, args.repeat, not args.no_opencv, not args.quiet)
     except (ValueError, RuntimeError) as exc:
         print(f"lfkernels bench: error: {exc}", file=sys.stderr)
         return 2
-    out.mkdir(parents=True, exist_ok=True)
+    make_out_dir(out)
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.machine(), "python": platform.python_version(),
             "numpy": np.__version__}
     (out / "results.json").write_text(json.dumps({"meta": meta, "records": records}, indent=1))

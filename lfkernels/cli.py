@@ -7,8 +7,9 @@ error — bad arguments, unreadable or malformed input, an unknown backend or on
 output path that cannot be written — reported as one line ``lfkernels COMMAND: error: MESSAGE`` naming
 the argument, with no traceback (``LFKERNELS_DEBUG=1`` re-raises to show one). Every argument, input
 file and output path is checked before anything is computed: an output folder (``--out DIR``) must be a
-folder or creatable (the command's own files in it are replaced); ``tof-odometry --out FILE`` refuses an
-existing file unless ``--overwrite``.
+folder or creatable, and is created then (the command's own files in it are replaced; ``golden --out``
+creates it once the scene is valid); ``tof-odometry --out FILE`` refuses an existing file unless
+``--overwrite``.
 """
 
 from __future__ import annotations
@@ -85,9 +86,9 @@ def _writable_parent(p: Path, arg: str) -> None:
         raise ValueError(f"{arg}: cannot create {p}: {q} is not writable")
 
 
-def check_out_dir(path, arg: str = "--out") -> Path:
+def check_out_dir(path, arg: str = "--out", create: bool = False) -> Path:
     """An output folder, checked before any work: it is a folder, or it can be created (files of the
-    command's own names inside it are replaced)."""
+    command's own names inside it are replaced); ``create``: create it now."""
     p = Path(path)
     if p.exists():
         if not p.is_dir():
@@ -96,6 +97,16 @@ def check_out_dir(path, arg: str = "--out") -> Path:
             raise ValueError(f"{arg}: {p} is not writable")
         return p
     _writable_parent(p, arg)
+    return make_out_dir(p, arg) if create else p
+
+
+def make_out_dir(path, arg: str = "--out") -> Path:
+    """Create the output folder ``path`` (and its parents); a file-system error names ``arg``."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{arg}: cannot create {p}: {exc.strerror or exc}") from None
     return p
 
 
@@ -140,9 +151,9 @@ def cmd_demo(args) -> int:
     from .reference.constraint import TWIST_NAMES
     from .reference.residual import change_mask
 
-    out_dir = check_out_dir(args.out)
+    out_dir = check_out_dir(args.out, create=True)
     be = _get_backend(args.backend)   # a bad name fails here, before any rendering
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_out_dir(out_dir)
     shape = (args.views, args.views, args.size, args.size)
     n_pairs = args.frames - 1
     stdout = sys.stdout
@@ -214,7 +225,7 @@ def cmd_detect(args) -> int:
     if args.second is None and args.view_shift is None:
         raise ValueError("second: need a second light field, or --view-shift s|t to pair the views of one")
     crop = _parse_crop(args.crop)
-    out_dir = check_out_dir(args.out) if args.out else None
+    out_dir = check_out_dir(args.out, create=True) if args.out else None
     be = _get_backend(args.backend)
 
     def load(name, path):
@@ -248,8 +259,7 @@ def cmd_detect(args) -> int:
     _print_power_table([("robust" if not args.plain else "plain", res.power_db)], out)
     out.write(f"changed pixels: {int(res.mask.sum())} of {res.mask.size} (threshold {res.threshold:.4g})\n")
     if out_dir is not None:
-        d = out_dir
-        d.mkdir(parents=True, exist_ok=True)
+        d = make_out_dir(out_dir)
         naive = change_mask(res.L_tau.reshape(L0.shape), res.margin)
         change_figure(d / "change.png", L0, res.L_tau, res.residual, res.mask, naive.mask,
                       title="lfkernels detect")
@@ -393,6 +403,7 @@ def cmd_tof_odometry(args) -> int:
     if out_path is None:
         out_path = Path("lfkernels-odometry.log" if fmt == "log" else "lfkernels-odometry.txt")
     check_out_file(out_path, "--out", args.overwrite)   # before the estimate, not after it
+    make_out_dir(out_path.parent)
     n_pairs = len(seq) - 1 if args.max_pairs is None else min(args.max_pairs, len(seq) - 1)
     out = sys.stdout
     out.write(f"lfkernels {__version__} tof-odometry: {folder} ({len(seq)} frames of {I0.shape[1]}x{I0.shape[0]}, "
@@ -448,7 +459,7 @@ def cmd_tof_odometry(args) -> int:
             out.write(f"  {rec.a} -> {rec.b}: {rec.reason}\n")
     else:
         out.write("failed pairs: none\n")
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    make_out_dir(out_path.parent)
     if fmt == "log":
         io.write_trajectory_log(out_path, run.poses)
     else:
@@ -469,8 +480,7 @@ def cmd_tof_demo(args) -> int:
     from .tof.figures import odometry_figure
     from .tof.trajectory import pose_error
 
-    out_dir = check_out_dir(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = check_out_dir(args.out, create=True)
     runs = []
     with _bar(5, "lfkernels tof-demo", args.quiet, unit="step") as bar:
         bar.set_postfix_str("rendering")
@@ -537,7 +547,7 @@ def cmd_eval(args) -> int:
 
     from . import eval as ev
 
-    out = check_out_dir(args.out)
+    out = check_out_dir(args.out, create=True)
     be = _get_backend(args.backend)  # a bad name fails here, before any experiment runs
     t0 = time.perf_counter()
     if args.name == "all":

@@ -1541,12 +1541,15 @@ def main(argv: Optional[List[str]] = None) -> int:
                 p.error("--input-range goes with --fixed")
             T, S = args.views
             V, U = args.size
-            if Path(args.out).exists() and not Path(args.out).is_dir():
-                raise ValueError(f"--out: {args.out} exists and is not a folder")
+            from .cli import check_out_dir
+
+            check_out_dir(args.out)
             fixed = None if args.fixed is None else _fixed_backend(args.fixed, args.input_range)
             try:
                 m = write_golden(args.out, scene=args.scene, shape=(T, S, V, U), channels=args.channels,
                                  seed=args.seed, fixed=fixed)
+            except OSError as exc:
+                raise ValueError(f"--out: cannot write {args.out}: {exc.strerror or exc}") from None
             except ValueError as exc:
                 msg = str(exc)
                 if msg.startswith(("shape", "scene ")) or "filter support" in msg:   # the size: --views, --size
