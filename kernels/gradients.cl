@@ -9,6 +9,11 @@
  *   view_filter  (t, s):  A = Pt Ps M,  B = Dt Ps M,  C = Pt Ds M,  E = Pt Ps Δ
  *                         with M = (L0 + L1)/2, Δ = L1 - L0, for the output views [j0, j1) × [i0, i1),
  *                         stored compactly (view q = (j - j0)·(i1 - i0) + (i - i0)).
+ *
+ * The frames arrive as stored, (L - offset)/scale per frame (lfkernels.device.normalisation), and are
+ * brought to one unit here: M = (c0·L0 + c1·L1)/2 without the offsets (only derivatives of M are
+ * used, and a derivative of a constant is zero), Δ = c1·L1 - c0·L0 + dd with dd the offsets'
+ * difference. c0, c1 are powers of two, so c0 = c1 = 1, dd = 0 reproduces the plain formulas bit for bit.
  *   space_filter (v, u):  L_k = Pv Du A,  L_l = Dv Pu A,  L_j = Pv Pu B,  L_i = Pv Pu C,  L_τ = Pv Pu E.
  *
  * Four intermediate fields instead of the 20 single-axis passes of a naive separable filter; the
@@ -24,7 +29,8 @@ typedef struct {
     int offlo[4];   /* offsets of lo_a (n_a) in los */
 } bands_t;
 
-__kernel void view_filter(__global const float *L0, __global const float *L1, const bands_t b,
+__kernel void view_filter(__global const float *L0, __global const float *L1, const float c0, const float c1,
+                          const float dd, const bands_t b,
                           __global const float *taps, __global const int *los, const int C,
                           const int j0, const int i0, const int ni,
                           __global float *A, __global float *B, __global float *Cc, __global float *E) {
@@ -44,7 +50,7 @@ __kernel void view_filter(__global const float *L0, __global const float *L1, co
         float mp = 0.0f, md = 0.0f, dp = 0.0f;   /* Σ over s of Ps·M, Ds·M, Ps·Δ on this t-row */
         for (int y = 0; y < b.W[1]; ++y) {
             const float u0 = L0[row + y * plane], u1 = L1[row + y * plane];
-            const float m = 0.5f * (u0 + u1), d = u1 - u0;
+            const float m = 0.5f * (c0 * u0 + c1 * u1), d = (c1 * u1 - c0 * u0) + dd;
             mp += Ps[y] * m;
             md += Ds[y] * m;
             dp += Ps[y] * d;

@@ -62,17 +62,32 @@ class DeviceArray:
     Pass it to :func:`~lfkernels.estimate_motion` / :func:`~lfkernels.detect_change` in place of a
     NumPy array: no validation, conversion or upload happens per call, which is what a camera
     pipeline that keeps its frames on the GPU needs.
+
+    The stored values are ``(L - offset) / scale``: a float32 backend (the kernel backends) removes
+    a large common offset (a black level, raw sensor counts) and a scale far from 1 before its
+    float32 copy, so that the copy holds the light field's texture to float32 precision and no
+    float32 product over- or underflows (:func:`lfkernels.device.normalisation`; ``scale`` is a
+    power of two). Every result comes back in the caller's units. The constraint needs only
+    differences and gradients, so a pair's offsets need not agree (their difference enters
+    ``L1 - L0`` as a constant). ``offset = 0``, ``scale = 1`` on the float64 backends, and for a
+    native device array wrapped without a copy (a ``warp.array``, a ``pyopencl`` array): its values
+    are used as they are.
     """
 
     backend: "Backend"
     handle: object
     shape: Tuple[int, ...]      # (T, S, V, U, C)
     ndim: int                   # 4 or 5: the shape the caller gave
-    lo: float                   # minimum and maximum (the validation found them)
+    lo: float                   # minimum and maximum in the caller's units (the validation found them)
     hi: float
+    offset: float = 0.0         # stored value = (L - offset) / scale
+    scale: float = 1.0
 
     def numpy(self) -> np.ndarray:
-        """A host copy, shaped as given (4D or 5D)."""
+        """A host copy in the caller's units, shaped as given (4D or 5D).
+
+        The stored dtype where nothing was removed (``offset = 0``, ``scale = 1``), else float64.
+        """
         out = self.backend.download(self)
         return out[..., 0] if self.ndim == 4 else out
 
@@ -93,26 +108,38 @@ class Backend(ABC):
             if L.backend is not self:
                 raise ValueError(f"{name}: a device array of backend {L.backend.name!r}, not of {self.name!r}")
             return L
+        from .lightfield import _checked, check_span
+
         native = self._native(L, name)
         if native is not None:
             handle, shape, ndim, lo, hi = native
+            check_span(name, lo, hi)
             return DeviceArray(self, handle, shape, ndim, lo, hi)
-        from .lightfield import _checked
-
         ndim = np.ndim(L)
         arr, lo, hi = _checked(L, name)
-        return DeviceArray(self, self._put(arr), tuple(arr.shape), ndim, lo, hi)
+        offset, scale = self._normalisation(lo, hi)
+        return DeviceArray(self, self._put(arr, offset, scale), tuple(arr.shape), ndim, lo, hi, offset, scale)
 
     def _native(self, L, name: str):
-        """``(handle, shape, ndim, lo, hi)`` if ``L`` is this backend's own device array, else None."""
+        """``(handle, shape, ndim, lo, hi)`` if ``L`` is this backend's own device array, else None.
+
+        The shape must pass :func:`lfkernels.lightfield.check_axes` before anything reads the array.
+        """
         return None
 
-    def _put(self, arr: np.ndarray):
-        """A validated (T, S, V, U, C) host array as this backend's handle."""
+    def _normalisation(self, lo: float, hi: float) -> Tuple[float, float]:
+        """``(offset, scale)`` that :meth:`_put` removes from a host array of values in ``[lo, hi]``.
+
+        None here (a float64 backend stores the values as given); the kernel backends override it.
+        """
+        return 0.0, 1.0
+
+    def _put(self, arr: np.ndarray, offset: float = 0.0, scale: float = 1.0):
+        """A validated (T, S, V, U, C) host array, stored as ``(arr - offset) / scale``, as this backend's handle."""
         return arr
 
     def download(self, array: DeviceArray) -> np.ndarray:
-        """The host copy of a :class:`DeviceArray` (T, S, V, U, C)."""
+        """The host copy of a :class:`DeviceArray` (T, S, V, U, C), in the caller's units."""
         return np.asarray(array.handle)
 
     @abstractmethod
@@ -206,7 +233,14 @@ def to_device(L, backend="auto", name: str = "L") -> DeviceArray:
     ``L``: a host array (4D or 5D, the rules of :func:`lfkernels.as_lightfield`), or the backend's
     own device array — a ``warp.array`` (4D, float32) on the backend's CUDA device, a
     ``pyopencl.array.Array`` (4D/5D, float32) of the backend's context — wrapped without a copy and
-    checked for NaN/inf on the device. Example::
+    checked for NaN/inf on the device.
+
+    A kernel backend stores a host array as ``(L - offset) / scale`` in float32, the offset and the
+    scale chosen from its range (:func:`lfkernels.device.normalisation`) and recorded in the
+    :class:`DeviceArray`: a black level or raw sensor counts keep their texture, and ``L * 1e30``
+    does not overflow float32. Results come back in the caller's units. A wrapped native array
+    keeps offset 0 and scale 1 — its values are used as they are, so give it one without a large
+    offset. Example::
 
         be = lfk.get_backend("warp-cuda")
         D0, D1 = lfk.to_device(L0, be), lfk.to_device(L1, be)

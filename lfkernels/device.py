@@ -21,8 +21,9 @@ from .reference.gradients import filter_axis
 from .reference.normal import NormalEquations, unpack
 from .reference.robust import TUNING
 
-__all__ = ["KernelBackend", "RobustWeights", "Bands", "band_tables", "geometry_tables", "select_rank", "select_ranks", "select_ranks_many", "select_median", "median_ranks", "ROBUST_CODES", "NBINS", "LEVELS",
-           "OUTPUTS", "slab_bounds", "slab_size"]
+__all__ = ["KernelBackend", "RobustWeights", "Stored", "Field", "normalisation", "Bands", "band_tables",
+           "geometry_tables", "select_rank", "select_ranks", "select_ranks_many", "select_median", "median_ranks",
+           "ROBUST_CODES", "NBINS", "LEVELS", "OUTPUTS", "slab_bounds", "slab_size"]
 
 #: Robust weight functions as the kernels number them.
 ROBUST_CODES = {"cauchy": 0, "huber": 1, "tukey": 2}
@@ -34,6 +35,61 @@ LEVELS = 3
 #: Gradient outputs in the order the kernels store them: index gradients L_i, L_j, L_k, L_l, then L_τ.
 OUTPUTS = ("L_i", "L_j", "L_k", "L_l", "L_tau")
 _AXIS = {"t": 0, "s": 1, "v": 2, "u": 3}
+_FLT_MAX = float(np.finfo(np.float32).max)
+#: Stored magnitudes (after the offset) kept at scale 1: inside this window no float32 product of the
+#: kernels comes near over- or underflow, and the common case needs no extra host pass.
+UNIT_WINDOW = (2.0 ** -20, 2.0 ** 20)
+
+
+def normalisation(lo: float, hi: float) -> Tuple[float, float]:
+    """``(offset, scale)`` of the float32 copy ``(L - offset) / scale`` of values in ``[lo, hi]``.
+
+    Offset: 0 unless the midpoint is farther from 0 than the span (float32 would then spend more
+    than one bit of its mantissa on the offset); else the midpoint rounded to a multiple of the
+    smallest power of two above the span, so that the two frames of a pair usually get the same
+    offset (when they do not, the difference enters ``L1 - L0`` as a constant, which the
+    constraint sees in the caller's data too). A constant frame gets its value as offset. Scale: 1
+    while the stored magnitude is inside :data:`UNIT_WINDOW`, else the smallest power of two above it.
+    Powers of two make the float32 arithmetic scale exactly and the way back exact, so a light
+    field that needs neither gets bit-identical results.
+    """
+    lo, hi = float(lo), float(hi)
+    span, mid = hi - lo, 0.5 * (lo + hi)
+    if span == 0.0:
+        offset = lo
+    elif abs(mid) <= span:
+        offset = 0.0
+    else:
+        q = 2.0 ** int(np.frexp(span)[1])
+        offset = q * float(np.round(mid / q))
+    top = max(abs(lo - offset), abs(hi - offset))
+    if top == 0.0 or UNIT_WINDOW[0] <= top <= UNIT_WINDOW[1]:
+        return offset, 1.0
+    return offset, 2.0 ** int(np.frexp(top)[1])
+
+
+@dataclass(frozen=True)
+class Stored:
+    """A light field in a kernel backend's memory: ``buf`` holds ``(L - offset) / scale`` in float32.
+
+    The handle of a :class:`~lfkernels.DeviceArray` of a kernel backend (what ``prepare`` receives).
+    """
+
+    buf: object
+    offset: float = 0.0
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class Field:
+    """A device field in units of the frames' ``unit`` (the caller's value is ``buf · unit``): a residual."""
+
+    buf: object
+    unit: float
+
+
+def _buf(handle):
+    return handle.buf if isinstance(handle, Field) else handle
 
 
 def geometry_tables(intrinsics: Intrinsics) -> Tuple[np.ndarray, np.ndarray, float, float]:
@@ -155,17 +211,25 @@ def select_ranks_many(count_many: Callable[[List[Tuple[int, float, float]]], Seq
     problems together (e.g. both residual channels of every start candidate of the ToF path).
     """
     state = []   # per problem: [(lo, hi, values below lo, ranks inside)]
-    for ks, lo, hi in problems:
+    exact = set()
+    for p, (ks, lo, hi) in enumerate(problems):
         span = float(hi) - float(lo)
+        if span == 0.0:   # every value is lo: nothing to bin (and no bin width to invert)
+            exact.add(p)
+            state.append([(float(lo), float(lo), 0, list(ks))])
+            continue
         # Widen the top so the maximum itself falls inside the last bin.
         top = float(hi) + max(abs(span), abs(float(hi)), 1e-30) * 1e-6
         state.append([(float(lo), top, 0, list(ks))])
     for _ in range(levels):
         rows, where = [], []
         for p, groups in enumerate(state):
+            if p in exact:
+                continue
             for g, (glo, ghi, _, _) in enumerate(groups):
                 width = (ghi - glo) / nbins
-                if width > 0:
+                # a bin narrower than float32 can invert (the kernels' inv_width) is resolved already
+                if width > 0 and 1.0 / width < _FLT_MAX:
                     rows.append((p, glo, 1.0 / width))
                     where.append((p, g, width))
         if not rows:
@@ -188,8 +252,8 @@ def select_ranks_many(count_many: Callable[[List[Tuple[int, float, float]]], Seq
             refined[p] = [sub for g, grp in enumerate(groups) for sub in done.get((p, g), [grp])]
         state = refined
     out = []
-    for (ks, _, _), groups in zip(problems, state):
-        value = {k: 0.5 * (glo + ghi) for glo, ghi, _, gks in groups for k in gks}
+    for p, ((ks, _, _), groups) in enumerate(zip(problems, state)):
+        value = {k: (glo if p in exact else 0.5 * (glo + ghi)) for glo, ghi, _, gks in groups for k in gks}
         out.append([value[k] for k in ks])
     return out
 
@@ -233,6 +297,11 @@ class KernelBackend(Backend):
     ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``); this class
     sequences them exactly as the reference sequences its stages, so every kernel backend behaves alike.
 
+    Frames are stored as ``(L - offset) / scale`` (:func:`normalisation`, a :class:`Stored` handle);
+    ``prepare`` brings a pair to one unit (the larger scale) inside ``view_filter``, the kernels run in
+    that unit, and every result leaves in the caller's: normal equations times unit², residuals (a
+    :class:`Field`), gradients and the MAD scale times the unit.
+
     Stage 1 is lazy. ``prepare`` only keeps the frames and the filter bands. The unweighted normal
     equations of the plain estimate run ``view_filter`` on the used views and ``normal_fused``
     (rows straight from the intermediates): the gradient fields are never written. Anything that
@@ -243,21 +312,41 @@ class KernelBackend(Backend):
     FORMS = ("ray",)
 
     # ------------------------------------------------------------------ device arrays
-    def _put(self, arr: np.ndarray):
-        return self._upload(arr)
+    def _normalisation(self, lo: float, hi: float) -> Tuple[float, float]:
+        return normalisation(lo, hi)
+
+    def _put(self, arr: np.ndarray, offset: float = 0.0, scale: float = 1.0):
+        if offset != 0.0 or scale != 1.0:
+            # in float64, before the float32 copy: what float32 cannot hold is removed first
+            arr = (np.asarray(arr, dtype=np.float64) - offset) * (1.0 / scale)
+        return Stored(self._upload(arr), float(offset), float(scale))
+
+    def download(self, array) -> np.ndarray:
+        h = array.handle
+        st = h if isinstance(h, Stored) else Stored(h)
+        out = self._download(st.buf, array.shape)
+        if st.offset == 0.0 and st.scale == 1.0:
+            return out
+        return out.astype(np.float64) * st.scale + st.offset
 
     def _native(self, L, name: str):
         """``(handle, shape (T, S, V, U, C), ndim, min, max)`` of a native device array checked for
-        NaN/inf on the device, or None if ``L`` is not one (``_wrap`` recognises it)."""
+        NaN/inf on the device, or None if ``L`` is not one (``_wrap`` recognises it).
+
+        Wrapped as it is (offset 0, scale 1): no copy, so nothing is removed from its values.
+        """
+        from .lightfield import check_axes
+
         got = self._wrap(L, name)
         if got is None:
             return None
         handle, shape, ndim = got
+        check_axes(name, shape)
         bounds = slab_bounds(shape, (0, 0, 0, 0))
         lo, hi, bad = self._minmax(handle, bounds)
         if bad:
             raise ValueError(f"{name}: contains {int(bad)} non-finite values (NaN or inf)")
-        return handle, shape, ndim, lo, hi
+        return Stored(handle), shape, ndim, lo, hi
 
     def _wrap(self, L, name: str):
         return None
@@ -284,8 +373,13 @@ class KernelBackend(Backend):
         if gkey not in gcache:  # one camera at a time, uploaded once
             gcache.clear()
             gcache[gkey] = self._geometry(*geometry_tables(intrinsics))
-        data = {"in": (L0, L1), "bands": bands, "dev_bands": dev, "geom": gcache[gkey],
-                "n": int(np.prod(shape)), "g": None, "views": None}
+        s0, s1 = (x if isinstance(x, Stored) else Stored(x) for x in (L0, L1))
+        # One unit for the pair, the larger scale (powers of two: the ratios are exact). The offsets
+        # drop out of M (only derivatives of it are used) and their difference enters Δ as a constant.
+        unit = max(s0.scale, s1.scale)
+        coef = (s0.scale / unit, s1.scale / unit, (s1.offset - s0.offset) / unit)
+        data = {"in": (s0.buf, s1.buf), "coef": coef, "unit": unit, "bands": bands, "dev_bands": dev,
+                "geom": gcache[gkey], "n": int(np.prod(shape)), "g": None, "views": None}
         return Frames(backend=self, shape=shape, intrinsics=intrinsics, form=form, margin=margin, data=data)
 
     def _intermediates(self, frames: Frames, views):
@@ -297,7 +391,8 @@ class KernelBackend(Backend):
         T, S, V, U, C = frames.shape
         m = (j1 - j0) * (i1 - i0) * V * U * C
         out = tuple(self._alloc(m) for _ in range(4))
-        self._view_filter(*data["in"], data["dev_bands"], data["bands"], C, views, out)
+        self._view_filter(*data["in"], data.get("coef", (1.0, 1.0, 0.0)), data["dev_bands"], data["bands"], C,
+                          views, out)
         data["views"] = (views, out)
         return out
 
@@ -323,6 +418,9 @@ class KernelBackend(Backend):
             self.compute_gradients(frames)
             acc = self._normal_acc(data, weights_handle, bounds)
         n_rays = slab_size(bounds)
+        unit = data.get("unit", 1.0)
+        if unit != 1.0:
+            acc = acc * (unit * unit)  # every accumulator is a product of two fields: in the caller's units²
         return unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan"))
 
     @staticmethod
@@ -343,26 +441,33 @@ class KernelBackend(Backend):
 
     # ------------------------------------------------------------------ stage 4
     def residual(self, frames: Frames, twist: np.ndarray, used_only: bool = False):
+        """A :class:`Field`: the kernels compute ``R`` in the frames' unit (the twist does not depend on it)."""
         self.compute_gradients(frames)
         R = self._alloc(frames.data["n"])
         bounds = slab_bounds(frames.shape, frames.margin if used_only else (0, 0, 0, 0))
         self._residual(frames.data, np.asarray(twist, dtype=np.float64), bounds, R)
-        return R
+        return Field(R, frames.data.get("unit", 1.0))
 
     # ------------------------------------------------------------------ stage 5
     def mad(self, frames: Frames, residual_handle) -> Tuple[float, float]:
-        """``(median(R), 1.4826 · median(|R - median(R)|))`` over the used slab, by histogram selection."""
+        """``(median(R), 1.4826 · median(|R - median(R)|))`` over the used slab, by histogram selection,
+        in the caller's units."""
+        R = _buf(residual_handle)
+        unit = residual_handle.unit if isinstance(residual_handle, Field) else 1.0
         bounds = slab_bounds(frames.shape, frames.margin)
         n = frames.n_used
-        lo, hi, _ = self._minmax(residual_handle, bounds)
-        med = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, False, 0.0, a, iw, nb), n, lo, hi)
+        lo, hi, _ = self._minmax(R, bounds)
+        med = select_median(lambda a, iw, nb: self._histogram(R, bounds, False, 0.0, a, iw, nb), n, lo, hi)
         top = max(hi - med, med - lo, 0.0)
-        mad = select_median(lambda a, iw, nb: self._histogram(residual_handle, bounds, True, med, a, iw, nb), n, 0.0,
-                            top)
-        return med, 1.4826 * mad
+        mad = select_median(lambda a, iw, nb: self._histogram(R, bounds, True, med, a, iw, nb), n, 0.0, top)
+        return med * unit, 1.4826 * mad * unit
 
     def robust_scale(self, frames: Frames, residual_handle) -> float:
         return self.mad(frames, residual_handle)[1]
+
+    @staticmethod
+    def _unit(frames: Frames, residual_handle) -> float:
+        return residual_handle.unit if isinstance(residual_handle, Field) else frames.data.get("unit", 1.0)
 
     def robust_weights(self, frames: Frames, residual_handle, kind: str, prior_handle=None):
         scale = self.robust_scale(frames, residual_handle)
@@ -372,7 +477,8 @@ class KernelBackend(Backend):
             if prior_handle is not None:
                 w *= self.to_numpy(frames, prior_handle)
             return self._upload(w), scale
-        return RobustWeights(residual_handle, prior_handle, 1.0 / (TUNING[kind] * scale), ROBUST_CODES[kind],
+        inner = scale / self._unit(frames, residual_handle)  # the scale of the stored residual (exact)
+        return RobustWeights(_buf(residual_handle), prior_handle, 1.0 / (TUNING[kind] * inner), ROBUST_CODES[kind],
                              slab_bounds(frames.shape, frames.margin)), scale
 
     @staticmethod
@@ -395,8 +501,9 @@ class KernelBackend(Backend):
         return w
 
     def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:
-        inv_cs = 1.0 / (TUNING[kind] * scale) if scale > 0 else 0.0
-        return self._loss(residual_handle, prior_handle, slab_bounds(frames.shape, frames.margin), inv_cs,
+        inner = scale / self._unit(frames, residual_handle)  # ``scale`` is in the caller's units
+        inv_cs = 1.0 / (TUNING[kind] * inner) if inner > 0 else 0.0
+        return self._loss(_buf(residual_handle), prior_handle, slab_bounds(frames.shape, frames.margin), inv_cs,
                           ROBUST_CODES[kind])
 
     # ------------------------------------------------------------------ timing
@@ -424,15 +531,21 @@ class KernelBackend(Backend):
         return lambda: self.to_numpy(stub, handle)
 
     def to_numpy(self, frames: Frames, handle) -> np.ndarray:
+        """A handle as float64 in the caller's units (a residual :class:`Field` times its unit)."""
+        if isinstance(handle, Field):
+            out = self._download(handle.buf, frames.shape).astype(np.float64)
+            return out * handle.unit if handle.unit != 1.0 else out
         return self._download(self._materialise(frames, handle), frames.shape).astype(np.float64)
 
     def gradients(self, frames: Frames, names=GRADIENTS) -> Dict[str, np.ndarray]:
         self.compute_gradients(frames)
+        field = frames.data["g"]
+        unit = frames.data.get("unit", 1.0)
         out = {}
         if "L_tau" in names:
-            out["L_tau"] = self.to_numpy(frames, frames.data["g"]["L_tau"])
+            out["L_tau"] = self.to_numpy(frames, Field(field["L_tau"], unit))
         if set(names) - {"L_tau"}:  # the ray gradients need all four index gradients
-            g = {k: self.to_numpy(frames, frames.data["g"][k]) for k in OUTPUTS[:4]}
+            g = {k: self.to_numpy(frames, Field(field[k], unit)) for k in OUTPUTS[:4]}
             ray = frames.intrinsics.chain_rule(g["L_i"], g["L_j"], g["L_k"], g["L_l"])
             out.update({k: v for k, v in zip(GRADIENTS[:4], ray) if k in names})
         return {k: out[k] for k in names}

@@ -17,10 +17,18 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from ._options import integer, real
+
 __all__ = ["Intrinsics", "as_lightfield", "check_pair", "RayCoordinates"]
 
 #: Axis of the light-field array that each ray coordinate's index runs along: (i, j, k, l) = (1, 0, 3, 2).
 INDEX_AXIS = {"s": 1, "t": 0, "u": 3, "v": 2}
+#: Array axes of a light field by name, in array order.
+AXIS_NAMES = ("t", "s", "v", "u", "c")
+#: Accepted span (max - min) of a light field's values: the normal equations sum squared gradients in the
+#: light field's own units, so the span squared, times the ray count and the geometry, must stay well
+#: inside float64 on every backend (the reference included); a span outside is refused, never clamped.
+SPAN_MIN, SPAN_MAX = 1e-100, 1e100
 
 Number = Union[int, float]
 
@@ -104,17 +112,18 @@ class Intrinsics:
         """
         b_s, b_t = _pair("baseline", baseline)
         f_u, f_v = _pair("focal_px", focal_px)
-        shape = tuple(int(n) for n in shape)
-        if len(shape) not in (4, 5):
-            raise ValueError(f"shape: expected (T, S, V, U) or (T, S, V, U, C), got {shape}")
-        T, S, V, U = shape[:4]
-        D = float(D)
+        T, S, V, U = _lf_dims("shape", shape)
+        D = real("D", D, 0.0, lo_open=True)
         H = np.eye(5)
         H[0, 0], H[0, 4] = b_s, -b_s * (S - 1) / 2
         H[1, 1], H[1, 4] = b_t, -b_t * (T - 1) / 2
         H[2, 2], H[2, 4] = D / f_u, -(D / f_u) * (U - 1) / 2
         H[3, 3], H[3, 4] = D / f_v, -(D / f_v) * (V - 1) / 2
-        return cls(H, D)
+        try:
+            return cls(H, D)
+        except ValueError as exc:  # a grid the checks of H refuse: say which arguments made it
+            raise ValueError(f"baseline, focal_px, D: the view spacing (baseline) and the pixel pitch (D/focal_px) "
+                             f"give an unusable grid: {exc}") from None
 
     @classmethod
     def from_one_based(cls, H_one_based: np.ndarray, D: float = 1.0) -> "Intrinsics":
@@ -194,23 +203,25 @@ class Intrinsics:
 
 
 def _pair(name: str, value) -> tuple:
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
-    if arr.shape == (1,):
-        arr = np.repeat(arr, 2)
-    if arr.shape != (2,):
-        raise ValueError(f"{name}: expected a scalar or a pair, got {value!r}")
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ValueError(f"{name}: expected positive finite values, got {value!r}")
-    return float(arr[0]), float(arr[1])
+    """One positive finite number (used for both axes) or a pair of them; strings and bools are refused."""
+    n = np.ndim(value) if not isinstance(value, (str, bytes)) else 0
+    if n == 0:
+        vals = [value, value]
+    elif n == 1 and len(value) in (1, 2):
+        vals = list(value) * (3 - len(value))
+    else:
+        raise ValueError(f"{name}: expected a positive finite number or a pair of them, got {value!r}")
+    return tuple(real(name, v, 0.0, lo_open=True) for v in vals)
 
 
 def _lf_dims(name: str, shape: Sequence[int]) -> tuple:
-    shape = tuple(int(n) for n in shape)
+    """``(T, S, V, U)`` of a 4D or 5D light-field shape; every entry a positive integer (``5.7`` is not)."""
+    if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__"):
+        raise TypeError(f"{name}: expected a (T, S, V, U) or (T, S, V, U, C) sequence of integers, got {shape!r}")
     if len(shape) not in (4, 5):
-        raise ValueError(f"{name}: expected a 4D (T, S, V, U) or 5D (T, S, V, U, C) shape, got {shape}")
-    if any(n < 1 for n in shape):
-        raise ValueError(f"{name}: every axis needs at least one sample, got {shape}")
-    return shape[:4]
+        raise ValueError(f"{name}: expected a 4D (T, S, V, U) or 5D (T, S, V, U, C) shape, got {tuple(shape)!r}")
+    dims = tuple(integer(f"{name}[{k}] ({AXIS_NAMES[k]})", n, 1) for k, n in enumerate(shape))
+    return dims[:4]
 
 
 def as_lightfield(L, name: str = "L") -> np.ndarray:
@@ -225,7 +236,9 @@ def as_lightfield(L, name: str = "L") -> np.ndarray:
     TypeError
         For non-numeric or complex input.
     ValueError
-        For the wrong number of axes or non-finite values.
+        For the wrong number of axes, an axis of 0 samples, non-finite values, or values whose span
+        (maximum minus minimum) is nonzero but outside ``[SPAN_MIN, SPAN_MAX]`` (its square would leave
+        float64 in the normal equations).
     """
     return _checked(L, name)[0]
 
@@ -235,18 +248,37 @@ def _checked(L, name: str):
     arr = np.asarray(L)
     if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise TypeError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
-    if arr.ndim == 4:
-        arr = arr[..., np.newaxis]
-    if arr.ndim != 5:
+    if arr.ndim not in (4, 5):
         raise ValueError(
             f"{name}: expected a 4D L[t, s, v, u] or 5D L[t, s, v, u, c] array, got {arr.ndim}D shape {arr.shape}"
         )
+    check_axes(name, arr.shape)
+    if arr.ndim == 4:
+        arr = arr[..., np.newaxis]
     if np.issubdtype(arr.dtype, np.integer):
         arr = arr.astype(np.float64)
     elif arr.dtype not in (np.float32, np.float64):
         arr = arr.astype(np.float64)
     lo, hi = _finite_range(arr, name)
+    check_span(name, lo, hi)
     return arr, lo, hi
+
+
+def check_axes(name: str, shape) -> None:
+    """Refuse a (T, S, V, U[, C]) light-field shape with an axis of no samples, naming the axis."""
+    for a, n in zip(AXIS_NAMES, shape):
+        if n < 1:
+            raise ValueError(f"{name}: axis {a} has {n} samples; expected at least 1 along every axis "
+                             f"(shape {tuple(int(x) for x in shape)})")
+
+
+def check_span(name: str, lo: float, hi: float) -> None:
+    """Refuse values whose span ``hi - lo`` is nonzero but outside ``[SPAN_MIN, SPAN_MAX]``."""
+    span = float(hi) - float(lo)  # inf when the extremes are far apart: refused like any too wide span
+    if span != 0.0 and not SPAN_MIN <= span <= SPAN_MAX:
+        raise ValueError(f"{name}: values span {span:.3g} (from {lo:.3g} to {hi:.3g}); expected a span between "
+                         f"{SPAN_MIN:g} and {SPAN_MAX:g}: the normal equations sum squared gradients in the "
+                         "light field's units, which must stay inside float64; rescale the light field")
 
 
 def _finite_range(arr: np.ndarray, name: str) -> tuple:

@@ -33,7 +33,7 @@ from typing import Dict, List, Optional, Tuple, Union
 import numpy as np
 
 from ..backend import Frames, tile_slices
-from ..lightfield import Intrinsics
+from ..lightfield import Intrinsics, check_span
 from ..reference.backend import NumpyBackend
 from ..reference.filters import AXES, FilterBank
 from ..reference.gradients import Gradients
@@ -177,6 +177,7 @@ class FixedBackend(NumpyBackend):
             raise ValueError(f"input_range: expected 'pair' or two numbers (lo, hi), got {r!r}") from None
         if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
             raise ValueError(f"input_range: expected finite lo < hi, got {r!r}")
+        check_span("input_range", lo, hi)  # the LSB squared scales the normal equations: it must stay in float64
         return lo, hi
 
     def __repr__(self) -> str:
@@ -219,7 +220,9 @@ class FixedBackend(NumpyBackend):
                 raise ValueError(f"{name}: codes outside [0, {top}] (input_bits={p['input_bits']})")
             codes.append(q)
         q0, q1 = codes
-        lo, hi = (float(x) for x in input_range)
+        if isinstance(input_range, str):
+            raise ValueError(f"input_range: expected the (lo, hi) the codes span, got {input_range!r}")
+        lo, hi = self._check_range(input_range)
         lsb = (hi - lo) / ((1 << p["input_bits"]) - 1)
         gplan = GradientPlan.build(shape, bank, border, p["input_bits"], p["tap_bits"], p["grad_frac"])
         idx_fmts = gplan.output_fmts()
@@ -237,6 +240,7 @@ class FixedBackend(NumpyBackend):
         hi = float(max(np.max(L0), np.max(L1)))
         if not hi > lo:  # both frames one constant: no code range to span (the pipeline refuses this earlier)
             raise ValueError("input_range: the frame pair is one constant value; give input_range=(lo, hi)")
+        check_span("L0 and L1", lo, hi)  # each frame passed; two frames far apart can still span too much
         return lo, hi
 
     @staticmethod
@@ -275,7 +279,7 @@ class FixedBackend(NumpyBackend):
 
     def normal_equations(self, frames: Frames, weights_handle=None, tiles=None):
         plan, words = self._row_plan(frames)
-        lsb2 = frames.data["lsb"] ** 2
+        lsb2 = frames.data["lsb"] * frames.data["lsb"]
         w_q, e = None, 0
         if weights_handle is not None:
             w_q, e = self._weights(np.broadcast_to(weights_handle, frames.shape)[plan.sl])
@@ -342,7 +346,7 @@ class FixedBackend(NumpyBackend):
             taps[a] = (Word(P, Fmt(f"taps P{a}", F, int(np.abs(P).max()), True)),
                        Word(D, Fmt(f"taps D{a}", F, int(np.abs(D).max()), True)))
         region_shape = words[6].x.shape
-        lsb2 = data["lsb"] ** 2
+        lsb2 = data["lsb"] * data["lsb"]
         scale = plan.acc.scales([f.frac for f in plan.row_fmts]) * lsb2
         out = {"q0": Word(q0, replace(code, name="q0")), "q1": Word(q1, replace(code, name="q1")),
                "range": data["range"], "lsb": data["lsb"], "taps": taps, "bands": dict(gplan.bands),

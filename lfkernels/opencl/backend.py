@@ -167,9 +167,6 @@ class OpenCLBackend(KernelBackend):
         self.cl.enqueue_copy(self.queue, out, handle)
         return out
 
-    def download(self, array) -> np.ndarray:
-        return self._download(array.handle, array.shape)
-
     def _wrap(self, L, name: str):
         """A ``pyopencl.array.Array`` of this context: float32, C-contiguous, 4D or 5D."""
         import pyopencl.array as cla
@@ -236,12 +233,13 @@ class OpenCLBackend(KernelBackend):
         st = np.array([bands.struct], dtype=BANDS_DTYPE)[0]
         return st, self._const(bands.taps), self._const(bands.los)
 
-    def _view_filter(self, L0, L1, dev, bands, C: int, views, out) -> None:
+    def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out) -> None:
         st, taps, los = dev
         j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
-        self.k["view_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), L0, L1, st, taps, los,
-                              np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *out)
+        c0, c1, dd = (np.float32(x) for x in coef)
+        self.k["view_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), L0, L1, c0, c1, dd, st,
+                              taps, los, np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *out)
 
     def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
         st, taps, los = dev

@@ -58,9 +58,6 @@ class WarpBackend(KernelBackend):
     def _download(self, handle, shape) -> np.ndarray:
         return handle.numpy().reshape(shape)
 
-    def download(self, array) -> np.ndarray:
-        return self._download(array.handle, array.shape)
-
     def _wrap(self, L, name: str):
         """A ``warp.array`` on this backend's device: float32, contiguous, 4D ``L[t, s, v, u]`` (no copy).
 
@@ -108,12 +105,13 @@ class WarpBackend(KernelBackend):
         return (st, wp.array(bands.taps, dtype=float, device=self.device),
                 wp.array(bands.los, dtype=int, device=self.device))
 
-    def _view_filter(self, L0, L1, dev, bands, C: int, views, out) -> None:
+    def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out) -> None:
         st, taps, los = dev
         j0, j1, i0, i1 = views
         dim = ((j1 - j0) * (i1 - i0), bands.n[2], bands.n[3] * C)
-        self.wp.launch(self.K.view_filter, dim=dim, inputs=[L0, L1, st, taps, los, int(C), int(j0), int(i0),
-                                                            int(i1 - i0), *out], device=self.device)
+        c0, c1, dd = (float(np.float32(x)) for x in coef)
+        self.wp.launch(self.K.view_filter, dim=dim, inputs=[L0, L1, c0, c1, dd, st, taps, los, int(C), int(j0),
+                                                            int(i0), int(i1 - i0), *out], device=self.device)
 
     def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
         st, taps, los = dev

@@ -74,10 +74,15 @@ class Bands:
 
 
 @wp.kernel
-def view_filter(L0: wp.array(dtype=float), L1: wp.array(dtype=float), b: Bands, taps: wp.array(dtype=float),
-                los: wp.array(dtype=int), C: int, j0: int, i0: int, ni: int, A: wp.array(dtype=float),
-                B: wp.array(dtype=float), Cc: wp.array(dtype=float), E: wp.array(dtype=float)):
-    """A = Pt Ps M, B = Dt Ps M, C = Pt Ds M, E = Pt Ps Δ of view q, pixel (l, kc) (kernels/gradients.cl)."""
+def view_filter(L0: wp.array(dtype=float), L1: wp.array(dtype=float), c0: float, c1: float, dd: float, b: Bands,
+                taps: wp.array(dtype=float), los: wp.array(dtype=int), C: int, j0: int, i0: int, ni: int,
+                A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.array(dtype=float),
+                E: wp.array(dtype=float)):
+    """A = Pt Ps M, B = Dt Ps M, C = Pt Ds M, E = Pt Ps Δ of view q, pixel (l, kc) (kernels/gradients.cl).
+
+    The stored frames in one unit: M = (c0·L0 + c1·L1)/2 (offsets dropped: only derivatives of M are
+    used), Δ = c1·L1 − c0·L0 + dd (dd: the offsets' difference).
+    """
     q, l, kc = wp.tid()
     UC = b.n[3] * C
     j = j0 + q // ni
@@ -104,8 +109,8 @@ def view_filter(L0: wp.array(dtype=float), L1: wp.array(dtype=float), b: Bands, 
         for y in range(b.W[1]):
             u0 = L0[row + y * plane]
             u1 = L1[row + y * plane]
-            m = 0.5 * (u0 + u1)
-            d = u1 - u0
+            m = 0.5 * (c0 * u0 + c1 * u1)
+            d = (c1 * u1 - c0 * u0) + dd
             ps = taps[ps0 + y]
             mp += ps * m
             md += taps[ds0 + y] * m
