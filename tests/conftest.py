@@ -54,3 +54,21 @@ def requires_data(*parts: str) -> Path:
                  f"it ships beside the repository in ../shared/data, or set ${DATA_ENV}")
         pytest.skip(f"real data not available: {path} is absent ({where})")
     return path
+
+
+# Hypothesis profiles (tests/test_properties.py): "ci", the default, is derandomised (the same examples on
+# every run), small, and does not shrink (a failure is reported as found, in bounded time); "long" explores
+# with fresh examples and shrinks what fails (pytest --hypothesis-profile=long). Neither writes an example
+# database into the checkout. Without hypothesis installed only the property module fails to import.
+try:
+    from hypothesis import HealthCheck, Phase, settings
+except ImportError:  # pragma: no cover - the test extra installs it
+    pass
+else:
+    _SLOW_DATA = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
+    settings.register_profile("ci", derandomize=True, max_examples=200, deadline=None, database=None,
+                              print_blob=True, suppress_health_check=_SLOW_DATA,
+                              phases=[Phase.explicit, Phase.reuse, Phase.generate, Phase.target])
+    settings.register_profile("long", max_examples=2000, deadline=None, database=None, print_blob=True,
+                              suppress_health_check=_SLOW_DATA)
+    settings.load_profile("ci")
