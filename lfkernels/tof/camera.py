@@ -12,7 +12,10 @@ Conventions
   **metres**, float. Invalid samples are 0 or NaN and are masked, never used. A ToF camera's
   *radial* range ``ρ = Z·|K⁻¹ (x, y, 1)ᵀ|`` converts with :func:`range_to_depth` /
   :func:`depth_to_range`.
-* Intensity is float; ``uint8`` / ``uint16`` images are scaled to [0, 1] by their full scale.
+* Intensity is float; ``uint8`` / ``uint16`` images are scaled to [0, 1] by their full scale. The
+  estimators rescale float intensity whose largest magnitude lies outside ``[2^-40, 2^40)`` by a power
+  of two (exact: :func:`intensity_shift`), so any finite intensity scale gives the same estimate on
+  every backend (float32 kernels included).
 """
 
 from __future__ import annotations
@@ -21,9 +24,11 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-__all__ = ["MAX_METRIC_DEPTH", "check_intrinsics", "intrinsics_matrix", "scale_intrinsics", "pixel_grid",
-           "backproject", "project", "as_depth", "as_intensity", "check_shape", "depth_to_range",
-           "range_to_depth"]
+from .. import _options as opt
+
+__all__ = ["MAX_METRIC_DEPTH", "INTENSITY_OCTAVES", "check_intrinsics", "intrinsics_matrix", "scale_intrinsics",
+           "pixel_grid", "backproject", "project", "as_depth", "as_intensity", "intensity_shift", "check_shape",
+           "depth_to_range", "range_to_depth"]
 
 #: Largest depth (metres) accepted without an explicit ``depth_scale``. Consumer ToF and structured-
 #: light cameras reach ~10 m; a float depth map whose maximum exceeds this is almost certainly in
@@ -31,6 +36,12 @@ __all__ = ["MAX_METRIC_DEPTH", "check_intrinsics", "intrinsics_matrix", "scale_i
 MAX_METRIC_DEPTH = 20.0
 
 _INT_FULL_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
+
+#: Intensities whose largest magnitude lies in ``[2^-k, 2^k)`` for this k are used as given; others are
+#: rescaled by a power of two into that range (:func:`intensity_shift`). Wide, so that real images (and the
+#: frames of one sequence) never straddle a boundary; narrow enough for the float32 kernels' weights
+#: ``1/scale²`` never to underflow or overflow.
+INTENSITY_OCTAVES = 40
 
 
 def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:
@@ -166,9 +177,7 @@ def as_depth(Z, name: str = "Z", depth_scale: Optional[float] = None,
     if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.number)) or np.iscomplexobj(arr):
         raise ValueError(f"{name}: expected real-valued depth, got dtype {arr.dtype}")
     if depth_scale is not None:
-        ds = float(depth_scale)
-        if not (np.isfinite(ds) and ds > 0):
-            raise ValueError(f"depth_scale: expected a positive number of raw units per metre, got {depth_scale!r}")
+        depth_scale = opt.real("depth_scale", depth_scale, 0.0, lo_open=True)   # raw units per metre
     elif np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name}: integer depth (dtype {arr.dtype}) needs an explicit depth_scale in raw units "
                          "per metre (1000 for millimetres, 5000 for TUM RGB-D)")
@@ -209,11 +218,32 @@ def _depth_limits(out, valid, zmax: float, depth_scale, name: str):
 
 def as_intensity(I, name: str = "I", dtype=np.float64) -> np.ndarray:
     """Intensity as float (``dtype``: float64 by default, float32 for the kernel backends): ``uint8`` /
-    ``uint16`` scaled to [0, 1], float passed through.
+    ``uint16`` scaled to [0, 1], float passed through (refused, by name, where it does not fit ``dtype``).
 
     A single channel (H, W) is required: convert colour first (:func:`lfkernels.tof.io.to_gray`), so
     that the channel order (RGB vs OpenCV's BGR) is never guessed.
     """
+    return scaled_intensity(I, name, dtype, 0)[0]
+
+
+def intensity_shift(peak: float) -> int:
+    """The exponent ``k`` (a multiple of ``2·INTENSITY_OCTAVES``) for which ``peak · 2^k`` lies in
+    ``[2^-INTENSITY_OCTAVES, 2^INTENSITY_OCTAVES)``; 0 for a peak already there (every real image) or for 0.
+
+    Multiplying by a power of two is exact in floating point, and the estimators are invariant to the
+    scale of the intensity (each channel is normalised by its MAD), so rescaling changes nothing but the
+    range of the numbers the kernels see.
+    """
+    if not (np.isfinite(peak) and peak > 0):
+        return 0
+    e = int(np.frexp(peak)[1]) - 1               # peak in [2^e, 2^(e+1))
+    k = INTENSITY_OCTAVES
+    return -2 * k * ((e + k) // (2 * k))
+
+
+def scaled_intensity(I, name: str = "I", dtype=np.float64, shift: Optional[int] = None) -> Tuple[np.ndarray, int]:
+    """:func:`as_intensity` times ``2^shift`` and ``shift``; ``shift=None`` takes :func:`intensity_shift` of the
+    image's largest magnitude (a second frame takes the first one's, so that both keep one scale)."""
     arr = np.asarray(I)
     if arr.ndim != 2:
         raise ValueError(f"{name}: expected a single-channel (H, W) intensity image, got shape {arr.shape} "
@@ -221,20 +251,29 @@ def as_intensity(I, name: str = "I", dtype=np.float64) -> np.ndarray:
     if arr.dtype in _INT_FULL_SCALE:
         out = arr.astype(dtype)
         out /= _INT_FULL_SCALE[arr.dtype]
-        return out
+        if shift:                                 # another frame's scale (rare): exact
+            out = np.ldexp(out, shift).astype(dtype, copy=False)
+        return out, (shift or 0)
     if arr.dtype == bool or np.iscomplexobj(arr) or not np.issubdtype(arr.dtype, np.number):
         raise ValueError(f"{name}: expected uint8, uint16 or float intensity, got dtype {arr.dtype}")
     if np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name}: integer intensity of dtype {arr.dtype} has no defined full scale; "
                          "pass uint8, uint16 or float")
-    out = arr.astype(dtype)
-    # one pass: NaN and ±inf make the sum non-finite (so may an overflow: then the exact check decides)
-    with np.errstate(over="ignore", invalid="ignore"):
-        total = np.sum(out)
-    if not np.isfinite(total):
-        if not np.all(np.isfinite(out)):
-            raise ValueError(f"{name}: intensity contains NaN or infinite values")
-    return out
+    # one pass each: NaN propagates through min and max, ±inf shows in them
+    lo, hi = (np.min(arr), np.max(arr)) if arr.size else (np.float64(0), np.float64(0))
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise ValueError(f"{name}: intensity contains NaN or infinite values")
+    peak = max(abs(lo), abs(hi))
+    if shift is None:
+        shift = intensity_shift(peak)
+    if np.ldexp(peak, shift) > np.finfo(dtype).max:
+        raise ValueError(f"{name}: intensity of magnitude up to {float(peak):g} does not fit {np.dtype(dtype).name}"
+                         + (f" on the other frame's scale (times 2^{shift}): pass both frames on one scale"
+                            if shift else " (rescale it)"))
+    if not shift:
+        return arr.astype(dtype), 0
+    wide = arr if arr.dtype.itemsize >= 8 else arr.astype(np.float64)     # the shift must not underflow
+    return np.ldexp(wide, shift).astype(dtype, copy=False), shift
 
 
 def check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale: Optional[float] = None, dtype=np.float64):

@@ -51,6 +51,8 @@ from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from .. import _options as opt
+
 __all__ = ["SPEED_OF_LIGHT", "RadialPSF", "richardson_lucy", "phase_to_range", "range_to_phase", "complex_signal",
            "amplitude_range", "gaussian_psf", "scattering_psf", "blur"]
 
@@ -248,12 +250,24 @@ def _rl(g: np.ndarray, op: _Operator, iterations: int, eps: float) -> np.ndarray
 
 def _rl_planes(planes, psf, op: _Operator, iterations: int, eps: float, backend) -> list:
     """RL of each non-negative plane: the NumPy/FFT reference, or the OpenCL (``kernels/deconv.cl``) or Warp
-    (:mod:`lfkernels.warp.deconv`) kernels."""
+    (:mod:`lfkernels.warp.deconv`) kernels.
+
+    The planes are divided by their largest value first and the result multiplied by it (RL commutes
+    with scaling the data), so ``eps`` is relative to that value and the float32 kernels see data of
+    magnitude 1 whatever the data's scale."""
     name = "numpy" if backend is None else backend
     base = name.partition(":")[0] if isinstance(name, str) else None
     if base not in ("numpy", "opencl", "warp-cpu", "warp-cuda"):
         raise ValueError(f"backend: expected 'numpy', 'opencl[:device]', 'warp-cpu' or 'warp-cuda[:N]', "
                          f"got {backend!r}")
+    peak = max(float(np.max(p)) for p in planes)
+    peak = peak if peak > 0 else 1.0       # all zero: nothing to scale (RL keeps zeros)
+    out = _rl_unit([p / peak for p in planes], psf, op, iterations, eps, backend, name, base)
+    return [peak * f for f in out]
+
+
+def _rl_unit(planes, psf, op, iterations, eps, backend, name, base) -> list:
+    """RL of planes of largest value 1 on the backend ``name`` (its base name ``base``)."""
     if name == "numpy":
         return [_rl(p, op, iterations, eps) for p in planes]
     from ..backend import get_backend
@@ -290,7 +304,11 @@ def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, 
     offset : float, optional
         Complex input only: the bucket offset ``B`` (default ``max |g|``; module docstring).
     eps : float
-        Denominators below ``eps`` count as zero (no signal there to redistribute).
+        Relative, in (0, 1): a pixel whose blurred estimate ``H f`` is at most ``eps · m`` counts as
+        having no signal to redistribute (its ratio is 0), with ``m`` the data's largest value — of
+        ``g``, or of the four buckets (``≈ offset + max |g|``) of a complex signal; ``Hᵀ 1`` is floored at
+        ``eps``. The result is therefore proportional to the data: ``richardson_lucy(k·g) = k ·
+        richardson_lucy(g)`` on every backend, whatever the scale ``k > 0``.
     backend : {"numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"}, optional
         ``numpy`` (default): the float64 FFT reference; ``opencl``: direct convolution kernels
         (``kernels/deconv.cl``, float32), same boundary rules — for PSFs of moderate size (the cost
@@ -301,23 +319,27 @@ def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, 
     -------
     ndarray (H, W), same kind as ``g`` (real non-negative, or complex).
     """
+    iterations = opt.integer("iterations", iterations, 0)
+    eps = opt.real("eps", eps, 0.0, 1.0, lo_open=True, hi_open=True)
+    if offset is not None:
+        offset = opt.real("offset", offset)
     g = np.asarray(g)
     if g.ndim != 2:
         raise ValueError(f"g: expected an (H, W) image, got shape {g.shape}")
+    if not (np.issubdtype(g.dtype, np.number) and g.dtype != bool):
+        raise ValueError(f"g: expected real or complex numbers, got dtype {g.dtype}")
     if not np.all(np.isfinite(g)):
         raise ValueError("g: contains NaN or infinite values (fill invalid pixels first)")
-    if not (isinstance(iterations, (int, np.integer)) and iterations >= 0):
-        raise ValueError(f"iterations: expected a non-negative integer, got {iterations!r}")
     op = _Operator(psf, g.shape)
     if not np.iscomplexobj(g):
         g = g.astype(np.float64)
         if np.any(g < 0):
             raise ValueError("g: Richardson-Lucy needs non-negative data (pass a complex signal for phasors)")
-        return _rl_planes([g], psf, op, int(iterations), eps, backend)[0]
-    B = float(np.max(np.abs(g))) if offset is None else float(offset)
+        return _rl_planes([g], psf, op, iterations, eps, backend)[0]
+    B = float(np.max(np.abs(g))) if offset is None else offset
     if not B >= float(np.max(np.abs(g))):
         raise ValueError(f"offset: must be at least max|g| = {np.max(np.abs(g)):g} to keep the buckets "
                          f"non-negative, got {offset!r}")
     buckets = [B + np.real(g * np.exp(-0.5j * np.pi * k)) for k in range(4)]
-    c = _rl_planes([np.maximum(b, 0.0) for b in buckets], psf, op, int(iterations), eps, backend)
+    c = _rl_planes([np.maximum(b, 0.0) for b in buckets], psf, op, iterations, eps, backend)
     return 0.5 * ((c[0] - c[2]) + 1j * (c[1] - c[3]))

@@ -38,7 +38,13 @@ Weights: each row is weighted by its channel's inverse noise variance. Intensity
 constant; range noise follows ``noise``: ``"tof"`` σ_Z ∝ 1/A (amplitude A; phase noise of a ToF
 camera), ``"kinect"`` σ_Z ∝ Z² (structured light / stereo; Khoshelham & Oude Elberink 2012), or
 ``"uniform"``. The absolute scale of each channel, which balances the two, is the MAD of the
-noise-normalised residual, re-estimated every iteration, so no noise constant has to be known.
+noise-normalised residual, re-estimated every iteration, so no noise constant has to be known. It is
+floored at :data:`SCALE_FLOOR` of the channel's typical normalised value (median ``|I|``, median
+``Z/σ_Z`` of frame 0): on noiseless data (a rendered scene) the range MAD otherwise collapses to the
+interpolation error of the depth, where Tukey's weights keep only the pixels that agree with the current
+pose — IRLS then stops wherever it starts — and the float32 rounding of the kernels' residuals is a
+sizeable part of the scale, so that each backend stops somewhere else. The floor is far below the noise
+of any depth camera (and of 8- or 16-bit intensity), where it changes nothing.
 
 Iterations (forward-compositional Gauss–Newton on warped frames)
 ----------------------------------------------------------------
@@ -75,13 +81,14 @@ from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from .. import _options as opt
 from ..geometry import compose, invert, pose_from_twist, twist_from_pose
 from ..reference.filters import FilterPair, central_difference, farid_simoncelli_5
 from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
-from .camera import as_depth, as_intensity, check_intrinsics, check_shape
+from .camera import as_depth, check_intrinsics, check_shape, intensity_shift, scaled_intensity
 from .rows import constraint_rows, point_gradients
-from .stages import ToFStages, get_tof_stages, model_sigma
+from .stages import ToFStages, _channel_slots, get_tof_stages, model_sigma
 
 __all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "Odometry", "RGBDFrame", "estimate_motion", "estimate_frames",
            "prepare_frame", "point_gradients", "constraint_rows", "range_sigma"]
@@ -106,7 +113,11 @@ START_TIE = 0.1
 #: normalised residuals (noise standard deviations; ``_spread`` with the best one's normal equations) are
 #: in its basin: no second scoring for them.
 START_SAME = 2.0
-
+#: Smallest MAD scale of a channel, as a fraction of the channel's typical normalised value (module
+#: docstring): residuals below it are interpolation error and float32 rounding, not noise.
+SCALE_FLOOR = 1e-5
+#: Pixels (a regular sample of frame 0) of which the typical values of SCALE_FLOOR are medians.
+FLOOR_SAMPLES = 1024
 
 
 def range_sigma(Z: np.ndarray, noise: str, amplitude: Optional[np.ndarray] = None) -> np.ndarray:
@@ -155,7 +166,10 @@ class Odometry:
     valid : ndarray (H, W) bool
         Pixels of frame 0 whose constraints entered the last solve (at ``finest_level``'s resolution).
     scale : (float, float)
-        Final MAD scale of the intensity and range residuals (after noise normalisation).
+        Final MAD scale of the intensity and range residuals (after noise normalisation; at least
+        :data:`SCALE_FLOOR` of the channel's typical value, module docstring). In the units the
+        estimator saw: float intensity rescaled by ``2^k`` (:func:`~lfkernels.tof.camera.intensity_shift`)
+        has its scale in those units.
     history : list of ndarray
         The twist after every solve.
     levels : int
@@ -207,11 +221,13 @@ def _auto_levels(shape) -> int:
 
 
 
-def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_pose, finer=None) -> Tuple[tuple, int]:
+def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_pose, finer=None,
+                  floors=(0.0, 0.0)) -> Tuple[tuple, int]:
     """Least-median-style start of IRLS at the coarsest level (module docstring); ``finer``: the problem of
-    the next finer level, where near-ties are scored again (None: there is none)."""
+    the next finer level, where near-ties are scored again (None: there is none); ``floors``: each used
+    channel's smallest scale (:func:`_floored`)."""
     lin = st.linearise(prob, start_pose)
-    tiles = st.normal(lin, st.scales(lin), None, tiles=START_TILES)
+    tiles = st.normal(lin, _floored(st.scales(lin), floors), None, tiles=START_TILES)
     total = sum(tiles[1:], tiles[0])
     poses = [start_pose]
     # Whole image and tiles; the 9 blocks of 2×2 tiles that the light-field start adds changed no
@@ -233,7 +249,7 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
         if not active:
             break
         sub = [lins[i] for i in active]
-        nes = st.normal_many(sub, st.scales_many(sub), kind)
+        nes = st.normal_many(sub, [_floored(sc, floors) for sc in st.scales_many(sub)], kind)
         still = []
         solves += len(nes)
         for i, ne, sol in zip(active, nes, solve_many(nes, max_condition=max_condition)):
@@ -243,7 +259,7 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
                 still.append(i)
         active = still
         lins = st.linearise_many(prob, poses)
-    costs = _start_costs(st, lins, kind)
+    costs = _start_costs(st, lins, kind, floors)
     best = int(np.argmin(costs))
     # A near-tie between different poses: at 80×60 pixels a smooth texture lets a wrong motion explain
     # the background almost as well as the right one (a 30 % moving object, 1 scene in 10: costs within
@@ -254,16 +270,37 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     other = [i for i in tied if best in last and _spread(last[best], poses[best], poses[i]) > START_SAME]
     if finer is not None and other:
         cand = [best] + other
-        best = cand[int(np.argmin(_start_costs(st, st.linearise_many(finer, [poses[i] for i in cand]), kind)))]
+        best = cand[int(np.argmin(_start_costs(st, st.linearise_many(finer, [poses[i] for i in cand]), kind, floors)))]
     return poses[best], solves
 
 
-def _start_costs(st: ToFStages, lins, kind: str) -> List[float]:
+def _start_costs(st: ToFStages, lins, kind: str, floors=(0.0, 0.0)) -> List[float]:
     """Robust costs of start candidates at a common scale (each channel's smallest among them)."""
-    sc = np.array(st.scales_many(lins))
+    sc = np.array([_floored(s, floors) for s in st.scales_many(lins)])
     ref = [float(np.nanmin(col)) if np.any(col > 0) else 1.0 for col in sc.T]
     ref = [r if r > 0 else 1.0 for r in ref]
     return st.cost_many(lins, ref, kind)
+
+
+def _floored(scales: Sequence[float], floors: Sequence[float]) -> List[float]:
+    """Each positive scale raised to its channel's floor (SCALE_FLOOR); 0 (the RMS fallback of the stages)
+    and NaN (no valid pixel) pass."""
+    return [max(float(s), f) if s > 0 else s for s, f in zip(scales, floors)]
+
+
+def _channel_floors(I, Z, valid, sigma) -> Tuple[float, float]:
+    """SCALE_FLOOR times the median ``|I|`` and the median ``Z/σ_Z`` (over usable depth) of a regular sample
+    of a frame's pixels: the smallest MAD scales of its intensity and range residuals."""
+    step = max(1, I.size // FLOOR_SAMPLES)
+    i = np.abs(np.asarray(I).ravel()[::step].astype(np.float64))
+    z = np.asarray(Z).ravel()[::step].astype(np.float64)
+    v = np.asarray(valid).ravel()[::step]
+    s = model_sigma(z, sigma) if isinstance(sigma, str) else np.asarray(sigma, dtype=np.float64).ravel()[::step]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zs = z / s
+    zs = zs[v & np.isfinite(zs) & (zs > 0)]
+    return (SCALE_FLOOR * float(np.median(i)) if i.size else 0.0,
+            SCALE_FLOOR * float(np.median(zs)) if zs.size else 0.0)
 
 
 def _spread(ne: NormalEquations, a, b) -> float:
@@ -288,7 +325,8 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     ----------
     I0, I1 : array_like (H, W)
         Intensity (ToF amplitude / IR, or grey of an RGB-D colour image): float, or uint8 / uint16
-        (scaled to [0, 1]).
+        (scaled to [0, 1]). Any finite scale gives the same estimate: float intensity far from 1 is
+        rescaled by a power of two, both frames by frame 0's (:func:`~lfkernels.tof.camera.intensity_shift`).
     Z0, Z1 : array_like (H, W)
         Depth (z, not radial range) in metres; 0 / NaN = invalid. Integer or millimetre-looking
         depth needs ``depth_scale``.
@@ -298,15 +336,15 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         IRLS weight function (True = Tukey biweight, :data:`DEFAULT_ROBUST`); False =
         noise-weighted least squares (still iterated and re-warped unless ``one_shot``).
     levels : int, optional
-        Pyramid levels (default: halve until the short side is below 80 px: 4 at VGA).
+        Pyramid levels, ≥ 1 (default: halve until the short side is below 80 px: 4 at VGA).
     finest_level : int
         The finest level iterated: 0 (default) full resolution; 1 stops at half resolution — level 0
         is then only block-averaged into level 1 (no gradients, no warps), about a quarter of the
         work, at some accuracy (ICL-NUIM, plain: 0.25 mm / 0.005° against 0.16 mm / 0.0035° median;
         ``perf/tof_compare.py``). ``weights`` and ``valid`` come at that level's resolution.
     iterations : int or sequence
-        Maximum Gauss–Newton / IRLS iterations per level (a sequence: one per level iterated,
-        ``finest_level`` first).
+        Maximum Gauss–Newton / IRLS iterations per level, positive integers (a sequence: one per level
+        iterated, ``finest_level`` first).
     tol : float
         Stop a level when a step changes the predicted residuals by less than ``tol``:
         ``√(Δᵀ M Δ / Σw) < tol``, the RMS change weighted by the rows' weights ``w_robust/(s σ)²`` —
@@ -330,45 +368,53 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     filters : {"farid5", "central"} or FilterPair
         Gradient prefilter / derivative pair (:mod:`lfkernels.reference.filters`).
     max_depth_jump : float
-        Pixels whose depth spreads by more than this fraction of their depth over the filter
-        support are occlusion edges and are not used.
+        Pixels whose depth spreads by more than this fraction (> 0, finite) of their depth over the
+        filter support are occlusion edges and are not used.
     max_condition : float
-        Refuse the final solve (``ok=False``) above this equilibrated condition number.
+        Refuse the final solve (``ok=False``) above this equilibrated condition number (≥ 1; ``inf``:
+        never).
     min_overlap : float
-        ``ok=False`` when fewer than this fraction of frame 0's usable pixels land on usable
+        ``ok=False`` when fewer than this fraction (in [0, 1]) of frame 0's usable pixels land on usable
         pixels of frame 1 at the finest level.
     init : 6 floats, optional
-        Initial twist (e.g. the previous frame's motion).
+        Initial twist (e.g. the previous frame's motion), finite.
     backend : {"numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"} or ToFStages, optional
         Where the stages run (:mod:`lfkernels.tof.stages`): the float64 NumPy reference (default), the
         OpenCL kernels (PoCL on the CPU, or a GPU) or the Warp kernels (Warp's CPU device — a serial
         loop on one core — or CUDA device N); both kernel ports store float32 and accumulate float64.
+
+    Every option is checked by name (:mod:`lfkernels._options`): nothing is rounded, truncated or
+    clamped — ``iterations=2.5``, ``levels=0``, ``tol=nan`` or ``one_shot="no"`` raise a ValueError or
+    TypeError naming the option.
 
     Returns
     -------
     Odometry
     """
     st = get_tof_stages(backend)
-    kind = _solver_kind(robust, one_shot, channels, tol)
-    pair = _frame_options(noise, max_depth_jump, filters)
+    solver = _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init)
+    one_shot = solver[3]
+    pair, noise, max_depth_jump = _frame_options(noise, max_depth_jump, filters)
+    levels, finest_level = _level_options(levels, finest_level)
     K = check_intrinsics(K)
     # The rules of check_rgbd_pair, frame by frame: a kernel backend builds frame 0's pyramid while the
-    # host validates frame 1's depth (intensities and shapes are all checked first).
-    I0 = as_intensity(I0, "I0", st.dtype)
-    I1 = as_intensity(I1, "I1", st.dtype)
+    # host validates frame 1's depth (intensities and shapes are all checked first). Both intensities
+    # take frame 0's power-of-two scale (camera.scaled_intensity).
+    I0, shift = scaled_intensity(I0, "I0", st.dtype)
+    I1, _ = scaled_intensity(I1, "I1", st.dtype, shift)
     for name, arr in (("I1", I1), ("Z0", Z0), ("Z1", Z1)):
         check_shape(arr, I0.shape, name, "I0")
     Z0, v0 = as_depth(Z0, "Z0", depth_scale, st.dtype)
     n_levels, finest = _n_levels(levels, one_shot, I0.shape, pair, finest_level)
     f0 = _frame(st, I0, Z0, v0, _frame_sigma(I0, Z0, noise, amplitude, "I0"), K, n_levels, finest, pair,
-                max_depth_jump, noise)
+                max_depth_jump, noise, shift)
     Z1, v1 = as_depth(Z1, "Z1", depth_scale, st.dtype)
     # Frame 1's σ only decides which of its pixels a warp may sample (σ finite and > 0): its own
     # amplitude — its intensity, as prepare_frame takes it — or, when `amplitude` (frame 0's) is given,
     # every pixel.
     s1 = "uniform" if noise == "tof" and amplitude is not None else _frame_sigma(I1, Z1, noise, None, "I1")
-    f1 = _frame(st, I1, Z1, v1, s1, K, n_levels, finest, pair, max_depth_jump, noise)
-    return _estimate(f0, f1, kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, "Z0")
+    f1 = _frame(st, I1, Z1, v1, s1, K, n_levels, finest, pair, max_depth_jump, noise, shift)
+    return _estimate(f0, f1, *solver, "Z0")
 
 
 # ------------------------------------------------------------------------------------------ frames
@@ -388,54 +434,69 @@ class RGBDFrame:
     max_depth_jump: float
     noise: str
     finest_level: int = 0
+    intensity_shift: int = 0        # the intensity was multiplied by 2^intensity_shift (camera.intensity_shift)
+    floors: Tuple[float, float] = (0.0, 0.0)     # smallest intensity and range scales (SCALE_FLOOR)
 
     @property
     def levels(self) -> int:
         return len(self.pyramid)
 
 
-def _frame(st, I, Z, valid, sigma, K, n_levels, finest, pair, max_depth_jump, noise) -> RGBDFrame:
+def _frame(st, I, Z, valid, sigma, K, n_levels, finest, pair, max_depth_jump, noise, shift=0) -> RGBDFrame:
+    floors = _channel_floors(I, Z, valid, sigma)
     return RGBDFrame(tuple(I.shape), K, st, st.pyramid(I, Z, valid, sigma, K, n_levels, pair, max_depth_jump, finest),
-                     pair, float(max_depth_jump), noise, finest)
+                     pair, float(max_depth_jump), noise, finest, shift, floors)
 
 
-def _solver_kind(robust, one_shot: bool, channels: str, tol: float) -> Optional[str]:
-    """The IRLS weight function (None: least squares) after checking the solver's options."""
-    if robust not in (True, False) and robust not in ROBUST_KINDS:
-        raise ValueError(f"robust: expected True, False or one of {ROBUST_KINDS}, got {robust!r}")
-    if channels not in CHANNELS:
-        raise ValueError(f"channels: expected one of {CHANNELS}, got {channels!r}")
-    if not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol: expected a positive number, got {tol!r}")
-    return None if (one_shot or robust is False) else (DEFAULT_ROBUST if robust is True else robust)
+def _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init) -> tuple:
+    """The solver's options of :func:`estimate_motion` / :func:`estimate_frames`, checked by name
+    (:mod:`lfkernels._options`): ``(kind, iterations, tol, one_shot, channels, max_condition, min_overlap,
+    init)`` as :func:`_estimate` takes them, ``kind`` the IRLS weight function (None: least squares)."""
+    one_shot = opt.flag("one_shot", one_shot)
+    kind = opt.robust_kind(robust, ROBUST_KINDS, DEFAULT_ROBUST)
+    channels = opt.choice("channels", channels, CHANNELS)
+    tol, max_condition, _ = opt.solver_options(tol, max_condition)
+    min_overlap = opt.real("min_overlap", min_overlap, 0.0, 1.0)
+    init = None if init is None else opt.twist6("init", init)
+    if np.ndim(iterations) == 0:
+        iterations = opt.integer("iterations", iterations, 1)
+    else:
+        iterations = [opt.integer("iterations", i, 1) for i in iterations]
+    return None if one_shot else kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init
 
 
-def _frame_options(noise: str, max_depth_jump: float, filters) -> FilterPair:
-    """The filter pair after checking a frame's options."""
-    if noise not in NOISE_MODELS:
-        raise ValueError(f"noise: expected one of {NOISE_MODELS}, got {noise!r}")
-    if not (0 < max_depth_jump):
-        raise ValueError(f"max_depth_jump: expected a positive fraction, got {max_depth_jump!r}")
-    return _filter_pair(filters)
+def _frame_options(noise, max_depth_jump, filters) -> Tuple[FilterPair, str, float]:
+    """``(filter pair, noise, max_depth_jump)`` after checking a frame's options by name."""
+    noise = opt.choice("noise", noise, NOISE_MODELS)
+    max_depth_jump = opt.real("max_depth_jump", max_depth_jump, 0.0, lo_open=True)
+    return _filter_pair(filters), noise, max_depth_jump
+
+
+def _level_options(levels, finest_level) -> Tuple[Optional[int], int]:
+    """``levels`` (None: automatic) and ``finest_level`` checked by name (their ranges: :func:`_n_levels`)."""
+    return (None if levels is None else opt.integer("levels", levels, 1)), opt.integer("finest_level", finest_level, 0)
 
 
 def _frame_sigma(I, Z, noise: str, amplitude, name: str):
     """A frame's relative range noise for :meth:`ToFStages.pyramid`: ``"tof"``: :func:`range_sigma` of
-    ``amplitude`` (default ``I``); the models that are functions of Z by name (the stage computes them)."""
+    ``amplitude`` (default ``I``); the models that are functions of Z by name (the stage computes them).
+
+    The amplitude is rescaled by a power of two as intensity is (:func:`~lfkernels.tof.camera.intensity_shift`
+    of its largest positive value): σ is relative (its MAD scales it), and the float32 kernels need it
+    within their range."""
     if noise != "tof":
         return noise
-    A = I if amplitude is None else np.asarray(amplitude, dtype=I.dtype)
+    A = I if amplitude is None else np.asarray(amplitude)
     check_shape(A, I.shape, "amplitude", name)
-    return range_sigma(Z, "tof", A)
+    A = np.asarray(A, dtype=np.float64)
+    shift = intensity_shift(np.max(A, where=np.isfinite(A) & (A > 0), initial=0.0))
+    return range_sigma(Z, "tof", np.ldexp(A, shift) if shift else A)
 
 
 def _n_levels(levels, one_shot: bool, shape, pair: FilterPair, finest_level) -> Tuple[int, int]:
     """``(pyramid levels, finest level iterated)`` after checking them (``one_shot``: down to the finest only)."""
-    integer = isinstance(finest_level, (int, np.integer)) and not isinstance(finest_level, (bool, np.bool_))
-    if not integer or finest_level < 0:
-        raise ValueError(f"finest_level: expected a non-negative integer, got {finest_level!r}")
-    finest = int(finest_level)
-    n = finest + 1 if one_shot else (_auto_levels(shape) if levels is None else int(levels))
+    levels, finest = _level_options(levels, finest_level)
+    n = finest + 1 if one_shot else (_auto_levels(shape) if levels is None else levels)
     if not one_shot and finest >= n:
         raise ValueError(f"finest_level: expected 0 … {n - 1} (the pyramid has {n} levels), got {finest_level!r}")
     if n < 1 or (min(shape) >> (n - 1)) < 4 * pair.radius + 2:
@@ -455,14 +516,15 @@ def prepare_frame(I, Z, K, *, noise: str = "kinect", amplitude=None, depth_scale
     estimates (one_shot solves at the frames' ``finest_level``).
     """
     st = get_tof_stages(backend)
-    I = as_intensity(I, "I", st.dtype)
+    pair, noise, max_depth_jump = _frame_options(noise, max_depth_jump, filters)
+    levels, finest_level = _level_options(levels, finest_level)
+    I, shift = scaled_intensity(I, "I", st.dtype)
     Z, valid = as_depth(Z, "Z", depth_scale, st.dtype)
     check_shape(Z, I.shape, "Z", "I")
     K = check_intrinsics(K)
-    pair = _frame_options(noise, max_depth_jump, filters)
     sigma = _frame_sigma(I, Z, noise, amplitude, "I")
     n_levels, finest = _n_levels(levels, False, I.shape, pair, finest_level)
-    return _frame(st, I, Z, valid, sigma, K, n_levels, finest, pair, max_depth_jump, noise)
+    return _frame(st, I, Z, valid, sigma, K, n_levels, finest, pair, max_depth_jump, noise, shift)
 
 
 def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = True,
@@ -492,8 +554,12 @@ def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = 
         raise ValueError(f"F1: filters {F1.filters.name!r} differ from F0's {F0.filters.name!r}")
     if not np.array_equal(F0.K, F1.K):
         raise ValueError("F1: intrinsics K differ from F0's (prepare both frames with one K)")
-    kind = _solver_kind(robust, one_shot, channels, tol)
-    return _estimate(F0, F1, kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, "F0")
+    if F1.intensity_shift != F0.intensity_shift:
+        raise ValueError(f"F1: its intensity was rescaled by 2^{F1.intensity_shift}, F0's by 2^{F0.intensity_shift} "
+                         "(their magnitudes lie on either side of a rescaling boundary, camera.intensity_shift): "
+                         "multiply both frames' intensities by one power of two, or use estimate_motion")
+    solver = _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init)
+    return _estimate(F0, F1, *solver, "F0")
 
 
 def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, channels, max_condition, min_overlap,
@@ -506,7 +572,8 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
     if p0[finest].n_valid == 0:
         raise ValueError(f"{name0}: no pixel has valid depth over the gradient filter's support "
                          "(depth too sparse or all edges)")
-    pose = (np.eye(3), np.zeros(3)) if init is None else pose_from_twist(np.asarray(init, dtype=np.float64))
+    floors = [f0.floors[c] for c in _channel_slots(channels)]
+    pose = (np.eye(3), np.zeros(3)) if init is None else pose_from_twist(init)
     history: List[np.ndarray] = []
     n_solves, converged = 0, False
     sol: Optional[Solution] = None
@@ -519,12 +586,12 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
             continue
         if kind and lev == n_levels - 1:
             finer = st.problem(p0[lev - 1], p1[lev - 1], channels, robust=True) if lev > finest else None
-            pose, k = _robust_start(st, prob, kind, max_condition, pose, finer)
+            pose, k = _robust_start(st, prob, kind, max_condition, pose, finer, floors)
             n_solves += k
         converged = False
         for _ in range(iters[lev - finest]):
             lin, lin_level = st.linearise(prob, pose), lev
-            scales = st.scales(lin)
+            scales = _floored(st.scales(lin), floors)
             ne = st.normal(lin, scales, kind)
             sol = solve(ne, max_condition=max_condition)
             n_solves += 1
@@ -567,12 +634,9 @@ def _filter_pair(filters) -> FilterPair:
 
 
 def _per_level(iterations, n_levels: int) -> List[int]:
+    """Iterations per level iterated (``iterations`` checked by :func:`_solver_options`)."""
     if np.ndim(iterations) == 0:
-        it = [int(iterations)] * n_levels
-    else:
-        it = [int(i) for i in iterations]
-        if len(it) != n_levels:
-            raise ValueError(f"iterations: expected one value or {n_levels} (finest level first), got {iterations!r}")
-    if any(i < 1 for i in it):
-        raise ValueError(f"iterations: expected positive integers, got {iterations!r}")
-    return it
+        return [int(iterations)] * n_levels
+    if len(iterations) != n_levels:
+        raise ValueError(f"iterations: expected one value or {n_levels} (finest level first), got {iterations!r}")
+    return list(iterations)

@@ -28,9 +28,10 @@ from typing import Optional
 
 import numpy as np
 
+from .. import _options as opt
 from ._image import box_sum, image_gradients, window_all, window_spread
 from .camera import backproject, check_rgbd_pair, check_shape
-from .odometry import KINECT_SIGMA, NOISE_MODELS, _filter_pair, point_gradients, range_sigma
+from .odometry import KINECT_SIGMA, _frame_options, point_gradients, range_sigma
 
 __all__ = ["SceneFlow", "scene_flow"]
 
@@ -68,32 +69,36 @@ def scene_flow(I0, Z0, I1, Z1, K, *, window: int = 9, noise: str = "kinect", int
     I0, Z0, I1, Z1, K, depth_scale, amplitude, filters, max_depth_jump
         As :func:`lfkernels.tof.estimate_motion` (depth in metres, 0/NaN invalid).
     window : int
-        Odd window size in pixels.
+        Odd window size in pixels, at least 3 and at most the image's shorter side.
     noise : {"kinect", "tof", "uniform"}
         Range noise model; with ``range_noise`` it fixes the absolute range σ:
         ``"kinect"`` ``σ_Z = range_noise · Z²`` (default ``range_noise`` = 1.425e-3 /m),
         ``"tof"`` ``σ_Z = range_noise · median(A) / A`` (default 5 mm),
-        ``"uniform"`` ``σ_Z = range_noise`` (default 5 mm).
+        ``"uniform"`` ``σ_Z = range_noise`` (default 5 mm). A positive number.
     intensity_sigma : float
         Intensity noise σ (intensity units, [0, 1] for 8/16-bit input).
     max_condition : float
-        Windows with a worse equilibrated condition number are left NaN.
+        Windows with a worse equilibrated condition number are left NaN (≥ 1; ``inf``: no limit).
     min_fraction : float
-        Fraction of the window that must be usable.
+        Fraction of the window that must be usable, in [0, 1].
 
     Returns
     -------
     SceneFlow
     """
+    window = opt.integer("window", window, 3)
+    if window % 2 != 1:
+        raise ValueError(f"window: expected an odd integer >= 3, got {window!r}")
+    pair, noise, max_depth_jump = _frame_options(noise, max_depth_jump, filters)
+    intensity_sigma = opt.real("intensity_sigma", intensity_sigma, 0.0, lo_open=True)
+    if range_noise is not None:
+        range_noise = opt.real("range_noise", range_noise, 0.0, lo_open=True)
+    max_condition = opt.real("max_condition", max_condition, 1.0, finite=False)
+    min_fraction = opt.real("min_fraction", min_fraction, 0.0, 1.0)
     I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(I0, Z0, I1, Z1, K, depth_scale)
-    window = int(window)
-    if window < 3 or window % 2 != 1:
-        raise ValueError(f"window: expected an odd size >= 3, got {window!r}")
-    if noise not in NOISE_MODELS:
-        raise ValueError(f"noise: expected one of {NOISE_MODELS}, got {noise!r}")
-    if not (intensity_sigma > 0):
-        raise ValueError(f"intensity_sigma: expected a positive value, got {intensity_sigma!r}")
-    pair = _filter_pair(filters)
+    if window > min(I0.shape):
+        raise ValueError(f"window: expected at most the image's shorter side ({min(I0.shape)} of {I0.shape}), "
+                         f"got {window}")
     r = pair.radius
     # Mid-time images: gradients of (f0 + f1)/2 and temporal differences of the prefiltered frames,
     # as the light-field gradient stage (second-order accurate at the midpoint).
@@ -111,10 +116,10 @@ def scene_flow(I0, Z0, I1, Z1, K, *, window: int = 9, noise: str = "kinect", int
         A = I0 if amplitude is None else np.asarray(amplitude, dtype=np.float64)
         check_shape(A, I0.shape, "amplitude", "I0")
         rel = range_sigma(Zp, "tof", A)
-        level = 0.005 if range_noise is None else float(range_noise)
+        level = 0.005 if range_noise is None else range_noise
         sZ = level * rel / np.nanmedian(rel[use & np.isfinite(rel)])
     else:
-        level = (KINECT_SIGMA if noise == "kinect" else 0.005) if range_noise is None else float(range_noise)
+        level = (KINECT_SIGMA if noise == "kinect" else 0.005) if range_noise is None else range_noise
         sZ = level * range_sigma(Zp, noise)
     use &= np.isfinite(sZ) & (sZ > 0)
     wI = np.where(use, 1.0 / intensity_sigma ** 2, 0.0)

@@ -23,6 +23,7 @@ from typing import Callable, List, Optional, Tuple
 
 import numpy as np
 
+from .. import _options as opt
 from .io import RGBDFolder, relative_pose
 from .odometry import estimate_frames, prepare_frame
 
@@ -111,20 +112,28 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
     n = len(seq)
     if n < 2:
         raise ValueError(f"DIR: {seq.path} has {n} frame(s); odometry needs at least 2")
-    if max_pairs is not None and max_pairs < 1:
-        raise ValueError(f"max_pairs: expected a positive integer, got {max_pairs!r}")
+    if max_pairs is not None:
+        max_pairs = opt.integer("max_pairs", max_pairs, 1)
     pairs = list(seq.pairs())[:max_pairs]
     if start is None:
         start = seq.poses[0] if seq.poses is not None else np.eye(4)
-    P = np.asarray(start, dtype=np.float64).copy()
+    try:
+        P = np.array(start, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"start: expected a finite 4×4 pose, got {start!r}") from None
+    if P.shape != (4, 4) or not np.all(np.isfinite(P)):
+        raise ValueError(f"start: expected a finite 4×4 pose, got {start!r}")
     out = Track(poses=[P.copy()])
     if "amplitude" in options:
         raise ValueError("amplitude: one amplitude image cannot serve a sequence (noise='tof' takes each frame's "
                          "intensity)")
     frame_keys = ("noise", "depth_scale", "levels", "filters", "max_depth_jump", "finest_level", "backend")
     fopt = {k: options.pop(k) for k in frame_keys if k in options}
+    # checked here, where they decide the pyramid (estimate_frames and prepare_frame check the rest)
+    if "one_shot" in options:
+        options["one_shot"] = opt.flag("one_shot", options["one_shot"])
     if options.get("one_shot"):
-        fopt["levels"] = 1 + fopt.get("finest_level", 0)
+        fopt["levels"] = 1 + opt.integer("finest_level", fopt.get("finest_level", 0), 0)
 
     prev = prepare_frame(*seq.frame(pairs[0][0]), seq.K, **fopt)
     for a, b in pairs:
