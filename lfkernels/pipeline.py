@@ -34,8 +34,11 @@ from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
 from .reference.robust import ROBUST_KINDS
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
-           "prepare_frames", "MAX_MISFIT"]
+           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT"]
 
+#: Default ``max_condition``: beyond it the float32 rounding of the gradients and any model error are amplified
+#: past use, and the integer datapath finds the quantised system singular (docs/reliability.md).
+MAX_CONDITION = 1e6
 #: Default ``max_misfit``: refuse an estimate whose inlier residual is this fraction of what two unrelated
 #: frames would leave (:class:`FitQuality`); see docs/reliability.md for the measured separation.
 MAX_MISFIT = 0.8
@@ -422,7 +425,7 @@ def _options(robust, max_iter, tol, max_condition, max_misfit) -> Tuple[Optional
 def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, Backend] = None,
                     robust: Union[bool, str] = True, filters="farid5", sigma=None, border: str = "odd",
                     margin=None, form: str = "ray", max_iter: int = 20, tol: float = 1e-5,
-                    max_condition: float = 1e8, weights: Optional[np.ndarray] = None,
+                    max_condition: float = MAX_CONDITION, weights: Optional[np.ndarray] = None,
                     max_misfit: float = MAX_MISFIT) -> MotionEstimate:
     """Closed-form camera ego-motion between two light fields (plenoptic flow).
 
@@ -499,7 +502,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
                   backend: Union[None, str, Backend] = None, robust: Union[bool, str] = True, filters="farid5",
                   sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
                   k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
-                  max_condition: float = 1e8, max_misfit: float = MAX_MISFIT) -> ChangeDetection:
+                  max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT) -> ChangeDetection:
     """Change detection from a moving light-field camera.
 
     Estimates the camera motion (unless ``twist`` is given), then the residual
@@ -532,7 +535,8 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     if tw is None:
         est = _estimate(frames, kind, max_iter, tol, max_condition, None, max_misfit)
         if not est.ok:
-            raise ValueError(f"detect_change: cannot estimate the camera motion: {est.reason}")
+            raise ValueError(f"L0, L1: cannot estimate the camera motion between them ({est.reason}); "
+                             "pass twist= to use a known motion")
         tw = est.twist
     R = be.to_numpy(frames, be.residual(frames, tw))
     L_tau = be.gradients(frames, ("L_tau",))["L_tau"]

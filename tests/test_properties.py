@@ -248,10 +248,25 @@ def check(call: str, outcomes: List[Outcome], names: Sequence[str], bad: set,
         errors = {o.backend: f"{type(o.error).__name__}: {o.error}" for o in outcomes if o.error is not None}
         _fail(call, outcomes[0], f"backends disagree: {raised} raised {errors}, the others returned")
     oks = {o.backend: ok_of(o.result) for o in outcomes if o.error is None}
-    if len(set(oks.values())) > 1:
+    if len(set(oks.values())) > 1 and not _beyond_fixed_precision(outcomes):
         extra = {o.backend: getattr(o.result, "reason", "") or f"condition {getattr(o.result, 'condition', '?')}"
                  for o in outcomes}
         _fail(call, outcomes[0], f"backends disagree on ok: {oks} ({extra})")
+
+
+#: Condition number beyond which the integer datapath (``fixed``, 10-bit input by default) may find the
+#: quantised normal matrix singular where float32 still solves it (docs/reliability.md); the default
+#: ``max_condition`` of the light-field entry points is this value, so default calls agree.
+FIXED_CONDITION_LIMIT = 1e6
+
+
+def _beyond_fixed_precision(outcomes: List[Outcome]) -> bool:
+    """Only ``fixed`` disagrees, on a system conditioned beyond its precision (a documented difference)."""
+    floats = [o for o in outcomes if o.backend != "fixed" and o.error is None]
+    fixed = [o for o in outcomes if o.backend == "fixed" and o.error is None]
+    if not fixed or not floats or len({bool(o.result.ok) for o in floats}) > 1:
+        return False
+    return all(getattr(o.result, "condition", 0.0) > FIXED_CONDITION_LIMIT for o in floats + fixed)
 
 
 def _finite(name: str, x) -> Optional[str]:

@@ -54,7 +54,9 @@ def power_db(L_tau: np.ndarray, R: np.ndarray, use: Optional[np.ndarray] = None)
     """The paper's power table: ``{"L_tau": P(L_τ), "R": P(R), "ratio": P(L_τ) - P(R)}`` in dB."""
     p_l = _power(L_tau, use)
     p_r = _power(R, use)
-    return {"L_tau": p_l, "R": p_r, "ratio": p_l - p_r}
+    # No change at all (both powers -inf dB): R = L_τ, so the ratio is 0 dB, not -inf - -inf.
+    ratio = 0.0 if p_l == p_r == float("-inf") else p_l - p_r
+    return {"L_tau": p_l, "R": p_r, "ratio": ratio}
 
 
 def view_median(x: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0)) -> np.ndarray:
