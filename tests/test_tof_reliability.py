@@ -281,6 +281,39 @@ def test_scene_flow_largest_window_still_computes():
     assert sf.flow.shape == (24, 32, 3)
 
 
+def test_scene_flow_without_a_condition_limit_leaves_singular_windows_unsolved():
+    # found by tests/test_properties.py: max_condition=inf let numerically singular windows reach the
+    # solver (LinAlgError); intensity offset far above its contrast makes the intensity rows degenerate
+    tw = (0.004, -0.002, 0.003, 0.0008, -0.0012, 0.0006)
+    c = tof.make_rgbd_scene(tw, shape=(36, 26), focal=130.0 * 26 / 160.0, seed=2)
+    I0, I1 = ((np.clip(x, 0, 1) * 1e11 + 1e17).astype(np.float32) for x in (c.I0, c.I1))
+    sf = tof.scene_flow(I0, c.Z0, I1, c.Z1, c.K, filters="central", intensity_sigma=1.0, max_condition=np.inf,
+                        max_depth_jump=0.5, noise="tof", window=3)
+    assert sf.valid.any() and np.all(np.isfinite(sf.flow[sf.valid]))
+    assert np.all(sf.condition[sf.valid] <= 1 / np.finfo(np.float64).eps)
+
+
+def test_scene_flow_with_no_usable_pixel_warns_nothing():
+    c = scene()
+    Z0 = c.Z0.copy()
+    Z0[::2] *= 1.5                                   # a depth edge at every row: no window is usable
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        sf = tof.scene_flow(c.I0, Z0, c.I1, c.Z1, c.K, noise="tof", max_depth_jump=0.02)
+    assert not sf.valid.any() and np.all(np.isnan(sf.flow))
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_depth_far_below_a_metre_scale_refused_by_name_on_every_backend(name):
+    # found by tests/test_properties.py: depth times a tiny factor underflowed the float32 kernels'
+    # range noise (no usable pixel there, an estimate on the reference)
+    c = scene()
+    with pytest.raises(ValueError, match="Z0: maximum depth .* m is below .* not a camera's depth in metres"):
+        tof.estimate_motion(c.I0, c.Z0 * 1e-30, c.I1, c.Z1 * 1e-30, c.K, backend=backend(name))
+    e = tof.estimate_motion(c.I0, c.Z0 * 1e-3, c.I1, c.Z1 * 1e-3, c.K, backend=name)   # millimetre scenes pass
+    assert e.ok
+
+
 class _Seq:
     """The part of io.RGBDFolder that trajectory.track reads."""
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from .. import _options as opt
 
-__all__ = ["MAX_METRIC_DEPTH", "INTENSITY_OCTAVES", "check_intrinsics", "intrinsics_matrix", "scale_intrinsics",
+__all__ = ["MAX_METRIC_DEPTH", "MIN_METRIC_DEPTH", "INTENSITY_OCTAVES", "check_intrinsics", "intrinsics_matrix", "scale_intrinsics",
            "pixel_grid", "backproject", "project", "as_depth", "as_intensity", "intensity_shift", "check_shape",
            "depth_to_range", "range_to_depth"]
 
@@ -34,6 +34,9 @@ __all__ = ["MAX_METRIC_DEPTH", "INTENSITY_OCTAVES", "check_intrinsics", "intrins
 #: light cameras reach ~10 m; a float depth map whose maximum exceeds this is almost certainly in
 #: millimetres (or TUM's 1/5000 m units) and is refused rather than silently rescaled.
 MAX_METRIC_DEPTH = 20.0
+#: Smallest largest depth (metres) accepted: a depth map whose every sample is below it is not in metres
+#: (no camera sees a scene that close), and the float32 kernels' range noise ``Z²`` would underflow.
+MIN_METRIC_DEPTH = 1e-6
 
 _INT_FULL_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
 
@@ -213,6 +216,9 @@ def _depth_limits(out, valid, zmax: float, depth_scale, name: str):
     if depth_scale is None and zmax > MAX_METRIC_DEPTH:
         raise ValueError(f"{name}: maximum depth {zmax:g} looks like millimetres (> {MAX_METRIC_DEPTH:g} m); "
                          "pass depth in metres or an explicit depth_scale (raw units per metre, e.g. 1000)")
+    if zmax < MIN_METRIC_DEPTH:
+        raise ValueError(f"{name}: maximum depth {zmax:g} m{' (after depth_scale)' if depth_scale is not None else ''} "
+                         f"is below {MIN_METRIC_DEPTH:g} m: not a camera's depth in metres")
     return out, valid
 
 

@@ -78,7 +78,8 @@ def scene_flow(I0, Z0, I1, Z1, K, *, window: int = 9, noise: str = "kinect", int
     intensity_sigma : float
         Intensity noise σ (intensity units, [0, 1] for 8/16-bit input).
     max_condition : float
-        Windows with a worse equilibrated condition number are left NaN (≥ 1; ``inf``: no limit).
+        Windows with a worse equilibrated condition number are left NaN (≥ 1; ``inf``: no limit but
+        numerical singularity, a condition number above ``1/ε`` of float64).
     min_fraction : float
         Fraction of the window that must be usable, in [0, 1].
 
@@ -117,7 +118,8 @@ def scene_flow(I0, Z0, I1, Z1, K, *, window: int = 9, noise: str = "kinect", int
         check_shape(A, I0.shape, "amplitude", "I0")
         rel = range_sigma(Zp, "tof", A)
         level = 0.005 if range_noise is None else range_noise
-        sZ = level * rel / np.nanmedian(rel[use & np.isfinite(rel)])
+        ref = rel[use & np.isfinite(rel)]
+        sZ = level * rel / np.median(ref) if ref.size else np.full(rel.shape, np.nan)    # no usable pixel: none valid
     else:
         level = (KINECT_SIGMA if noise == "kinect" else 0.005) if range_noise is None else range_noise
         sZ = level * range_sigma(Zp, noise)
@@ -147,7 +149,8 @@ def scene_flow(I0, Z0, I1, Z1, K, *, window: int = 9, noise: str = "kinect", int
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(eig[..., 0] > 0, eig[..., 2] / eig[..., 0], np.inf)
     cond = np.where(enough, cond, np.inf)
-    valid = enough & (cond <= max_condition)
+    # a numerically singular window is never solved, whatever max_condition allows
+    valid = enough & (cond <= min(max_condition, 1.0 / np.finfo(np.float64).eps))
     Mt[~valid] = np.eye(3)   # (singular windows are not solved)
     y = np.linalg.solve(Mt, (sc * rhs)[..., None])[..., 0]
     flow = -(sc * y)
