@@ -169,3 +169,64 @@ def test_all_zero_prior_weights_are_refused(plane):
     L0, L1, K, _ = plane
     with pytest.raises(ValueError, match="^weights: "):
         lfk.estimate_motion(L0, L1, K, weights=np.zeros(L0.shape))
+
+
+# ------------------------------------------------------------------------------------ ToF fit quality
+TOF_BACKENDS = [_param("numpy"), _param("opencl"), _param("warp-cpu"), _param("warp-cuda")]
+
+
+@pytest.fixture(scope="module")
+def room():
+    from lfkernels import tof
+
+    return tof.make_rgbd_scene(shape=(120, 160))
+
+
+def _tof_nonsense(r):
+    from lfkernels import tof
+
+    rng = np.random.default_rng(0)
+    other = tof.make_rgbd_scene(shape=(120, 160), seed=7)
+    return {
+        "intensity of zeros": (r.I0, r.Z0, np.zeros_like(r.I1), r.Z1),
+        "independent noise images": (rng.random(r.I0.shape), r.Z0, rng.random(r.I0.shape), r.Z1),
+        "an unrelated texture": (r.I0, r.Z0, other.I1, other.Z1),
+    }
+
+
+@pytest.mark.parametrize("robust", [False, True], ids=["plain", "robust"])
+@pytest.mark.parametrize("backend", TOF_BACKENDS)
+def test_tof_nonsense_pairs_are_refused_with_a_reason(room, backend, robust):
+    from lfkernels import tof
+
+    for what, (I0, Z0, I1, Z1) in _tof_nonsense(room).items():
+        est = tof.estimate_motion(I0, Z0, I1, Z1, room.K, backend=backend, robust=robust)
+        assert not est.ok, what
+        assert np.all(np.isnan(est.twist)), what
+        assert "does not explain the intensity change" in est.reason and est.quality.intensity > 0.5, what
+
+
+@pytest.mark.parametrize("backend", TOF_BACKENDS)
+def test_tof_good_pairs_report_their_quality_and_stay_ok(room, backend):
+    from lfkernels import tof
+
+    est = tof.estimate_motion(room.I0, room.Z0, room.I1, room.Z1, room.K, backend=backend)
+    assert est.ok and est.quality.misfit_ratio < 0.05
+    rng = np.random.default_rng(1)
+    still = tof.estimate_motion(room.I0, room.Z0, room.I0 + rng.normal(0, 0.01, room.I0.shape), room.Z0, room.K,
+                                backend=backend)
+    assert still.ok and still.quality.misfit_ratio < 0.05 and np.abs(still.twist).max() < 1e-3
+
+
+def test_tof_max_misfit_is_an_option(room):
+    from lfkernels import tof
+
+    I0, Z0, I1, Z1 = _tof_nonsense(room)["intensity of zeros"]
+    # the range channel alone carries the motion here: relaxing the check returns its estimate
+    est = tof.estimate_motion(I0, Z0, I1, Z1, room.K, robust=False, max_misfit=np.inf)
+    assert est.ok and np.allclose(est.twist, room.twist, atol=1e-3)
+    only_range = tof.estimate_motion(I0, Z0, I1, Z1, room.K, robust=False, channels="range")
+    assert only_range.ok and np.isnan(only_range.quality.intensity)
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="^max_misfit: "):
+            tof.estimate_motion(room.I0, room.Z0, room.I1, room.Z1, room.K, max_misfit=bad)

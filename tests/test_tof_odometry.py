@@ -270,8 +270,11 @@ def test_finest_level_estimates_at_half_resolution():
 
 def test_finest_level_refused_when_out_of_range():
     c = room(0.0, 0)          # 160×120: 2 levels
-    for bad in (-1, 1.5, True, "1"):
-        with pytest.raises(ValueError, match="finest_level: expected a non-negative integer"):
+    for bad in (-1, 1.5):
+        with pytest.raises(ValueError, match="finest_level: expected an integer"):
+            tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=bad)
+    for bad in (True, "1"):
+        with pytest.raises(TypeError, match="finest_level: expected an integer"):
             tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=bad)
     with pytest.raises(ValueError, match=r"finest_level: expected 0 … 1 \(the pyramid has 2 levels\), got 2"):
         tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, finest_level=2)

@@ -90,7 +90,7 @@ from .camera import as_depth, check_intrinsics, check_shape, intensity_shift, sc
 from .rows import constraint_rows, point_gradients
 from .stages import ToFStages, _channel_slots, get_tof_stages, model_sigma
 
-__all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "Odometry", "RGBDFrame", "estimate_motion", "estimate_frames",
+__all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "MAX_MISFIT", "Odometry", "ToFQuality", "RGBDFrame", "estimate_motion", "estimate_frames",
            "prepare_frame", "point_gradients", "constraint_rows", "range_sigma"]
 
 NOISE_MODELS = ("tof", "kinect", "uniform")
@@ -141,6 +141,31 @@ def range_sigma(Z: np.ndarray, noise: str, amplitude: Optional[np.ndarray] = Non
 
 
 # ------------------------------------------------------------------------------------------ result
+#: Default ``max_misfit``: refuse an estimate when a channel's residual scale exceeds this fraction of what
+#: an unrelated frame would leave (:class:`ToFQuality`; docs/reliability.md).
+MAX_MISFIT = 0.5
+
+
+@dataclass(frozen=True)
+class ToFQuality:
+    """How well the motion explains each channel at the finest level iterated.
+
+    ``intensity`` and ``range``: the channel's final MAD scale over ``√2 ·`` the spread (``1.4826 · MAD``)
+    of frame 0's own values in the same normalised units (``I``, ``Z/σ_Z``) — about 1 when frame 1 is
+    unrelated to frame 0 (independent images, a frame of zeros against a textured one gives 1/√2), far
+    below 1 when the motion explains the change. NaN for a channel not used. ``misfit_ratio``: the larger
+    of the two; ``ok`` is False above ``max_misfit``.
+    """
+
+    intensity: float
+    range: float
+
+    @property
+    def misfit_ratio(self) -> float:
+        vals = [v for v in (self.intensity, self.range) if np.isfinite(v)]
+        return max(vals) if vals else float("nan")
+
+
 @dataclass
 class Odometry:
     """Result of :func:`estimate_motion`.
@@ -196,6 +221,7 @@ class Odometry:
     robust: Union[bool, str]
     finest_level: int = 0
     eigenvalues: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
+    quality: Optional[ToFQuality] = None
 
     @property
     def pose(self) -> Tuple[np.ndarray, np.ndarray]:
@@ -288,19 +314,47 @@ def _floored(scales: Sequence[float], floors: Sequence[float]) -> List[float]:
     return [max(float(s), f) if s > 0 else s for s, f in zip(scales, floors)]
 
 
-def _channel_floors(I, Z, valid, sigma) -> Tuple[float, float]:
-    """SCALE_FLOOR times the median ``|I|`` and the median ``Z/σ_Z`` (over usable depth) of a regular sample
-    of a frame's pixels: the smallest MAD scales of its intensity and range residuals."""
+def _prefiltered_rows(I, pair: FilterPair, bands: int = 8) -> np.ndarray:
+    """``I`` prefiltered as the pyramid's finest level is, on ``bands`` evenly spaced rows (the residuals
+    are taken on prefiltered images: white noise loses ``‖p‖⁴`` of its power there, texture little)."""
+    p = np.asarray(pair.prefilter, dtype=np.float64)
+    r = p.size // 2
+    H = I.shape[0]
+    if H < p.size or I.shape[1] < p.size:
+        return np.asarray(I, dtype=np.float64).ravel()
+    rows = np.unique(np.linspace(r, H - 1 - r, min(bands, H - 2 * r)).astype(int))
+    out = []
+    for y in rows:
+        col = p @ np.asarray(I[y - r:y + r + 1], dtype=np.float64)       # along y
+        out.append(np.convolve(col, p[::-1], mode="valid"))             # along x
+    return np.concatenate(out)
+
+
+def _channel_stats(I, Z, valid, sigma, pair: FilterPair) -> Tuple[Tuple[float, float], Tuple[float, float]]:
+    """``(floors, spreads)`` of a frame's two channels from a regular sample of its pixels.
+
+    Floors: SCALE_FLOOR times the median ``|I|`` and the median ``Z/σ_Z`` (over usable depth) — the
+    smallest MAD scales of its intensity and range residuals. Spreads: ``1.4826 · MAD`` of the prefiltered
+    ``I`` (:func:`_prefiltered_rows`) and of ``Z/σ_Z`` — what an unrelated frame's residual would be, over
+    √2 (:class:`ToFQuality`).
+    """
     step = max(1, I.size // FLOOR_SAMPLES)
-    i = np.abs(np.asarray(I).ravel()[::step].astype(np.float64))
+    i = np.asarray(I).ravel()[::step].astype(np.float64)
     z = np.asarray(Z).ravel()[::step].astype(np.float64)
     v = np.asarray(valid).ravel()[::step]
     s = model_sigma(z, sigma) if isinstance(sigma, str) else np.asarray(sigma, dtype=np.float64).ravel()[::step]
     with np.errstate(divide="ignore", invalid="ignore"):
         zs = z / s
     zs = zs[v & np.isfinite(zs) & (zs > 0)]
-    return (SCALE_FLOOR * float(np.median(i)) if i.size else 0.0,
-            SCALE_FLOOR * float(np.median(zs)) if zs.size else 0.0)
+    i = i[np.isfinite(i)]
+
+    def spread(x):
+        return 1.4826 * float(np.median(np.abs(x - np.median(x)))) if x.size else float("nan")
+
+    floors = (SCALE_FLOOR * float(np.median(np.abs(i))) if i.size else 0.0,
+              SCALE_FLOOR * float(np.median(zs)) if zs.size else 0.0)
+    ip = _prefiltered_rows(I, pair)
+    return floors, (spread(ip[np.isfinite(ip)]), spread(zs))
 
 
 def _spread(ne: NormalEquations, a, b) -> float:
@@ -318,7 +372,7 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
                     channels: str = "both", filters: Union[str, FilterPair] = "farid5",
                     max_depth_jump: float = 0.1, max_condition: float = 1e8, min_overlap: float = 0.2,
                     init: Optional[Sequence[float]] = None, finest_level: int = 0,
-                    backend: Union[str, ToFStages, None] = None) -> Odometry:
+                    backend: Union[str, ToFStages, None] = None, max_misfit: float = MAX_MISFIT) -> Odometry:
     """Camera motion between two intensity + depth frames (ToF or RGB-D).
 
     Parameters
@@ -376,6 +430,9 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     min_overlap : float
         ``ok=False`` when fewer than this fraction (in [0, 1]) of frame 0's usable pixels land on usable
         pixels of frame 1 at the finest level.
+    max_misfit : float
+        ``ok=False`` when a channel's residual scale exceeds this fraction of what an unrelated frame
+        leaves (:class:`ToFQuality`, reported as ``quality``; ``inf``: never).
     init : 6 floats, optional
         Initial twist (e.g. the previous frame's motion), finite.
     backend : {"numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"} or ToFStages, optional
@@ -392,7 +449,7 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
     Odometry
     """
     st = get_tof_stages(backend)
-    solver = _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init)
+    solver = _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init, max_misfit)
     one_shot = solver[3]
     pair, noise, max_depth_jump = _frame_options(noise, max_depth_jump, filters)
     levels, finest_level = _level_options(levels, finest_level)
@@ -436,6 +493,7 @@ class RGBDFrame:
     finest_level: int = 0
     intensity_shift: int = 0        # the intensity was multiplied by 2^intensity_shift (camera.intensity_shift)
     floors: Tuple[float, float] = (0.0, 0.0)     # smallest intensity and range scales (SCALE_FLOOR)
+    spreads: Tuple[float, float] = (float("nan"), float("nan"))   # 1.4826·MAD of I and of Z/σ_Z (ToFQuality)
 
     @property
     def levels(self) -> int:
@@ -443,26 +501,28 @@ class RGBDFrame:
 
 
 def _frame(st, I, Z, valid, sigma, K, n_levels, finest, pair, max_depth_jump, noise, shift=0) -> RGBDFrame:
-    floors = _channel_floors(I, Z, valid, sigma)
+    floors, spreads = _channel_stats(I, Z, valid, sigma, pair)
     return RGBDFrame(tuple(I.shape), K, st, st.pyramid(I, Z, valid, sigma, K, n_levels, pair, max_depth_jump, finest),
-                     pair, float(max_depth_jump), noise, finest, shift, floors)
+                     pair, float(max_depth_jump), noise, finest, shift, floors, spreads)
 
 
-def _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init) -> tuple:
+def _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init,
+                    max_misfit=MAX_MISFIT) -> tuple:
     """The solver's options of :func:`estimate_motion` / :func:`estimate_frames`, checked by name
     (:mod:`lfkernels._options`): ``(kind, iterations, tol, one_shot, channels, max_condition, min_overlap,
-    init)`` as :func:`_estimate` takes them, ``kind`` the IRLS weight function (None: least squares)."""
+    init, max_misfit)`` as :func:`_estimate` takes them, ``kind`` the IRLS weight function (None: least squares)."""
     one_shot = opt.flag("one_shot", one_shot)
     kind = opt.robust_kind(robust, ROBUST_KINDS, DEFAULT_ROBUST)
     channels = opt.choice("channels", channels, CHANNELS)
     tol, max_condition, _ = opt.solver_options(tol, max_condition)
     min_overlap = opt.real("min_overlap", min_overlap, 0.0, 1.0)
     init = None if init is None else opt.twist6("init", init)
+    max_misfit = opt.real("max_misfit", max_misfit, 0.0, lo_open=True, finite=False)
     if np.ndim(iterations) == 0:
         iterations = opt.integer("iterations", iterations, 1)
     else:
         iterations = [opt.integer("iterations", i, 1) for i in iterations]
-    return None if one_shot else kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init
+    return None if one_shot else kind, iterations, tol, one_shot, channels, max_condition, min_overlap, init, max_misfit
 
 
 def _frame_options(noise, max_depth_jump, filters) -> Tuple[FilterPair, str, float]:
@@ -530,7 +590,7 @@ def prepare_frame(I, Z, K, *, noise: str = "kinect", amplitude=None, depth_scale
 def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = True,
                     iterations: Union[int, Sequence[int]] = 20, tol: float = 1e-3, one_shot: bool = False,
                     channels: str = "both", max_condition: float = 1e8, min_overlap: float = 0.2,
-                    init: Optional[Sequence[float]] = None) -> Odometry:
+                    init: Optional[Sequence[float]] = None, max_misfit: float = MAX_MISFIT) -> Odometry:
     """:func:`estimate_motion` between two prepared frames (:func:`prepare_frame`): the same estimate, without
     validating and building the pyramids again — frame-to-frame odometry prepares each frame once.
 
@@ -558,12 +618,12 @@ def estimate_frames(F0: RGBDFrame, F1: RGBDFrame, *, robust: Union[bool, str] = 
         raise ValueError(f"F1: its intensity was rescaled by 2^{F1.intensity_shift}, F0's by 2^{F0.intensity_shift} "
                          "(their magnitudes lie on either side of a rescaling boundary, camera.intensity_shift): "
                          "multiply both frames' intensities by one power of two, or use estimate_motion")
-    solver = _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init)
+    solver = _solver_options(robust, iterations, tol, one_shot, channels, max_condition, min_overlap, init, max_misfit)
     return _estimate(F0, F1, *solver, "F0")
 
 
 def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, channels, max_condition, min_overlap,
-              init, name0: str) -> Odometry:
+              init, max_misfit, name0: str) -> Odometry:
     """The coarse-to-fine IRLS of :func:`estimate_motion` on two frames' pyramids."""
     st, p0, p1 = f0.stages, f0.pyramid, f1.pyramid
     finest = f0.finest_level
@@ -617,10 +677,28 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
         ok, reason = False, (f"only {overlap:.0%} of frame 0's usable pixels land on usable pixels of frame 1 "
                              f"(min_overlap = {min_overlap:.0%}): the motion is too large or the frames do not overlap")
     sc = dict(zip([0, 1] if channels == "both" else ([0] if channels == "intensity" else [1]), scales))
+    quality = _quality(sc, f0.spreads)
+    if ok and not quality.misfit_ratio <= max_misfit:
+        which = "intensity" if quality.intensity >= (quality.range if np.isfinite(quality.range) else -1) else "range"
+        ok, reason = False, (f"the camera motion does not explain the {which} change: its residual is "
+                             f"{quality.misfit_ratio:.2f} of what an unrelated frame leaves (max_misfit = {max_misfit:g}; "
+                             "frames that do not match, or channels='range'/'intensity' to leave one out)")
     return Odometry(twist=twist if ok else np.full(6, np.nan), ok=ok, reason=reason, condition=sol.condition,
                     iterations=n_solves, converged=converged and ok, weights=weights, valid=valid,
                     scale=(sc.get(0, float("nan")), sc.get(1, float("nan"))), history=history, levels=n_levels,
-                    normal=ne, robust=kind or False, finest_level=finest, eigenvalues=sol.eigenvalues)
+                    normal=ne, robust=kind or False, finest_level=finest, eigenvalues=sol.eigenvalues,
+                    quality=quality)
+
+
+def _quality(scales: dict, spreads: Tuple[float, float]) -> ToFQuality:
+    """:class:`ToFQuality` from the final per-channel MAD scales and frame 0's spreads."""
+    def ratio(c):
+        s, sp = scales.get(c, float("nan")), spreads[c]
+        if not np.isfinite(s):
+            return float("nan")
+        return float(s / (np.sqrt(2.0) * sp)) if sp > 0 else (0.0 if s == 0 else float("inf"))
+
+    return ToFQuality(intensity=ratio(0), range=ratio(1))
 
 
 def _filter_pair(filters) -> FilterPair:
