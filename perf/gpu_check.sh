@@ -3,13 +3,23 @@
 # benchmark harness and the host/device split of a plain estimate on both GPU backends.
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
-# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|all]
+# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|reliability|all]
 # (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution)
 set -u
 export WARP_CACHE_PATH=/tmp/warpcache
 out=${OUT:-/tmp}
 what=${1:-all}
 nvidia-smi -L | tee "$out/gpu.txt"
+if [ "$what" = reliability ]; then
+  # issue 14's regressions (fit quality, options, offsets and scales, ToF parity) on warp-cuda, then on the
+  # NVIDIA OpenCL driver (the opencl parameter of each test)
+  python -m pytest tests/test_reliability.py tests/test_input_numerics.py tests/test_tof_reliability.py \
+    tests/test_backends.py -q -rs -p no:cacheprovider 2>&1 | tail -12 | tee "$out/reliability_default.txt"
+  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_reliability.py tests/test_input_numerics.py \
+    tests/test_tof_reliability.py tests/test_backends.py -q -rs -p no:cacheprovider -k "opencl and not cuda" 2>&1 \
+    | tail -12 | tee "$out/reliability_opencl_nvidia.txt"
+  exit 0
+fi
 if [ "$what" = tof ]; then
   LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py -q -rs \
     -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_opencl_nvidia.txt"

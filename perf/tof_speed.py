@@ -128,7 +128,8 @@ def stage_times(c, backend: str, kw: dict) -> dict:
         setattr(obj, name, timed)
 
     tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=st, **kw)
-    wrap(odometry, "check_rgbd_pair", "validation")
+    wrap(odometry, "scaled_intensity", "validation")  # estimate_motion validates frame by frame
+    wrap(odometry, "as_depth", "validation")
     wrap(odometry, "range_sigma", "noise model")
     wrap(odometry, "_robust_start", "robust start (all)")
     wrap(odometry, "solve", "solve")
