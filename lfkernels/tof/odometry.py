@@ -314,6 +314,16 @@ def _floored(scales: Sequence[float], floors: Sequence[float]) -> List[float]:
     return [max(float(s), f) if s > 0 else s for s, f in zip(scales, floors)]
 
 
+def _median(x: np.ndarray) -> float:
+    """``numpy.median`` of a non-empty 1D array by one partition (a third of its time on these samples)."""
+    n = x.size
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    a = np.partition(x, [k - 1, k])
+    return float(0.5 * (a[k - 1] + a[k]))
+
+
 def _prefiltered_rows(I, pair: FilterPair, bands: int = 8) -> np.ndarray:
     """``I`` prefiltered as the pyramid's finest level is, on ``bands`` evenly spaced rows (the residuals
     are taken on prefiltered images: white noise loses ``‖p‖⁴`` of its power there, texture little)."""
@@ -323,11 +333,8 @@ def _prefiltered_rows(I, pair: FilterPair, bands: int = 8) -> np.ndarray:
     if H < p.size or I.shape[1] < p.size:
         return np.asarray(I, dtype=np.float64).ravel()
     rows = np.unique(np.linspace(r, H - 1 - r, min(bands, H - 2 * r)).astype(int))
-    out = []
-    for y in rows:
-        col = p @ np.asarray(I[y - r:y + r + 1], dtype=np.float64)       # along y
-        out.append(np.convolve(col, p[::-1], mode="valid"))             # along x
-    return np.concatenate(out)
+    cols = np.einsum("w,bwx->bx", p, np.asarray(I)[rows[:, None] + np.arange(-r, r + 1)], dtype=np.float64)  # along y
+    return (np.lib.stride_tricks.sliding_window_view(cols, p.size, axis=1) @ p).ravel()       # along x
 
 
 def _channel_stats(I, Z, valid, sigma, pair: FilterPair) -> Tuple[Tuple[float, float], Tuple[float, float]]:
@@ -349,12 +356,13 @@ def _channel_stats(I, Z, valid, sigma, pair: FilterPair) -> Tuple[Tuple[float, f
     i = i[np.isfinite(i)]
 
     def spread(x):
-        return 1.4826 * float(np.median(np.abs(x - np.median(x)))) if x.size else float("nan")
+        return 1.4826 * _median(np.abs(x - _median(x))) if x.size else float("nan")
 
-    floors = (SCALE_FLOOR * float(np.median(np.abs(i))) if i.size else 0.0,
-              SCALE_FLOOR * float(np.median(zs)) if zs.size else 0.0)
+    floors = (SCALE_FLOOR * _median(np.abs(i)) if i.size else 0.0,
+              SCALE_FLOOR * _median(zs) if zs.size else 0.0)
     ip = _prefiltered_rows(I, pair)
-    return floors, (spread(ip[np.isfinite(ip)]), spread(zs))
+    ip = ip[np.isfinite(ip)][::max(1, ip.size // FLOOR_SAMPLES)]
+    return floors, (spread(ip), spread(zs))
 
 
 def _spread(ne: NormalEquations, a, b) -> float:
