@@ -265,6 +265,14 @@ def scaled_intensity(I, name: str = "I", dtype=np.float64, shift: Optional[int] 
     if np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name}: integer intensity of dtype {arr.dtype} has no defined full scale; "
                          "pass uint8, uint16 or float")
+    if shift is None and arr.size:
+        # the common case in two passes over the copy: finite, no rescaling needed (NaN propagates
+        # through min and max; a value too large for dtype became inf and takes the exact path below)
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = arr.astype(dtype)
+        lo, hi = np.min(out), np.max(out)
+        if np.isfinite(lo) and np.isfinite(hi) and intensity_shift(max(abs(float(lo)), abs(float(hi)))) == 0:
+            return out, 0
     # one pass each: NaN propagates through min and max, ±inf shows in them
     lo, hi = (np.min(arr), np.max(arr)) if arr.size else (np.float64(0), np.float64(0))
     if not (np.isfinite(lo) and np.isfinite(hi)):
