@@ -1,6 +1,6 @@
 /* lfkernels — definitions shared by every OpenCL program.
  *
- * Layout: L[t, s, v, u, c] row-major, c fastest (DESIGN.md §2). Sample (j, i, l, k, c) — j along t,
+ * Layout: L[t, s, v, u, c] row-major, c fastest (docs/design.md §2). Sample (j, i, l, k, c) — j along t,
  * i along s, l along v, k along u — lives at ((((j*S + i)*V + l)*U + k)*C + c).
  *
  * A "slab" is the box of rays with full filter support: j in [j0, j1), i in [i0, i1), l in [l0, l1),

@@ -1,4 +1,4 @@
-/* Richardson–Lucy scattering compensation (spec: lfkernels/tof/deconvolution.py, DESIGN.md §4c).
+/* Richardson–Lucy scattering compensation (spec: lfkernels/tof/deconvolution.py, docs/design.md §4c).
  *
  * P planes of H×W float32 at once (the four buckets of a complex ToF signal, or one amplitude image);
  * the PSF as J kernels of kh×kw taps (J > 1: a radially varying PSF, mixed per pixel by the hat

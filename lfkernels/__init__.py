@@ -7,7 +7,7 @@ Public API::
     est = lfk.estimate_motion(L0, L1, K)            # .twist = (q_x, q_y, q_z, w_x, w_y, w_z)
     chg = lfk.detect_change(L0, L1, K)              # .residual, .mask, .power_db
 
-Conventions (DESIGN.md §2): ``L[t, s, v, u(, c)]``, 0-based 5×5 intrinsics ``H``, relative two-plane
+Conventions (docs/design.md §2): ``L[t, s, v, u(, c)]``, 0-based 5×5 intrinsics ``H``, relative two-plane
 rays, twist = pose of the camera at τ1 in the frame of τ0 (``X₀ = exp([ω]×) X₁ + q``).
 
 Submodules: :mod:`lfkernels.reference` (NumPy float64 golden model of every stage),

@@ -1,4 +1,4 @@
-"""Rigid motion helpers for the twist convention of DESIGN.md §2.
+"""Rigid motion helpers for the twist convention of docs/design.md §2.
 
 The twist ``ṽ = (q_x, q_y, q_z, ω_x, ω_y, ω_z)`` is the pose of the camera at τ1 in the camera frame
 of τ0: ``X₀ = exp([ω]×) X₁ + q``. A pose is a pair ``(R, q)`` with the same meaning.
@@ -43,7 +43,7 @@ def so3_log(R) -> np.ndarray:
 
 
 def pose_from_twist(twist) -> Pose:
-    """``(R, q) = (exp([ω]×), q)`` of a twist ``(q, ω)`` (DESIGN.md convention)."""
+    """``(R, q) = (exp([ω]×), q)`` of a twist ``(q, ω)`` (docs/design.md convention)."""
     twist = np.asarray(twist, dtype=np.float64)
     if twist.shape != (6,):
         raise ValueError(f"twist: expected 6 values (q_x, q_y, q_z, w_x, w_y, w_z), got shape {twist.shape}")

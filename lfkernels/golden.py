@@ -8,7 +8,7 @@ dtype, shape, tolerance and the rule it is compared by, and the sha256 of the ``
 ``check_golden(DIR, backend)`` re-runs a backend on the stored inputs through the
 :class:`lfkernels.Backend` interface only and compares every stage that interface produces.
 
-The stages and their formulas (``DESIGN.md`` §2–3, ``lfkernels/reference/``):
+The stages and their formulas (``docs/design.md`` §2–3, ``lfkernels/reference/``):
 
 1. gradients — ``M = (L0 + L1)/2``, ``Δ = L1 − L0``; index gradients
    ``L_j = D_t P_s P_v P_u M``, ``L_i = P_t D_s P_v P_u M``, ``L_l = P_t P_s D_v P_u M``,

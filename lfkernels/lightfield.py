@@ -1,4 +1,4 @@
-"""Light-field arrays, intrinsics and ray coordinates (DESIGN.md §2).
+"""Light-field arrays, intrinsics and ray coordinates (docs/design.md §2).
 
 A light field is an array ``L[t, s, v, u]`` (view row, view column, pixel row, pixel column), or
 ``L[t, s, v, u, c]`` with a trailing colour axis. The intrinsic matrix ``H`` maps **0-based** sample

@@ -455,7 +455,7 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
         Samples dropped at each end of (t, s, v, u); default: each axis' filter radius, so only rays
         with full filter support enter the estimate.
     form : {"ray", "lambertian"}
-        Constraint form (DESIGN.md §3).
+        Constraint form (docs/design.md §3).
     max_iter, tol : int, float
         IRLS stopping rule (``max_iter`` ≥ 1, ``tol`` > 0).
     max_condition : float

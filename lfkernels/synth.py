@@ -1,7 +1,7 @@
 """Ground-truth light-field scenes: a ray tracer of textured planes.
 
 Every sample of a light field is a ray of the relative two-plane parameterisation (origin
-``(s, t, 0)``, direction ``(u, v, D)`` in the camera frame, DESIGN.md §2). The camera at time τ has
+``(s, t, 0)``, direction ``(u, v, D)`` in the camera frame, docs/design.md §2). The camera at time τ has
 pose ``(R, q)`` in the world frame (the camera frame of τ0): a ray becomes ``o_w = R o + q``,
 ``d_w = R d`` and is intersected with every plane; the nearest hit inside a plane's extent wins
 (occlusion). Textures are smooth sums of cosines fixed to each plane, band-limited to a wavelength
@@ -253,7 +253,7 @@ class SceneCase:
     ----------
     L0, L1 : ndarray (T, S, V, U, C)
     intrinsics : Intrinsics
-    twist : ndarray (6,) — true camera motion, DESIGN.md convention
+    twist : ndarray (6,) — true camera motion, docs/design.md convention
     change : ndarray (T, S, V, U) bool — rays that see a moving object in either frame
     change_mask : ndarray (V, U) bool — ``change`` in the central view ``[T//2, S//2]``
     scene : Scene
@@ -282,7 +282,7 @@ def make_scene(name: str = "moving-object", twist: Sequence[float] = (0.002, -0.
         A tilted textured plane; a bounded foreground plane occluding a background plane; the two
         with a wall and an independently moving textured square.
     twist : 6 floats
-        True camera motion ``(q, ω)`` (metres, radians), DESIGN.md convention.
+        True camera motion ``(q, ω)`` (metres, radians), docs/design.md convention.
     shape : (T, S, V, U)
     channels : 1 or 3
     seed : int

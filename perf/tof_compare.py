@@ -26,7 +26,7 @@ Methods (every one on every pair):
 Pose convention of OpenCV (checked against ground truth on every ICL pair; both ways are in the
 JSON): ``ok, Rt = odometry.compute(depth_a, gray_a, depth_b, gray_b)`` returns ``Rt`` with
 ``Rt · X_a = X_b`` ("Rt * src = dst": points of frame a expressed in frame b), so the pose of camera b in
-camera a's frame — our twist's convention (``X_a = R X_b + q``, DESIGN.md §2), and ``inv(P_a) · P_b`` of
+camera a's frame — our twist's convention (``X_a = R X_b + q``, docs/design.md §2), and ``inv(P_a) · P_b`` of
 the ICL ``trajectory.log`` — is ``inv(Rt)``. (Using ``Rt`` directly gives errors of ~46 mm / 1.5° on
 ICL: the whole motion, twice.)
 

@@ -1,4 +1,4 @@
-"""Stage 2: the six constraint columns against finite-difference renders (DESIGN.md §3)."""
+"""Stage 2: the six constraint columns against finite-difference renders (docs/design.md §3)."""
 
 import numpy as np
 import pytest

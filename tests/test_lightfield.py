@@ -1,4 +1,4 @@
-"""Intrinsics, ray coordinates, the chain rule and input validation (DESIGN.md §2)."""
+"""Intrinsics, ray coordinates, the chain rule and input validation (docs/design.md §2)."""
 
 import numpy as np
 import pytest

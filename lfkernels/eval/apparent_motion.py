@@ -72,7 +72,7 @@ def image_motion_px(scene, intrinsics, shape, twist: np.ndarray) -> float:
     """Median image displacement (px) of the static pixels of the central view under ``twist``.
 
     Each pixel-centre ray of view ``[T//2, S//2]`` is traced in frame 0 to its scene point ``X₀``,
-    moved into camera 1 (``X₁ = Rᵀ(X₀ − q)``, DESIGN.md §2) and projected through the same view's
+    moved into camera 1 (``X₁ = Rᵀ(X₀ − q)``, docs/design.md §2) and projected through the same view's
     centre, ``x = f·X/Z``; the median of ``|x₁ − x₀|`` over the pixels that see a static plane.
     """
     from ..geometry import pose_from_twist

@@ -3,7 +3,7 @@
 Trajectory. :func:`lfkernels.synth.render_sequence` renders the built-in ``moving-object`` scene (a
 background, a wall and an independently moving object) along :func:`lfkernels.synth.smooth_trajectory`,
 a smooth 6-DOF path with world = camera frame of frame 0. Each pair ``(k, k+1)`` gives a twist
-``ṽ_k = (q, ω)``: the pose of camera ``k+1`` in the frame of camera ``k`` (DESIGN.md §2,
+``ṽ_k = (q, ω)``: the pose of camera ``k+1`` in the frame of camera ``k`` (docs/design.md §2,
 ``X_k = exp([ω]×) X_{k+1} + q``), i.e. the pose ``T_k = (exp([ω]×), q)`` (:func:`geometry.pose_from_twist`;
 in this convention the translation is ``q`` itself, not the ``V(ω)·ρ`` of the se(3) exponential).
 The poses are integrated by composition,

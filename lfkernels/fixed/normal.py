@@ -7,7 +7,7 @@ largest magnitude over the used rays fills the word):
   gradients come out as ``(L_s, L_t, L_ũ, L_ṽ) = (L_s, L_t, D·L_u, D·L_v)``;
 * the ray coordinates ``s, t`` and the direction slopes ``ũ = u/D, ṽ = v/D`` of every used ray.
 
-With those the row is division-free and free of D (DESIGN.md §3 with ``u = D·ũ``, ``v = D·ṽ``)::
+With those the row is division-free and free of D (docs/design.md §3 with ``u = D·ũ``, ``v = D·ṽ``)::
 
     L_z = −(ũ L_s + ṽ L_t)                Q̃ = ũ L_ũ + ṽ L_ṽ   (= D·Q)
     a   = (L_s, L_t, L_z, t L_z − L_ṽ − ṽ Q̃, −s L_z + L_ũ + ũ Q̃, s L_t − t L_s + ũ L_ṽ − ṽ L_ũ),  b = L_τ

@@ -1,4 +1,4 @@
-"""Stage 2 — per-ray constraint rows ``a`` with ``L_τ = a · ṽ`` (DESIGN.md §3).
+"""Stage 2 — per-ray constraint rows ``a`` with ``L_τ = a · ṽ`` (docs/design.md §3).
 
 Division-free ray-space form (default, ``form="ray"``), with ``L_z = -(u L_s + v L_t)/D`` and
 ``Q = (u L_u + v L_v)/D``::

@@ -1,4 +1,4 @@
-"""ToF / RGB-D dynamic scenes (DESIGN.md §4, after Pfeifer et al.): the NumPy float64 reference.
+"""ToF / RGB-D dynamic scenes (docs/design.md §4, after Pfeifer et al.): the NumPy float64 reference.
 
 Public API::
 
@@ -11,7 +11,7 @@ Public API::
 
 Conventions: pinhole ``K`` (3×3, 0-based pixel centres), depth ``Z`` = z-coordinate in metres
 (0 / NaN invalid), twist = pose of camera 1 in camera 0's frame, ``X₀ = exp([ω]×) X₁ + q``
-(DESIGN.md §2).
+(docs/design.md §2).
 
 Modules: :mod:`.camera` (K, back-projection, depth / intensity validation), :mod:`.odometry`
 (per-pixel rows, IRLS, pyramids), :mod:`.scene_flow`, :mod:`.deconvolution`, :mod:`.synth`

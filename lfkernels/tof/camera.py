@@ -1,4 +1,4 @@
-"""Pinhole camera, depth and intensity validation for ToF / RGB-D frames (DESIGN.md §4).
+"""Pinhole camera, depth and intensity validation for ToF / RGB-D frames (docs/design.md §4).
 
 Conventions
 -----------

@@ -1,4 +1,4 @@
-"""Scattering compensation by Richardson–Lucy deconvolution (DESIGN.md §4c).
+"""Scattering compensation by Richardson–Lucy deconvolution (docs/design.md §4c).
 
 Light scattered inside a ToF camera's lens and sensor spreads every pixel's signal over the image:
 the measurement is ``g = h ⊛ f`` with a point-spread function ``h`` (a sharp core and a wide, faint

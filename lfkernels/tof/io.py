@@ -7,7 +7,7 @@
 * **trajectory.log** (Redwood / Open3D / ICL-NUIM "log" format): per frame a header line of three
   integers (``i j n``, frame ids and count) and a 4×4 camera-to-world pose (metres), 4 lines.
   The relative pose of frame ``b`` in frame ``a`` is ``inv(P_a) · P_b`` — in the twist convention of
-  DESIGN.md §2 (``X_a = R X_b + q``) exactly the pose :func:`relative_twist` returns.
+  docs/design.md §2 (``X_a = R X_b + q``) exactly the pose :func:`relative_twist` returns.
 * **TUM trajectory**: one pose per line, ``timestamp tx ty tz qx qy qz qw`` (camera-to-world,
   Hamilton unit quaternion, scalar last); ``#`` comment lines.
 * **Azure Kinect capture** ``.npz``: ``depth_mm`` (uint16 millimetres) and ``ir`` (uint16 active
@@ -136,7 +136,7 @@ class RGBDFolder:
         return ((i, i + 1) for i in range(len(self) - 1))
 
     def true_twist(self, a: int, b: int) -> np.ndarray:
-        """Ground-truth twist of frame ``b`` in frame ``a`` (DESIGN.md convention)."""
+        """Ground-truth twist of frame ``b`` in frame ``a`` (docs/design.md convention)."""
         if self.poses is None:
             raise ValueError(f"{self.path}: no trajectory.log ground truth")
         return relative_twist(self.poses[a], self.poses[b])
@@ -312,7 +312,7 @@ def relative_pose(Pa, Pb) -> np.ndarray:
 
 
 def relative_twist(Pa, Pb) -> np.ndarray:
-    """Twist ``(q, ω)`` of frame ``b`` in frame ``a``: ``X_a = exp([ω]×) X_b + q`` (DESIGN.md §2)."""
+    """Twist ``(q, ω)`` of frame ``b`` in frame ``a``: ``X_a = exp([ω]×) X_b + q`` (docs/design.md §2)."""
     T = relative_pose(Pa, Pb)
     return twist_from_pose(T[:3, :3], T[:3, 3])
 

@@ -1,4 +1,4 @@
-"""Camera ego-motion from intensity + range (ToF / RGB-D), after Pfeifer et al. (DESIGN.md §4a).
+"""Camera ego-motion from intensity + range (ToF / RGB-D), after Pfeifer et al. (docs/design.md §4a).
 
 Same pipeline as the light-field path, one mechanism for two sensors::
 
@@ -7,7 +7,7 @@ Same pipeline as the light-field path, one mechanism for two sensors::
 
 The constraints (derivation)
 ----------------------------
-Twist ``ṽ = (q, ω)``, pose of camera 1 in camera 0's frame (DESIGN.md §2): ``X₀ = exp([ω]×) X₁ + q``.
+Twist ``ṽ = (q, ω)``, pose of camera 1 in camera 0's frame (docs/design.md §2): ``X₀ = exp([ω]×) X₁ + q``.
 For small motion a static point seen at ``X`` in camera 0 is at ``X₁ ≈ X - q - ω × X`` in camera 1,
 i.e. it moves by ``δX = -q - ω × X`` relative to the camera. With ``J = ∂π/∂X`` the Jacobian of the
 pinhole projection ``π`` (2×3; for ``K = [[f_x, s, c_x], [0, f_y, c_y], [0, 0, 1]]``)::

@@ -1,4 +1,4 @@
-"""Dense metric scene flow ``(U, V, W)`` from intensity + range over local windows (DESIGN.md §4b).
+"""Dense metric scene flow ``(U, V, W)`` from intensity + range over local windows (docs/design.md §4b).
 
 Per pixel the two constraints of :mod:`lfkernels.tof.odometry` in the point displacement
 ``δX = (U, V, W) = X₁ - X₀`` (the surface point's motion relative to the camera, in camera

@@ -1,4 +1,4 @@
-"""Synthetic RGB-D / ToF frame pairs with ground truth (DESIGN.md §4).
+"""Synthetic RGB-D / ToF frame pairs with ground truth (docs/design.md §4).
 
 A pinhole camera (``K``, 0-based pixel centres) looks into a "room" of textured planes from
 :mod:`lfkernels.synth` (:class:`~lfkernels.synth.Plane`, :class:`~lfkernels.synth.Texture`): a back
@@ -138,7 +138,7 @@ def render_rgbd(scene: Scene, K, shape: Sequence[int], pose=None, time: float = 
 
 def rigid_flow(Z: np.ndarray, K, twist: Sequence[float]) -> np.ndarray:
     """Scene flow ``X₁ - X₀ = Rᵀ (X₀ - q) - X₀`` of static points seen at depth ``Z`` in camera 0,
-    for the camera motion ``twist`` (DESIGN.md convention); (H, W, 3), NaN where ``Z`` is NaN."""
+    for the camera motion ``twist`` (docs/design.md convention); (H, W, 3), NaN where ``Z`` is NaN."""
     R, q = pose_from_twist(np.asarray(twist, dtype=np.float64))
     X0 = backproject(Z, K)
     return (X0 - q) @ R - X0
@@ -167,7 +167,7 @@ def make_rgbd_scene(twist: Sequence[float] = (0.02, -0.01, 0.015, 0.004, -0.006,
     Parameters
     ----------
     twist : 6 floats
-        True camera motion ``(q, ω)`` (metres, radians), DESIGN.md convention.
+        True camera motion ``(q, ω)`` (metres, radians), docs/design.md convention.
     shape : (H, W)
     focal : float
         ``f_x = f_y`` in pixels; the principal point is the image centre.

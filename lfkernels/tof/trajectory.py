@@ -9,7 +9,7 @@ Used by ``lfkernels tof-odometry`` and ``perf/tof_compare.py``::
     run.steps          # per pair: PairResult(a, b, matrix, ok, reason, seconds, iterations, error)
 
 Composition: with ``T_k`` the pose of camera ``k + 1`` in camera ``k``'s frame (the twist of
-:func:`lfkernels.tof.estimate_motion`, DESIGN.md §2), ``P_{k+1} = P_k · T_k`` — the inverse of the
+:func:`lfkernels.tof.estimate_motion`, docs/design.md §2), ``P_{k+1} = P_k · T_k`` — the inverse of the
 relation ``T = inv(P_a) · P_b`` of ``trajectory.log`` ground truth (:func:`.io.relative_pose`). A pair
 whose estimate is not ``ok`` contributes the identity (the camera is assumed not to have moved) and
 is flagged, never skipped: the trajectory keeps one pose per frame.

@@ -3,7 +3,7 @@
 ``"warp-cuda"`` takes an optional device ordinal (``"warp-cuda:1"``). Storage float32, accumulation
 float64. The normal equations are reduced per block by a tile sum (one partial of 28 values per
 block) and the partials are added on the host in block order, so results are bit-identical from
-run to run on one device. On the CPU, Warp runs a launch as a serial loop on one core (DESIGN.md §6):
+run to run on one device. On the CPU, Warp runs a launch as a serial loop on one core (docs/design.md §6):
 one thread, one contiguous chunk.
 """
 

@@ -25,7 +25,7 @@ the residual planes of a batch are downloaded once and the medians are taken on 
 median of the float32 residuals themselves, not a bin centre within 6e-8 of their range — and needs no
 extra kernels (Warp compiles a module's kernels together; two fewer kernels shorten the cold compile).
 On the CPU device the "download" is a copy in host memory and a histogram pass would be a serial
-loop of its own (DESIGN.md §6); on CUDA it moves 8 bytes per pixel and candidate over the bus per
+loop of its own (docs/design.md §6); on CUDA it moves 8 bytes per pixel and candidate over the bus per
 linearisation (2.4 MB at VGA, well under a millisecond), which every IRLS step needs anyway for the
 count of valid warps. A streaming/FPGA port would use the histogram selection instead (``kernels/README.md``).
 
