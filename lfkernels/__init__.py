@@ -15,7 +15,8 @@ Submodules: :mod:`lfkernels.reference` (NumPy float64 golden model of every stag
 :mod:`lfkernels.render` (additive rendering), :mod:`lfkernels.geometry` (rigid motions).
 """
 
-from .backend import Backend, DeviceArray, available_backends, get_backend, register_backend, to_device
+from .backend import Backend, DeviceArray
+from .backends import available_backends, get_backend, register_backend, to_device
 from .lightfield import Intrinsics, RayCoordinates, as_lightfield
 from .depth import DisparityEstimate, disparity_from_gradients
 from .pipeline import ChangeDetection, IllPosedWarning, MotionEstimate, detect_change, estimate_motion

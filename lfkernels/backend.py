@@ -1,4 +1,4 @@
-"""The stage interface every backend implements, and the registry the pipeline picks from.
+"""The stage interface every backend implements (the registry the pipeline picks from is :mod:`lfkernels.backends`).
 
 The pipeline (:mod:`lfkernels.pipeline`) only ever calls these methods; it never asks which backend
 runs them. A backend keeps its own data (device buffers, NumPy arrays) inside a :class:`Frames`
@@ -17,7 +17,7 @@ import numpy as np
 from .lightfield import Intrinsics
 from .reference.filters import FilterBank
 
-__all__ = ["Backend", "DeviceArray", "Frames", "to_device", "tile_slices", "register_backend", "get_backend", "available_backends", "BACKENDS"]
+__all__ = ["Backend", "DeviceArray", "Frames", "GRADIENTS", "tile_slices"]
 
 
 #: The gradient fields of stage 1, by name.
@@ -227,118 +227,9 @@ class Backend(ABC):
         return 2.0 * a.nbytes / best
 
 
-def to_device(L, backend="auto", name: str = "L") -> DeviceArray:
-    """Validate a light field once and keep it in ``backend``'s memory, for repeated estimates.
-
-    ``L``: a host array (4D or 5D, the rules of :func:`lfkernels.as_lightfield`), or the backend's
-    own device array — a ``warp.array`` (4D, float32) on the backend's CUDA device, a
-    ``pyopencl.array.Array`` (4D/5D, float32) of the backend's context — wrapped without a copy and
-    checked for NaN/inf on the device.
-
-    A kernel backend stores a host array as ``(L - offset) / scale`` in float32, the offset and the
-    scale chosen from its range (:func:`lfkernels.device.normalisation`) and recorded in the
-    :class:`DeviceArray`: a black level or raw sensor counts keep their texture, and ``L * 1e30``
-    does not overflow float32. Results come back in the caller's units. A wrapped native array
-    keeps offset 0 and scale 1 — its values are used as they are, so give it one without a large
-    offset. Example::
-
-        be = lfk.get_backend("warp-cuda")
-        D0, D1 = lfk.to_device(L0, be), lfk.to_device(L1, be)
-        est = lfk.estimate_motion(D0, D1, K, robust=False)   # runs on be, no upload
-    """
-    return get_backend(backend).to_device(L, name)
-
-
 def tile_slices(n: int, parts: int) -> List[slice]:
     """Split ``range(n)`` into ``parts`` contiguous slices of near-equal length (the first ones longer)."""
     if not (1 <= parts <= n):
         raise ValueError(f"tiles: expected between 1 and {n} tiles along an axis of {n} samples, got {parts}")
     edges = [(n * k) // parts for k in range(parts + 1)]
     return [slice(edges[k], edges[k + 1]) for k in range(parts)]
-
-
-BACKENDS: Dict[str, Callable[..., Backend]] = {}
-_instances: Dict[str, Backend] = {}
-
-
-def register_backend(name: str, factory: Callable[..., Backend]) -> None:
-    """Make ``factory()`` available as ``backend=name`` (and ``factory(option)`` as ``name:option``)."""
-    BACKENDS[name] = factory
-
-
-def available_backends() -> Tuple[str, ...]:
-    """Names accepted by ``backend=``, besides ``"auto"``."""
-    return tuple(BACKENDS)
-
-
-def get_backend(backend) -> Backend:
-    """Resolve ``backend`` (a name, ``"auto"`` or a :class:`Backend` instance) to an instance."""
-    if isinstance(backend, Backend):
-        return backend
-    if not isinstance(backend, str):
-        raise TypeError(f"backend: expected a backend name or a Backend, got {type(backend).__name__}")
-    if backend == "auto":
-        return _auto()
-    name = backend
-    base, _, option = name.partition(":")
-    if base not in BACKENDS:
-        raise ValueError(f"backend: unknown backend {backend!r}; available: {', '.join(('auto',) + available_backends())}"
-                         " (opencl takes a device: 'opencl:<platform or device name>')")
-    if name not in _instances:
-        _instances[name] = BACKENDS[base](option) if option else BACKENDS[base]()
-    return _instances[name]
-
-
-def _auto() -> Backend:
-    """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, numpy."""
-    if "auto" not in _instances:
-        import ctypes.util
-
-        choice = None
-        # Without an NVIDIA driver library, do not even initialise Warp (it would only say so).
-        names = ("warp-cuda", "opencl:gpu", "opencl") if ctypes.util.find_library("cuda") else ("opencl:gpu", "opencl")
-        for name in names:
-            try:
-                choice = get_backend(name)
-                break
-            except Exception:  # noqa: BLE001 - a backend that cannot start here is simply skipped
-                continue
-        _instances["auto"] = choice if choice is not None else get_backend("numpy")
-    return _instances["auto"]
-
-
-def _register_builtin() -> None:
-    from .reference.backend import NumpyBackend
-
-    register_backend("numpy", NumpyBackend)
-
-    def opencl(device=None):
-        from .opencl.backend import OpenCLBackend  # pyopencl is imported only when asked for
-
-        return OpenCLBackend(device)
-
-    register_backend("opencl", opencl)
-
-    def warp_cpu(option=None):
-        from .warp.backend import warp_cpu as make  # warp is imported only when asked for
-
-        return make(option)
-
-    def warp_cuda(option=None):
-        from .warp.backend import warp_cuda as make
-
-        return make(option)
-
-    register_backend("warp-cpu", warp_cpu)
-    register_backend("warp-cuda", warp_cuda)
-
-    def fixed(option=None):
-        # the integer model: "fixed", "fixed:B", "fixed:B,W" or "fixed:name=value,..." (lfkernels.fixed.parse_option)
-        from .fixed.backend import FixedBackend, parse_option
-
-        return FixedBackend(**parse_option(option)) if option else FixedBackend()
-
-    register_backend("fixed", fixed)
-
-
-_register_builtin()

@@ -101,7 +101,7 @@ def _timed(fn: Callable[[], object], sync: Callable[[], None], repeat: int):
 def _stage_fns(be, L0, L1, K):
     """``(used rays, {stage: timed call})``. Every stage after ``upload`` starts from frames already
     in the backend's memory (:func:`lfkernels.to_device`), as a camera pipeline that keeps them there."""
-    from .backend import to_device
+    from .backends import to_device
     from .pipeline import detect_change, estimate_motion, prepare_frames
     from .reference.normal import solve
 
@@ -158,7 +158,7 @@ def _opencv_fn(L0, L1):
 def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 5, opencv: bool = True,
         progress: bool = True) -> List[dict]:
     """Measure and return one record per backend × stage × size (module docstring)."""
-    from .backend import get_backend
+    from .backends import get_backend
 
     try:
         from tqdm import tqdm
@@ -177,7 +177,7 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     bad = set(stages) - set(STAGES)
     if bad:
         raise ValueError(f"--stages: unknown stage(s) {sorted(bad)}; expected {', '.join(STAGES)}")
-    from .backend import available_backends
+    from .backends import available_backends
 
     unknown = [b for b in backends if not isinstance(b, str) or (b != "auto" and b.partition(":")[0]
                                                                   not in available_backends())]
@@ -308,7 +308,7 @@ def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Opti
 def main(argv: Optional[List[str]] = None) -> int:
     """``lfkernels bench`` / ``python -m perf``: 0 measured, 2 a usage error (one line on stderr: an unknown
     size, stage or backend, no requested backend that starts here, an --out that is not a folder)."""
-    from .cli import ArgumentParser, check_out_dir, make_out_dir
+    from ._cliargs import ArgumentParser, check_out_dir, make_out_dir
 
     ap = ArgumentParser(prog="lfkernels bench", description="Benchmark every stage and the pipeline, "
                         "referenced to the copy-bandwidth roofline of each backend (also python -m perf).")

@@ -23,6 +23,7 @@ from typing import List, Optional
 import numpy as np
 
 from . import __version__
+from ._cliargs import ArgumentParser, check_out_dir, check_out_file, make_out_dir, report_error
 
 __all__ = ["main"]
 
@@ -36,7 +37,7 @@ def _fmt_twist(x) -> str:
 
 
 def _backend_choices() -> List[str]:
-    from .backend import available_backends
+    from .backends import available_backends
 
     return ["auto", *available_backends()]
 
@@ -48,13 +49,6 @@ def _print_power_table(rows, out) -> None:
 
 
 # ------------------------------------------------------------------------------------------- checks
-class ArgumentParser(argparse.ArgumentParser):
-    """argparse with errors on one line, ``PROG: error: MESSAGE (see PROG --help)``, exit code 2."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
 def _arg_message(exc: BaseException, name: str, prefixes=()) -> str:
     """``exc``'s message with the library's argument name (``backend: ``, ``path: ``...) replaced by ``name``."""
     msg = str(exc)
@@ -67,61 +61,12 @@ def _arg_message(exc: BaseException, name: str, prefixes=()) -> str:
 
 def _get_backend(name: str):
     """The light-field backend of ``--backend`` (a bad name fails before any work, naming ``--backend``)."""
-    from .backend import get_backend
+    from .backends import get_backend
 
     try:
         return get_backend(name)
     except (ValueError, TypeError, RuntimeError, OSError, ImportError) as exc:
         raise ValueError(_arg_message(exc, "--backend", ("backend", f"backend {name!r}"))) from None
-
-
-def _writable_parent(p: Path, arg: str) -> None:
-    """Refuse an output path whose nearest existing ancestor is not a writable folder."""
-    q = p.absolute().parent
-    while not q.exists():
-        q = q.parent
-    if not q.is_dir():
-        raise ValueError(f"{arg}: cannot create {p}: {q} is not a folder")
-    if not os.access(q, os.W_OK | os.X_OK):
-        raise ValueError(f"{arg}: cannot create {p}: {q} is not writable")
-
-
-def check_out_dir(path, arg: str = "--out", create: bool = False) -> Path:
-    """An output folder, checked before any work: it is a folder, or it can be created (files of the
-    command's own names inside it are replaced); ``create``: create it now."""
-    p = Path(path)
-    if p.exists():
-        if not p.is_dir():
-            raise ValueError(f"{arg}: {p} exists and is not a folder (give a folder for the outputs)")
-        if not os.access(p, os.W_OK | os.X_OK):
-            raise ValueError(f"{arg}: {p} is not writable")
-        return p
-    _writable_parent(p, arg)
-    return make_out_dir(p, arg) if create else p
-
-
-def make_out_dir(path, arg: str = "--out") -> Path:
-    """Create the output folder ``path`` (and its parents); a file-system error names ``arg``."""
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"{arg}: cannot create {p}: {exc.strerror or exc}") from None
-    return p
-
-
-def check_out_file(path, arg: str = "--out", overwrite: bool = False) -> Path:
-    """An output file, checked before any work: not a folder, not an existing file unless ``overwrite``,
-    in a folder that exists or can be created."""
-    p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{arg}: {p} is a folder; give a file name")
-    if p.exists() and not overwrite:
-        raise ValueError(f"{arg}: {p} exists; pass --overwrite to replace it")
-    if p.exists() and not os.access(p, os.W_OK):
-        raise ValueError(f"{arg}: {p} is not writable")
-    _writable_parent(p, arg)
-    return p
 
 
 def _number(lo=None, *, lo_open: bool = False):
@@ -369,7 +314,7 @@ def cmd_tof_odometry(args) -> int:
     from .tof.camera import MAX_METRIC_DEPTH
     from .tof.trajectory import pose_error, track
 
-    from .tof.stages import get_tof_stages
+    from .backends import get_tof_stages
 
     folder = Path(args.dir)
     if not folder.is_dir():
@@ -682,14 +627,6 @@ def build_parser() -> argparse.ArgumentParser:
 #: Errors of bad input and of the environment (a missing file, an unknown backend, a backend that cannot
 #: start): reported on one line, as a usage error. Anything else is a bug and keeps its traceback.
 USAGE_ERRORS = (ValueError, TypeError, OSError, RuntimeError)
-
-
-def report_error(command: str, exc: BaseException) -> int:
-    """Print ``lfkernels COMMAND: error: MESSAGE`` (one line) to stderr and return 2."""
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    msg = " ".join(lines) or type(exc).__name__
-    print(f"lfkernels {command}: error: {msg}", file=sys.stderr)
-    return 2
 
 
 def _guarded(command: str, fn, *args) -> int:

@@ -76,7 +76,8 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from . import _options as _opt
-from .backend import GRADIENTS, get_backend, tile_slices
+from .backend import GRADIENTS, tile_slices
+from .backends import get_backend
 from .device import band_tables, geometry_tables
 from .lightfield import Intrinsics
 from .reference.constraint import constraint_columns
@@ -1494,7 +1495,7 @@ def _finite(text: str) -> float:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from .cli import ArgumentParser
+    from ._cliargs import ArgumentParser
 
     p = ArgumentParser(
         prog="lfkernels golden",
@@ -1541,7 +1542,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                 p.error("--input-range goes with --fixed")
             T, S = args.views
             V, U = args.size
-            from .cli import check_out_dir
+            from ._cliargs import check_out_dir
 
             check_out_dir(args.out)
             fixed = None if args.fixed is None else _fixed_backend(args.fixed, args.input_range)
@@ -1569,7 +1570,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             args.backend = "fixed"
         results = check_golden(args.check, args.backend)
     except (ValueError, TypeError, OSError, RuntimeError) as exc:
-        from .cli import report_error
+        from ._cliargs import report_error
 
         return report_error("golden", exc)
     print(format_results(results, f"golden check of {args.check} on backend {args.backend}"))

@@ -24,7 +24,8 @@ from typing import List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from . import _options as opt
-from .backend import Backend, DeviceArray, Frames, get_backend
+from .backend import Backend, DeviceArray, Frames
+from .backends import get_backend
 from .lightfield import Intrinsics, check_same
 from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank

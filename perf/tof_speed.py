@@ -33,7 +33,7 @@ if str(ROOT) not in sys.path:
 
 from lfkernels import tof  # noqa: E402
 from lfkernels.tof import odometry  # noqa: E402
-from lfkernels.tof.stages import get_tof_stages  # noqa: E402
+from lfkernels.backends import get_tof_stages  # noqa: E402
 
 MODES = {"robust": {"robust": True}, "plain": {"robust": False}, "one-shot": {"one_shot": True}}
 

@@ -68,7 +68,7 @@ def test_plane_sweep_large_disparity():
 
 def test_plane_opencl_matches_numpy():
     pytest.importorskip("pyopencl")
-    from lfkernels.backend import get_backend
+    from lfkernels.backends import get_backend
 
     try:
         get_backend("opencl")

@@ -53,7 +53,7 @@ def _starts(kind: str, name: str) -> Optional[str]:
         if kind == "lf":
             lfk.get_backend(name)
         else:
-            from lfkernels.tof.stages import get_tof_stages
+            from lfkernels.backends import get_tof_stages
 
             get_tof_stages(name)
     except Exception as exc:  # noqa: BLE001 - any failure to start means "not here"

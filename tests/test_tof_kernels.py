@@ -16,7 +16,8 @@ from lfkernels.reference.filters import central_difference, farid_simoncelli_5, 
 from lfkernels.reference.normal import pack
 from lfkernels.tof.camera import check_rgbd_pair
 from lfkernels.tof.odometry import range_sigma
-from lfkernels.tof.stages import NumpyToF, get_tof_stages
+from lfkernels.backends import get_tof_stages
+from lfkernels.tof.stages import NumpyToF
 
 pytest.importorskip("pyopencl")
 

@@ -19,7 +19,7 @@ import pytest
 from lfkernels import tof
 from lfkernels.tof import odometry, trajectory
 from lfkernels.tof.camera import INTENSITY_OCTAVES, as_intensity, intensity_shift, scaled_intensity
-from lfkernels.tof.stages import get_tof_stages
+from lfkernels.backends import get_tof_stages
 
 TWIST_ATOL = 5e-6
 BACKENDS = ["numpy", "opencl", "warp-cpu", "warp-cuda"]     # those that do not start here are skipped

@@ -26,7 +26,8 @@ from lfkernels.reference.normal import pack
 from lfkernels.tof import deconvolution as dc
 from lfkernels.tof.camera import check_rgbd_pair
 from lfkernels.tof.odometry import range_sigma
-from lfkernels.tof.stages import NumpyToF, get_tof_stages
+from lfkernels.backends import get_tof_stages
+from lfkernels.tof.stages import NumpyToF
 
 pytest.importorskip("warp")
 

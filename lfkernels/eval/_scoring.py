@@ -16,7 +16,8 @@ from typing import Sequence, Tuple
 
 import numpy as np
 
-from ..backend import Backend, get_backend
+from ..backend import Backend
+from ..backends import get_backend
 from ..lightfield import Intrinsics
 from ..synth import Scene, trace
 

@@ -209,7 +209,7 @@ def twist_check(est: np.ndarray, truth: np.ndarray, focal_px: float) -> dict:
 # ------------------------------------------------------------------------------ experiment
 def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     """The dB table on the built-in scenes and the real view-shift pairs; ``apparent_motion.png``."""
-    from ..backend import get_backend
+    from ..backends import get_backend
 
     out = Path(out)
     be = get_backend(backend)

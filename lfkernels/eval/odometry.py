@@ -174,7 +174,7 @@ def _videos(quick: bool) -> List[dict]:
 def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     """Odometry on the normal (and, full mode, a large-motion) video; ``odometry.png``."""
     from .. import synth
-    from ..backend import get_backend
+    from ..backends import get_backend
     from ..pipeline import estimate_motion
 
     out = Path(out)

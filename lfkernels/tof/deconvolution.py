@@ -255,36 +255,19 @@ def _rl_planes(planes, psf, op: _Operator, iterations: int, eps: float, backend)
     The planes are divided by their largest value first and the result multiplied by it (RL commutes
     with scaling the data), so ``eps`` is relative to that value and the float32 kernels see data of
     magnitude 1 whatever the data's scale."""
-    name = "numpy" if backend is None else backend
-    base = name.partition(":")[0] if isinstance(name, str) else None
-    if base not in ("numpy", "opencl", "warp-cpu", "warp-cuda"):
-        raise ValueError(f"backend: expected 'numpy', 'opencl[:device]', 'warp-cpu' or 'warp-cuda[:N]', "
-                         f"got {backend!r}")
+    from ..backends import get_deconvolution
+
+    run = get_deconvolution(backend)       # checks the name and starts the backend, before any work
     peak = max(float(np.max(p)) for p in planes)
     peak = peak if peak > 0 else 1.0       # all zero: nothing to scale (RL keeps zeros)
-    out = _rl_unit([p / peak for p in planes], psf, op, iterations, eps, backend, name, base)
-    return [peak * f for f in out]
-
-
-def _rl_unit(planes, psf, op, iterations, eps, backend, name, base) -> list:
-    """RL of planes of largest value 1 on the backend ``name`` (its base name ``base``)."""
-    if name == "numpy":
-        return [_rl(p, op, iterations, eps) for p in planes]
-    from ..backend import get_backend
-
-    if base == "opencl":
-        from ..opencl.deconv import richardson_lucy_planes
-
-        be = get_backend(name)
+    unit = [p / peak for p in planes]
+    if run is None:                        # the float64 FFT reference
+        out = [_rl(p, op, iterations, eps) for p in unit]
     else:
-        try:
-            be = get_backend(name)
-        except RuntimeError as exc:   # e.g. warp-cuda without a CUDA device: an unusable value here
-            raise ValueError(f"backend: {name!r} does not start here: {exc}") from None
-        from ..warp.deconv import richardson_lucy_planes
-    kernels = psf.kernels if isinstance(psf, RadialPSF) else [_check_psf(psf)]
-    alpha = op.alpha if isinstance(psf, RadialPSF) else None
-    return list(richardson_lucy_planes(be, np.stack(planes), kernels, alpha, iterations, eps))
+        kernels = psf.kernels if isinstance(psf, RadialPSF) else [_check_psf(psf)]
+        alpha = op.alpha if isinstance(psf, RadialPSF) else None
+        out = list(run(np.stack(unit), kernels, alpha, iterations, eps))
+    return [peak * f for f in out]
 
 
 def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, *,

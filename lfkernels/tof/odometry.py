@@ -88,7 +88,8 @@ from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
 from .camera import as_depth, check_intrinsics, check_shape, intensity_shift, scaled_intensity
 from .rows import constraint_rows, point_gradients
-from .stages import ToFStages, _channel_slots, get_tof_stages, model_sigma
+from ..backends import get_tof_stages
+from .stages import ToFStages, _channel_slots, model_sigma
 
 __all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "MAX_MISFIT", "Odometry", "ToFQuality", "RGBDFrame", "estimate_motion", "estimate_frames",
            "prepare_frame", "point_gradients", "constraint_rows", "range_sigma"]

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from ._image import bilinear, downsample_depth, downsample_intensity, image_grad
 from .camera import backproject, project, scale_intrinsics
 from .rows import constraint_rows
 
-__all__ = ["ToFStages", "NumpyToF", "get_tof_stages", "TOF_BACKENDS", "SNAP_PX", "snap", "tile_rects", "tiny_scale",
+__all__ = ["ToFStages", "NumpyToF", "SNAP_PX", "snap", "tile_rects", "tiny_scale",
            "weight_params", "model_sigma"]
 
 #: Warped coordinates within this many pixels of an integer are taken as that integer. At zero
@@ -417,42 +417,3 @@ def weight_params(slots: Sequence[int], scales: Sequence[float], tiny, kind: Opt
 def _channel_slots(channels: str) -> List[int]:
     """Slot (0 intensity, 1 range) of each channel of a linearisation, in order."""
     return [0, 1] if channels == "both" else ([0] if channels == "intensity" else [1])
-
-
-#: ``backend=`` names of :func:`get_tof_stages` (``"opencl:<device>"`` picks an OpenCL device,
-#: ``"warp-cuda:N"`` a CUDA device).
-TOF_BACKENDS = ("numpy", "opencl", "warp-cpu", "warp-cuda")
-_stages: Dict[str, ToFStages] = {}
-
-
-def get_tof_stages(backend: Union[str, ToFStages, None]) -> ToFStages:
-    """The stages of ``backend``: ``"numpy"`` (default, None), ``"opencl[:device]"``, ``"warp-cpu"``,
-    ``"warp-cuda[:N]"``, or an instance."""
-    if isinstance(backend, ToFStages):
-        return backend
-    name = "numpy" if backend is None else backend
-    if not isinstance(name, str):
-        raise TypeError(f"backend: expected a backend name or ToFStages, got {type(backend).__name__}")
-    base = name.partition(":")[0]
-    if base not in TOF_BACKENDS:
-        raise ValueError(f"backend: the ToF stages run on {TOF_BACKENDS} (opencl takes a device: "
-                         f"'opencl:<name>', warp-cuda an ordinal: 'warp-cuda:1'), got {backend!r}")
-    if name not in _stages:
-        if base == "numpy":
-            _stages[name] = NumpyToF()
-        elif base.startswith("warp"):
-            from ..backend import get_backend
-
-            try:
-                be = get_backend(name)
-            except RuntimeError as exc:   # e.g. warp-cuda without a CUDA device: an unusable value here
-                raise ValueError(f"backend: {name!r} does not start here: {exc}") from None
-            from ..warp.tof import WarpToF  # warp only when asked for
-
-            _stages[name] = WarpToF(be)
-        else:
-            from ..backend import get_backend
-            from ..opencl.tof import OpenCLToF  # pyopencl only when asked for
-
-            _stages[name] = OpenCLToF(get_backend(name))
-    return _stages[name]

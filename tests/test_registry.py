@@ -1,0 +1,109 @@
+"""The backend registry (lfkernels.backends): one registration serves every stage family.
+
+A toy backend built from the NumPy implementations is registered with light-field, ToF and
+Richardson–Lucy factories and must give the NumPy results bit for bit (RL to float64 round-off: its
+kernels arrive normalised a second time). The package's import graph has no cycle.
+"""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lfkernels as lfk
+from conftest import scene
+from lfkernels import backends, tof
+from lfkernels.reference.backend import NumpyBackend
+from lfkernels.tof import deconvolution as dc
+from lfkernels.tof.stages import NumpyToF, ToFStages
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class ToyBackend(NumpyBackend):
+    name = "toy"
+
+
+class ToyToF(NumpyToF):
+    def __init__(self, be):
+        super().__init__()
+        self.be = be
+
+
+def toy_rl(be):
+    assert isinstance(be, ToyBackend)
+
+    def run(planes, kernels, alpha, iterations, eps):
+        assert alpha is None and len(kernels) == 1
+        return [dc.richardson_lucy(p, kernels[0], iterations, eps=eps) for p in planes]
+
+    return run
+
+
+@pytest.fixture
+def toy():
+    lfk.register_backend("toy", ToyBackend, tof=ToyToF, deconvolution=toy_rl)
+    try:
+        yield "toy"
+    finally:
+        for table in (backends.BACKENDS, backends.TOF_FACTORIES, backends.DECONVOLUTION_FACTORIES):
+            table.pop("toy", None)
+        for cache in (backends._instances, backends._tof_instances):
+            cache.pop("toy", None)
+
+
+def test_toy_backend_serves_every_family(toy):
+    assert toy in lfk.available_backends()
+    assert toy in lfk.available_backends("tof") and toy in lfk.available_backends("deconvolution")
+    be = lfk.get_backend(toy)
+    assert isinstance(be, ToyBackend) and lfk.get_backend(toy) is be
+
+    # light field
+    c = scene("two-planes", "mixed")
+    a = lfk.estimate_motion(c.L0, c.L1, c.intrinsics, backend="numpy")
+    b = lfk.estimate_motion(c.L0, c.L1, c.intrinsics, backend=toy)
+    assert np.array_equal(a.twist, b.twist)
+
+    # ToF: the stages get the toy light-field backend as their device context
+    st = backends.get_tof_stages(toy)
+    assert isinstance(st, ToyToF) and st.be is be and backends.get_tof_stages(toy) is st
+    r = tof.make_rgbd_scene(object_fraction=0.1, range_noise=1.425e-3, intensity_noise=0.005, seed=3)
+    pa = tof.estimate_motion(r.I0, r.Z0, r.I1, r.Z1, r.K, levels=2, iterations=3).pose
+    pb = tof.estimate_motion(r.I0, r.Z0, r.I1, r.Z1, r.K, levels=2, iterations=3, backend=toy).pose
+    assert all(np.array_equal(x, y) for x, y in zip(pa, pb))
+
+    # Richardson–Lucy
+    g = dc.blur(np.abs(np.random.default_rng(0).normal(size=(24, 20))) + 0.1, dc.gaussian_psf(1.0))
+    fa = dc.richardson_lucy(g, dc.gaussian_psf(1.0), 8)
+    fb = dc.richardson_lucy(g, dc.gaussian_psf(1.0), 8, backend=toy)
+    assert np.allclose(fa, fb, rtol=1e-12, atol=0)
+
+
+def test_families_left_out_are_refused(toy):
+    lfk.register_backend("toy", ToyBackend)          # light field only: re-registering replaces the families
+    assert toy in lfk.available_backends() and toy not in lfk.available_backends("tof")
+    with pytest.raises(ValueError, match="the ToF stages run on"):
+        backends.get_tof_stages(toy)
+    with pytest.raises(ValueError, match="backend: expected 'numpy'"):
+        dc.richardson_lucy(np.ones((8, 8)), dc.gaussian_psf(1.0), 2, backend=toy)
+
+
+def test_builtin_families():
+    assert lfk.available_backends() == ("numpy", "opencl", "warp-cpu", "warp-cuda", "fixed")
+    assert lfk.available_backends("tof") == ("numpy", "opencl", "warp-cpu", "warp-cuda")
+    assert lfk.available_backends("deconvolution") == ("numpy", "opencl", "warp-cpu", "warp-cuda")
+    assert backends.get_deconvolution(None) is None and backends.get_deconvolution("numpy") is None
+    st = backends.get_tof_stages(None)
+    assert isinstance(st, NumpyToF) and isinstance(st, ToFStages) and backends.get_tof_stages("numpy") is st
+    with pytest.raises(ValueError, match="the ToF stages run on"):
+        backends.get_tof_stages("fixed")
+    with pytest.raises(ValueError, match="family"):
+        lfk.available_backends("depth")
+
+
+def test_no_import_cycles():
+    out = subprocess.run([sys.executable, str(ROOT / "tools" / "import_cycles.py")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert out.stdout.startswith("import cycles: none")
