@@ -17,8 +17,8 @@ Submodules: :mod:`lfkernels.reference` (NumPy float64 golden model of every stag
 
 from .backend import Backend, DeviceArray
 from .backends import available_backends, get_backend, register_backend, to_device
-from .lightfield import Intrinsics, RayCoordinates, as_lightfield
 from .depth import DisparityEstimate, disparity_from_gradients
+from .lightfield import Intrinsics, RayCoordinates, as_lightfield
 from .pipeline import ChangeDetection, IllPosedWarning, MotionEstimate, detect_change, estimate_motion
 from .reference.constraint import TWIST_NAMES
 from .reference.filters import FilterBank, FilterPair, make_filter_bank
@@ -27,7 +27,8 @@ from .render import render_components, render_motion, render_static
 __version__ = "0.1.0"
 
 __all__ = [
-    "Backend", "ChangeDetection", "DeviceArray", "DisparityEstimate", "disparity_from_gradients", "FilterBank", "FilterPair", "IllPosedWarning", "Intrinsics", "MotionEstimate",
+    "Backend", "ChangeDetection", "DeviceArray", "DisparityEstimate", "disparity_from_gradients", "FilterBank",
+    "FilterPair", "IllPosedWarning", "Intrinsics", "MotionEstimate",
     "RayCoordinates", "TWIST_NAMES", "as_lightfield", "available_backends", "detect_change", "estimate_motion",
     "get_backend", "make_filter_bank", "register_backend", "render_components", "render_motion", "render_static",
     "to_device",

@@ -81,7 +81,8 @@ def get_backend(backend) -> Backend:
     name = backend
     base, _, option = name.partition(":")
     if base not in BACKENDS:
-        raise ValueError(f"backend: unknown backend {backend!r}; available: {', '.join(('auto',) + available_backends())}"
+        raise ValueError(f"backend: unknown backend {backend!r}; "
+                         f"available: {', '.join(('auto',) + available_backends())}"
                          " (opencl takes a device: 'opencl:<platform or device name>')")
     if name not in _instances:
         _instances[name] = BACKENDS[base](option) if option else BACKENDS[base]()

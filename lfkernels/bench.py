@@ -263,7 +263,8 @@ def _cv_version() -> str:
 
 def markdown(records: List[dict]) -> str:
     """One row per record."""
-    lines = ["| backend | size | stage | median s (min–max) | first call s | Mrays/s | pairs/s | GB/s | copy GB/s | % roofline |",
+    lines = ["| backend | size | stage | median s (min–max) | first call s | Mrays/s | pairs/s | GB/s "
+             "| copy GB/s | % roofline |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         pairs = f"{r['pairs_per_s']:.2f}" if r["pairs_per_s"] else ""
@@ -293,7 +294,8 @@ def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Opti
         x = [r["samples"] for r in rs]
         line, = ax.plot(x, [r["rays_per_s"] for r in rs], "o-", label=b)
         roof = [r["copy_gbps"] * 1e9 / BYTES_PER_SAMPLE[stage] for r in rs]
-        ax.plot(x, roof, "--", color=line.get_color(), alpha=0.6, label=f"{b} roofline (copy BW / {BYTES_PER_SAMPLE[stage]} B)")
+        ax.plot(x, roof, "--", color=line.get_color(), alpha=0.6,
+                label=f"{b} roofline (copy BW / {BYTES_PER_SAMPLE[stage]} B)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("light-field samples per frame")

@@ -1,4 +1,5 @@
-"""The ``lfkernels`` command line: ``demo``, ``detect``, ``bench``, ``eval``, ``golden``, ``tof-odometry``, ``tof-demo``.
+"""The ``lfkernels`` command line: ``demo``, ``detect``, ``bench``, ``eval``, ``golden``, ``tof-odometry``,
+``tof-demo``.
 
 Run ``lfkernels COMMAND --help`` for each command's options.
 
@@ -310,11 +311,10 @@ def _parse_intrinsics(text: str) -> np.ndarray:
 
 
 def cmd_tof_odometry(args) -> int:
+    from .backends import get_tof_stages
     from .tof import io
     from .tof.camera import MAX_METRIC_DEPTH
     from .tof.trajectory import pose_error, track
-
-    from .backends import get_tof_stages
 
     folder = Path(args.dir)
     if not folder.is_dir():
@@ -611,7 +611,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run an experiment of the evaluation suite (or all of them), writing a markdown "
                        "report, its numbers (JSON) and PNG plots into --out; 'all' adds an index README.md. "
                        "Experiments: " + ", ".join(EXPERIMENTS) + ".")
-    e.add_argument("name", choices=["all", *EXPERIMENTS], metavar="NAME", help="all, or one of: " + ", ".join(EXPERIMENTS))
+    e.add_argument("name", choices=["all", *EXPERIMENTS], metavar="NAME",
+                   help="all, or one of: " + ", ".join(EXPERIMENTS))
     e.add_argument("--out", default="lfkernels-eval", help="output folder (default: ./lfkernels-eval)")
     e.add_argument("--quick", action="store_true", help="small scenes and few samples: seconds (the CI mode)")
     e.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())}; default auto")

@@ -180,7 +180,8 @@ def _block_rectified(H: np.ndarray) -> bool:
     return bool(np.all((H[:4, :4] == 0) | allowed))
 
 
-def shear(L: np.ndarray, offset: Union[float, np.ndarray], rho: float = 1.0, interpolation: str = "cubic") -> np.ndarray:
+def shear(L: np.ndarray, offset: Union[float, np.ndarray], rho: float = 1.0,
+          interpolation: str = "cubic") -> np.ndarray:
     """Refocus a light field: ``L'(j, i, l, k) = L(j, i, l − ρ d₀ (j − j_c), k − d₀ (i − i_c))``.
 
     ``offset`` is a scalar disparity ``d₀`` (pixels per view step) or a (V, U) map of the centre view

@@ -3,7 +3,8 @@
 Kernels receive the geometry as two small float32 tables — ``G = H4^{-T}`` (chain rule, 16 values)
 and the first four rows of ``H`` (ray coordinates, 20 values) — plus ``D`` and ``1/D``, so that no
 kernel divides. Gradient filtering uses the reference's 1D filters as banded matrices with the
-border extension folded in (:func:`band_tables`), in two 2D passes (views, then pixels). The MAD scale is found by histogram selection (:func:`select_rank`), which
+border extension folded in (:func:`band_tables`), in two 2D passes (views, then pixels).
+The MAD scale is found by histogram selection (:func:`select_rank`), which
 needs only bin counts from the device.
 """
 

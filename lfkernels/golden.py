@@ -1352,9 +1352,8 @@ def check_golden(directory, backend) -> List[StageResult]:
         not a golden directory of this library (:class:`GoldenError`: no or invalid manifest, an
         entry missing or of the wrong shape, other comparison rules, an edited tolerance).
     """
-    from .pipeline import prepare_frames
-
     from .fixed.backend import FixedBackend
+    from .pipeline import prepare_frames
 
     be = get_backend(backend)  # an unknown name fails here, before any file is read
     d = Path(directory)

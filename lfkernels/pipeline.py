@@ -208,7 +208,8 @@ def _margin_values(margin) -> List[int]:
     try:
         vals = [opt.integer("margin", x, 0) for x in items]
     except (TypeError, ValueError):
-        raise ValueError(f"margin: expected None or one or four non-negative integers (t, s, v, u), got {margin!r}") from None
+        raise ValueError("margin: expected None or one or four non-negative integers (t, s, v, u), "
+                         f"got {margin!r}") from None
     return vals * 4 if len(vals) == 1 else vals
 
 
@@ -489,7 +490,8 @@ def _prior(weights, frames: Frames) -> Optional[np.ndarray]:
     try:
         w = np.broadcast_to(w, frames.shape)
     except ValueError:
-        raise ValueError(f"weights: expected shape {frames.shape[:4]} or {frames.shape}, got {np.shape(weights)}") from None
+        raise ValueError(f"weights: expected shape {frames.shape[:4]} or {frames.shape}, "
+                         f"got {np.shape(weights)}") from None
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError("weights: expected finite non-negative values")
     top = float(w.max()) if w.size else 0.0

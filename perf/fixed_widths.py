@@ -122,7 +122,8 @@ def sweep_table(b: Bench, name: str, values) -> str:
 
 
 def smallest_alone(b: Bench, name: str) -> int:
-    """The smallest value of ``name`` (others at defaults) below which some scene fails, searched down from the default."""
+    """The smallest value of ``name`` (others at defaults) below which some scene fails, searched down
+    from the default."""
     v = DEFAULTS[name]
     while v - 1 >= FLOOR[name] and b.ok(**{name: v - 1}):
         v -= 1
@@ -193,7 +194,8 @@ def main(argv=None) -> int:
         rows.append([label] + [pct(b.err(n, **cfg)) for n in b.cases] + [pct(b.err(n, robust=True, **cfg))
                                                                             for n in b.cases])
     parts += [table(["configuration"] + [f"{n} plain" for n in b.cases] + [f"{n} robust" for n in b.cases], rows),
-              "", "(robust: IRLS with Cauchy weights against the float64 IRLS estimate; weight_bits at its default)", ""]
+              "", "(robust: IRLS with Cauchy weights against the float64 IRLS estimate; weight_bits at its default)",
+              ""]
     runs = b.runs
     for text in args.also_shapes:
         shape = tuple(int(x) for x in text.lower().split("x"))

@@ -42,7 +42,8 @@ def main(backends):
                 continue
             r = json.loads(p.stdout.strip().splitlines()[-1])
             print(f"| {name} | {'robust' if r['robust'] else 'plain'} | {r['pair_bytes'] / 2**20:.0f} MiB | "
-                  f"{r['peak_extra_bytes'] / 2**20:.0f} MiB ({r['peak_extra_bytes'] / r['pair_bytes']:.1f}× the pair) |",
+                  f"{r['peak_extra_bytes'] / 2**20:.0f} MiB "
+                  f"({r['peak_extra_bytes'] / r['pair_bytes']:.1f}× the pair) |",
                   flush=True)
 
 

@@ -24,7 +24,8 @@ from lfkernels.pipeline import prepare_frames
 ACCUMULATE = "        accumulate(acc, a, (double)ww, (double)Ltau[n]);"
 VARIANTS = {
     "scalar path (ROWS_SIMD=0)": ACCUMULATE,
-    "scalar: loads + rows, one float64 sum": "        acc[0] += (double)(ww * (a[0] + a[1] + a[2] + a[3] + a[4] + a[5]) + Ltau[n]);",
+    "scalar: loads + rows, one float64 sum": (
+        "        acc[0] += (double)(ww * (a[0] + a[1] + a[2] + a[3] + a[4] + a[5]) + Ltau[n]);"),
     "scalar: 28 float32 products, f64 sums": (
         "        { const float wf = ww; int qq = 0; for (int p = 0; p < 6; ++p) for (int m = p; m < 6; ++m) "
         "acc[qq++] += (double)(wf * a[p] * a[m]); for (int p = 0; p < 6; ++p) acc[21 + p] += (double)(wf * a[p] * "
@@ -64,7 +65,8 @@ def main() -> None:
     built = be.k["normal_partials"]
     try:
         for name, line in VARIANTS.items():
-            be.k["normal_partials"] = cl.Program(be.ctx, src.replace(ACCUMULATE, line)).build(options=opts).normal_partials
+            be.k["normal_partials"] = (cl.Program(be.ctx, src.replace(ACCUMULATE, line))
+                                       .build(options=opts).normal_partials)
             t = median_ms()
             print(f"{name:36s} {t:7.1f} ms  {100 * nbytes / (t * 1e-3) / bw:5.1f} % of roofline")
     finally:

@@ -12,7 +12,8 @@ one-shot. Reported: the median and minimum of ``--repeat`` calls after one untim
 builds), the translation error against the ground truth, and the twist difference from the first
 backend's. ``--stages`` then times each stage of one more run per mode, the device synchronised after
 every stage call (so the stages do not overlap and their sum exceeds the plain wall time): where an
-estimate's time goes. ``--finest-level 1`` runs every mode with ``finest_level=1`` (half resolution). The comparison with OpenCV (same pairs, accuracy tables) is ``perf/tof_compare.py``.
+estimate's time goes. ``--finest-level 1`` runs every mode with ``finest_level=1`` (half resolution). The
+comparison with OpenCV (same pairs, accuracy tables) is ``perf/tof_compare.py``.
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from lfkernels import tof  # noqa: E402
-from lfkernels.tof import odometry  # noqa: E402
 from lfkernels.backends import get_tof_stages  # noqa: E402
+from lfkernels.tof import odometry  # noqa: E402
 
 MODES = {"robust": {"robust": True}, "plain": {"robust": False}, "one-shot": {"one_shot": True}}
 
@@ -83,10 +84,12 @@ def main(argv=None) -> int:
             err = 1e3 * float(np.linalg.norm(est.twist[:3] - c.twist[:3]))
             ref.setdefault(mode, est.twist)
             diff = 1e3 * float(np.abs(est.twist[:3] - ref[mode][:3]).max())
-            rec = {"backend": be, "mode": mode, "shape": [H, W], "finest_level": args.finest_level, "median_s": float(np.median(ts)),
+            rec = {"backend": be, "mode": mode, "shape": [H, W], "finest_level": args.finest_level,
+                   "median_s": float(np.median(ts)),
                    "min_s": float(np.min(ts)), "t_err_mm": err, "diff_vs_first_mm": diff, "ok": bool(est.ok)}
             records.append(rec)
-            print(f"| {be} | {mode} | {1e3 * rec['median_s']:.1f} | {1e3 * rec['min_s']:.1f} | {err:.3f} | {diff:.2e} |")
+            print(f"| {be} | {mode} | {1e3 * rec['median_s']:.1f} | {1e3 * rec['min_s']:.1f} "
+                  f"| {err:.3f} | {diff:.2e} |")
     if args.stages:
         print("\nstages (synchronised after each call; ms per estimate, calls in brackets):")
         for be in args.backends:

@@ -6,7 +6,8 @@ backend; CUDA skips cleanly without a GPU, Warp-CPU and PoCL always run.
 Tolerances (relative to the largest magnitude of the reference quantity): the kernels store float32
 and accumulate float64. A gradient is four float32 filter passes of up to 9 taps: 3e-6. Rows are
 formed in float32 and summed in float64: 1e-6 on M and r. The residual cancels, so its error is
-stated against max |L_τ|: 5e-6 (the terms of a·ṽ can each exceed L_τ; measured 1.8e-6). The MAD scale is a median of residuals
+stated against max |L_τ|: 5e-6 (the terms of a·ṽ can each exceed L_τ; measured 1.8e-6).
+The MAD scale is a median of residuals
 near zero, where float32 cancellation in ``L_τ - a·ṽ`` dominates (histogram selection itself resolves
 2⁻³⁰ of the range): 1e-4; the weights, functions of R/σ with σ ≈ 3e-5 on these noise-free renders,
 inherit the float32 residual error divided by σ: 1e-3 (measured 2.7e-4). End to end, the twist of the
@@ -15,8 +16,8 @@ issue: 1e-4 relative.
 
 import numpy as np
 import pytest
-
 from conftest import scene
+
 from lfkernels import detect_change, estimate_motion, get_backend, synth
 from lfkernels.pipeline import prepare_frames
 from lfkernels.reference.robust import mad_scale, robust_loss, robust_weights

@@ -5,8 +5,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import requires_data
+
 from lfkernels import synth
 from lfkernels.cli import build_parser, main
 

@@ -7,8 +7,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from lfkernels.depth import (box_sum, depth_to_disparity, disparity_from_gradients, disparity_to_depth,
-                             shear)
+from lfkernels.depth import box_sum, depth_to_disparity, disparity_from_gradients, disparity_to_depth, shear
 from lfkernels.lightfield import Intrinsics
 from lfkernels.synth import Plane, Scene, Texture, render
 

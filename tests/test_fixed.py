@@ -8,13 +8,21 @@ different axes and the rounding is monotone, so that input reaches the derived b
 
 import numpy as np
 import pytest
-
 from conftest import scene
+
 from lfkernels import Intrinsics, estimate_motion, get_backend, synth
 from lfkernels.backend import tile_slices
 from lfkernels.fixed import DEFAULTS, FixedBackend, parse_option
-from lfkernels.fixed.gradients import (CHAINS, INDEX_GRADIENTS, SOURCES, GradientPlan, int_gradients, pass_rows,
-                                       quantise_input, quantise_taps)
+from lfkernels.fixed.gradients import (
+    CHAINS,
+    INDEX_GRADIENTS,
+    SOURCES,
+    GradientPlan,
+    int_gradients,
+    pass_rows,
+    quantise_input,
+    quantise_taps,
+)
 from lfkernels.fixed.normal import PAIRS, accumulate, chain_matrix
 from lfkernels.fixed.qformat import rshift, rshift_int
 from lfkernels.pipeline import prepare_frames
@@ -54,7 +62,8 @@ def test_input_range_pair_and_fixed():
     fr = prepare_frames(c.L0, c.L1, c.intrinsics, backend=FixedBackend(input_bits=8))
     q0, q1 = fr.data["q"]
     assert min(q0.min(), q1.min()) == 0 and max(q0.max(), q1.max()) == 255   # 'pair' spans the full code range
-    with pytest.raises(ValueError, match="input_range"):                     # the scenes exceed [0, 1]: refused, not clamped
+    # the scenes exceed [0, 1]: refused, not clamped
+    with pytest.raises(ValueError, match="input_range"):
         estimate_motion(c.L0, c.L1, c.intrinsics, robust=False, backend=FixedBackend(input_range=(0.0, 1.0)))
     est = estimate_motion(c.L0, c.L1, c.intrinsics, robust=False, backend=FixedBackend(input_range=(-0.5, 1.5)))
     assert est.ok

@@ -12,8 +12,15 @@ import numpy as np
 import pytest
 
 from lfkernels.cli import main as cli_main
-from lfkernels.golden import (RULE_TABLE, RULES_SHA256, GoldenError, _rules_material, _sha256_json, check_golden,
-                              write_golden)
+from lfkernels.golden import (
+    RULE_TABLE,
+    RULES_SHA256,
+    GoldenError,
+    _rules_material,
+    _sha256_json,
+    check_golden,
+    write_golden,
+)
 
 SHAPE = (5, 5, 20, 20)
 

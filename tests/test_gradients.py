@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 
 from lfkernels import Intrinsics
-from lfkernels.reference import (central_difference, farid_simoncelli_5, filter_axis, gaussian_derivative, gradients,
-                                 make_filter_bank)
+from lfkernels.reference import (
+    central_difference,
+    farid_simoncelli_5,
+    filter_axis,
+    gaussian_derivative,
+    gradients,
+    make_filter_bank,
+)
 
 FAMILIES = {"central": central_difference(), "farid5": farid_simoncelli_5(), "gauss1": gaussian_derivative(1.0),
             "gauss0.6": gaussian_derivative(0.6)}

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 from conftest import DATA, requires_data  # $LFKERNELS_DATA, else ../shared/data
 
-from lfkernels.io import (LightFieldData, load_hci_disparity, load_lightfield, read_pfm,
-                          save_lightfield_npy, write_pfm)
+from lfkernels.io import LightFieldData, load_hci_disparity, load_lightfield, read_pfm, save_lightfield_npy, write_pfm
 
 HCI_ANTINOUS = DATA / "lf" / "hci_antinous"
 LYTRO_2067 = DATA / "lf" / "lytro_2067"

@@ -693,7 +693,8 @@ def make_rl(r: RLRecipe):
     else:
         g = (base * r.scale).astype(r.dtype)
     if r.nonfinite is not None and g.dtype.kind in "fc":
-        g.reshape(-1)[r.nonfinite[1] % g.size] = complex(r.nonfinite[0]) if g.dtype.kind == "c" else float(r.nonfinite[0])
+        g.reshape(-1)[r.nonfinite[1] % g.size] = (complex(r.nonfinite[0]) if g.dtype.kind == "c"
+                                                  else float(r.nonfinite[0]))
     psf = {"gauss": lambda: np.exp(-(np.mgrid[-2:3, -2:3] ** 2).sum(0) / 2.0),
            "box": lambda: np.ones((3, 3)),
            "random": lambda: rng.random((5, 3)),

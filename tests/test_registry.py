@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import scene
 
 import lfkernels as lfk
-from conftest import scene
 from lfkernels import backends, tof
 from lfkernels.reference.backend import NumpyBackend
 from lfkernels.tof import deconvolution as dc

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import scene
+
 from lfkernels import render_components, render_motion, render_static
 
 

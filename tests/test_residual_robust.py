@@ -4,8 +4,17 @@ import numpy as np
 import pytest
 
 from lfkernels import Intrinsics
-from lfkernels.reference import (Gradients, ROBUST_KINDS, change_mask, constraint_columns, mad_scale, power_db,
-                                 residual, robust_weights, view_median)
+from lfkernels.reference import (
+    ROBUST_KINDS,
+    Gradients,
+    change_mask,
+    constraint_columns,
+    mad_scale,
+    power_db,
+    residual,
+    robust_weights,
+    view_median,
+)
 from lfkernels.reference.robust import TUNING, robust_loss
 
 

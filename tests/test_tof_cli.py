@@ -7,8 +7,8 @@ import sys
 import cv2
 import numpy as np
 import pytest
-
 from conftest import requires_data
+
 from lfkernels.cli import main
 from lfkernels.geometry import pose_from_twist
 from lfkernels.tof import io, synth, trajectory

@@ -4,8 +4,8 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-
 from conftest import requires_data
+
 from lfkernels import tof
 from lfkernels.tof import deconvolution as dc
 

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from lfkernels import tof
+from lfkernels.backends import get_tof_stages
 from lfkernels.reference.filters import central_difference, farid_simoncelli_5, gaussian_derivative
 from lfkernels.reference.normal import pack
 from lfkernels.tof.camera import check_rgbd_pair
 from lfkernels.tof.odometry import range_sigma
-from lfkernels.backends import get_tof_stages
 from lfkernels.tof.stages import NumpyToF
 
 pytest.importorskip("pyopencl")
@@ -42,7 +42,8 @@ def prepared(c, levels=2, pair=None, noise="kinect"):
     s1 = range_sigma(Z1, noise, I1 if noise == "tof" else None)
     out = {}
     for st in (NumpyToF(), opencl()):
-        out[st.name] = (st, st.pyramid(I0, Z0, v0, s0, K, levels, pair, 0.1), st.pyramid(I1, Z1, v1, s1, K, levels, pair, 0.1))
+        out[st.name] = (st, st.pyramid(I0, Z0, v0, s0, K, levels, pair, 0.1),
+                        st.pyramid(I1, Z1, v1, s1, K, levels, pair, 0.1))
     return out
 
 

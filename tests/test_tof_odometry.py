@@ -4,8 +4,8 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-
 from conftest import requires_data
+
 from lfkernels import tof
 
 KINECT = 1.425e-3  # σ_Z = 1.425e-3 Z² m

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from lfkernels import tof
+from lfkernels.backends import get_tof_stages
 from lfkernels.tof import odometry, trajectory
 from lfkernels.tof.camera import INTENSITY_OCTAVES, as_intensity, intensity_shift, scaled_intensity
-from lfkernels.backends import get_tof_stages
 
 TWIST_ATOL = 5e-6
 BACKENDS = ["numpy", "opencl", "warp-cpu", "warp-cuda"]     # those that do not start here are skipped

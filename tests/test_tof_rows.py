@@ -62,7 +62,8 @@ def test_rows_predict_rendered_frame_differences(k):
     """One component of motion, rendered: ``b ≈ a_k ε`` for intensity and range.
 
     Slope within 5 % of 1 and correlation above 0.95 (measured: slopes 0.99–1.01, correlations
-    0.96–1.0; what is left is the 5-tap filters' gradient error on the rendered textures — the exact derivation is checked by the test above).
+    0.96–1.0; what is left is the 5-tap filters' gradient error on the rendered textures — the exact derivation is
+    checked by the test above).
     """
     eps = 2e-4
     tw = np.zeros(6)

@@ -17,16 +17,16 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-
 from conftest import requires_data
+
 from lfkernels import tof
+from lfkernels.backends import get_tof_stages
 from lfkernels.geometry import pose_from_twist
 from lfkernels.reference.filters import central_difference, farid_simoncelli_5, gaussian_derivative
 from lfkernels.reference.normal import pack
 from lfkernels.tof import deconvolution as dc
 from lfkernels.tof.camera import check_rgbd_pair
 from lfkernels.tof.odometry import range_sigma
-from lfkernels.backends import get_tof_stages
 from lfkernels.tof.stages import NumpyToF
 
 pytest.importorskip("warp")

@@ -309,7 +309,8 @@ def _markdown(scenes, reals, means, note, quick, backend) -> str:
             for est in ("plain", "robust"):
                 row, tw, ck = it["rows"][est], it["twists"][est], it["checks"][est]
                 lines.append(f"| {it['name']} ({'×'.join(map(str, it['shape']))}, f = {it['focal_px']:.1f} px"
-                             f"{'' if it['focal_given'] else ', assumed'}) | {est} | {row['L_tau']:.3f} | {row['R']:.3f} "
+                             f"{'' if it['focal_given'] else ', assumed'}) | {est} "
+                             f"| {row['L_tau']:.3f} | {row['R']:.3f} "
                              f"| {row['ratio']:.3f} | {tw[0]:+.4f} | {tw[1]:+.4f} | {tw[2]:+.4f} | {ck['rot_px']:.4f} "
                              f"| {'yes' if ck['ok'] else 'no'} | {it['seconds'] / 2:.1f} |")
         p, r = means["real"]["plain"], means["real"]["robust"]

@@ -161,10 +161,12 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     for target in targets:
         rs = {r["filters"]: r for r in rows if r["target_px"] == target}
         px = next(iter(rs.values()))["motion_px"]
-        lines.append(f"| {px:.2f} | " + " | ".join(f"{f(rs[l]['fp_tp'])} ({rs[l]['recall']:.2f})" for l in labels) + " |")
+        lines.append(f"| {px:.2f} | "
+                     + " | ".join(f"{f(rs[l]['fp_tp'])} ({rs[l]['recall']:.2f})" for l in labels) + " |")
     all_flagged = [r["fp_tp_all_flagged"] for r in rows]
     lines += ["", "FP/TP (recall) with each filter's threshold fixed at its value for the slowest motion "
-              f"(flagging every pixel gives FP/TP = #unchanged/#changed = {min(all_flagged):.2f}–{max(all_flagged):.2f}):",
+              "(flagging every pixel gives FP/TP = #unchanged/#changed = "
+              f"{min(all_flagged):.2f}–{max(all_flagged):.2f}):",
               "",
               "| camera motion [px] | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for target in targets:

@@ -120,7 +120,8 @@ def run(out: Path, *, quick: bool = False, backend="auto", data: Path = None) ->
         "|---|---:|---:|---:|",
         *rows,
         "",
-        f"*Sweep*: shear hypotheses d₀ = {SWEEP[0]:g} … {SWEEP[-1]:g} (step 1), per pixel the highest confidence − |d − d₀| "
+        f"*Sweep*: shear hypotheses d₀ = {SWEEP[0]:g} … {SWEEP[-1]:g} (step 1), per pixel the highest "
+        "confidence − |d − d₀| "
         "within reach, then one per-pixel shear-and-re-estimate. Without the shear the linearisation "
         "fails beyond ≈ 1 px per view step (most of this scene is at −2.5 to −3). Figure: estimate, ground "
         f"truth and |error| of the best row ({best[0]}).",

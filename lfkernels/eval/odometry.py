@@ -37,8 +37,8 @@ from typing import Dict, List
 
 import numpy as np
 
-from . import Report
 from ..geometry import Pose, compose, invert, pose_from_twist, so3_exp, so3_log, twist_from_pose
+from . import Report
 
 NAME = "odometry"
 TITLE = "Visual odometry over a light-field video (integrated twists, ATE and RPE)"
@@ -203,7 +203,8 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
         tw_true = np.array(seq.twists)
         # Mean true image motion per step (px), a rough guide: in-plane translation at 1.4 m (between the
         # wall at 1.0 m and the background at 1.6 m) plus in-plane rotation, both times f.
-        img_px = float(np.mean(f_px * (np.linalg.norm(tw_true[:, :2], axis=1) / 1.4 + np.linalg.norm(tw_true[:, 3:5], axis=1))))
+        img_px = float(np.mean(f_px * (np.linalg.norm(tw_true[:, :2], axis=1) / 1.4
+                                       + np.linalg.norm(tw_true[:, 3:5], axis=1))))
         errs, trajs = {}, {}
         for label, tws in est_twists.items():
             P = integrate(tws)
@@ -239,7 +240,8 @@ def _markdown(results, quick, backend) -> str:
             e = r["errors"][label]
             lines.append(f"| {r['label']}: {r['frames']} frames {'×'.join(map(str, r['shape']))}, "
                          f"≈{r['image_motion_px']:.2f} px/step, path {1000 * e['path_length']:.1f} mm | {label} "
-                         f"| {1000 * e['ate_trans']:.3f} | {100 * e['ate_rel_path']:.2f} % | {1000 * e['final_trans']:.3f} "
+                         f"| {1000 * e['ate_trans']:.3f} | {100 * e['ate_rel_path']:.2f} % "
+                         f"| {1000 * e['final_trans']:.3f} "
                          f"| {e['ate_rot_deg']:.4f} | {1000 * e['rpe_trans']:.4f} | {e['rpe_rot_deg']:.5f} "
                          f"| {100 * e['twist_rel_err']:.2f} % / {100 * e['twist_rel_err_median']:.2f} % "
                          f"| {e['pairs_over_10pc']} of {n} | {r['seconds'][label] / n:.2f} |")

@@ -232,7 +232,8 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
         diff = res[k] - best_stereo[k]
         verdict.append(f"({k}) residual {res[k]:.3f} vs best stereo {best_stereo[k]:.3f} ({diff:+.3f})")
     lines += ["", "Residual AUC minus the best stereo variant's AUC: " + "; ".join(verdict) + "."]
-    data = {"shape": shape, "focal_px": focal, "motion_gain": gain, "seeds": list(seeds), "backend": be.name, "quick": quick,
+    data = {"shape": shape, "focal_px": focal, "motion_gain": gain, "seeds": list(seeds), "backend": be.name,
+            "quick": quick,
             "cases": {k: {"description": d, "twist": list(tw), "object_displacement": list(ob)}
                       for k, (d, tw, ob) in CASES.items()},
             "results": results, "estimated_twists": twists,

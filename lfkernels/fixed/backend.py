@@ -181,7 +181,8 @@ class FixedBackend(NumpyBackend):
         return lo, hi
 
     def __repr__(self) -> str:
-        return f"FixedBackend({', '.join(f'{k}={v}' for k, v in self.params.items())}, input_range={self.input_range!r})"
+        return (f"FixedBackend({', '.join(f'{k}={v}' for k, v in self.params.items())}, "
+                f"input_range={self.input_range!r})")
 
     def _widths(self, *names: str) -> str:
         return ", ".join(f"{n}={self.params[n]}" for n in names)

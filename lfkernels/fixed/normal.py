@@ -34,7 +34,7 @@ import numpy as np
 
 from ..lightfield import Intrinsics
 from ..reference.normal import UPPER
-from .qformat import Fmt, Word, combine, coef_word, rshift, rshift_int, bits_for
+from .qformat import Fmt, Word, bits_for, coef_word, combine, rshift, rshift_int
 
 __all__ = ["chain_matrix", "chain_words", "ray_gradient_words", "geometry_words", "row_words", "AccPlan",
            "acc_plan", "accumulate", "ROW_NAMES", "PAIRS"]
@@ -87,7 +87,8 @@ def geometry_words(intrinsics: Intrinsics, shape, sl: Tuple[slice, ...], coef_bi
     rays = intrinsics.rays(tuple(shape))
     D = intrinsics.D
     vals = {"s": rays.s, "t": rays.t, "ũ": np.asarray(rays.u) / D, "ṽ": np.asarray(rays.v) / D}
-    notes = {"s": "ray origin (metres)", "t": "ray origin (metres)", "ũ": "direction slope u/D", "ṽ": "direction slope v/D"}
+    notes = {"s": "ray origin (metres)", "t": "ray origin (metres)", "ũ": "direction slope u/D",
+             "ṽ": "direction slope v/D"}
     out = {}
     for k, v in vals.items():
         w = coef_word(k, _crop(v, sl)[..., np.newaxis], coef_bits, notes[k])

@@ -3,7 +3,8 @@
 Device choice: ``OpenCLBackend(device=...)``, the backend name ``"opencl:<text>"``, or the
 environment variable ``LFKERNELS_OPENCL_DEVICE``: ``gpu`` or ``cpu`` (the first device of that type),
 or a case-insensitive substring of ``"<platform name>: <device name>"``; by default the first CPU
-device (PoCL from PyPI), else the first device. Storage is float32; accumulation is float64 in the kernels (the device must have
+device (PoCL from PyPI), else the first device.
+Storage is float32; accumulation is float64 in the kernels (the device must have
 ``cl_khr_fp64``). Partials are added on the host in index order, so results are bit-identical
 from run to run on one device.
 """
@@ -226,7 +227,8 @@ class OpenCLBackend(KernelBackend):
         import pyopencl.cltypes as clt
 
         h = np.asarray(hray, dtype=np.float32)
-        return (np.array(tuple(np.asarray(G, np.float32)), dtype=clt.float16), np.array(tuple(h[:16]), dtype=clt.float16),
+        return (np.array(tuple(np.asarray(G, np.float32)), dtype=clt.float16),
+                np.array(tuple(h[:16]), dtype=clt.float16),
                 np.array(tuple(h[16:20]), dtype=clt.float4), np.float32(D), np.float32(invD))
 
     def _bands(self, bands):

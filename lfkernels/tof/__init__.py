@@ -18,18 +18,44 @@ Modules: :mod:`.camera` (K, back-projection, depth / intensity validation), :mod
 (ground-truth scenes), :mod:`.io` (RGB-D folders, trajectory files, Azure Kinect captures).
 """
 
-from .camera import (as_depth, as_intensity, backproject, check_intrinsics, depth_to_range, intrinsics_matrix,
-                     project, range_to_depth)
-from .deconvolution import (RadialPSF, amplitude_range, blur, complex_signal, phase_to_range, range_to_phase,
-                            richardson_lucy, scattering_psf)
-from .odometry import (NOISE_MODELS, Odometry, RGBDFrame, constraint_rows, estimate_frames, estimate_motion,
-                       point_gradients, prepare_frame)
+from .camera import (
+                     as_depth,
+                     as_intensity,
+                     backproject,
+                     check_intrinsics,
+                     depth_to_range,
+                     intrinsics_matrix,
+                     project,
+                     range_to_depth,
+)
+from .deconvolution import (
+                     RadialPSF,
+                     amplitude_range,
+                     blur,
+                     complex_signal,
+                     phase_to_range,
+                     range_to_phase,
+                     richardson_lucy,
+                     scattering_psf,
+)
+from .odometry import (
+                     NOISE_MODELS,
+                     Odometry,
+                     RGBDFrame,
+                     constraint_rows,
+                     estimate_frames,
+                     estimate_motion,
+                     point_gradients,
+                     prepare_frame,
+)
 from .scene_flow import SceneFlow, scene_flow
 from .synth import RGBDCase, make_rgbd_scene, rigid_flow
 
 __all__ = [
-    "NOISE_MODELS", "Odometry", "RGBDCase", "RGBDFrame", "RadialPSF", "SceneFlow", "amplitude_range", "as_depth", "as_intensity",
+    "NOISE_MODELS", "Odometry", "RGBDCase", "RGBDFrame", "RadialPSF", "SceneFlow", "amplitude_range",
+    "as_depth", "as_intensity",
     "backproject", "blur", "check_intrinsics", "complex_signal", "constraint_rows", "depth_to_range",
-    "estimate_frames", "estimate_motion", "intrinsics_matrix", "make_rgbd_scene", "phase_to_range", "point_gradients", "prepare_frame", "project",
+    "estimate_frames", "estimate_motion", "intrinsics_matrix", "make_rgbd_scene", "phase_to_range",
+    "point_gradients", "prepare_frame", "project",
     "range_to_depth", "range_to_phase", "richardson_lucy", "rigid_flow", "scattering_psf", "scene_flow",
 ]

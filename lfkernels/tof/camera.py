@@ -26,7 +26,8 @@ import numpy as np
 
 from .. import _options as opt
 
-__all__ = ["MAX_METRIC_DEPTH", "MIN_METRIC_DEPTH", "INTENSITY_OCTAVES", "check_intrinsics", "intrinsics_matrix", "scale_intrinsics",
+__all__ = ["MAX_METRIC_DEPTH", "MIN_METRIC_DEPTH", "INTENSITY_OCTAVES", "check_intrinsics", "intrinsics_matrix",
+           "scale_intrinsics",
            "pixel_grid", "backproject", "project", "as_depth", "as_intensity", "intensity_shift", "check_shape",
            "depth_to_range", "range_to_depth"]
 

@@ -82,16 +82,17 @@ from typing import List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from .. import _options as opt
+from ..backends import get_tof_stages
 from ..geometry import compose, invert, pose_from_twist, twist_from_pose
 from ..reference.filters import FilterPair, central_difference, farid_simoncelli_5
 from ..reference.normal import NormalEquations, Solution, solve, solve_many
 from ..reference.robust import ROBUST_KINDS
 from .camera import as_depth, check_intrinsics, check_shape, intensity_shift, scaled_intensity
 from .rows import constraint_rows, point_gradients
-from ..backends import get_tof_stages
 from .stages import ToFStages, _channel_slots, model_sigma
 
-__all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "MAX_MISFIT", "Odometry", "ToFQuality", "RGBDFrame", "estimate_motion", "estimate_frames",
+__all__ = ["NOISE_MODELS", "CHANNELS", "KINECT_SIGMA", "MAX_MISFIT", "Odometry", "ToFQuality", "RGBDFrame",
+           "estimate_motion", "estimate_frames",
            "prepare_frame", "point_gradients", "constraint_rows", "range_sigma"]
 
 NOISE_MODELS = ("tof", "kinect", "uniform")
@@ -690,7 +691,8 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
     if ok and not quality.misfit_ratio <= max_misfit:
         which = "intensity" if quality.intensity >= (quality.range if np.isfinite(quality.range) else -1) else "range"
         ok, reason = False, (f"the camera motion does not explain the {which} change: its residual is "
-                             f"{quality.misfit_ratio:.2f} of what an unrelated frame leaves (max_misfit = {max_misfit:g}; "
+                             f"{quality.misfit_ratio:.2f} of what an unrelated frame leaves "
+                             f"(max_misfit = {max_misfit:g}; "
                              "frames that do not match, or channels='range'/'intensity' to leave one out)")
     return Odometry(twist=twist if ok else np.full(6, np.nan), ok=ok, reason=reason, condition=sol.condition,
                     iterations=n_solves, converged=converged and ok, weights=weights, valid=valid,

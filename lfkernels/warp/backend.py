@@ -117,7 +117,8 @@ class WarpBackend(KernelBackend):
         st, taps, los = dev
         dim = (nviews, bands.n[2], bands.n[3] * C)
         self.wp.launch(self.K.space_filter, dim=dim,
-                       inputs=[*inter, st, taps, los, int(C), *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]],
+                       inputs=[*inter, st, taps, los, int(C),
+                               *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]],
                        device=self.device)
 
     def _partials(self, kernel, inputs) -> np.ndarray:
@@ -155,7 +156,8 @@ class WarpBackend(KernelBackend):
     def _histogram(self, x, bounds, absdev: bool, centre: float, lo: float, inv_width: float, nbins: int):
         hist = self.wp.zeros(NBINS, dtype=int, device=self.device)
         self._launch(self.K.histogram, self.threads, [x, self._slab(bounds), int(absdev), float(centre), float(lo),
-                                                      float(inv_width), int(NBINS), self.interleave, self.threads, hist])
+                                                      float(inv_width), int(NBINS), self.interleave, self.threads,
+                                                      hist])
         return hist.numpy()
 
     def _weights(self, R, prior, inv_cs: float, kind: int, w, bounds) -> None:
