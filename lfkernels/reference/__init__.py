@@ -14,14 +14,14 @@ Stages, one module each:
 
 from .constraint import FORMS, TWIST_NAMES, constraint_columns, constraint_rows
 from .filters import (
-                      AXES,
-                      FILTER_FAMILIES,
-                      FilterBank,
-                      FilterPair,
-                      central_difference,
-                      farid_simoncelli_5,
-                      gaussian_derivative,
-                      make_filter_bank,
+    AXES,
+    FILTER_FAMILIES,
+    FilterBank,
+    FilterPair,
+    central_difference,
+    farid_simoncelli_5,
+    gaussian_derivative,
+    make_filter_bank,
 )
 from .gradients import BORDER_MODES, Gradients, filter_axis, gradients
 from .normal import NormalEquations, Solution, normal_equations, pack, solve, unpack

@@ -19,34 +19,34 @@ Modules: :mod:`.camera` (K, back-projection, depth / intensity validation), :mod
 """
 
 from .camera import (
-                     as_depth,
-                     as_intensity,
-                     backproject,
-                     check_intrinsics,
-                     depth_to_range,
-                     intrinsics_matrix,
-                     project,
-                     range_to_depth,
+    as_depth,
+    as_intensity,
+    backproject,
+    check_intrinsics,
+    depth_to_range,
+    intrinsics_matrix,
+    project,
+    range_to_depth,
 )
 from .deconvolution import (
-                     RadialPSF,
-                     amplitude_range,
-                     blur,
-                     complex_signal,
-                     phase_to_range,
-                     range_to_phase,
-                     richardson_lucy,
-                     scattering_psf,
+    RadialPSF,
+    amplitude_range,
+    blur,
+    complex_signal,
+    phase_to_range,
+    range_to_phase,
+    richardson_lucy,
+    scattering_psf,
 )
 from .odometry import (
-                     NOISE_MODELS,
-                     Odometry,
-                     RGBDFrame,
-                     constraint_rows,
-                     estimate_frames,
-                     estimate_motion,
-                     point_gradients,
-                     prepare_frame,
+    NOISE_MODELS,
+    Odometry,
+    RGBDFrame,
+    constraint_rows,
+    estimate_frames,
+    estimate_motion,
+    point_gradients,
+    prepare_frame,
 )
 from .scene_flow import SceneFlow, scene_flow
 from .synth import RGBDCase, make_rgbd_scene, rigid_flow
