@@ -278,17 +278,15 @@ def markdown(records: List[dict]) -> str:
 def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Optional[Path]:
     """Throughput (rays/s) of ``stage`` against size per backend, with each backend's roofline."""
     try:
-        import matplotlib
+        import matplotlib  # noqa: F401
     except ImportError:  # a bare GPU host: the JSON and markdown still get written
         return None
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ._plotting import subplots
 
     rows = [r for r in records if r["stage"] == stage]
     if not rows:
         return None
-    fig, ax = plt.subplots(figsize=(7.5, 4.8), constrained_layout=True)
+    fig, ax = subplots(figsize=(7.5, 4.8), constrained_layout=True)
     for i, b in enumerate(dict.fromkeys(r["backend"] for r in rows)):
         rs = sorted((r for r in rows if r["backend"] == b), key=lambda r: r["samples"])
         x = [r["samples"] for r in rs]
@@ -303,7 +301,6 @@ def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Opti
     ax.set_title(f"{stage}: throughput vs size")
     ax.legend(fontsize=7)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return Path(path)
 
 

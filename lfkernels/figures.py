@@ -1,4 +1,4 @@
-"""PNG figures of the CLI (matplotlib, headless Agg backend)."""
+"""PNG figures of the CLI (matplotlib figures without pyplot: lfkernels._plotting)."""
 
 from __future__ import annotations
 
@@ -7,16 +7,9 @@ from typing import Dict, Optional
 
 import numpy as np
 
+from ._plotting import imsave, subplots
+
 __all__ = ["change_figure", "additive_figure", "save_image"]
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _centre(x: np.ndarray) -> np.ndarray:
@@ -35,21 +28,19 @@ def _magnitude(x: np.ndarray) -> np.ndarray:
 
 def save_image(path: Path, img: np.ndarray, cmap: str = "gray", vmin=None, vmax=None) -> Path:
     """One array as a PNG image at native resolution."""
-    plt = _plt()
     img = np.asarray(img, np.float64)
     if img.ndim == 3:
         img = np.clip(img, 0.0, 1.0)
-    plt.imsave(path, img, cmap=cmap, vmin=vmin, vmax=vmax)
+    imsave(path, img, cmap=cmap, vmin=vmin, vmax=vmax)
     return Path(path)
 
 
 def change_figure(path: Path, L0: np.ndarray, L_tau: np.ndarray, residual: np.ndarray, mask: np.ndarray,
                   naive_mask: np.ndarray, truth: Optional[np.ndarray] = None, title: str = "") -> Path:
     """Panel: input view, naive |L_τ|, plenoptic residual |R| (same colour scale), both masks."""
-    plt = _plt()
     a, r = _magnitude(L_tau), _magnitude(residual)
     vmax = max(float(np.percentile(a, 99.5)), 1e-12)
-    fig, axes = plt.subplots(1, 5, figsize=(17, 3.8), constrained_layout=True)
+    fig, axes = subplots(1, 5, figsize=(17, 3.8), constrained_layout=True)
     img = _centre(L0)
     axes[0].imshow(np.clip(img, 0, 1), cmap=None if img.ndim == 3 else "gray", vmin=0, vmax=1)
     axes[0].set_title("input (central view)")
@@ -64,27 +55,25 @@ def change_figure(path: Path, L0: np.ndarray, L_tau: np.ndarray, residual: np.nd
             ax.contour(truth.astype(float), levels=[0.5], colors="tab:red", linewidths=1.0)
             name += " — red: truth"
         ax.set_title(name)
-    return _finish(plt, fig, axes.ravel(), path, title)
+    return _finish(fig, axes.ravel(), path, title)
 
 
-def _finish(plt, fig, axes, path: Path, title: str) -> Path:
-    """No ticks, an optional title, saved as PNG and closed."""
+def _finish(fig, axes, path: Path, title: str) -> Path:
+    """No ticks, an optional title, saved as PNG."""
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
     if title:
         fig.suptitle(title)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return Path(path)
 
 
 def additive_figure(path: Path, L0: np.ndarray, L1: np.ndarray, static_view: np.ndarray,
                     components: Dict[str, np.ndarray], title: str = "") -> Path:
     """Additive rendering: L(τ0), L(τ1), the static-camera view L(τ0)+R, and L + κ a_k per component."""
-    plt = _plt()
     base = _centre(L0)
-    fig, axes = plt.subplots(2, 6, figsize=(18, 6.4), constrained_layout=True)
+    fig, axes = subplots(2, 6, figsize=(18, 6.4), constrained_layout=True)
     grey = base.ndim == 2
     for ax, img, name in ((axes[0, 0], base, "L(τ0)"), (axes[0, 1], _centre(L1), "L(τ1)"),
                           (axes[0, 2], _centre(static_view), "static camera L(τ0) + R")):
@@ -103,4 +92,4 @@ def additive_figure(path: Path, L0: np.ndarray, L1: np.ndarray, static_view: np.
         lim = max(float(np.percentile(np.abs(delta), 99.5)), 1e-12)
         ax.imshow(delta, cmap="RdBu_r", vmin=-lim, vmax=lim)
         ax.set_title(f"(L + κ a_{name}) − L")
-    return _finish(plt, fig, axes.ravel(), path, title)
+    return _finish(fig, axes.ravel(), path, title)

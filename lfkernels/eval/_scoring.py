@@ -21,7 +21,7 @@ from ..backends import get_backend
 from ..lightfield import Intrinsics
 from ..synth import Scene, trace
 
-__all__ = ["resolve_backend", "inner", "roc_auc", "roc_curve", "apparent_motion_px", "plt"]
+__all__ = ["resolve_backend", "inner", "roc_auc", "roc_curve", "apparent_motion_px"]
 
 
 def resolve_backend(backend) -> Backend:
@@ -134,11 +134,4 @@ def apparent_motion_px(scene: Scene, intrinsics: Intrinsics, shape, pose, time: 
     return float(np.median(np.hypot(dk[keep], dl[keep])))
 
 
-def plt():
-    """matplotlib.pyplot on the headless Agg backend."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as pyplot
-
-    return pyplot

@@ -324,15 +324,12 @@ def _markdown(scenes, reals, means, note, quick, backend) -> str:
 
 
 def _plot(path: Path, scenes, reals) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .._plotting import subplots
 
     items = scenes + reals
     names = [it["name"].replace("moving-object ", "") for it in items]
     x = np.arange(len(items))
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(items) + 2), 4.0))
+    fig, ax = subplots(figsize=(max(6.0, 0.9 * len(items) + 2), 4.0))
     series = [("plain", "ratio", "plain, all rays"), ("robust", "ratio", "robust, all rays"),
               ("plain", "ratio_static", "plain, static rays"), ("robust", "ratio_static", "robust, static rays")]
     w = 0.2
@@ -348,4 +345,3 @@ def _plot(path: Path, scenes, reals) -> None:
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -40,12 +40,13 @@ from typing import Dict, List
 import numpy as np
 
 from .. import synth
+from .._plotting import subplots
 from ..geometry import pose_from_twist
 from ..lightfield import Intrinsics
 from ..metrics import twist_error
 from ..pipeline import detect_change
 from . import Report
-from ._scoring import apparent_motion_px, inner, plt, resolve_backend, roc_auc
+from ._scoring import apparent_motion_px, inner, resolve_backend, roc_auc
 
 NAME = "camera-motion"
 TITLE = "Change detection vs camera-motion magnitude and input bandwidth (FP/TP ratio)"
@@ -115,8 +116,7 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
                          "irls_iterations": chg.estimate.iterations, "irls_converged": chg.estimate.converged})
     labels = list(dict.fromkeys(r["filters"] for r in rows))
     path = out / f"{NAME}.png"
-    pyplot = plt()
-    fig, axes = pyplot.subplots(1, 3, figsize=(16, 4.3), constrained_layout=True)
+    fig, axes = subplots(1, 3, figsize=(16, 4.3), constrained_layout=True)
     finite = [r[k] for r in rows for k in ("fp_tp", "fp_tp_fixed") if np.isfinite(r[k]) and r[k] > 0]
     cap = 2.0 * max(finite) if finite else 10.0
     for lab in labels:
@@ -143,7 +143,6 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     axes[2].set_title("FP/TP, threshold fixed at the slowest motion's")
     axes[0].legend(fontsize=8)
     fig.savefig(path, dpi=90)
-    pyplot.close(fig)
 
     def f(x, fmt="{:.3f}"):
         return "∞" if x == math.inf else ("–" if x != x else fmt.format(x))

@@ -131,12 +131,11 @@ def run(out: Path, *, quick: bool = False, backend="auto", data: Path = None) ->
 
 
 def _figure(path: Path, d: np.ndarray, gt: np.ndarray, label: str) -> Path:
-    from ..figures import _plt
+    from .._plotting import Rectangle, subplots
 
-    plt = _plt()
     lo, hi = np.percentile(gt, [1, 99])
     err = np.abs(d - gt)
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4.2))
+    fig, axes = subplots(1, 3, figsize=(12, 4.2))
     for ax, img, title, kw in [
         (axes[0], d, f"estimate ({label})", dict(cmap="viridis", vmin=lo, vmax=hi)),
         (axes[1], gt, "ground truth", dict(cmap="viridis", vmin=lo, vmax=hi)),
@@ -149,10 +148,9 @@ def _figure(path: Path, d: np.ndarray, gt: np.ndarray, label: str) -> Path:
     # The evaluation region (inside the 15-px border).
     b = BORDER
     for ax in axes:
-        ax.add_patch(plt.Rectangle((b - 0.5, b - 0.5), d.shape[1] - 2 * b, d.shape[0] - 2 * b, fill=False,
+        ax.add_patch(Rectangle((b - 0.5, b - 0.5), d.shape[1] - 2 * b, d.shape[0] - 2 * b, fill=False,
                                    ec="w", lw=0.6, ls="--"))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

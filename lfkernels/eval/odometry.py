@@ -250,12 +250,9 @@ def _markdown(results, quick, backend) -> str:
 
 
 def _plot(path: Path, results) -> None:
-    import matplotlib
+    from .._plotting import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(results), 2, figsize=(10, 4.2 * len(results)), squeeze=False)
+    fig, axes = subplots(len(results), 2, figsize=(10, 4.2 * len(results)), squeeze=False)
     styles = {"plain": ("tab:red", "--"), "robust": ("tab:blue", "-"), "robust+refine": ("tab:green", ":")}
     for row, r in zip(axes, results):
         for ax, (a, b, name) in zip(row, ((0, 2, "x-z"), (0, 1, "x-y"))):
@@ -271,4 +268,3 @@ def _plot(path: Path, results) -> None:
             ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

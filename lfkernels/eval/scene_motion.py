@@ -40,12 +40,13 @@ from typing import Dict, List
 import numpy as np
 
 from .. import synth
+from .._plotting import subplots
 from ..geometry import pose_from_twist
 from ..lightfield import Intrinsics
 from ..metrics import best_f1, precision_recall, twist_error
 from ..pipeline import detect_change
 from . import Report
-from ._scoring import inner, plt, resolve_backend, roc_auc
+from ._scoring import inner, resolve_backend, roc_auc
 
 NAME = "scene-motion"
 TITLE = "Change detection vs scene motion: small incoherent motions vs coherent whole-scene motion"
@@ -126,8 +127,7 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
                          "changed_fraction": float(truth.mean()), "twist": chg.twist,
                          "twist_error": twist_error(chg.twist, ref), "twist_reference": ref})
     path = out / f"{NAME}.png"
-    pyplot = plt()
-    fig, axes = pyplot.subplots(1, 3, figsize=(15, 4.2), constrained_layout=True)
+    fig, axes = subplots(1, 3, figsize=(15, 4.2), constrained_layout=True)
     for variant in variants:
         rs = [r for r in rows if r["variant"] == variant]
         x = [r["m_px"] for r in rs]
@@ -146,7 +146,6 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
         ax.set_xlabel("scene motion [px]")
         ax.legend(fontsize=8)
     fig.savefig(path, dpi=90)
-    pyplot.close(fig)
 
     def f(x):
         return "–" if x != x else f"{x:.3f}"

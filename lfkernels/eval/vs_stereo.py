@@ -60,12 +60,13 @@ from typing import Dict, List
 import numpy as np
 
 from .. import synth
+from .._plotting import subplots
 from ..metrics import best_f1
 from ..pipeline import detect_change
 from ..reference.filters import farid_simoncelli_5
 from ..reference.residual import view_median
 from . import Report
-from ._scoring import inner, plt, resolve_backend, roc_auc, roc_curve
+from ._scoring import inner, resolve_backend, roc_auc, roc_curve
 
 NAME = "vs-stereo"
 TITLE = "Change detection: plenoptic residual vs stereo-as-SfM vs naive differencing"
@@ -187,9 +188,8 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
                     rocs.setdefault(key, {})[det] = roc_curve(s, truth)
     dets = list(results["a"])
     figures = []
-    pyplot = plt()
     for key, (desc, _, _) in CASES.items():
-        fig, ax = pyplot.subplots(figsize=(5.2, 4.6), constrained_layout=True)
+        fig, ax = subplots(figsize=(5.2, 4.6), constrained_layout=True)
         for det in dets:
             fpr, tpr = rocs[key][det]
             style = "-" if det.startswith("plenoptic") else (":" if det.startswith("naive") else "--")
@@ -203,7 +203,6 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
         ax.legend(fontsize=7, loc="lower right")
         path = out / f"{NAME}_roc_{key}.png"
         fig.savefig(path, dpi=90)
-        pyplot.close(fig)
         figures.append(path)
 
     def cell(vals):

@@ -18,12 +18,9 @@ def odometry_figure(path, case, robust, detected: np.ndarray, title: str = "") -
     green = rejected and moving, red = rejected but static, blue = moving but kept, navy = moving but
     not used at all (depth edges, disocclusion, border).
     """
-    import matplotlib
+    from .._plotting import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(2, 3, figsize=(13, 7.2), constrained_layout=True)
+    fig, ax = subplots(2, 3, figsize=(13, 7.2), constrained_layout=True)
     ax[0, 0].imshow(np.clip(case.I0, 0, 1), cmap="gray", vmin=0, vmax=1)
     ax[0, 0].set_title("intensity, frame 0")
     ax[0, 1].imshow(np.clip(case.I1, 0, 1), cmap="gray", vmin=0, vmax=1)
@@ -55,5 +52,4 @@ def odometry_figure(path, case, robust, detected: np.ndarray, title: str = "") -
         fig.suptitle(title)
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
