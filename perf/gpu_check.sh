@@ -5,25 +5,28 @@
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
 # Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|reliability|all]
 # (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution)
+# The parity tests pick their devices with pytest's --backends (tests/_backends.py): opencl:gpu is the first
+# OpenCL GPU (the NVIDIA driver there); without --backends they run on every backend that starts.
 set -u
 export WARP_CACHE_PATH=/tmp/warpcache
 out=${OUT:-/tmp}
 what=${1:-all}
 nvidia-smi -L | tee "$out/gpu.txt"
 if [ "$what" = reliability ]; then
-  # issue 14's regressions (fit quality, options, offsets and scales, ToF parity) on warp-cuda, then on the
-  # NVIDIA OpenCL driver (the opencl parameter of each test)
+  # issue 14's regressions (fit quality, options, offsets and scales, ToF parity) on every backend (warp-cuda
+  # included), then on the NVIDIA OpenCL driver alone (the opencl:gpu parameter of each test)
   python -m pytest tests/test_reliability.py tests/test_input_numerics.py tests/test_tof_reliability.py \
     tests/test_backends.py -q -rs -p no:cacheprovider 2>&1 | tail -12 | tee "$out/reliability_default.txt"
-  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_reliability.py tests/test_input_numerics.py \
-    tests/test_tof_reliability.py tests/test_backends.py -q -rs -p no:cacheprovider -k "opencl and not cuda" 2>&1 \
+  python -m pytest tests/test_reliability.py tests/test_input_numerics.py tests/test_tof_reliability.py \
+    tests/test_backends.py --backends opencl:gpu -q -rs -p no:cacheprovider -k opencl 2>&1 \
     | tail -12 | tee "$out/reliability_opencl_nvidia.txt"
   exit 0
 fi
 if [ "$what" = tof ]; then
-  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py -q -rs \
+  python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py --backends opencl:gpu -q -rs \
     -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_opencl_nvidia.txt"
-  python -m pytest tests/test_tof_warp.py -q -rs -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_warp.txt"
+  python -m pytest tests/test_tof_warp.py --backends warp-cpu,warp-cuda -q -rs -p no:cacheprovider 2>&1 | tail -8 \
+    | tee "$out/parity_tof_warp.txt"
   python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
   python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --finest-level 1 \
@@ -32,12 +35,16 @@ if [ "$what" = tof ]; then
 fi
 if [ "$what" != bench ]; then
   python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider 2>&1 | tail -25 | tee "$out/parity_default.txt"
-  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_backends.py -q -rs -p no:cacheprovider -k opencl 2>&1 \
+  # the GPU parity run: every parity test on the two GPU backends alone
+  python -m pytest tests/test_backends.py tests/test_golden.py --backends opencl:gpu,warp-cuda -q -rs \
+    -p no:cacheprovider 2>&1 | tail -15 | tee "$out/parity_gpu.txt"
+  python -m pytest tests/test_backends.py --backends opencl:gpu -q -rs -p no:cacheprovider -k opencl 2>&1 \
     | tail -15 | tee "$out/parity_opencl_nvidia.txt"
-  LFKERNELS_OPENCL_DEVICE=NVIDIA python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py -q -rs \
+  python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py --backends opencl:gpu -q -rs \
     -p no:cacheprovider 2>&1 | tail -8 | tee -a "$out/parity_opencl_nvidia.txt"
   # the ToF stages and Richardson-Lucy in Warp, on warp-cpu and warp-cuda
-  python -m pytest tests/test_tof_warp.py -q -rs -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_warp.txt"
+  python -m pytest tests/test_tof_warp.py --backends warp-cpu,warp-cuda -q -rs -p no:cacheprovider 2>&1 | tail -8 \
+    | tee "$out/parity_tof_warp.txt"
   # golden vectors written with the float64 reference, then checked stage by stage on both GPU backends
   python -m lfkernels golden --out /tmp/golden-gpu > /dev/null
   for b in warp-cuda opencl:gpu; do

@@ -9,6 +9,7 @@ import os
 from functools import lru_cache
 from pathlib import Path
 
+import _backends  # tests/_backends.py: the backends of the parity tests (pytest --backends)
 import numpy as np
 import pytest
 
@@ -72,3 +73,25 @@ else:
     settings.register_profile("long", max_examples=2000, deadline=None, database=None, print_blob=True,
                               suppress_health_check=_SLOW_DATA)
     settings.load_profile("ci")
+
+
+# ------------------------------------------------------------------------------------------------ backends
+# ``pytest --backends opencl:gpu,warp-cuda``: the backends the parity tests run on (tests/_backends.py).
+def pytest_addoption(parser):
+    parser.addoption(_backends.OPTION, action="store", default=None, metavar="NAME[,NAME...]",
+                     help="backends the parity tests run on, comma-separated: numpy, opencl, opencl:<device>, "
+                          "warp-cpu, warp-cuda[:N], fixed[:B,W] (default: every built-in backend that starts "
+                          "here; the numpy reference stays the comparison baseline)")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", f"{_backends.MARK}(name, family): the backend param of a parity test "
+                                       "(skipped at setup when not selected or not started here)")
+    try:
+        _backends.configure(config.getoption(_backends.OPTION))
+    except ValueError as exc:
+        raise pytest.UsageError(str(exc)) from None
+
+
+def pytest_runtest_setup(item):
+    _backends.skip_unless_started(item)

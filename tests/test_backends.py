@@ -1,7 +1,8 @@
 """Every kernel backend against the NumPy float64 reference, stage by stage and end to end.
 
-Parametrised over devices the way Warp's test-suite is: each test runs once per available
-backend; CUDA skips cleanly without a GPU, Warp-CPU and PoCL always run.
+Parametrised over devices the way Warp's test-suite is: each test runs once per kernel backend that
+``pytest --backends`` selects (default: opencl, warp-cpu, warp-cuda; tests/_backends.py); a backend that
+does not start here (CUDA without a GPU) skips with the reason.
 
 Tolerances (relative to the largest magnitude of the reference quantity): the kernels store float32
 and accumulate float64. A gradient is four float32 filter passes of up to 9 taps: 3e-6. Rows are
@@ -16,27 +17,15 @@ issue: 1e-4 relative.
 
 import numpy as np
 import pytest
+from _backends import backend_params
 from conftest import scene
 
 from lfkernels import detect_change, estimate_motion, get_backend, synth
 from lfkernels.pipeline import prepare_frames
 from lfkernels.reference.robust import mad_scale, robust_loss, robust_weights
 
-
-def _available(name):
-    try:
-        get_backend(name)
-    except Exception as exc:  # noqa: BLE001 - any failure to start a backend means "not here"
-        return str(exc)
-    return None
-
-
-def _param(name):
-    why = _available(name) if name == "warp-cuda" else None
-    return pytest.param(name, marks=pytest.mark.skipif(why is not None, reason=f"{name}: {why}"), id=name)
-
-
-KERNEL_BACKENDS = [_param("opencl"), _param("warp-cpu"), _param("warp-cuda")]
+#: Every kernel backend selected by ``pytest --backends`` (tests/_backends.py), each against the NumPy reference.
+KERNEL_BACKENDS = backend_params("lf", "kernel")
 
 
 def rel(a, b):
@@ -152,10 +141,11 @@ def test_prior_weights_on_the_backend(backend):
     assert np.linalg.norm(dev.twist - ref.twist) < 1e-4 * np.linalg.norm(ref.twist)
 
 
-def test_lambertian_form_is_refused_by_kernel_backends():
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_lambertian_form_is_refused_by_kernel_backends(backend):
     c = scene("plane", "q_x")
     with pytest.raises(ValueError, match="ray-space form only"):
-        estimate_motion(c.L0, c.L1, c.intrinsics, backend="opencl", form="lambertian")
+        estimate_motion(c.L0, c.L1, c.intrinsics, backend=backend, form="lambertian")
 
 
 def test_opencl_device_selection(monkeypatch):
@@ -284,7 +274,8 @@ def test_warp_kernels_compile_for_cuda(tmp_path):
         assert f".entry {name}_" in ptx, name
 
 
-def test_opencl_kernels_take_typed_scalar_arguments():
+@pytest.mark.parametrize("backend", backend_params("lf", "kernel", only="opencl"))
+def test_opencl_kernels_take_typed_scalar_arguments(backend):
     # typed_kernels sets every kernel's by-value argument types from the program's argument info, so a
     # launch packs plain Python numbers (an untyped kernel refuses them) — the fast launch path
     pytest.importorskip("pyopencl")
@@ -293,7 +284,7 @@ def test_opencl_kernels_take_typed_scalar_arguments():
 
     from lfkernels.opencl.backend import ARG_INFO, typed_kernels
 
-    be = get_backend("opencl")
+    be = get_backend(backend)
     src = ("typedef struct { int a, b; } pair_t;\n"
            "__kernel void f(__global float *o, const int n, const float s, const float8 v, const pair_t p) {"
            " o[0] = n * s + v.s3 + p.b; }")

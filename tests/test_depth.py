@@ -6,6 +6,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from _backends import backend_params
 
 from lfkernels.depth import box_sum, depth_to_disparity, disparity_from_gradients, disparity_to_depth, shear
 from lfkernels.lightfield import Intrinsics
@@ -65,19 +66,13 @@ def test_plane_sweep_large_disparity():
     assert np.median(np.abs(est.disparity[INNER] - truth)) < 0.02 * truth
 
 
-def test_plane_opencl_matches_numpy():
-    pytest.importorskip("pyopencl")
-    from lfkernels.backends import get_backend
-
-    try:
-        get_backend("opencl")
-    except Exception as exc:  # no OpenCL platform here
-        pytest.skip(f"OpenCL backend unavailable: {exc}")
+@pytest.mark.parametrize("backend", backend_params("lf", "kernel"))
+def test_plane_on_the_kernels_matches_numpy(backend):
     L, intr = plane(0.8)
     truth = depth_to_disparity(0.8, intr)
     ref = disparity_from_gradients(L, window=9)
-    cl = disparity_from_gradients(L, window=9, backend="opencl")
-    assert cl.backend.startswith("opencl")
+    cl = disparity_from_gradients(L, window=9, backend=backend)
+    assert cl.backend == backend.split(":")[0]
     assert np.max(np.abs(cl.disparity[INNER] - truth)) < 0.01 * truth
     # float32 kernels against the float64 reference.
     np.testing.assert_allclose(cl.disparity[INNER], ref.disparity[INNER], atol=1e-4)

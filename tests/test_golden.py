@@ -1,4 +1,5 @@
-"""Golden vectors (``lfkernels.golden``): written from the float64 reference, checked on every CPU backend.
+"""Golden vectors (``lfkernels.golden``): written from the float64 reference, checked on every backend that
+``pytest --backends`` selects (tests/_backends.py; test_golden_fixed.py checks the fixed-point model).
 
 One small scene is written once per module (7×7 views of 24×24 pixels: 3×3 used views, 20×20 used
 pixels, a 4×4 tiling); every check re-runs a backend through the Backend interface on the stored
@@ -10,21 +11,11 @@ import json
 
 import numpy as np
 import pytest
+from _backends import backend_params
 
-from lfkernels import get_backend
 from lfkernels.golden import GoldenError, check_golden, format_results, main, write_golden
 
 SHAPE = (7, 7, 24, 24)
-
-
-def _param(name):
-    why = None
-    if name == "warp-cuda":
-        try:
-            get_backend(name)
-        except Exception as exc:  # noqa: BLE001 - a backend that cannot start here is skipped
-            why = str(exc)
-    return pytest.param(name, marks=pytest.mark.skipif(why is not None, reason=f"{name}: {why}"), id=name)
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +64,7 @@ def test_rows_are_in_slab_order_and_sum_to_the_accumulators(golden):
     assert np.allclose(tiles.sum(axis=(0, 1)), acc, rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("backend", ["numpy", "opencl", "warp-cpu", _param("warp-cuda")])
+@pytest.mark.parametrize("backend", backend_params("lf", ("reference", "kernel")))
 def test_every_backend_passes(golden, backend):
     out, _ = golden
     results = check_golden(out, backend)

@@ -18,27 +18,16 @@ import warnings
 
 import numpy as np
 import pytest
+from _backends import backend_params
 
 import lfkernels as lfk
 from lfkernels import Intrinsics, detect_change, estimate_motion, get_backend, synth, to_device
 from lfkernels.pipeline import prepare_frames
 
-
-def _available(name):
-    try:
-        get_backend(name)
-    except Exception as exc:  # noqa: BLE001 - any failure to start a backend means "not here"
-        return str(exc)
-    return None
-
-
-def _param(name):
-    why = _available(name) if name == "warp-cuda" else None
-    return pytest.param(name, marks=pytest.mark.skipif(why is not None, reason=f"{name}: {why}"), id=name)
-
-
-KERNEL_BACKENDS = [_param("opencl"), _param("warp-cpu"), _param("warp-cuda")]
-ALL_BACKENDS = [_param("numpy"), _param("fixed")] + KERNEL_BACKENDS
+#: The backends selected by ``pytest --backends`` (tests/_backends.py).
+KERNEL_BACKENDS = backend_params("lf", "kernel")
+ALL_BACKENDS = backend_params("lf", ("reference", "fixed", "kernel"))
+REFERENCE_AND_KERNELS = backend_params("lf", ("reference", "kernel"))
 
 OFFSETS = [0.0, 1e3, -1e3, 1e4, 1e5, 1e6]          # in units of the texture (its span is about 1)
 SCALES = [1e-30, 1e-6, 1.0, 1e6, 1e30]
@@ -164,11 +153,12 @@ def test_frames_stored_with_different_offsets_or_scales_still_match(backend, pla
         assert np.abs(chg.residual - chg_ref.residual).max() < 2e-5 * np.abs(chg_ref.L_tau).max()
 
 
-def test_native_device_arrays_keep_offset_zero_and_scale_one(plane):
+@pytest.mark.parametrize("backend", backend_params("lf", "kernel", only="opencl"))
+def test_native_device_arrays_keep_offset_zero_and_scale_one(plane, backend):
     pytest.importorskip("pyopencl")
     import pyopencl.array as cla
 
-    ocl = get_backend("opencl")
+    ocl = get_backend(backend)
     D = to_device(cla.to_device(ocl.queue, (plane.L0 + 10.0).astype(np.float32)), ocl)
     assert (D.offset, D.scale) == (0.0, 1.0)
     assert np.array_equal(D.numpy(), (plane.L0 + 10.0).astype(np.float32))
@@ -189,14 +179,15 @@ def test_normalisation_is_exact_zero_and_one_where_not_needed():
     assert normalisation(3.0, 3.0) == (3.0, 1.0)             # a constant frame: stored as zeros
 
 
-def test_fixed_backend_is_offset_and_scale_invariant(plane):
+@pytest.mark.parametrize("backend", backend_params("lf", "fixed"))
+def test_fixed_backend_is_offset_and_scale_invariant(plane, backend):
     K = plane.intrinsics
     for robust in (False, True):
-        base = estimate_motion(plane.L0, plane.L1, K, backend="fixed", robust=robust).twist
+        base = estimate_motion(plane.L0, plane.L1, K, backend=backend, robust=robust).twist
         base_err = twist_err(base, estimate_motion(plane.L0, plane.L1, K, robust=robust).twist)
         for offset, scale in ROBUST_CASES:
             A, B = _pair(plane, offset, scale)
-            got = estimate_motion(A, B, K, backend="fixed", robust=robust)
+            got = estimate_motion(A, B, K, backend=backend, robust=robust)
             assert got.ok
             assert twist_err(got.twist, base) < 1e-9, (offset, scale)  # the same integer codes
             ref = estimate_motion(A, B, K, robust=robust).twist
@@ -262,21 +253,21 @@ def test_rectified_refuses_non_finite_or_non_positive_geometry():
     assert K == Intrinsics.rectified(0.01, 100.0, shape)
 
 
-def test_no_silent_answer_at_any_scale_the_reference_accepts(plane):
+@pytest.mark.parametrize("backend", backend_params("lf", ("kernel", "fixed")))
+def test_no_silent_answer_at_any_scale_the_reference_accepts(plane, backend):
     """Within the accepted span every backend answers (ok=True) and agrees; nothing is refused late."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         for factor in (1e-90, 1e90):
             A, B = plane.L0 * factor, plane.L1 * factor
             ref = estimate_motion(A, B, plane.intrinsics, robust=False)
-            for backend in ("opencl", "warp-cpu", "fixed"):
-                got = estimate_motion(A, B, plane.intrinsics, robust=False, backend=backend)
-                assert got.ok, (backend, factor)
-                tol = 1e-4 if backend != "fixed" else 0.05
-                assert twist_err(got.twist, ref.twist) < tol, (backend, factor)
+            got = estimate_motion(A, B, plane.intrinsics, robust=False, backend=backend)
+            assert got.ok, (backend, factor)
+            tol = 0.05 if backend.startswith("fixed") else 1e-4
+            assert twist_err(got.twist, ref.twist) < tol, (backend, factor)
 
 
-@pytest.mark.parametrize("backend", ALL_BACKENDS[:1] + KERNEL_BACKENDS)
+@pytest.mark.parametrize("backend", REFERENCE_AND_KERNELS)
 def test_identical_frames_give_a_zero_scale_and_no_warning(backend):
     # every residual is 0: the histogram selection had a zero-width range to bin, and PoCL overflowed
     # float32 inverting it (a RuntimeWarning) while warp-cpu reported a tiny nonzero scale

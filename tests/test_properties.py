@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
+import _backends
 import numpy as np
 import pytest
 from hypothesis import given, note
@@ -46,42 +47,32 @@ from lfkernels import synth, tof
 # Backends
 
 
-@lru_cache(maxsize=None)
 def _starts(kind: str, name: str) -> Optional[str]:
-    """None when backend ``name`` starts here for ``kind`` ("lf" or "tof"), else why not."""
-    try:
-        if kind == "lf":
-            lfk.get_backend(name)
-        else:
-            from lfkernels.backends import get_tof_stages
-
-            get_tof_stages(name)
-    except Exception as exc:  # noqa: BLE001 - any failure to start means "not here"
-        return f"{type(exc).__name__}: {exc}"
-    return None
+    """None when backend ``name`` starts here for ``kind`` ("lf", "tof" or "rl"), else why not."""
+    return _backends.why_not_started(name, kind)
 
 
 def backends(kind: str, with_warp: bool, kwargs: Optional[dict] = None) -> List[str]:
-    """The CPU backends of ``kind`` that start here; warp-cpu only when asked.
+    """The numpy reference and the backends of ``kind`` that ``pytest --backends`` selects and that start
+    here (by default the CPU ones: opencl, fixed, warp-cpu); the Warp ones only when asked.
 
     ``form="lambertian"`` runs on numpy alone: the kernel backends implement the ray-space form only
     and say so (``form: backend … implements the ray-space form only``), as documented.
     """
     if kind == "lf" and (kwargs or {}).get("form") == "lambertian":
         return ["numpy"]
-    names = {"lf": ["numpy", "opencl", "fixed"], "tof": ["numpy", "opencl"], "rl": ["numpy", "opencl"]}[kind]
+    names = [b for b in _backends.running(kind, ("kernel", "fixed")) if not b.startswith("warp")]
     if with_warp:
-        names = names + ["warp-cpu"]
-    probe = "lf" if kind == "lf" else "tof"
-    return [b for b in names if _starts(probe, b) is None]
+        names = names + [b for b in _backends.running(kind, "kernel") if b.startswith("warp")]
+    return ["numpy"] + names
 
 
 def test_cpu_backends_start():
-    """Say which CPU backends the properties below cannot compare (they skip those)."""
-    missing = {b: _starts(k, b) for k, names in (("lf", ("numpy", "opencl", "fixed", "warp-cpu")),
-                                                  ("tof", ("numpy", "opencl", "warp-cpu")))
-               for b in names if _starts(k, b) is not None}
-    assert "numpy" not in missing, missing
+    """Say which selected backends the properties below cannot compare (they skip those)."""
+    missing = {b: _starts(k, b) for k in ("lf", "tof") for b in _backends.names(k, ("reference", "kernel", "fixed"),
+                                                                                  selected_only=True)
+               if _starts(k, b) is not None and b != "warp-cuda"}
+    assert _starts("lf", "numpy") is None, _starts("lf", "numpy")
     if missing:
         pytest.skip(f"backends that do not start here, left out of the comparisons: {missing}")
 

@@ -9,27 +9,15 @@ import warnings
 
 import numpy as np
 import pytest
+from _backends import backend_params
 
 import lfkernels as lfk
 from lfkernels import IllPosedWarning, synth
 from lfkernels.pipeline import MAX_MISFIT
 
-
-def _available(name):
-    try:
-        lfk.get_backend(name)
-    except Exception as exc:  # noqa: BLE001 - any failure to start a backend means "not here"
-        return str(exc)
-    return None
-
-
-def _param(name):
-    why = _available(name) if name == "warp-cuda" else None
-    return pytest.param(name, marks=pytest.mark.skipif(why is not None, reason=f"{name}: {why}"), id=name)
-
-
-BACKENDS = [_param("numpy"), _param("opencl"), _param("warp-cpu"), _param("warp-cuda"), _param("fixed")]
-FLOAT_BACKENDS = BACKENDS[:4]
+#: The backends selected by ``pytest --backends`` (tests/_backends.py): the reference, the kernels, fixed.
+BACKENDS = backend_params("lf", ("reference", "kernel", "fixed"))
+FLOAT_BACKENDS = backend_params("lf", ("reference", "kernel"))
 
 
 @pytest.fixture(scope="module")
@@ -77,13 +65,13 @@ def test_good_pairs_report_their_quality_and_stay_ok(plane, backend):
     assert still.ok and still.quality.explained < 0.1 and still.quality.misfit_ratio < 0.05
 
 
-def test_fit_quality_agrees_across_backends(plane):
+@pytest.mark.parametrize("backend", backend_params("lf", "kernel"))
+def test_fit_quality_agrees_across_backends(plane, backend):
     L0, L1, K, _ = plane
     ref = lfk.estimate_motion(L0, L1, K, backend="numpy", robust=False).quality
-    for name in ("opencl", "warp-cpu"):
-        q = lfk.estimate_motion(L0, L1, K, backend=name, robust=False).quality
-        assert q.misfit == pytest.approx(ref.misfit, rel=1e-3)
-        assert q.explained == pytest.approx(ref.explained, abs=1e-5)
+    q = lfk.estimate_motion(L0, L1, K, backend=backend, robust=False).quality
+    assert q.misfit == pytest.approx(ref.misfit, rel=1e-3)
+    assert q.explained == pytest.approx(ref.explained, abs=1e-5)
 
 
 def test_max_misfit_can_be_relaxed(plane):
@@ -172,7 +160,7 @@ def test_all_zero_prior_weights_are_refused(plane):
 
 
 # ------------------------------------------------------------------------------------ ToF fit quality
-TOF_BACKENDS = [_param("numpy"), _param("opencl"), _param("warp-cpu"), _param("warp-cuda")]
+TOF_BACKENDS = backend_params("tof", ("reference", "kernel"))
 
 
 @pytest.fixture(scope="module")

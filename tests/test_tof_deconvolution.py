@@ -4,6 +4,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from _backends import backend_params
 from conftest import requires_data
 
 from lfkernels import tof
@@ -87,7 +88,8 @@ def test_azure_kinect_ir_deconvolution_runs_on_real_data():
 
 
 @pytest.mark.parametrize("kind", ["amplitude", "complex", "radial"])
-def test_opencl_kernels_match_the_fft_reference(kind):
+@pytest.mark.parametrize("backend", backend_params("rl", "kernel", only="opencl"))
+def test_opencl_kernels_match_the_fft_reference(backend, kind):
     """kernels/deconv.cl (direct convolution, float32) against the float64 FFT reference: 2e-5 relative."""
     pytest.importorskip("pyopencl")
     c, rho, f = tof_scene()
@@ -96,7 +98,7 @@ def test_opencl_kernels_match_the_fft_reference(kind):
         psf = dc.RadialPSF([dc.gaussian_psf(1.0, 3), dc.gaussian_psf(2.0, 3)], [0.0, 100.0], (c.K[0, 2], c.K[1, 2]))
     g = dc.blur(c.A0 if kind == "amplitude" else f, psf)
     a = dc.richardson_lucy(g, psf, 10)
-    b = dc.richardson_lucy(g, psf, 10, backend="opencl")
+    b = dc.richardson_lucy(g, psf, 10, backend=backend)
     assert np.iscomplexobj(b) == np.iscomplexobj(a)
     assert np.abs(a - b).max() <= 2e-5 * np.abs(a).max()
 

@@ -1,4 +1,6 @@
-"""The ToF / RGB-D stages as OpenCL kernels (lfkernels.opencl.tof) against the NumPy float64 reference.
+"""The ToF / RGB-D stages as OpenCL kernels (lfkernels.opencl.tof) against the NumPy float64 reference, on
+every OpenCL backend that ``pytest --backends`` selects (default: ``opencl``, and ``opencl:gpu`` where it
+starts; tests/_backends.py).
 
 Tolerances: the kernels store float32 and accumulate float64, so stage outputs agree with the
 reference to float32 rounding of their inputs (relative 1e-5 … 1e-4 on the fields, 1e-4 on the
@@ -10,6 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from _backends import backend_params
 
 from lfkernels import tof
 from lfkernels.backends import get_tof_stages
@@ -22,12 +25,13 @@ from lfkernels.tof.stages import NumpyToF
 pytest.importorskip("pyopencl")
 
 
-@lru_cache(maxsize=None)
-def opencl():
-    try:
-        return get_tof_stages("opencl")
-    except Exception as exc:  # noqa: BLE001 - no OpenCL device here
-        pytest.skip(f"no OpenCL device: {exc}")
+#: The OpenCL backends selected by ``pytest --backends`` (tests/_backends.py): ``opencl``, ``opencl:gpu``...
+DEVICES = backend_params("tof", "kernel", only="opencl")
+
+
+def opencl(dev):
+    """The ToF stages of the OpenCL backend ``dev`` (its param skips where it does not start)."""
+    return get_tof_stages(dev)
 
 
 @lru_cache(maxsize=None)
@@ -35,23 +39,24 @@ def case(fraction=0.0, seed=0):
     return tof.make_rgbd_scene(object_fraction=fraction, range_noise=1.425e-3, intensity_noise=0.005, seed=seed)
 
 
-def prepared(c, levels=2, pair=None, noise="kinect"):
+def prepared(dev, c, levels=2, pair=None, noise="kinect"):
     pair = pair or farid_simoncelli_5()
     I0, I1, Z0, v0, Z1, v1, K = check_rgbd_pair(c.I0, c.Z0, c.I1, c.Z1, c.K)
     s0 = range_sigma(Z0, noise, I0 if noise == "tof" else None)
     s1 = range_sigma(Z1, noise, I1 if noise == "tof" else None)
     out = {}
-    for st in (NumpyToF(), opencl()):
-        out[st.name] = (st, st.pyramid(I0, Z0, v0, s0, K, levels, pair, 0.1),
-                        st.pyramid(I1, Z1, v1, s1, K, levels, pair, 0.1))
+    for key, st in (("numpy", NumpyToF()), ("opencl", opencl(dev))):
+        out[key] = (st, st.pyramid(I0, Z0, v0, s0, K, levels, pair, 0.1),
+                    st.pyramid(I1, Z1, v1, s1, K, levels, pair, 0.1))
     return out
 
 
 @pytest.mark.parametrize("pair", [farid_simoncelli_5(), central_difference(), gaussian_derivative(1.0, radius=3)],
                          ids=["farid5", "central", "gauss7"])
-def test_pyramid_levels_match_reference(pair):
+@pytest.mark.parametrize("dev", DEVICES)
+def test_pyramid_levels_match_reference(dev, pair):
     c = case(0.3)
-    p = prepared(c, levels=3, pair=pair)
+    p = prepared(dev, c, levels=3, pair=pair)
     (ref, r0, _), (cl, k0, _) = p["numpy"], p["opencl"]
     R = pair.radius
     for lr, lk in zip(r0, k0):
@@ -70,8 +75,8 @@ def test_pyramid_levels_match_reference(pair):
 
 
 @lru_cache(maxsize=None)
-def linearised(fraction=0.3, channels="both"):
-    p = prepared(case(fraction))
+def linearised(dev, fraction=0.3, channels="both"):
+    p = prepared(dev, case(fraction))
     pose = tof.estimate_motion(case(fraction).I0, case(fraction).Z0, case(fraction).I1, case(fraction).Z1,
                                case(fraction).K, robust=False, levels=1, iterations=1).pose
     out = {}
@@ -83,14 +88,15 @@ def linearised(fraction=0.3, channels="both"):
 
 @pytest.mark.parametrize("channels", ["both", "intensity", "range"])
 @pytest.mark.parametrize("host_select", [True, False], ids=["sorted-on-host", "histograms"])
-def test_linearise_scales_match_reference(channels, host_select, monkeypatch):
+@pytest.mark.parametrize("dev", DEVICES)
+def test_linearise_scales_match_reference(dev, channels, host_select, monkeypatch):
     # Both ways to the MAD: planes this small are sorted on the host; forcing HOST_SELECT to 0 takes
     # the device histograms that planes of the finest VGA level go through.
     import lfkernels.opencl.tof as cltof
 
     if not host_select:
         monkeypatch.setattr(cltof, "HOST_SELECT", 0)
-    lin = linearised(0.3, channels)
+    lin = linearised(dev, 0.3, channels)
     (ref, pr, lr), (cl, pk, lk) = lin["numpy"], lin["opencl"]
     assert pk.n == pr.n and lk.n_ok == lr.n_ok
     # histogram selection resolves 6e-8 of the residual range; float32 residuals ~1e-6 relative
@@ -101,8 +107,9 @@ def test_linearise_scales_match_reference(channels, host_select, monkeypatch):
 
 @pytest.mark.parametrize("kind", [None, "tukey", "cauchy", "huber"])
 @pytest.mark.parametrize("channels", ["both", "range"])
-def test_normal_equations_match_reference(kind, channels):
-    lin = linearised(0.3, channels)
+@pytest.mark.parametrize("dev", DEVICES)
+def test_normal_equations_match_reference(dev, kind, channels):
+    lin = linearised(dev, 0.3, channels)
     (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
     sc = ref.scales(lr)
     a, b = ref.normal(lr, sc, kind), cl.normal(lk, sc, kind)
@@ -113,10 +120,11 @@ def test_normal_equations_match_reference(kind, channels):
 
 
 @pytest.mark.parametrize("channels", ["both", "intensity", "range"])
-def test_plain_problem_fuses_rows_into_the_warp(channels):
+@pytest.mark.parametrize("dev", DEVICES)
+def test_plain_problem_fuses_rows_into_the_warp(dev, channels):
     # robust=False: linearise sums each channel's rows with 1/σ² in the same pass as the residuals, and
     # normal() only scales them by 1/s_c² — the same normal equations as the weighted second pass.
-    p = prepared(case(0.3))
+    p = prepared(dev, case(0.3))
     (ref, r0, r1), (cl, k0, k1) = p["numpy"], p["opencl"]
     c = case(0.3)
     pose = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, robust=False, levels=1, iterations=1).pose
@@ -133,8 +141,9 @@ def test_plain_problem_fuses_rows_into_the_warp(channels):
     np.testing.assert_allclose(cl.scales(lf), cl.scales(lw), rtol=0, atol=0)   # the same residuals
 
 
-def test_tiles_sum_to_the_whole_and_match_reference():
-    lin = linearised(0.3)
+@pytest.mark.parametrize("dev", DEVICES)
+def test_tiles_sum_to_the_whole_and_match_reference(dev):
+    lin = linearised(dev, 0.3)
     (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
     sc = ref.scales(lr)
     ta, tb = ref.normal(lr, sc, None, tiles=(4, 4)), cl.normal(lk, sc, None, tiles=(4, 4))
@@ -149,8 +158,9 @@ def test_tiles_sum_to_the_whole_and_match_reference():
     assert np.abs(pack(sum(tb[1:], tb[0])) - pack(whole)).max() <= 1e-7 * np.abs(pack(whole)).max()
 
 
-def test_batched_candidates_equal_single_linearisations():
-    p = prepared(case(0.3))
+@pytest.mark.parametrize("dev", DEVICES)
+def test_batched_candidates_equal_single_linearisations(dev):
+    p = prepared(dev, case(0.3))
     st, f0, f1 = p["opencl"]
     prob = st.problem(f0[1], f1[1], "both")
     rng = np.random.default_rng(0)
@@ -169,16 +179,18 @@ def test_batched_candidates_equal_single_linearisations():
             np.testing.assert_array_equal(pack(st.normal(one, scs[i], "tukey")), pack(nes[i - 1]))
 
 
-def test_robust_cost_matches_reference():
-    lin = linearised(0.3)
+@pytest.mark.parametrize("dev", DEVICES)
+def test_robust_cost_matches_reference(dev):
+    lin = linearised(dev, 0.3)
     (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
     sc = ref.scales(lr)
     for kind in ("tukey", "cauchy", "huber"):
         assert cl.cost(lk, sc, kind) == pytest.approx(ref.cost(lr, sc, kind), rel=1e-5)
 
 
-def test_outputs_match_reference():
-    lin = linearised(0.3)
+@pytest.mark.parametrize("dev", DEVICES)
+def test_outputs_match_reference(dev):
+    lin = linearised(dev, 0.3)
     (ref, _, lr), (cl, _, lk) = lin["numpy"], lin["opencl"]
     sc = ref.scales(lr)
     wa, va = ref.outputs(lr, sc, "tukey")
@@ -194,11 +206,11 @@ def test_outputs_match_reference():
                                 dict(robust=False, finest_level=1), dict(robust=True, noise="tof")],
                          ids=["robust", "plain", "one-shot", "cauchy-intensity", "range", "uniform", "robust-half",
                               "plain-half", "tof"])
-def test_estimate_motion_opencl_matches_numpy(kw):
-    opencl()
+@pytest.mark.parametrize("dev", DEVICES)
+def test_estimate_motion_opencl_matches_numpy(dev, kw):
     c = case(0.3, seed=1)
     a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, **kw)
-    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="opencl", **kw)
+    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=dev, **kw)
     assert a.ok and b.ok
     assert np.abs(a.twist[:3] - b.twist[:3]).max() < 5e-6
     assert np.abs(a.twist[3:] - b.twist[3:]).max() < 5e-6
@@ -214,18 +226,21 @@ def test_unknown_tof_backend_named():
         tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="vulkan")
 
 
-def test_filters_longer_than_seven_taps_refused_by_the_kernels():
+@pytest.mark.parametrize("dev", DEVICES)
+def test_filters_longer_than_seven_taps_refused_by_the_kernels(dev):
     c = case()
     with pytest.raises(ValueError, match="filters: the OpenCL ToF kernels take filters of 3 to 7 taps"):
-        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=opencl(), filters=gaussian_derivative(1.5, radius=4))
+        tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=opencl(dev),
+                            filters=gaussian_derivative(1.5, radius=4))
 
 
-def test_pyramid_below_first_is_only_downsampled():
+@pytest.mark.parametrize("dev", DEVICES)
+def test_pyramid_below_first_is_only_downsampled(dev):
     # first=1: no entry for level 0, and levels 1… equal those of the full pyramid (bit for bit)
     c = case(0.3)
     I0, _, Z0, v0, _, _, K = check_rgbd_pair(c.I0, c.Z0, c.I1, c.Z1, c.K, dtype=np.float32)
     pair = farid_simoncelli_5()
-    for st in (NumpyToF(), opencl()):
+    for st in (NumpyToF(), opencl(dev)):
         full = st.pyramid(I0, Z0, v0, "kinect", K, 3, pair, 0.1)
         part = st.pyramid(I0, Z0, v0, "kinect", K, 3, pair, 0.1, first=1)
         assert part[0] is None and len(part) == 3
@@ -236,7 +251,8 @@ def test_pyramid_below_first_is_only_downsampled():
 
 
 @pytest.mark.parametrize("model", ["kinect", "uniform"])
-def test_noise_models_of_depth_computed_in_the_kernels(model):
+@pytest.mark.parametrize("dev", DEVICES)
+def test_noise_models_of_depth_computed_in_the_kernels(dev, model):
     # sigma given by name (computed where the kernels read Z) = the array of range_sigma; invalid depth may be
     # NaN or 0 for the kernels (read as 0)
     c = case(0.3)
@@ -246,7 +262,7 @@ def test_noise_models_of_depth_computed_in_the_kernels(model):
     I0, _, Z0, v0, _, _, K = check_rgbd_pair(c.I0, Zh, c.I1, c.Z1, c.K, dtype=np.float32)
     assert 0.02 < np.mean(~v0) < 0.2 and np.isnan(Z0[~v0]).all()
     pair = farid_simoncelli_5()
-    st = opencl()
+    st = opencl(dev)
     ref = st.pyramid(I0, Z0, v0, range_sigma(Z0, model), K, 3, pair, 0.1)
     Zz = np.where(v0, Z0, 0.0).astype(np.float32)
     for Zin in (Z0, Zz):

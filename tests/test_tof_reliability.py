@@ -15,30 +15,17 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from _backends import backend_params
 
 from lfkernels import tof
-from lfkernels.backends import get_tof_stages
 from lfkernels.tof import odometry, trajectory
 from lfkernels.tof.camera import INTENSITY_OCTAVES, as_intensity, intensity_shift, scaled_intensity
 
 TWIST_ATOL = 5e-6
-BACKENDS = ["numpy", "opencl", "warp-cpu", "warp-cuda"]     # those that do not start here are skipped
-
-
-@lru_cache(maxsize=None)
-def _start(name):
-    try:
-        get_tof_stages(name)
-        return None
-    except Exception as exc:  # noqa: BLE001 - no OpenCL device or no Warp here
-        return f"{type(exc).__name__}: {exc}"
-
-
-def backend(name):
-    why = _start(name)
-    if why:
-        pytest.skip(f"{name} does not start here: {why}")
-    return name
+#: The backends selected by ``pytest --backends`` (tests/_backends.py); those that do not start here skip.
+BACKENDS = backend_params("tof", ("reference", "kernel"))
+KERNELS = backend_params("tof", "kernel")
+RL_BACKENDS = backend_params("rl", ("reference", "kernel"))
 
 
 @lru_cache(maxsize=None)
@@ -63,16 +50,16 @@ def rot_err_deg(est, c):
 def test_default_scene_default_estimate_agrees_on_every_backend(name):
     # The report: opencl's ω_z off by forty times the reference's error, every backend ok=True.
     c = scene()
-    ref, got = estimate("numpy"), estimate(backend(name))
+    ref, got = estimate("numpy"), estimate(name)
     assert ref.ok and got.ok, got.reason
     assert np.abs(got.twist - ref.twist).max() < TWIST_ATOL, got.twist - ref.twist
     assert rot_err_deg(got, c) < 0.005 and np.linalg.norm(got.twist[:3] - c.twist[:3]) < 2e-4
 
 
-@pytest.mark.parametrize("name", BACKENDS[1:])
+@pytest.mark.parametrize("name", KERNELS)
 @pytest.mark.parametrize("seed, shape", [(1, (120, 160)), (2, (96, 128)), (3, (150, 200))])
 def test_noiseless_scenes_agree_on_every_backend(name, seed, shape):
-    ref, got = estimate("numpy", seed, shape), estimate(backend(name), seed, shape)
+    ref, got = estimate("numpy", seed, shape), estimate(name, seed, shape)
     assert ref.ok and got.ok, got.reason
     assert np.abs(got.twist - ref.twist).max() < TWIST_ATOL, got.twist - ref.twist
     assert rot_err_deg(ref, scene(seed, shape)) < 0.005
@@ -127,7 +114,7 @@ def test_irls_from_different_starts_reaches_one_fixed_point():
 @pytest.mark.parametrize("name", BACKENDS)
 @pytest.mark.parametrize("scale", [1e30, 1e39, 1e-30, 2.0 ** -60, 1e300], ids=str)
 def test_intensity_scale_does_not_change_the_estimate(name, scale):
-    ref, got = estimate("numpy"), estimate(backend(name), scale=scale)   # RuntimeWarnings are errors
+    ref, got = estimate("numpy"), estimate(name, scale=scale)   # RuntimeWarnings are errors
     assert got.ok, got.reason
     assert np.abs(got.twist - ref.twist).max() < TWIST_ATOL, got.twist - ref.twist
 
@@ -309,7 +296,7 @@ def test_depth_far_below_a_metre_scale_refused_by_name_on_every_backend(name):
     # range noise (no usable pixel there, an estimate on the reference)
     c = scene()
     with pytest.raises(ValueError, match="Z0: maximum depth .* m is below .* not a camera's depth in metres"):
-        tof.estimate_motion(c.I0, c.Z0 * 1e-30, c.I1, c.Z1 * 1e-30, c.K, backend=backend(name))
+        tof.estimate_motion(c.I0, c.Z0 * 1e-30, c.I1, c.Z1 * 1e-30, c.K, backend=name)
     e = tof.estimate_motion(c.I0, c.Z0 * 1e-3, c.I1, c.Z1 * 1e-3, c.K, backend=name)   # millimetre scenes pass
     assert e.ok
 
@@ -360,11 +347,11 @@ def rl_case():
     return tof.blur(f, psf), psf
 
 
-@pytest.mark.parametrize("name", BACKENDS)
+@pytest.mark.parametrize("name", RL_BACKENDS)
 @pytest.mark.parametrize("scale", [1e-13, 1e13, 1e-40, 1e200], ids=str)
 def test_rl_result_is_proportional_to_the_data(name, scale):
     g, psf = rl_case()
-    base = tof.richardson_lucy(g, psf, 10, backend=backend(name))
+    base = tof.richardson_lucy(g, psf, 10, backend=name)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         got = tof.richardson_lucy(g * scale, psf, 10, backend=name)
@@ -372,23 +359,21 @@ def test_rl_result_is_proportional_to_the_data(name, scale):
     assert np.abs(base - g).max() > 1e-3                       # it did deconvolve (not a no-op, not zeros)
 
 
-@pytest.mark.parametrize("name", BACKENDS)
+@pytest.mark.parametrize("name", RL_BACKENDS)
 def test_rl_complex_signal_is_proportional_to_the_data(name):
     g, psf = rl_case()
     z = g * np.exp(1j * np.linspace(0, 2, g.size).reshape(g.shape))
-    base = tof.richardson_lucy(z, psf, 5, backend=backend(name))
+    base = tof.richardson_lucy(z, psf, 5, backend=name)
     got = tof.richardson_lucy(z * 1e-13, psf, 5, backend=name)
     assert np.abs(got / 1e-13 - base).max() <= 1e-6 * np.abs(base).max()
 
 
-def test_rl_backends_agree_on_scaled_data():
+@pytest.mark.parametrize("name", backend_params("rl", "kernel"))
+def test_rl_backends_agree_on_scaled_data(name):
     g, psf = rl_case()
     ref = tof.richardson_lucy(g * 1e-13, psf, 10)
-    for name in BACKENDS[1:]:
-        if _start(name):
-            continue
-        got = tof.richardson_lucy(g * 1e-13, psf, 10, backend=name)
-        assert np.abs(got - ref).max() <= 2e-5 * ref.max(), name
+    got = tof.richardson_lucy(g * 1e-13, psf, 10, backend=name)
+    assert np.abs(got - ref).max() <= 2e-5 * ref.max(), name
 
 
 @pytest.mark.parametrize("kw, exc, match", [

@@ -1,5 +1,6 @@
 """The ToF / RGB-D stages and Richardson–Lucy as Warp kernels (lfkernels.warp.tof, lfkernels.warp.deconv)
-against the NumPy float64 reference, on Warp's CPU device and on CUDA where Warp sees one.
+against the NumPy float64 reference, on the Warp backends that ``pytest --backends`` selects (default: Warp's
+CPU device, and CUDA where Warp sees one; tests/_backends.py).
 
 Tolerances are those of test_tof_kernels.py / test_tof_deconvolution.py (the OpenCL port): the kernels
 store float32 and accumulate float64, so stage outputs agree with the reference to float32 rounding of
@@ -17,6 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from _backends import backend_params
 from conftest import requires_data
 
 from lfkernels import tof
@@ -37,7 +39,10 @@ FIELD_REL, FIELD_ABS, SIGMA_RTOL = 2e-6, 1e-7, 1e-6
 SCALE_RTOL, NORMAL_REL, COST_REL, WEIGHT_ATOL = 2e-4, 1e-4, 1e-5, 1e-4
 TWIST_ATOL, RL_REL = 5e-6, 2e-5
 
-DEVICES = ["warp-cpu", "warp-cuda"]
+#: The Warp backends selected by ``pytest --backends`` (tests/_backends.py; default warp-cpu and warp-cuda,
+#: whose params skip where it does not start).
+DEVICES = backend_params("tof", "kernel", only="warp")
+RL_DEVICES = backend_params("rl", "kernel", only="warp")
 PAIRS = {"farid5": farid_simoncelli_5(), "central": central_difference(), "gauss7": gaussian_derivative(1.0, radius=3)}
 
 
@@ -277,7 +282,7 @@ def tof_scene():
     return c, dc.complex_signal(c.A0, tof.depth_to_range(c.Z0, c.K), 20e6)
 
 
-@pytest.mark.parametrize("dev", DEVICES)
+@pytest.mark.parametrize("dev", RL_DEVICES)
 @pytest.mark.parametrize("kind", ["amplitude", "complex", "radial"])
 def test_rl_kernels_match_the_fft_reference(dev, kind):
     """lfkernels/warp/deconv.py (direct convolution, float32) against the float64 FFT reference: 2e-5 relative."""
@@ -293,7 +298,7 @@ def test_rl_kernels_match_the_fft_reference(dev, kind):
     assert np.abs(a - b).max() <= RL_REL * np.abs(a).max()
 
 
-@pytest.mark.parametrize("dev", DEVICES)
+@pytest.mark.parametrize("dev", RL_DEVICES)
 def test_rl_identity_psf_is_a_no_op(dev):
     stages(dev)
     g = np.random.default_rng(0).uniform(0.1, 1.0, (16, 20))
