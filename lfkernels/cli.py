@@ -70,6 +70,16 @@ def _get_backend(name: str):
         raise ValueError(_arg_message(exc, "--backend", ("backend", f"backend {name!r}"))) from None
 
 
+def _get_tof_stages(name: str):
+    """The ToF stages of ``--backend`` (a bad name fails before any work, naming ``--backend``)."""
+    from .backends import get_tof_stages
+
+    try:
+        return get_tof_stages(name)
+    except (ValueError, TypeError, RuntimeError, OSError, ImportError) as exc:
+        raise ValueError(_arg_message(exc, "--backend", ("backend",))) from None
+
+
 def _number(lo=None, *, lo_open: bool = False):
     """An argparse type: a finite float in ``lo …`` (open end where asked); the message names the option."""
     from . import _options
@@ -311,7 +321,6 @@ def _parse_intrinsics(text: str) -> np.ndarray:
 
 
 def cmd_tof_odometry(args) -> int:
-    from .backends import get_tof_stages
     from .tof import io
     from .tof.camera import MAX_METRIC_DEPTH
     from .tof.trajectory import pose_error, track
@@ -323,10 +332,7 @@ def cmd_tof_odometry(args) -> int:
         raise ValueError(f"--depth-scale: expected a positive number of raw depth units per metre, "
                          f"got {args.depth_scale!r}")
     K = _parse_intrinsics(args.intrinsics) if args.intrinsics is not None else None
-    try:
-        get_tof_stages(args.backend)
-    except (ValueError, TypeError, RuntimeError, OSError, ImportError) as exc:
-        raise ValueError(_arg_message(exc, "--backend", ("backend",))) from None
+    _get_tof_stages(args.backend)
     try:
         seq = io.load_rgbd_folder(folder, K=K, depth_scale=1000.0 if args.depth_scale is None else args.depth_scale)
         if len(seq) < 2:
@@ -426,6 +432,7 @@ def cmd_tof_demo(args) -> int:
     from .tof.trajectory import pose_error
 
     out_dir = check_out_dir(args.out, create=True)
+    stages = _get_tof_stages(args.backend)
     runs = []
     with _bar(5, "lfkernels tof-demo", args.quiet, unit="step") as bar:
         bar.set_postfix_str("rendering")
@@ -436,7 +443,7 @@ def cmd_tof_demo(args) -> int:
                             ("one-shot", case, {"one_shot": True}), ("static robust", static, {"robust": True})):
             bar.set_postfix_str(name)
             t0 = time.perf_counter()
-            est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, **kw)
+            est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=stages, **kw)
             runs.append((name, c, est, time.perf_counter() - t0))
             bar.update()
     out = sys.stdout
@@ -602,6 +609,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "a PNG figure (intensity, depth, robust weights, detected object).")
     g.add_argument("--out", default="lfkernels-tof-demo", help="folder for the figure (default: ./lfkernels-tof-demo)")
     g.add_argument("--seed", type=_positive_int(0), default=0, help="texture seed (default 0)")
+    g.add_argument("--backend", default="numpy", metavar="B",
+                   help="where the ToF stages run, as for tof-odometry (default numpy, the float64 reference)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_tof_demo)
 

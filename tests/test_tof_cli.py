@@ -45,8 +45,9 @@ def synthetic_folder(tmp_path_factory):
     return root, poses
 
 
-def test_tof_demo_prints_errors_and_writes_the_figure(tmp_path):
-    p = run("tof-demo", "--out", str(tmp_path), "--quiet")
+@pytest.mark.parametrize("backend", ["numpy", "opencl"])
+def test_tof_demo_prints_errors_and_writes_the_figure(tmp_path, backend):
+    p = run("tof-demo", "--out", str(tmp_path), "--quiet", "--backend", backend)
     assert p.returncode == 0, p.stderr
     rows = {}
     for line in p.stdout.splitlines():
@@ -158,3 +159,9 @@ def test_tof_odometry_at_half_resolution(synthetic_folder, tmp_path, capsys):
     assert code == 0, text
     assert "finest level 1 (1/2 resolution)" in text
     assert len(io.read_tum_trajectory(tmp_path / "h.txt")[1]) >= 2
+
+
+def test_tof_demo_refuses_an_unknown_backend_by_name(tmp_path):
+    p = run("tof-demo", "--out", str(tmp_path), "--quiet", "--backend", "bogus")
+    assert p.returncode == 2 and p.stderr.strip().splitlines()[-1].startswith("lfkernels tof-demo: error: --backend: ")
+    assert "Traceback" not in p.stderr
