@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["ArgumentParser", "check_out_dir", "check_out_file", "make_out_dir", "report_error"]
+__all__ = ["ArgumentParser", "count", "check_out_dir", "check_out_file", "make_out_dir", "report_error"]
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -17,6 +17,20 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def count(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (argparse names the option in the message)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {v}")
+        return v
+
+    return parse
 
 
 def _writable_parent(p: Path, arg: str) -> None:

@@ -24,7 +24,7 @@ from typing import List, Optional
 import numpy as np
 
 from . import __version__
-from ._cliargs import ArgumentParser, check_out_dir, check_out_file, make_out_dir, report_error
+from ._cliargs import ArgumentParser, check_out_dir, check_out_file, count, make_out_dir, report_error
 
 __all__ = ["main"]
 
@@ -480,19 +480,6 @@ def cmd_tof_demo(args) -> int:
 
 
 # ------------------------------------------------------------------------------------------- main
-def _positive_int(minimum: int):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {v}")
-        return v
-
-    return parse
-
-
 # ------------------------------------------------------------------------------------------- eval
 def cmd_eval(args) -> int:
     import time
@@ -529,11 +516,11 @@ def build_parser() -> argparse.ArgumentParser:
                        "dB power table, the estimated vs true twist and the change mask's precision/recall "
                        "(vs thresholding the naive difference), and write PNG figures.")
     d.add_argument("--out", default="lfkernels-demo", help="folder for the figures (default: ./lfkernels-demo)")
-    d.add_argument("--frames", type=_positive_int(2), default=3, help="frames to render (default 3: two pairs)")
-    d.add_argument("--size", type=_positive_int(16), default=96, help="pixels per view side (default 96)")
-    d.add_argument("--views", type=_positive_int(5), default=9, help="views per side (default 9)")
+    d.add_argument("--frames", type=count(2), default=3, help="frames to render (default 3: two pairs)")
+    d.add_argument("--size", type=count(16), default=96, help="pixels per view side (default 96)")
+    d.add_argument("--views", type=count(5), default=9, help="views per side (default 9)")
     d.add_argument("--channels", type=int, choices=(1, 3), default=1, help="1 (grey) or 3 (RGB)")
-    d.add_argument("--seed", type=_positive_int(0), default=0, help="texture seed (default 0)")
+    d.add_argument("--seed", type=count(0), default=0, help="texture seed (default 0)")
     d.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())} "
                    "(opencl:<device name>, warp-cuda:<ordinal>); default auto = the fastest that starts here")
     d.add_argument("--no-figures", action="store_true", help="print the tables only")
@@ -589,10 +576,10 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
                    help="pinhole intrinsics in pixels, 0-based principal point (default 525,525,319.5,239.5: "
                    "ICL-NUIM / TUM's 640x480 default)")
-    o.add_argument("--finest-level", type=_positive_int(0), default=0, metavar="L",
+    o.add_argument("--finest-level", type=count(0), default=0, metavar="L",
                    help="finest pyramid level iterated: 0 full resolution (default), 1 half resolution "
                    "(about a quarter of the work, slightly less accurate)")
-    o.add_argument("--max-pairs", type=_positive_int(1), default=None, metavar="N",
+    o.add_argument("--max-pairs", type=count(1), default=None, metavar="N",
                    help="process only the first N pairs")
     o.add_argument("--backend", default="numpy", metavar="B",
                    help="where the ToF stages run: numpy (the float64 reference, default), opencl (PoCL on the "
@@ -608,7 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "without the object), score the rejected pixels against the true moving object and write "
                        "a PNG figure (intensity, depth, robust weights, detected object).")
     g.add_argument("--out", default="lfkernels-tof-demo", help="folder for the figure (default: ./lfkernels-tof-demo)")
-    g.add_argument("--seed", type=_positive_int(0), default=0, help="texture seed (default 0)")
+    g.add_argument("--seed", type=count(0), default=0, help="texture seed (default 0)")
     g.add_argument("--backend", default="numpy", metavar="B",
                    help="where the ToF stages run, as for tof-odometry (default numpy, the float64 reference)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")

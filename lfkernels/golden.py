@@ -1472,20 +1472,6 @@ def format_results(results: List[StageResult], title: str = "") -> str:
 
 
 # ---------------------------------------------------------------------------------------- CLI
-def _count(minimum: int):
-    """An argparse type: an integer >= ``minimum`` (the message names the option)."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {v}")
-        return v
-
-    return parse
-
-
 def _finite(text: str) -> float:
     try:
         return _opt.real("x", float(text))
@@ -1495,6 +1481,7 @@ def _finite(text: str) -> float:
 
 def _parser() -> argparse.ArgumentParser:
     from ._cliargs import ArgumentParser
+    from ._cliargs import count as _count
 
     p = ArgumentParser(
         prog="lfkernels golden",
