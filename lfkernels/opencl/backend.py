@@ -52,9 +52,8 @@ def typed_kernels(prg, names, structs=None) -> dict:
     (``set_scalar_arg_dtypes``, from the argument info of a program built with :data:`ARG_INFO`);
     ``structs``: the NumPy dtype of each struct type passed by value (by its OpenCL name).
 
-    Why: pyopencl then packs a launch's scalars in one go. Untyped, every NumPy scalar argument cost
-    ~6 µs and every ``float8`` ~18 µs of host time on PoCL (an 11-argument launch 64 µs against 9;
-    a half-resolution ToF estimate, 25 launches, 7.8–8.0 ms typed against 8.6–9.2 ms untyped).
+    Why: pyopencl then packs a launch's scalars in one go; untyped, each by-value argument costs host
+    time per launch (measured: docs/results/2026-12-14-host-costs.md).
     """
     import pyopencl as cl
     import pyopencl.cltypes as clt

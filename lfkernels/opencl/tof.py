@@ -41,16 +41,14 @@ TOF_LEVELS = 2
 PLANE_RUN = 32768
 #: Planes of at most this many pixels get their MAD on the host, exactly, from a download of the residuals
 #: (a sort per plane): below it a histogram pass — clearing and merging TOF_NBINS bins per plane, four
-#: passes — costs more than the values it counts (the robust start's 54 planes of 80×60 pixels: 2.8 ms
-#: sorted on the host against 13.5 ms by histogram selection on PoCL; two planes of 320×240: 1.2 against
-#: 1.8 ms; at 640×480 the histograms win).
+#: passes — costs more than the values it counts; at VGA the histograms win (docs/results/2026-12-14-host-costs.md).
 HOST_SELECT = 1 << 17
 #: Pixels a work-item of tof_normal takes at least, on a CPU (OpenCLToF._groups), and its work-group
 #: size there (tof.cl: TOF_WG; GPUs take the backend's WG).
 MIN_RUN = 256
 CPU_WG = 8
-#: The same on a GPU: the 60 doubles of every work-group are downloaded, so the robust start's 27 jobs of
-#: 80×60 pixels at the backend's 2112 groups each (H100) moved 27 MB per launch.
+#: The same on a GPU: the 60 doubles of every work-group are downloaded, so small jobs at the backend's full
+#: group count would move more partials than pixels (docs/results/2026-12-14-host-costs.md).
 GPU_MIN_RUN = 8
 #: Longest filter of the level kernels: 2·3 + 1 = 7 taps (tof.cl's private tap arrays).
 MAX_RADIUS = 3
@@ -151,8 +149,8 @@ class OpenCLToF(ToFStages):
 
     def _input(self, arr: np.ndarray):
         """A device buffer with the host image ``arr`` (C-contiguous; keep it alive and unchanged until the
-        queue is finished): on a CPU device the image itself (USE_HOST_PTR: PoCL reads it in place — a
-        copy of a VGA float image cost 0.1–0.3 ms and a worker's time), elsewhere a pooled copy."""
+        queue is finished): on a CPU device the image itself (USE_HOST_PTR: PoCL reads it in place, which
+        saves a copy and a worker's time), elsewhere a pooled copy."""
         if self.be.is_cpu:
             mf = self.cl.mem_flags
             return self.cl.Buffer(self.be.ctx, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=arr)
@@ -481,12 +479,12 @@ def _vec(values, n: int) -> np.ndarray:
 
 def _mad_scales(r: np.ndarray) -> List[float]:
     """``1.4826·median(|x − median(x)|)`` of each row's finite values (reference.robust.mad_scale; NaN for a
-    row without any), from one sort per row (NaN sorts last; float32 sorts 1.4× faster than float64).
+    row without any), from one sort per row (NaN sorts last; float32, which sorts faster than float64).
 
     The deviations need no second sort: with ``v`` a row's sorted finite values and ``p`` of them ≤ the
     median m, the deviations are two ascending runs, ``m − v[p−1], m − v[p−2], …`` and ``v[p] − m,
-    v[p+1] − m, …``, whose k-th smallest is a bisection (:func:`_kth_of_two`; two planes of 320×240:
-    0.57 ms against 1.05 with a second sort). The deviations are float32 like the residuals (the median
+    v[p+1] − m, …``, whose k-th smallest is a bisection (:func:`_kth_of_two`; faster than a second sort,
+    docs/results/2026-12-14-host-costs.md). The deviations are float32 like the residuals (the median
     rounded to float32: a relative 6e-8): the values, and so the result, of sorting ``|x − m|``."""
     n = np.count_nonzero(np.isfinite(r), axis=1)
     s = np.sort(r, axis=1)

@@ -172,7 +172,8 @@ def solve(ne: NormalEquations, max_condition: float = 1e8, min_rays: int = 6) ->
 
 def solve_many(nes: Sequence[NormalEquations], max_condition: float = 1e8, min_rays: int = 6) -> List[Solution]:
     """:func:`solve` of each system, the well-posed ones in one batched LAPACK call per step (the ToF
-    robust start solves ~100 systems per estimate; one at a time that was ~40 µs each, mostly Python).
+    robust start solves many systems per estimate, and one at a time their cost was mostly Python;
+    docs/results/2026-12-14-host-costs.md).
 
     Same checks and results as :func:`solve` (each batched routine runs the same LAPACK code per matrix);
     a system that fails any check goes through :func:`solve` itself for its reason.
