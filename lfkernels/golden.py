@@ -87,6 +87,16 @@ from .reference.normal import normal_equations, pack, solve
 from .reference.residual import DEFAULT_MASK_K, change_mask, power_db, residual
 from .reference.robust import TUNING, mad_scale, robust_weights
 from .synth import SCENES, make_scene
+from .tolerances import (
+    ACC_RTOL,
+    FIXED_TWIST_RTOL,
+    GRAD_RTOL,
+    MAD_RTOL,
+    RES_ATOL_OF_LTAU,
+    TWIST_RTOL,
+    WACC_RTOL,
+    WEIGHT_ATOL,
+)
 
 __all__ = ["write_golden", "check_golden", "StageResult", "GoldenError", "RULES", "RULE_TABLE", "CONSTANTS", "DERIVED",
            "RULES_SHA256", "FORMAT", "FIXED_STAGES", "main"]
@@ -109,16 +119,6 @@ RULES = {
             "threshold (|score - threshold| <= atol): the float32 error of the score can flip those",
     "none": "reference only: not compared by check_golden (the Backend interface does not expose it)",
 }
-
-# Tolerances of tests/test_backends.py (its docstring gives the reasoning).
-GRAD_RTOL = 3e-6        # four float32 filter passes of up to 9 taps, relative to max|ref|
-ACC_RTOL = 1e-6         # rows formed in float32, summed in float64: M and r relative to their max
-RES_ATOL_OF_LTAU = 5e-6  # the residual cancels: its error is stated against max|L_tau|
-MAD_RTOL = 1e-4         # MAD scale: float32 cancellation near zero; histogram selection resolves 2^-30
-WEIGHT_ATOL = 1e-3      # weights inherit the float32 residual error divided by sigma
-WACC_RTOL = 1e-4        # weighted accumulators, through the weights
-TWIST_RTOL = 1e-4       # the twist of the issue, end to end
-FIXED_TWIST_RTOL = 1e-9  # fixed vectors: the float64 host solve of exact integer sums (LAPACK rounding only)
 
 #: Stages of the fixed model's bit-exact words (``write_golden(..., fixed=SPEC)``), in manifest order.
 FIXED_STAGES = ("fixed_input", "fixed_taps", "fixed_gradients", "fixed_geometry", "fixed_rows", "fixed_normal",
