@@ -14,7 +14,8 @@
  * (it cannot prove the loop leaves it unchanged).
  *
  * CPU devices (INTERLEAVE = 0) take normal_partials' rays 8 at a time as float8 lanes (ROWS_SIMD,
- * below): rows + reduction on the HCI pair 66 → 15 ms on PoCL (perf/rows_cost.py).
+ * below): PoCL vectorises the lanes, not the scalar loop (measured: docs/results/2026-12-14-kernel-notes.md,
+ * perf/rows_cost.py).
  */
 
 inline void ray_row(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,

@@ -18,8 +18,7 @@
  * the current estimate T = (R, q) of camera 1 in camera 0's frame; a pixel X₀ of frame 0 goes to
  * X' = Rᵀ (X₀ − q) in camera 1. Filter taps, camera, pose and weight parameters are passed by value
  * (float8 / float16 arguments), not as __constant arrays: PoCL vectorises the work-item loop of a
- * kernel whose coefficients are scalars ~4× better (measured: a 5-tap VGA row filter 0.97 ms with
- * taps in __constant memory, 0.23 ms with taps as arguments).
+ * kernel whose coefficients are scalars far better (docs/results/2026-12-14-kernel-notes.md).
  *
  * Linearisations come in batches of K candidate poses (the robust start's candidates in one
  * launch): residuals are 2K planes of N = W·H floats, r[2k] = b_I and r[2k+1] = b_Z/σ_Z, NaN where the pixel is
@@ -46,8 +45,8 @@
 #define TOF_INLINE inline
 #endif
 /* Work-group size of tof_normal (the host passes it): small on CPUs, where each work-item runs its own
- * float8 loop and every work-item more costs a clear, a flush and a tree step of 60 doubles (at 64 a
- * group, the robust start's 27 jobs of 80×60 pixels took 2.8 ms; most of it that overhead). */
+ * float8 loop and every work-item more costs a clear, a flush and a tree step of 60 doubles (a large
+ * group made that overhead most of the robust start's time: docs/results/2026-12-14-kernel-notes.md). */
 #ifndef TOF_WG
 #define TOF_WG WG
 #endif
@@ -68,11 +67,11 @@
  * stages._make_frame), so the level kernels compute the interior only: tof_rows skips the border
  * columns, tof_cols writes zeros (usable = 0) on the border. No border extension is evaluated — the
  * reference's odd extension only ever reaches values no estimate reads. Min/max by select, not
- * fmin/fmax (NaN-aware, not vectorised by PoCL: 3× slower measured). Depth is valid where Z > 0
+ * fmin/fmax (NaN-aware, not vectorised by PoCL). Depth is valid where Z > 0
  * (TOF_DEPTH: the host passes 0 or NaN for invalid depth). Two separable passes, not one over the
- * (2R+1)² window: PoCL ran the direct 5×5 form ~3× slower (11 ms against 4 ms for a VGA level, measured), and an explicit
- * float8 form of it (8 pixels of a row per work-item, row sums recomputed instead of stored) took
- * 3.0–3.6 ms against the pair's 2.0 ms — although a pass that only writes the 9.8 MB level takes 0.5. */
+ * (2R+1)² window: PoCL ran the direct form, and an explicit float8 form of it (8 pixels of a row per
+ * work-item, row sums recomputed instead of stored), slower than the pair (the measurements:
+ * docs/results/2026-12-14-kernel-notes.md). */
 __kernel void tof_rows(__global const float *I, __global const float *Z, const int W, const int H,
                        const float8 Pv, const float8 Dv, __global float4 *rows, __global float2 *span) {
     /* Along x: P_x I, D_x I, P_x Z, D_x Z (Z = 0 where invalid) and the min and max of Z over
