@@ -203,3 +203,19 @@ __kernel void residual(__global const float *Li, __global const float *Lj, __glo
         R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);
     }
 }
+
+__kernel void residual_at(__global const float *Li, __global const float *Lj, __global const float *Lk,
+                          __global const float *Ll, __global const float *Ltau, const slab_t sl,
+                          const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+                          __global const int *pos, const int m, __global const float *tw, __global float *out) {
+    /* R = L_τ - a·ṽ_k at the slab positions pos[0..m) for each twist k (dimension 1; 6 floats each):
+     * out[k m + p]. The same arithmetic as residual, so a sample equals the full residual there. */
+    const int p = get_global_id(0), kk = get_global_id(1);
+    if (p >= m) return;
+    int j, i, l, k;
+    const int n = slab_index(sl, pos[p], &j, &i, &l, &k);
+    float a[6];
+    ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+    __global const float *q = tw + 6 * kk;
+    out[kk * m + p] = Ltau[n] - (a[0] * q[0] + a[1] * q[1] + a[2] * q[2] + a[3] * q[3] + a[4] * q[4] + a[5] * q[5]);
+}

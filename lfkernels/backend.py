@@ -16,8 +16,9 @@ import numpy as np
 
 from .lightfield import Intrinsics
 from .reference.filters import FilterBank
+from .reference.robust import robust_weights, sample_positions
 
-__all__ = ["Backend", "DeviceArray", "Frames", "GRADIENTS", "tile_slices"]
+__all__ = ["Backend", "DeviceArray", "Frames", "GRADIENTS", "sample_flat_index", "tile_slices"]
 
 
 #: The gradient fields of stage 1, by name.
@@ -187,6 +188,31 @@ class Backend(ABC):
     def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:
         """``Σ ρ(R/(cσ))`` over the used rays at a given scale (rays of zero prior weight excluded)."""
 
+    def irls_weights(self, frames: Frames, twist: np.ndarray, scale: float, kind: str, prior_handle=None):
+        """IRLS weights at a given scale ``σ > 0``: ``w = ψ(R/(cσ))/(R/(cσ)) · prior`` on the used rays (0
+        elsewhere), ``R`` the residual of ``twist``; a handle :meth:`normal_equations` takes.
+
+        The default forms them on the host (:meth:`to_numpy`, :meth:`upload`); a kernel backend keeps them
+        on the device.
+        """
+        use = frames.use
+        R = np.where(use, self.to_numpy(frames, self.residual(frames, twist, used_only=True)), 0.0)
+        w = robust_weights(R, scale, kind) * use
+        if prior_handle is not None:
+            w = w * self.to_numpy(frames, prior_handle)
+        return self.upload(frames, w)
+
+    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:
+        """``R = L_τ - a·ṽ`` of each of ``twists`` (K, 6) at the used rays of the regular sample
+        :func:`~lfkernels.reference.robust.sample_positions` ``(frames.n_used, n)``: (K, m) float64.
+
+        The default computes each whole residual and picks the sample on the host; a kernel backend
+        evaluates the sample rays only.
+        """
+        flat = sample_flat_index(frames.shape, frames.margin, sample_positions(frames.n_used, n))
+        return np.stack([self.to_numpy(frames, self.residual(frames, tw, used_only=True)).reshape(-1)[flat]
+                         for tw in np.asarray(twists, np.float64).reshape(-1, 6)])
+
     @abstractmethod
     def upload(self, frames: Frames, array: np.ndarray):
         """A host array of shape (T, S, V, U, C) as a handle (for user-given prior weights)."""
@@ -225,6 +251,15 @@ class Backend(ABC):
             np.copyto(b, a)
             best = min(best, time.perf_counter() - t0)
         return 2.0 * a.nbytes / best
+
+
+def sample_flat_index(shape, margin, positions: np.ndarray) -> np.ndarray:
+    """Flat indices into the (T, S, V, U, C) arrays of used-slab positions (slab order t, s, v, u, c)."""
+    T, S, V, U, C = shape
+    mt, ms, mv, mu = margin
+    dims = (T - 2 * mt, S - 2 * ms, V - 2 * mv, U - 2 * mu, C)
+    j, i, l, k, c = np.unravel_index(np.asarray(positions, np.int64), dims)
+    return np.ravel_multi_index((j + mt, i + ms, l + mv, k + mu, c), shape)
 
 
 def tile_slices(n: int, parts: int) -> List[slice]:

@@ -20,7 +20,7 @@ from .lightfield import Intrinsics
 from .reference.filters import AXES, FilterBank
 from .reference.gradients import filter_axis
 from .reference.normal import NormalEquations, unpack
-from .reference.robust import TUNING
+from .reference.robust import TUNING, sample_positions
 
 __all__ = ["KernelBackend", "RobustWeights", "Stored", "Field", "normalisation", "Bands", "band_tables",
            "geometry_tables", "select_rank", "select_ranks", "select_ranks_many", "select_median", "median_ranks",
@@ -481,6 +481,27 @@ class KernelBackend(Backend):
         inner = scale / self._unit(frames, residual_handle)  # the scale of the stored residual (exact)
         return RobustWeights(_buf(residual_handle), prior_handle, 1.0 / (TUNING[kind] * inner), ROBUST_CODES[kind],
                              slab_bounds(frames.shape, frames.margin)), scale
+
+    def irls_weights(self, frames: Frames, twist: np.ndarray, scale: float, kind: str, prior_handle=None):
+        """The weights' recipe (:class:`RobustWeights`) on ``twist``'s residual: the normal-equation kernels
+        form ``w`` as they sum, no weight array and no selection pass."""
+        R = self.residual(frames, twist, used_only=True)
+        inner = scale / self._unit(frames, R)  # the scale of the stored residual (exact)
+        return RobustWeights(_buf(R), prior_handle, 1.0 / (TUNING[kind] * inner), ROBUST_CODES[kind],
+                             slab_bounds(frames.shape, frames.margin))
+
+    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:
+        """The sample rays only (``_residual_at``, one launch for every twist); the positions are uploaded
+        once per frames and sample size."""
+        self.compute_gradients(frames)
+        cache = frames.data.setdefault("samples", {})
+        if n not in cache:
+            host = sample_positions(frames.n_used, n).astype(np.int32)
+            cache[n] = {"host": host, "device": self._int_buffer(host)}
+        tw = np.asarray(twists, np.float64).reshape(-1, 6)
+        bounds = slab_bounds(frames.shape, frames.margin)
+        r = self._residual_at(frames.data, tw, bounds, cache[n])
+        return np.asarray(r, np.float64) * frames.data.get("unit", 1.0)
 
     @staticmethod
     def _weight_args(weights, dummy):

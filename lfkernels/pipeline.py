@@ -17,14 +17,14 @@ the twist changes by less than ``tol`` relative (measured in the equilibrated co
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from . import _options as opt
-from .backend import Backend, DeviceArray, Frames
+from .backend import Backend, DeviceArray, Frames, sample_flat_index
 from .backends import get_backend
 from .lightfield import Intrinsics, check_same
 from .reference.constraint import FORMS, TWIST_NAMES
@@ -32,7 +32,7 @@ from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
 from .reference.normal import NormalEquations, Solution, solve
 from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
-from .reference.robust import ROBUST_KINDS
+from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
            "prepare_frames", "MAX_CONDITION", "MAX_MISFIT"]
@@ -325,14 +325,15 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         ne = be.normal_equations(frames, prior)
         sol = solve(ne, max_condition=max_condition)
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
-    twist, R, w, scale = _robust_start(frames, kind, prior, max_condition)
+    sample = _Sample(frames, weights)
+    twist, scale = _robust_start(frames, kind, prior, sample, max_condition)
     history: List[np.ndarray] = []
     converged = False
-    sol = ne = None
+    sol = ne = w = None
     for it in range(1, max_iter + 1):
         if it > 1:
-            R = be.residual(frames, twist, used_only=True)
-            w, scale = be.robust_weights(frames, R, kind, prior)
+            scale = sample.scale(twist)
+        w, scale = _irls_weights(frames, twist, scale, kind, prior)
         ne = be.normal_equations(frames, w)
         sol = solve(ne, max_condition=max_condition)
         if not sol.ok:
@@ -347,19 +348,60 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
     return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit)
 
 
+class _Sample:
+    """The fixed regular samples of the used rays that IRLS takes its scales and scores from.
+
+    Each step's scale is the MAD of the residual on :data:`SCALE_SAMPLE` rays (one small pass and
+    ``SCALE_SAMPLE`` floats to the host), not a selection over every ray: the median of 2^14 values is
+    within about 1 % of the full one, and the weighted fit hardly moves with that (docs/robust.md).
+    """
+
+    def __init__(self, frames: Frames, prior: Optional[np.ndarray]) -> None:
+        self.frames = frames
+        self.prior = prior
+
+    def scale(self, twist: np.ndarray) -> float:
+        """The MAD scale of ``twist``'s residual on the scale sample."""
+        r = self.frames.backend.residual_sample(self.frames, np.asarray(twist)[None], SCALE_SAMPLE)
+        return float(sample_mad(r)[0])
+
+    def scores(self, twists: Sequence[np.ndarray], kind: str) -> Tuple[np.ndarray, np.ndarray]:
+        """``(costs, scales)`` of ``twists`` on the start sample: each MAD scale, and the robust cost
+        ``Σ ρ(R/(cσ*))`` at the common scale ``σ*`` (the smallest), rays of zero prior weight left out."""
+        fr = self.frames
+        r = fr.backend.residual_sample(fr, np.asarray(twists), START_SAMPLE)
+        scales = sample_mad(r)
+        if self.prior is not None:
+            flat = sample_flat_index(fr.shape, fr.margin, sample_positions(fr.n_used, START_SAMPLE))
+            r = np.where(self.prior.reshape(-1)[flat] > 0, r, 0.0)
+        ref = float(scales.min())
+        return np.array([robust_loss(rk, ref, kind) for rk in r]), scales
+
+
+def _irls_weights(frames: Frames, twist: np.ndarray, scale: float, kind: str, prior):
+    """``(weights, scale)`` of one IRLS step at ``twist``. A zero sample scale (more than half the sampled rays
+    fit exactly) falls back to the full MAD and, where that is zero too, to the rays that fit exactly."""
+    be = frames.backend
+    if scale > 0:
+        return be.irls_weights(frames, twist, scale, kind, prior), scale
+    return be.robust_weights(frames, be.residual(frames, twist, used_only=True), kind, prior)
+
+
 #: Tiles of the (v, u) image for the robust start: 4×4 tiles, candidates from every 2×2 block.
 START_TILES = (4, 4)
 
 
-def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
-    """Least-median-style initialisation of IRLS.
+def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_condition: float):
+    """Least-median-style initialisation of IRLS: ``(twist, scale)`` of the best candidate.
 
     Candidates: the zero-motion hypothesis, the plain least-squares twist, and the plain solutions
     of each tile of a 4×4 tiling of the image and of each 2×2 block of tiles (regions of which
     some see only the static background even when a moving object captures the global
-    least-squares fit). The candidate with the smallest robust cost ``Σ ρ(R/σ*)`` at a common scale σ* (the smallest MAD
-    scale among them) wins; its residual gives the first weights. Costs one tiled reduction and, per
-    candidate, two residual passes and one MAD; only one residual is held at a time.
+    least-squares fit). The candidate with the smallest robust cost ``Σ ρ(R/σ*)`` at a common scale σ*
+    (the smallest MAD scale among them) wins: a wrong twist that fits the background plus a moving
+    object can reach a small median too, but it leaves more rays far out. Costs one tiled reduction
+    and one batched residual of every candidate on the start sample (:class:`_Sample`); the winner's
+    scale is then taken on the scale sample.
     """
     be = frames.backend
     be.compute_gradients(frames)  # every step from here on needs the gradient fields: have them once
@@ -379,20 +421,9 @@ def _robust_start(frames: Frames, kind: str, prior, max_condition: float):
         sol = solve(ne, max_condition=max_condition)
         if sol.ok:
             candidates.append(sol.twist)
-    # Candidates are scored on the central view row only (T//2): every pixel of the image, a fifth of
-    # the rays of a 9×9 light field — the score only has to rank the candidates.
-    scoring = replace(frames, margin=(max(mt, (T - 1) // 2),) + tuple(frames.margin[1:]))
-    # Pass 1: the MAD scale of each candidate's residual (one residual alive at a time).
-    scales = [be.robust_scale(scoring, be.residual(scoring, tw, used_only=True)) for tw in candidates]
-    # Pass 2: compare at one common scale (the smallest): a wrong twist that fits the background plus
-    # a moving object can reach a small median too, but it leaves more rays far out.
-    ref_scale = min(scales)
-    costs = [be.robust_cost(scoring, be.residual(scoring, tw, used_only=True), ref_scale, kind, prior)
-             for tw in candidates]
-    best = int(np.argmin(costs))
-    R = be.residual(frames, candidates[best], used_only=True)
-    w, scale = be.robust_weights(frames, R, kind, prior)
-    return candidates[best], R, w, scale
+    costs, _ = sample.scores(candidates, kind)
+    best = candidates[int(np.argmin(costs))]
+    return best, sample.scale(best)
 
 
 def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust,

@@ -26,7 +26,8 @@ SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 _SLAB_FIELDS = ["T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"]
 SLAB_DTYPE = np.dtype([(f, np.int32) for f in _SLAB_FIELDS])
 BANDS_DTYPE = np.dtype([(f, np.int32, (4,)) for f in ("n", "W", "offP", "offD", "offlo")])
-KERNELS = ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "minmax_partials",
+KERNELS = ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "residual_at",
+           "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
 
@@ -269,6 +270,18 @@ class OpenCLBackend(KernelBackend):
         self.k["residual"](self.queue, *self._slab_grid(bounds), g["L_i"], g["L_j"], g["L_k"],
                            g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], *[np.float32(x) for x in twist],
                            R)
+
+    def _residual_at(self, data, twists, bounds, positions) -> np.ndarray:
+        g = data["g"]
+        m, K = len(positions["host"]), len(twists)
+        out = self._alloc(K * m)
+        self.k["residual_at"](self.queue, ((m + WG - 1) // WG * WG, K), (WG, 1), g["L_i"], g["L_j"], g["L_k"],
+                              g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], positions["device"],
+                              np.int32(m), self._const(np.asarray(twists, np.float32)), out)
+        return self._download(out, (K, m))
+
+    def _int_buffer(self, arr: np.ndarray):
+        return self._const(np.ascontiguousarray(arr, dtype=np.int32))
 
     def _minmax(self, x, bounds) -> Tuple[float, float, float]:
         parts = self._run_partials(self.k["minmax_partials"], (self.groups, 3), np.float32, x, self._slab(bounds))

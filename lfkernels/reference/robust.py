@@ -20,10 +20,17 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["ROBUST_KINDS", "TUNING", "mad_scale", "robust_weights", "robust_loss"]
+__all__ = ["ROBUST_KINDS", "TUNING", "SCALE_SAMPLE", "START_SAMPLE", "mad_scale", "robust_weights", "robust_loss",
+           "sample_positions", "sample_mad"]
 
 ROBUST_KINDS = ("cauchy", "huber", "tukey")
 TUNING = {"cauchy": 2.3849, "huber": 1.345, "tukey": 4.6851}
+
+#: Rays of the fixed sample each IRLS step's scale is taken from: the MAD of 2^14 residuals has a relative
+#: standard error near 1 % (Gaussian residuals), far below what moves the weighted fit (docs/robust.md).
+SCALE_SAMPLE = 1 << 14
+#: Rays of the sample the robust start scores its candidates on (it only has to rank them).
+START_SAMPLE = 1 << 12
 
 
 def mad_scale(r: np.ndarray, use: Optional[np.ndarray] = None) -> float:
@@ -34,6 +41,27 @@ def mad_scale(r: np.ndarray, use: Optional[np.ndarray] = None) -> float:
         raise ValueError("r: no residuals to take a scale from")
     med = np.median(x)
     return float(1.4826 * np.median(np.abs(x - med)))
+
+
+def sample_positions(n_used: int, n: int) -> np.ndarray:
+    """Positions ``p_k = ⌊(2k + 1) N / (2m)⌋``, ``k < m = min(n, N)``, of a regular sample of the ``N`` used rays.
+
+    Positions count the used rays in slab order ``(t, s, v, u, c)``, ``c`` fastest (the kernels' slab
+    positions). Deterministic, spread over every view and pixel; ``n ≥ N`` gives every used ray.
+    """
+    n_used, n = int(n_used), int(n)
+    if n_used <= 0 or n <= 0:
+        return np.zeros(0, dtype=np.int64)
+    m = min(n, n_used)
+    k = np.arange(m, dtype=np.int64)
+    return ((2 * k + 1) * n_used) // (2 * m)
+
+
+def sample_mad(r: np.ndarray) -> np.ndarray:
+    """``1.4826 · median(|r - median(r)|)`` of each row of ``r`` (K, n): the MAD scale of K residual samples."""
+    r = np.asarray(r, np.float64)
+    med = np.median(r, axis=-1, keepdims=True)
+    return 1.4826 * np.median(np.abs(r - med), axis=-1)
 
 
 def robust_weights(r: np.ndarray, scale: float, kind: str = "cauchy", c: Optional[float] = None) -> np.ndarray:

@@ -147,6 +147,19 @@ class WarpBackend(KernelBackend):
         self._launch(self.K.residual, slab_size(bounds), [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"],
                                                           self._slab(bounds), *data["geom"], tw, R])
 
+    def _residual_at(self, data, twists, bounds, positions) -> np.ndarray:
+        g = data["g"]
+        m, K = len(positions["host"]), len(twists)
+        tw = self.wp.array(np.asarray(twists, np.float32).reshape(K, 6), dtype=float, device=self.device)
+        out = self.wp.empty((K, m), dtype=float, device=self.device)
+        self.wp.launch(self.K.residual_at, dim=(K, m), inputs=[g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"],
+                                                               self._slab(bounds), *data["geom"], positions["device"],
+                                                               tw, out], device=self.device)
+        return out.numpy()
+
+    def _int_buffer(self, arr: np.ndarray):
+        return self.wp.array(np.ascontiguousarray(arr, dtype=np.int32), dtype=int, device=self.device)
+
     def _minmax(self, x, bounds) -> Tuple[float, float, float]:
         parts = self.wp.empty((self.threads, 3), dtype=float, device=self.device)
         self._launch(self.K.minmax_partials, self.threads, [x, self._slab(bounds), self.interleave, parts])

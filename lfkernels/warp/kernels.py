@@ -316,6 +316,20 @@ def residual(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(
     R[n] = Ltau[n] - wp.dot(a, tw)
 
 
+@wp.kernel
+def residual_at(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
+                Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), sl: Slab, G: wp.array(dtype=float),
+                hr: wp.array(dtype=float), D: float, invD: float, pos: wp.array(dtype=int),
+                tw: wp.array2d(dtype=float), out: wp.array2d(dtype=float)):
+    """R = L_τ - a·ṽ_k at the slab positions ``pos`` for each twist k: ``out[k, p]`` (as :func:`residual`)."""
+    kk, p = wp.tid()
+    ix = slab_ijkl(sl, pos[p])
+    n = ix[4]
+    a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2])
+    q = wp.spatial_vector(tw[kk, 0], tw[kk, 1], tw[kk, 2], tw[kk, 3], tw[kk, 4], tw[kk, 5])
+    out[kk, p] = Ltau[n] - wp.dot(a, q)
+
+
 # ----------------------------------------------------------------------------------- stage 5
 @wp.kernel
 def minmax_partials(x: wp.array(dtype=float), sl: Slab, interleave: int, partials: wp.array2d(dtype=float)):
