@@ -1,60 +1,24 @@
-"""Shared fixtures: the real-data location and cached ground-truth scenes.
+"""pytest's hooks and options for the suite: ``--backends`` (tests/_backends.py), the Hypothesis profiles,
+and ``$LFKERNELS_DATA`` exported for the library and the subprocesses of the tests.
 
-Scenes are rendered once per session (rendering dominates the suite's time).
+Helpers that test modules import (the data folder, ``requires_data``, the cached scenes) live in
+tests/_util.py, never here: ``from _util import scene``.
 """
 
 from __future__ import annotations
 
 import os
-from functools import lru_cache
-from pathlib import Path
 
 import _backends  # tests/_backends.py: the backends of the parity tests (pytest --backends)
-import numpy as np
+import _util  # tests/_util.py: the helpers the test modules import (data folder, scenes)
 import pytest
 
-from lfkernels import synth
 from lfkernels.eval import DATA_ENV
 
-#: The shared data folder: ``$LFKERNELS_DATA`` when set (an empty folder hides the data, as on a user's
-#: fresh machine), else ``../shared/data`` beside the repository root (absent on a user's fresh machine).
-_FROM_ENV = bool(os.environ.get(DATA_ENV))
-DATA = Path(os.environ.get(DATA_ENV) or Path(__file__).resolve().parents[1].parent / "shared" / "data")
-# The library (lfkernels.eval.data_dir) and the subprocesses of the tests read the same variable: set it
-# so that every part of the suite sees the same folder, whatever the working directory.
-os.environ[DATA_ENV] = str(DATA)
-
-#: Size of the scenes of the accuracy tests: 9×9 views of 64×64 pixels.
-TEST_SHAPE = (9, 9, 64, 64)
-#: Per-component motion of the accuracy tests: 2 mm or 2 mrad (≈ 0.2 px of image motion).
-STEP = 0.002
-MIXED = np.array([0.002, -0.001, 0.003, 0.002, -0.003, 0.002]) * 0.7
-
-COMPONENTS = ["q_x", "q_y", "q_z", "w_x", "w_y", "w_z", "mixed"]
-
-
-def twist_for(component: str) -> np.ndarray:
-    if component == "mixed":
-        return MIXED.copy()
-    tw = np.zeros(6)
-    tw[["q_x", "q_y", "q_z", "w_x", "w_y", "w_z"].index(component)] = STEP
-    return tw
-
-
-@lru_cache(maxsize=None)
-def scene(name: str, component: str, channels: int = 1) -> synth.SceneCase:
-    """A cached built-in scene moved by one motion component (or the mixed twist)."""
-    return synth.make_scene(name, twist_for(component), shape=TEST_SHAPE, channels=channels)
-
-
-def requires_data(*parts: str) -> Path:
-    """The path of a real data set, or skip the test with the reason."""
-    path = DATA.joinpath(*parts)
-    if not path.exists():
-        where = (f"${DATA_ENV} is {DATA}" if _FROM_ENV else
-                 f"it ships beside the repository in ../shared/data, or set ${DATA_ENV}")
-        pytest.skip(f"real data not available: {path} is absent ({where})")
-    return path
+# The library (lfkernels.eval.data_dir) and the subprocesses of the tests read the same variable as the
+# tests (tests/_util.py: DATA): set it so that every part of the suite sees the same folder, whatever the
+# working directory.
+os.environ[DATA_ENV] = str(_util.DATA)
 
 
 # Hypothesis profiles (tests/test_properties.py): "ci", the default, is derandomised (the same examples on

@@ -18,7 +18,7 @@ issue: 1e-4 relative.
 import numpy as np
 import pytest
 from _backends import backend_params
-from conftest import scene
+from _util import scene
 
 from lfkernels import detect_change, estimate_motion, get_backend, synth
 from lfkernels.pipeline import prepare_frames

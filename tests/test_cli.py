@@ -5,7 +5,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import requires_data
+from _util import requires_data
 
 from lfkernels import synth
 from lfkernels.cli import build_parser, main

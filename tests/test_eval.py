@@ -6,7 +6,7 @@ it (a user's fresh machine) the experiments that need it say so instead, and the
 
 import json
 
-from conftest import DATA
+from _util import DATA
 from test_cli import run
 
 from lfkernels.eval import EXPERIMENTS

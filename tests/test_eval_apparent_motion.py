@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import requires_data
+from _util import requires_data
 
 from lfkernels import eval as ev
 from lfkernels.eval import apparent_motion as am

@@ -8,7 +8,7 @@ different axes and the rounding is monotone, so that input reaches the derived b
 
 import numpy as np
 import pytest
-from conftest import scene
+from _util import scene
 
 from lfkernels import Intrinsics, estimate_motion, get_backend, synth
 from lfkernels.backend import tile_slices

@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import DATA, requires_data  # $LFKERNELS_DATA, else ../shared/data
+from _util import DATA, requires_data  # $LFKERNELS_DATA, else ../shared/data
 
 from lfkernels.io import LightFieldData, load_hci_disparity, load_lightfield, read_pfm, save_lightfield_npy, write_pfm
 

@@ -36,7 +36,7 @@ def test_tof_compare_runs_on_icl_and_tracking_gives_the_pair_estimates(tmp_path)
     # the RGB-D comparison against cv2.Odometry: ICL pairs and one synthetic column, ours on the kernels at
     # half resolution; tracking (each frame prepared once, both libraries) must reproduce the pair estimates
     import pytest
-    from conftest import requires_data
+    from _util import requires_data
 
     pytest.importorskip("pyopencl")
     data = requires_data("rgbd", "icl_livingroom1").parents[1]

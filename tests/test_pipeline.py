@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import COMPONENTS, TEST_SHAPE, scene, twist_for
+from _util import COMPONENTS, TEST_SHAPE, scene, twist_for
 
 from lfkernels import IllPosedWarning, Intrinsics, detect_change, estimate_motion, synth
 from lfkernels.metrics import twist_error

@@ -11,13 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import scene
+from _util import scene
 
 import lfkernels as lfk
 from lfkernels import backends, tof
 from lfkernels.reference.backend import NumpyBackend
 from lfkernels.tof import deconvolution as dc
-from lfkernels.tof.stages import NumpyToF, ToFStages
+from lfkernels.tof.reference import NumpyToF
+from lfkernels.tof.stages import ToFStages
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import scene
+from _util import scene
 
 from lfkernels import render_components, render_motion, render_static
 

@@ -7,7 +7,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from conftest import requires_data
+from _util import requires_data
 
 from lfkernels.cli import main
 from lfkernels.geometry import pose_from_twist

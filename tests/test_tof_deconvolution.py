@@ -5,7 +5,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 from _backends import backend_params
-from conftest import requires_data
+from _util import requires_data
 
 from lfkernels import tof
 from lfkernels.tof import deconvolution as dc

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import requires_data
+from _util import requires_data
 
 from lfkernels.geometry import so3_exp
 from lfkernels.tof import io

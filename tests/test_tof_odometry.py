@@ -4,7 +4,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-from conftest import requires_data
+from _util import requires_data
 
 from lfkernels import tof
 

@@ -19,7 +19,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 from _backends import backend_params
-from conftest import requires_data
+from _util import requires_data
 
 from lfkernels import tof
 from lfkernels.backends import get_tof_stages
@@ -29,7 +29,7 @@ from lfkernels.reference.normal import pack
 from lfkernels.tof import deconvolution as dc
 from lfkernels.tof.camera import check_rgbd_pair
 from lfkernels.tof.odometry import range_sigma
-from lfkernels.tof.stages import NumpyToF
+from lfkernels.tof.reference import NumpyToF
 
 pytest.importorskip("warp")
 
