@@ -1,9 +1,10 @@
-"""The ``"opencl"`` backend: host code for the OpenCL C kernels in ``kernels/*.cl``.
+"""The ``"opencl"`` backend: host code for the light-field OpenCL C kernels in ``kernels/*.cl``.
 
 Device choice: ``OpenCLBackend(device=...)``, the backend name ``"opencl:<text>"``, or the
-environment variable ``LFKERNELS_OPENCL_DEVICE``: ``gpu`` or ``cpu`` (the first device of that type),
-or a case-insensitive substring of ``"<platform name>: <device name>"``; by default the first CPU
-device (PoCL from PyPI), else the first device.
+environment variable ``LFKERNELS_OPENCL_DEVICE`` (:func:`~lfkernels.opencl.context.pick_device`).
+The device's context, queue, memory pool and program builds belong to its
+:class:`~lfkernels.opencl.context.OpenCLContext` (``backend.context``), shared with the ToF stages and
+Richardson–Lucy on that device.
 Storage is float32; accumulation is float64 in the kernels (the device must have
 ``cl_khr_fp64``). Partials are added on the host in index order, so results are bit-identical
 from run to run on one device.
@@ -11,148 +12,44 @@ from run to run on one device.
 
 from __future__ import annotations
 
-import os
-from importlib import resources
-from pathlib import Path
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
 from ..device import NBINS, KernelBackend
+from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
+from .context import kernel_source as _kernel_source
+
+__all__ = ["OpenCLBackend", "ARG_INFO", "BANDS_DTYPE", "ENV", "KERNELS", "SLAB_DTYPE", "SOURCES", "WG",
+           "kernel_source", "list_devices", "pick_device", "typed_kernels"]
 
 WG = 64
-ENV = "LFKERNELS_OPENCL_DEVICE"
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-_SLAB_FIELDS = ["T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"]
-SLAB_DTYPE = np.dtype([(f, np.int32) for f in _SLAB_FIELDS])
-BANDS_DTYPE = np.dtype([(f, np.int32, (4,)) for f in ("n", "W", "offP", "offD", "offlo")])
 KERNELS = ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
 
-def kernel_source(names=SOURCES) -> str:
-    """The OpenCL C program: the files ``names`` of ``kernels/`` concatenated in dependency order.
-
-    Installed, the sources are the package data ``lfkernels.kernels``; run from a checkout
-    (``PYTHONPATH=.``), they are read from the repository's ``kernels/`` folder.
-    """
-    try:
-        folder = resources.files("lfkernels.kernels")
-    except ModuleNotFoundError:
-        folder = Path(__file__).resolve().parents[2] / "kernels"
-    return "\n".join(folder.joinpath(name).read_text() for name in names)
-
-
-#: Build option that keeps the kernels' argument types (for :func:`typed_kernels`).
-ARG_INFO = "-cl-kernel-arg-info"
-
-
-def typed_kernels(prg, names, structs=None) -> dict:
-    """``{name: kernel}`` of ``prg`` with the types of their by-value arguments set
-    (``set_scalar_arg_dtypes``, from the argument info of a program built with :data:`ARG_INFO`);
-    ``structs``: the NumPy dtype of each struct type passed by value (by its OpenCL name).
-
-    Why: pyopencl then packs a launch's scalars in one go; untyped, each by-value argument costs host
-    time per launch (measured: docs/results/2026-12-14-host-costs.md).
-    """
-    import pyopencl as cl
-    import pyopencl.cltypes as clt
-
-    out = {}
-    for n in names:
-        k = getattr(prg, n)
-        types = []
-        try:
-            info = [(k.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip(),
-                     k.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER)) for i in range(k.num_args)]
-        except cl.Error:                # a driver without argument info: untyped (slower launches, same results)
-            out[n] = k
-            continue
-        for name, qual in info:
-            name = name.removeprefix("struct ").strip()
-            if name.endswith("*") or qual != cl.kernel_arg_address_qualifier.PRIVATE:
-                types.append(None)                       # a buffer or local memory
-            elif name in (structs or {}):
-                types.append(structs[name])
-            elif name in _SCALARS:
-                types.append(np.dtype(_SCALARS[name]))
-            elif hasattr(clt, name):
-                types.append(getattr(clt, name))         # float8, float16, ...
-            else:                                        # a type this table lacks: untyped, as above
-                break
-        else:
-            k.set_scalar_arg_dtypes(types)
-        out[n] = k
-    return out
-
-
-_SCALARS = {"int": np.int32, "uint": np.uint32, "float": np.float32, "double": np.float64, "long": np.int64,
-            "ulong": np.uint64, "char": np.int8, "uchar": np.uint8, "short": np.int16, "ushort": np.uint16}
-
-
-def list_devices():
-    """``[(label, device)]`` for every OpenCL device; label = ``"<platform>: <device>"``."""
-    import pyopencl as cl
-
-    out = []
-    for p in cl.get_platforms():
-        for d in p.get_devices():
-            out.append((f"{p.name.strip()}: {d.name.strip()}", d))
-    return out
-
-
-def pick_device(device: Optional[str] = None):
-    """The device matching ``device`` (or ``$LFKERNELS_OPENCL_DEVICE``), else the first CPU device."""
-    import pyopencl as cl
-
-    devices = list_devices()
-    if not devices:
-        raise RuntimeError("backend 'opencl': no OpenCL platform found (pip install 'pyopencl[pocl]' provides PoCL)")
-    want = device if device is not None else os.environ.get(ENV)
-    if want and want.lower() in ("gpu", "cpu"):
-        kind = cl.device_type.GPU if want.lower() == "gpu" else cl.device_type.CPU
-        match = [d for _, d in devices if d.type & kind]
-        if not match:
-            raise ValueError(f"backend 'opencl': no OpenCL {want.upper()} device; available: "
-                             + "; ".join(label for label, _ in devices))
-        return match[0]
-    if want:
-        match = [d for label, d in devices if want.lower() in label.lower()]
-        if not match:
-            raise ValueError(f"backend 'opencl': no OpenCL device matches {want!r}; available: "
-                             + "; ".join(label for label, _ in devices))
-        return match[0]
-    cpus = [d for _, d in devices if d.type & cl.device_type.CPU]
-    return (cpus or [d for _, d in devices])[0]
+def kernel_source(names: Sequence[str] = SOURCES) -> str:
+    """The files ``names`` of ``kernels/`` concatenated (:func:`lfkernels.opencl.context.kernel_source`);
+    by default the light-field program."""
+    return _kernel_source(names)
 
 
 class OpenCLBackend(KernelBackend):
-    """Every stage as an OpenCL kernel (PoCL on the CPU, or a GPU driver)."""
+    """Every stage as an OpenCL kernel (PoCL on the CPU, or a GPU driver), on the device's one context."""
 
     name = "opencl"
 
     def __init__(self, device: Optional[str] = None) -> None:
-        import pyopencl as cl
-
-        self.cl = cl
-        self.device = pick_device(device)
-        if "cl_khr_fp64" not in self.device.extensions:
-            raise RuntimeError(f"backend 'opencl': device {self.device.name!r} lacks cl_khr_fp64 (double accumulators)")
-        self.ctx = cl.Context([self.device])
-        self.queue = cl.CommandQueue(self.ctx)
-        from pyopencl.tools import ImmediateAllocator, MemoryPool
-
-        # Scratch buffers (view fields, gradients, residuals, partials) come from a pool and go back to it
-        # when their last reference dies: a repeated estimate then neither allocates nor page-faults
-        # fresh memory (the H100's plain estimate spent more time outside its kernels than in them).
-        self.pool = MemoryPool(ImmediateAllocator(self.queue))
-        self.is_cpu = bool(self.device.type & cl.device_type.CPU)
-        opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={0 if self.is_cpu else 1}", ARG_INFO]
-        self.prg = cl.Program(self.ctx, kernel_source()).build(options=opts)
-        self.k = typed_kernels(self.prg, KERNELS, {"slab_t": SLAB_DTYPE, "bands_t": BANDS_DTYPE})
-        # Reductions: a fixed number of work-groups, so partials (and their sum) never change order.
-        self.groups = max(1, (4 if self.is_cpu else 16) * self.device.max_compute_units)
-        self.label = f"{self.device.platform.name.strip()}: {self.device.name.strip()}"
+        self.context = c = get_context(device)
+        # The context's resources as plain attributes: the launches below use them, and so do the ToF
+        # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
+        # profiling script can give this backend a queue of its own (perf/gpu_diag.py).
+        self.cl, self.device, self.ctx, self.queue, self.pool = c.cl, c.device, c.ctx, c.queue, c.pool
+        self.is_cpu, self.groups, self.label = c.is_cpu, c.groups, c.label
+        opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}"]
+        # A dict of this backend's own (the context's is shared): perf scripts swap kernels in it.
+        self.k = dict(c.program(SOURCES, opts))
 
     # ------------------------------------------------------------------ buffers
     def _alloc(self, n: int):

@@ -7,31 +7,25 @@ arithmetic, all planes (the four buckets of a complex signal) in one launch per 
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
-from .backend import ARG_INFO, WG, OpenCLBackend, kernel_source, typed_kernels
+from .backend import WG, OpenCLBackend
 
 __all__ = ["richardson_lucy_planes"]
 
-_programs: Dict[int, Dict[str, object]] = {}
-KERNELS = ("rl_ratio", "rl_norm", "rl_update")
-
-
-def _kernels(be: OpenCLBackend) -> Dict[str, object]:
-    if id(be) not in _programs:
-        prg = be.cl.Program(be.ctx, kernel_source(("deconv.cl",))).build(options=[ARG_INFO])
-        _programs[id(be)] = typed_kernels(prg, KERNELS)
-    return _programs[id(be)]
+#: The program's files of ``kernels/`` (its kernels: rl_ratio, rl_norm, rl_update); no build options.
+SOURCES = ("deconv.cl",)
 
 
 def richardson_lucy_planes(be: OpenCLBackend, planes: np.ndarray, kernels: Sequence[np.ndarray],
                            alpha: Optional[np.ndarray], iterations: int, eps: float) -> np.ndarray:
     """RL of each of ``planes`` (P, H, W) (non-negative) with the PSF ``kernels`` (J of kh×kw, normalised)
     mixed per pixel by ``alpha`` (J, H, W) when J > 1. Returns float64 (P, H, W)."""
-    cl, q = be.cl, be.queue
-    k = _kernels(be)
+    c = be.context
+    cl, q = c.cl, c.queue
+    k = c.program(SOURCES)          # built once per device (the context's program cache)
     g = np.ascontiguousarray(planes, dtype=np.float32)
     P, H, W = g.shape
     hs = np.ascontiguousarray(np.stack(kernels), dtype=np.float32)
@@ -39,12 +33,12 @@ def richardson_lucy_planes(be: OpenCLBackend, planes: np.ndarray, kernels: Seque
     mf = cl.mem_flags
 
     def put(a):
-        return cl.Buffer(be.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
+        return cl.Buffer(c.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
 
     bg, bh = put(g), put(hs)
     balpha = put(alpha) if J > 1 else put(np.zeros(1))
-    f, fnew, ratio = put(g), be.pool.allocate(g.nbytes), be.pool.allocate(g.nbytes)
-    norm = be.pool.allocate(4 * H * W)
+    f, fnew, ratio = put(g), c.pool.allocate(g.nbytes), c.pool.allocate(g.nbytes)
+    norm = c.pool.allocate(4 * H * W)
     gx = (W + WG - 1) // WG * WG
     dims = (np.int32(J), np.int32(kh), np.int32(kw), np.int32(H), np.int32(W))
     k["rl_norm"](q, (gx, H), (WG, 1), put(np.ones((H, W))), bh, balpha, *dims, np.float32(eps), norm)
