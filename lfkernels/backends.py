@@ -186,7 +186,7 @@ def _numpy(option=None):
 
 
 def _numpy_tof(be):
-    from .tof.stages import NumpyToF
+    from .tof.reference import NumpyToF
 
     return NumpyToF()
 

@@ -20,7 +20,7 @@ from lfkernels.reference.filters import central_difference, farid_simoncelli_5, 
 from lfkernels.reference.normal import pack
 from lfkernels.tof.camera import check_rgbd_pair
 from lfkernels.tof.odometry import range_sigma
-from lfkernels.tof.stages import NumpyToF
+from lfkernels.tof.reference import NumpyToF
 
 pytest.importorskip("pyopencl")
 
