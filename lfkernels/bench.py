@@ -307,7 +307,7 @@ def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Opti
 def main(argv: Optional[List[str]] = None) -> int:
     """``lfkernels bench`` / ``python -m perf``: 0 measured, 2 a usage error (one line on stderr: an unknown
     size, stage or backend, no requested backend that starts here, an --out that is not a folder)."""
-    from ._cliargs import ArgumentParser, check_out_dir, make_out_dir
+    from .cli._args import ArgumentParser, check_out_dir, make_out_dir
 
     ap = ArgumentParser(prog="lfkernels bench", description="Benchmark every stage and the pipeline, "
                         "referenced to the copy-bandwidth roofline of each backend (also python -m perf).")

@@ -26,8 +26,8 @@ def _finite(text: str) -> float:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from .._cliargs import ArgumentParser
-    from .._cliargs import count as _count
+    from ..cli._args import ArgumentParser
+    from ..cli._args import count as _count
 
     p = ArgumentParser(
         prog="lfkernels golden",
@@ -74,7 +74,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                 p.error("--input-range goes with --fixed")
             T, S = args.views
             V, U = args.size
-            from .._cliargs import check_out_dir
+            from ..cli._args import check_out_dir
 
             check_out_dir(args.out)
             fixed = None if args.fixed is None else _fixed_backend(args.fixed, args.input_range)
@@ -102,7 +102,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             args.backend = "fixed"
         results = _check_golden(args.check, args.backend)
     except (ValueError, TypeError, OSError, RuntimeError) as exc:
-        from .._cliargs import report_error
+        from ..cli._args import report_error
 
         return report_error("golden", exc)
     print(format_results(results, f"golden check of {args.check} on backend {args.backend}"))

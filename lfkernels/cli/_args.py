@@ -1,6 +1,7 @@
 """Argument and output-path checks shared by the command line (:mod:`lfkernels.cli`) and the commands with
-their own parsers (:mod:`lfkernels.bench`, :mod:`lfkernels.golden`), apart so that those need not import the
-CLI that dispatches to them."""
+their own parsers (:mod:`lfkernels.bench`, :mod:`lfkernels.golden`). It imports nothing of lfkernels; the
+``__init__`` of :mod:`lfkernels.cli` that importing it runs loads only the command modules, which import their
+work when a command runs, not at import (those commands do not load what the other commands need)."""
 
 from __future__ import annotations
 
