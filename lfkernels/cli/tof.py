@@ -68,47 +68,26 @@ def _motion_size(T) -> tuple:
     return pose_error(np.eye(4), T)
 
 
-def _parse_intrinsics(text: str) -> np.ndarray:
-    from ..tof.camera import check_intrinsics, intrinsics_matrix
-
-    try:
-        fx, fy, cx, cy = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"--intrinsics: expected 'FX,FY,CX,CY' (pixels, 0-based principal point), "
-                         f"got {text!r}") from None
-    try:
-        return check_intrinsics(intrinsics_matrix(fx, fy, cx, cy))
-    except ValueError as exc:
-        raise ValueError(f"--intrinsics: {exc}") from None
-
-
 def cmd_tof_odometry(args) -> int:
     from ..tof import io
-    from ..tof.camera import MAX_METRIC_DEPTH
     from ..tof.trajectory import pose_error, track
 
     folder = Path(args.dir)
     if not folder.is_dir():
         raise FileNotFoundError(f"DIR: not a folder: {folder}")
-    if args.depth_scale is not None and not (np.isfinite(args.depth_scale) and args.depth_scale > 0):
-        raise ValueError(f"--depth-scale: expected a positive number of raw depth units per metre, "
-                         f"got {args.depth_scale!r}")
-    K = _parse_intrinsics(args.intrinsics) if args.intrinsics is not None else None
+    depth_scale = io.check_depth_scale(args.depth_scale, "--depth-scale")
+    K = io.parse_intrinsics(args.intrinsics, "--intrinsics") if args.intrinsics is not None else None
     _get_tof_stages(args.backend)
     try:
-        seq = io.load_rgbd_folder(folder, K=K, depth_scale=1000.0 if args.depth_scale is None else args.depth_scale)
+        seq = io.load_rgbd_folder(folder, K=K, depth_scale=depth_scale)
         if len(seq) < 2:
             raise ValueError(f"path: {folder} has {len(seq)} frame(s); odometry needs at least 2")
         I0, Z0 = seq.frame(0)
     except (ValueError, TypeError, OSError) as exc:
         raise ValueError(_arg_message(exc, "DIR", ("path",))) from None
-    if np.any(np.isfinite(Z0)) and np.nanmax(Z0) > MAX_METRIC_DEPTH:
-        raise ValueError(f"--depth-scale: {seq.depth_scale:g} raw units per metre gives depths up to "
-                         f"{np.nanmax(Z0):.4g} m in frame 0 (> {MAX_METRIC_DEPTH:g} m); millimetre PNGs need 1000, "
-                         "TUM RGB-D 5000")
-    if K is None and I0.shape != (480, 640):
-        raise ValueError(f"--intrinsics: the default intrinsics (fx = fy = 525, cx = 319.5, cy = 239.5) are for "
-                         f"640x480 images; {folder} has {I0.shape[1]}x{I0.shape[0]}: give --intrinsics FX,FY,CX,CY")
+    io.check_metric_depth(Z0, seq.depth_scale, "frame 0", "--depth-scale")
+    if K is None:
+        io.check_default_intrinsics(I0.shape, folder, "--intrinsics", "give --intrinsics FX,FY,CX,CY")
     fmt = args.format
     out_path = Path(args.out) if args.out else None
     if fmt is None:

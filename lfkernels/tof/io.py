@@ -30,12 +30,14 @@ import cv2
 import numpy as np
 
 from ..geometry import twist_from_pose
-from .camera import as_depth, as_intensity, intrinsics_matrix
+from .camera import MAX_METRIC_DEPTH, as_depth, as_intensity, check_intrinsics, intrinsics_matrix
 
 __all__ = ["ICL_INTRINSICS", "TUM_INTRINSICS", "to_gray", "read_intensity", "read_depth", "RGBDFolder",
            "load_rgbd_folder", "read_trajectory_log", "write_trajectory_log", "read_tum_trajectory",
            "write_tum_trajectory", "relative_pose", "relative_twist", "ToFCapture", "load_azure_kinect_npz",
-           "quaternion_to_matrix", "matrix_to_quaternion"]
+           "quaternion_to_matrix", "matrix_to_quaternion", "DEFAULT_DEPTH_SCALE", "TUM_DEPTH_SCALE",
+           "DEFAULT_INTRINSICS_SHAPE", "check_depth_scale", "parse_intrinsics", "check_metric_depth",
+           "check_default_intrinsics"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -44,6 +46,12 @@ ICL_INTRINSICS = intrinsics_matrix(525.0, 525.0, 319.5, 239.5)
 #: TUM RGB-D "ROS default" intrinsics (fr1 calibration is different; TUM recommends these for the
 #: pre-registered depth): fx = fy = 525, cx = 319.5, cy = 239.5.
 TUM_INTRINSICS = ICL_INTRINSICS.copy()
+#: Image size (H, W) the default intrinsics (:data:`ICL_INTRINSICS`, :data:`TUM_INTRINSICS`) are for.
+DEFAULT_INTRINSICS_SHAPE = (480, 640)
+#: Raw depth units per metre of a 16-bit depth PNG where none is given: millimetres (ICL-NUIM, Open3D, Azure Kinect).
+DEFAULT_DEPTH_SCALE = 1000.0
+#: Raw depth units per metre of TUM RGB-D's depth PNGs.
+TUM_DEPTH_SCALE = 5000.0
 
 _REC601 = (0.299, 0.587, 0.114)
 
@@ -78,7 +86,7 @@ def read_intensity(path: PathLike) -> np.ndarray:
     return to_gray(_imread(path), order="bgr")  # OpenCV decodes colour as BGR
 
 
-def read_depth(path: PathLike, depth_scale: float = 1000.0) -> np.ndarray:
+def read_depth(path: PathLike, depth_scale: float = DEFAULT_DEPTH_SCALE) -> np.ndarray:
     """A 16-bit depth PNG as metres (float64), NaN where invalid (raw 0).
 
     ``depth_scale`` = raw units per metre: 1000 for ICL-NUIM / Open3D / Azure Kinect millimetres,
@@ -142,7 +150,7 @@ class RGBDFolder:
         return relative_twist(self.poses[a], self.poses[b])
 
 
-def load_rgbd_folder(path: PathLike, *, K=None, depth_scale: float = 1000.0) -> RGBDFolder:
+def load_rgbd_folder(path: PathLike, *, K=None, depth_scale: float = DEFAULT_DEPTH_SCALE) -> RGBDFolder:
     """An ICL-NUIM / Open3D-style RGB-D folder (module docstring).
 
     Pairs come from ``rgbd.match`` when present, else from sorted ``color/`` and ``depth/`` listings
@@ -182,6 +190,53 @@ def load_rgbd_folder(path: PathLike, *, K=None, depth_scale: float = 1000.0) -> 
             raise ValueError(f"{traj}: {len(poses)} poses for {len(color)} frames")
     return RGBDFolder(root, color, depth, ICL_INTRINSICS.copy() if K is None else np.asarray(K, np.float64),
                       float(depth_scale), poses)
+
+
+# ------------------------------------------------------------------------ depth scale and intrinsics of a folder
+def check_depth_scale(depth_scale, name: str = "depth_scale") -> float:
+    """Raw depth units per metre for :func:`load_rgbd_folder`: :data:`DEFAULT_DEPTH_SCALE` (millimetres) for None,
+    else ``depth_scale`` itself, which must be finite and positive (a ``ValueError`` naming ``name`` otherwise)."""
+    if depth_scale is None:
+        return DEFAULT_DEPTH_SCALE
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise ValueError(f"{name}: expected a positive number of raw depth units per metre, got {depth_scale!r}")
+    return depth_scale
+
+
+def parse_intrinsics(text: str, name: str = "intrinsics") -> np.ndarray:
+    """The pinhole matrix of ``"FX,FY,CX,CY"`` (pixels, 0-based principal point, no skew), validated by
+    :func:`lfkernels.tof.camera.check_intrinsics`; a ``ValueError`` naming ``name`` for any other text."""
+    try:
+        fx, fy, cx, cy = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{name}: expected 'FX,FY,CX,CY' (pixels, 0-based principal point), "
+                         f"got {text!r}") from None
+    try:
+        return check_intrinsics(intrinsics_matrix(fx, fy, cx, cy))
+    except ValueError as exc:
+        raise ValueError(f"{name}: {exc}") from None
+
+
+def check_metric_depth(Z, depth_scale: float, where: str = "frame 0", name: str = "depth_scale") -> None:
+    """Refuse a ``depth_scale`` that makes the depth ``Z`` (metres, NaN invalid: a frame of a folder read with
+    that scale, ``where`` in the message) reach beyond :data:`lfkernels.tof.camera.MAX_METRIC_DEPTH`: the files
+    are in other units (millimetre PNGs need :data:`DEFAULT_DEPTH_SCALE`, TUM RGB-D :data:`TUM_DEPTH_SCALE`).
+    The ``ValueError`` names ``name``."""
+    if np.any(np.isfinite(Z)) and np.nanmax(Z) > MAX_METRIC_DEPTH:
+        raise ValueError(f"{name}: {depth_scale:g} raw units per metre gives depths up to "
+                         f"{np.nanmax(Z):.4g} m in {where} (> {MAX_METRIC_DEPTH:g} m); millimetre PNGs need "
+                         f"{DEFAULT_DEPTH_SCALE:g}, TUM RGB-D {TUM_DEPTH_SCALE:g}")
+
+
+def check_default_intrinsics(shape, source, name: str = "K", fix: str = "pass K") -> None:
+    """Refuse the default intrinsics (:data:`ICL_INTRINSICS`: ICL-NUIM's and TUM's) for images whose ``shape``
+    (H, W) is not :data:`DEFAULT_INTRINSICS_SHAPE`: their principal point and focal length are those of a
+    640x480 camera. ``source`` names the images in the ``ValueError``, ``name`` the argument and ``fix`` what
+    to give instead."""
+    if tuple(shape) != DEFAULT_INTRINSICS_SHAPE:
+        H, W = DEFAULT_INTRINSICS_SHAPE
+        raise ValueError(f"{name}: the default intrinsics (fx = fy = 525, cx = 319.5, cy = 239.5) are for "
+                         f"{W}x{H} images; {source} has {shape[1]}x{shape[0]}: {fix}")
 
 
 # ------------------------------------------------------------------------------------------ trajectories
