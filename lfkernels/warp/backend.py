@@ -1,6 +1,8 @@
 """The ``"warp-cpu"`` and ``"warp-cuda"`` backends: host code for :mod:`lfkernels.warp.kernels`.
 
-``"warp-cuda"`` takes an optional device ordinal (``"warp-cuda:1"``). Storage float32, accumulation
+``"warp-cuda"`` takes an optional device ordinal (``"warp-cuda:1"``). The device and its launch geometry
+belong to its :class:`~lfkernels.warp.context.WarpContext` (``backend.context``), shared with the ToF stages
+and Richardson–Lucy on that device. Storage float32, accumulation
 float64. The normal equations are reduced per block by a tile sum (one partial of 28 values per
 block) and the partials are added on the host in block order, so results are bit-identical from
 run to run on one device. On the CPU, Warp runs a launch as a serial loop on one core (docs/design.md §6):
@@ -14,46 +16,31 @@ from typing import Optional, Tuple
 import numpy as np
 
 from ..device import NBINS, KernelBackend, slab_size
+from .context import BLOCKS_PER_SM, CUDA_BLOCK, CUDA_THREADS, get_context
 
-#: Reduction threads on CUDA (fixed: the partials' order, hence the sum, never changes).
-CUDA_THREADS = 16384
-#: Threads a block of the tiled normal-equation reductions (128 × 28 doubles = 28 KiB of shared memory
-#: for the tile sum, under the 48 KiB static limit) and blocks per multiprocessor.
-CUDA_BLOCK = 128
-BLOCKS_PER_SM = 4
+__all__ = ["BLOCKS_PER_SM", "CUDA_BLOCK", "CUDA_THREADS", "WarpBackend", "warp_cpu", "warp_cuda"]
 
 
 class WarpBackend(KernelBackend):
-    """Every stage as a Warp kernel, on ``"cpu"`` or ``"cuda:N"``."""
+    """Every stage as a Warp kernel, on ``"cpu"`` or ``"cuda:N"`` (the device's one context)."""
 
     def __init__(self, device: str = "cpu") -> None:
-        import warp as wp
-
-        wp.config.quiet = True
-        wp.init()
-        self.wp = wp
-        if device.startswith("cuda"):
-            if not wp.is_cuda_available():
-                raise RuntimeError("backend 'warp-cuda': no CUDA device is available to Warp")
-        self.device = wp.get_device(device)
-        self.name = "warp-cuda" if self.device.is_cuda else "warp-cpu"
+        self.context = c = get_context(device)
+        self.name = "warp-cuda" if c.is_cuda else "warp-cpu"
+        # The context's device and geometry as plain attributes: the launches below use them, and so do
+        # the ToF stages (warp/tof.py) until they read backend.context.
+        self.wp, self.device, self.label = c.wp, c.device, c.label
+        self.threads, self.interleave, self.block, self.blocks = c.threads, c.interleave, c.block, c.blocks
         from . import kernels as K
 
         self.K = K
-        self.threads = CUDA_THREADS if self.device.is_cuda else 1
-        self.interleave = 1 if self.device.is_cuda else 0
-        if self.device.is_cuda:
-            self.block, self.blocks = CUDA_BLOCK, BLOCKS_PER_SM * int(self.device.sm_count)
-        else:
-            self.block, self.blocks = 1, 1
-        self.label = f"warp {wp.__version__} {self.device.alias} ({self.device.name})"
 
     # ------------------------------------------------------------------ buffers
     def _alloc(self, n: int):
-        return self.wp.empty(int(n), dtype=float, device=self.device)
+        return self.context.empty(int(n))
 
     def _upload(self, arr: np.ndarray):
-        return self.wp.array(np.ascontiguousarray(arr, dtype=np.float32).ravel(), dtype=float, device=self.device)
+        return self.context.array(np.ascontiguousarray(arr, dtype=np.float32).ravel())
 
     def _download(self, handle, shape) -> np.ndarray:
         return handle.numpy().reshape(shape)
@@ -89,43 +76,37 @@ class WarpBackend(KernelBackend):
         return sl
 
     def _launch(self, kernel, dim: int, inputs) -> None:
-        self.wp.launch(kernel, dim=int(dim), inputs=inputs, device=self.device)
+        self.context.launch(kernel, int(dim), inputs)
 
     # ------------------------------------------------------------------ launches
     def _geometry(self, G, hray, D, invD):
-        wp = self.wp
-        return (wp.array(G, dtype=float, device=self.device), wp.array(hray, dtype=float, device=self.device),
-                float(D), float(invD))
+        return self.context.array(G), self.context.array(hray), float(D), float(invD)
 
     def _bands(self, bands):
         wp = self.wp
         st = self.K.Bands()
         for name, val in zip(("n", "W", "offP", "offD", "offlo"), bands.struct):
             setattr(st, name, wp.vec4i(*[int(x) for x in val]))
-        return (st, wp.array(bands.taps, dtype=float, device=self.device),
-                wp.array(bands.los, dtype=int, device=self.device))
+        return st, self.context.array(bands.taps), self.context.array(bands.los, int)
 
     def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out) -> None:
         st, taps, los = dev
         j0, j1, i0, i1 = views
         dim = ((j1 - j0) * (i1 - i0), bands.n[2], bands.n[3] * C)
         c0, c1, dd = (float(np.float32(x)) for x in coef)
-        self.wp.launch(self.K.view_filter, dim=dim, inputs=[L0, L1, c0, c1, dd, st, taps, los, int(C), int(j0),
-                                                            int(i0), int(i1 - i0), *out], device=self.device)
+        self.context.launch(self.K.view_filter, dim, [L0, L1, c0, c1, dd, st, taps, los, int(C), int(j0), int(i0),
+                                                      int(i1 - i0), *out])
 
     def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
         st, taps, los = dev
         dim = (nviews, bands.n[2], bands.n[3] * C)
-        self.wp.launch(self.K.space_filter, dim=dim,
-                       inputs=[*inter, st, taps, los, int(C),
-                               *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]],
-                       device=self.device)
+        self.context.launch(self.K.space_filter, dim, [*inter, st, taps, los, int(C),
+                                                       *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]])
 
     def _partials(self, kernel, inputs) -> np.ndarray:
         """A tiled reduction: one 28-vector per block, added on the host in block order."""
-        parts = self.wp.empty(self.blocks, dtype=self.K.vec28d, device=self.device)
-        self.wp.launch_tiled(kernel, dim=[self.blocks], inputs=[*inputs, self.interleave, self.block, parts],
-                             block_dim=self.block, device=self.device)
+        parts = self.context.empty(self.blocks, self.K.vec28d)
+        self.context.launch_tiled(kernel, [self.blocks], [*inputs, self.interleave, self.block, parts])
         return parts.numpy().sum(axis=0)
 
     def _normal_acc(self, data, weights, bounds) -> np.ndarray:
@@ -148,7 +129,7 @@ class WarpBackend(KernelBackend):
                                                           self._slab(bounds), *data["geom"], tw, R])
 
     def _minmax(self, x, bounds) -> Tuple[float, float, float]:
-        parts = self.wp.empty((self.threads, 3), dtype=float, device=self.device)
+        parts = self.context.empty((self.threads, 3))
         self._launch(self.K.minmax_partials, self.threads, [x, self._slab(bounds), self.interleave, parts])
         p = parts.numpy()
         return float(p[:, 0].min()), float(p[:, 1].max()), float(p[:, 2].astype(np.float64).sum())
@@ -166,7 +147,7 @@ class WarpBackend(KernelBackend):
                                                                 self._slab(bounds), w])
 
     def _loss(self, R, prior, bounds, inv_cs: float, kind: int) -> float:
-        parts = self.wp.empty(self.threads, dtype=self.wp.float64, device=self.device)
+        parts = self.context.empty(self.threads, self.wp.float64)
         self._launch(self.K.loss_partials, self.threads, [R, prior if prior is not None else R, int(prior is not None),
                                                           self._slab(bounds), self.wp.float64(inv_cs), int(kind),
                                                           self.interleave, parts])

@@ -3,7 +3,8 @@
 The semantics of the OpenCL port (``kernels/deconv.cl``, :mod:`lfkernels.opencl.deconv`): direct convolution
 with the reference's boundary rules (edge-replicated forward operator, zero-padded adjoint;
 :class:`lfkernels.tof.deconvolution._Operator` computes the same by FFT), float32 storage and arithmetic,
-all planes (the four buckets of a complex signal) in one launch per step, the PSF as J kernels of kh×kw
+all planes (the four buckets of a complex signal) in one launch per step on the backend's device
+(:class:`~lfkernels.warp.context.WarpContext`; Warp compiles this module once per device), the PSF as J kernels of kh×kw
 taps mixed per pixel by hat weights α (J > 1: a radially varying PSF)::
 
     forward   H f (p) = Σ_j α_j(p) Σ_m h_j[m] f_edge(p − m)
@@ -112,23 +113,23 @@ def richardson_lucy_planes(be: WarpBackend, planes: np.ndarray, kernels: Sequenc
     mixed per pixel by ``alpha`` (J, H, W) when J > 1. Returns float64 (P, H, W)."""
     if not isinstance(be, WarpBackend):
         raise TypeError(f"backend: expected a WarpBackend, got {type(be).__name__}")
-    dev = be.device
+    c = be.context
     g = np.ascontiguousarray(planes, dtype=np.float32)
     P, H, W = g.shape
     hs = np.ascontiguousarray(np.stack(kernels), dtype=np.float32)
     J, kh, kw = hs.shape
 
     def put(a):
-        return wp.array(np.ascontiguousarray(a, dtype=np.float32).ravel(), dtype=float, device=dev)
+        return c.array(np.ascontiguousarray(a, dtype=np.float32).ravel())
 
     bg, bh = put(g), put(hs)
     balpha = put(alpha) if J > 1 else put(np.zeros(1))
-    f, fnew, ratio = put(g), wp.empty(P * H * W, dtype=float, device=dev), wp.empty(P * H * W, dtype=float, device=dev)
-    norm = wp.empty(H * W, dtype=float, device=dev)
+    f, fnew, ratio = put(g), c.empty(P * H * W), c.empty(P * H * W)
+    norm = c.empty(H * W)
     dims = [int(J), int(kh), int(kw), int(H), int(W)]
-    wp.launch(rl_norm, dim=(H, W), inputs=[put(np.ones((H, W))), bh, balpha, *dims, float(eps), norm], device=dev)
+    c.launch(rl_norm, (H, W), [put(np.ones((H, W))), bh, balpha, *dims, float(eps), norm])
     for _ in range(int(iterations)):
-        wp.launch(rl_ratio, dim=(P, H, W), inputs=[f, bg, bh, balpha, *dims, float(eps), ratio], device=dev)
-        wp.launch(rl_update, dim=(P, H, W), inputs=[f, ratio, norm, bh, balpha, *dims, fnew], device=dev)
+        c.launch(rl_ratio, (P, H, W), [f, bg, bh, balpha, *dims, float(eps), ratio])
+        c.launch(rl_update, (P, H, W), [f, ratio, norm, bh, balpha, *dims, fnew])
         f, fnew = fnew, f
     return f.numpy().reshape(P, H, W).astype(np.float64)
