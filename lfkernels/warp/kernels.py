@@ -2,12 +2,16 @@
 
 Layout ``L[t, s, v, u, c]`` flattened, c fastest. A :class:`Slab` is the box of rays with full filter
 support; ``r = 0 .. count-1`` enumerates it in memory order (c, then k, l, i, j). ``interleave = 1``
-gives thread g the rays g, g + G, … (coalesced, CUDA); ``0`` the contiguous chunk of g (CPU).
+gives thread g the rays g, g + G, … (coalesced, CUDA); ``0`` the contiguous chunk of g (CPU): ``span`` of
+:mod:`lfkernels.warp.funcs`, which holds the helpers these kernels share with the ToF kernels
+(:mod:`lfkernels.warp.tof_kernels`). Host code: :mod:`lfkernels.warp.backend`.
 """
 
 from __future__ import annotations
 
 import warp as wp
+
+from .funcs import robust_rho, robust_w, span, widen
 
 # Forward kernels only: nothing here is differentiated (halves the compile time and the module).
 wp.set_module_options({"enable_backward": False})
@@ -51,15 +55,6 @@ def slab_ijkl(sl: Slab, r: int):
     j = sl.j0 + q // ni
     n = (((j * sl.S + i) * sl.V + l) * sl.U + k) * sl.C + c
     return wp.vector(j, i, l, k, n, length=5, dtype=int)
-
-
-@wp.func
-def ray_range(g: int, G: int, n: int, interleave: int):
-    """(first, end, step) of thread g's rays."""
-    if interleave == 1:
-        return wp.vec3i(g, n, G)
-    chunk = (n + G - 1) // G
-    return wp.vec3i(g * chunk, wp.min(n, (g + 1) * chunk), 1)
 
 
 # ----------------------------------------------------------------------------------- stage 1
@@ -206,21 +201,6 @@ def ray_row(G: wp.array(dtype=float), hr: wp.array(dtype=float), D: float, invD:
                              s * Lt - t * Ls + u * Lv - v * Lu)
 
 
-@wp.func
-def robust_w(x: float, kind: int):
-    if kind == 0:
-        return 1.0 / (1.0 + x * x)
-    if kind == 1:
-        ax = wp.abs(x)
-        if ax <= 1.0:
-            return 1.0
-        return 1.0 / ax
-    x2 = x * x
-    if x2 < 1.0:
-        return (1.0 - x2) * (1.0 - x2)
-    return 0.0
-
-
 vec28d = wp.types.vector(length=28, dtype=wp.float64)
 
 
@@ -239,12 +219,6 @@ def pack28(M: wp.spatial_matrixd, rv: wp.spatial_vectord, E: wp.float64):
     return v
 
 
-@wp.func
-def widen(a: wp.spatial_vector):
-    return wp.spatial_vectord(wp.float64(a[0]), wp.float64(a[1]), wp.float64(a[2]), wp.float64(a[3]),
-                              wp.float64(a[4]), wp.float64(a[5]))
-
-
 @wp.kernel
 def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
                     Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), w: wp.array(dtype=float), weighted: int,
@@ -255,7 +229,7 @@ def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp
     sum is one partial. Launched tiled (``block`` threads a block on CUDA; 1 on the CPU).
     ``weighted``: 0 none, 1 weights ``w``, 2 IRLS weights from the residual ``w = R`` (normal.cl)."""
     blk, lane = wp.tid()
-    rng = ray_range(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
+    rng = span(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
     M = wp.spatial_matrixd()
     rv = wp.spatial_vectord()
     E = wp.float64(0.0)
@@ -287,7 +261,7 @@ def normal_fused(A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.arra
                  D: float, invD: float, interleave: int, block: int, partials: wp.array(dtype=vec28d)):
     """The unweighted system straight from the view-filtered fields (kernels/normal.cl)."""
     blk, lane = wp.tid()
-    rng = ray_range(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
+    rng = span(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
     M = wp.spatial_matrixd()
     rv = wp.spatial_vectord()
     Es = wp.float64(0.0)
@@ -320,7 +294,7 @@ def residual(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(
 @wp.kernel
 def minmax_partials(x: wp.array(dtype=float), sl: Slab, interleave: int, partials: wp.array2d(dtype=float)):
     g = wp.tid()
-    rng = ray_range(g, partials.shape[0], slab_count(sl), interleave)
+    rng = span(g, partials.shape[0], slab_count(sl), interleave)
     lo = float(3.0e38)
     hi = float(-3.0e38)
     bad = float(0.0)
@@ -340,7 +314,7 @@ def minmax_partials(x: wp.array(dtype=float), sl: Slab, interleave: int, partial
 def histogram(x: wp.array(dtype=float), sl: Slab, absdev: int, centre: float, lo: float, inv_width: float,
               nbins: int, interleave: int, nthreads: int, hist: wp.array(dtype=int)):
     g = wp.tid()
-    rng = ray_range(g, nthreads, slab_count(sl), interleave)
+    rng = span(g, nthreads, slab_count(sl), interleave)
     for r in range(rng[0], rng[1], rng[2]):
         v = x[slab_ijkl(sl, r)[4]]
         if absdev == 1:
@@ -348,31 +322,6 @@ def histogram(x: wp.array(dtype=float), sl: Slab, absdev: int, centre: float, lo
         f = (v - lo) * inv_width
         if f >= 0.0 and f < float(nbins):
             wp.atomic_add(hist, int(f), 1)
-
-
-@wp.func
-def robust_rho(x: wp.float64, kind: int):
-    """Loss ``ρ(x)`` (robust.cl): Cauchy ``½ log1p(x²)``, Huber ``½x²`` / ``|x| − ½``,
-    Tukey ``(1 − (1 − x²)³)/6`` for ``x² < 1``, else ``1/6``."""
-    x2 = x * x
-    one = wp.float64(1.0)
-    half = wp.float64(0.5)
-    if kind == 0:
-        # log1p(x²) = log(u) − ((u − 1) − x²)/u with u = 1 + x² (Warp has no log1p): exact to rounding for
-        # small x², where log(1 + x²) alone would lose the low bits
-        u = one + x2
-        if u == one:
-            return half * x2
-        return half * (wp.log(u) - ((u - one) - x2) / u)
-    if kind == 1:
-        ax = wp.abs(x)
-        if ax <= one:
-            return half * x2
-        return ax - half
-    if x2 < one:
-        u = one - x2
-        return (one - u * u * u) / wp.float64(6.0)
-    return one / wp.float64(6.0)
 
 
 @wp.kernel
@@ -390,7 +339,7 @@ def robust_weights(R: wp.array(dtype=float), prior: wp.array(dtype=float), has_p
 def loss_partials(R: wp.array(dtype=float), prior: wp.array(dtype=float), has_prior: int, sl: Slab,
                   inv_cs: wp.float64, kind: int, interleave: int, partials: wp.array(dtype=wp.float64)):
     g = wp.tid()
-    rng = ray_range(g, partials.shape[0], slab_count(sl), interleave)
+    rng = span(g, partials.shape[0], slab_count(sl), interleave)
     acc = wp.float64(0.0)
     for r in range(rng[0], rng[1], rng[2]):
         n = slab_ijkl(sl, r)[4]
