@@ -1,26 +1,11 @@
-"""Richardson–Lucy scattering compensation on amplitude and complex ToF signals (issue 5)."""
-
-from functools import lru_cache
+"""Richardson–Lucy scattering compensation on amplitude and complex ToF signals (issue 5); the kernels' RL
+against this reference: tests/test_tof_parity.py."""
 
 import numpy as np
 import pytest
-from _backends import backend_params
-from _util import requires_data
+from _util import F_MOD, requires_data, rl_scene
 
-from lfkernels import tof
 from lfkernels.tof import deconvolution as dc
-
-F_MOD = 20e6
-
-
-@lru_cache(maxsize=None)
-def tof_scene():
-    # A bright near object (0.8 m) in front of the 3 m room: its scattered light drags the phase of
-    # the dim background toward its own range.
-    c = tof.make_rgbd_scene(np.zeros(6), object_fraction=0.15, object_depth=0.8)
-    rho = tof.depth_to_range(c.Z0, c.K)
-    return c, rho, dc.complex_signal(c.A0, rho, F_MOD)
-
 
 def rmse(a, b):
     return float(np.sqrt(np.mean((a - b) ** 2)))
@@ -33,7 +18,7 @@ def test_phase_range_round_trip():
 
 
 def test_complex_rl_halves_the_range_error_of_a_scattered_scene():
-    c, rho, f = tof_scene()
+    c, rho, f = rl_scene()
     psf = dc.scattering_psf(0.7, 10.0, 0.3)
     g = dc.blur(f, psf)
     before = rmse(dc.amplitude_range(g, F_MOD)[1], rho)
@@ -43,7 +28,7 @@ def test_complex_rl_halves_the_range_error_of_a_scattered_scene():
 
 
 def test_amplitude_rl_sharpens_and_conserves_flux():
-    c, _, _ = tof_scene()
+    c, _, _ = rl_scene()
     psf = dc.gaussian_psf(1.5)
     g = dc.blur(c.A0, psf)
     f = dc.richardson_lucy(g, psf, 40)
@@ -53,7 +38,7 @@ def test_amplitude_rl_sharpens_and_conserves_flux():
 
 
 def test_radial_psf_beats_an_invariant_approximation():
-    c, rho, f = tof_scene()
+    c, rho, f = rl_scene()
     centre = (c.K[0, 2], c.K[1, 2])
     rp = dc.RadialPSF([dc.scattering_psf(0.7, 10, 0.1), dc.scattering_psf(0.7, 10, 0.4)], [0.0, 100.0], centre)
     assert np.allclose(rp.weights(c.A0.shape).sum(axis=0), 1.0)
@@ -85,22 +70,6 @@ def test_azure_kinect_ir_deconvolution_runs_on_real_data():
     f = dc.richardson_lucy(A, dc.scattering_psf(0.7, 8.0, 0.1), 10)
     assert np.all(np.isfinite(f)) and np.all(f >= 0)
     assert abs(f.sum() / A.sum() - 1) < 0.05
-
-
-@pytest.mark.parametrize("kind", ["amplitude", "complex", "radial"])
-@pytest.mark.parametrize("backend", backend_params("rl", "kernel", only="opencl"))
-def test_opencl_kernels_match_the_fft_reference(backend, kind):
-    """kernels/deconv.cl (direct convolution, float32) against the float64 FFT reference: 2e-5 relative."""
-    pytest.importorskip("pyopencl")
-    c, rho, f = tof_scene()
-    psf = dc.scattering_psf(0.7, 2.0, 0.3)
-    if kind == "radial":
-        psf = dc.RadialPSF([dc.gaussian_psf(1.0, 3), dc.gaussian_psf(2.0, 3)], [0.0, 100.0], (c.K[0, 2], c.K[1, 2]))
-    g = dc.blur(c.A0 if kind == "amplitude" else f, psf)
-    a = dc.richardson_lucy(g, psf, 10)
-    b = dc.richardson_lucy(g, psf, 10, backend=backend)
-    assert np.iscomplexobj(b) == np.iscomplexobj(a)
-    assert np.abs(a - b).max() <= 2e-5 * np.abs(a).max()
 
 
 def test_unknown_deconvolution_backend_named():
