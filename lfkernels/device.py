@@ -297,6 +297,8 @@ class KernelBackend(Backend):
     ``_wrap``) and kernel launches (``_view_filter``, ``_space_filter``, ``_normal_acc``,
     ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``); this class
     sequences them exactly as the reference sequences its stages, so every kernel backend behaves alike.
+    A subclass also sets ``context``: its device's one context (:class:`lfkernels.opencl.context.OpenCLContext`,
+    :class:`lfkernels.warp.context.WarpContext`), which the ToF stages and Richardson–Lucy of the same device use.
 
     Frames are stored as ``(L - offset) / scale`` (:func:`normalisation`, a :class:`Stored` handle);
     ``prepare`` brings a pair to one unit (the larger scale) inside ``view_filter``, the kernels run in
@@ -311,6 +313,8 @@ class KernelBackend(Backend):
 
     #: The form of the constraint the kernels implement.
     FORMS = ("ray",)
+    #: The device context (set by the subclass; see the class docstring).
+    context: object = None
 
     # ------------------------------------------------------------------ device arrays
     def _normalisation(self, lo: float, hi: float) -> Tuple[float, float]:

@@ -163,7 +163,7 @@ class OpenCLContext:
         self.queue = cl.CommandQueue(self.ctx)
         # Scratch buffers come from a pool and go back to it when their last reference dies: a repeated
         # estimate then neither allocates nor page-faults fresh memory (on a GPU the host side of an
-        # estimate otherwise outweighs its kernels).
+        # estimate outweighed its kernels without it: docs/results/2026-12-14-h100.md).
         self.pool = MemoryPool(ImmediateAllocator(self.queue))
         self.is_cpu = bool(device.type & cl.device_type.CPU)
         #: The kernels' INTERLEAVE (kernels/common.cl): a contiguous chunk per work-item on a CPU (PoCL runs a
