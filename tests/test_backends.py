@@ -4,15 +4,11 @@ Parametrised over devices the way Warp's test-suite is: each test runs once per 
 ``pytest --backends`` selects (default: opencl, warp-cpu, warp-cuda; tests/_backends.py); a backend that
 does not start here (CUDA without a GPU) skips with the reason.
 
-Tolerances (relative to the largest magnitude of the reference quantity): the kernels store float32
-and accumulate float64. A gradient is four float32 filter passes of up to 9 taps: 3e-6. Rows are
-formed in float32 and summed in float64: 1e-6 on M and r. The residual cancels, so its error is
-stated against max |L_τ|: 5e-6 (the terms of a·ṽ can each exceed L_τ; measured 1.8e-6).
-The MAD scale is a median of residuals
-near zero, where float32 cancellation in ``L_τ - a·ṽ`` dominates (histogram selection itself resolves
-2⁻³⁰ of the range): 1e-4; the weights, functions of R/σ with σ ≈ 3e-5 on these noise-free renders,
-inherit the float32 residual error divided by σ: 1e-3 (measured 2.7e-4). End to end, the twist of the
-issue: 1e-4 relative.
+Tolerances: lfkernels/tolerances.py, the bounds the golden-vector checker holds a port to. The kernels
+store float32 and accumulate float64: gradients GRAD_RTOL, normal equations ACC_RTOL, the residual
+RES_ATOL_OF_LTAU against max |L_τ| (it cancels), the MAD scale MAD_RTOL, the robust weights WEIGHT_ATOL
+(the float32 residual error divided by σ ≈ 3e-5 on these noise-free renders), weighted accumulators
+WACC_RTOL and the twist, end to end, TWIST_RTOL.
 """
 
 import numpy as np
@@ -23,6 +19,24 @@ from _util import scene
 from lfkernels import detect_change, estimate_motion, get_backend, synth
 from lfkernels.pipeline import prepare_frames
 from lfkernels.reference.robust import mad_scale, robust_loss, robust_weights
+from lfkernels.tolerances import (
+    ACC_RTOL,
+    BAND_TAPS_RTOL,
+    CHANGE_MASK_FRACTION,
+    CHANGE_POWER_DB_ATOL,
+    CHANGE_RES_ATOL,
+    CHANGE_RES_RTOL,
+    COST_RTOL,
+    GRAD_RTOL,
+    MAD_RTOL,
+    RENDER_ATOL,
+    RENDER_RTOL,
+    RES_ATOL_OF_LTAU,
+    TWIST_RTOL,
+    WACC_RTOL,
+    WEIGHT_ATOL,
+    WEIGHT_KERNEL_ATOL,
+)
 
 #: Every kernel backend selected by ``pytest --backends`` (tests/_backends.py), each against the NumPy reference.
 KERNEL_BACKENDS = backend_params("lf", "kernel")
@@ -69,36 +83,37 @@ def test_stages_match_the_reference(backend, case):
     # stage 1: gradients
     gr, gd = rb.gradients(ref), db.gradients(dev)
     for k in gr:
-        assert rel(gd[k], gr[k]) < 3e-6, k
+        assert rel(gd[k], gr[k]) < GRAD_RTOL, k
     # stages 2-3: fused rows + reduction, whole and per tile
     ne_r, ne_d = rb.normal_equations(ref), db.normal_equations(dev)
-    assert rel(ne_d.M, ne_r.M) < 1e-6 and rel(ne_d.r, ne_r.r) < 1e-6 and ne_d.n == ne_r.n
-    assert ne_d.E == pytest.approx(ne_r.E, rel=1e-6)
+    assert rel(ne_d.M, ne_r.M) < ACC_RTOL and rel(ne_d.r, ne_r.r) < ACC_RTOL and ne_d.n == ne_r.n
+    assert ne_d.E == pytest.approx(ne_r.E, rel=ACC_RTOL)
     tiles = [t for row in db.normal_equations(dev, tiles=(3, 2)) for t in row]
-    assert len(tiles) == 6 and rel(sum(t.M for t in tiles), ne_r.M) < 1e-6 and sum(t.n for t in tiles) == ne_r.n
+    assert len(tiles) == 6 and rel(sum(t.M for t in tiles), ne_r.M) < ACC_RTOL and sum(t.n for t in tiles) == ne_r.n
     # stage 4: residual
     tw = c.twist
     R_r = rb.residual(ref, tw)
     R_h = db.residual(dev, tw)
     # R = L_τ - a·ṽ cancels: its float32 error is measured against the size of L_τ
-    assert np.abs(db.to_numpy(dev, R_h) - R_r).max() < 5e-6 * np.abs(gr["L_tau"]).max()
+    assert np.abs(db.to_numpy(dev, R_h) - R_r).max() < RES_ATOL_OF_LTAU * np.abs(gr["L_tau"]).max()
     # stage 5: MAD scale, weights, robust cost, weighted normal equations
     use = np.broadcast_to(ref.use, R_r.shape)
     s_ref = mad_scale(R_r[use])
     w_h, s_dev = db.robust_weights(dev, R_h, "cauchy")
-    assert s_dev == pytest.approx(s_ref, rel=1e-4)
+    assert s_dev == pytest.approx(s_ref, rel=MAD_RTOL)
     # the weight kernel itself, on the device's own residual and scale (exact up to float32); rays
     # outside the used slab never enter a system and get weight 0
     w_dev = db.to_numpy(dev, w_h)
-    assert np.abs(w_dev - robust_weights(db.to_numpy(dev, R_h), s_dev, "cauchy") * use).max() < 1e-6
+    assert np.abs(w_dev - robust_weights(db.to_numpy(dev, R_h), s_dev, "cauchy") * use).max() < WEIGHT_KERNEL_ATOL
     assert not np.any(w_dev[~use])
     # against the float64 chain: float32 residual error / σ (σ is tiny on a noise-free render) shows
     w_ref, _ = rb.robust_weights(ref, R_r, "cauchy")
-    assert np.abs(db.to_numpy(dev, w_h) - w_ref).max() < 1e-3
-    assert db.robust_cost(dev, R_h, s_ref, "tukey") == pytest.approx(robust_loss(R_r[use], s_ref, "tukey"), rel=1e-4)
+    assert np.abs(db.to_numpy(dev, w_h) - w_ref).max() < WEIGHT_ATOL
+    cost = robust_loss(R_r[use], s_ref, "tukey")
+    assert db.robust_cost(dev, R_h, s_ref, "tukey") == pytest.approx(cost, rel=COST_RTOL)
     wne_d = db.normal_equations(dev, w_h)
     wne_r = rb.normal_equations(ref, w_ref)
-    assert rel(wne_d.M, wne_r.M) < 1e-4 and rel(wne_d.r, wne_r.r) < 1e-4
+    assert rel(wne_d.M, wne_r.M) < WACC_RTOL and rel(wne_d.r, wne_r.r) < WACC_RTOL
 
 
 @pytest.mark.parametrize("backend", KERNEL_BACKENDS)
@@ -109,7 +124,7 @@ def test_end_to_end_twist_within_1e_4_of_the_reference(backend, name, robust):
     ref = estimate_motion(c.L0, c.L1, c.intrinsics, robust=robust)
     dev = estimate_motion(c.L0, c.L1, c.intrinsics, robust=robust, backend=backend)
     assert dev.backend == backend.split(":")[0] and dev.ok
-    assert np.linalg.norm(dev.twist - ref.twist) < 1e-4 * np.linalg.norm(ref.twist)
+    assert np.linalg.norm(dev.twist - ref.twist) < TWIST_RTOL * np.linalg.norm(ref.twist)
     if robust:  # the accuracy target of the foundation issue holds on every backend
         assert np.linalg.norm(dev.twist - c.twist) < 0.02 * np.linalg.norm(c.twist)
 
@@ -127,9 +142,9 @@ def test_detect_change_on_the_backend(backend):
     c = scene("moving-object", "mixed")
     ref = detect_change(c.L0, c.L1, c.intrinsics)
     dev = detect_change(c.L0, c.L1, c.intrinsics, backend=backend)
-    assert np.abs(dev.residual - ref.residual).max() < 1e-5 * np.abs(ref.residual).max() + 1e-6
-    assert (dev.mask != ref.mask).mean() < 0.002
-    assert dev.power_db["ratio"] == pytest.approx(ref.power_db["ratio"], abs=1e-3)
+    assert np.abs(dev.residual - ref.residual).max() < CHANGE_RES_RTOL * np.abs(ref.residual).max() + CHANGE_RES_ATOL
+    assert (dev.mask != ref.mask).mean() < CHANGE_MASK_FRACTION
+    assert dev.power_db["ratio"] == pytest.approx(ref.power_db["ratio"], abs=CHANGE_POWER_DB_ATOL)
 
 
 @pytest.mark.parametrize("backend", KERNEL_BACKENDS)
@@ -138,7 +153,7 @@ def test_prior_weights_on_the_backend(backend):
     prior = (~c.change).astype(float)
     ref = estimate_motion(c.L0, c.L1, c.intrinsics, weights=prior)
     dev = estimate_motion(c.L0, c.L1, c.intrinsics, weights=prior, backend=backend)
-    assert np.linalg.norm(dev.twist - ref.twist) < 1e-4 * np.linalg.norm(ref.twist)
+    assert np.linalg.norm(dev.twist - ref.twist) < TWIST_RTOL * np.linalg.norm(ref.twist)
 
 
 @pytest.mark.parametrize("backend", KERNEL_BACKENDS)
@@ -178,7 +193,7 @@ def test_additive_renders_on_the_backend(backend):
     c = scene("plane", "mixed")
     ref = render_motion(c.L0, c.intrinsics, c.twist)
     dev = render_motion(c.L0, c.intrinsics, c.twist, backend=backend)
-    assert np.abs(dev - ref).max() < 5e-6 * np.abs(ref - c.L0).max() + 1e-7
+    assert np.abs(dev - ref).max() < RENDER_RTOL * np.abs(ref - c.L0).max() + RENDER_ATOL
     comps = render_components(c.L0, c.intrinsics, kappa=0.002, backend=backend)
     assert list(comps) == ["q_x", "q_y", "q_z", "w_x", "w_y", "w_z"]
 
@@ -207,7 +222,7 @@ def test_band_tables_are_the_reference_filters(border, n):
                 want = x[:1] * (1.0 if off == b.offP[ax] else 0.0)
             else:
                 want = filter_axis(x[:m], taps, 0, border)
-            assert np.allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max()), (a, off)
+            assert np.allclose(got, want, rtol=BAND_TAPS_RTOL, atol=BAND_TAPS_RTOL * np.abs(want).max()), (a, off)
 
 
 @pytest.mark.parametrize("backend", KERNEL_BACKENDS)
@@ -242,6 +257,7 @@ def test_native_device_arrays_are_wrapped_and_checked():
     with pytest.raises(ValueError, match="C-contiguous float32"):
         to_device(cla.to_device(ocl.queue, c.L0.astype(np.float64)), ocl, name="L0")
     good = [to_device(cla.to_device(ocl.queue, L.astype(np.float32)), ocl) for L in (c.L0, c.L1)]
+    # the same backend on host or native arrays: the same twist (not a parity bound)
     ref = estimate_motion(c.L0, c.L1, c.intrinsics, backend=ocl, robust=False)
     assert np.allclose(estimate_motion(*good, c.intrinsics, robust=False).twist, ref.twist, rtol=0, atol=1e-12)
 

@@ -7,6 +7,7 @@ from _util import F_MOD, requires_data, rl_scene
 
 from lfkernels.tof import deconvolution as dc
 
+
 def rmse(a, b):
     return float(np.sqrt(np.mean((a - b) ** 2)))
 
