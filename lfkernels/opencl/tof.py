@@ -102,25 +102,17 @@ class OpenCLToF(KernelToF):
             raise TypeError(f"backend: expected an OpenCLBackend, got {type(backend).__name__}")
         super().__init__(backend)
         self.cl = self.context.cl
-        self._programs: Dict[int, Dict[str, object]] = {}
         self._wg = CPU_WG if self.context.is_cpu else WG     # tof_normal's work-group size (tof.cl: TOF_WG)
 
     # ------------------------------------------------------------------ plumbing
     def _kernels(self, radius: int) -> Dict[str, object]:
-        """The ToF program for filters of ``radius`` (built once per radius)."""
+        """The ToF program for filters of ``radius`` (the context builds it once per radius)."""
         self._check_radius(radius)
-        if radius not in self._programs:
-            from .backend import ARG_INFO, kernel_source, typed_kernels
-
-            dc = self.context
-            src = kernel_source(SOURCES)
-            opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
-                    f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if dc.is_cpu else 1}", f"-DTOF_R={radius}",
-                    f"-DTOF_BUILTINS={int(dc.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}",
-                    ARG_INFO]
-            prg = self.cl.Program(dc.ctx, src).build(options=opts)
-            self._programs[radius] = typed_kernels(prg, KERNELS)
-        return self._programs[radius]
+        dc = self.context
+        opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
+                f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if dc.is_cpu else 1}", f"-DTOF_R={radius}",
+                f"-DTOF_BUILTINS={int(dc.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}"]
+        return dc.program(SOURCES, opts)
 
     def _buf(self, nbytes: int):
         return self.context.pool.allocate(max(int(nbytes), 4))     # the backend's pool (opencl/backend.py)

@@ -162,10 +162,10 @@ class KernelToF(ToFStages):
 
     @property
     def context(self):
-        """What the port's launches run on: the light-field backend's device resources (OpenCL ``cl, ctx,
-        queue, pool, is_cpu, groups``; Warp ``device, block, blocks, interleave``). The one place the ports
-        read them, so that reading the backend's device context instead is a change of this line."""
-        return self.be
+        """What the port's launches run on: the device context the light-field backend of the same device owns
+        (:class:`~lfkernels.opencl.context.OpenCLContext`: ``cl, ctx, queue, pool, is_cpu, groups``, programs;
+        :class:`~lfkernels.warp.context.WarpContext`: ``device, block, blocks, interleave``)."""
+        return self.be.context
 
     # ------------------------------------------------------------------ levels
     def _check_radius(self, radius: int) -> None:
