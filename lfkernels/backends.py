@@ -3,8 +3,9 @@
 A backend name (``"numpy"``, ``"opencl:gpu"``, ``"warp-cuda:1"``, ``"fixed:B,W"``...) is a base name and an
 optional ``:option``. :func:`register_backend` records, for a base name, the factory of its light-field
 stages (a :class:`~lfkernels.backend.Backend`) and, optionally, the factories of its ToF stages
-(a :class:`~lfkernels.tof.stages.ToFStages`) and of its Richardson–Lucy kernels; each family looks a name up
-here and never asks which backend it got.
+(a :class:`~lfkernels.tof.stages.ToFStages`), of its Richardson–Lucy kernels and of its depth stage (the
+index gradients of one light field, by default the light-field backend's own gradient stage,
+:class:`~lfkernels.depth.GradientStage`); each family looks a name up here and never asks which backend it got.
 
 The interface modules (:mod:`lfkernels.backend`, :mod:`lfkernels.tof.stages`) import no implementation;
 this module imports the implementations only inside their factories (pyopencl and warp only when asked for),
@@ -31,6 +32,10 @@ TOF_FACTORIES: Dict[str, Callable[[Backend], object]] = {}
 #: :class:`~lfkernels.tof.deconvolution.RadialPSF`'s blend weights or None) returning the n deconvolved
 #: planes. None: the float64 FFT reference of :mod:`lfkernels.tof.deconvolution`.
 DECONVOLUTION_FACTORIES: Dict[str, Optional[Callable[[Backend], Callable]]] = {}
+#: Depth factories by base name: ``factory(be)`` returns the depth family's stage, ``stage(L, bank, border)``
+#: -> the index gradients ``(L_i, L_j, L_k, L_l)`` of one light field (:class:`~lfkernels.depth.GradientStage`).
+#: None (a name registered without one): the light-field backend's gradient stage.
+DEPTH_FACTORIES: Dict[str, Optional[Callable[[Backend], Callable]]] = {}
 
 _instances: Dict[str, Backend] = {}
 _tof_instances: Dict[str, object] = {}
@@ -40,7 +45,7 @@ _RAW_START_ERRORS = ("opencl",)
 
 
 def register_backend(name: str, factory: Callable[..., Backend], *, tof: Optional[Callable] = None,
-                     deconvolution: Optional[Callable] = None) -> None:
+                     deconvolution: Optional[Callable] = None, depth: Optional[Callable] = None) -> None:
     """Make ``factory()`` available as ``backend=name`` (and ``factory(option)`` as ``name:option``).
 
     ``tof``: ``tof(be)`` returns the :class:`~lfkernels.tof.stages.ToFStages` of the light-field backend
@@ -48,10 +53,13 @@ def register_backend(name: str, factory: Callable[..., Backend], *, tof: Optiona
     ``deconvolution``: ``deconvolution(be)`` returns ``run(planes, kernels, alpha, iterations, eps)``, the
     Richardson–Lucy iterations of :func:`lfkernels.tof.richardson_lucy` on ``planes`` (n, H, W) of largest
     value 1 (``kernels``: the PSF's normalised 2D kernels; ``alpha``: the (len(kernels), H, W) blend weights
-    of a radial PSF, or None). A family left out is not served by ``name``. Registering a name again
-    replaces its factories and forgets its instances.
+    of a radial PSF, or None); ``depth``: ``depth(be)`` returns ``stage(L, bank, border)``, the index gradients
+    of one light field for :func:`lfkernels.depth.disparity_from_gradients` (default: ``be``'s own gradient
+    stage, :class:`~lfkernels.depth.GradientStage`). A ToF or RL family left out is not served by ``name``.
+    Registering a name again replaces its factories and forgets its instances.
     """
     BACKENDS[name] = factory
+    DEPTH_FACTORIES[name] = depth
     for table, fam in ((TOF_FACTORIES, tof), (DECONVOLUTION_FACTORIES, deconvolution)):
         table.pop(name, None)
         if fam is not None:
@@ -63,8 +71,9 @@ def register_backend(name: str, factory: Callable[..., Backend], *, tof: Optiona
 
 def available_backends(family: str = "lf") -> Tuple[str, ...]:
     """Names accepted by ``backend=`` besides ``"auto"``: of the light-field stages (``family="lf"``), the
-    ToF stages (``"tof"``) or Richardson–Lucy (``"deconvolution"``)."""
-    tables = {"lf": BACKENDS, "tof": TOF_FACTORIES, "deconvolution": DECONVOLUTION_FACTORIES}
+    ToF stages (``"tof"``), Richardson–Lucy (``"deconvolution"``) or the depth stage (``"depth"``)."""
+    tables = {"lf": BACKENDS, "tof": TOF_FACTORIES, "deconvolution": DECONVOLUTION_FACTORIES,
+              "depth": DEPTH_FACTORIES}
     if family not in tables:
         raise ValueError(f"family: expected one of {', '.join(tables)}, got {family!r}")
     return tuple(tables[family])

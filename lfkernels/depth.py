@@ -65,8 +65,8 @@ import numpy as np
 
 from .lightfield import Intrinsics, as_lightfield
 
-__all__ = ["DisparityEstimate", "disparity_from_gradients", "disparity_to_depth", "depth_to_disparity",
-           "box_sum", "shear", "WINDOW_KINDS"]
+__all__ = ["DisparityEstimate", "GradientStage", "disparity_from_gradients", "get_depth_stage", "disparity_to_depth",
+           "depth_to_disparity", "box_sum", "shear", "WINDOW_KINDS"]
 
 WINDOW_KINDS = ("box", "gaussian")
 
@@ -253,16 +253,42 @@ def depth_to_disparity(depth, intrinsics: Intrinsics):
 # ------------------------------------------------------------------------------------------ estimate
 
 
-def _sums(L, *, backend, filters, sigma, border, window, window_kind, views, rho):
-    """``A, B, C`` window sums and ray counts for one (already sheared) light field."""
-    from .pipeline import prepare_frames
+class GradientStage:
+    """The depth family's stage on a light-field backend: the index gradients of one light field.
 
-    frames = prepare_frames(L, L, _INDEX, backend=backend, filters=filters, sigma=sigma, border=border)
-    g = frames.backend.gradients(frames, ("L_s", "L_t", "L_u", "L_v"))
-    T, S = frames.shape[:2]
+    ``stage(L, filters, sigma, border)`` returns ``(L_i, L_j, L_k, L_l)``, each (T, S, V, U, C) float: the
+    pipeline's gradient stage on the pair ``L0 = L1`` with ``H`` the identity, where the ray gradients
+    are the index gradients. A backend registers another one with ``register_backend(..., depth=...)``.
+    """
+
+    def __init__(self, backend) -> None:
+        self.backend = backend
+        self.name = backend.name
+
+    def __call__(self, L, filters, sigma, border) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        from .pipeline import prepare_frames
+
+        frames = prepare_frames(L, L, _INDEX, backend=self.backend, filters=filters, sigma=sigma, border=border)
+        g = frames.backend.gradients(frames, ("L_s", "L_t", "L_u", "L_v"))
+        return tuple(np.asarray(g[n]).reshape(frames.shape) for n in ("L_s", "L_t", "L_u", "L_v"))
+
+
+def get_depth_stage(backend):
+    """The depth family's stage of ``backend`` (a name, ``"auto"`` or a Backend): the factory registered
+    with ``register_backend(..., depth=...)``, else the light-field backend's :class:`GradientStage`."""
+    from .backends import DEPTH_FACTORIES, get_backend
+
+    be = get_backend(backend)
+    factory = DEPTH_FACTORIES.get(be.name.partition(":")[0])
+    return factory(be) if factory is not None else GradientStage(be)
+
+
+def _sums(L, *, stage, filters, sigma, border, window, window_kind, views, rho):
+    """``A, B, C`` window sums and ray counts for one (already sheared) light field."""
+    T, S = L.shape[:2]
     vt, vs = views
     # Index gradients of the used views: L_i (along s), L_j (along t), L_k (along u), L_l (along v).
-    Li, Lj, Lk, Ll = (np.asarray(g[n]).reshape(frames.shape)[vt, vs] for n in ("L_s", "L_t", "L_u", "L_v"))
+    Li, Lj, Lk, Ll = (x[vt, vs] for x in stage(L, filters, sigma, border))
     # A single view row (T = 1) or column (S = 1) has no parallax along that axis: its derivative is
     # zero, and keeping its constraint (0 − ρ d L_l = 0) would pull d towards 0. Drop the pair.
     w_su, w_tv = float(S > 1), float(T > 1)
@@ -274,7 +300,7 @@ def _sums(L, *, backend, filters, sigma, border, window, window_kind, views, rho
     wsum = box_sum if window_kind == "box" else _gaussian_sum
     A, B, C = (wsum(x, window) for x in (a, b, c))
     N = wsum(np.full(a.shape, float(n_rays)), window)
-    return A, B, C, N, frames
+    return A, B, C, N
 
 
 def _solve(A, B, C, N, eps):
@@ -321,8 +347,8 @@ def disparity_from_gradients(L, *, intrinsics: Optional[Intrinsics] = None, back
         s); :func:`disparity_to_depth` converts. With s→u / t→v offsets (``H₂₀``, ``H₃₁``, a
         converged grid) the pairs agree only if ``H₃₁ / H₃₃ = ρ H₂₀ / H₂₂``.
     backend : str or Backend
-        Runs the gradient stage (``"numpy"``, ``"opencl"``, ``"warp-cpu"``, …). The window sums run on
-        the host.
+        Runs the depth family's gradient stage (``"numpy"``, ``"opencl"``, ``"warp-cpu"``, …, ``"auto"``;
+        :func:`get_depth_stage`). The window sums run on the host.
     window : odd int
         Side of the square pixel window of the sums.
     window_kind : {"box", "gaussian"}
@@ -362,7 +388,8 @@ def disparity_from_gradients(L, *, intrinsics: Optional[Intrinsics] = None, back
         raise ValueError(f"L: a single view (shape {L.shape[:4]}) has no parallax to measure disparity from")
     bank = _bank(filters, sigma)
     vsel = _views(L.shape, _margin(None, bank, L.shape), views)
-    kw = dict(backend=backend, filters=filters, sigma=sigma, border=border, window=window,
+    stage = get_depth_stage(backend)
+    kw = dict(stage=stage, filters=filters, sigma=sigma, border=border, window=window,
               window_kind=window_kind, views=vsel, rho=rho)
 
     # Reach of one linearised estimate: the residual disparity of a hypothesis counts only if within it.
@@ -370,7 +397,7 @@ def disparity_from_gradients(L, *, intrinsics: Optional[Intrinsics] = None, back
     reach = max(1.0, step)
     best = None
     for d0 in offs:
-        A, B, Cs, N, frames = _sums(shear(L, d0, rho), **kw)
+        A, B, Cs, N = _sums(shear(L, d0, rho), **kw)
         dd, conf, res = _solve(A, B, Cs, N, eps)
         # Rank: confidence minus the residual disparity |d − d₀| (the linearisation is best near its
         # hypothesis: the smaller the shear remainder the less aliasing); an estimate outside its
@@ -385,7 +412,7 @@ def disparity_from_gradients(L, *, intrinsics: Optional[Intrinsics] = None, back
                 best[k] = np.where(take, cand[k], best[k])
     d, conf, energy, res, offset, _ = best
     for _ in range(refine):
-        A, B, Cs, N, frames = _sums(shear(L, d, rho), **kw)
+        A, B, Cs, N = _sums(shear(L, d, rho), **kw)
         dd, conf, res = _solve(A, B, Cs, N, eps)
         # Clamp the update to the linear range: a larger step is an aliased, unreliable one.
         offset = d
@@ -393,4 +420,4 @@ def disparity_from_gradients(L, *, intrinsics: Optional[Intrinsics] = None, back
         energy = Cs
     return DisparityEstimate(disparity=d, confidence=conf, energy=energy, residual=res, offset=offset,
                              window=int(window), filters=bank.name, views=vsel, rho=rho,
-                             backend=frames.backend.name)
+                             backend=stage.name)
