@@ -3,6 +3,9 @@ and ``$LFKERNELS_DATA`` exported for the library and the subprocesses of the tes
 
 Helpers that test modules import (the data folder, ``requires_data``, the cached scenes) live in
 tests/_util.py, never here: ``from _util import scene``.
+
+``pytest -m "not slow"`` is the quick loop: it leaves out the tests marked ``slow`` (more than about 5 s
+each on a 2-core CPU; the marker is registered in pyproject.toml). ``pytest`` alone, and CI, run them all.
 """
 
 from __future__ import annotations

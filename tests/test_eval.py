@@ -6,6 +6,7 @@ it (a user's fresh machine) the experiments that need it say so instead, and the
 
 import json
 
+import pytest
 from _util import DATA
 from test_cli import run
 
@@ -17,6 +18,7 @@ NEEDS_DATA = {"depth": DATA / "lf" / "hci_antinous" / "gt_disp_lowres.pfm"}
 SKIP_STATEMENT = {"depth": "Skipped: the HCI scene is not available"}
 
 
+@pytest.mark.slow
 def test_eval_all_quick_writes_every_report(tmp_path):
     p = run("eval", "all", "--quick", "--backend", "opencl", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr[-2000:]

@@ -27,6 +27,7 @@ def test_skips_without_data(tmp_path):
     assert rep.data["skipped"] and "not available" in rep.markdown
 
 
+@pytest.mark.slow
 def test_quick_mode_on_hci(tmp_path):
     folder = requires_data("lf", "hci_antinous")
     from lfkernels.eval import run

@@ -46,6 +46,7 @@ def report(tmp_path_factory):
     return out, ev.run("odometry", out, quick=True)
 
 
+@pytest.mark.slow
 def test_quick_run(report):
     out, rep = report
     for name in ("odometry.md", "odometry.json", "odometry.png"):

@@ -5,6 +5,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+from _util import requires_data
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -32,12 +35,10 @@ def test_bench_cli_forwards_to_the_harness():
     assert p.returncode == 0 and "--backends" in p.stdout
 
 
+@pytest.mark.slow
 def test_tof_compare_runs_on_icl_and_tracking_gives_the_pair_estimates(tmp_path):
     # the RGB-D comparison against cv2.Odometry: ICL pairs and one synthetic column, ours on the kernels at
     # half resolution; tracking (each frame prepared once, both libraries) must reproduce the pair estimates
-    import pytest
-    from _util import requires_data
-
     pytest.importorskip("pyopencl")
     data = requires_data("rgbd", "icl_livingroom1").parents[1]
     cmd = [sys.executable, "perf/tof_compare.py", "--data", str(data), "--backends", "opencl", "--finest-levels", "1",

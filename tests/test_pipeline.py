@@ -18,6 +18,7 @@ def test_plain_least_squares_recovers_a_plane_within_1_percent(component):
     assert twist_error(est.twist, case.twist) < 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["two-planes", "moving-object"])
 @pytest.mark.parametrize("component", COMPONENTS)
 def test_robust_estimate_within_2_percent_where_plain_fails(name, component):

@@ -414,6 +414,7 @@ def _detect_result_problem(chg, L0) -> Optional[str]:
     return None
 
 
+@pytest.mark.slow
 @given(recipe=lf_recipes(), data=st.data())
 def test_estimate_motion_property(recipe, data):
     L0, L1, K = make_lf(recipe)
@@ -447,6 +448,7 @@ def _weights(kind, L0):
     return w
 
 
+@pytest.mark.slow
 @given(recipe=lf_recipes(), data=st.data())
 def test_detect_change_property(recipe, data):
     L0, L1, K = make_lf(recipe)

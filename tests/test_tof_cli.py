@@ -45,7 +45,7 @@ def synthetic_folder(tmp_path_factory):
     return root, poses
 
 
-@pytest.mark.parametrize("backend", ["numpy", "opencl"])
+@pytest.mark.parametrize("backend", [pytest.param("numpy", marks=pytest.mark.slow), "opencl"])
 def test_tof_demo_prints_errors_and_writes_the_figure(tmp_path, backend):
     p = run("tof-demo", "--out", str(tmp_path), "--quiet", "--backend", backend)
     assert p.returncode == 0, p.stderr

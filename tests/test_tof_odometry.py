@@ -33,6 +33,7 @@ def test_static_room_within_a_millimetre(seed):
     assert t < 1e-3 and np.degrees(r) < 0.02, (t, np.degrees(r))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_moving_object_30_percent_robust_within_2x_static_while_plain_fails(seed):
     static = room(0.0, seed)
