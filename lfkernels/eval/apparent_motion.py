@@ -113,7 +113,7 @@ def _scene_cases(quick: bool) -> List[dict]:
         direction = rng.normal(size=6)
         ang = rng.uniform(0, 2 * np.pi)
         speed = rng.uniform(0.005, 0.008)     # 0.6-1 px at the object's depth (0.8 m, f = 100 px)
-        # Quick mode renders without anti-aliasing (4× faster); the occlusion edges get a little harsher.
+        # Quick mode renders without anti-aliasing (a fraction of the time); the occlusion edges get a little harsher.
         out.append({"seed": k, "shape": shape, "px": px[k], "direction": direction / np.linalg.norm(direction),
                     "supersample": 1 if quick else 2,
                     "object_velocity": (speed * np.cos(ang), speed * np.sin(ang), 0.0)})
