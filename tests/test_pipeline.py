@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import COMPONENTS, TEST_SHAPE, scene, twist_for
+from _util import COMPONENTS, TEST_SHAPE, scene, twist_for
 
 from lfkernels import IllPosedWarning, Intrinsics, detect_change, estimate_motion, synth
 from lfkernels.metrics import twist_error
@@ -18,6 +18,7 @@ def test_plain_least_squares_recovers_a_plane_within_1_percent(component):
     assert twist_error(est.twist, case.twist) < 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["two-planes", "moving-object"])
 @pytest.mark.parametrize("component", COMPONENTS)
 def test_robust_estimate_within_2_percent_where_plain_fails(name, component):
