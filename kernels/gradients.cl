@@ -102,16 +102,18 @@ inline void space_grads(__global const float *A, __global const float *B, __glob
 
 __kernel void space_filter(__global const float *A, __global const float *B, __global const float *Cc,
                            __global const float *E, const bands_t b, __global const float *taps,
-                           __global const int *los, const int C,
+                           __global const int *los, const int C, const int vj0, const int vi0, const int vni,
                            __global float *Li, __global float *Lj, __global float *Lk, __global float *Ll,
                            __global float *Ltau) {
-    /* every view: the intermediates cover all of them (j0 = i0 = 0) */
+    /* the views of the intermediates: view q of them is (vj0 + q / vni, vi0 + q % vni) of the light field
+     * (every view: vj0 = vi0 = 0, vni = S; IRLS needs the used views only) */
     const int kc = get_global_id(0), l = get_global_id(1), q = get_global_id(2);
     const int UC = b.n[3] * C;
     if (kc >= UC) return;
     float g[5];
     space_grads(A, B, Cc, E, b, taps, los, C, q, l, kc / C, kc % C, g);
-    const int o = (q * b.n[2] + l) * UC + kc;
+    const int view = (vj0 + q / vni) * b.n[1] + vi0 + q % vni;
+    const int o = (view * b.n[2] + l) * UC + kc;
     Li[o] = g[0];
     Lj[o] = g[1];
     Lk[o] = g[2];

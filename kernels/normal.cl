@@ -73,6 +73,17 @@ inline void accumulate(double acc[28], const float a[6], const double ww, const 
     acc[27] += ww * b * b;
 }
 
+/* The weight of one ray in normal_partials (its modes, below). */
+inline float ray_weight(const float a[6], const float b, __global const float *w, const int n, const int weighted,
+                        __global const float *prior, const int has_prior, const float inv_cs, const int kind,
+                        const float8 tw) {
+    if (weighted == 0) return 1.0f;
+    if (weighted == 1) return w[n];
+    const float R = weighted == 2 ? w[n]
+        : b - (a[0] * tw.s0 + a[1] * tw.s1 + a[2] * tw.s2 + a[3] * tw.s3 + a[4] * tw.s4 + a[5] * tw.s5);
+    return robust_w(R * inv_cs, kind) * (has_prior ? prior[n] : 1.0f);
+}
+
 /* Work-group tree sum of the 28 accumulators; work-item 0..27 write the group's partial. */
 #define WRITE_PARTIAL(acc, partials)                                                  \
     __local double scratch[28 * WG];                                                  \
@@ -83,12 +94,18 @@ inline void accumulate(double acc[28], const float a[6], const double ww, const 
 __kernel void normal_partials(__global const float *Li, __global const float *Lj, __global const float *Lk,
                               __global const float *Ll, __global const float *Ltau, __global const float *w,
                               const int weighted, __global const float *prior, const int has_prior,
-                              const float inv_cs, const int kind, const slab_t sl, const float16 G,
-                              const float16 h0, const float4 h1, const float D, const float invD,
-                              __global double *partials) {
+                              const float inv_cs, const int kind, const float8 tw, __global const slab_t *slabs,
+                              const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+                              __global double *partials_all) {
     /* weighted: 0 none; 1 weights w; 2 IRLS weights straight from the residual w = R:
-     * ψ(R/(cσ))/(R/(cσ)) · prior (robust.cl), so the weights are never stored during the iterations. */
+     * ψ(R/(cσ))/(R/(cσ)) · prior (robust.cl), so the weights are never stored during the iterations;
+     * 3 the same with the residual R = L_τ - a·ṽ of the twist tw (s0-s5) formed here, as the residual
+     * kernel forms it: an IRLS step is this one pass.
+     * Dimension 1 picks the slab (the robust start's image tiles in one launch); each slab's work-groups
+     * write their partials after the previous slab's. */
     const int lid = get_local_id(0);
+    const slab_t sl = slabs[get_global_id(1)];
+    __global double *partials = partials_all + (size_t)get_global_id(1) * get_num_groups(0) * 28;
     double acc[28];
     for (int p = 0; p < 28; ++p) acc[p] = 0.0;
     ray_cursor q;
@@ -116,12 +133,14 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                     ray_row8(G, h0, h1, D, invD, vload8(0, Li + n), vload8(0, Lj + n), vload8(0, Lk + n),
                              vload8(0, Ll + n), fi, fj, fk, fl, a);
                     ww = (float8)(1.0f);
+                    const float8 b = vload8(0, Ltau + n);
                     if (weighted == 1) ww = vload8(0, w + n);
-                    if (weighted == 2) {
-                        ww = robust_w8(vload8(0, w + n) * inv_cs, kind);
+                    if (weighted >= 2) {
+                        const float8 R = weighted == 2 ? vload8(0, w + n)
+                            : b - (a[0] * tw.s0 + a[1] * tw.s1 + a[2] * tw.s2 + a[3] * tw.s3 + a[4] * tw.s4 + a[5] * tw.s5);
+                        ww = robust_w8(R * inv_cs, kind);
                         if (has_prior) ww *= vload8(0, prior + n);
                     }
-                    const float8 b = vload8(0, Ltau + n);
                     int qq = 0;
                     for (int p2 = 0; p2 < 6; ++p2) {
                         const float8 wa = ww * a[p2];
@@ -145,9 +164,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 float a[6];
                 const int n = q.n;
                 ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], q.i, q.j, q.k, q.l, a);
-                float ww = 1.0f;
-                if (weighted == 1) ww = w[n];
-                if (weighted == 2) ww = robust_w(w[n] * inv_cs, kind) * (has_prior ? prior[n] : 1.0f);
+                const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
                 accumulate(acc, a, (double)ww, (double)Ltau[n]);
                 ray_next(sl, &q);
             }
@@ -159,9 +176,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         const int n = q.n;
         float a[6];
         ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
-        float ww = 1.0f;
-        if (weighted == 1) ww = w[n];
-        if (weighted == 2) ww = robust_w(w[n] * inv_cs, kind) * (has_prior ? prior[n] : 1.0f);
+        const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
         accumulate(acc, a, (double)ww, (double)Ltau[n]);
     }
     WRITE_PARTIAL(acc, partials)

@@ -152,8 +152,9 @@ class Backend(ABC):
         (:meth:`compute_gradients`).
         """
 
-    def compute_gradients(self, frames: Frames) -> None:
-        """Make sure the five gradient fields exist (a no-op where ``prepare`` computed them)."""
+    def compute_gradients(self, frames: Frames, used_only: bool = False) -> None:
+        """Make sure the five gradient fields exist (a no-op where ``prepare`` computed them); ``used_only``:
+        only the rays of ``frames.use`` will be read (IRLS), the others may be left undefined."""
 
     @abstractmethod
     def normal_equations(self, frames: Frames, weights_handle=None, tiles: Optional[Tuple[int, int]] = None):

@@ -11,7 +11,7 @@ needs only bin counts from the device.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Dict, List, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -288,6 +288,10 @@ class RobustWeights:
     inv_cs: float
     code: int
     bounds: Tuple[int, ...]
+    #: Set (and ``R`` None): the residual of this twist, formed inside the normal-equation kernel itself.
+    twist: Optional[np.ndarray] = None
+    #: The frames the twist's residual is of (to materialise the weights).
+    frames: Optional[Frames] = None
 
 
 class KernelBackend(Backend):
@@ -401,32 +405,46 @@ class KernelBackend(Backend):
         data["views"] = (views, out)
         return out
 
-    def compute_gradients(self, frames: Frames) -> None:
+    def compute_gradients(self, frames: Frames, used_only: bool = False) -> None:
+        """The five gradient fields of every view, or (``used_only``) of the views whose rays enter the
+        estimate: IRLS reads only those, and the border views are most of a light field's views. The
+        other views' values are then undefined until a caller asks for every ray."""
         data = frames.data
-        if data["g"] is not None:
+        have = data.get("g_views")
+        if have == "all" or (have == "used" and used_only):
             return
         T, S, V, U, C = frames.shape
-        inter = self._intermediates(frames, (0, T, 0, S))
-        grads = {out: self._alloc(data["n"]) for out in OUTPUTS}
-        self._space_filter(inter, data["dev_bands"], data["bands"], C, T * S, grads)
-        data["g"] = grads
+        views = self._used_views(frames) if used_only else (0, T, 0, S)
+        inter = self._intermediates(frames, views)
+        grads = data["g"] if data["g"] is not None else {out: self._alloc(data["n"]) for out in OUTPUTS}
+        self._space_filter(inter, data["dev_bands"], data["bands"], C, views, grads)
+        data["g"], data["g_views"] = grads, ("used" if used_only else "all")
         data["views"] = None  # the intermediates are not needed any more
 
     # ------------------------------------------------------------------ stages 2-3
-    def _normal(self, frames: Frames, weights_handle, bounds) -> NormalEquations:
+    def _normal_many(self, frames: Frames, weights_handle, bounds_list) -> List[NormalEquations]:
+        """The normal equations of each slab of ``bounds_list`` (the whole used slab, or the start's tiles)."""
         data = frames.data
         if weights_handle is None and data["g"] is None:
             # plain least squares: rows straight from the view-filtered fields of the used views
             views = self._used_views(frames)
-            acc = self._normal_fused(data, self._intermediates(frames, views), views, bounds)
+            inter = self._intermediates(frames, views)
+            accs = [self._normal_fused(data, inter, views, b) for b in bounds_list]
         else:
-            self.compute_gradients(frames)
-            acc = self._normal_acc(data, weights_handle, bounds)
-        n_rays = slab_size(bounds)
+            self.compute_gradients(frames, used_only=True)
+            accs = self._normal_acc_many(data, weights_handle, bounds_list)
         unit = data.get("unit", 1.0)
-        if unit != 1.0:
-            acc = acc * (unit * unit)  # every accumulator is a product of two fields: in the caller's units²
-        return unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan"))
+        out = []
+        for acc, bounds in zip(accs, bounds_list):
+            n_rays = slab_size(bounds)
+            if unit != 1.0:
+                acc = acc * (unit * unit)  # every accumulator is a product of two fields: in the caller's units²
+            out.append(unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan")))
+        return out
+
+    def _normal_acc_many(self, data, weights, bounds_list) -> List[np.ndarray]:
+        """The 28 accumulators of each slab; a port may run them all in one launch."""
+        return [self._normal_acc(data, weights, b) for b in bounds_list]
 
     @staticmethod
     def _used_views(frames: Frames) -> Tuple[int, int, int, int]:
@@ -437,17 +455,18 @@ class KernelBackend(Backend):
     def normal_equations(self, frames: Frames, weights_handle=None, tiles=None):
         bounds = slab_bounds(frames.shape, frames.margin)
         if tiles is None:
-            return self._normal(frames, weights_handle, bounds)
+            return self._normal_many(frames, weights_handle, [bounds])[0]
         T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
-        return [[self._normal(frames, weights_handle,
-                              (T, S, V, U, C, j0, j1, i0, i1, l0 + vs.start, l0 + vs.stop, k0 + us.start, k0 + us.stop))
-                 for us in tile_slices(k1 - k0, tiles[1])]
-                for vs in tile_slices(l1 - l0, tiles[0])]
+        rows = [[(T, S, V, U, C, j0, j1, i0, i1, l0 + vs.start, l0 + vs.stop, k0 + us.start, k0 + us.stop)
+                 for us in tile_slices(k1 - k0, tiles[1])] for vs in tile_slices(l1 - l0, tiles[0])]
+        flat = self._normal_many(frames, weights_handle, [b for row in rows for b in row])
+        nu = len(rows[0])
+        return [flat[r * nu:(r + 1) * nu] for r in range(len(rows))]
 
     # ------------------------------------------------------------------ stage 4
     def residual(self, frames: Frames, twist: np.ndarray, used_only: bool = False):
         """A :class:`Field`: the kernels compute ``R`` in the frames' unit (the twist does not depend on it)."""
-        self.compute_gradients(frames)
+        self.compute_gradients(frames, used_only=used_only)
         R = self._alloc(frames.data["n"])
         bounds = slab_bounds(frames.shape, frames.margin if used_only else (0, 0, 0, 0))
         self._residual(frames.data, np.asarray(twist, dtype=np.float64), bounds, R)
@@ -487,17 +506,18 @@ class KernelBackend(Backend):
                              slab_bounds(frames.shape, frames.margin)), scale
 
     def irls_weights(self, frames: Frames, twist: np.ndarray, scale: float, kind: str, prior_handle=None):
-        """The weights' recipe (:class:`RobustWeights`) on ``twist``'s residual: the normal-equation kernels
-        form ``w`` as they sum, no weight array and no selection pass."""
-        R = self.residual(frames, twist, used_only=True)
-        inner = scale / self._unit(frames, R)  # the scale of the stored residual (exact)
-        return RobustWeights(_buf(R), prior_handle, 1.0 / (TUNING[kind] * inner), ROBUST_CODES[kind],
-                             slab_bounds(frames.shape, frames.margin))
+        """The weights' recipe (:class:`RobustWeights`) of ``twist``: the normal-equation kernel forms the
+        residual and the weight of each ray as it sums, so an IRLS step is one pass (no residual, weight or
+        selection pass)."""
+        self.compute_gradients(frames, used_only=True)
+        inner = scale / frames.data.get("unit", 1.0)  # the scale of the residual the kernels form (exact)
+        return RobustWeights(None, prior_handle, 1.0 / (TUNING[kind] * inner), ROBUST_CODES[kind],
+                             slab_bounds(frames.shape, frames.margin), np.asarray(twist, np.float64).copy(), frames)
 
     def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:
         """The sample rays only (``_residual_at``, one launch for every twist); the positions are uploaded
         once per frames and sample size."""
-        self.compute_gradients(frames)
+        self.compute_gradients(frames, used_only=True)
         cache = frames.data.setdefault("samples", {})
         if n not in cache:
             host = sample_positions(frames.n_used, n).astype(np.int32)
@@ -509,21 +529,27 @@ class KernelBackend(Backend):
 
     @staticmethod
     def _weight_args(weights, dummy):
-        """``(mode, w, prior, has_prior, inv_cs, kind)`` of the normal-equation kernels (normal.cl)."""
+        """``(mode, w, prior, has_prior, inv_cs, kind, twist)`` of the normal-equation kernels (normal.cl)."""
+        zero = np.zeros(6)
         if weights is None:
-            return 0, dummy, dummy, 0, 0.0, 0
+            return 0, dummy, dummy, 0, 0.0, 0, zero
         if isinstance(weights, RobustWeights):
             has = weights.prior is not None
-            return 2, weights.R, weights.prior if has else dummy, int(has), weights.inv_cs, weights.code
-        return 1, weights, dummy, 0, 0.0, 0
+            fused = weights.twist is not None
+            return (3 if fused else 2, dummy if fused else weights.R, weights.prior if has else dummy, int(has),
+                    weights.inv_cs, weights.code, weights.twist if fused else zero)
+        return 1, weights, dummy, 0, 0.0, 0, zero
 
     def _materialise(self, frames: Frames, handle):
         if not isinstance(handle, RobustWeights):
             return handle
         n = frames.data["n"]
+        R = handle.R
+        if R is None:                         # formed in the normal-equation kernel: form it here once
+            R = _buf(self.residual(handle.frames, handle.twist, used_only=True))
         w = self._alloc(n)
         self._zero(w, n)
-        self._weights(handle.R, handle.prior, handle.inv_cs, handle.code, w, handle.bounds)
+        self._weights(R, handle.prior, handle.inv_cs, handle.code, w, handle.bounds)
         return w
 
     def robust_cost(self, frames: Frames, residual_handle, scale: float, kind: str, prior_handle=None) -> float:

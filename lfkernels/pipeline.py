@@ -404,7 +404,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     scale is then taken on the scale sample.
     """
     be = frames.backend
-    be.compute_gradients(frames)  # every step from here on needs the gradient fields: have them once
+    be.compute_gradients(frames, used_only=True)  # every step from here on reads the used rays' gradients: once
     T, S, V, U, _ = frames.shape
     mt, ms, mv, mu = frames.margin
     nv, nu = (min(START_TILES[0], V - 2 * mv), min(START_TILES[1], U - 2 * mu))

@@ -12,7 +12,7 @@ from run to run on one device.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -140,10 +140,12 @@ class OpenCLBackend(KernelBackend):
         self.k["view_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), L0, L1, c0, c1, dd, st,
                               taps, los, np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *out)
 
-    def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
+    def _space_filter(self, inter, dev, bands, C: int, views, grads) -> None:
         st, taps, los = dev
+        j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
-        self.k["space_filter"](self.queue, *self._grid(U * C, V, nviews), *inter, st, taps, los, np.int32(C),
+        self.k["space_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), *inter, st, taps, los,
+                               np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0),
                                *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
@@ -155,12 +157,27 @@ class OpenCLBackend(KernelBackend):
         return parts.sum(axis=0)  # index order: deterministic
 
     def _normal_acc(self, data, weights, bounds) -> np.ndarray:
+        return self._normal_acc_many(data, weights, [bounds])[0]
+
+    def _normal_acc_many(self, data, weights, bounds_list) -> List[np.ndarray]:
+        """Every slab in one launch (dimension 1; normal.cl): the robust start's tiles cost one launch and
+        one download. Each slab gets ``groups / len(bounds_list)`` work-groups (at least one), so a single
+        slab is reduced exactly as before."""
         g = data["g"]
-        mode, w, prior, has_prior, inv_cs, kind = self._weight_args(weights, g["L_tau"])
-        parts = self._run_partials(self.k["normal_partials"], (self.groups, 28), np.float64, g["L_i"], g["L_j"],
-                                   g["L_k"], g["L_l"], g["L_tau"], w, np.int32(mode), prior, np.int32(has_prior),
-                                   np.float32(inv_cs), np.int32(kind), self._slab(bounds), *data["geom"])
-        return parts.sum(axis=0)  # index order: deterministic
+        import pyopencl.cltypes as clt
+
+        mode, w, prior, has_prior, inv_cs, kind, tw = self._weight_args(weights, g["L_tau"])
+        tw8 = np.array(tuple(np.float32(x) for x in tw) + (0.0, 0.0), dtype=clt.float8)
+        n = len(bounds_list)
+        gps = max(1, self.groups // n)
+        slabs = self._const(np.array([tuple(int(x) for x in b) for b in bounds_list], dtype=SLAB_DTYPE))
+        out = np.empty((n, gps, 28), dtype=np.float64)
+        buf = self.pool.allocate(out.nbytes)
+        self.k["normal_partials"](self.queue, (gps * WG, n), (WG, 1), g["L_i"], g["L_j"], g["L_k"], g["L_l"],
+                                  g["L_tau"], w, np.int32(mode), prior, np.int32(has_prior), np.float32(inv_cs),
+                                  np.int32(kind), tw8, slabs, *data["geom"], buf)
+        self.cl.enqueue_copy(self.queue, out, buf)
+        return list(out.sum(axis=1))  # index order: deterministic
 
     def _residual(self, data, twist, bounds, R) -> None:
         g = data["g"]

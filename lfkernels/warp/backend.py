@@ -97,10 +97,11 @@ class WarpBackend(KernelBackend):
         self.context.launch(self.K.view_filter, dim, [L0, L1, c0, c1, dd, st, taps, los, int(C), int(j0), int(i0),
                                                       int(i1 - i0), *out])
 
-    def _space_filter(self, inter, dev, bands, C: int, nviews: int, grads) -> None:
+    def _space_filter(self, inter, dev, bands, C: int, views, grads) -> None:
         st, taps, los = dev
-        dim = (nviews, bands.n[2], bands.n[3] * C)
-        self.context.launch(self.K.space_filter, dim, [*inter, st, taps, los, int(C),
+        j0, j1, i0, i1 = views
+        dim = ((j1 - j0) * (i1 - i0), bands.n[2], bands.n[3] * C)
+        self.context.launch(self.K.space_filter, dim, [*inter, st, taps, los, int(C), int(j0), int(i0), int(i1 - i0),
                                                        *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]])
 
     def _partials(self, kernel, inputs) -> np.ndarray:
@@ -111,9 +112,10 @@ class WarpBackend(KernelBackend):
 
     def _normal_acc(self, data, weights, bounds) -> np.ndarray:
         g = data["g"]
-        mode, w, prior, has_prior, inv_cs, kind = self._weight_args(weights, g["L_tau"])
+        mode, w, prior, has_prior, inv_cs, kind, tw = self._weight_args(weights, g["L_tau"])
         return self._partials(self.K.normal_partials, [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w,
                                                        int(mode), prior, int(has_prior), float(inv_cs), int(kind),
+                                                       self.wp.spatial_vector(*[float(x) for x in tw]),
                                                        self._slab(bounds), *data["geom"]])
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:

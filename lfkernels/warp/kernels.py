@@ -167,11 +167,13 @@ def space_grads(A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.array
 @wp.kernel
 def space_filter(A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.array(dtype=float),
                  E: wp.array(dtype=float), b: Bands, taps: wp.array(dtype=float), los: wp.array(dtype=int), C: int,
-                 Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
-                 Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float)):
+                 vj0: int, vi0: int, vni: int, Li: wp.array(dtype=float), Lj: wp.array(dtype=float),
+                 Lk: wp.array(dtype=float), Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float)):
+    """View q of the intermediates is view (vj0 + q / vni, vi0 + q % vni) of the light field (kernels/gradients.cl)."""
     q, l, kc = wp.tid()
     g = space_grads(A, B, Cc, E, b, taps, los, C, q, l, kc // C, kc % C)
-    o = (q * b.n[2] + l) * b.n[3] * C + kc
+    view = (vj0 + q // vni) * b.n[1] + vi0 + q % vni
+    o = (view * b.n[2] + l) * b.n[3] * C + kc
     Li[o] = g[0]
     Lj[o] = g[1]
     Lk[o] = g[2]
@@ -222,12 +224,13 @@ def pack28(M: wp.spatial_matrixd, rv: wp.spatial_vectord, E: wp.float64):
 @wp.kernel
 def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
                     Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), w: wp.array(dtype=float), weighted: int,
-                    prior: wp.array(dtype=float), has_prior: int, inv_cs: float, kind: int,
+                    prior: wp.array(dtype=float), has_prior: int, inv_cs: float, kind: int, tw: wp.spatial_vector,
                     sl: Slab, G: wp.array(dtype=float), hr: wp.array(dtype=float), D: float, invD: float,
                     interleave: int, block: int, partials: wp.array(dtype=vec28d)):
     """Block ``blk`` folds its threads' rays into M (21), r (6), E (1) in float64; the block's tile
     sum is one partial. Launched tiled (``block`` threads a block on CUDA; 1 on the CPU).
-    ``weighted``: 0 none, 1 weights ``w``, 2 IRLS weights from the residual ``w = R`` (normal.cl)."""
+    ``weighted``: 0 none, 1 weights ``w``, 2 IRLS weights from the residual ``w = R``, 3 IRLS weights
+    from the residual of the twist ``tw`` formed here as :func:`residual` forms it (normal.cl)."""
     blk, lane = wp.tid()
     rng = span(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
     M = wp.spatial_matrixd()
@@ -236,12 +239,18 @@ def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp
     for r in range(rng[0], rng[1], rng[2]):
         ix = slab_ijkl(sl, r)
         n = ix[4]
-        ad = widen(ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2]))
+        a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2])
+        ad = widen(a)
         wf = float(1.0)
         if weighted == 1:
             wf = w[n]
-        if weighted == 2:
-            wf = robust_w(w[n] * inv_cs, kind)
+        if weighted >= 2:
+            R = float(0.0)
+            if weighted == 2:
+                R = w[n]
+            else:
+                R = Ltau[n] - wp.dot(a, tw)
+            wf = robust_w(R * inv_cs, kind)
             if has_prior == 1:
                 wf = wf * prior[n]
         ww = wp.float64(wf)
