@@ -1,8 +1,8 @@
 """The backend registry (lfkernels.backends): one registration serves every stage family.
 
-A toy backend built from the NumPy implementations is registered with light-field, ToF and
-Richardson–Lucy factories and must give the NumPy results bit for bit (RL to float64 round-off: its
-kernels arrive normalised a second time). The package's import graph has no cycle.
+A toy backend built from the NumPy implementations is registered with light-field, ToF,
+Richardson–Lucy and depth factories and must give the NumPy results bit for bit (RL to float64 round-off:
+its kernels arrive normalised a second time). The package's import graph has no cycle.
 """
 
 import subprocess
@@ -14,7 +14,7 @@ import pytest
 from _util import scene
 
 import lfkernels as lfk
-from lfkernels import backends, tof
+from lfkernels import backends, depth, tof
 from lfkernels.reference.backend import NumpyBackend
 from lfkernels.tof import deconvolution as dc
 from lfkernels.tof.reference import NumpyToF
@@ -43,13 +43,24 @@ def toy_rl(be):
     return run
 
 
+class ToyDepth(depth.GradientStage):
+    """The depth family's stage: the toy light-field backend's gradients, counted."""
+
+    calls = 0
+
+    def __call__(self, L, filters, sigma, border):
+        ToyDepth.calls += 1
+        return super().__call__(L, filters, sigma, border)
+
+
 @pytest.fixture
 def toy():
-    lfk.register_backend("toy", ToyBackend, tof=ToyToF, deconvolution=toy_rl)
+    lfk.register_backend("toy", ToyBackend, tof=ToyToF, deconvolution=toy_rl, depth=ToyDepth)
     try:
         yield "toy"
     finally:
-        for table in (backends.BACKENDS, backends.TOF_FACTORIES, backends.DECONVOLUTION_FACTORIES):
+        for table in (backends.BACKENDS, backends.TOF_FACTORIES, backends.DECONVOLUTION_FACTORIES,
+                      backends.DEPTH_FACTORIES):
             table.pop("toy", None)
         for cache in (backends._instances, backends._tof_instances):
             cache.pop("toy", None)
@@ -81,10 +92,21 @@ def test_toy_backend_serves_every_family(toy):
     fb = dc.richardson_lucy(g, dc.gaussian_psf(1.0), 8, backend=toy)
     assert np.allclose(fa, fb, rtol=1e-12, atol=0)
 
+    # depth: the registered stage runs, and gives the NumPy disparity
+    L = scene("plane", "q_x").L0
+    before = ToyDepth.calls
+    da = depth.disparity_from_gradients(L, backend="numpy")
+    db = depth.disparity_from_gradients(L, backend=toy)
+    assert ToyDepth.calls == before + 1 and db.backend == toy
+    assert np.array_equal(da.disparity, db.disparity)
+
 
 def test_families_left_out_are_refused(toy):
     lfk.register_backend("toy", ToyBackend)          # light field only: re-registering replaces the families
     assert toy in lfk.available_backends() and toy not in lfk.available_backends("tof")
+    # depth needs no factory of its own: the light-field backend's gradient stage serves it
+    assert isinstance(depth.get_depth_stage(toy), depth.GradientStage)
+    assert not isinstance(depth.get_depth_stage(toy), ToyDepth)
     with pytest.raises(ValueError, match="the ToF stages run on"):
         backends.get_tof_stages(toy)
     with pytest.raises(ValueError, match="backend: expected 'numpy'"):
@@ -100,8 +122,9 @@ def test_builtin_families():
     assert isinstance(st, NumpyToF) and isinstance(st, ToFStages) and backends.get_tof_stages("numpy") is st
     with pytest.raises(ValueError, match="the ToF stages run on"):
         backends.get_tof_stages("fixed")
+    assert lfk.available_backends("depth") == ("numpy", "opencl", "warp-cpu", "warp-cuda", "fixed")
     with pytest.raises(ValueError, match="family"):
-        lfk.available_backends("depth")
+        lfk.available_backends("stereo")
 
 
 def test_no_import_cycles():
