@@ -1,4 +1,4 @@
-/* ToF / RGB-D stages (spec: lfkernels/tof/stages.py, odometry.py, _image.py; docs/design.md §4a).
+/* ToF / RGB-D stages (spec: lfkernels/tof/reference.py, odometry.py, _image.py; docs/design.md §4a).
  *
  * Built after common.cl, robust.cl and normal.cl (robust_w, robust_rho, GROUP_SUM).
  *

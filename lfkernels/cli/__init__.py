@@ -12,8 +12,8 @@ folder or creatable, and is created then (the command's own files in it are repl
 creates it once the scene is valid); ``tof-odometry --out FILE`` refuses an existing file unless
 ``--overwrite``.
 
-Layout: :mod:`~lfkernels.cli.lightfield` (``demo``, ``detect``), :mod:`~lfkernels.cli.tof` (``tof-odometry``,
-``tof-demo``), :mod:`~lfkernels.cli.harness` (``eval``; ``bench`` and ``golden``, which parse their own
+Layout: :mod:`~lfkernels.cli._lightfield` (``demo``, ``detect``), :mod:`~lfkernels.cli._tof` (``tof-odometry``,
+``tof-demo``), :mod:`~lfkernels.cli._harness` (``eval``; ``bench`` and ``golden``, which parse their own
 arguments), :mod:`~lfkernels.cli._common` (what the commands share) and :mod:`~lfkernels.cli._args` (the argument
 and output-path checks, shared with :mod:`lfkernels.bench` and :mod:`lfkernels.golden`).
 """
@@ -26,7 +26,7 @@ import sys
 from typing import List, Optional
 
 from .. import __version__
-from . import harness, lightfield, tof
+from . import _harness, _lightfield, _tof
 from ._args import ArgumentParser, check_out_file, report_error
 
 __all__ = ["main", "build_parser", "check_out_file"]
@@ -41,9 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "before anything is computed.")
     p.add_argument("--version", action="version", version=f"lfkernels {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    lightfield.add_parsers(sub)
-    tof.add_parsers(sub)
-    harness.add_parsers(sub)
+    _lightfield.add_parsers(sub)
+    _tof.add_parsers(sub)
+    _harness.add_parsers(sub)
     return p
 
 
@@ -69,8 +69,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     """Run one command: 0 success, 1 a result that failed (a golden stage, every pair of an odometry run),
     2 a usage error (one line on stderr naming the argument, no traceback; ``LFKERNELS_DEBUG=1`` re-raises)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] and argv[0] in harness.OWN_PARSERS:
-        return _guarded(argv[0], harness.own_parser(argv[0]), argv[1:])
+    if argv[:1] and argv[0] in _harness.OWN_PARSERS:
+        return _guarded(argv[0], _harness.own_parser(argv[0]), argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):

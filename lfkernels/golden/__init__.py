@@ -56,34 +56,34 @@ whole field, the five index gradients), ``fixed_geometry`` (G' rows, s, t, Å©, á
 (pre-shifts k_xy, the 28 integer sums whole and per tile, the dequantisation scales),
 ``fixed_solve`` (the dequantised twist) and ``fixed_irls`` (the quantised weights at that twist
 and the weighted 28 sums). Integer entries have rule ``exact``, the narrowest (u)int8/16/32/64
-holding their format and ``qformat`` (:func:`lfkernels.golden.fixed._qformat`; a list along ``qformat_axis`` where the
+holding their format and ``qformat`` (:func:`lfkernels.golden._fixed._qformat`; a list along ``qformat_axis`` where the
 formats differ per column or per accumulator); ``manifest["fixed"]`` holds the whole
 configuration. ``check_golden(DIR, "fixed")`` rebuilds that model, re-quantises the stored float32
 input (compared with q0, q1), runs the integer path from the *stored* codes and compares every
 integer word exactly (float backends check the float entries and report the integer ones n/a).
 
-The package, by concern: :mod:`~lfkernels.golden.rules` (the comparison rules, :data:`RULE_TABLE`, the derived
-bounds, the rules hash), :mod:`~lfkernels.golden.writer` (:func:`write_golden`, the float vectors),
-:mod:`~lfkernels.golden.fixed` (the fixed model's integer words), :mod:`~lfkernels.golden.manifest` (the schema,
-validation, loading), :mod:`~lfkernels.golden.compare` (the comparer, the re-run of a backend),
-:mod:`~lfkernels.golden.results` (:class:`StageResult`, :class:`GoldenError`, :func:`format_results`) and
-:mod:`~lfkernels.golden.cli` (``lfkernels golden``, ``python -m lfkernels.golden``).
+The package, by concern: :mod:`~lfkernels.golden._rules` (the comparison rules, :data:`RULE_TABLE`, the derived
+bounds, the rules hash), :mod:`~lfkernels.golden._writer` (:func:`write_golden`, the float vectors),
+:mod:`~lfkernels.golden._fixed` (the fixed model's integer words), :mod:`~lfkernels.golden._manifest` (the schema,
+validation, loading), :mod:`~lfkernels.golden._compare` (the comparer, the re-run of a backend),
+:mod:`~lfkernels.golden._results` (:class:`StageResult`, :class:`GoldenError`, :func:`format_results`) and
+:mod:`~lfkernels.golden._cli` (``lfkernels golden``, ``python -m lfkernels.golden``).
 """
 
 from __future__ import annotations
 
 from typing import List
 
-from .cli import main
-from .compare import _check_golden
-from .compare import _compare as _compare
-from .manifest import FIXED_STAGES
-from .results import GoldenError, StageResult, format_results
-from .rules import CONSTANTS, DERIVED, FORMAT, RULE_TABLE, RULES, RULES_SHA256
-from .rules import _library_tolerances as _library_tolerances
-from .rules import _rules_material as _rules_material
-from .rules import _sha256_json as _sha256_json
-from .writer import write_golden
+from ._cli import main
+from ._compare import _check_golden
+from ._compare import _compare as _compare
+from ._manifest import FIXED_STAGES
+from ._results import GoldenError, StageResult, format_results
+from ._rules import CONSTANTS, DERIVED, FORMAT, RULE_TABLE, RULES, RULES_SHA256
+from ._rules import _library_tolerances as _library_tolerances
+from ._rules import _rules_material as _rules_material
+from ._rules import _sha256_json as _sha256_json
+from ._writer import write_golden
 
 __all__ = ["write_golden", "check_golden", "StageResult", "GoldenError", "RULES", "RULE_TABLE", "CONSTANTS", "DERIVED",
            "RULES_SHA256", "FORMAT", "FIXED_STAGES", "format_results", "main"]

@@ -1,7 +1,7 @@
-"""``python -m lfkernels.golden``: the ``lfkernels golden`` command (:func:`lfkernels.golden.cli.main`)."""
+"""``python -m lfkernels.golden``: the ``lfkernels golden`` command (:func:`lfkernels.golden._cli.main`)."""
 
 import sys
 
-from .cli import main
+from ._cli import main
 
 sys.exit(main())

@@ -16,8 +16,8 @@ from ..lightfield import Intrinsics
 from ..reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from ..reference.residual import DEFAULT_MASK_K
 from ..reference.robust import TUNING
-from .results import GoldenError, StageResult
-from .rules import FORMAT, ROBUST, RULES, RULES_SHA256, TILES, _library_tolerances, _rules_material, _sha256_json
+from ._results import GoldenError, StageResult
+from ._rules import FORMAT, ROBUST, RULES, RULES_SHA256, TILES, _library_tolerances, _rules_material, _sha256_json
 
 __all__ = ["FIXED_STAGES"]
 

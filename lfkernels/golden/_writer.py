@@ -20,9 +20,9 @@ from ..reference.normal import normal_equations, pack, solve
 from ..reference.residual import DEFAULT_MASK_K, change_mask, power_db, residual
 from ..reference.robust import TUNING, mad_scale, robust_weights
 from ..synth import SCENES, make_scene
-from .fixed import _fixed_backend, _write_fixed
-from .manifest import _default_margin, _float_schema, _library_options
-from .rules import DERIVED, FORMAT, ROBUST, RULES, RULES_SHA256, TILES, _comparison, _library_tolerances
+from ._fixed import _fixed_backend, _write_fixed
+from ._manifest import _default_margin, _float_schema, _library_options
+from ._rules import DERIVED, FORMAT, ROBUST, RULES, RULES_SHA256, TILES, _comparison, _library_tolerances
 
 __all__ = ["write_golden"]
 

@@ -22,7 +22,7 @@ from ..tolerances import (
     WACC_RTOL,
     WEIGHT_ATOL,
 )
-from .results import GoldenError
+from ._results import GoldenError
 
 __all__ = ["FORMAT", "TILES", "ROBUST", "RULES", "RULE_TABLE", "DERIVED", "RULES_VERSION", "CONSTANTS",
            "RULES_SHA256"]

@@ -169,7 +169,7 @@ def cmd_tof_demo(args) -> int:
     from ..geometry import pose_from_twist
     from ..metrics import precision_recall, twist_error
     from ..reference.constraint import TWIST_NAMES
-    from ..tof.figures import odometry_figure
+    from ..tof._figures import odometry_figure
     from ..tof.trajectory import pose_error
 
     out_dir = check_out_dir(args.out, create=True)

@@ -22,7 +22,7 @@ def cmd_demo(args) -> int:
     from tqdm import tqdm
 
     from .. import detect_change, render_components, synth
-    from ..figures import additive_figure, change_figure
+    from .._figures import additive_figure, change_figure
     from ..metrics import best_f1, precision_recall, twist_error
     from ..reference.constraint import TWIST_NAMES
     from ..reference.residual import change_mask
@@ -87,7 +87,7 @@ def cmd_demo(args) -> int:
 # ----------------------------------------------------------------------------------------- detect
 def cmd_detect(args) -> int:
     from .. import Intrinsics, detect_change
-    from ..figures import change_figure
+    from .._figures import change_figure
     from ..io import load_lightfield
     from ..reference.constraint import TWIST_NAMES
     from ..reference.residual import change_mask

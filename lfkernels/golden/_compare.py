@@ -14,10 +14,10 @@ from ..backends import get_backend
 from ..device import band_tables, geometry_tables
 from ..reference.normal import pack, solve
 from ..reference.residual import change_mask, power_db
-from .fixed import _fixed_float, _fixed_for, _fixed_run, _fixed_words
-from .manifest import FIXED_STAGES, _library_tolerances_of, _load, _stored_setup
-from .results import GoldenError, StageResult
-from .rules import ROBUST
+from ._fixed import _fixed_float, _fixed_for, _fixed_run, _fixed_words
+from ._manifest import FIXED_STAGES, _library_tolerances_of, _load, _stored_setup
+from ._results import GoldenError, StageResult
+from ._rules import ROBUST
 
 
 def _compare(key: str, tol: dict, x, ref: np.ndarray, note: str = "", extra: Optional[dict] = None) -> StageResult:

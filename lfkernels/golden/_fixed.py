@@ -12,9 +12,9 @@ import numpy as np
 from ..backends import get_backend
 from ..reference.filters import AXES
 from ..reference.normal import pack, solve
-from .manifest import FIXED_STAGES
-from .results import GoldenError
-from .rules import ROBUST
+from ._manifest import FIXED_STAGES
+from ._results import GoldenError
+from ._rules import ROBUST
 
 
 def _fixed_backend(fixed, input_range=None):

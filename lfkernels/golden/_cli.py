@@ -10,10 +10,10 @@ from typing import List, Optional
 
 from .. import _options as _opt
 from ..synth import SCENES
-from .compare import _check_golden
-from .fixed import _fixed_backend
-from .results import format_results
-from .writer import write_golden
+from ._compare import _check_golden
+from ._fixed import _fixed_backend
+from ._results import format_results
+from ._writer import write_golden
 
 __all__ = ["main"]
 
