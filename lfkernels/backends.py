@@ -19,8 +19,8 @@ from typing import Callable, Dict, Optional, Tuple
 
 from .backend import Backend, DeviceArray
 
-__all__ = ["BACKENDS", "available_backends", "get_backend", "get_deconvolution", "get_tof_stages", "register_backend",
-           "to_device"]
+__all__ = ["BACKENDS", "auto_name", "available_backends", "get_backend", "get_deconvolution", "get_tof_stages",
+           "register_backend", "to_device"]
 
 #: Light-field factories by base name: ``factory()`` for ``name``, ``factory(option)`` for ``name:option``.
 BACKENDS: Dict[str, Callable[..., Backend]] = {}
@@ -103,17 +103,34 @@ def _auto() -> Backend:
     if "auto" not in _instances:
         import ctypes.util
 
-        choice = None
+        choice = "numpy"
         # Without an NVIDIA driver library, do not even initialise Warp (it would only say so).
         names = ("warp-cuda", "opencl:gpu", "opencl") if ctypes.util.find_library("cuda") else ("opencl:gpu", "opencl")
         for name in names:
             try:
-                choice = get_backend(name)
+                get_backend(name)
+                choice = name
                 break
             except Exception:  # noqa: BLE001 - a backend that cannot start here is simply skipped
                 continue
-        _instances["auto"] = choice if choice is not None else get_backend("numpy")
+        _instances["auto"] = get_backend(choice)
+        _auto_names["auto"] = choice
     return _instances["auto"]
+
+
+#: The name ``auto`` chose (``"opencl:gpu"``, ``"numpy"``, ...), once it has.
+_auto_names: Dict[str, str] = {}
+
+
+def auto_name(family: str = "lf") -> str:
+    """The backend name ``"auto"`` (and ``backend=None`` where no device array decides) means for ``family``:
+    the light-field choice of :func:`get_backend` ``("auto")`` where that backend serves the family, else
+    ``"numpy"``."""
+    _auto()
+    name = _auto_names["auto"]
+    table = {"lf": BACKENDS, "tof": TOF_FACTORIES, "deconvolution": DECONVOLUTION_FACTORIES,
+             "depth": DEPTH_FACTORIES}[family]
+    return name if name.partition(":")[0] in table else "numpy"
 
 
 def _started(name: str, base: str) -> Backend:
@@ -127,13 +144,14 @@ def _started(name: str, base: str) -> Backend:
 
 
 def get_tof_stages(backend):
-    """The ToF stages of ``backend``: ``"numpy"`` (default, None), ``"opencl[:device]"``, ``"warp-cpu"``,
-    ``"warp-cuda[:N]"``, a registered name with ToF stages, or a :class:`~lfkernels.tof.stages.ToFStages`."""
+    """The ToF stages of ``backend``: ``"auto"`` (default, None: :func:`auto_name`), ``"numpy"`` (the float64
+    reference), ``"opencl[:device]"``, ``"warp-cpu"``, ``"warp-cuda[:N]"``, a registered name with ToF stages,
+    or a :class:`~lfkernels.tof.stages.ToFStages`."""
     from .tof.stages import ToFStages
 
     if isinstance(backend, ToFStages):
         return backend
-    name = "numpy" if backend is None else backend
+    name = auto_name("tof") if backend is None or backend == "auto" else backend
     if not isinstance(name, str):
         raise TypeError(f"backend: expected a backend name or ToFStages, got {type(backend).__name__}")
     base = name.partition(":")[0]
@@ -148,9 +166,10 @@ def get_tof_stages(backend):
 
 
 def get_deconvolution(backend) -> Optional[Callable]:
-    """The Richardson–Lucy ``run(planes, kernels, alpha, iterations, eps)`` of ``backend`` (None, the default,
-    and ``"numpy"``: None, the float64 FFT reference of :mod:`lfkernels.tof.deconvolution`)."""
-    name = "numpy" if backend is None else backend
+    """The Richardson–Lucy ``run(planes, kernels, alpha, iterations, eps)`` of ``backend`` (``"auto"``, the
+    default None: :func:`auto_name`; ``"numpy"``: None, the float64 FFT reference of
+    :mod:`lfkernels.tof.deconvolution`)."""
+    name = auto_name("deconvolution") if backend is None or backend == "auto" else backend
     base = name.partition(":")[0] if isinstance(name, str) else None
     if base not in DECONVOLUTION_FACTORIES:
         shown = {"opencl": "opencl[:device]", "warp-cuda": "warp-cuda[:N]"}

@@ -14,7 +14,9 @@ stage is repeated and the median, minimum and maximum are kept. Derived figures:
   the same run (``Backend.copy_bandwidth``: its own buffer copy, read + write).
 
 The end-to-end stages are referenced to two passes over both frames (16 bytes per sample): the
-least a two-pass design (gradients, then rows + reduction) must move.
+least a two-pass design (gradients, then rows + reduction) must move. The markdown and the JSON
+(``robust_over_plain``) also give the robust estimate's time over the plain one's, per backend and size,
+both measured in the same run.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ BYTES_PER_SAMPLE = {
     "rows+reduction": 4 * 5,         # read the five gradient fields
     "solve": 0,
     "residual": 4 * (5 + 1),         # read five fields, write R
-    "irls-iteration": 4 * (5 + 1),   # read five fields, write the weights (residual, MAD, weights, rows, solve)
+    "irls-iteration": 4 * 5,         # read five fields (scale sample, weights, residual and rows in one pass, solve)
     "estimate-plain": 16,            # two passes over both frames
     "estimate-robust": 16,
     "detect-change": 16,
@@ -104,6 +106,7 @@ def _stage_fns(be, L0, L1, K):
     from .backends import to_device
     from .pipeline import detect_change, estimate_motion, prepare_frames
     from .reference.normal import solve
+    from .reference.robust import SCALE_SAMPLE, sample_mad
 
     D0, D1 = to_device(L0, be), to_device(L1, be)
     frames = prepare_frames(D0, D1, K)
@@ -112,9 +115,9 @@ def _stage_fns(be, L0, L1, K):
     tw = solve(ne, max_condition=np.inf).twist
     tw = np.where(np.isfinite(tw), tw, 0.0)
 
-    def irls():  # as the pipeline's iteration: residual and MAD on the used rays
-        R = be.residual(frames, tw, used_only=True)
-        w, _ = be.robust_weights(frames, R, "cauchy")
+    def irls():  # as the pipeline's iteration: the scale from the sample, then one weighted pass and the solve
+        scale = float(sample_mad(be.residual_sample(frames, tw[None], SCALE_SAMPLE))[0])
+        w = be.irls_weights(frames, tw, scale if scale > 0 else 1.0, "cauchy")
         return solve(be.normal_equations(frames, w), max_condition=np.inf)
 
     def grads():
@@ -261,8 +264,20 @@ def _cv_version() -> str:
         return "?"
 
 
+def robust_ratios(records: List[dict]) -> List[dict]:
+    """``estimate-robust`` over ``estimate-plain`` median time per backend and size (both measured in the run)."""
+    by = {(r["backend"], r["size"], r["stage"]): r for r in records}
+    out = []
+    for (b, size, stage), r in by.items():
+        plain = by.get((b, size, "estimate-plain"))
+        if stage == "estimate-robust" and plain is not None and plain["median_s"] > 0:
+            out.append({"backend": b, "size": size, "shape": r["shape"], "plain_s": plain["median_s"],
+                        "robust_s": r["median_s"], "ratio": r["median_s"] / plain["median_s"]})
+    return out
+
+
 def markdown(records: List[dict]) -> str:
-    """One row per record."""
+    """One row per record, then the robust / plain ratio of each backend and size."""
     lines = ["| backend | size | stage | median s (min–max) | first call s | Mrays/s | pairs/s | GB/s "
              "| copy GB/s | % roofline |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -272,6 +287,11 @@ def markdown(records: List[dict]) -> str:
         lines.append(f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {r['stage']} | "
                      f"{r['median_s']:.4g} ({r['min_s']:.4g}–{r['max_s']:.4g}) | {r['first_call_s']:.3g} | "
                      f"{r['rays_per_s'] / 1e6:.1f} | {pairs} | {r['gbps']:.2f} | {r['copy_gbps']:.1f} | {roof} |")
+    ratios = robust_ratios(records)
+    if ratios:
+        lines += ["", "| backend | size | plain s | robust s | robust / plain |", "|---|---|---|---|---|"]
+        lines += [f"| {q['backend']} | {q['size']} {'x'.join(map(str, q['shape']))} | {q['plain_s']:.4g} | "
+                  f"{q['robust_s']:.4g} | {q['ratio']:.2f} |" for q in ratios]
     return "\n".join(lines) + "\n"
 
 
@@ -333,7 +353,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     make_out_dir(out)
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.machine(), "python": platform.python_version(),
             "numpy": np.__version__}
-    (out / "results.json").write_text(json.dumps({"meta": meta, "records": records}, indent=1))
+    (out / "results.json").write_text(json.dumps({"meta": meta, "records": records,
+                                               "robust_over_plain": robust_ratios(records)}, indent=1))
     md = markdown(records)
     (out / "results.md").write_text(f"# lfkernels benchmark {meta['date']} ({meta['machine']})\n\n" + md)
     plot(records, out / "throughput.png")

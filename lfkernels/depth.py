@@ -327,7 +327,7 @@ def _views(shape, margin, views) -> Tuple[slice, slice]:
     return slice(max(jc - views, 0), min(jc + views + 1, T)), slice(max(ic - views, 0), min(ic + views + 1, S))
 
 
-def disparity_from_gradients(L, *, intrinsics: Optional[Intrinsics] = None, backend="numpy", window: int = 9,
+def disparity_from_gradients(L, *, intrinsics: Optional[Intrinsics] = None, backend="auto", window: int = 9,
                              window_kind: str = "box", filters="farid5", sigma=None, border: str = "odd",
                              views: Optional[int] = None, offsets: Optional[Sequence[float]] = None,
                              refine: int = 0, eps: float = 1e-6) -> DisparityEstimate:

@@ -231,7 +231,7 @@ def _pair_on(L0, L1, intrinsics, backend) -> Tuple[Backend, DeviceArray, DeviceA
         raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
     on_device = [x for x in (L0, L1) if isinstance(x, DeviceArray)]
     if backend is None:
-        be = on_device[0].backend if on_device else get_backend("numpy")
+        be = on_device[0].backend if on_device else get_backend("auto")
     else:
         be = get_backend(backend)
     A, B = be.to_device(L0, "L0"), be.to_device(L1, "L1")
@@ -245,7 +245,7 @@ def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, 
     """Validate the inputs and set up the gradient stage on ``backend``.
 
     ``L0``, ``L1``: host arrays or :class:`~lfkernels.DeviceArray` (:func:`lfkernels.to_device`);
-    ``backend=None`` means the device arrays' backend, or ``"numpy"`` for host arrays.
+    ``backend=None`` means the device arrays' backend, or ``"auto"`` for host arrays.
     """
     be, A, B = _pair_on(L0, L1, intrinsics, backend)
     if border not in BORDER_MODES:
@@ -471,10 +471,10 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     intrinsics : Intrinsics
         The camera's 5×5 ``H`` (0-based) and plane separation ``D``.
     backend : None, str or Backend
-        Which implementation runs the stages: None (the device arrays' backend, else ``"numpy"``),
-        ``"numpy"`` (the float64 reference),
-        ``"opencl"`` (``"opencl:<device>"``), ``"warp-cpu"``, ``"warp-cuda"`` (``"warp-cuda:N"``),
-        ``"auto"`` (the fastest that starts here), or a :class:`lfkernels.Backend` instance.
+        Which implementation runs the stages: None (default: the device arrays' backend, else ``"auto"``,
+        the fastest that starts here — warp-cuda, an OpenCL GPU, OpenCL on the CPU, numpy; the result's
+        ``backend`` says which ran), ``"numpy"`` (the float64 reference), ``"opencl"`` (``"opencl:<device>"``),
+        ``"warp-cpu"``, ``"warp-cuda"`` (``"warp-cuda:N"``), or a :class:`lfkernels.Backend` instance.
     robust : bool or {"cauchy", "huber", "tukey"}
         IRLS with the given weight function (True = Cauchy); False = plain least squares.
     filters : str, FilterPair, FilterBank or mapping

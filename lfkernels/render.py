@@ -37,7 +37,7 @@ def _motion_render(L, intrinsics: Intrinsics, twists, filters, sigma, border: st
 
 
 def render_motion(L, intrinsics: Intrinsics, twist: Sequence[float], *, filters="farid5", sigma=None,
-                  border: str = "odd", backend="numpy") -> np.ndarray:
+                  border: str = "odd", backend="auto") -> np.ndarray:
     """``L + Σ_k a_k(L) ṽ_k``: first-order render of the light field after camera motion ``twist``.
 
     Returns an array of the shape of ``L`` (float64).
@@ -49,7 +49,7 @@ def render_motion(L, intrinsics: Intrinsics, twist: Sequence[float], *, filters=
 
 
 def render_components(L, intrinsics: Intrinsics, kappa: Union[float, Sequence[float]] = 1.0, *,
-                      filters="farid5", sigma=None, border: str = "odd", backend="numpy") -> Dict[str, np.ndarray]:
+                      filters="farid5", sigma=None, border: str = "odd", backend="auto") -> Dict[str, np.ndarray]:
     """``{name: L + κ_k a_k(L)}`` for the six twist components ``q_x … w_z``.
 
     ``kappa`` is one gain for all components or six gains (in units of the component: metres or

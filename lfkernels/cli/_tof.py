@@ -48,7 +48,7 @@ def _bar(total: int, desc: str, quiet: bool, unit: str = "pair"):
 
 
 def _tof_mode(args) -> dict:
-    kw = {"backend": getattr(args, "backend", None) or "numpy"}
+    kw = {"backend": getattr(args, "backend", None) or "auto"}
     if getattr(args, "finest_level", 0):
         kw["finest_level"] = args.finest_level
     if args.one_shot:
@@ -77,7 +77,7 @@ def cmd_tof_odometry(args) -> int:
         raise FileNotFoundError(f"DIR: not a folder: {folder}")
     depth_scale = io.check_depth_scale(args.depth_scale, "--depth-scale")
     K = io.parse_intrinsics(args.intrinsics, "--intrinsics") if args.intrinsics is not None else None
-    _get_tof_stages(args.backend)
+    ran_on = _get_tof_stages(args.backend).name
     try:
         seq = io.load_rgbd_folder(folder, K=K, depth_scale=depth_scale)
         if len(seq) < 2:
@@ -102,7 +102,7 @@ def cmd_tof_odometry(args) -> int:
               f"depth scale {seq.depth_scale:g} per metre, "
               f"{'ground truth trajectory.log' if seq.poses is not None else 'no ground truth'})\n")
     level = f", finest level {args.finest_level} (1/{2 ** args.finest_level} resolution)" if args.finest_level else ""
-    out.write(f"estimator: {_tof_mode_name(args)} on {args.backend}{level}; {n_pairs} consecutive pair(s)\n")
+    out.write(f"estimator: {_tof_mode_name(args)} on {ran_on}{level}; {n_pairs} consecutive pair(s)\n")
     with _bar(n_pairs, "lfkernels tof-odometry", args.quiet) as bar:
         def progress(rec):
             bar.set_postfix_str(f"{rec.a}->{rec.b} {'ok' if rec.ok else 'FAILED'} {rec.seconds:.2f}s")
@@ -253,9 +253,10 @@ def add_parsers(sub) -> None:
                    "(about a quarter of the work, slightly less accurate)")
     o.add_argument("--max-pairs", type=count(1), default=None, metavar="N",
                    help="process only the first N pairs")
-    o.add_argument("--backend", default="numpy", metavar="B",
-                   help="where the ToF stages run: numpy (the float64 reference, default), opencl (PoCL on the "
-                   "CPU), opencl:gpu, opencl:<device name>, warp-cpu, warp-cuda or warp-cuda:<ordinal>")
+    o.add_argument("--backend", default="auto", metavar="B",
+                   help="where the ToF stages run: auto (the fastest that starts here, default), numpy (the float64 "
+                   "reference), opencl (PoCL on the CPU), opencl:gpu, opencl:<device name>, warp-cpu, warp-cuda or "
+                   "warp-cuda:<ordinal>")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(func=cmd_tof_odometry, plain=False)
 
@@ -268,7 +269,7 @@ def add_parsers(sub) -> None:
                        "a PNG figure (intensity, depth, robust weights, detected object).")
     g.add_argument("--out", default="lfkernels-tof-demo", help="folder for the figure (default: ./lfkernels-tof-demo)")
     g.add_argument("--seed", type=count(0), default=0, help="texture seed (default 0)")
-    g.add_argument("--backend", default="numpy", metavar="B",
-                   help="where the ToF stages run, as for tof-odometry (default numpy, the float64 reference)")
+    g.add_argument("--backend", default="auto", metavar="B",
+                   help="where the ToF stages run, as for tof-odometry (default auto)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_tof_demo)

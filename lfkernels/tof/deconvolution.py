@@ -292,8 +292,9 @@ def richardson_lucy(g, psf: Union[np.ndarray, RadialPSF], iterations: int = 30, 
         ``g``, or of the four buckets (``≈ offset + max |g|``) of a complex signal; ``Hᵀ 1`` is floored at
         ``eps``. The result is therefore proportional to the data: ``richardson_lucy(k·g) = k ·
         richardson_lucy(g)`` on every backend, whatever the scale ``k > 0``.
-    backend : {"numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"}, optional
-        ``numpy`` (default): the float64 FFT reference; ``opencl``: direct convolution kernels
+    backend : {"auto", "numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"}, optional
+        None or ``auto`` (default): the fastest that starts here (:func:`lfkernels.backends.auto_name`);
+        ``numpy``: the float64 FFT reference; ``opencl``: direct convolution kernels
         (``kernels/deconv.cl``, float32), same boundary rules — for PSFs of moderate size (the cost
         is the PSF's area per pixel); ``warp-cpu`` / ``warp-cuda``: the same kernels in Warp
         (:mod:`lfkernels.warp.deconv`; on the CPU a serial loop on one core).

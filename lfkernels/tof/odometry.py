@@ -224,6 +224,8 @@ class Odometry:
     finest_level: int = 0
     eigenvalues: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
     quality: Optional[ToFQuality] = None
+    #: The ToF stages that ran (``"numpy"``, ``"opencl"``, ``"warp-cpu"``, ...).
+    backend: str = "numpy"
 
     @property
     def pose(self) -> Tuple[np.ndarray, np.ndarray]:
@@ -445,10 +447,12 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         leaves (:class:`ToFQuality`, reported as ``quality``; ``inf``: never).
     init : 6 floats, optional
         Initial twist (e.g. the previous frame's motion), finite.
-    backend : {"numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"} or ToFStages, optional
-        Where the stages run (:mod:`lfkernels.tof.stages`): the float64 NumPy reference (default), the
-        OpenCL kernels (PoCL on the CPU, or a GPU) or the Warp kernels (Warp's CPU device — a serial
-        loop on one core — or CUDA device N); both kernel ports store float32 and accumulate float64.
+    backend : {"auto", "numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"} or ToFStages
+        Where the stages run (:mod:`lfkernels.tof.stages`): None or ``"auto"`` (default) the fastest that
+        starts here (:func:`lfkernels.backends.auto_name`; the result's ``backend`` says which ran), the
+        float64 NumPy reference, the OpenCL kernels (PoCL on the CPU, or a GPU) or the Warp kernels (Warp's
+        CPU device — a serial loop on one core — or CUDA device N); both kernel ports store float32 and
+        accumulate float64.
 
     Every option is checked by name (:mod:`lfkernels._options`): nothing is rounded, truncated or
     clamped — ``iterations=2.5``, ``levels=0``, ``tol=nan`` or ``one_shot="no"`` raise a ValueError or
@@ -679,7 +683,7 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
     if sol is None or lin is None or lin_level != finest:
         return Odometry(np.full(6, np.nan), False, "too few usable pixels at the finest pyramid level", float("inf"),
                         n_solves, False, None, np.zeros((H, W), dtype=bool), (float("nan"),) * 2, history, n_levels,
-                        None, kind or False, finest)
+                        None, kind or False, finest, backend=st.name)
     weights, valid = st.outputs(lin, scales, kind)
     overlap = lin.n_ok / max(prob.n, 1)
     ok, reason = sol.ok, sol.reason
@@ -698,7 +702,7 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
                     iterations=n_solves, converged=converged and ok, weights=weights, valid=valid,
                     scale=(sc.get(0, float("nan")), sc.get(1, float("nan"))), history=history, levels=n_levels,
                     normal=ne, robust=kind or False, finest_level=finest, eigenvalues=sol.eigenvalues,
-                    quality=quality)
+                    quality=quality, backend=st.name)
 
 
 def _quality(scales: dict, spreads: Tuple[float, float]) -> ToFQuality:
