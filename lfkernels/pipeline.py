@@ -225,15 +225,17 @@ def _bank(filters, sigma) -> FilterBank:
     return make_filter_bank(filters, sigma)
 
 
-def _pair_on(L0, L1, intrinsics, backend) -> Tuple[Backend, DeviceArray, DeviceArray]:
+def _pair_on(L0, L1, intrinsics, backend, form: str = "ray") -> Tuple[Backend, DeviceArray, DeviceArray]:
     """The backend and both frames in its memory, validated (host arrays are uploaded here)."""
     if not isinstance(intrinsics, Intrinsics):
         raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
     on_device = [x for x in (L0, L1) if isinstance(x, DeviceArray)]
-    if backend is None:
-        be = on_device[0].backend if on_device else get_backend("auto")
+    if backend is None and on_device:
+        be = on_device[0].backend
     else:
-        be = get_backend(backend)
+        be = get_backend("auto" if backend is None else backend)
+        if (backend is None or backend == "auto") and form not in getattr(be, "FORMS", FORMS):
+            be = get_backend("numpy")   # auto: the kernels implement the ray-space form only
     A, B = be.to_device(L0, "L0"), be.to_device(L1, "L1")
     check_same(A.shape, (A.lo, A.hi), B.shape, (B.lo, B.hi))
     return be, A, B
@@ -247,7 +249,7 @@ def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, 
     ``L0``, ``L1``: host arrays or :class:`~lfkernels.DeviceArray` (:func:`lfkernels.to_device`);
     ``backend=None`` means the device arrays' backend, or ``"auto"`` for host arrays.
     """
-    be, A, B = _pair_on(L0, L1, intrinsics, backend)
+    be, A, B = _pair_on(L0, L1, intrinsics, backend, form)
     if border not in BORDER_MODES:
         raise ValueError(f"border: expected one of {BORDER_MODES}, got {border!r}")
     if form not in FORMS:

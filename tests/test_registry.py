@@ -38,7 +38,7 @@ def toy_rl(be):
 
     def run(planes, kernels, alpha, iterations, eps):
         assert alpha is None and len(kernels) == 1
-        return [dc.richardson_lucy(p, kernels[0], iterations, eps=eps) for p in planes]
+        return [dc.richardson_lucy(p, kernels[0], iterations, eps=eps, backend="numpy") for p in planes]
 
     return run
 
@@ -82,13 +82,13 @@ def test_toy_backend_serves_every_family(toy):
     st = backends.get_tof_stages(toy)
     assert isinstance(st, ToyToF) and st.be is be and backends.get_tof_stages(toy) is st
     r = tof.make_rgbd_scene(object_fraction=0.1, range_noise=1.425e-3, intensity_noise=0.005, seed=3)
-    pa = tof.estimate_motion(r.I0, r.Z0, r.I1, r.Z1, r.K, levels=2, iterations=3).pose
+    pa = tof.estimate_motion(r.I0, r.Z0, r.I1, r.Z1, r.K, levels=2, iterations=3, backend="numpy").pose
     pb = tof.estimate_motion(r.I0, r.Z0, r.I1, r.Z1, r.K, levels=2, iterations=3, backend=toy).pose
     assert all(np.array_equal(x, y) for x, y in zip(pa, pb))
 
     # Richardson–Lucy
     g = dc.blur(np.abs(np.random.default_rng(0).normal(size=(24, 20))) + 0.1, dc.gaussian_psf(1.0))
-    fa = dc.richardson_lucy(g, dc.gaussian_psf(1.0), 8)
+    fa = dc.richardson_lucy(g, dc.gaussian_psf(1.0), 8, backend="numpy")
     fb = dc.richardson_lucy(g, dc.gaussian_psf(1.0), 8, backend=toy)
     assert np.allclose(fa, fb, rtol=1e-12, atol=0)
 
@@ -117,9 +117,14 @@ def test_builtin_families():
     assert lfk.available_backends() == ("numpy", "opencl", "warp-cpu", "warp-cuda", "fixed")
     assert lfk.available_backends("tof") == ("numpy", "opencl", "warp-cpu", "warp-cuda")
     assert lfk.available_backends("deconvolution") == ("numpy", "opencl", "warp-cpu", "warp-cuda")
-    assert backends.get_deconvolution(None) is None and backends.get_deconvolution("numpy") is None
-    st = backends.get_tof_stages(None)
+    assert backends.get_deconvolution("numpy") is None
+    st = backends.get_tof_stages("numpy")
     assert isinstance(st, NumpyToF) and isinstance(st, ToFStages) and backends.get_tof_stages("numpy") is st
+    # None and "auto": the light-field auto choice where it serves the family (here PoCL), else numpy
+    assert backends.auto_name("tof") == backends.auto_name("deconvolution") == backends.auto_name("lf")
+    assert backends.get_tof_stages(None) is backends.get_tof_stages("auto") is backends.get_tof_stages(
+        backends.auto_name("tof"))
+    assert backends.auto_name("lf") in ("warp-cuda", "opencl:gpu", "opencl", "numpy")
     with pytest.raises(ValueError, match="the ToF stages run on"):
         backends.get_tof_stages("fixed")
     assert lfk.available_backends("depth") == ("numpy", "opencl", "warp-cpu", "warp-cuda", "fixed")

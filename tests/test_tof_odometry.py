@@ -249,7 +249,8 @@ def test_finest_level_estimates_at_half_resolution():
     from lfkernels.tof.camera import scale_intrinsics
 
     c = tof.make_rgbd_scene(shape=(240, 320), focal=300.0, range_noise=KINECT, intensity_noise=0.005, seed=2)
-    est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, robust=False, finest_level=1, noise="uniform")
+    est = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, robust=False, finest_level=1, noise="uniform",
+                              backend="numpy")
     assert est.ok and est.finest_level == 1 and est.levels == 3
     assert est.valid.shape == (120, 160) and est.weights is None
 
@@ -259,7 +260,7 @@ def test_finest_level_estimates_at_half_resolution():
         return downsample_intensity(I), np.where(vd, Zd, 0.0)
 
     ref = tof.estimate_motion(*half(c.I0, c.Z0), *half(c.I1, c.Z1), scale_intrinsics(c.K, 0.5), robust=False,
-                              levels=2, noise="uniform")
+                              levels=2, noise="uniform", backend="numpy")
     np.testing.assert_allclose(est.twist, ref.twist, rtol=0, atol=1e-12)
     t, r = terr(est, c)
     assert t < 1e-3 and np.degrees(r) < 0.02, (t, np.degrees(r))
