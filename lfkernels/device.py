@@ -10,7 +10,7 @@ needs only bin counts from the device.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -578,6 +578,10 @@ class KernelBackend(Backend):
         return self._upload(np.broadcast_to(array, frames.shape))
 
     def fetch(self, frames: Frames, handle):
+        if isinstance(handle, RobustWeights) and handle.twist is not None:
+            # weights formed inside the normal-equation kernel: keep their residual, not the frames' fields
+            R = self.residual(frames, handle.twist, used_only=True)
+            handle = replace(handle, R=_buf(R), twist=None, frames=None)
         stub = Frames(backend=self, shape=frames.shape, intrinsics=frames.intrinsics, form=frames.form,
                       margin=frames.margin, data={"n": frames.data["n"]})  # not the gradient fields
         return lambda: self.to_numpy(stub, handle)

@@ -386,7 +386,8 @@ def _irls_weights(frames: Frames, twist: np.ndarray, scale: float, kind: str, pr
     be = frames.backend
     if scale > 0:
         return be.irls_weights(frames, twist, scale, kind, prior), scale
-    return be.robust_weights(frames, be.residual(frames, twist, used_only=True), kind, prior)
+    # rare: every ray's residual (a used-only one leaves the other rays undefined, and this path reads them)
+    return be.robust_weights(frames, be.residual(frames, twist), kind, prior)
 
 
 #: Tiles of the (v, u) image for the robust start: 4×4 tiles, candidates from every 2×2 block.

@@ -350,7 +350,7 @@ def test_dequantised_normal_equations_match_the_reference():
     c = scene("two-planes", "mixed")
     fr = prepare_frames(c.L0, c.L1, c.intrinsics, backend=FixedBackend())
     ne = fr.backend.normal_equations(fr)
-    ref = get_backend("numpy").normal_equations(prepare_frames(c.L0, c.L1, c.intrinsics))
+    ref = get_backend("numpy").normal_equations(prepare_frames(c.L0, c.L1, c.intrinsics, backend="numpy"))
     d = np.sqrt(np.diag(ref.M))
     assert np.all(np.abs(ne.M - ref.M) <= 1e-2 * np.outer(d, d))
     assert np.all(np.abs(ne.r - ref.r) <= 1e-2 * d * np.sqrt(ref.E))

@@ -96,8 +96,9 @@ def test_estimate_motion_names_the_bad_argument(pair):
 
 def test_millimetre_depth_with_explicit_scale_gives_the_same_estimate(pair):
     c = pair
-    a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
-    b = tof.estimate_motion(c.I0, c.Z0 * 1000, c.I1, c.Z1 * 1000, c.K, depth_scale=1000)
+    # the reference: the float32 kernels round the millimetre values differently
+    a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="numpy")
+    b = tof.estimate_motion(c.I0, c.Z0 * 1000, c.I1, c.Z1 * 1000, c.K, depth_scale=1000, backend="numpy")
     assert a.ok and np.allclose(a.twist, b.twist, rtol=1e-9, atol=1e-12)
 
 

@@ -231,7 +231,8 @@ def test_estimate_frames_refuses_options_by_name(kw, exc, match):
 def test_integral_floats_and_numpy_integers_are_accepted():
     c = scene()
     a = estimate("numpy")
-    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, iterations=np.int64(20), levels=2.0, finest_level=np.int32(0))
+    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, iterations=np.int64(20), levels=2.0, finest_level=np.int32(0),
+                            backend="numpy")
     assert np.array_equal(a.twist, b.twist)
 
 
