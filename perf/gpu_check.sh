@@ -3,8 +3,10 @@
 # benchmark harness and the host/device split of a plain estimate on both GPU backends.
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
-# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|reliability|all]
-# (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution)
+# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|reliability|robust|all]
+# (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution;
+#  robust: the light-field parity tests on both GPU backends, then plain and robust estimates and one IRLS step
+#  at the small and hci sizes, and the ToF timings)
 # The parity tests pick their devices with pytest's --backends (tests/_backends.py): opencl:gpu is the first
 # OpenCL GPU (the NVIDIA driver there); without --backends they run on every backend that starts.
 set -u
@@ -22,11 +24,18 @@ if [ "$what" = reliability ]; then
     | tail -12 | tee "$out/reliability_opencl_nvidia.txt"
   exit 0
 fi
+if [ "$what" = robust ]; then
+  python -m pytest tests/test_backends.py tests/test_pipeline.py tests/test_input_numerics.py \
+    --backends opencl:gpu,warp-cuda -q -rs -p no:cacheprovider 2>&1 | tail -15 | tee "$out/parity_gpu.txt"
+  python -m perf --size small hci --backends warp-cuda opencl:gpu --stages estimate-plain estimate-robust \
+    irls-iteration --no-opencv --repeat 10 --quiet --out "$out/perf" 2>&1 | tail -12 | tee "$out/robust.txt"
+  python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --out "$out/tof_speed.json" 2>&1 \
+    | grep -v Warning | tee "$out/tof_speed.txt"
+  exit 0
+fi
 if [ "$what" = tof ]; then
-  python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py --backends opencl:gpu -q -rs \
-    -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof_opencl_nvidia.txt"
-  python -m pytest tests/test_tof_warp.py --backends warp-cpu,warp-cuda -q -rs -p no:cacheprovider 2>&1 | tail -8 \
-    | tee "$out/parity_tof_warp.txt"
+  python -m pytest tests/test_tof_parity.py tests/test_tof_deconvolution.py --backends opencl:gpu,warp-cpu,warp-cuda \
+    -q -rs -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof.txt"
   python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
   python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 --finest-level 1 \
@@ -40,11 +49,9 @@ if [ "$what" != bench ]; then
     -p no:cacheprovider 2>&1 | tail -15 | tee "$out/parity_gpu.txt"
   python -m pytest tests/test_backends.py --backends opencl:gpu -q -rs -p no:cacheprovider -k opencl 2>&1 \
     | tail -15 | tee "$out/parity_opencl_nvidia.txt"
-  python -m pytest tests/test_tof_kernels.py tests/test_tof_deconvolution.py --backends opencl:gpu -q -rs \
-    -p no:cacheprovider 2>&1 | tail -8 | tee -a "$out/parity_opencl_nvidia.txt"
-  # the ToF stages and Richardson-Lucy in Warp, on warp-cpu and warp-cuda
-  python -m pytest tests/test_tof_warp.py --backends warp-cpu,warp-cuda -q -rs -p no:cacheprovider 2>&1 | tail -8 \
-    | tee "$out/parity_tof_warp.txt"
+  # the ToF stages and Richardson-Lucy, OpenCL on the NVIDIA driver, Warp on its CPU and CUDA devices
+  python -m pytest tests/test_tof_parity.py tests/test_tof_deconvolution.py --backends opencl:gpu,warp-cpu,warp-cuda \
+    -q -rs -p no:cacheprovider 2>&1 | tail -8 | tee "$out/parity_tof.txt"
   # golden vectors written with the float64 reference, then checked stage by stage on both GPU backends
   python -m lfkernels golden --out /tmp/golden-gpu > /dev/null
   for b in warp-cuda opencl:gpu; do
