@@ -131,6 +131,11 @@ def _result(est) -> dict:
     return {"T": est.matrix if est.ok else np.full((4, 4), np.nan), "ok": bool(est.ok), "solves": int(est.iterations)}
 
 
+def _backend(name: str):
+    """``default``: the call without ``backend=`` (``auto``, whatever starts here); else the name itself."""
+    return None if name == "default" else name
+
+
 def make_estimators(backends=("numpy",), levels=(0,)) -> Dict[str, Callable[[Pair], dict]]:
     """``name -> f(pair) -> {"T": 4×4 pose of camera 1 in camera 0 (NaN if failed), "ok", "raw"?}``."""
     out: Dict[str, Callable[[Pair], dict]] = {}
@@ -138,8 +143,8 @@ def make_estimators(backends=("numpy",), levels=(0,)) -> Dict[str, Callable[[Pai
         for lev in levels:
             for name, kw in OURS.items():
                 def ours(p: Pair, kw=kw, be=be, lev=lev):
-                    return _result(tof.estimate_motion(p.I0, p.Z0, p.I1, p.Z1, p.K, backend=be, finest_level=lev,
-                                                       **kw))
+                    return _result(tof.estimate_motion(p.I0, p.Z0, p.I1, p.Z1, p.K, backend=_backend(be),
+                                                       finest_level=lev, **kw))
                 out[_ours_name(name, be, lev)] = ours
     for name, attr, half in _cv_methods(levels):
         typ = getattr(cv2, attr)
@@ -177,7 +182,8 @@ def make_trackers(backends=("numpy",), levels=(0,)) -> Dict[str, tuple]:
     for be in backends:
         for lev in levels:
             for name, kw in OURS.items():
-                fkw = {"backend": be, "finest_level": lev, **({"levels": lev + 1} if kw.get("one_shot") else {})}
+                fkw = {"backend": _backend(be), "finest_level": lev,
+                       **({"levels": lev + 1} if kw.get("one_shot") else {})}
 
                 def prep(p, which, fkw=fkw):
                     I, Z = (p.I0, p.Z0) if which == 0 else (p.I1, p.Z1)
@@ -382,7 +388,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=3, help="synthetic scenes per fraction (default 3)")
     p.add_argument("--repeat", type=int, default=3, help="timed calls per method and pair, the best counts (default 3)")
     p.add_argument("--backends", nargs="+", default=["numpy", "opencl"],
-                   help="where our estimator runs (numpy, opencl, opencl:<device>; default numpy opencl)")
+                   help="where our estimator runs (default: the call without backend=, i.e. auto; numpy, opencl, "
+                   "opencl:<device>, warp-cpu; default numpy opencl)")
     p.add_argument("--finest-levels", type=int, nargs="+", default=[0, 1], choices=sorted(LEVEL_NAME),
                    help="finest_level of our estimates (default 0 1: full and half resolution)")
     p.add_argument("--no-tracking", action="store_true", help="no tracking times on ICL")
