@@ -319,7 +319,8 @@ def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray) -> float
 
 
 def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
-              weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT) -> MotionEstimate:
+              weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
+              init: Optional[np.ndarray] = None) -> MotionEstimate:
     """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
@@ -328,7 +329,7 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         sol = solve(ne, max_condition=max_condition)
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
     sample = _Sample(frames, weights)
-    twist, scale = _robust_start(frames, kind, prior, sample, max_condition)
+    twist, scale = _robust_start(frames, kind, prior, sample, max_condition, init)
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
@@ -394,8 +395,13 @@ def _irls_weights(frames: Frames, twist: np.ndarray, scale: float, kind: str, pr
 START_TILES = (4, 4)
 
 
-def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_condition: float):
+def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_condition: float,
+                  init: Optional[np.ndarray] = None):
     """Least-median-style initialisation of IRLS: ``(twist, scale)`` of the best candidate.
+
+    ``init`` (e.g. the previous pair's motion in a video): scored first against the zero-motion and the
+    plain least-squares twists on the start sample; when it is the cheapest of the three it starts IRLS
+    at once (no tiles). Otherwise it joins the multi-start below as one more candidate.
 
     Candidates: the zero-motion hypothesis, the plain least-squares twist, and the plain solutions
     of each tile of a 4×4 tiling of the image and of each 2×2 block of tiles (regions of which
@@ -408,6 +414,12 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     """
     be = frames.backend
     be.compute_gradients(frames, used_only=True)  # every step from here on reads the used rays' gradients: once
+    if init is not None:
+        plain = solve(be.normal_equations(frames, prior), max_condition=max_condition)
+        first = [init, np.zeros(6)] + ([plain.twist] if plain.ok else [])
+        costs, _ = sample.scores(first, kind)
+        if int(np.argmin(costs)) == 0:
+            return init, sample.scale(init)
     T, S, V, U, _ = frames.shape
     mt, ms, mv, mu = frames.margin
     nv, nu = (min(START_TILES[0], V - 2 * mv), min(START_TILES[1], U - 2 * mu))
@@ -419,7 +431,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
             blocks.append(sum(sub[1:], sub[0]))
     singles = [ne for row in tiles for ne in row]
     total = sum(singles[1:], singles[0])
-    candidates = [np.zeros(6)]
+    candidates = [np.zeros(6)] + ([] if init is None else [init])
     for ne in [total] + blocks + singles:
         sol = solve(ne, max_condition=max_condition)
         if sol.ok:
@@ -462,7 +474,7 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
                     robust: Union[bool, str] = True, filters="farid5", sigma=None, border: str = "odd",
                     margin=None, form: str = "ray", max_iter: int = 20, tol: float = 1e-5,
                     max_condition: float = MAX_CONDITION, weights: Optional[np.ndarray] = None,
-                    max_misfit: float = MAX_MISFIT) -> MotionEstimate:
+                    max_misfit: float = MAX_MISFIT, init: Optional[Sequence[float]] = None) -> MotionEstimate:
     """Closed-form camera ego-motion between two light fields (plenoptic flow).
 
     Parameters
@@ -503,16 +515,21 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     max_misfit : float
         Refuse (as for ``max_condition``) when the inlier residual exceeds this fraction of what two
         unrelated frames leave (:class:`FitQuality`; ``inf``: never).
+    init : 6 floats, optional
+        A twist to start IRLS from, e.g. the previous pair's motion in a video (constant velocity): when
+        its robust cost beats the zero-motion and the plain twists, IRLS starts there without the
+        multi-start; otherwise it is one more candidate of it. Ignored by plain least squares.
 
     Returns
     -------
     MotionEstimate
     """
     kind, max_iter, tol, max_condition, max_misfit = _options(robust, max_iter, tol, max_condition, max_misfit)
+    init = None if init is None else opt.twist6("init", init)
     frames = prepare_frames(L0, L1, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
                             margin=margin, form=form)
     w = _prior(weights, frames)
-    return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit)
+    return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
 
 
 def _prior(weights, frames: Frames) -> Optional[np.ndarray]:

@@ -183,3 +183,17 @@ def test_lambertian_form_runs_end_to_end():
 def test_synth_sequence_twists_follow_the_design_convention():
     seq = synth.render_sequence("plane", 3, shape=(5, 5, 32, 32), poses=synth.constant_motion(twist_for("mixed"), 3))
     assert np.allclose(seq.twists[0], twist_for("mixed")) and np.allclose(seq.twists[1], twist_for("mixed"))
+
+
+def test_init_starts_irls_from_a_prior_motion():
+    """``init`` (a video's previous motion): a good prior starts IRLS at once and reaches the multi-start's
+    answer; a wrong prior loses to the zero/plain twists and the multi-start still finds the motion."""
+    case = scene("moving-object", "mixed")
+    ref = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
+    near = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", init=case.twist * 1.1)
+    far = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", init=-20 * case.twist)
+    for est in (near, far):
+        assert est.ok and twist_error(est.twist, case.twist) < 0.02
+        assert np.linalg.norm(est.twist - ref.twist) < 1e-3 * np.linalg.norm(ref.twist)
+    with pytest.raises(ValueError, match="init: expected 6 finite numbers"):
+        estimate_motion(case.L0, case.L1, case.intrinsics, init=[0.0] * 5)

@@ -43,7 +43,9 @@ from . import Report
 NAME = "odometry"
 TITLE = "Visual odometry over a light-field video (integrated twists, ATE and RPE)"
 
-ESTIMATORS = ("plain", "robust", "robust+refine")
+#: "robust, prior start": the previous pair's robust estimate as IRLS's start (constant velocity,
+#: ``estimate_motion(init=...)``), the multi-start only where that start loses to the zero and plain twists.
+ESTIMATORS = ("plain", "robust", "robust, prior start", "robust+refine")
 
 
 # ------------------------------------------------------------------------------ refinement
@@ -196,6 +198,12 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
                 dt = time.perf_counter() - t0
                 secs[label] += dt
                 est_twists[label].append(est.twist)
+            prev = est_twists["robust, prior start"][-1:]
+            t0 = time.perf_counter()
+            est_p = estimate_motion(L0, L1, seq.intrinsics, backend=be,
+                                    init=prev[0] if prev and np.all(np.isfinite(prev[0])) else None)
+            secs["robust, prior start"] += time.perf_counter() - t0
+            est_twists["robust, prior start"].append(est_p.twist)
             t0 = time.perf_counter()
             est_twists["robust+refine"].append(refine(L0, L1, seq.intrinsics, est_twists["robust"][-1], backend=be,
                                                       passes=1 if quick else 2))
@@ -253,7 +261,8 @@ def _plot(path: Path, results) -> None:
     from .._plotting import subplots
 
     fig, axes = subplots(len(results), 2, figsize=(10, 4.2 * len(results)), squeeze=False)
-    styles = {"plain": ("tab:red", "--"), "robust": ("tab:blue", "-"), "robust+refine": ("tab:green", ":")}
+    styles = {"plain": ("tab:red", "--"), "robust": ("tab:blue", "-"), "robust, prior start": ("tab:purple", "-."),
+              "robust+refine": ("tab:green", ":")}
     for row, r in zip(axes, results):
         for ax, (a, b, name) in zip(row, ((0, 2, "x-z"), (0, 1, "x-y"))):
             ax.plot(1000 * r["true"][:, a], 1000 * r["true"][:, b], "k-", lw=2.5, label="true", alpha=0.5)
