@@ -6,12 +6,14 @@
                                  ▲                                                               │
                                  └───────────────────────── weights w ◄─────────────────────────┘
 
-Robust estimation (default) is iteratively reweighted least squares. It starts from the
-zero-motion hypothesis: the first weights come from ``R = L_τ`` itself, so rays that change most —
-a moving object, occlusion edges — start with little weight and cannot capture the first solve.
-Each iteration: ``R = L_τ - a·ṽ``, ``σ = 1.4826·MAD(R)``, ``w = ψ(R/σ)/(R/σ)``, re-solve; stop when
-the twist changes by less than ``tol`` relative (measured in the equilibrated coordinates
-``√M_ii ṽ_i``, i.e. in units of predicted ``L_τ``) or after ``max_iter`` iterations.
+Robust estimation (default) is iteratively reweighted least squares (docs/robust.md). Its start is the
+cheapest, in robust cost on a fixed sample of the used rays, of the zero-motion, the plain least-squares
+and the image tiles' plain twists (or a given ``init``), so a moving object or occlusion edges cannot
+capture the first solve. Each iteration at ``ṽ``: ``σ = 1.4826·MAD(R)`` of ``R = L_τ - a·ṽ`` on a fixed
+sample of the used rays, then one pass over the used rays forming ``R`` and ``w = ψ(R/cσ)/(R/cσ)`` as it
+sums the weighted rows, and the re-solve; stop when the twist changes by less than ``tol`` relative
+(measured in the equilibrated coordinates ``√M_ii ṽ_i``, i.e. in units of predicted ``L_τ``) or after
+``max_iter`` iterations.
 """
 
 from __future__ import annotations
