@@ -209,7 +209,8 @@ def test_prepared_frames_must_match():
 
 
 def test_track_prepares_each_frame_once_and_matches_pairwise(tmp_path, monkeypatch):
-    # a 4-frame folder: track() builds 4 pyramids (not 6), and its steps are estimate_motion's pair by pair
+    # a 4-frame folder: track() builds 4 pyramids (not 6), and its steps are estimate_motion's pair by pair,
+    # each started from the previous pair's motion (constant velocity)
     import cv2
 
     from lfkernels.tof import io, trajectory
@@ -230,8 +231,10 @@ def test_track_prepares_each_frame_once_and_matches_pairwise(tmp_path, monkeypat
     monkeypatch.setattr(trajectory, "prepare_frame", lambda *a, **k: made.append(1) or real(*a, **k))
     run = trajectory.track(seq, robust=False)
     assert len(made) == 4 and len(run.steps) == 3
+    last = None
     for s, (a, b) in zip(run.steps, seq.pairs()):
-        est = tof.estimate_motion(*frames[a], *frames[b], seq.K, robust=False)
+        est = tof.estimate_motion(*frames[a], *frames[b], seq.K, robust=False, init=last)
+        last = est.twist if est.ok else None
         assert s.ok == est.ok
         if est.ok:
             assert np.array_equal(s.matrix, est.matrix)
@@ -300,3 +303,17 @@ def test_icl_at_half_resolution_median_error_below_1mm_and_002deg():
         e.append((np.linalg.norm(est.twist[:3] - gt[:3]), np.linalg.norm(est.twist[3:] - gt[3:])))
     e = np.array(e)
     assert np.median(e[:, 0]) <= 1e-3 and np.degrees(np.median(e[:, 1])) <= 0.02, e
+
+
+def test_a_prior_start_skips_the_multi_start_and_keeps_the_estimate():
+    """``init`` near the motion (a sequence's previous pair): IRLS starts there (far fewer solves than the
+    multi-start) and reaches the multi-start's estimate; an init worse than zero motion runs the multi-start."""
+    c = tof.make_rgbd_scene(object_fraction=0.2, range_noise=KINECT, intensity_noise=0.005, seed=4)
+    ref = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="numpy")
+    near = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="numpy", init=c.twist * 1.05)
+    far = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="numpy", init=-5 * c.twist)
+    assert ref.ok and near.ok and far.ok
+    assert near.iterations < ref.iterations / 2 and far.iterations > near.iterations
+    for est in (near, far):
+        t, r = terr(est, c)
+        assert t < 1e-3 and np.linalg.norm(est.twist[:3] - ref.twist[:3]) < 2e-4

@@ -304,6 +304,13 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     return poses[best], solves
 
 
+def _prior_holds(st: ToFStages, prob, kind: str, pose, floors) -> bool:
+    """Whether the prior ``pose`` (``init``: e.g. the previous pair's motion) beats zero motion in robust cost
+    at the coarsest level: then IRLS starts there without the multi-start (a sequence's common case)."""
+    costs = _start_costs(st, st.linearise_many(prob, [pose, (np.eye(3), np.zeros(3))]), kind, floors)
+    return costs[0] < costs[1]
+
+
 def _start_costs(st: ToFStages, lins, kind: str, floors=(0.0, 0.0)) -> List[float]:
     """Robust costs of start candidates at a common scale (each channel's smallest among them)."""
     sc = np.array([_floored(s, floors) for s in st.scales_many(lins)])
@@ -446,7 +453,9 @@ def estimate_motion(I0, Z0, I1, Z1, K, *, robust: Union[bool, str] = True, level
         ``ok=False`` when a channel's residual scale exceeds this fraction of what an unrelated frame
         leaves (:class:`ToFQuality`, reported as ``quality``; ``inf``: never).
     init : 6 floats, optional
-        Initial twist (e.g. the previous frame's motion), finite.
+        Initial twist (e.g. the previous frame's motion), finite. Robust: when its robust cost at the coarsest
+        level beats zero motion's, IRLS starts there without the multi-start; otherwise the multi-start runs
+        around it.
     backend : {"auto", "numpy", "opencl", "opencl:<device>", "warp-cpu", "warp-cuda", "warp-cuda:<N>"} or ToFStages
         Where the stages run (:mod:`lfkernels.tof.stages`): None or ``"auto"`` (default) the fastest that
         starts here (:func:`lfkernels.backends.auto_name`; the result's ``backend`` says which ran), the
@@ -658,7 +667,7 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
         prob = st.problem(p0[lev], p1[lev], channels, robust=kind is not None)
         if prob.n < 6:
             continue
-        if kind and lev == n_levels - 1:
+        if kind and lev == n_levels - 1 and not (init is not None and _prior_holds(st, prob, kind, pose, floors)):
             finer = st.problem(p0[lev - 1], p1[lev - 1], channels, robust=True) if lev > finest else None
             pose, k = _robust_start(st, prob, kind, max_condition, pose, finer, floors)
             n_solves += k

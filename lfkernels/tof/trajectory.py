@@ -90,9 +90,9 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
     """Run :func:`~lfkernels.tof.estimate_motion` over the consecutive pairs of ``seq``.
 
     Each frame is validated and gets its pyramid once (:func:`~lfkernels.tof.prepare_frame`), then serves
-    as frame 1 of one pair and frame 0 of the next (:func:`~lfkernels.tof.estimate_frames`): the same
-    estimates as ``estimate_motion`` pair by pair, one pyramid per frame instead of two. A pair's
-    ``seconds`` are its new frame's preparation plus the estimate.
+    as frame 1 of one pair and frame 0 of the next (:func:`~lfkernels.tof.estimate_frames`): the estimates of
+    ``estimate_motion(..., init=previous pair's motion)`` pair by pair, one pyramid per frame instead of two. A
+    pair's ``seconds`` are its new frame's preparation plus the estimate.
 
     Parameters
     ----------
@@ -107,7 +107,9 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
     **options
         As for :func:`~lfkernels.tof.estimate_motion` (``robust``, ``one_shot``, ``noise``, ``backend``, ...),
         except ``amplitude`` (one image cannot serve a sequence; ``noise="tof"`` takes each frame's
-        intensity as its amplitude).
+        intensity as its amplitude). Each pair starts from the previous pair's motion (constant velocity:
+        ``init`` of :func:`~lfkernels.tof.estimate_frames`, which runs the multi-start only when that start
+        loses to zero motion), unless ``init`` is given: then every pair starts there.
     """
     n = len(seq)
     if n < 2:
@@ -136,11 +138,16 @@ def track(seq: RGBDFolder, *, max_pairs: Optional[int] = None, start: Optional[n
         fopt["levels"] = 1 + opt.integer("finest_level", fopt.get("finest_level", 0), 0)
 
     prev = prepare_frame(*seq.frame(pairs[0][0]), seq.K, **fopt)
+    constant_velocity = "init" not in options   # each pair starts from the previous pair's motion
+    last = None
     for a, b in pairs:
         I, Z = seq.frame(b)                       # reading the files is not timed
         t0 = time.perf_counter()
         cur = prepare_frame(I, Z, seq.K, **fopt)
+        if constant_velocity:
+            options["init"] = last
         est = estimate_frames(prev, cur, **options)
+        last = est.twist if est.ok else None
         dt = time.perf_counter() - t0
         T = est.matrix if est.ok else np.eye(4)
         rec = PairResult(a, b, T, bool(est.ok), est.reason if not est.ok else "", dt, int(est.iterations))
