@@ -40,8 +40,10 @@ Tracking time (ICL): frame-to-frame odometry prepares each frame once, and both 
 ``tof.prepare_frame`` + ``tof.estimate_frames``, OpenCV ``cv2.OdometryFrame`` + ``Odometry.prepareFrame``
 + ``compute(srcFrame, dstFrame)`` (checked to give the same ``Rt`` as ``compute`` on the images). A pair's
 tracking time is its new frame's preparation plus the estimate (the previous frame prepared already):
-best of ``--repeat``, median over pairs; the estimates are those of the pair timings (the same
-numbers, checked in the JSON's ``tracking_twist_diff``).
+best of ``--repeat``, median over pairs. Ours starts each pair from the previous pair's motion, as
+``trajectory.track`` (``lfkernels tof-odometry``) does (constant velocity, ``init``); OpenCV's estimates are
+those of its pair calls. The JSON's ``tracking_twist_diff`` is the largest pose-entry difference between a
+method's tracking and pair estimates.
 
 Data: the consecutive ICL-NUIM pairs of ``rgbd/icl_livingroom1`` (ground truth ``trajectory.log``),
 then synthetic pairs (:func:`lfkernels.tof.make_rgbd_scene`, 160×120, camera motion 2.7 cm / 0.45°,
@@ -189,8 +191,9 @@ def make_trackers(backends=("numpy",), levels=(0,)) -> Dict[str, tuple]:
                     I, Z = (p.I0, p.Z0) if which == 0 else (p.I1, p.Z1)
                     return tof.prepare_frame(I, Z, p.K, **fkw)
 
-                def est(F0, F1, kw=kw):
-                    return _result(tof.estimate_frames(F0, F1, **kw))
+                def est(F0, F1, init=None, kw=kw):
+                    e = tof.estimate_frames(F0, F1, init=init, **kw)
+                    return {**_result(e), "twist": e.twist if e.ok else None}
                 out[_ours_name(name, be, lev)] = (prep, est)
     for name, attr, half in _cv_methods(levels):
         typ = getattr(cv2, attr)
@@ -207,7 +210,7 @@ def make_trackers(backends=("numpy",), levels=(0,)) -> Dict[str, tuple]:
             odo["o"].prepareFrame(f)
             return f
 
-        def est(F0, F1, odo=odo):
+        def est(F0, F1, init=None, odo=odo):   # OpenCV's compute takes no prior here
             ok, Rt = odo["o"].compute(F0, F1)
             return {"T": np.linalg.inv(np.asarray(Rt, np.float64)) if ok else np.full((4, 4), np.nan), "ok": bool(ok)}
         out[name] = (prep, est)
@@ -223,16 +226,18 @@ def run_tracking(pairs: List[Pair], trackers, repeat: int, log) -> Dict[str, dic
         prev = prep(p0, 0)
         est(prev, prep(p0, 1))          # untimed warm-up
         secs, poses = [], []
+        last = None                      # ours: each pair starts from the previous pair's motion (as trajectory.track)
         for p in pairs:
             p.half()                     # cv2 ½'s inputs are made untimed
             times = []
             for _ in range(repeat):
                 t0 = time.perf_counter()
                 cur = prep(p, 1)
-                r = est(prev, cur)
+                r = est(prev, cur, last)
                 times.append(time.perf_counter() - t0)
             secs.append(min(times))
             poses.append(r["T"].tolist())
+            last = r.get("twist")
             prev = cur
         out[m] = {"seconds": float(np.median(secs)), "per_pair_seconds": secs, "T": poses}
         log(f"tracking {m}: {1e3 * out[m]['seconds']:.1f} ms / pair")
@@ -431,7 +436,7 @@ def main(argv=None) -> int:
             report["icl"] = {"pairs": [p.name for p in pairs], "per_pair": res, "summary": icl_s}
             track = {} if args.no_tracking else run_tracking(
                 pairs, make_trackers(args.backends, args.finest_levels), args.repeat, log)
-            for m, t in track.items():      # the same estimates as the pair calls (largest pose entry difference)
+            for m, t in track.items():      # against the pair calls (largest pose entry difference)
                 diff = np.abs(np.array(t["T"]) - np.array([r["T"] for r in res[m]]))
                 t["tracking_twist_diff"] = float(np.nanmax(diff)) if np.isfinite(diff).any() else float("nan")
             report["icl"]["tracking"] = track
