@@ -38,7 +38,10 @@ def test_bench_cli_forwards_to_the_harness():
 @pytest.mark.slow
 def test_tof_compare_runs_on_icl_and_tracking_gives_the_pair_estimates(tmp_path):
     # the RGB-D comparison against cv2.Odometry: ICL pairs and one synthetic column, ours on the kernels at
-    # half resolution; tracking (each frame prepared once, both libraries) must reproduce the pair estimates
+    # half resolution; tracking (each frame prepared once, both libraries) reproduces OpenCV's pair estimates,
+    # and ours (started from the previous pair's motion, as trajectory.track) stays within a millimetre /
+    # milliradian of its pair estimates (pose entries; the one-shot closed form, whose own error is ~4 mm,
+    # within 10)
     pytest.importorskip("pyopencl")
     data = requires_data("rgbd", "icl_livingroom1").parents[1]
     cmd = [sys.executable, "perf/tof_compare.py", "--data", str(data), "--backends", "opencl", "--finest-levels", "1",
@@ -52,7 +55,8 @@ def test_tof_compare_runs_on_icl_and_tracking_gives_the_pair_estimates(tmp_path)
     assert icl["cv2 RGB_DEPTH ½"]["ok"] == 4 and icl["cv2 RGB_DEPTH ½"]["t_err_mm"] < 10
     assert icl["ours plain ½ [opencl]"]["t_err_mm"] < 1.0 and icl["ours plain ½ [opencl]"]["ok"] == 4
     for m, t in rep["icl"]["tracking"].items():
-        assert t["tracking_twist_diff"] < 1e-9, m          # same estimates, frames prepared once
+        bound = 1e-9 if m.startswith("cv2") else (1e-2 if "one-shot" in m else 1e-3)
+        assert t["tracking_twist_diff"] < bound, m
         assert t["seconds"] > 0
     syn = rep["synthetic"]["0.3"]["summary"]
     # 160×120 estimated at 80×60: robust ~0.6–2 mm, plain ~28 mm (the object's pull)
