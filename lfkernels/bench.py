@@ -31,6 +31,8 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
+from ._progress import progress_bar
+
 __all__ = ["SIZES", "STAGES", "BYTES_PER_SAMPLE", "bench_pair", "run", "main"]
 
 SIZES = {"small": (9, 9, 96, 96), "hci": (9, 9, 512, 512), "illum": (15, 15, 434, 625)}
@@ -163,12 +165,6 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     """Measure and return one record per backend × stage × size (module docstring)."""
     from .backends import get_backend
 
-    try:
-        from tqdm import tqdm
-    except ImportError:  # a bare GPU host: run without a progress bar
-        progress = False
-        tqdm = _NoBar
-
     shapes = []
     for name in sizes:
         if name == "sweep":
@@ -197,7 +193,7 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
         raise RuntimeError(f"--backends: none of {list(backends)} starts here: nothing to measure")
     records = []
     total = len(shapes) * (len(bes) * (len(stages) + 1) + int(opencv and "gradients" in stages))
-    with tqdm(total=total, desc="bench", unit="run", disable=not progress, file=sys.stderr) as bar:
+    with progress_bar(total, "bench", "run", quiet=not progress) as bar:
         for size_name, shape in shapes:
             L0, L1, K = bench_pair(shape)
             n = L0.size
@@ -220,23 +216,6 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 records.append(_record("opencv", None, "opencv-sepFilter2D", size_name, shape, n, first, times, np_bw))
                 bar.update()
     return records
-
-
-class _NoBar:
-    def __init__(self, *args, **kwargs):
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def update(self, *args):
-        pass
-
-    def set_postfix_str(self, *args):
-        pass
 
 
 def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw) -> dict:

@@ -10,6 +10,7 @@ from typing import Optional
 import numpy as np
 
 from .. import __version__
+from .._progress import progress_bar
 from ._args import check_out_dir, count, make_out_dir
 from ._common import _arg_message, _backend_choices, _fmt_twist, _get_backend, _number, _print_power_table
 
@@ -19,8 +20,6 @@ DEMO_TWIST = (0.005, -0.0025, 0.0075, 0.005, -0.0075, 0.005)
 
 
 def cmd_demo(args) -> int:
-    from tqdm import tqdm
-
     from .. import detect_change, render_components, synth
     from .._figures import additive_figure, change_figure
     from ..metrics import best_f1, precision_recall, twist_error
@@ -33,8 +32,7 @@ def cmd_demo(args) -> int:
     shape = (args.views, args.views, args.size, args.size)
     n_pairs = args.frames - 1
     stdout = sys.stdout
-    with tqdm(total=args.frames + 2 * n_pairs, desc="lfkernels demo", unit="step", disable=args.quiet,
-              file=sys.stderr) as bar:
+    with progress_bar(args.frames + 2 * n_pairs, "lfkernels demo", "step", args.quiet) as bar:
         bar.set_postfix_str("rendering")
         seq = synth.render_sequence("moving-object", args.frames, shape=shape, channels=args.channels,
                                     seed=args.seed, poses=synth.constant_motion(DEMO_TWIST, args.frames),

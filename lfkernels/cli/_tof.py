@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from .._progress import progress_bar
 from ._args import check_out_dir, check_out_file, count, make_out_dir
 from ._common import _arg_message, _fmt_twist, _get_tof_stages
 
@@ -16,35 +17,6 @@ from ._common import _arg_message, _fmt_twist, _get_tof_stages
 TOF_DEMO_TWIST = (0.02, -0.01, 0.015, 0.004, -0.006, 0.003)
 #: Fraction of frame 0 covered by the independently moving object in ``tof-demo``.
 TOF_DEMO_OBJECT = 0.3
-
-
-class _NoBar:
-    """Stand-in for a tqdm bar when tqdm is not installed or ``--quiet``."""
-
-    def __init__(self, *a, **k):
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def update(self, n=1):
-        pass
-
-    def set_postfix_str(self, s):
-        pass
-
-
-def _bar(total: int, desc: str, quiet: bool, unit: str = "pair"):
-    if quiet:
-        return _NoBar()
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency, but keep the CLI usable without it
-        return _NoBar()
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr)
 
 
 def _tof_mode(args) -> dict:
@@ -103,7 +75,7 @@ def cmd_tof_odometry(args) -> int:
               f"{'ground truth trajectory.log' if seq.poses is not None else 'no ground truth'})\n")
     level = f", finest level {args.finest_level} (1/{2 ** args.finest_level} resolution)" if args.finest_level else ""
     out.write(f"estimator: {_tof_mode_name(args)} on {ran_on}{level}; {n_pairs} consecutive pair(s)\n")
-    with _bar(n_pairs, "lfkernels tof-odometry", args.quiet) as bar:
+    with progress_bar(n_pairs, "lfkernels tof-odometry", "pair", args.quiet) as bar:
         def progress(rec):
             bar.set_postfix_str(f"{rec.a}->{rec.b} {'ok' if rec.ok else 'FAILED'} {rec.seconds:.2f}s")
             bar.update()
@@ -175,7 +147,7 @@ def cmd_tof_demo(args) -> int:
     out_dir = check_out_dir(args.out, create=True)
     stages = _get_tof_stages(args.backend)
     runs = []
-    with _bar(5, "lfkernels tof-demo", args.quiet, unit="step") as bar:
+    with progress_bar(5, "lfkernels tof-demo", "step", args.quiet) as bar:
         bar.set_postfix_str("rendering")
         case = tof.make_rgbd_scene(TOF_DEMO_TWIST, object_fraction=TOF_DEMO_OBJECT, seed=args.seed)
         static = tof.make_rgbd_scene(TOF_DEMO_TWIST, object_fraction=0.0, seed=args.seed)
