@@ -403,7 +403,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
 
     ``init`` (e.g. the previous pair's motion in a video): scored first against the zero-motion and the
     plain least-squares twists on the start sample; when it is the cheapest of the three it starts IRLS
-    at once (no tiles). Otherwise it joins the multi-start below as one more candidate.
+    at once (the tiles' candidates are not solved or scored). Otherwise it joins them as one more.
 
     Candidates: the zero-motion hypothesis, the plain least-squares twist, and the plain solutions
     of each tile of a 4×4 tiling of the image and of each 2×2 block of tiles (regions of which
@@ -416,23 +416,23 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     """
     be = frames.backend
     be.compute_gradients(frames, used_only=True)  # every step from here on reads the used rays' gradients: once
+    T, S, V, U, _ = frames.shape
+    mt, ms, mv, mu = frames.margin
+    nv, nu = (min(START_TILES[0], V - 2 * mv), min(START_TILES[1], U - 2 * mu))
+    tiles = be.normal_equations(frames, prior, tiles=(nv, nu))   # one launch; their sum is the whole system
+    singles = [ne for row in tiles for ne in row]
+    total = sum(singles[1:], singles[0])
     if init is not None:
-        plain = solve(be.normal_equations(frames, prior), max_condition=max_condition)
+        plain = solve(total, max_condition=max_condition)
         first = [init, np.zeros(6)] + ([plain.twist] if plain.ok else [])
         costs, _ = sample.scores(first, kind)
         if int(np.argmin(costs)) == 0:
             return init, sample.scale(init)
-    T, S, V, U, _ = frames.shape
-    mt, ms, mv, mu = frames.margin
-    nv, nu = (min(START_TILES[0], V - 2 * mv), min(START_TILES[1], U - 2 * mu))
-    tiles = be.normal_equations(frames, prior, tiles=(nv, nu))
     blocks = []
     for a in range(max(nv - 1, 1)):
         for b in range(max(nu - 1, 1)):
             sub = [tiles[i][j] for i in range(a, min(a + 2, nv)) for j in range(b, min(b + 2, nu))]
             blocks.append(sum(sub[1:], sub[0]))
-    singles = [ne for row in tiles for ne in row]
-    total = sum(singles[1:], singles[0])
     candidates = [np.zeros(6)] + ([] if init is None else [init])
     for ne in [total] + blocks + singles:
         sol = solve(ne, max_condition=max_condition)
