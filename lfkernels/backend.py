@@ -143,6 +143,18 @@ class Backend(ABC):
         """The host copy of a :class:`DeviceArray` (T, S, V, U, C), in the caller's units."""
         return np.asarray(array.handle)
 
+    def resample(self, array: DeviceArray, intrinsics: Intrinsics, pose) -> DeviceArray:
+        """``array`` as seen by a camera at ``pose`` = (R, q) in its camera's frame, in this backend's memory
+        (quadrilinear, clamped: :func:`lfkernels.reference.resample.resample`, the spec).
+
+        Here: the reference on a host copy, uploaded again; a kernel backend resamples in its own memory
+        and keeps the stored normalisation (interpolation commutes with ``(L - offset) / scale``).
+        """
+        from .reference.resample import resample
+
+        out = resample(self.download(array), intrinsics, pose)
+        return self.to_device(out[..., 0] if array.ndim == 4 else out, "L")
+
     @abstractmethod
     def prepare(self, L0, L1, shape: Tuple[int, ...], intrinsics: Intrinsics, bank: FilterBank, border: str,
                 margin: Tuple[int, int, int, int], form: str) -> Frames:

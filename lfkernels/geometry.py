@@ -10,7 +10,7 @@ from typing import Tuple
 
 import numpy as np
 
-__all__ = ["skew", "so3_exp", "so3_log", "pose_from_twist", "twist_from_pose", "compose", "invert"]
+__all__ = ["skew", "so3_exp", "so3_log", "pose_from_twist", "twist_from_pose", "compose", "invert", "half_pose"]
 
 Pose = Tuple[np.ndarray, np.ndarray]
 
@@ -66,3 +66,14 @@ def invert(a: Pose) -> Pose:
     """Inverse pose: ``X₁ = Rᵀ (X₀ - q)``."""
     R, q = a
     return R.T, -R.T @ q
+
+
+def half_pose(pose: Pose) -> Pose:
+    """``H`` with ``H ∘ H = pose``: rotation ``exp(½ log R)``, translation ``(R_h + I)⁻¹ q``.
+
+    From ``H ∘ H = (R_h², R_h q_h + q_h)``; the camera half way between a pair (the refinement,
+    :mod:`lfkernels.reference.resample`).
+    """
+    R, q = pose
+    Rh = so3_exp(0.5 * so3_log(R))
+    return Rh, np.linalg.solve(Rh + np.eye(3), np.asarray(q, np.float64))

@@ -19,7 +19,7 @@ sums the weighted rows, and the re-solve; stop when the twist changes by less th
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import List, Optional, Sequence, Tuple, Union
 
@@ -28,6 +28,7 @@ import numpy as np
 from . import _options as opt
 from .backend import Backend, DeviceArray, Frames, sample_flat_index
 from .backends import get_backend
+from .geometry import compose, half_pose, invert, pose_from_twist, twist_from_pose
 from .lightfield import Intrinsics, check_same
 from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
@@ -113,6 +114,10 @@ class MotionEstimate:
     quality : FitQuality or None
         How well the motion explains the data (None when the solve was refused); ``ok`` is False when
         ``quality.misfit_ratio`` exceeds ``max_misfit``.
+    refined : int
+        Re-warping passes applied (``estimate_motion(refine=N)``; 0: the closed form). After refinement,
+        ``weights``, ``normal``, ``scale`` and ``quality`` are those of the last pass, on the rays of the
+        camera half way between the pair (the re-warped frames), and ``history`` ends with each pass's twist.
     """
 
     twist: np.ndarray
@@ -129,6 +134,7 @@ class MotionEstimate:
     backend: str
     robust: Union[bool, str]
     quality: Optional[FitQuality] = None
+    refined: int = 0
 
     @property
     def weights(self) -> Optional[np.ndarray]:
@@ -476,7 +482,8 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
                     robust: Union[bool, str] = True, filters="farid5", sigma=None, border: str = "odd",
                     margin=None, form: str = "ray", max_iter: int = 20, tol: float = 1e-5,
                     max_condition: float = MAX_CONDITION, weights: Optional[np.ndarray] = None,
-                    max_misfit: float = MAX_MISFIT, init: Optional[Sequence[float]] = None) -> MotionEstimate:
+                    max_misfit: float = MAX_MISFIT, init: Optional[Sequence[float]] = None,
+                    refine: int = 0) -> MotionEstimate:
     """Closed-form camera ego-motion between two light fields (plenoptic flow).
 
     Parameters
@@ -521,6 +528,11 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
         A twist to start IRLS from, e.g. the previous pair's motion in a video (constant velocity): when
         its robust cost beats the zero-motion and the plain twists, IRLS starts there without the
         multi-start; otherwise it is one more candidate of it. Ignored by plain least squares.
+    refine : int
+        At most this many passes of symmetric re-warping (:func:`_refine`): the closed form is first order
+        in the motion, so a motion of a sample or more comes out biased; each pass resamples both light
+        fields to the camera half way along the estimate and re-estimates what is left. Stops early when
+        a pass changes the twist by less than ``tol`` (as IRLS does). 0 (default): the closed form alone.
 
     Returns
     -------
@@ -528,10 +540,60 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     """
     kind, max_iter, tol, max_condition, max_misfit = _options(robust, max_iter, tol, max_condition, max_misfit)
     init = None if init is None else opt.twist6("init", init)
-    frames = prepare_frames(L0, L1, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
-                            margin=margin, form=form)
+    refine = opt.integer("refine", refine, 0)
+    be, A, B = _pair_on(L0, L1, intrinsics, backend, form)
+    prep = dict(filters=filters, sigma=sigma, border=border, margin=margin, form=form)
+    frames = prepare_frames(A, B, intrinsics, backend=be, **prep)
     w = _prior(weights, frames)
-    return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
+    est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
+    if refine and est.ok:
+        est = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit), weights)
+    return est
+
+
+def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, passes: int, prep: dict,
+            solver: tuple, weights) -> MotionEstimate:
+    """Iterative refinement by symmetric re-warping of the estimate ``est`` of the pair ``A``, ``B``.
+
+    Each pass: ``Ĥ = half(T̂)`` (``Ĥ ∘ Ĥ = T̂``), ``A' = resample(A, Ĥ)`` (frame 0 seen from the midway camera),
+    ``B' = resample(B, Ĥ⁻¹)`` (frame 1 seen from the midway camera as estimated), ``Ê = estimate(A', B')``
+    started at zero motion, and ``T̂ ← Ĥ ∘ Ê ∘ Ĥ`` — the true ``T = Ĥ E Ĥ`` when ``B'`` is the light field
+    of a camera at ``E`` in the frame of ``A'``. Splitting the warp symmetrically gives both light fields the
+    same interpolation (the same fractional offsets up to sign, so the same smoothing), which a one-sided
+    warp of ``B`` alone would not: its low-pass would be read as change. Prior ``weights`` are resampled as
+    frame 0. A pass that fails (``ok`` False: e.g. the warped frames no longer overlap) ends the refinement
+    with the passes before it.
+    """
+    kind, max_iter, tol, max_condition, max_misfit = solver
+    be = A.backend
+    T = pose_from_twist(est.twist)
+    history, iterations, done, last = list(est.history), est.iterations, 0, est
+    for _ in range(passes):
+        H = half_pose(T)
+        fr = prepare_frames(be.resample(A, intrinsics, H), be.resample(B, intrinsics, invert(H)), intrinsics,
+                            backend=be, **prep)
+        w = None
+        if weights is not None:
+            from .reference.resample import resample
+
+            w = _prior(resample(_prior(weights, fr), intrinsics, H), fr)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IllPosedWarning)    # a failed pass is reported by `refined`
+            e = _estimate(fr, kind, max_iter, tol, max_condition, w, max_misfit,
+                          None if kind is None else np.zeros(6))
+        if not e.ok:
+            break
+        new = compose(compose(H, pose_from_twist(e.twist)), H)
+        S = 1.0 / np.sqrt(np.maximum(np.diag(e.normal.M), np.finfo(float).tiny))
+        step = _relative_step(twist_from_pose(*new), twist_from_pose(*T), S)
+        T, done, last = new, done + 1, e
+        iterations += e.iterations
+        history.append(twist_from_pose(*T))
+        if step < tol:
+            break
+    if done == 0:
+        return est
+    return replace(last, twist=twist_from_pose(*T), iterations=iterations, history=history, refined=done)
 
 
 def _prior(weights, frames: Frames) -> Optional[np.ndarray]:

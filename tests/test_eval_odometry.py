@@ -8,7 +8,8 @@ import pytest
 from lfkernels import eval as ev
 from lfkernels import synth
 from lfkernels.eval import odometry as od
-from lfkernels.geometry import compose, pose_from_twist, so3_exp
+from lfkernels.geometry import compose, half_pose, pose_from_twist, so3_exp
+from lfkernels.reference.resample import resample
 
 
 def test_integrate_recovers_true_poses():
@@ -25,7 +26,7 @@ def test_integrate_recovers_true_poses():
 
 def test_half_pose_composes_to_pose():
     P = (so3_exp([0.01, -0.02, 0.03]), np.array([0.004, -0.002, 0.006]))
-    H = od.half_pose(P)
+    H = half_pose(P)
     R, q = compose(H, H)
     assert np.allclose(R, P[0], atol=1e-12) and np.allclose(q, P[1], atol=1e-12)
 
@@ -33,10 +34,10 @@ def test_half_pose_composes_to_pose():
 def test_warp_identity_and_shift():
     case = synth.make_scene("plane", np.zeros(6), shape=(5, 5, 24, 24), supersample=1)
     L = case.L0
-    assert np.allclose(od.warp(L, case.intrinsics, pose_from_twist(np.zeros(6))), L, atol=1e-12)
+    assert np.allclose(resample(L, case.intrinsics, pose_from_twist(np.zeros(6))), L, atol=1e-12)
     # A whole view step along s: the warped light field is the next view column.
     b = case.intrinsics.H[0, 0]
-    W = od.warp(L, case.intrinsics, pose_from_twist(np.array([b, 0, 0, 0, 0, 0])))
+    W = resample(L, case.intrinsics, pose_from_twist(np.array([b, 0, 0, 0, 0, 0])))
     assert np.allclose(W[:, :-1], L[:, 1:], atol=1e-9)
 
 

@@ -18,7 +18,8 @@ Errors, in the world frame (no alignment: both trajectories start at the identit
   its rotation angle.
 
 Estimators: plain least squares, robust (Cauchy IRLS), and robust with **iterative refinement by
-symmetric re-warping** (:func:`refine`): the linear constraint is a first-order model, so its error
+symmetric re-warping** (``estimate_motion(refine=N)``, :func:`lfkernels.pipeline._refine`): the linear
+constraint is a first-order model, so its error
 grows with the motion (the large-motion bias). Refinement removes the estimated motion from the pair
 by resampling both light fields to the camera half way between them — ``L0`` moved by ``Ĥ``, ``L1``
 by ``Ĥ⁻¹``, with ``Ĥ ∘ Ĥ = T̂`` — and re-estimates the small remaining motion ``Ê`` between the two
@@ -37,7 +38,7 @@ from typing import Dict, List
 
 import numpy as np
 
-from ..geometry import Pose, compose, invert, pose_from_twist, so3_exp, so3_log, twist_from_pose
+from ..geometry import Pose, compose, invert, pose_from_twist, so3_log
 from . import Report
 
 NAME = "odometry"
@@ -46,91 +47,6 @@ TITLE = "Visual odometry over a light-field video (integrated twists, ATE and RP
 #: "robust, prior start": the previous pair's robust estimate as IRLS's start (constant velocity,
 #: ``estimate_motion(init=...)``), the multi-start only where that start loses to the zero and plain twists.
 ESTIMATORS = ("plain", "robust", "robust, prior start", "robust+refine")
-
-
-# ------------------------------------------------------------------------------ refinement
-def half_pose(pose: Pose) -> Pose:
-    """``H`` with ``H ∘ H = pose``: rotation ``exp(½ log R)``, translation ``(R_h + I)⁻¹ q``.
-
-    From ``H ∘ H = (R_h², R_h q_h + q_h)``.
-    """
-    R, q = pose
-    Rh = so3_exp(0.5 * so3_log(R))
-    return Rh, np.linalg.solve(Rh + np.eye(3), np.asarray(q, np.float64))
-
-
-def warp(L: np.ndarray, intrinsics, pose: Pose) -> np.ndarray:
-    """``L`` seen by a camera whose pose in ``L``'s camera frame is ``pose`` = (R, q).
-
-    Every ray of the new camera (origin ``o = (s, t, 0)``, direction ``d = (u, v, D)``) is expressed in
-    ``L``'s frame, ``o' = R o + q``, ``d' = R d``, re-intersected with the plane z = 0 (``s', t'``) and
-    normalised to ``d'_z = D`` (``u', v'``); ``L`` is sampled there by quadrilinear interpolation of
-    the index coordinates ``H⁻¹ (s', t', u', v', 1)``, clamped at the borders (the clamped samples
-    lie in the estimator's margin or feed only its outermost filter taps).
-    """
-    L = np.asarray(L, np.float64)
-    if L.ndim == 4:
-        L = L[..., np.newaxis]
-    T, S, V, U, C = L.shape
-    R, q = pose
-    rays = intrinsics.rays((T, S, V, U))
-    D = intrinsics.D
-    b = lambda x: np.broadcast_to(x, (T, S, V, U))  # noqa: E731
-    s, t, u, v = b(rays.s), b(rays.t), b(rays.u), b(rays.v)
-    o = [R[i, 0] * s + R[i, 1] * t + q[i] for i in range(3)]
-    d = [R[i, 0] * u + R[i, 1] * v + R[i, 2] * D for i in range(3)]
-    lam = -o[2] / d[2]
-    s1, t1 = o[0] + lam * d[0], o[1] + lam * d[1]
-    u1, v1 = D * d[0] / d[2], D * d[1] / d[2]
-    Hinv = np.linalg.inv(intrinsics.H)
-    coords = np.stack([s1, t1, u1, v1, np.ones_like(s1)], axis=0).reshape(5, -1)
-    i, j, k, l = (Hinv[:4] @ coords)[:4]
-    # index axes in array order: t ← j, s ← i, v ← l, u ← k
-    idx = [j, i, l, k]
-    dims = [T, S, V, U]
-    base, frac = [], []
-    for x, n in zip(idx, dims):
-        x = np.clip(x, 0.0, n - 1.0)
-        x0 = np.minimum(np.floor(x).astype(np.int64), max(n - 2, 0))
-        base.append(x0)
-        frac.append(x - x0 if n > 1 else np.zeros_like(x))
-    flat = L.reshape(-1, C)
-    strides = [S * V * U, V * U, U, 1]
-    out = np.zeros((coords.shape[1], C))
-    for corner in range(16):
-        w = np.ones(coords.shape[1])
-        lin = np.zeros(coords.shape[1], dtype=np.int64)
-        for a in range(4):
-            bit = (corner >> a) & 1
-            if bit and dims[a] == 1:
-                w = w * 0.0
-                continue
-            w = w * (frac[a] if bit else 1.0 - frac[a])
-            lin += (base[a] + bit) * strides[a]
-        out += w[:, None] * flat[lin]
-    return out.reshape(T, S, V, U, C)
-
-
-def refine(L0, L1, intrinsics, twist: np.ndarray, *, backend, passes: int = 1) -> np.ndarray:
-    """Iteratively refined twist by symmetric re-warping (module docstring); robust estimates.
-
-    Each pass: ``Ĥ = half(T̂)``, ``A = warp(L0, Ĥ)`` (L0 seen from the midway camera),
-    ``B = warp(L1, Ĥ⁻¹)`` (L1 seen from the midway camera as estimated), ``Ê = estimate(A, B)``, and
-    ``T̂ ← Ĥ ∘ Ê ∘ Ĥ``: the true ``T = Ĥ E Ĥ`` when ``B`` is the light field of a camera at ``E`` in
-    the frame of ``A``.
-    """
-    from ..pipeline import estimate_motion
-
-    T = pose_from_twist(np.asarray(twist, np.float64))
-    for _ in range(int(passes)):
-        H = half_pose(T)
-        A = warp(L0, intrinsics, H)
-        B = warp(L1, intrinsics, invert(H))
-        est = estimate_motion(A.astype(np.float32), B.astype(np.float32), intrinsics, backend=backend, robust=True)
-        if not est.ok:
-            break
-        T = compose(compose(H, pose_from_twist(est.twist)), H)
-    return twist_from_pose(*T)
 
 
 # ------------------------------------------------------------------------------ trajectory maths
@@ -205,9 +121,9 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
             secs["robust, prior start"] += time.perf_counter() - t0
             est_twists["robust, prior start"].append(est_p.twist)
             t0 = time.perf_counter()
-            est_twists["robust+refine"].append(refine(L0, L1, seq.intrinsics, est_twists["robust"][-1], backend=be,
-                                                      passes=1 if quick else 2))
-            secs["robust+refine"] += dt + time.perf_counter() - t0   # the refinement starts from the robust estimate
+            est_r = estimate_motion(L0, L1, seq.intrinsics, backend=be, refine=1 if quick else 2)
+            secs["robust+refine"] += time.perf_counter() - t0
+            est_twists["robust+refine"].append(est_r.twist)
         tw_true = np.array(seq.twists)
         # Mean true image motion per step (px), a rough guide: in-plane translation at 1.4 m (between the
         # wall at 1.0 m and the background at 1.6 m) plus in-plane rotation, both times f.

@@ -1,0 +1,90 @@
+"""Re-warping a light field to another camera pose: the refinement's resampling stage (reference).
+
+The linear constraint is first order in the motion, so its estimate is biased for motions that are not
+small (docs/design.md §3). Refinement removes the estimated motion from the pair by resampling both
+light fields to the camera half way between them and re-estimates the small motion that is left
+(:func:`lfkernels.estimate_motion` with ``refine``). This module is the spec of the resampling.
+
+A camera whose pose in ``L``'s camera frame is ``(R, q)`` sees along its ray ``(s, t, u, v)`` (origin
+``o = (s, t, 0)``, direction ``d = (u, v, D)``, docs/design.md §2) the ray of ``L``'s camera with
+
+    o' = R o + q,   d' = R d,   λ = -o'_z / d'_z,
+    s' = o'_x + λ d'_x,   t' = o'_y + λ d'_y,   u' = D d'_x / d'_z,   v' = D d'_y / d'_z,
+
+i.e. the same line re-intersected with ``L``'s plane z = 0 and normalised to ``d'_z = D``. The index
+coordinates of that ray, ``H⁻¹ (s', t', u', v', 1)``, are fractional; ``L`` is sampled there by
+**quadrilinear interpolation**, each coordinate **clamped** to ``[0, n - 1]`` (the clamped samples lie in
+the estimator's margin or feed only its outermost filter taps when the motion is a few samples). A
+singleton axis contributes its one sample. A ray parallel to the planes or turned away from them
+(``d'_z ≤ 0``) sees nothing of ``L``: refused.
+"""
+
+from __future__ import annotations
+
+from typing import Tuple
+
+import numpy as np
+
+from ..geometry import Pose
+from ..lightfield import Intrinsics
+
+__all__ = ["source_indices", "resample"]
+
+
+def source_indices(shape, intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                          np.ndarray]:
+    """``(j, i, l, k)``: the fractional index coordinates in ``L`` (array axes t, s, v, u; each of shape
+    (T, S, V, U), unclamped) that every ray of the camera at ``pose`` reads (module docstring)."""
+    T, S, V, U = (int(n) for n in tuple(shape)[:4])
+    R, q = (np.asarray(x, np.float64) for x in pose)
+    rays = intrinsics.rays((T, S, V, U))
+    D = intrinsics.D
+    b = lambda x: np.broadcast_to(x, (T, S, V, U))  # noqa: E731
+    s, t, u, v = b(rays.s), b(rays.t), b(rays.u), b(rays.v)
+    o = [R[r, 0] * s + R[r, 1] * t + q[r] for r in range(3)]
+    d = [R[r, 0] * u + R[r, 1] * v + R[r, 2] * D for r in range(3)]
+    if not np.all(d[2] > 0):
+        raise ValueError("pose: some rays of the warped camera run parallel to the light field's planes or away "
+                         "from them (a rotation of 90° or more, relative to the field of view): they cannot be "
+                         "resampled")
+    lam = -o[2] / d[2]
+    coords = (o[0] + lam * d[0], o[1] + lam * d[1], D * d[0] / d[2], D * d[1] / d[2])
+    Hinv = np.linalg.inv(intrinsics.H)
+    idx = [Hinv[r, 4] + sum(Hinv[r, c] * coords[c] for c in range(4)) for r in range(4)]
+    i, j, k, l = idx
+    return j, i, l, k
+
+
+def resample(L, intrinsics: Intrinsics, pose: Pose) -> np.ndarray:
+    """``L`` (T, S, V, U[, C]) as seen by a camera at ``pose`` in ``L``'s frame, float64 (module docstring).
+
+    ``out[j, i, l, k, c] = Σ_corners w · L[corner, c]`` with the quadrilinear weights of the clamped
+    source coordinates of :func:`source_indices`; the shape of ``L`` is kept.
+    """
+    L = np.asarray(L, np.float64)
+    four = L.ndim == 4
+    if four:
+        L = L[..., np.newaxis]
+    T, S, V, U, C = L.shape
+    dims = (T, S, V, U)
+    base, frac = [], []
+    for x, n in zip(source_indices(dims, intrinsics, pose), dims):
+        x = np.clip(x.reshape(-1), 0.0, n - 1.0)
+        x0 = np.minimum(np.floor(x).astype(np.int64), max(n - 2, 0))
+        base.append(x0)
+        frac.append(x - x0 if n > 1 else np.zeros_like(x))
+    flat = L.reshape(-1, C)
+    strides = (S * V * U, V * U, U, 1)
+    out = np.zeros((T * S * V * U, C))
+    for corner in range(16):
+        if any((corner >> a) & 1 and dims[a] == 1 for a in range(4)):
+            continue                     # a singleton axis has no upper neighbour (its weight is 0)
+        w = np.ones(out.shape[0])
+        lin = np.zeros(out.shape[0], dtype=np.int64)
+        for a in range(4):
+            bit = (corner >> a) & 1
+            w = w * (frac[a] if bit else 1.0 - frac[a])
+            lin += (base[a] + bit) * strides[a]
+        out += w[:, None] * flat[lin]
+    out = out.reshape(T, S, V, U, C)
+    return out[..., 0] if four else out

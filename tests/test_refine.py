@@ -1,0 +1,94 @@
+"""Refinement by symmetric re-warping: the resampling stage and ``estimate_motion(refine=N)``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _backends import backend_params
+
+from lfkernels import estimate_motion, synth
+from lfkernels.backends import get_backend
+from lfkernels.geometry import compose, half_pose, invert, pose_from_twist, so3_exp
+from lfkernels.reference.resample import resample, source_indices
+
+KERNEL_BACKENDS = backend_params("lf", "kernel")
+
+
+def test_half_pose_composes_to_pose():
+    P = (so3_exp([0.01, -0.02, 0.03]), np.array([0.004, -0.002, 0.006]))
+    R, q = compose(half_pose(P), half_pose(P))
+    assert np.allclose(R, P[0], atol=1e-12) and np.allclose(q, P[1], atol=1e-12)
+
+
+def test_source_indices_of_identity_are_the_grid():
+    case = synth.make_scene("plane", np.zeros(6), shape=(3, 5, 8, 6), supersample=1)
+    j, i, l, k = source_indices(case.L0.shape, case.intrinsics, pose_from_twist(np.zeros(6)))
+    J, I, Lv, K = np.meshgrid(*(np.arange(n) for n in case.L0.shape[:4]), indexing="ij")
+    for a, b in ((j, J), (i, I), (l, Lv), (k, K)):
+        assert np.allclose(a, b, atol=1e-12)
+
+
+def test_resample_then_inverse_is_identity_inside():
+    """Warping by P then by P⁻¹ returns the light field where no coordinate was clamped (up to interpolation)."""
+    case = synth.make_scene("plane", np.zeros(6), shape=(5, 5, 32, 32), supersample=1)
+    b = case.intrinsics.H[0, 0]
+    P = pose_from_twist(np.array([b, -b, 0.0, 0.0, 0.0, 0.0]))   # whole views: no interpolation
+    back = resample(resample(case.L0, case.intrinsics, P), case.intrinsics, invert(P))
+    assert np.allclose(back[1:-1, 1:-1], case.L0[1:-1, 1:-1], atol=1e-9)
+
+
+def test_resample_refuses_rays_parallel_to_the_planes():
+    case = synth.make_scene("plane", np.zeros(6), shape=(3, 3, 8, 8), supersample=1)
+    P = (so3_exp([0.0, np.pi / 2, 0.0]), np.zeros(3))
+    with pytest.raises(ValueError, match="pose: .*parallel"):
+        resample(case.L0, case.intrinsics, P)
+
+
+def test_refine_removes_the_large_motion_bias():
+    """Two planes, 2 baselines along s: the closed form is 7 % long; two passes leave under 0.1 %."""
+    tw = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+    case = synth.make_scene("two-planes", tw, shape=(9, 9, 64, 64), seed=1)
+    e0 = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
+    e2 = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=2)
+    err = lambda e: np.linalg.norm(e.twist - tw) / np.linalg.norm(tw)  # noqa: E731
+    assert e0.refined == 0 and e2.refined >= 1
+    assert err(e0) > 0.03
+    assert err(e2) < 0.002
+    assert len(e2.history) == len(e0.history) + e2.refined
+    assert np.allclose(e2.history[-1], e2.twist)
+
+
+def test_refine_zero_is_the_closed_form():
+    tw = np.array([0.004, -0.002, 0.0, 0.001, 0.0, 0.0])
+    case = synth.make_scene("plane", tw, shape=(5, 5, 32, 32), seed=2)
+    a = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
+    b = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=0)
+    assert np.array_equal(a.twist, b.twist) and b.refined == 0
+
+
+@pytest.mark.parametrize("bad, err", [(-1, ValueError), (1.5, ValueError), ("2", TypeError), (True, TypeError)])
+def test_refine_is_checked(bad, err):
+    case = synth.make_scene("plane", np.zeros(6), shape=(5, 5, 16, 16), seed=0)
+    with pytest.raises(err, match="refine"):
+        estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=bad)
+
+
+@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def test_refine_on_every_backend_agrees_with_the_reference(name):
+    tw = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+    case = synth.make_scene("two-planes", tw, shape=(9, 9, 48, 48), seed=1)
+    ref = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=2)
+    got = estimate_motion(case.L0, case.L1, case.intrinsics, backend=get_backend(name), refine=2)
+    assert got.refined == ref.refined
+    assert np.linalg.norm(got.twist - ref.twist) < 1e-3 * np.linalg.norm(tw)
+
+
+@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def test_backend_resample_matches_the_reference(name):
+    be = get_backend(name)
+    case = synth.make_scene("two-planes", np.zeros(6), shape=(5, 5, 24, 20), channels=3, seed=4)
+    P = half_pose(pose_from_twist(np.array([0.013, -0.006, 0.004, 0.002, -0.003, 0.001])))
+    got = be.resample(be.to_device(case.L0), case.intrinsics, P).numpy()
+    ref = resample(case.L0, case.intrinsics, P)
+    assert got.shape == ref.shape
+    assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0)
