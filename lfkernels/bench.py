@@ -17,6 +17,13 @@ The end-to-end stages are referenced to two passes over both frames (16 bytes pe
 least a two-pass design (gradients, then rows + reduction) must move. The markdown and the JSON
 (``robust_over_plain``) also give the robust estimate's time over the plain one's, per backend and size,
 both measured in the same run.
+
+Baselines (:mod:`lfkernels.baselines`, ``--baselines``): the plain estimate as a user would write it
+instead — NumPy + OpenCV on the CPU, PyTorch on the CPU and on CUDA — timed as ``estimate-plain`` records
+of backends ``baseline:<name>`` on the same pair, referenced to the same roofline (16 bytes a sample over
+the copy bandwidth: NumPy's on the CPU, a torch device copy on CUDA). Each is checked first: its twist must
+be within :data:`lfkernels.baselines.TWIST_RTOL` (relative norm) of the NumPy reference's plain twist on the
+same pair; one that is not is recorded as failing (``check``), with no timing.
 """
 
 from __future__ import annotations
@@ -160,9 +167,62 @@ def _opencv_fn(L0, L1):
     return run
 
 
+def _torch_copy_bandwidth(n_floats: int, repeat: int = 5) -> float:
+    """Bytes per second (read + write) of a float32 device-to-device copy on the CUDA device, as torch does it."""
+    import torch
+
+    a = torch.ones(int(n_floats), dtype=torch.float32, device="cuda")
+    b = torch.empty_like(a)
+    b.copy_(a)
+    torch.cuda.synchronize()
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        b.copy_(a)
+        torch.cuda.synchronize()
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * a.numel() * 4 / best
+
+
+def _baseline_record(name: str, L0, L1, K, size_name: str, ref: np.ndarray, repeat: int, copy_bw) -> dict:
+    """Check baseline ``name`` against the reference twist on this pair, then time it (module docstring)."""
+    from . import baselines
+
+    shape, n = L0.shape, L0.size
+    fn, sync = baselines.make(name, L0, L1, K)
+    t0 = time.perf_counter()
+    twist = fn()
+    sync()
+    first = time.perf_counter() - t0
+    chk = baselines.check(twist, ref)
+    chk["twist"] = [float(x) for x in twist]
+    label = baselines.device_label(name)
+    if not chk["ok"]:
+        print(f"# baseline {name} {size_name}: FAILED the twist check (relative error {chk['rel_err']:.3g} > "
+              f"{chk['rtol']:g}); not timed", file=sys.stderr)
+        rec = {"backend": f"baseline:{name}", "device": label, "stage": "estimate-plain", "size": size_name,
+               "shape": list(shape), "samples": int(n), "median_s": None, "first_call_s": first}
+    else:
+        times = []
+        for _ in range(repeat):   # the checked call was the first one
+            t0 = time.perf_counter()
+            fn()
+            sync()
+            times.append(time.perf_counter() - t0)
+        rec = _record(f"baseline:{name}", None, "estimate-plain", size_name, shape, n, first, times, copy_bw)
+        rec["device"] = label
+    rec["check"] = chk
+    return rec
+
+
 def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 5, opencv: bool = True,
-        progress: bool = True) -> List[dict]:
-    """Measure and return one record per backend × stage × size (module docstring)."""
+        progress: bool = True, baselines: Optional[List[str]] = None) -> List[dict]:
+    """Measure and return one record per backend × stage × size (module docstring).
+
+    ``baselines`` (names of :data:`lfkernels.baselines.BASELINES`; None: the default ones) are measured
+    when ``estimate-plain`` is among ``stages``; one that cannot run here is reported and skipped.
+    """
+    from . import baselines as bl
     from .backends import get_backend
 
     shapes = []
@@ -183,6 +243,18 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     if unknown:   # a typo is an error, not a backend that is merely unavailable here
         raise ValueError(f"--backends: unknown backend(s) {unknown}; expected any of auto, "
                          f"{', '.join(available_backends())} (opencl:<device>, warp-cuda:<ordinal>)")
+    names = list(bl.DEFAULT_BASELINES if baselines is None else baselines)
+    bad = [b for b in names if b not in bl.BASELINES]
+    if bad:
+        raise ValueError(f"--baselines: unknown baseline(s) {bad}; expected any of {', '.join(bl.BASELINES)}")
+    runnable = []
+    if "estimate-plain" in stages:
+        for b in dict.fromkeys(names):
+            why = bl.available(b)
+            if why:
+                print(f"# baseline {b}: skipped ({why})", file=sys.stderr)
+            else:
+                runnable.append(b)
     bes = []
     for name in backends:
         try:
@@ -192,16 +264,21 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     if not bes:
         raise RuntimeError(f"--backends: none of {list(backends)} starts here: nothing to measure")
     records = []
-    total = len(shapes) * (len(bes) * (len(stages) + 1) + int(opencv and "gradients" in stages))
+    total = len(shapes) * (len(bes) * (len(stages) + 1) + int(opencv and "gradients" in stages)
+                           + len(runnable) + int(bool(runnable)))
     with progress_bar(total, "bench", "run", quiet=not progress) as bar:
         for size_name, shape in shapes:
             L0, L1, K = bench_pair(shape)
             n = L0.size
+            kept = {}
             for bname, be in bes:
                 bar.set_postfix_str(f"{bname} {size_name}: copy")
                 copy_bw = be.copy_bandwidth(COPY_FLOATS)
                 bar.update()
                 n_used, fns = _stage_fns(be, L0, L1, K)
+                if bname == "numpy" and runnable:   # its plain twist is the baselines' reference: keep it
+                    plain = fns["estimate-plain"]
+                    fns["estimate-plain"] = lambda plain=plain: kept.__setitem__("ref", plain())
                 for stage in stages:
                     bar.set_postfix_str(f"{bname} {size_name}: {stage}")
                     reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
@@ -215,6 +292,21 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 np_bw = get_backend("numpy").copy_bandwidth(COPY_FLOATS)
                 records.append(_record("opencv", None, "opencv-sepFilter2D", size_name, shape, n, first, times, np_bw))
                 bar.update()
+            if runnable:
+                bar.set_postfix_str(f"reference twist {size_name}")
+                ref = (np.asarray(kept["ref"].twist, np.float64) if "ref" in kept
+                       else bl.reference_twist(L0, L1, K))
+                bar.update()
+                cpu_bw = cuda_bw = None
+                for b in runnable:
+                    bar.set_postfix_str(f"baseline {b} {size_name}")
+                    if "cuda" in b:
+                        cuda_bw = cuda_bw or _torch_copy_bandwidth(COPY_FLOATS)
+                    else:
+                        cpu_bw = cpu_bw or get_backend("numpy").copy_bandwidth(COPY_FLOATS)
+                    records.append(_baseline_record(b, L0, L1, K, size_name, ref, repeat,
+                                                    cuda_bw if "cuda" in b else cpu_bw))
+                    bar.update()
     return records
 
 
@@ -261,6 +353,12 @@ def markdown(records: List[dict]) -> str:
              "| copy GB/s | % roofline |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
+        if r.get("median_s") is None:   # a baseline that failed its twist check: not timed
+            c = r["check"]
+            lines.append(f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {r['stage']} | "
+                         f"FAILED the twist check: relative error {c['rel_err']:.3g} > {c['rtol']:g}, not timed "
+                         "| | | | | | |")
+            continue
         pairs = f"{r['pairs_per_s']:.2f}" if r["pairs_per_s"] else ""
         roof = f"{100 * r['roofline_fraction']:.1f}" if r["roofline_fraction"] is not None else ""
         lines.append(f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {r['stage']} | "
@@ -282,7 +380,7 @@ def plot(records: List[dict], path: Path, stage: str = "estimate-plain") -> Opti
         return None
     from ._plotting import subplots
 
-    rows = [r for r in records if r["stage"] == stage]
+    rows = [r for r in records if r["stage"] == stage and r.get("median_s") is not None]
     if not rows:
         return None
     fig, ax = subplots(figsize=(7.5, 4.8), constrained_layout=True)
@@ -317,6 +415,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--stages", nargs="+", default=list(STAGES), help=f"any of {', '.join(STAGES)}")
     ap.add_argument("--repeat", type=int, default=5, help="timed repetitions after the first call, >= 1 (default 5)")
     ap.add_argument("--no-opencv", action="store_true", help="skip the OpenCV comparison of the gradient stage")
+    from .baselines import BASELINES, DEFAULT_BASELINES, TWIST_RTOL
+
+    ap.add_argument("--baselines", nargs="+", default=list(DEFAULT_BASELINES), metavar="NAME",
+                    help=f"plain estimates written as a user would, timed beside estimate-plain after their twist "
+                    f"is checked against the NumPy reference's (relative {TWIST_RTOL:g}): any of "
+                    f"{', '.join(BASELINES)} (default {' '.join(DEFAULT_BASELINES)}; unavailable ones are reported "
+                    "and skipped)")
+    ap.add_argument("--no-baselines", action="store_true", help="measure no baseline")
     ap.add_argument("--out", default="perf-results", help="folder for results.json, results.md, throughput.png "
                     "(checked before anything is measured; those files in it are replaced)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -325,7 +431,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         ap.error(f"argument --repeat: expected an integer >= 1, got {args.repeat}")
     try:
         out = check_out_dir(args.out, create=True)
-        records = run(args.size, args.backends, args.stages, args.repeat, not args.no_opencv, not args.quiet)
+        records = run(args.size, args.backends, args.stages, args.repeat, not args.no_opencv, not args.quiet,
+                      [] if args.no_baselines else args.baselines)
     except (ValueError, RuntimeError) as exc:
         print(f"lfkernels bench: error: {exc}", file=sys.stderr)
         return 2
