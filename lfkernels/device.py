@@ -360,6 +360,28 @@ class KernelBackend(Backend):
     def _wrap(self, L, name: str):
         return None
 
+    # ------------------------------------------------------------------ resampling (refinement)
+    def resample(self, array, intrinsics: Intrinsics, pose):
+        """``array`` seen by a camera at ``pose``, resampled in this backend's memory (``_resample``: the
+        reference's quadrilinear gather, :mod:`lfkernels.reference.resample`); the stored normalisation is
+        kept, since interpolation commutes with ``(L - offset) / scale``."""
+        from .backend import DeviceArray
+        from .reference.resample import check_pose, warp_matrices
+
+        check_pose(array.shape, intrinsics, pose)
+        Mo, Md, Hi = warp_matrices(intrinsics, pose)
+        params = np.concatenate([Mo.ravel(), Md.ravel(), Hi.ravel(), [intrinsics.D]])
+        st = array.handle if isinstance(array.handle, Stored) else Stored(array.handle)
+        out = self._alloc(int(np.prod(array.shape)))
+        self._resample(st.buf, array.shape, params, out)
+        return DeviceArray(self, Stored(out, st.offset, st.scale), array.shape, array.ndim, array.lo, array.hi,
+                           st.offset, st.scale)
+
+    def _resample(self, src, shape, params: np.ndarray, out) -> None:
+        """Launch the resampling kernel: ``src`` (stored (T, S, V, U, C)) at the 51 ``params`` (Mo, Md, Hi, D)
+        into ``out``."""
+        raise NotImplementedError
+
     # ------------------------------------------------------------------ stage 1
     def prepare(self, L0, L1, shape, intrinsics: Intrinsics, bank: FilterBank, border: str,
                 margin: Tuple[int, int, int, int], form: str) -> Frames:

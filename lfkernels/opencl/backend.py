@@ -220,3 +220,9 @@ class OpenCLBackend(KernelBackend):
                                    prior if prior is not None else R, np.int32(prior is not None),
                                    self._slab(bounds), np.float64(inv_cs), np.int32(kind))
         return float(parts.sum())
+
+    def _resample(self, src, shape, params: np.ndarray, out) -> None:
+        T, S, V, U, C = shape
+        k = self.context.program(("resample.cl",))["resample"]
+        k(self.queue, *self._grid(U, V, T * S), src, *(np.int32(n) for n in shape),
+          self._const(np.asarray(params, np.float64)), out)

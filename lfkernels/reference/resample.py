@@ -28,7 +28,34 @@ import numpy as np
 from ..geometry import Pose
 from ..lightfield import Intrinsics
 
-__all__ = ["source_indices", "resample"]
+__all__ = ["warp_matrices", "check_pose", "source_indices", "resample"]
+
+
+def warp_matrices(intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(Mo, Md, Hi)``: with ``x = (i, j, k, l, 1)`` a ray's 0-based indices, ``o' = Mo x`` (3×5) and
+    ``d' = Md x`` (3×5) are its origin and direction in ``L``'s frame, and ``Hi = H⁻¹[:4]`` (4×5) maps
+    ``(s', t', u', v', 1)`` back to indices: everything of the warp that does not vary per ray (module
+    docstring), as the kernels receive it."""
+    R, q = (np.asarray(x, np.float64) for x in pose)
+    H, D = intrinsics.H, intrinsics.D
+    Mo = R[:, :2] @ H[0:2, :]
+    Mo[:, 4] += q
+    Md = R[:, :2] @ H[2:4, :]
+    Md[:, 4] += R[:, 2] * D
+    return Mo, Md, np.linalg.inv(H)[:4]
+
+
+def check_pose(shape, intrinsics: Intrinsics, pose: Pose) -> None:
+    """Refuse a pose under which some ray of the new camera does not point at ``L``'s planes (``d'_z ≤ 0``):
+    ``d'_z`` is affine in the indices, so its least value over the light field is at a corner of it."""
+    _, Md, _ = warp_matrices(intrinsics, pose)
+    T, S, V, U = (int(n) for n in tuple(shape)[:4])
+    corners = np.array([[i, j, k, l, 1.0] for i in (0, S - 1) for j in (0, T - 1) for k in (0, U - 1)
+                        for l in (0, V - 1)])
+    if not np.all(corners @ Md[2] > 0):
+        raise ValueError("pose: some rays of the warped camera run parallel to the light field's planes or away "
+                         "from them (a rotation of 90° or more, relative to the field of view): they cannot be "
+                         "resampled")
 
 
 def source_indices(shape, intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarray, np.ndarray, np.ndarray,
@@ -36,23 +63,18 @@ def source_indices(shape, intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarra
     """``(j, i, l, k)``: the fractional index coordinates in ``L`` (array axes t, s, v, u; each of shape
     (T, S, V, U), unclamped) that every ray of the camera at ``pose`` reads (module docstring)."""
     T, S, V, U = (int(n) for n in tuple(shape)[:4])
-    R, q = (np.asarray(x, np.float64) for x in pose)
-    rays = intrinsics.rays((T, S, V, U))
+    check_pose(shape, intrinsics, pose)
+    Mo, Md, Hi = warp_matrices(intrinsics, pose)
     D = intrinsics.D
-    b = lambda x: np.broadcast_to(x, (T, S, V, U))  # noqa: E731
-    s, t, u, v = b(rays.s), b(rays.t), b(rays.u), b(rays.v)
-    o = [R[r, 0] * s + R[r, 1] * t + q[r] for r in range(3)]
-    d = [R[r, 0] * u + R[r, 1] * v + R[r, 2] * D for r in range(3)]
-    if not np.all(d[2] > 0):
-        raise ValueError("pose: some rays of the warped camera run parallel to the light field's planes or away "
-                         "from them (a rotation of 90° or more, relative to the field of view): they cannot be "
-                         "resampled")
+    j, i, l, k = np.meshgrid(*(np.arange(n, dtype=np.float64) for n in (T, S, V, U)), indexing="ij", sparse=True)
+    x = (i, j, k, l)
+    o = [Mo[r, 4] + sum(Mo[r, c] * x[c] for c in range(4)) for r in range(3)]
+    d = [Md[r, 4] + sum(Md[r, c] * x[c] for c in range(4)) for r in range(3)]
     lam = -o[2] / d[2]
-    coords = (o[0] + lam * d[0], o[1] + lam * d[1], D * d[0] / d[2], D * d[1] / d[2])
-    Hinv = np.linalg.inv(intrinsics.H)
-    idx = [Hinv[r, 4] + sum(Hinv[r, c] * coords[c] for c in range(4)) for r in range(4)]
-    i, j, k, l = idx
-    return j, i, l, k
+    y = (o[0] + lam * d[0], o[1] + lam * d[1], D * d[0] / d[2], D * d[1] / d[2])
+    i1, j1, k1, l1 = (np.broadcast_to(Hi[r, 4] + sum(Hi[r, c] * y[c] for c in range(4)), (T, S, V, U))
+                      for r in range(4))
+    return j1, i1, l1, k1
 
 
 def resample(L, intrinsics: Intrinsics, pose: Pose) -> np.ndarray:

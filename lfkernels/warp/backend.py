@@ -168,6 +168,13 @@ class WarpBackend(KernelBackend):
                                                           self.interleave, parts])
         return float(np.sum(parts.numpy()))
 
+    def _resample(self, src, shape, params: np.ndarray, out) -> None:
+        from .resample import resample
+
+        T, S, V, U, C = shape
+        self.context.launch(resample, (U, V, T * S), [src, T, S, V, U, C,
+                                                      self.context.array(params, self.wp.float64), out])
+
 
 def warp_cpu(option: Optional[str] = None) -> WarpBackend:
     if option:
