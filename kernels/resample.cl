@@ -6,8 +6,8 @@
  * (u, v) = D (d_x, d_y) / d_z, and mapped back to fractional indices by Hi = H⁻¹[:4] (4×5, P[30..50));
  * P[50] = D. The coordinates are formed in double: at 512 samples a float32 index is off by 3e-5, which
  * a textured field turns into more than its own float32 rounding. Each index is clamped to [0, n - 1]
- * and L is read by quadrilinear interpolation of its 16 corners (8 per singleton axis fewer), colours
- * innermost. The stored normalisation (L - offset)/scale is kept: interpolation commutes with it.
+ * and L is read by quadrilinear interpolation of its 16 corners, as linear steps along u (two
+ * neighbouring samples), v, s and t; a singleton axis reads its one sample with weight 1. Colours innermost. The stored normalisation (L - offset)/scale is kept: interpolation commutes with it.
  * NDRange (U, V, T·S).
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
@@ -42,26 +42,28 @@ __kernel void resample(__global const float *L, const int T, const int S, const 
         idx[r] = 0.0;
         for (int c = 0; c < 5; ++c) idx[r] += P[30 + 5 * r + c] * y[c];
     }
-    const int dims[4] = {T, S, V, U};               /* array axes t, s, v, u */
-    const double src[4] = {idx[1], idx[0], idx[3], idx[2]};
-    int base[4];
-    float frac[4];
-    for (int a = 0; a < 4; ++a) base[a] = axis_base(src[a], dims[a], &frac[a]);
-    const int strides[4] = {S * V * U * C, V * U * C, U * C, C};
+    int bt, bs, bv, bu;
+    float ft, fs, fv, fu;
+    bt = axis_base(idx[1], T, &ft);
+    bs = axis_base(idx[0], S, &fs);
+    bv = axis_base(idx[3], V, &fv);
+    bu = axis_base(idx[2], U, &fu);
+    /* the upper neighbour along each axis; on a singleton axis the sample itself, with weight 0 */
+    const int su = C, sv = U * C, ss = V * U * C, st = S * V * U * C;
+    const int du = U > 1 ? su : 0, dv = V > 1 ? sv : 0, ds = S > 1 ? ss : 0, dt = T > 1 ? st : 0;
     const int o0 = (((j * S + i) * V + l) * U + k) * C;
     for (int c = 0; c < C; ++c) {
-        float acc = 0.0f;
-        for (int corner = 0; corner < 16; ++corner) {
-            float w = 1.0f;
-            int n = c, skip = 0;
-            for (int a = 0; a < 4; ++a) {
-                const int bit = (corner >> a) & 1;
-                if (bit && dims[a] == 1) skip = 1;
-                w *= bit ? frac[a] : 1.0f - frac[a];
-                n += (base[a] + bit) * strides[a];
-            }
-            if (!skip) acc += w * L[n];
+        /* linear along u (two neighbouring samples), then v, s, t: the 16 corners of the reference */
+        float e[8];
+        for (int m = 0; m < 8; ++m) {
+            const int n = bt * st + bs * ss + bv * sv + bu * su + c + ((m >> 2) & 1) * dt + ((m >> 1) & 1) * ds
+                          + (m & 1) * dv;
+            const float a = L[n], b = L[n + du];
+            e[m] = a + fu * (b - a);
         }
-        out[o0 + c] = acc;
+        const float v0 = e[0] + fv * (e[1] - e[0]), v1 = e[2] + fv * (e[3] - e[2]);
+        const float v2 = e[4] + fv * (e[5] - e[4]), v3 = e[6] + fv * (e[7] - e[6]);
+        const float s0 = v0 + fs * (v1 - v0), s1 = v2 + fs * (v3 - v2);
+        out[o0 + c] = s0 + ft * (s1 - s0);
     }
 }

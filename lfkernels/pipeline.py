@@ -319,17 +319,21 @@ def _degenerate(frames: Frames) -> str:
     return ""
 
 
-def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray) -> float:
+def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray, floor: float = 0.0) -> float:
     # Compare twists in units of predicted L_τ (√M_ii ṽ_i): metres and radians made commensurable.
+    # ``floor``: the size (in those units) a step is relative to when the twist itself is smaller (a
+    # refinement pass's correction, measured against the whole motion).
     a = new / scale
     d = (new - old) / scale
-    return float(np.linalg.norm(d) / max(np.linalg.norm(a), np.finfo(float).tiny))
+    return float(np.linalg.norm(d) / max(np.linalg.norm(a), floor, np.finfo(float).tiny))
 
 
 def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
               weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
-              init: Optional[np.ndarray] = None) -> MotionEstimate:
-    """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`."""
+              init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None) -> MotionEstimate:
+    """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`.
+    ``step_floor``: a twist that IRLS's relative step is measured against when the estimate is smaller
+    (refinement: the whole motion, of which a pass estimates a small correction)."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
     if kind is None:
@@ -350,7 +354,8 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         if not sol.ok:
             break
         history.append(sol.twist.copy())
-        step = _relative_step(sol.twist, twist, sol.scale)
+        floor = 0.0 if step_floor is None else float(np.linalg.norm(step_floor / sol.scale))
+        step = _relative_step(sol.twist, twist, sol.scale, floor)
         twist = sol.twist
         if it > 1 and step < tol:
             converged = True
@@ -580,7 +585,7 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", IllPosedWarning)    # a failed pass is reported by `refined`
             e = _estimate(fr, kind, max_iter, tol, max_condition, w, max_misfit,
-                          None if kind is None else np.zeros(6))
+                          None if kind is None else np.zeros(6), twist_from_pose(*T))
         if not e.ok:
             break
         new = compose(compose(H, pose_from_twist(e.twist)), H)

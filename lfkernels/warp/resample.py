@@ -19,6 +19,12 @@ def _corner(x: wp.float64, n: int):
     return b, f
 
 
+@wp.func
+def _lerp(L: wp.array(dtype=float), n: int, du: int, f: float):
+    a = L[n]
+    return a + f * (L[n + du] - a)
+
+
 @wp.kernel
 def resample(L: wp.array(dtype=float), T: int, S: int, V: int, U: int, C: int, P: wp.array(dtype=wp.float64),
              out: wp.array(dtype=float)):
@@ -46,36 +52,31 @@ def resample(L: wp.array(dtype=float), T: int, S: int, V: int, U: int, C: int, P
     bs, fs = _corner(si, S)
     bv, fv = _corner(sl, V)
     bu, fu = _corner(sk, U)
-    st = S * V * U * C
-    ss = V * U * C
+    # the upper neighbour along each axis; on a singleton axis the sample itself, with weight 0
+    su = C
     sv = U * C
+    ss = V * U * C
+    st = S * V * U * C
+    du = wp.where(U > 1, su, 0)
+    dv = wp.where(V > 1, sv, 0)
+    ds = wp.where(S > 1, ss, 0)
+    dt = wp.where(T > 1, st, 0)
     o = (((j * S + i) * V + l) * U + k) * C
     for c in range(C):
-        acc = float(0.0)
-        for corner in range(16):
-            a0 = corner & 1
-            a1 = (corner >> 1) & 1
-            a2 = (corner >> 2) & 1
-            a3 = (corner >> 3) & 1
-            if (a0 == 1 and T == 1) or (a1 == 1 and S == 1) or (a2 == 1 and V == 1) or (a3 == 1 and U == 1):
-                continue
-            w = float(1.0)
-            if a0 == 1:
-                w = w * ft
-            else:
-                w = w * (1.0 - ft)
-            if a1 == 1:
-                w = w * fs
-            else:
-                w = w * (1.0 - fs)
-            if a2 == 1:
-                w = w * fv
-            else:
-                w = w * (1.0 - fv)
-            if a3 == 1:
-                w = w * fu
-            else:
-                w = w * (1.0 - fu)
-            n = (bt + a0) * st + (bs + a1) * ss + (bv + a2) * sv + (bu + a3) * C + c
-            acc = acc + w * L[n]
-        out[o + c] = acc
+        n = bt * st + bs * ss + bv * sv + bu * su + c
+        # linear along u (two neighbouring samples), then v, s, t: the 16 corners of the reference
+        e0 = _lerp(L, n, du, fu)
+        e1 = _lerp(L, n + dv, du, fu)
+        e2 = _lerp(L, n + ds, du, fu)
+        e3 = _lerp(L, n + ds + dv, du, fu)
+        e4 = _lerp(L, n + dt, du, fu)
+        e5 = _lerp(L, n + dt + dv, du, fu)
+        e6 = _lerp(L, n + dt + ds, du, fu)
+        e7 = _lerp(L, n + dt + ds + dv, du, fu)
+        v0 = e0 + fv * (e1 - e0)
+        v1 = e2 + fv * (e3 - e2)
+        v2 = e4 + fv * (e5 - e4)
+        v3 = e6 + fv * (e7 - e6)
+        s0 = v0 + fs * (v1 - v0)
+        s1 = v2 + fs * (v3 - v2)
+        out[o + c] = s0 + ft * (s1 - s0)
