@@ -332,8 +332,8 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
               weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
               init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None) -> MotionEstimate:
     """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`.
-    ``step_floor``: a twist that IRLS's relative step is measured against when the estimate is smaller
-    (refinement: the whole motion, of which a pass estimates a small correction)."""
+    ``step_floor`` (refinement): IRLS starts at ``init`` without the multi-start, and its relative step is
+    measured against this twist (the whole motion, of which a pass estimates a small correction)."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
     if kind is None:
@@ -341,7 +341,11 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         sol = solve(ne, max_condition=max_condition)
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
     sample = _Sample(frames, weights)
-    twist, scale = _robust_start(frames, kind, prior, sample, max_condition, init)
+    if step_floor is None:
+        twist, scale = _robust_start(frames, kind, prior, sample, max_condition, init)
+    else:   # a refinement pass: the re-warped pair is at (nearly) zero motion by construction
+        frames.backend.compute_gradients(frames, used_only=True)
+        twist, scale = init, sample.scale(init)
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
@@ -552,13 +556,15 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     w = _prior(weights, frames)
     est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
     if refine and est.ok:
-        est = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit), weights)
+        est, _ = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
+                         weights)
     return est
 
 
 def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, passes: int, prep: dict,
-            solver: tuple, weights) -> MotionEstimate:
-    """Iterative refinement by symmetric re-warping of the estimate ``est`` of the pair ``A``, ``B``.
+            solver: tuple, weights) -> Tuple[MotionEstimate, Optional[tuple]]:
+    """Iterative refinement by symmetric re-warping of the estimate ``est`` of the pair ``A``, ``B``:
+    ``(refined estimate, (frames, Ê, Ĥ) of the last pass)`` (None and ``est`` itself when no pass succeeded).
 
     Each pass: ``Ĥ = half(T̂)`` (``Ĥ ∘ Ĥ = T̂``), ``A' = resample(A, Ĥ)`` (frame 0 seen from the midway camera),
     ``B' = resample(B, Ĥ⁻¹)`` (frame 1 seen from the midway camera as estimated), ``Ê = estimate(A', B')``
@@ -572,7 +578,7 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
     kind, max_iter, tol, max_condition, max_misfit = solver
     be = A.backend
     T = pose_from_twist(est.twist)
-    history, iterations, done, last = list(est.history), est.iterations, 0, est
+    history, iterations, done, last, state = list(est.history), est.iterations, 0, est, None
     for _ in range(passes):
         H = half_pose(T)
         fr = prepare_frames(be.resample(A, intrinsics, H), be.resample(B, intrinsics, invert(H)), intrinsics,
@@ -591,14 +597,27 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
         new = compose(compose(H, pose_from_twist(e.twist)), H)
         S = 1.0 / np.sqrt(np.maximum(np.diag(e.normal.M), np.finfo(float).tiny))
         step = _relative_step(twist_from_pose(*new), twist_from_pose(*T), S)
-        T, done, last = new, done + 1, e
+        T, done, last, state = new, done + 1, e, (fr, e.twist, H)
         iterations += e.iterations
         history.append(twist_from_pose(*T))
         if step < tol:
             break
     if done == 0:
-        return est
-    return replace(last, twist=twist_from_pose(*T), iterations=iterations, history=history, refined=done)
+        return est, None
+    return replace(last, twist=twist_from_pose(*T), iterations=iterations, history=history, refined=done), state
+
+
+def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
+    """A given twist as the estimate a refinement starts from (its normal equations: those of the frames)."""
+    ne = frames.backend.normal_equations(frames)
+    return MotionEstimate(twist=np.asarray(twist, np.float64), ok=True, reason="", condition=float("nan"),
+                          eigenvalues=np.full(6, np.nan), iterations=0, converged=True, history=[], _weights=None,
+                          scale=float("nan"), normal=ne, backend=frames.backend.name, robust=False)
+
+
+def _resampled(be: Backend, field: np.ndarray, intrinsics: Intrinsics, pose) -> np.ndarray:
+    """A host field (T, S, V, U, C) seen from ``pose``, resampled on ``be`` (float64 out)."""
+    return np.asarray(be.resample(be.to_device(field), intrinsics, pose).numpy(), np.float64).reshape(field.shape)
 
 
 def _prior(weights, frames: Frames) -> Optional[np.ndarray]:
@@ -625,7 +644,8 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
                   backend: Union[None, str, Backend] = None, robust: Union[bool, str] = True, filters="farid5",
                   sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
                   k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
-                  max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT) -> ChangeDetection:
+                  max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT,
+                  refine: int = 0) -> ChangeDetection:
     """Change detection from a moving light-field camera.
 
     Estimates the camera motion (unless ``twist`` is given), then the residual
@@ -641,6 +661,10 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         Absolute threshold on the view-aggregated residual magnitude (finite, ≥ 0).
     k : float
         Multiplier of the robust default threshold (finite, ≥ 0).
+    refine : int
+        Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
+        then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
+        left to explain is small — resampled back onto ``L0``'s rays, as is ``L_tau``.
 
     Returns
     -------
@@ -651,9 +675,10 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     if threshold is not None:
         threshold = opt.real("threshold", threshold, 0.0)
     k = opt.real("k", k, 0.0)
-    frames = prepare_frames(L0, L1, intrinsics, backend=backend, filters=filters, sigma=sigma, border=border,
-                            margin=margin, form=form)
-    be = frames.backend
+    refine = opt.integer("refine", refine, 0)
+    be, A, B = _pair_on(L0, L1, intrinsics, backend, form)
+    prep = dict(filters=filters, sigma=sigma, border=border, margin=margin, form=form)
+    frames = prepare_frames(A, B, intrinsics, backend=be, **prep)
     est = None
     if tw is None:
         est = _estimate(frames, kind, max_iter, tol, max_condition, None, max_misfit)
@@ -661,8 +686,21 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
             raise ValueError(f"L0, L1: cannot estimate the camera motion between them ({est.reason}); "
                              "pass twist= to use a known motion")
         tw = est.twist
-    R = be.to_numpy(frames, be.residual(frames, tw))
-    L_tau = be.gradients(frames, ("L_tau",))["L_tau"]
+    last = None
+    if refine:
+        start = est if est is not None else _given(frames, tw)
+        refined, last = _refine(start, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
+                                None)
+        tw = refined.twist
+        est = refined if est is not None else None
+    if last is None:
+        R = be.to_numpy(frames, be.residual(frames, tw))
+        L_tau = be.gradients(frames, ("L_tau",))["L_tau"]
+    else:   # the last pass's residual, on the midway camera's rays, brought back onto L0's
+        fr, E, H = last
+        back = invert(H)
+        R = _resampled(be, be.to_numpy(fr, be.residual(fr, E)), intrinsics, back)
+        L_tau = _resampled(be, np.asarray(be.gradients(fr, ("L_tau",))["L_tau"]).reshape(fr.shape), intrinsics, back)
     use = frames.use
     cm = change_mask(R, frames.margin, threshold, k)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]

@@ -69,3 +69,17 @@ def test_detect_view_shift_on_the_hci_scene_recovers_one_view_step(capsys):
     twist = np.array([float(x) for x in capsys.readouterr().out.splitlines()[2].split()])
     # a real translation of exactly one view step along +s (baseline 1)
     assert abs(twist[0] - 1.0) < 0.05 and np.all(np.abs(twist[1:3]) < 0.1)
+
+
+def test_detect_view_shift_with_refine_removes_the_large_motion_bias(capsys):
+    """One view step on the real HCI scene: the closed form comes out long, one re-warping pass within 0.2 %."""
+    folder = requires_data("lf", "hci_antinous")
+    args = ["detect", str(folder), "--view-shift", "s", "--gray", "--crop", "192:320,192:320", "--focal-px", "1462.9"]
+    twists = []
+    for extra in ([], ["--refine", "1"]):
+        assert main(args + extra) == 0
+        text = capsys.readouterr().out
+        twists.append(np.array([float(x) for x in text.splitlines()[2].split()]))
+    assert "1 re-warping pass" in text
+    assert abs(twists[0][0] - 1.0) > 0.005
+    assert abs(twists[1][0] - 1.0) < 0.002 and np.all(np.abs(twists[1][1:3]) < 0.003)

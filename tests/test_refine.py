@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from _backends import backend_params
 
-from lfkernels import estimate_motion, synth
+from lfkernels import detect_change, estimate_motion, synth
 from lfkernels.backends import get_backend
 from lfkernels.geometry import compose, half_pose, invert, pose_from_twist, so3_exp
 from lfkernels.reference.resample import resample, source_indices
@@ -64,6 +64,24 @@ def test_refine_zero_is_the_closed_form():
     a = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
     b = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=0)
     assert np.array_equal(a.twist, b.twist) and b.refined == 0
+
+
+def test_detect_change_with_refine_uses_the_refined_twist():
+    tw = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+    case = synth.make_scene("moving-object", tw, shape=(9, 9, 64, 64), seed=1)
+    est = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=1)
+    det = detect_change(case.L0, case.L1, case.intrinsics, backend="numpy", refine=1)
+    assert np.allclose(det.twist, est.twist, rtol=0, atol=1e-12) and det.estimate.refined == 1
+    assert det.residual.shape == case.L0.shape and det.L_tau.shape == case.L0.shape
+    assert np.all(np.isfinite(det.residual)) and det.mask.shape == (64, 64)
+    # the residual left after refinement is smaller than the closed form's on the static rays
+    plain = detect_change(case.L0, case.L1, case.intrinsics, backend="numpy")
+    static = (~case.change[..., None]) & plain.use
+    assert np.sqrt(np.mean(det.residual[static] ** 2)) < np.sqrt(np.mean(plain.residual[static] ** 2))
+    # a given twist is refined too (a static scene: two planes)
+    case = synth.make_scene("two-planes", tw, shape=(9, 9, 64, 64), seed=1)
+    given = detect_change(case.L0, case.L1, case.intrinsics, backend="numpy", twist=tw * 1.05, refine=2)
+    assert given.estimate is None and np.linalg.norm(given.twist - tw) < 0.2 * np.linalg.norm(0.05 * tw)
 
 
 @pytest.mark.parametrize("bad, err", [(-1, ValueError), (1.5, ValueError), ("2", TypeError), (True, TypeError)])

@@ -121,7 +121,7 @@ def cmd_detect(args) -> int:
         L0, L1 = first[:-1], first[1:]             # one view step along +t
     focal = args.focal_px if args.focal_px is not None else float(L0.shape[3])
     K = Intrinsics.rectified(args.baseline, focal, L0.shape, D=1.0)
-    res = detect_change(L0, L1, K, robust=not args.plain, backend=be, threshold=args.threshold)
+    res = detect_change(L0, L1, K, robust=not args.plain, backend=be, threshold=args.threshold, refine=args.refine)
     out = sys.stdout
     out.write(f"light field {'x'.join(map(str, L0.shape))}, baseline {args.baseline:g}, focal {focal:g} px\n")
     out.write("twist  " + "  ".join(f"{n:>8s}" for n in TWIST_NAMES) + "\n")
@@ -129,7 +129,7 @@ def cmd_detect(args) -> int:
     if res.estimate is not None:
         e = res.estimate
         out.write(f"condition {e.condition:.3g}, {e.iterations} solve(s), converged {e.converged}, "
-                  f"{e.normal.n} rays\n")
+                  f"{e.normal.n} rays" + (f", {e.refined} re-warping pass(es)" if e.refined else "") + "\n")
     _print_power_table([("robust" if not args.plain else "plain", res.power_db)], out)
     out.write(f"changed pixels: {int(res.mask.sum())} of {res.mask.size} (threshold {res.threshold:.4g})\n")
     if out_dir is not None:
@@ -201,6 +201,9 @@ def add_parsers(sub) -> None:
     t.add_argument("--gray", action="store_true", help="convert to luminance first")
     t.add_argument("--crop", default=None, metavar="V0:V1,U0:U1", help="use only this pixel window of every view")
     t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
+    t.add_argument("--refine", type=count(0), default=0, metavar="N",
+                   help="passes of symmetric re-warping after the closed form (removes the bias of motions of a "
+                   "sample or more, e.g. --view-shift; default 0)")
     t.add_argument("--threshold", type=_number(0.0), default=None,
                    help="absolute mask threshold, >= 0 (default: robust)")
     t.add_argument("--backend", default="auto", help=f"stage backend: {', '.join(_backend_choices())} "
