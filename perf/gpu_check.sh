@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The GPU run: parity tests on every backend there (Warp CUDA, OpenCL on the NVIDIA driver), then the
-# benchmark harness and the host/device split of a plain estimate on both GPU backends.
+# benchmark harness (with the PyTorch-on-CUDA baselines of the plain estimate, lfkernels/baselines.py) and the
+# host/device split of a plain estimate on both GPU backends.
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
 # Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|reliability|robust|all]
@@ -61,8 +62,10 @@ fi
 if [ "$what" != parity ]; then
   python perf/overhead.py --backend warp-cuda 2>&1 | tail -6 | tee "$out/overhead_warp.txt"
   python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
+  # with the PyTorch baselines on CUDA (eager and torch.compile, which works offline there): each checked against
+  # the NumPy reference's twist on the same pair first (that reference costs a CPU estimate per size); no OpenCV
   python -m perf --size small hci illum sweep --backends warp-cuda opencl:gpu --no-opencv --repeat 5 --quiet \
-    --out "$out/perf" 2>&1 | tail -3
+    --baselines torch-cuda torch-cuda-compile --out "$out/perf" 2>&1 | tail -3
   # the ToF / RGB-D estimator's OpenCL kernels on the GPU (synthetic VGA pair; no OpenCV there)
   python perf/tof_speed.py --backends opencl:gpu warp-cuda opencl --repeat 5 2>&1 | grep -v Warning \
     | tee "$out/tof_speed.txt"
