@@ -332,8 +332,8 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
               weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
               init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None) -> MotionEstimate:
     """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`.
-    ``step_floor`` (refinement): IRLS starts at ``init`` without the multi-start, and its relative step is
-    measured against this twist (the whole motion, of which a pass estimates a small correction)."""
+    ``step_floor`` (refinement): IRLS's relative step is measured against this twist when the estimate is
+    smaller (the whole motion, of which a pass estimates a small correction)."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
     if kind is None:
@@ -341,11 +341,7 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         sol = solve(ne, max_condition=max_condition)
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
     sample = _Sample(frames, weights)
-    if step_floor is None:
-        twist, scale = _robust_start(frames, kind, prior, sample, max_condition, init)
-    else:   # a refinement pass: the re-warped pair is at (nearly) zero motion by construction
-        frames.backend.compute_gradients(frames, used_only=True)
-        twist, scale = init, sample.scale(init)
+    twist, scale = _robust_start(frames, kind, prior, sample, max_condition, init)
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
@@ -568,8 +564,9 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
 
     Each pass: ``Ĥ = half(T̂)`` (``Ĥ ∘ Ĥ = T̂``), ``A' = resample(A, Ĥ)`` (frame 0 seen from the midway camera),
     ``B' = resample(B, Ĥ⁻¹)`` (frame 1 seen from the midway camera as estimated), ``Ê = estimate(A', B')``
-    started at zero motion, and ``T̂ ← Ĥ ∘ Ê ∘ Ĥ`` — the true ``T = Ĥ E Ĥ`` when ``B'`` is the light field
-    of a camera at ``E`` in the frame of ``A'``. Splitting the warp symmetrically gives both light fields the
+    (with the robust start of :func:`_robust_start`, zero motion among its candidates), and
+    ``T̂ ← Ĥ ∘ Ê ∘ Ĥ`` — the true ``T = Ĥ E Ĥ`` when ``B'`` is the light field of a camera at ``E`` in the
+    frame of ``A'``. Splitting the warp symmetrically gives both light fields the
     same interpolation (the same fractional offsets up to sign, so the same smoothing), which a one-sided
     warp of ``B`` alone would not: its low-pass would be read as change. Prior ``weights`` are resampled as
     frame 0. A pass that fails (``ok`` False: e.g. the warped frames no longer overlap) ends the refinement
@@ -590,8 +587,9 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
             w = _prior(resample(_prior(weights, fr), intrinsics, H), fr)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", IllPosedWarning)    # a failed pass is reported by `refined`
-            e = _estimate(fr, kind, max_iter, tol, max_condition, w, max_misfit,
-                          None if kind is None else np.zeros(6), twist_from_pose(*T))
+            # the full robust start (zero motion is one of its candidates): where the estimate being refined
+            # was captured by a moving object, a tile that sees only background still finds the way out
+            e = _estimate(fr, kind, max_iter, tol, max_condition, w, max_misfit, None, twist_from_pose(*T))
         if not e.ok:
             break
         new = compose(compose(H, pose_from_twist(e.twist)), H)
