@@ -248,6 +248,8 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     if bad:
         raise ValueError(f"--baselines: unknown baseline(s) {bad}; expected any of {', '.join(bl.BASELINES)}")
     runnable = []
+    if baselines and "estimate-plain" not in stages:
+        print("# baselines: they are plain estimates, measured only with the estimate-plain stage", file=sys.stderr)
     if "estimate-plain" in stages:
         for b in dict.fromkeys(names):
             why = bl.available(b)
@@ -417,7 +419,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--no-opencv", action="store_true", help="skip the OpenCV comparison of the gradient stage")
     from .baselines import BASELINES, DEFAULT_BASELINES, TWIST_RTOL
 
-    ap.add_argument("--baselines", nargs="+", default=list(DEFAULT_BASELINES), metavar="NAME",
+    ap.add_argument("--baselines", nargs="+", default=None, metavar="NAME",
                     help=f"plain estimates written as a user would, timed beside estimate-plain after their twist "
                     f"is checked against the NumPy reference's (relative {TWIST_RTOL:g}): any of "
                     f"{', '.join(BASELINES)} (default {' '.join(DEFAULT_BASELINES)}; unavailable ones are reported "

@@ -123,3 +123,19 @@ def test_no_baselines_leaves_them_out(tmp_path):
     recs, p = _perf(tmp_path, "--no-baselines")
     assert not [r for r in recs if r["backend"].startswith("baseline:")]
     assert "baseline" not in p.stderr and "baseline:" not in p.stdout
+
+
+def test_importing_the_harness_loads_neither_opencv_nor_torch():
+    # the GPU host has no OpenCV, and torch is optional: both are imported only by the baseline that uses them
+    code = ("import sys, lfkernels.bench, lfkernels.baselines; "
+            "print('cv2' in sys.modules, 'torch' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.split() == ["False", "False"], (p.stdout, p.stderr)
+    why = baselines.available("opencv")
+    assert why is None or "not installed" in why
+
+
+def test_baselines_without_the_plain_stage_say_so(capsys):
+    recs = bench.run(["small"], ["numpy"], ["solve"], repeat=1, opencv=False, progress=False, baselines=["opencv"])
+    assert not [r for r in recs if r["backend"].startswith("baseline:")]
+    assert "measured only with the estimate-plain stage" in capsys.readouterr().err
