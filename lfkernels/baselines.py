@@ -84,7 +84,10 @@ def device_label(name: str) -> str:
         return f"cv2 {cv2.__version__} + numpy {np.__version__}"
     import torch
 
-    dev = torch.cuda.get_device_name(0) if "cuda" in name else "cpu"
+    try:
+        dev = torch.cuda.get_device_name(0) if "cuda" in name else "cpu"
+    except Exception:  # noqa: BLE001 - a label, never a reason to stop
+        dev = "cuda ?"
     return f"torch {torch.__version__} {dev}" + (" compiled" if "compile" in name else "")
 
 

@@ -184,22 +184,31 @@ def _torch_copy_bandwidth(n_floats: int, repeat: int = 5) -> float:
     return 2.0 * a.numel() * 4 / best
 
 
-def _baseline_record(name: str, L0, L1, K, size_name: str, ref: np.ndarray, repeat: int, copy_bw) -> dict:
-    """Check baseline ``name`` against the reference twist on this pair, then time it (module docstring)."""
+def _baseline_record(name: str, L0, L1, K, size_name: str, ref: np.ndarray, repeat: int,
+                     copy_bw: Callable[[], float]) -> dict:
+    """Check baseline ``name`` against the reference twist on this pair, then time it (module docstring);
+    ``copy_bw()`` gives the roofline's copy bandwidth (called only for a baseline that passed)."""
     from . import baselines
 
     shape, n = L0.shape, L0.size
-    fn, sync = baselines.make(name, L0, L1, K)
     t0 = time.perf_counter()
-    twist = fn()
-    sync()
+    try:
+        fn, sync = baselines.make(name, L0, L1, K)
+        twist = fn()
+        sync()
+    except Exception as exc:  # noqa: BLE001 - a baseline that breaks (a compiler, a driver) is a failing row
+        twist, error = np.full(6, np.nan), f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+    else:
+        error = None
     first = time.perf_counter() - t0
     chk = baselines.check(twist, ref)
     chk["twist"] = [float(x) for x in twist]
+    if error:
+        chk["error"] = error
     label = baselines.device_label(name)
     if not chk["ok"]:
-        print(f"# baseline {name} {size_name}: FAILED the twist check (relative error {chk['rel_err']:.3g} > "
-              f"{chk['rtol']:g}); not timed", file=sys.stderr)
+        why = error or f"relative error {chk['rel_err']:.3g} > {chk['rtol']:g}"
+        print(f"# baseline {name} {size_name}: FAILED the twist check ({why}); not timed", file=sys.stderr)
         rec = {"backend": f"baseline:{name}", "device": label, "stage": "estimate-plain", "size": size_name,
                "shape": list(shape), "samples": int(n), "median_s": None, "first_call_s": first}
     else:
@@ -209,7 +218,7 @@ def _baseline_record(name: str, L0, L1, K, size_name: str, ref: np.ndarray, repe
             fn()
             sync()
             times.append(time.perf_counter() - t0)
-        rec = _record(f"baseline:{name}", None, "estimate-plain", size_name, shape, n, first, times, copy_bw)
+        rec = _record(f"baseline:{name}", None, "estimate-plain", size_name, shape, n, first, times, copy_bw())
         rec["device"] = label
     rec["check"] = chk
     return rec
@@ -299,15 +308,18 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 ref = (np.asarray(kept["ref"].twist, np.float64) if "ref" in kept
                        else bl.reference_twist(L0, L1, K))
                 bar.update()
-                cpu_bw = cuda_bw = None
+                bws: dict = {}
+
+                def copy_bw(device):   # measured once per size and device, by the first baseline timed there
+                    if device not in bws:
+                        bws[device] = (_torch_copy_bandwidth(COPY_FLOATS) if device == "cuda"
+                                       else get_backend("numpy").copy_bandwidth(COPY_FLOATS))
+                    return bws[device]
+
                 for b in runnable:
                     bar.set_postfix_str(f"baseline {b} {size_name}")
-                    if "cuda" in b:
-                        cuda_bw = cuda_bw or _torch_copy_bandwidth(COPY_FLOATS)
-                    else:
-                        cpu_bw = cpu_bw or get_backend("numpy").copy_bandwidth(COPY_FLOATS)
-                    records.append(_baseline_record(b, L0, L1, K, size_name, ref, repeat,
-                                                    cuda_bw if "cuda" in b else cpu_bw))
+                    dev = "cuda" if "cuda" in b else "cpu"
+                    records.append(_baseline_record(b, L0, L1, K, size_name, ref, repeat, lambda d=dev: copy_bw(d)))
                     bar.update()
     return records
 
@@ -357,9 +369,9 @@ def markdown(records: List[dict]) -> str:
     for r in records:
         if r.get("median_s") is None:   # a baseline that failed its twist check: not timed
             c = r["check"]
+            why = c.get("error") or f"relative error {c['rel_err']:.3g} > {c['rtol']:g}"
             lines.append(f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {r['stage']} | "
-                         f"FAILED the twist check: relative error {c['rel_err']:.3g} > {c['rtol']:g}, not timed "
-                         "| | | | | | |")
+                         f"FAILED the twist check ({why.replace('|', '/')}), not timed | | | | | | |")
             continue
         pairs = f"{r['pairs_per_s']:.2f}" if r["pairs_per_s"] else ""
         roof = f"{100 * r['roofline_fraction']:.1f}" if r["roofline_fraction"] is not None else ""

@@ -71,20 +71,26 @@ def test_the_bench_pair_checks_before_timing_and_records_a_failure(monkeypatch):
     calls = []
 
     def make(name, L0, L1, K):
+        if name == "torch-cuda":
+            raise RuntimeError("no compiler here")
         good = baselines.reference_twist(L0, L1, K)
         return (lambda: calls.append(1) or (good if name == "opencv" else 1.5 * good)), (lambda: None)
 
     monkeypatch.setattr(baselines, "make", make)
     recs = bench.run(["small"], ["numpy"], ["estimate-plain"], repeat=2, opencv=False, progress=False,
-                     baselines=["opencv", "torch"])
+                     baselines=["opencv", "torch", "torch-cuda"])
     by = {r["backend"]: r for r in recs}
     assert by["baseline:opencv"]["check"]["ok"] and by["baseline:opencv"]["median_s"] > 0
     assert by["baseline:opencv"]["pairs_per_s"] > 0 and by["baseline:opencv"]["roofline_fraction"] > 0
     bad = by["baseline:torch"]
     assert not bad["check"]["ok"] and bad["median_s"] is None and bad["check"]["rel_err"] == pytest.approx(0.5)
     assert len(calls) == 1 + 2 + 1      # opencv: check + 2 repeats; torch: the check only
+    broken = by["baseline:torch-cuda"]      # an exception is a failing row too, not the harness's end
+    assert not broken["check"]["ok"] and broken["median_s"] is None
+    assert broken["check"]["error"] == "RuntimeError: no compiler here"
     md = bench.markdown(recs)
-    assert "| baseline:torch |" in md and "FAILED the twist check" in md
+    assert "| baseline:torch |" in md and "FAILED the twist check (relative error 0.5" in md
+    assert "FAILED the twist check (RuntimeError: no compiler here)" in md
 
 
 def test_unknown_baseline_is_a_usage_error(tmp_path):
