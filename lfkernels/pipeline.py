@@ -38,11 +38,16 @@ from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
 from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
-           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT"]
+           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN"]
 
 #: Default ``max_condition``: beyond it the float32 rounding of the gradients and any model error are amplified
 #: past use, and the integer datapath finds the quantised system singular (docs/reliability.md).
 MAX_CONDITION = 1e6
+#: Default ``refine_min``: a re-warping pass runs only while the estimated motion moves some used ray by at least
+#: this many samples (of its own axis). Below it the closed form is already within its first-order accuracy and a
+#: pass adds more than it removes: the views are resampled between neighbours whose content differs by the
+#: disparity (docs/refinement.md has the measured crossover).
+REFINE_MIN = 1.0
 #: Default ``max_misfit``: refuse an estimate whose inlier residual is this fraction of what two unrelated
 #: frames would leave (:class:`FitQuality`); see docs/reliability.md for the measured separation.
 MAX_MISFIT = 0.8
@@ -488,7 +493,7 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
                     margin=None, form: str = "ray", max_iter: int = 20, tol: float = 1e-5,
                     max_condition: float = MAX_CONDITION, weights: Optional[np.ndarray] = None,
                     max_misfit: float = MAX_MISFIT, init: Optional[Sequence[float]] = None,
-                    refine: int = 0) -> MotionEstimate:
+                    refine: int = 0, refine_min: float = REFINE_MIN) -> MotionEstimate:
     """Closed-form camera ego-motion between two light fields (plenoptic flow).
 
     Parameters
@@ -537,7 +542,11 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
         At most this many passes of symmetric re-warping (:func:`_refine`): the closed form is first order
         in the motion, so a motion of a sample or more comes out biased; each pass resamples both light
         fields to the camera half way along the estimate and re-estimates what is left. Stops early when
-        a pass changes the twist by less than ``tol`` (as IRLS does). 0 (default): the closed form alone.
+        a pass changes the twist by less than ``tol`` (as IRLS does), or before a pass when the motion moves
+        no used ray by ``refine_min`` samples or more. 0 (default): the closed form alone.
+    refine_min : float
+        The least displacement (samples, largest over the used rays and the four axes) that refinement acts
+        on (``REFINE_MIN``: below it a pass adds more error than it removes; 0: always refine).
 
     Returns
     -------
@@ -546,6 +555,7 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     kind, max_iter, tol, max_condition, max_misfit = _options(robust, max_iter, tol, max_condition, max_misfit)
     init = None if init is None else opt.twist6("init", init)
     refine = opt.integer("refine", refine, 0)
+    refine_min = opt.real("refine_min", refine_min, 0.0)
     be, A, B = _pair_on(L0, L1, intrinsics, backend, form)
     prep = dict(filters=filters, sigma=sigma, border=border, margin=margin, form=form)
     frames = prepare_frames(A, B, intrinsics, backend=be, **prep)
@@ -553,12 +563,12 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
     if refine and est.ok:
         est, _ = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
-                         weights)
+                         weights, (frames.margin, refine_min))
     return est
 
 
 def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, passes: int, prep: dict,
-            solver: tuple, weights) -> Tuple[MotionEstimate, Optional[tuple]]:
+            solver: tuple, weights, gate: tuple) -> Tuple[MotionEstimate, Optional[tuple]]:
     """Iterative refinement by symmetric re-warping of the estimate ``est`` of the pair ``A``, ``B``:
     ``(refined estimate, (frames, Ê, Ĥ) of the last pass)`` (None and ``est`` itself when no pass succeeded).
 
@@ -570,13 +580,19 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
     same interpolation (the same fractional offsets up to sign, so the same smoothing), which a one-sided
     warp of ``B`` alone would not: its low-pass would be read as change. Prior ``weights`` are resampled as
     frame 0. A pass that fails (``ok`` False: e.g. the warped frames no longer overlap) ends the refinement
-    with the passes before it.
+    with the passes before it. ``gate = (margin, refine_min)``: no pass while ``T̂`` moves no used ray by
+    ``refine_min`` samples (:func:`lfkernels.reference.resample.displacement`).
     """
+    from .reference.resample import displacement
+
     kind, max_iter, tol, max_condition, max_misfit = solver
     be = A.backend
     T = pose_from_twist(est.twist)
     history, iterations, done, last, state = list(est.history), est.iterations, 0, est, None
+    margin, refine_min = gate
     for _ in range(passes):
+        if displacement(A.shape, margin, intrinsics, T) < refine_min:
+            break
         H = half_pose(T)
         fr = prepare_frames(be.resample(A, intrinsics, H), be.resample(B, intrinsics, invert(H)), intrinsics,
                             backend=be, **prep)
@@ -643,7 +659,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
                   sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
                   k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
                   max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT,
-                  refine: int = 0) -> ChangeDetection:
+                  refine: int = 0, refine_min: float = REFINE_MIN) -> ChangeDetection:
     """Change detection from a moving light-field camera.
 
     Estimates the camera motion (unless ``twist`` is given), then the residual
@@ -659,7 +675,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         Absolute threshold on the view-aggregated residual magnitude (finite, ≥ 0).
     k : float
         Multiplier of the robust default threshold (finite, ≥ 0).
-    refine : int
+    refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
         left to explain is small — resampled back onto ``L0``'s rays, as is ``L_tau``.
@@ -674,6 +690,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         threshold = opt.real("threshold", threshold, 0.0)
     k = opt.real("k", k, 0.0)
     refine = opt.integer("refine", refine, 0)
+    refine_min = opt.real("refine_min", refine_min, 0.0)
     be, A, B = _pair_on(L0, L1, intrinsics, backend, form)
     prep = dict(filters=filters, sigma=sigma, border=border, margin=margin, form=form)
     frames = prepare_frames(A, B, intrinsics, backend=be, **prep)
@@ -688,7 +705,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     if refine:
         start = est if est is not None else _given(frames, tw)
         refined, last = _refine(start, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
-                                None)
+                                None, (frames.margin, refine_min))
         tw = refined.twist
         est = refined if est is not None else None
     if last is None:

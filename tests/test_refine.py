@@ -9,7 +9,7 @@ from _backends import backend_params
 from lfkernels import detect_change, estimate_motion, synth
 from lfkernels.backends import get_backend
 from lfkernels.geometry import compose, half_pose, invert, pose_from_twist, so3_exp
-from lfkernels.reference.resample import resample, source_indices
+from lfkernels.reference.resample import displacement, resample, source_indices
 
 KERNEL_BACKENDS = backend_params("lf", "kernel")
 
@@ -58,6 +58,30 @@ def test_refine_removes_the_large_motion_bias():
     assert np.allclose(e2.history[-1], e2.twist)
 
 
+def test_displacement_is_the_largest_index_shift_of_a_used_ray():
+    tw = np.array([0.004, -0.003, 0.006, 0.004, -0.006, 0.004])
+    case = synth.make_scene("plane", tw, shape=(7, 5, 40, 48), supersample=1)
+    P = pose_from_twist(tw)
+    idx = source_indices(case.L0.shape, case.intrinsics, P)
+    grid = np.meshgrid(*(np.arange(n) for n in case.L0.shape[:4]), indexing="ij")
+    inner = (slice(2, -2), slice(1, -1), slice(3, -3), slice(2, -2))
+    brute = max(float(np.abs(a - b)[inner].max()) for a, b in zip(idx, grid))
+    got = displacement(case.L0.shape, (2, 1, 3, 2), case.intrinsics, P)
+    assert got == pytest.approx(brute, rel=1e-3)
+
+
+def test_refine_leaves_small_motions_to_the_closed_form():
+    """Below refine_min samples a pass would add more than it removes: none runs unless forced."""
+    tw = np.array([0.002, -0.001, 0.003, 0.002, -0.003, 0.002])
+    case = synth.make_scene("two-planes", tw, shape=(9, 9, 48, 48), seed=1)
+    assert displacement(case.L0.shape, (2, 2, 2, 2), case.intrinsics, pose_from_twist(tw)) < 1.0
+    a = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
+    b = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=2)
+    c = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=1, refine_min=0)
+    assert b.refined == 0 and np.array_equal(a.twist, b.twist)
+    assert c.refined == 1
+
+
 def test_refine_zero_is_the_closed_form():
     tw = np.array([0.004, -0.002, 0.0, 0.001, 0.0, 0.0])
     case = synth.make_scene("plane", tw, shape=(5, 5, 32, 32), seed=2)
@@ -89,6 +113,8 @@ def test_refine_is_checked(bad, err):
     case = synth.make_scene("plane", np.zeros(6), shape=(5, 5, 16, 16), seed=0)
     with pytest.raises(err, match="refine"):
         estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=bad)
+    with pytest.raises(ValueError, match="refine_min"):
+        detect_change(case.L0, case.L1, case.intrinsics, backend="numpy", refine=1, refine_min=-1.0)
 
 
 @pytest.mark.parametrize("name", KERNEL_BACKENDS)

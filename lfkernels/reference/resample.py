@@ -28,7 +28,7 @@ import numpy as np
 from ..geometry import Pose
 from ..lightfield import Intrinsics
 
-__all__ = ["warp_matrices", "check_pose", "source_indices", "resample"]
+__all__ = ["warp_matrices", "check_pose", "source_indices", "displacement", "resample"]
 
 
 def warp_matrices(intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -75,6 +75,24 @@ def source_indices(shape, intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarra
     i1, j1, k1, l1 = (np.broadcast_to(Hi[r, 4] + sum(Hi[r, c] * y[c] for c in range(4)), (T, S, V, U))
                       for r in range(4))
     return j1, i1, l1, k1
+
+
+def displacement(shape, margin, intrinsics: Intrinsics, pose: Pose) -> float:
+    """The largest displacement, in samples of its own axis, that ``pose`` gives a used ray (those inside
+    ``margin``): ``max |source index - index|`` over the four axes, at the corners, edge midpoints and
+    centre of the used box (3 points per axis; the map is smooth, nearly affine over a light field)."""
+    T, S, V, U = (int(n) for n in tuple(shape)[:4])
+    check_pose(shape, intrinsics, pose)
+    Mo, Md, Hi = warp_matrices(intrinsics, pose)
+    pts = [np.unique(np.array([m, (n - 1) / 2, n - 1 - m], float).clip(0, n - 1))
+           for n, m in zip((T, S, V, U), margin)]
+    j, i, l, k = np.meshgrid(*pts, indexing="ij")
+    x = np.stack([i, j, k, l, np.ones_like(i)], axis=-1)
+    o, d = x @ Mo.T, x @ Md.T
+    lam = -o[..., 2] / d[..., 2]
+    y = np.stack([o[..., 0] + lam * d[..., 0], o[..., 1] + lam * d[..., 1], intrinsics.D * d[..., 0] / d[..., 2],
+                  intrinsics.D * d[..., 1] / d[..., 2], np.ones_like(lam)], axis=-1)
+    return float(np.max(np.abs(y @ Hi.T - x[..., :4])))
 
 
 def resample(L, intrinsics: Intrinsics, pose: Pose) -> np.ndarray:
