@@ -121,7 +121,9 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
             secs["robust, prior start"] += time.perf_counter() - t0
             est_twists["robust, prior start"].append(est_p.twist)
             t0 = time.perf_counter()
-            est_r = estimate_motion(L0, L1, seq.intrinsics, backend=be, refine=1 if quick else 2)
+            # forced (refine_min=0): these motions are below the default gate, and the experiment shows what a
+            # pass does to them (docs/refinement.md)
+            est_r = estimate_motion(L0, L1, seq.intrinsics, backend=be, refine=1 if quick else 2, refine_min=0)
             secs["robust+refine"] += time.perf_counter() - t0
             est_twists["robust+refine"].append(est_r.twist)
         tw_true = np.array(seq.twists)
