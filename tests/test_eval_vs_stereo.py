@@ -12,7 +12,7 @@ pytest.importorskip("matplotlib")
 
 from lfkernels import eval as ev  # noqa: E402
 from lfkernels.eval import vs_stereo  # noqa: E402
-from lfkernels.eval._scoring import roc_auc, roc_curve  # noqa: E402
+from lfkernels.metrics import roc_auc, roc_curve  # noqa: E402
 
 
 def test_roc_auc_known_values():

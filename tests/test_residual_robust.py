@@ -104,10 +104,19 @@ def test_precision_recall_and_best_f1():
 
     truth = np.array([1, 1, 0, 0, 0], bool)
     m = precision_recall(np.array([1, 0, 1, 0, 0], bool), truth)
-    assert m == pytest.approx({"precision": 0.5, "recall": 0.5, "f1": 0.5})
+    assert m == pytest.approx({"precision": 0.5, "recall": 0.5, "f1": 0.5, "iou": 1 / 3})   # TP 1, FP 1, FN 1
     assert np.isnan(precision_recall(np.zeros(5, bool), truth)["precision"])
     b = best_f1(np.array([0.9, 0.8, 0.1, 0.2, 0.0]), truth)
-    assert b["f1"] == 1.0 and 0.2 <= b["threshold"] < 0.8
+    assert b["f1"] == 1.0 and b["iou"] == 1.0 and 0.2 <= b["threshold"] < 0.8
+
+
+def test_mask_scores_add_the_auc_of_the_score():
+    from lfkernels.metrics import mask_scores
+
+    truth = np.array([1, 1, 0, 0, 0], bool)
+    score = np.array([0.9, 0.3, 0.4, 0.1, 0.0])        # one negative above one positive: AUC 5/6
+    m = mask_scores(score > 0.35, score, truth)
+    assert m["auc"] == pytest.approx(5 / 6) and m["precision"] == 0.5 and m["iou"] == pytest.approx(1 / 3)
 
 
 def test_histogram_selection_matches_numpy_median():

@@ -22,7 +22,7 @@ DEMO_TWIST = (0.005, -0.0025, 0.0075, 0.005, -0.0075, 0.005)
 def cmd_demo(args) -> int:
     from .. import detect_change, render_components, synth
     from .._figures import additive_figure, change_figure
-    from ..metrics import best_f1, precision_recall, twist_error
+    from ..metrics import best_f1, mask_scores, roc_auc, twist_error
     from ..reference.constraint import TWIST_NAMES
     from ..reference.residual import change_mask
 
@@ -61,14 +61,15 @@ def cmd_demo(args) -> int:
             stdout.write(f"  {name:6s} {_fmt_twist(r.twist)}   {100 * twist_error(r.twist, seq.twists[k]):8.2f} %\n")
         _print_power_table([("plain least squares", plain.power_db), ("robust (IRLS, Cauchy)", robust.power_db)],
                            stdout)
-        stdout.write("  change mask vs truth                   precision  recall      F1\n")
-        rows = (("plenoptic residual |R|", precision_recall(robust.mask, truth)),
-                ("naive difference |L_tau|", precision_recall(naive.mask, truth)),
-                ("  |R|, best threshold (oracle)", best_f1(robust.score, truth)),
-                ("  |L_tau|, best threshold (oracle)", best_f1(naive.score, truth)))
+        stdout.write("  change mask vs truth                   precision  recall      F1     IoU  ROC AUC\n")
+        oracle = lambda score: {**best_f1(score, truth), "auc": roc_auc(score, truth)}  # noqa: E731
+        rows = (("plenoptic residual |R|", mask_scores(robust.mask, robust.score, truth)),
+                ("naive difference |L_tau|", mask_scores(naive.mask, naive.score, truth)),
+                ("  |R|, best threshold (oracle)", oracle(robust.score)),
+                ("  |L_tau|, best threshold (oracle)", oracle(naive.score)))
         for name, m in rows:
             p = "-" if m["precision"] != m["precision"] else f"{m['precision']:.3f}"
-            stdout.write(f"  {name:37s} {p:>9s} {m['recall']:7.3f} {m['f1']:7.3f}\n")
+            stdout.write(f"  {name:37s} {p:>9s} {m['recall']:7.3f} {m['f1']:7.3f} {m['iou']:7.3f} {m['auc']:8.3f}\n")
         stdout.write("\n")
         if not args.no_figures:
             L0, L1 = seq.frames[k], seq.frames[k + 1]

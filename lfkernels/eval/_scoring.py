@@ -8,17 +8,20 @@ same pixels: those with full filter support (``margin``), so no detector gains f
   changed pixel ⁺ and an unchanged pixel ⁻ — the Mann–Whitney statistic, computed from mid-ranks.
   0.5 = chance, 1 = perfect separation. Undefined (NaN) without both classes.
 * Best F1 (oracle threshold): :func:`lfkernels.metrics.best_f1`.
+
+``roc_auc`` and ``roc_curve`` live in :mod:`lfkernels.metrics` (the demo reports them too).
 """
 
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Sequence
 
 import numpy as np
 
 from ..backend import Backend
 from ..backends import get_backend
 from ..lightfield import Intrinsics
+from ..metrics import roc_auc, roc_curve
 from ..synth import Scene, trace
 
 __all__ = ["resolve_backend", "inner", "roc_auc", "roc_curve", "apparent_motion_px"]
@@ -39,51 +42,6 @@ def inner(x: np.ndarray, margin: Sequence[int]) -> np.ndarray:
     V, U = x.shape[:2]
     mv, mu = int(margin[2]), int(margin[3])
     return np.asarray(x[mv:V - mv, mu:U - mu]).ravel()
-
-
-def _midranks(x: np.ndarray) -> np.ndarray:
-    # Ties get the mean of the ranks they span (1-based), so equal scores count ½ in the AUC.
-    order = np.argsort(x, kind="mergesort")
-    xs = x[order]
-    _, start, counts = np.unique(xs, return_index=True, return_counts=True)
-    mid = start + (counts + 1) / 2.0
-    ranks = np.empty(x.size)
-    ranks[order] = np.repeat(mid, counts)
-    return ranks
-
-
-def roc_auc(score: np.ndarray, truth: np.ndarray) -> float:
-    """ROC area under the curve of ``score`` (higher = more likely changed) against the bool ``truth``.
-
-    ``AUC = (Σ rank(score⁺) - n⁺(n⁺+1)/2) / (n⁺ n⁻)`` with mid-ranks; NaN when a class is empty.
-    """
-    s = np.asarray(score, np.float64).ravel()
-    t = np.asarray(truth, bool).ravel()
-    if s.shape != t.shape:
-        raise ValueError(f"score and truth: sizes differ, {s.size} vs {t.size}")
-    if not np.all(np.isfinite(s)):
-        raise ValueError("score: contains non-finite values")
-    n_pos = int(t.sum())
-    n_neg = t.size - n_pos
-    if n_pos == 0 or n_neg == 0:
-        return float("nan")
-    r = _midranks(s)
-    return float((r[t].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
-
-
-def roc_curve(score: np.ndarray, truth: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """False- and true-positive rates ``(FPR, TPR)`` of ``score > thr`` for every distinct threshold,
-    from (0, 0) to (1, 1): ``FPR = FP / n⁻``, ``TPR = TP / n⁺``."""
-    s = np.asarray(score, np.float64).ravel()
-    t = np.asarray(truth, bool).ravel()
-    order = np.argsort(-s, kind="mergesort")
-    s, t = s[order], t[order]
-    # Cut only between distinct scores: tied pixels enter together (a diagonal segment, as the AUC counts them).
-    cut = np.r_[np.nonzero(np.diff(s))[0], s.size - 1]
-    tp = np.cumsum(t)[cut]
-    fp = np.cumsum(~t)[cut]
-    n_pos, n_neg = max(int(t.sum()), 1), max(int((~t).sum()), 1)
-    return np.r_[0.0, fp / n_neg], np.r_[0.0, tp / n_pos]
 
 
 def apparent_motion_px(scene: Scene, intrinsics: Intrinsics, shape, pose, time: float = 1.0,
