@@ -38,7 +38,7 @@ from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
 from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
-           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN"]
+           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN", "MASK_METHODS", "mask_support"]
 
 #: Default ``max_condition``: beyond it the float32 rounding of the gradients and any model error are amplified
 #: past use, and the integer datapath finds the quantised system singular (docs/reliability.md).
@@ -165,7 +165,7 @@ class ChangeDetection:
     L_tau : ndarray, same shape as L0
         The prefiltered naive difference.
     mask : ndarray (V, U) bool
-        Pixels whose view-aggregated residual exceeds ``threshold``.
+        Pixels whose view-aggregated residual exceeds ``threshold``, eroded by ``support``.
     score : ndarray (V, U)
         The view-aggregated residual: median over the used views of the per-ray magnitude.
     threshold : float
@@ -177,6 +177,9 @@ class ChangeDetection:
         Rays with full filter support: those aggregated into ``mask``, ``score`` and ``power_db``.
     margin : (m_t, m_s, m_v, m_u)
         Samples without full filter support at each end of each axis.
+    support : (r_v, r_u)
+        The radii the mask was eroded by (``method="support"``: the filters' along v and u; (0, 0) for
+        ``"linear"``); pass them to :func:`lfkernels.reference.residual.change_mask` to score another map alike.
     """
 
     twist: np.ndarray
@@ -189,6 +192,7 @@ class ChangeDetection:
     estimate: Optional[MotionEstimate]
     use: np.ndarray
     margin: Tuple[int, int, int, int]
+    support: Tuple[int, int] = (0, 0)
 
     def static_view(self, L0: np.ndarray) -> np.ndarray:
         """Additive rendering of the virtually static camera: ``L̃(τ1) = L(τ0) + R``."""
@@ -621,6 +625,15 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
     return replace(last, twist=twist_from_pose(*T), iterations=iterations, history=history, refined=done), state
 
 
+#: The change mask's decision rules (:func:`detect_change`'s ``method``).
+MASK_METHODS = ("support", "linear")
+
+
+def mask_support(bank: FilterBank, method: str) -> Tuple[int, int]:
+    """The (v, u) radii the mask of ``method`` is eroded by: the filters' along v and u, or none (``"linear"``)."""
+    return (bank["v"].radius, bank["u"].radius) if method == "support" else (0, 0)
+
+
 def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
     """A given twist as the estimate a refinement starts from (its normal equations: those of the frames)."""
     ne = frames.backend.normal_equations(frames)
@@ -659,7 +672,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
                   sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
                   k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
                   max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT,
-                  refine: int = 0, refine_min: float = REFINE_MIN) -> ChangeDetection:
+                  refine: int = 0, refine_min: float = REFINE_MIN, method: str = "support") -> ChangeDetection:
     """Change detection from a moving light-field camera.
 
     Estimates the camera motion (unless ``twist`` is given), then the residual
@@ -675,6 +688,11 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         Absolute threshold on the view-aggregated residual magnitude (finite, ≥ 0).
     k : float
         Multiplier of the robust default threshold (finite, ≥ 0).
+    method : {"support", "linear"}
+        The mask's decision rule: ``"linear"`` thresholds the view-aggregated residual (the paper's rule);
+        ``"support"`` (default) then erodes the mask by the gradient filter's (v, u) support, which removes
+        the rim the filters add round a changed region and the thin streaks of occlusion edges
+        (:func:`lfkernels.reference.residual.change_mask`).
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
@@ -691,6 +709,7 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     k = opt.real("k", k, 0.0)
     refine = opt.integer("refine", refine, 0)
     refine_min = opt.real("refine_min", refine_min, 0.0)
+    method = opt.choice("method", method, MASK_METHODS)
     be, A, B = _pair_on(L0, L1, intrinsics, backend, form)
     prep = dict(filters=filters, sigma=sigma, border=border, margin=margin, form=form)
     frames = prepare_frames(A, B, intrinsics, backend=be, **prep)
@@ -717,9 +736,10 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         R = _resampled(be, be.to_numpy(fr, be.residual(fr, E)), intrinsics, back)
         L_tau = _resampled(be, np.asarray(be.gradients(fr, ("L_tau",))["L_tau"]).reshape(fr.shape), intrinsics, back)
     use = frames.use
-    cm = change_mask(R, frames.margin, threshold, k)
+    support = mask_support(_bank(filters, sigma), method)
+    cm = change_mask(R, frames.margin, threshold, k, support)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]
     return ChangeDetection(twist=tw, residual=R.reshape(shape_out), L_tau=np.asarray(L_tau).reshape(shape_out),
                            mask=cm.mask, score=cm.score, threshold=cm.threshold,
                            power_db=power_db(L_tau, R, np.broadcast_to(use, R.shape)), estimate=est, use=use,
-                           margin=frames.margin)
+                           margin=frames.margin, support=support)

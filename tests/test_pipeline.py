@@ -197,3 +197,23 @@ def test_init_starts_irls_from_a_prior_motion():
         assert np.linalg.norm(est.twist - ref.twist) < 1e-3 * np.linalg.norm(ref.twist)
     with pytest.raises(ValueError, match="init: expected 6 finite numbers"):
         estimate_motion(case.L0, case.L1, case.intrinsics, init=[0.0] * 5)
+
+
+def test_default_mask_erodes_the_filter_rim():
+    """The demo's scene: the support rule beats the threshold alone (the paper's rule, method="linear")."""
+    from lfkernels.cli._lightfield import DEMO_TWIST
+    from lfkernels.metrics import precision_recall
+
+    seq = synth.render_sequence("moving-object", 2, shape=(9, 9, 96, 96), seed=0,
+                                poses=synth.constant_motion(DEMO_TWIST, 2))
+    truth = seq.change_masks[0]
+    sup = detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy")
+    lin = detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy", method="linear",
+                        twist=sup.twist)
+    assert sup.support == (2, 2) and lin.support == (0, 0)
+    assert np.array_equal(sup.score, lin.score)
+    a, b = precision_recall(sup.mask, truth), precision_recall(lin.mask, truth)
+    assert a["f1"] >= 0.9 and a["iou"] >= 0.8 and a["recall"] >= 0.95
+    assert b["f1"] < 0.7 and b["recall"] == 1.0
+    with pytest.raises(ValueError, match="method"):
+        detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy", method="median")

@@ -110,6 +110,30 @@ def test_precision_recall_and_best_f1():
     assert b["f1"] == 1.0 and b["iou"] == 1.0 and 0.2 <= b["threshold"] < 0.8
 
 
+def test_erode_keeps_pixels_whose_whole_window_is_set():
+    from lfkernels.reference.residual import erode
+
+    m = np.zeros((9, 11), bool)
+    m[2:7, 3:10] = True                                  # a 5×7 block
+    e = erode(m, (2, 1))
+    assert e.sum() == 1 * 5 and e[4, 4:9].all()          # rows 4 only (5 - 4), columns 4..8 (7 - 2)
+    assert np.array_equal(erode(m, (0, 0)), m)
+    edge = np.ones((4, 4), bool)
+    assert not erode(edge, (1, 1))[0].any()              # beyond the image counts as unset
+
+
+def test_change_mask_support_erodes_the_rim():
+    from lfkernels.reference.residual import change_mask
+
+    R = np.zeros((3, 3, 20, 20, 1))
+    R[:, :, 5:15, 5:15] = 1.0                            # a changed block ...
+    R[:, :, 2, :] = 1.0                                  # ... and a one-pixel streak
+    lin = change_mask(R, threshold=0.5)
+    sup = change_mask(R, threshold=0.5, support=(2, 2))
+    assert lin.mask[2].all() and not sup.mask[2].any()
+    assert sup.mask.sum() == 6 * 6 and sup.mask[7:13, 7:13].all()
+
+
 def test_mask_scores_add_the_auc_of_the_score():
     from lfkernels.metrics import mask_scores
 

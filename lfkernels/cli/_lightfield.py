@@ -46,7 +46,7 @@ def cmd_demo(args) -> int:
             bar.set_postfix_str(f"pair {k + 1}: robust")
             robust = detect_change(L0, L1, seq.intrinsics, robust=True, backend=be)
             bar.update()
-            naive = change_mask(robust.L_tau.reshape(L0.shape), robust.margin)
+            naive = change_mask(robust.L_tau.reshape(L0.shape), robust.margin, support=robust.support)
             results.append((plain, robust, naive))
     stdout.write(f"lfkernels {__version__} demo: scene 'moving-object', {args.frames} frames of "
                  f"{'x'.join(map(str, shape))}{'x3' if args.channels == 3 else ''}, backend {args.backend} "
@@ -122,7 +122,8 @@ def cmd_detect(args) -> int:
         L0, L1 = first[:-1], first[1:]             # one view step along +t
     focal = args.focal_px if args.focal_px is not None else float(L0.shape[3])
     K = Intrinsics.rectified(args.baseline, focal, L0.shape, D=1.0)
-    res = detect_change(L0, L1, K, robust=not args.plain, backend=be, threshold=args.threshold, refine=args.refine)
+    res = detect_change(L0, L1, K, robust=not args.plain, backend=be, threshold=args.threshold, refine=args.refine,
+                        method=args.method)
     out = sys.stdout
     out.write(f"light field {'x'.join(map(str, L0.shape))}, baseline {args.baseline:g}, focal {focal:g} px\n")
     out.write("twist  " + "  ".join(f"{n:>8s}" for n in TWIST_NAMES) + "\n")
@@ -135,7 +136,7 @@ def cmd_detect(args) -> int:
     out.write(f"changed pixels: {int(res.mask.sum())} of {res.mask.size} (threshold {res.threshold:.4g})\n")
     if out_dir is not None:
         d = make_out_dir(out_dir)
-        naive = change_mask(res.L_tau.reshape(L0.shape), res.margin)
+        naive = change_mask(res.L_tau.reshape(L0.shape), res.margin, support=res.support)
         change_figure(d / "change.png", L0, res.L_tau, res.residual, res.mask, naive.mask,
                       title="lfkernels detect")
         np.save(d / "mask.npy", res.mask)
@@ -202,6 +203,9 @@ def add_parsers(sub) -> None:
     t.add_argument("--gray", action="store_true", help="convert to luminance first")
     t.add_argument("--crop", default=None, metavar="V0:V1,U0:U1", help="use only this pixel window of every view")
     t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
+    t.add_argument("--method", choices=("support", "linear"), default="support",
+                   help="change mask rule: threshold then erode by the filter support (default), or the threshold "
+                   "alone (linear, the paper's)")
     t.add_argument("--refine", type=count(0), default=0, metavar="N",
                    help="passes of symmetric re-warping after the closed form (removes the bias of motions of a "
                    "sample or more, e.g. --view-shift; default 0)")

@@ -12,6 +12,12 @@
   ``median(ρ) + k · 1.4826 · MAD(ρ)`` with ``k = 10`` (over the used pixels): background residual is
   noise plus linearisation error, changed pixels are outliers of it. Pixels outside the used slab
   get ``ρ = 0`` and are never flagged.
+* The rim (``support``): the residual of a ray is nonzero wherever a changed sample lies inside its
+  filter's (v, u) support, so the thresholded mask is the changed region dilated by that support, and
+  an occlusion edge's thin streak is no wider than it. Eroding the mask by the support (a pixel stays only
+  if its whole ``(2 r_v + 1) × (2 r_u + 1)`` window is flagged) undoes the dilation and removes the
+  streaks (measured: docs/refinement.md, change masks). ``support = (0, 0)``: the threshold alone (the
+  paper's rule, and the golden vectors').
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from ..lightfield import RayCoordinates
 from .constraint import constraint_columns
 from .gradients import Gradients
 
-__all__ = ["residual", "power_db", "view_median", "change_mask", "ChangeMask", "DEFAULT_MASK_K"]
+__all__ = ["residual", "power_db", "view_median", "change_mask", "erode", "ChangeMask", "DEFAULT_MASK_K"]
 
 DEFAULT_MASK_K = 10.0
 
@@ -84,8 +90,24 @@ class ChangeMask:
     threshold: float
 
 
+def erode(mask: np.ndarray, radius: Sequence[int]) -> np.ndarray:
+    """``mask`` (V, U) eroded by a ``(2 r_v + 1) × (2 r_u + 1)`` window: ``out[v, u]`` is True when every
+    pixel of the window centred there is (pixels beyond the image count as False)."""
+    m = np.asarray(mask, bool)
+    rv, ru = (int(r) for r in radius)
+    if rv == 0 and ru == 0:
+        return m.copy()
+    V, U = m.shape
+    c = np.zeros((V + 2 * rv + 1, U + 2 * ru + 1), np.int64)       # integral image of the zero-padded mask
+    c[1 + rv:1 + rv + V, 1 + ru:1 + ru + U] = m
+    c = c.cumsum(0).cumsum(1)
+    h, w = 2 * rv + 1, 2 * ru + 1
+    win = c[h:h + V, w:w + U] - c[:V, w:w + U] - c[h:h + V, :U] + c[:V, :U]
+    return win == h * w
+
+
 def change_mask(R: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), threshold: Optional[float] = None,
-                k: float = DEFAULT_MASK_K) -> ChangeMask:
+                k: float = DEFAULT_MASK_K, support: Sequence[int] = (0, 0)) -> ChangeMask:
     """Per-pixel change mask from the view-aggregated residual (module docstring).
 
     Parameters
@@ -98,6 +120,9 @@ def change_mask(R: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), threshold: 
         Absolute threshold on the score; the robust default (median + k·MAD) when omitted.
     k : float
         Multiplier of the robust default.
+    support : 2 ints
+        ``(r_v, r_u)``: erode the thresholded mask by the filter support of these radii (module docstring);
+        ``(0, 0)``: the threshold alone.
     """
     score = view_median(R, margin)
     if threshold is None:
@@ -111,4 +136,4 @@ def change_mask(R: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), threshold: 
         threshold = float(threshold)
         if not np.isfinite(threshold) or threshold < 0:
             raise ValueError(f"threshold: expected a non-negative finite value, got {threshold}")
-    return ChangeMask(mask=score > threshold, score=score, threshold=float(threshold))
+    return ChangeMask(mask=erode(score > threshold, support), score=score, threshold=float(threshold))
