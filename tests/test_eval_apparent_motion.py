@@ -64,3 +64,6 @@ def test_real_view_shift_pairs(report):
         assert abs(tw[axis] - 1.0) < 0.05          # the +1 view step, on a 128×128 crop
         assert abs(tw[1 - axis]) < 0.03
         assert p["rows"]["robust"]["ratio"] > 10.0  # a static scene: nearly all change explained
+        # one re-warping pass removes the linear model's bias of a whole view step
+        ref = np.asarray(p["twists"]["robust+refine"])
+        assert abs(ref[axis] - 1.0) < 0.002 < abs(tw[axis] - 1.0) and p["checks"]["robust+refine"]["ok"]

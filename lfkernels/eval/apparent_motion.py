@@ -150,13 +150,17 @@ def _powers(chg, static: Optional[np.ndarray]) -> Dict[str, float]:
     return row
 
 
-def _pair_rows(L0, L1, K, be, static=None) -> Tuple[Dict[str, dict], Dict[str, np.ndarray], float]:
+def _pair_rows(L0, L1, K, be, static=None, refine: bool = False) -> Tuple[Dict[str, dict], Dict[str, np.ndarray],
+                                                                         float]:
+    """Power rows and twists of the plain and the robust estimate (and, ``refine``, the robust one with one
+    re-warping pass: the view shifts are a whole view step, beyond the linear model's range)."""
     from ..pipeline import detect_change
 
     rows, twists = {}, {}
     t0 = time.perf_counter()
-    for label, robust in (("plain", False), ("robust", True)):
-        chg = detect_change(L0, L1, K, backend=be, robust=robust)
+    runs = [("plain", False, 0), ("robust", True, 0)] + ([("robust+refine", True, 1)] if refine else [])
+    for label, robust, passes in runs:
+        chg = detect_change(L0, L1, K, backend=be, robust=robust, refine=passes)
         rows[label] = _powers(chg, static)
         twists[label] = np.asarray(chg.twist, np.float64)
     return rows, twists, time.perf_counter() - t0
@@ -225,7 +229,7 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     reals = []
     for pair in real:
         K = _rectified(pair["focal"], pair["shape"])
-        rows, twists, secs = _pair_rows(pair["L0"], pair["L1"], K, be)
+        rows, twists, secs = _pair_rows(pair["L0"], pair["L1"], K, be, refine=True)
         checks = {k: twist_check(tw, pair["truth"], pair["focal"]) for k, tw in twists.items()}
         reals.append({"name": pair["name"], "shape": list(pair["shape"]), "focal_px": pair["focal"],
                       "focal_given": pair["focal_given"], "rows": rows, "twists": twists, "truth": pair["truth"],
@@ -306,13 +310,13 @@ def _markdown(scenes, reals, means, note, quick, backend) -> str:
                   "| pair | estimator | L_τ [dB] | R [dB] | ratio [dB] | q_x | q_y | q_z | f·|ω| [px] "
                   "| target met | time [s] |", "|---|---|---:|---:|---:|---:|---:|---:|---:|:---:|---:|"]
         for it in reals:
-            for est in ("plain", "robust"):
+            for est in it["rows"]:
                 row, tw, ck = it["rows"][est], it["twists"][est], it["checks"][est]
                 lines.append(f"| {it['name']} ({'×'.join(map(str, it['shape']))}, f = {it['focal_px']:.1f} px"
                              f"{'' if it['focal_given'] else ', assumed'}) | {est} "
                              f"| {row['L_tau']:.3f} | {row['R']:.3f} "
                              f"| {row['ratio']:.3f} | {tw[0]:+.4f} | {tw[1]:+.4f} | {tw[2]:+.4f} | {ck['rot_px']:.4f} "
-                             f"| {'yes' if ck['ok'] else 'no'} | {it['seconds'] / 2:.1f} |")
+                             f"| {'yes' if ck['ok'] else 'no'} | {it['seconds'] / len(it['rows']):.1f} |")
         p, r = means["real"]["plain"], means["real"]["robust"]
         lines.append(f"| **mean** | plain / robust | {p['L_tau']:.3f} | {p['R']:.3f} / {r['R']:.3f} "
                      f"| {p['ratio']:.3f} / {r['ratio']:.3f} (ratio of means {p['ratio_of_means']:.3f} / "
