@@ -31,7 +31,8 @@ def test_quick_run(tmp_path):
     assert (tmp_path / "scene-motion.md").exists() and rep.figures[0].exists()
     rows = {r["variant"]: r for r in rep.data["rows"]}
     inc, whole = rows["incoherent"], rows["coherent whole scene"]
-    assert inc["auc"] > 0.9 and inc["recall"] > 0.8
+    # the default mask (eroded by the filter support) trades a little recall on these small movers for precision
+    assert inc["auc"] > 0.9 and inc["recall"] > 0.7 and inc["f1"] > 0.8
     assert inc["twist_error"] < 0.05                      # the small movers do not capture the estimate
     assert np.isnan(whole["auc"]) and whole["changed_fraction"] == 1.0
     # Whole-scene motion is explained as camera motion: far more power explained, little flagged.

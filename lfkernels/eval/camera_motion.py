@@ -19,7 +19,9 @@ What is computed:
   the 5-tap Farid–Simoncelli pair (9 views cannot hold a wide filter). The default ``farid5`` filters
   on every axis are shown for reference.
 * Estimate and mask: :func:`lfkernels.detect_change` (robust, Cauchy IRLS) with its default threshold
-  ``median + 10·1.4826·MAD`` of the view-median residual — what a user gets.
+  ``median + 10·1.4826·MAD`` of the view-median residual and the paper's rule, the threshold alone
+  (``method="linear"``): the experiment is the paper's curve. (The default rule also erodes the mask by the
+  filter support, which for the wide Gaussian filters here is wider than the rim it is meant to remove.)
 * Against the true change mask of the central view (pixels that see the moving object in either
   frame), over the pixels with full support of the *widest* filter (the same pixels for every σ):
   ``TP = #(flagged ∧ changed)``, ``FP = #(flagged ∧ ¬changed)``,
@@ -98,7 +100,8 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
         truth = inner(case.change_mask, common)
         for sigma in sigmas:
             label, filters, sig = _filters(sigma)
-            chg = detect_change(case.L0, case.L1, case.intrinsics, backend=be, filters=filters, sigma=sig)
+            chg = detect_change(case.L0, case.L1, case.intrinsics, backend=be, filters=filters, sigma=sig,
+                                method="linear")
             m = inner(chg.mask, common)
             tp, fp = int(np.sum(m & truth)), int(np.sum(m & ~truth))
             # A detector tuned once at the slowest camera: its threshold held fixed as the motion grows.
