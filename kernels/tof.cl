@@ -22,8 +22,8 @@
  *
  * Linearisations come in batches of K candidate poses (the robust start's candidates in one
  * launch): residuals are 2K planes of N = W·H floats, r[2k] = b_I and r[2k+1] = b_Z/σ_Z, NaN where the pixel is
- * not usable in frame 0 or its warp has no valid bilinear support (tof_hist skips NaN,
- * so the MAD is taken over the valid pixels without a compaction).
+ * not usable in frame 0 or its warp has no valid bilinear support. The MAD scales come from tof_sample:
+ * the residuals at a fixed sample of usable pixels (kernel.Problem.sample), sorted on the host.
  */
 
 #ifndef TOF_R
@@ -57,6 +57,10 @@
 #define TOF_FINITE(x) ((x) - (x) == 0.0f)
 /* an input depth sample: valid where > 0, else 0 (NaN > 0 is false) */
 #define TOF_DEPTH(z) ((z) > 0.0f ? (z) : 0.0f)
+/* tof_normal's modes (its `fused` argument) */
+#define TOF_WEIGHTED 0
+#define TOF_FUSED 1
+#define TOF_ONEPASS 2
 #define TOF_SIGMA_BUFFER 0
 #define TOF_SIGMA_Z2 1
 #define TOF_SIGMA_ONE 2
@@ -345,17 +349,26 @@ typedef struct {
 TOF_INLINE void tof_pixel(__private tof_sums *S, __global const float8 *f0, __global const float8 *f1, const int W1,
                           const int H1, const float8 cam, const float16 pose, const float8 wp, const int kind,
                           const int use_I, const int use_Z, const int fused, __global float *rI,
-                          __global float *rZ, const int x, const int y, const int n) {
+                          __global float *rZ, __global float2 *wo, __global uchar *uo, const int x, const int y,
+                          const int n) {
     const float8 p = f0[n];
     float3 X;
     float8 v;
-    /* not fused: rI is NaN where the residual pass found no valid warp — checked too, so that a last-bit
-     * disagreement between two evaluations of the warp can never bring a NaN into the sums */
-    if (p.s7 != 0.0f && (fused || TOF_FINITE(rI[n])) &&
+    /* weighted (mode 0): rI is NaN where the residual pass found no valid warp — checked too, so that a
+     * last-bit disagreement between two evaluations of the warp can never bring a NaN into the sums */
+    if (p.s7 != 0.0f && (fused != TOF_WEIGHTED || TOF_FINITE(rI[n])) &&
         tof_warp(f1, W1, H1, cam, pose, (float)x, (float)y, p.s3, &X, &v)) {
         const float bi = v.s0 - p.s0, bz = v.s3 - X.z, is = 1.0f / p.s6;
         float wI, wZ;
-        if (fused) {
+        if (fused == TOF_ONEPASS) {
+            /* the robust weights of this pass's own residuals (tof_weights' values, written when asked) */
+            float robI, robZ;
+            tof_robust(bi, bz * is, wp, kind, &robI, &robZ);
+            if (wo) { wo[n] = (float2)(robI, robZ); uo[n] = 1; }
+            S->n += 1.0f;
+            wI = robI * wp.s0 * wp.s0;
+            wZ = robZ * wp.s1 * wp.s1 * is * is;
+        } else if (fused) {
             const float rz = bz * is;
             rI[n] = bi;
             rZ[n] = rz;
@@ -383,9 +396,12 @@ TOF_INLINE void tof_pixel(__private tof_sums *S, __global const float8 *f0, __gl
             S->swZ += wZ;
             S->cZ += 1.0;
         }
-    } else if (fused) {
+    } else if (fused == TOF_FUSED) {
         rI[n] = NAN;
         rZ[n] = NAN;
+    } else if (fused == TOF_ONEPASS && wo) {
+        wo[n] = (float2)(0.0f);
+        uo[n] = 0;
     }
 }
 
@@ -394,8 +410,8 @@ TOF_INLINE void tof_pixel(__private tof_sums *S, __global const float8 *f0, __gl
 TOF_INLINE void tof_pixels8(float8 sI[30], float8 sZ[30], float8 lo[2], float8 hi[2], float8 *cnt,
                             __global const float8 *f0, __global const float8 *f1, const int W1, const int H1,
                             const float8 cam, const float16 pose, const float8 wp, const int kind, const int use_I,
-                            const int use_Z, const int fused, __global float *rI, __global float *rZ, const int xx,
-                            const float yn, const int n) {
+                            const int use_Z, const int fused, __global float *rI, __global float *rZ,
+                            __global float2 *wo, __global uchar *uo, const int xx, const float yn, const int n) {
     float8 q0[8];
     for (int l = 0; l < 8; ++l) q0[l] = f0[n + l];
     const float8 I0 = TOF_SOA(q0, s0), Ix0 = TOF_SOA(q0, s1), Iy0 = TOF_SOA(q0, s2), Z0 = TOF_SOA(q0, s3);
@@ -425,7 +441,7 @@ TOF_INLINE void tof_pixels8(float8 sI[30], float8 sZ[30], float8 lo[2], float8 h
     const float8 Zx1 = TOF_SOA(smp, s4), Zy1 = TOF_SOA(smp, s5), us1 = TOF_SOA(smp, s7);
     int8 ok = inside & (us0 != 0.0f) & (us1 != 0.0f);
     float8 r0 = (float8)(0.0f), r1 = (float8)(0.0f);
-    if (!fused) {
+    if (fused == TOF_WEIGHTED) {
         /* as tof_pixel: also require the residual of the residual pass to be finite */
         r0 = vload8(0, rI + n);
         r1 = vload8(0, rZ + n);
@@ -439,7 +455,7 @@ TOF_INLINE void tof_pixels8(float8 sI[30], float8 sZ[30], float8 lo[2], float8 h
     const float8 isg = select((float8)(0.0f), 1.0f / sg0, ok);
     const float8 bI = select((float8)(0.0f), I1 - I0, ok), bZ = select((float8)(0.0f), Z1 - Xz, ok);
     float8 wI, wZ;
-    if (fused) {
+    if (fused == TOF_FUSED) {
         const float8 rz = bZ * isg;
         vstore8(select((float8)(NAN), bI, ok), 0, rI + n);
         vstore8(select((float8)(NAN), rz, ok), 0, rZ + n);
@@ -450,8 +466,9 @@ TOF_INLINE void tof_pixels8(float8 sI[30], float8 sZ[30], float8 lo[2], float8 h
         wI = one;
         wZ = isg * isg;
     } else {
-        /* tof_robust, 8 lanes */
-        const float8 xI = select((float8)(0.0f), r0, ok) * wp.s0, xZ = select((float8)(0.0f), r1, ok) * wp.s1;
+        /* tof_robust, 8 lanes; one pass (mode 2): of this pass's own residuals */
+        const float8 xI = (fused == TOF_ONEPASS ? bI : select((float8)(0.0f), r0, ok)) * wp.s0;
+        const float8 xZ = (fused == TOF_ONEPASS ? bZ * isg : select((float8)(0.0f), r1, ok)) * wp.s1;
         const int mode = (int)wp.s3;
         const float c2 = wp.s2 * wp.s2;
         float8 robI = one, robZ = one;
@@ -464,6 +481,12 @@ TOF_INLINE void tof_pixels8(float8 sI[30], float8 sZ[30], float8 lo[2], float8 h
         }
         wI = robI * wp.s0 * wp.s0;
         wZ = robZ * wp.s1 * wp.s1 * isg * isg;
+        if (fused == TOF_ONEPASS && wo) {
+            vstore16((float16)(robI.s0, robZ.s0, robI.s1, robZ.s1, robI.s2, robZ.s2, robI.s3, robZ.s3,
+                               robI.s4, robZ.s4, robI.s5, robZ.s5, robI.s6, robZ.s6, robI.s7, robZ.s7),
+                     0, (__global float *)(wo + n));
+            vstore8(convert_uchar8(ok & (int8)(1)), 0, uo + n);
+        }
     }
     *cnt += one;
     if (use_I) tof_acc8(sI, Xx, Xy, Xz, 0.5f * (Ix0 + Ix1), 0.5f * (Iy0 + Iy1), cam, 0.0f, wI, bI, one);
@@ -474,13 +497,16 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
                          const int W1, const int H1, const float8 cam, __global const float16 *poses,
                          __global float *r, __global const float8 *wps, __global const int8 *jobs, const int kind,
                          const int use_I, const int use_Z, const int fused, __global double *partials,
-                         const int ranges_at) {
+                         const int ranges_at, __global float2 *wout, __global uchar *uout, const int write_w) {
     /* the ranges follow the partials in one buffer (one download): from double ranges_at on */
     __global float8 *ranges = (__global float8 *)(partials + ranges_at);
     /* Job j = get_global_id(1): candidate k = jobs[j].s0 over the pixels [x0, x1) × [y0, y1) =
      * jobs[j].s1234. For each channel c its 28 accumulators + Σw + n, from the rows of the warp at
      * pose k and the weights
      *   fused = 0: w_c = rob_c · (1/scale_c)² / σ_c², rob from the residuals r of a residual pass at this pose;
+     *   fused = 2 (one pass): w_c = rob_c · (1/scale_c)² / σ_c² with rob from this pass's own residuals (no
+     *              residual pass, r unread); each work-group's count of valid warps in ranges (as fused);
+     *              with write_w also the robust weights and used flags of every pixel (tof_weights' values);
      *   fused = 1: w_I = 1, w_Z = 1/σ_Z² (plain least squares, the scales applied on the host:
      *              M = M_I/s_I² + M_Z/s_Z²), and the residual planes of candidate k written here
      *              (r[2k] = b_I, r[2k+1] = b_Z/σ_Z, NaN where unused: header comment), with each
@@ -498,6 +524,9 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
     const float16 pose = poses[kc];
     const float8 wp = wps[kc];
     __global float *rI = r + 2 * kc * N, *rZ = rI + N;
+    /* one pass with write_w: candidate kc's robust weights and used flags, per pixel (a whole-image job) */
+    __global float2 *wo = write_w ? wout + kc * N : 0;
+    __global uchar *uo = write_w ? uout + kc * N : 0;
     tof_sums S;
     for (int p = 0; p < 7; ++p) { S.accI[p] = (double8)(0.0); S.accZ[p] = (double8)(0.0); }
     for (int p = 0; p < 30; ++p) { S.aI[p] = 0.0; S.aZ[p] = 0.0; }
@@ -522,14 +551,15 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
         const float yn = ((float)y - cam.s4) * cam.s6;
         for (int v8 = 0; v8 < nv; ++v8)
             tof_pixels8(sI, sZ, lo, hi, &cnt, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ,
-                        x + 8 * v8, yn, y * W0 + x + 8 * v8);
+                        wo, uo, x + 8 * v8, yn, y * W0 + x + 8 * v8);
         if (nv) {
             /* per-lane float sums of at most one image row (W/8 terms), then float64 */
             tof_flush8(sI, S.aI);
             tof_flush8(sZ, S.aZ);
         }
         for (int xx = x + 8 * nv; xx < x + seg; ++xx)
-            tof_pixel(&S, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ, xx, y, y * W0 + xx);
+            tof_pixel(&S, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ, wo, uo, xx, y,
+                      y * W0 + xx);
         t += seg;
         x = x0;
         ++y;
@@ -545,7 +575,7 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
 #else
     const int dy = step / w, dx = step % w;
     for (int t = beg; t < end; t += step) {
-        tof_pixel(&S, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ, x, y, y * W0 + x);
+        tof_pixel(&S, f0, f1, W1, H1, cam, pose, wp, kind, use_I, use_Z, fused, rI, rZ, wo, uo, x, y, y * W0 + x);
         x += dx;
         y += dy;
         if (x >= x1) { x -= w; ++y; }
@@ -573,8 +603,26 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
     barrier(CLK_LOCAL_MEM_FENCE);
     const int part = j * get_num_groups(0) + get_group_id(0);
     for (int p = lid; p < 60; p += TOF_WG) partials[part * 60 + p] = scratch[p * TOF_WG];
-    if (fused && lid == 0)
+    if (fused != TOF_WEIGHTED && lid == 0)      /* one pass: only the counts are meaningful */
         ranges[part] = (float8)(rlo[0], rhi[0], rn[0], rlo[TOF_WG], rhi[TOF_WG], rn[0], 0.0f, 0.0f);
+}
+
+__kernel void tof_sample(__global const float8 *f0, const int W0, __global const float8 *f1, const int W1,
+                         const int H1, const float8 cam, __global const float16 *poses, __global const int *idx,
+                         const int m, __global float *out) {
+    /* The residuals of candidate k = get_global_id(1) at the m usable pixels idx[0..m) of frame 0 (the scale
+     * sample, kernel.Problem.sample): out[2k·m + i] = b_I, out[(2k+1)·m + i] = b_Z/σ_Z, NaN without a valid
+     * warp (the values of the residual planes at those pixels) */
+    const int i = get_global_id(0), kc = get_global_id(1);
+    if (i >= m) return;
+    const int n = idx[i];
+    const float8 p = f0[n];
+    float3 X;
+    float8 v;
+    const bool ok = p.s7 != 0.0f && tof_warp(f1, W1, H1, cam, poses[kc], (float)(n % W0), (float)(n / W0), p.s3, &X, &v);
+    const float is = 1.0f / p.s6;
+    out[2 * kc * m + i] = ok ? v.s0 - p.s0 : NAN;
+    out[(2 * kc + 1) * m + i] = ok ? (v.s3 - X.z) * is : NAN;
 }
 
 __kernel void tof_cost(__global const float *r, const int N, __global const float4 *wps, const int kind,
@@ -616,47 +664,3 @@ __kernel void tof_weights(__global const float *r, const int kc, const int N, co
     out[n] = (float2)(robI, robZ);
     used[n] = TOF_FINITE(ri) ? 1 : 0;
 }
-
-/* The MAD scales of the residual planes: min/max and histograms over the N pixels of a plane (NaN
- * skipped). CPU (INTERLEAVE = 0): work-groups of one work-item, each a contiguous run of pixels with
- * a private histogram in local memory and plain increments; GPU: work-groups of WG with local
- * atomics, pixels interleaved. */
-inline void tof_span(const int N, int *beg, int *end, int *step) {
-    const int g = get_global_id(0), G = get_global_size(0);
-    if (INTERLEAVE) { *beg = g; *end = N; *step = G; }
-    else { const int chunk = (N + G - 1) / G; *beg = min(N, g * chunk); *end = min(N, (g + 1) * chunk); *step = 1; }
-}
-
-__kernel void tof_hist(__global const float *planes, const int N, __global const int *plane,
-                       __global const float4 *param, __global int *hist) {
-    /* Histogram h = get_global_id(1) of plane[h] (N values at planes + plane[h]·N): counts of x
-     * (param.w != 0: |x − param.z|) in TOF_NBINS bins of width 1/param.y from param.x */
-    __local int lh[TOF_NBINS];
-    const int h = get_global_id(1);
-    __global const float *x = planes + plane[h] * N;
-    const float4 pr = param[h];
-    const float lo = pr.x, inv_width = pr.y, centre = pr.z;
-    const int absdev = pr.w != 0.0f;
-    const int lid = get_local_id(0), ls = get_local_size(0);
-    for (int b = lid; b < TOF_NBINS; b += ls) lh[b] = 0;
-    barrier(CLK_LOCAL_MEM_FENCE);
-    int beg, end, step;
-    tof_span(N, &beg, &end, &step);
-    for (int n = beg; n < end; n += step) {
-        float v = x[n];
-        if (absdev) { const float d = v - centre; v = d < 0.0f ? -d : d; }
-        const float f = (v - lo) * inv_width;
-        if (f >= 0.0f && f < (float)TOF_NBINS) {
-#if INTERLEAVE
-            atomic_inc(&lh[(int)f]);
-#else
-            lh[(int)f] += 1;
-#endif
-        }
-    }
-    barrier(CLK_LOCAL_MEM_FENCE);
-    for (int b = lid; b < TOF_NBINS; b += ls)
-        if (lh[b]) atomic_add(&hist[h * TOF_NBINS + b], lh[b]);
-}
-
-

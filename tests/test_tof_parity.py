@@ -135,27 +135,68 @@ def test_linearise_scales_match_reference(dev, channels):
 
 
 @pytest.mark.parametrize("channels", ["both", "intensity", "range"])
+@pytest.mark.parametrize("dev", ["numpy"] + DEVICES)
+def test_scales_are_the_mad_of_the_fixed_sample(dev, channels, monkeypatch):
+    # The scale is the MAD over the problem's fixed sample (stages.scale_sample: the usable pixels on a lattice of
+    # every s-th raster index, s = ⌊usable / SCALE_SAMPLE⌋; those with a valid warp), not over all of them: with a
+    # sample smaller than the level's usable pixels (as at VGA) it is that sample's MAD on every backend, and
+    # differs from the MAD of every pixel. Problems made afresh: SCALE_SAMPLE is read when a problem is made.
+    import lfkernels.tof.stages as stages
+    from lfkernels.reference.robust import mad_scale
+
+    monkeypatch.setattr(stages, "SCALE_SAMPLE", 1024)
+    p = prepared("opencl" if dev == "numpy" else dev, 0.3)
+    (ref, r0, r1), (st, k0, k1) = p["numpy"], (p["numpy"] if dev == "numpy" else p["port"])
+    pr, pk = ref.problem(r0[0], r1[0], channels), st.problem(k0[0], k1[0], channels)
+    pose = plain_pose(0.3)
+    lr, lk = ref.linearise(pr, pose), st.linearise(pk, pose)
+    assert pr.n > 2 * 1024
+    step = pr.n // 1024
+    pos = np.flatnonzero(np.flatnonzero(r0[0].valid) % step == 0)
+    assert 1024 <= pos.size < 2 * 1024
+    ok = lr.ok[pos]
+    want, every = [], []
+    for b, s in zip(lr.b, lr.sigma):
+        want.append(mad_scale((b / s)[pos][ok]))
+        every.append(mad_scale((b / s)[lr.ok]))
+    got = st.scales(lk)
+    np.testing.assert_allclose(got, want, rtol=TOF_SCALE_RTOL)
+    assert all(abs(g - e) > 5 * TOF_SCALE_RTOL * e for g, e in zip(got, every))   # a different sample: ~1.1/√1024
+    if dev != "numpy":
+        np.testing.assert_array_equal(pk.sample, np.flatnonzero(r0[0].valid)[pos])
+        assert not pk.complete and lk.n_ok == lr.n_ok     # counted over every pixel, not the sample
+        np.testing.assert_allclose(st.cost(lk, want, "tukey"), ref.cost(lr, want, "tukey"), rtol=TOF_COST_REL)
+
+
 @pytest.mark.parametrize("dev", OPENCL)
-def test_linearise_scales_from_histograms_match_reference(dev, channels, monkeypatch):
-    # The OpenCL port's other way to the MAD: with HOST_SELECT at 0 the planes stay on the device and go
-    # through the histograms that planes of the finest VGA level take (the host sort is made to fail, so
-    # the test cannot pass through it). Linearised afresh: HOST_SELECT is read when linearising.
-    import lfkernels.opencl.tof as cltof
-
-    def no_host_sort(r):
-        raise AssertionError("the host sort was taken, not the device histograms")
-
-    ref, pr, lr = linearised(dev, 0.3, channels)["numpy"]
+def test_robust_step_is_one_pass(dev):
+    # OpenCL, robust problem: linearise makes only the scale sample, normal() forms residuals, weights and sums
+    # in one pass (no residual planes) and writes the weights that outputs() returns — the same as the planes'
+    # weighted pass and tof_weights give (made here on demand).
+    ref, pr, lr = linearised(dev, 0.3)["numpy"]
     st, f0, f1 = prepared(dev, 0.3)["port"]
-    monkeypatch.setattr(cltof, "HOST_SELECT", 0)
-    monkeypatch.setattr(cltof, "_mad_scales", no_host_sort)
-    pk = st.problem(f0[0], f1[0], channels)
+    pk = st.problem(f0[0], f1[0], "both")
     lk = st.linearise(pk, plain_pose(0.3))
-    assert pk.n == pr.n and lk.n_ok == lr.n_ok
-    # histogram selection resolves 6e-8 of the residual range; float32 residuals ~1e-6 relative
-    np.testing.assert_allclose(st.scales(lk), ref.scales(lr), rtol=TOF_SCALE_RTOL)
-    many = st.scales_many([lk, lk])
-    assert many[0] == many[1] == st.scales(lk)
+    sc = st.scales(lk)
+    ne = st.normal(lk, sc, "tukey")
+    assert lk.batch.r is None and lk.n_ok == lr.n_ok
+    w1, v1 = st.outputs(lk, sc, "tukey")
+    assert lk.batch.r is None
+    a = ref.normal(lr, sc, "tukey")
+    assert ne.n == a.n and np.abs(pack(ne) - pack(a)).max() <= TOF_NORMAL_REL * np.abs(pack(a)).max()
+    lk.batch.wout = None                        # outputs from the residual planes and tof_weights instead
+    w2, v2 = st.outputs(lk, sc, "tukey")
+    assert lk.batch.r is not None
+    assert np.array_equal(v1, v2) and np.array_equal(w1, w2)
+    lk.batch.counts = None
+    assert lk.n_ok == lr.n_ok                   # from the planes' ranges now
+    # the two-pass weighted sums (reading the planes) are the one pass's
+    from lfkernels.tof.kernel import unpack_sums
+
+    H, W = pk.f0.shape
+    two = st._normal_launch(pk, lk.batch.poses, lk.batch.r, st._weight_table(lk.batch, {0: sc}, "tukey"),
+                            [(0, 0, W, 0, H)], "tukey")[0][0]
+    assert np.abs(pack(unpack_sums(two)) - pack(ne)).max() <= 1e-6 * np.abs(pack(ne)).max()
 
 
 @pytest.mark.parametrize("kind", [None, "tukey", "cauchy", "huber"])

@@ -3,20 +3,21 @@ the primitives (program builds, uploads, launches, downloads) under the shared h
 :class:`lfkernels.tof.kernel.KernelToF`.
 
 Runs on the context of an :class:`~lfkernels.opencl.backend.OpenCLBackend` (PoCL on the CPU, or a
-GPU driver). One kernel, ``tof_normal``, warps frame 0's pixels into frame 1 and writes the residual
-planes with their ranges; for plain least squares it also sums both channels' rows in that pass
-(weights ``1/σ_c²``, scaled by ``1/s_c²`` on the host once the MAD ``s_c`` is known), for a robust
-step it runs again with the weights. The MAD scales come from histogram selection as in the light-
-field path (:func:`lfkernels.device.select_ranks_many`: every plane of a batch in one pass per level;
-NaN residuals — pixels without a valid warp — fall in no bin) or, for planes of at most
-:data:`HOST_SELECT` pixels, from a sort on the host. Filters of up to 7 taps (radius 3). Storage and
-per-pixel arithmetic are float32, the accumulators float64; work-group partials are added on the
-host in index order, so a result is the same from run to run on one device.
+GPU driver). One kernel, ``tof_normal``, warps frame 0's pixels into frame 1 and, per mode: for plain
+least squares writes the residual planes with their ranges and sums both channels' rows in that pass
+(weights ``1/σ_c²``, scaled by ``1/s_c²`` on the host once the MAD ``s_c`` is known); for a robust step
+forms each pixel's residual, its robust weight and the weighted sums in one pass (no residual planes; the
+weights of every pixel are written on the way, for :meth:`OpenCLToF.outputs`). The MAD scales come from
+``tof_sample``: the residuals at the problem's fixed sample of at most
+:data:`~lfkernels.reference.robust.SCALE_SAMPLE` usable pixels (:attr:`lfkernels.tof.kernel.Problem.sample`),
+downloaded and sorted on the host. Residual planes of a robust batch are made only when something needs
+them (the robust cost of an incomplete sample, the RMS fallback of a zero MAD). Filters of up to 7 taps
+(radius 3). Storage and per-pixel arithmetic are float32, the accumulators float64; work-group partials
+are added on the host in index order, so a result is the same from run to run on one device.
 
-Per level a frame is one float8 per pixel (``tof.cl``); per linearisation two residual planes stay on
-the device. What crosses to the host per step: the ranges and 60 doubles of each work-group, the
-histogram counts of the scales (or, for small planes, the planes), and nothing else until
-:meth:`OpenCLToF.outputs`.
+Per level a frame is one float8 per pixel (``tof.cl``). What crosses to the host per step: the sample's
+residuals (8 bytes a sample pixel and candidate), 60 doubles and a count of each work-group, and nothing
+else until :meth:`OpenCLToF.outputs`.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from typing import Dict, List, NamedTuple, Optional
 
 import numpy as np
 
-from ..device import NBINS, ROBUST_CODES, median_ranks, select_ranks_many
+from ..device import NBINS, ROBUST_CODES
+from ..reference.robust import robust_loss
 from ..tof.kernel import Batch, KernelToF, Level
 from ..tof.stages import SNAP_PX
 from .backend import SOURCES as LF_SOURCES
@@ -35,15 +37,6 @@ from .backend import WG, OpenCLBackend
 
 __all__ = ["OpenCLToF"]
 
-#: Histogram bins and passes of the MAD selection: 4096² ≈ 1.7e7 bins resolve 6e-8 of a residual range.
-TOF_NBINS = 4096
-TOF_LEVELS = 2
-#: Values per work-group (at least) in the histogram kernel.
-PLANE_RUN = 32768
-#: Planes of at most this many pixels get their MAD on the host, exactly, from a download of the residuals
-#: (a sort per plane): below it a histogram pass — clearing and merging TOF_NBINS bins per plane, four
-#: passes — costs more than the values it counts; at VGA the histograms win (docs/results/2026-12-14-host-costs.md).
-HOST_SELECT = 1 << 17
 #: Pixels a work-item of tof_normal takes at least, on a CPU (OpenCLToF._groups), and its work-group
 #: size there (tof.cl: TOF_WG; GPUs take the backend's WG).
 MIN_RUN = 256
@@ -59,7 +52,9 @@ _SIGMA_MODES = {"kinect": 1, "uniform": 2}
 
 #: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
 SOURCES = LF_SOURCES + ("tof.cl",)
-KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_normal", "tof_cost", "tof_weights", "tof_hist")
+KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_normal", "tof_sample", "tof_cost", "tof_weights")
+#: tof_normal's modes (tof.cl: TOF_WEIGHTED, TOF_FUSED, TOF_ONEPASS).
+WEIGHTED, FUSED, ONEPASS = 0, 1, 2
 
 
 @dataclass
@@ -82,11 +77,21 @@ class _Images(NamedTuple):
 
 @dataclass
 class _Batch(Batch):
-    minmax: Optional[np.ndarray] = None  # (K, 2, 3): lo, hi, finite count per candidate and plane
-    host_r: Optional[np.ndarray] = None  # (2K, N): host copy of r, for planes of at most HOST_SELECT pixels
+    sample: Optional[np.ndarray] = None   # (2K, m): the residuals at the problem's scale sample (tof_sample)
+    minmax: Optional[np.ndarray] = None   # (K, 2, 3): lo, hi, finite count per candidate and plane, once r exists
+    counts: Optional[np.ndarray] = None   # (K,): valid warps of each candidate counted by a one-pass normal
+    wout: Optional[tuple] = None          # (weights, used, (K, 8) parameters) written by the last one-pass normal
+    planes: Optional[object] = None       # OpenCLToF._residual_planes (a robust batch makes r only on demand)
 
     @property
     def n_ok(self) -> np.ndarray:
+        if self.minmax is not None:
+            return self.minmax[:, 0, 2]
+        if self.counts is not None and np.all(self.counts >= 0):
+            return self.counts
+        if self.prob.complete:            # the sample is every usable pixel
+            return np.count_nonzero(np.isfinite(self.sample[0::2]), axis=1).astype(np.float64)
+        self.planes(self)
         return self.minmax[:, 0, 2]
 
 
@@ -110,7 +115,7 @@ class OpenCLToF(KernelToF):
         self._check_radius(radius)
         dc = self.context
         opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
-                f"-DTOF_NBINS={TOF_NBINS}", f"-DINTERLEAVE={0 if dc.is_cpu else 1}", f"-DTOF_R={radius}",
+                f"-DINTERLEAVE={0 if dc.is_cpu else 1}", f"-DTOF_R={radius}",
                 f"-DTOF_BUILTINS={int(dc.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}"]
         return dc.program(SOURCES, opts)
 
@@ -195,93 +200,103 @@ class OpenCLToF(KernelToF):
 
     # ------------------------------------------------------------------ linearisations
     def _linearise(self, prob, poses):
-        H, W = prob.f0.shape
-        K, N = len(poses), H * W
+        K = len(poses)
         table = np.zeros((K, 16), dtype=np.float32)
         for i, (R, t) in enumerate(poses):
             table[i, :9] = np.asarray(R, np.float64).ravel()
             table[i, 9:12] = t
         pose_buf = self._put(table)
-        r = self._buf(4 * 2 * K * N)
-        # One pass: residual planes and their ranges; for a plain problem also both channels' sums.
-        # Planes that scales() sorts on the host come down with them (one synchronisation, not two).
+        batch = _Batch(prob, K, pose_buf, None, planes=self._residual_planes)
+        if not prob.robust:
+            # One pass: residual planes, their ranges and both channels' sums (weights 1/σ_c², normal() scales
+            # them); the scale sample in the same synchronisation.
+            self._residual_planes(batch, sample=True)
+        else:
+            # A robust step needs only the sample here: its one weighted pass (normal) forms the residuals
+            # itself; the planes are made if something asks for them (_residual_planes).
+            batch.sample = self._sample(prob, pose_buf, K)
+        return batch
+
+    def _sample_launch(self, prob, pose_buf, K: int):
+        """tof_sample of ``K`` poses at the problem's scale sample, enqueued: the (2K, m) host array it will fill."""
+        idx = getattr(prob, "_sample_buf", None)
+        if idx is None:
+            idx = prob._sample_buf = self._put(np.maximum(prob.sample, 0)) if prob.sample.size else self._buf(4)
+        m = int(prob.sample.size)
+        out = np.empty((2 * K, m), dtype=np.float32)
+        if m:
+            buf = self._buf(out.nbytes)
+            H1, W1 = prob.f1.shape
+            prob.f0.k["tof_sample"](self.context.queue, ((m + WG - 1) // WG * WG, K), (WG, 1), prob.f0.data,
+                                    np.int32(prob.f0.shape[1]), prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam,
+                                    pose_buf, idx, np.int32(m), buf)
+            self.cl.enqueue_copy(self.context.queue, out, buf, is_blocking=False)
+        return out
+
+    def _sample(self, prob, pose_buf, K: int) -> np.ndarray:
+        out = self._sample_launch(prob, pose_buf, K)
+        self.context.queue.finish()
+        return out
+
+    def _residual_planes(self, batch, sample: bool = False) -> None:
+        """The residual planes of ``batch`` (batch.r), their ranges (batch.minmax) and, for a plain problem, its
+        sums (batch.acc), in one pass (tof_normal fused); ``sample``: the scale sample too."""
+        prob, K = batch.prob, batch.K
+        H, W = prob.f0.shape
+        r = self._buf(4 * 2 * K * H * W)
         jobs = [(i, 0, W, 0, H) for i in range(K)]
-        host_r = np.empty((2 * K, N), dtype=np.float32) if N <= HOST_SELECT else None
-        acc, ranges = self._normal_launch(prob, pose_buf, r, np.zeros((K, 8), dtype=np.float32), jobs, None,
-                                          fused=True, host_r=host_r)
+        out = self._sample_launch(prob, batch.poses, K) if sample else None
+        acc, ranges = self._normal_launch(prob, batch.poses, r, np.zeros((K, 8), dtype=np.float32), jobs, None,
+                                          mode=FUSED)
         lo = ranges[..., [0, 3]].min(axis=1)
         hi = ranges[..., [1, 4]].max(axis=1)
         cnt = ranges[..., [2, 5]].astype(np.float64).sum(axis=1)
-        return _Batch(prob, K, pose_buf, r, acc if not prob.robust else None, minmax=np.stack([lo, hi, cnt], axis=-1),
-                      host_r=host_r)
-
-    def _small_groups(self, planes: int, N: int):
-        """Global and local size of the scale kernels over ``planes`` of ``N`` values: one-item groups on a
-        CPU (tof.cl), and no more groups per plane than runs of PLANE_RUN values — each group clears and
-        merges a whole histogram, which for the robust start's 54 small planes would cost more than
-        counting them."""
-        groups = max(1, min(self.context.groups, -(-N // PLANE_RUN)))
-        if self.context.is_cpu:
-            return (groups, planes), (1, 1)
-        return (groups * WG, planes), (WG, 1)
-
-    def _histograms(self, k, r, N: int, plane, param) -> np.ndarray:
-        """Counts (len(plane), TOF_NBINS) of the planes ``plane`` with ``param`` (lo, 1/width, centre, absdev)."""
-        gs, ls = self._small_groups(len(plane), N)
-        q = self.context.queue
-        hist = self._buf(4 * TOF_NBINS * len(plane))
-        self.cl.enqueue_fill_buffer(q, hist, np.int32(0), 0, 4 * TOF_NBINS * len(plane))
-        k["tof_hist"](q, gs, ls, r, np.int32(N), self._put(np.asarray(plane, np.int32)),
-                      self._put(np.asarray(param, np.float32)), hist)
-        return self._download(np.empty((len(plane), TOF_NBINS), dtype=np.int32), hist)
+        batch.r, batch.minmax = r, np.stack([lo, hi, cnt], axis=-1)
+        if not prob.robust:
+            batch.acc = acc
+        if sample:
+            batch.sample = out
 
     def _scales(self, batch, ks):
+        # the MAD of each plane's sample values (the problem's scale sample: kernel.Problem.sample)
+        rows = [(i, 2 * kc + c) for i, kc in enumerate(ks) for c in batch.prob.slots]
         out: List[List[float]] = [[] for _ in ks]
-        k, N = batch.prob.f0.k, batch.prob.f0.n_pixels
-        if batch.host_r is not None:          # N <= HOST_SELECT: downloaded with the linearisation
-            planes = [(i, pl) for i, kc in enumerate(ks) for _, pl in self._planes(batch.prob, kc)]
-            for (i, _), sc in zip(planes, _mad_scales(batch.host_r[[pl for _, pl in planes]])):
-                out[i].append(sc)
-            return out
-        where = []       # median problems: (index in ks, plane, count, lo, hi)
-        for i, kc in enumerate(ks):
-            for c, pl in self._planes(batch.prob, kc):
-                lo, hi, n = batch.minmax[kc, c]
-                where.append((i, pl, int(n), lo, hi))
-        todo = [w for w in where if w[2] > 0]
-
-        def count(rows, absdev, centres):
-            planes = [todo[p][1] for p, _, _ in rows]
-            param = [(a, iw, centres[p], float(absdev)) for p, a, iw in rows]
-            return self._histograms(k, batch.r, N, planes, param)
-
-        meds = select_ranks_many(lambda rows: count(rows, False, [0.0] * len(todo)),
-                                 [(median_ranks(n), lo, hi) for _, _, n, lo, hi in todo], TOF_NBINS, TOF_LEVELS)
-        med = [float(np.mean(m)) for m in meds]
-        tops = [max(hi - m, m - lo, 0.0) for (_, _, _, lo, hi), m in zip(todo, med)]
-        mads = select_ranks_many(lambda rows: count(rows, True, med),
-                                 [(median_ranks(n), 0.0, t) for (_, _, n, _, _), t in zip(todo, tops)],
-                                 TOF_NBINS, TOF_LEVELS)
-        scale = {(w[0], w[1]): 1.4826 * float(np.mean(m)) for w, m in zip(todo, mads)}
-        for i, pl, n, _, _ in where:
-            out[i].append(scale.get((i, pl), float("nan")))
+        for (i, _), sc in zip(rows, _mad_scales(batch.sample[[pl for _, pl in rows]])):
+            out[i].append(sc)
         return out
 
     def _plane(self, batch, plane):
+        if batch.r is None:
+            self._residual_planes(batch)
         N = batch.prob.f0.n_pixels
         return self._download(np.empty(N, dtype=np.float32), batch.r, src_offset=4 * N * plane)
 
     # ------------------------------------------------------------------ reductions
     def _normal_sums(self, batch, wps, jobs, kind):
-        return self._normal_launch(batch.prob, batch.poses, batch.r, wps, jobs, kind)[0]
+        if not kind:
+            if batch.r is None:
+                self._residual_planes(batch)
+            return self._normal_launch(batch.prob, batch.poses, batch.r, wps, jobs, kind)[0]
+        # Robust: one pass that forms the residuals, their weights and the sums together; over whole images
+        # (a step, the start's candidates) it also writes each candidate's weights (outputs) and counts.
+        H, W = batch.prob.f0.shape
+        whole = all(j[1:] == (0, W, 0, H) for j in jobs) and len({j[0] for j in jobs}) == len(jobs)
+        wout = (self._buf(8 * batch.K * H * W), self._buf(batch.K * H * W)) if whole else None
+        acc, ranges = self._normal_launch(batch.prob, batch.poses, self._buf(4), wps, jobs, kind, mode=ONEPASS,
+                                          wout=wout)
+        if whole:
+            counts = np.full(batch.K, -1.0) if batch.counts is None else batch.counts
+            for (kc, *_), n in zip(jobs, ranges[..., 2].astype(np.float64).sum(axis=1)):
+                counts[kc] = n
+            batch.counts, batch.wout = counts, (*wout, wps.copy())
+        return acc
 
-    def _normal_launch(self, prob, pose_buf, r, wps: np.ndarray, jobs, kind, fused: bool = False,
-                       host_r: Optional[np.ndarray] = None):
+    def _normal_launch(self, prob, pose_buf, r, wps: np.ndarray, jobs, kind, mode: int = WEIGHTED, wout=None):
         """tof_normal over ``jobs`` = [(candidate, x0, x1, y0, y1)], one launch: the 60 summed partials of
-        each job (both channels' 30, index order: deterministic) and, when fused, each work-group's
-        (min, max, count) of the residual planes it wrote, (jobs, groups, 8). ``fused`` on a robust
-        problem writes the residuals only (no rows are summed). ``host_r``: download the residual
-        planes into it too."""
+        each job (both channels' 30, index order: deterministic) and, unless ``mode`` is WEIGHTED, each
+        work-group's (min, max, count) of the residual planes it wrote (FUSED) or of its valid warps (ONEPASS,
+        count only), (jobs, groups, 8). FUSED on a robust problem writes the residuals only (no rows are
+        summed). ``wout``: ONEPASS writes each job's candidate's weights and used flags into these buffers."""
         k = prob.f0.k
         q = self.context.queue
         H, W = prob.f0.shape
@@ -291,14 +306,14 @@ class OpenCLToF(KernelToF):
         groups = self._groups(max((x1 - x0) * (y1 - y0) for _, x0, x1, y0, y1 in jobs))
         n_acc = 60 * groups * len(jobs)                  # doubles; then 8 floats of ranges per group
         block = self._buf(8 * n_acc + 32 * groups * len(jobs))
-        accumulate = not fused or not prob.robust
+        fused = mode != WEIGHTED
+        accumulate = mode != FUSED or not prob.robust
         k["tof_normal"](q, (groups * self._wg, len(jobs)), (self._wg, 1), prob.f0.data, np.int32(W),
                         np.int32(H), prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam, pose_buf, r,
                         self._put(wps), self._put(table), np.int32(ROBUST_CODES[kind] if kind else 0),
-                        np.int32(prob.use[0] and accumulate), np.int32(prob.use[1] and accumulate), np.int32(fused),
-                        block, np.int32(n_acc))
-        if fused and host_r is not None:
-            self.cl.enqueue_copy(q, host_r, r, is_blocking=False)
+                        np.int32(prob.use[0] and accumulate), np.int32(prob.use[1] and accumulate), np.int32(mode),
+                        block, np.int32(n_acc), *(wout if wout else (self._dummy(), self._dummy())),
+                        np.int32(wout is not None))
         # one download (every read waits for the queue on PoCL): the partials, and the ranges when fused
         host = self._download(np.empty(8 * n_acc + (32 * groups * len(jobs) if fused else 0), dtype=np.uint8), block)
         acc = host[:8 * n_acc].view(np.float64).reshape(len(jobs), groups, 60)
@@ -313,8 +328,29 @@ class OpenCLToF(KernelToF):
         run = MIN_RUN if self.context.is_cpu else GPU_MIN_RUN
         return max(1, min(self.context.groups, -(-npx // (self._wg * run))))
 
+    def _dummy(self):
+        d = getattr(self, "_dummy_buf", None)
+        if d is None:
+            d = self._dummy_buf = self._buf(64)
+        return d
+
     def _cost_partials(self, batch, wps, kind):
         prob = batch.prob
+        if batch.r is None and prob.complete:
+            # the sample is every usable pixel: the cost on the host from it (the robust start's candidates)
+            parts = np.zeros((batch.K, 1))
+            for kc in range(batch.K):
+                rI, rZ = batch.sample[2 * kc].astype(np.float64), batch.sample[2 * kc + 1].astype(np.float64)
+                ok = np.isfinite(rI)
+                x2 = np.zeros(int(ok.sum()))
+                if prob.use[0]:
+                    x2 += (rI[ok] * float(wps[kc, 0])) ** 2
+                if prob.use[1]:
+                    x2 += (rZ[ok] * float(wps[kc, 1])) ** 2
+                parts[kc, 0] = robust_loss(np.sqrt(x2 * float(wps[kc, 3])), 1.0, kind)
+            return parts
+        if batch.r is None:
+            self._residual_planes(batch)
         groups = self.context.groups
         parts = np.empty((batch.K, groups), dtype=np.float64)
         buf = self._buf(parts.nbytes)
@@ -326,9 +362,12 @@ class OpenCLToF(KernelToF):
     def _outputs(self, batch, k, wpar, kind):
         H, W = batch.prob.f0.shape
         N = H * W
-        if not kind and batch.host_r is not None:
-            # the used pixels are those with a finite residual (tof_weights' `used`), on the host copy
-            return None, np.isfinite(batch.host_r[2 * k]).reshape(H, W)
+        if kind and batch.wout is not None and np.array_equal(batch.wout[2][k], wpar):
+            # written by the last one-pass normal at these weight parameters
+            mask = self._download(np.empty((H, W), dtype=np.uint8), batch.wout[1], src_offset=k * N).astype(bool)
+            return self._download(np.empty((H, W, 2), dtype=np.float32), batch.wout[0], src_offset=8 * k * N), mask
+        if batch.r is None:
+            self._residual_planes(batch)
         w2, used = self._buf(8 * N), self._buf(N)
         batch.prob.f0.k["tof_weights"](self.context.queue, ((N + WG - 1) // WG * WG,), (WG,), batch.r, np.int32(k),
                                        np.int32(N), _vec(wpar, 8), np.int32(ROBUST_CODES[kind] if kind else 0), w2,

@@ -28,7 +28,7 @@ import numpy as np
 from ..reference.normal import NormalEquations, unpack
 from ..reference.robust import TUNING, robust_loss
 from .camera import scale_intrinsics
-from .stages import ToFStages, tile_rects, tiny_scale, weight_params
+from .stages import ToFStages, scale_sample, tile_rects, tiny_scale, weight_params
 
 __all__ = ["KernelToF", "Level", "Problem", "Batch", "Lin", "by_batch", "unpack_sums"]
 
@@ -75,6 +75,17 @@ class Problem:
     n: int                          # usable pixels of f0
     use: Tuple[bool, bool]          # intensity, range
     robust: bool                    # ToFStages.problem's hint: False = every normal() is plain least squares
+    sample: np.ndarray = None       # pixel indices (raster order, int32) of the scale sample (stages.scale_sample)
+
+    def __post_init__(self):
+        if self.sample is None:
+            idx = np.flatnonzero(self.f0.usable)
+            self.sample = idx[scale_sample(idx)].astype(np.int32)
+
+    @property
+    def complete(self) -> bool:
+        """Whether the scale sample is every usable pixel."""
+        return self.sample.size == self.n
 
     @property
     def slots(self) -> List[int]:

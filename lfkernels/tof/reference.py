@@ -19,7 +19,7 @@ from ..reference.robust import mad_scale, robust_loss, robust_weights
 from ._image import bilinear, downsample_depth, downsample_intensity, image_gradients, window_all, window_spread
 from .camera import backproject, project, scale_intrinsics
 from .rows import constraint_rows
-from .stages import ToFStages, _channel_slots, model_sigma, snap
+from .stages import ToFStages, _channel_slots, model_sigma, scale_sample, snap
 
 __all__ = ["NumpyToF"]
 
@@ -106,6 +106,8 @@ class _Problem:
         self.I0 = f0.I.ravel()[self.idx]
         self.sZ0 = f0.sigma_Z.ravel()[self.idx]
         self.stack1 = f1.stack()
+        # the fixed sample of the MAD scales (stages.ToFStages.scales): positions among the usable pixels
+        self.sample = scale_sample(self.idx)
 
     @property
     def n(self) -> int:
@@ -139,10 +141,15 @@ class _Problem:
 
 
 def _scales(lin: _Linearisation) -> List[float]:
+    # On the problem's fixed sample of usable pixels (stages.scale_sample; every one on small levels), those
+    # of them with a valid warp.
+    pos = lin.prob.sample
+    ok = lin.ok[pos]
     out = []
     for b, s in zip(lin.b, lin.sigma):
-        use = lin.ok & np.isfinite(s)
-        sc = mad_scale(b / np.where(use, s, 1.0), use) if np.any(use) else float("nan")
+        bs, ss = b[pos], s[pos]
+        use = ok & np.isfinite(ss)
+        sc = mad_scale(bs / np.where(use, ss, 1.0), use) if np.any(use) else float("nan")
         out.append(sc)
     return out
 

@@ -12,7 +12,9 @@ data (NumPy arrays in :mod:`lfkernels.tof.reference`, device buffers in :mod:`lf
 * :meth:`ToFStages.problem` — the usable pixels of frame 0 at one level, and frame 1 to warp into.
 * :meth:`ToFStages.linearise` — at a pose: warp, bilinear samples of frame 1, the residuals
   ``b_I = I₁(x') − I₀(x)``, ``b_Z = Z₁(x') − X'_z`` (and the rows, where a backend keeps them).
-* :meth:`ToFStages.scales` — per channel ``1.4826·MAD(b_c/σ_c)`` over the pixels with a valid warp.
+* :meth:`ToFStages.scales` — per channel ``1.4826·MAD(b_c/σ_c)`` over the pixels with a valid warp among a
+  fixed regular sample of the problem's usable pixels (:func:`lfkernels.reference.robust.sample_positions`
+  of :data:`~lfkernels.reference.robust.SCALE_SAMPLE` in raster order: every one on small levels).
 * :meth:`ToFStages.normal` — the 28 accumulators (+ n, Σw) of both channels, weighted
   ``w_robust/(scale_c σ_c)²`` (:func:`lfkernels.tof.reference._weights`), whole or per tile of the image.
 * :meth:`ToFStages.cost` — the robust cost of a linearisation at fixed scales.
@@ -34,7 +36,7 @@ import numpy as np
 from ..reference.filters import FilterPair
 from ..reference.normal import NormalEquations
 
-__all__ = ["ToFStages", "SNAP_PX", "snap", "tile_rects", "tiny_scale", "weight_params", "model_sigma"]
+__all__ = ["ToFStages", "SNAP_PX", "SCALE_SAMPLE", "scale_sample", "snap", "tile_rects", "tiny_scale", "weight_params", "model_sigma"]
 
 #: Warped coordinates within this many pixels of an integer are taken as that integer. At zero
 #: motion (the first step, and the one-shot solve) every pixel maps onto a pixel centre, and which
@@ -42,6 +44,25 @@ __all__ = ["ToFStages", "SNAP_PX", "snap", "tile_rects", "tiny_scale", "weight_p
 #: last bit of the projection: float64 here and float32 in the kernels put ~5 % of the pixels next
 #: to invalid depth on different sides. Snapping moves ≤ 1e-3 px.
 SNAP_PX = 1e-3
+
+
+#: A problem's MAD scales are taken from a fixed sample of about this many of its usable pixels (at least
+#: this many, at most twice; every one on levels with fewer than twice as many): :func:`scale_sample`. The
+#: light-field path's :data:`lfkernels.reference.robust.SCALE_SAMPLE` (docs/robust.md on its precision). Read
+#: when a problem is made.
+SCALE_SAMPLE = 1 << 14
+
+
+def scale_sample(idx: np.ndarray) -> np.ndarray:
+    """Positions in ``idx`` (a problem's usable pixels, raster indices, ascending) of its scale sample: the usable
+    pixels whose raster index is a multiple of ``s = max(1, ⌊len(idx) / SCALE_SAMPLE⌋)``.
+
+    A lattice of the image rather than every s-th usable pixel, so that a pixel whose usable flag differs
+    between two backends (a float32 rounding at a depth edge) changes the sample by that pixel alone, not
+    every later one (two samples of 2¹⁴ differ in their MAD by ~1 %)."""
+    idx = np.asarray(idx)
+    step = max(1, idx.size // SCALE_SAMPLE)
+    return np.flatnonzero(idx % step == 0) if step > 1 else np.arange(idx.size)
 
 
 def model_sigma(Z: np.ndarray, model: str) -> np.ndarray:
@@ -93,7 +114,8 @@ class ToFStages(ABC):
 
     @abstractmethod
     def scales(self, lin) -> List[float]:
-        """``1.4826·MAD`` of each used channel's noise-normalised residual (NaN: no valid pixel)."""
+        """``1.4826·MAD`` of each used channel's noise-normalised residual over the pixels with a valid warp of the
+        problem's scale sample (module docstring; NaN: no valid pixel there)."""
 
     @abstractmethod
     def normal(self, lin, scales: Sequence[float], kind: Optional[str], tiles: Optional[Tuple[int, int]] = None):

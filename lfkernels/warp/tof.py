@@ -159,11 +159,13 @@ class WarpToF(KernelToF):
 
     def _scales(self, batch, ks):
         # the planes of a batch come down in one copy (_Batch.host)
+        # on the problem's scale sample (KernelToF: Problem.sample)
+        idx = batch.prob.sample
         out = []
         for k in ks:
             sc = []
             for _, pl in self._planes(batch.prob, k):
-                x = self._plane(batch, pl)
+                x = self._plane(batch, pl)[idx]
                 x = x[np.isfinite(x)].astype(np.float64)
                 sc.append(mad_scale(x) if x.size else float("nan"))
             out.append(sc)
