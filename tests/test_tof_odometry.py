@@ -56,7 +56,7 @@ def test_moving_object_30_percent_robust_within_2x_static_while_plain_fails(seed
 def test_a_near_tie_of_the_robust_start_is_decided_at_the_next_finer_level(monkeypatch):
     # Scene seed 9 with a 30 % object: at 80×60 pixels the object's candidates cost 4 % less than the
     # background's (measured), and the start picked the object (92 mm error); scored again at 160×120
-    # the background's candidate wins. A static scene's candidates share one basin: no second scoring.
+    # the background's candidate wins. A static scene's candidates share one basin: no scoring at all.
     from lfkernels.tof import odometry
 
     c = room(0.3, 9)
@@ -70,7 +70,7 @@ def test_a_near_tie_of_the_robust_start_is_decided_at_the_next_finer_level(monke
     monkeypatch.setattr(odometry, "_start_costs", lambda *a: calls.append(len(a[1])) or real(*a))
     s = room(0.0, 0)
     tof.estimate_motion(s.I0, s.Z0, s.I1, s.Z1, s.K)
-    assert len(calls) == 1                                    # scored once, at the coarsest level
+    assert calls == []               # its candidates merge into one basin (START_MERGE): nothing to score
     calls.clear()
     tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
     assert len(calls) == 2 and 1 < calls[1] < calls[0]        # the tied, distinct candidates again
@@ -317,3 +317,27 @@ def test_a_prior_start_skips_the_multi_start_and_keeps_the_estimate():
     for est in (near, far):
         t, r = terr(est, c)
         assert t < 1e-3 and np.linalg.norm(est.twist[:3] - ref.twist[:3]) < 2e-4
+
+
+def test_start_candidates_of_one_basin_are_polished_once(monkeypatch):
+    # START_MERGE: after a polishing step a start candidate within START_MERGE of an earlier one is dropped.
+    # On the static room every candidate reaches one basin after the first step; with a 30 % object more than
+    # one basin stays — and the estimate is the one without merging.
+    from lfkernels.tof import odometry
+
+    kept = []
+    real = odometry._distinct
+    monkeypatch.setattr(odometry, "_distinct", lambda *a: kept.append(real(*a)) or kept[-1])
+    s = room(0.0, 0)
+    tof.estimate_motion(s.I0, s.Z0, s.I1, s.Z1, s.K)
+    assert len(kept) == odometry.START_REFINE and all(len(k) == 1 for k in kept)
+    kept.clear()
+    c = room(0.3, 9)
+    a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    merged = [len(k) for k in kept]
+    assert merged[-1] > 1
+    monkeypatch.setattr(odometry, "START_MERGE", 0.0)              # no merging: every candidate to the end
+    kept.clear()
+    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
+    assert [len(k) for k in kept] == [len(kept[0])] * odometry.START_REFINE and len(kept[0]) > merged[0]
+    np.testing.assert_allclose(a.twist, b.twist, atol=1e-5)

@@ -219,9 +219,11 @@ class OpenCLToF(KernelToF):
 
     def _sample_launch(self, prob, pose_buf, K: int):
         """tof_sample of ``K`` poses at the problem's scale sample, enqueued: the (2K, m) host array it will fill."""
-        idx = getattr(prob, "_sample_buf", None)
+        idx = prob.f0.sample_buf if prob.sample is prob.f0.sample else None
         if idx is None:
-            idx = prob._sample_buf = self._put(np.maximum(prob.sample, 0)) if prob.sample.size else self._buf(4)
+            idx = self._put(prob.sample) if prob.sample.size else self._buf(4)
+            if prob.sample is prob.f0.sample:
+                prob.f0.sample_buf = idx
         m = int(prob.sample.size)
         out = np.empty((2 * K, m), dtype=np.float32)
         if m:

@@ -28,7 +28,8 @@ import numpy as np
 from ..reference.normal import NormalEquations, unpack
 from ..reference.robust import TUNING, robust_loss
 from .camera import scale_intrinsics
-from .stages import ToFStages, scale_sample, tile_rects, tiny_scale, weight_params
+from . import stages as stages_mod
+from .stages import ToFStages, tile_rects, tiny_scale, weight_params
 
 __all__ = ["KernelToF", "Level", "Problem", "Batch", "Lin", "by_batch", "unpack_sums"]
 
@@ -47,6 +48,24 @@ class Level:
     cam: object                     # the camera as the kernels' 8-vector (KernelToF._cam)
     fetch: Optional[Callable[[], np.ndarray]] = None   # downloads the usable mask, at the first look
     _usable: Optional[np.ndarray] = None
+    _sample: Optional[tuple] = None  # (SCALE_SAMPLE, sample)
+    sample_buf: object = None       # the port's device copy of `sample`, made at its first use
+
+    @property
+    def sample(self) -> np.ndarray:
+        """Raster indices (int32) of the scale sample of the level's usable pixels (:func:`~lfkernels.tof.stages.scale_sample`),
+        computed once a level (from the lattice alone where it is sparse)."""
+        size = stages_mod.SCALE_SAMPLE
+        if self._sample is None or self._sample[0] != size:
+            use = self.usable.ravel()
+            step = max(1, int(np.count_nonzero(use)) // size)
+            if step == 1:
+                sample = np.flatnonzero(use).astype(np.int32)
+            else:       # scale_sample's lattice: the usable pixels at multiples of step
+                lattice = np.arange(0, use.size, step, dtype=np.int32)
+                sample = lattice[use[lattice]]
+            self._sample, self.sample_buf = (size, sample), None
+        return self._sample[1]
 
     @property
     def usable(self) -> np.ndarray:
@@ -79,8 +98,7 @@ class Problem:
 
     def __post_init__(self):
         if self.sample is None:
-            idx = np.flatnonzero(self.f0.usable)
-            self.sample = idx[scale_sample(idx)].astype(np.int32)
+            self.sample = self.f0.sample
 
     @property
     def complete(self) -> bool:

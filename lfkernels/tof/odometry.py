@@ -115,6 +115,10 @@ START_TIE = 0.1
 #: normalised residuals (noise standard deviations; ``_spread`` with the best one's normal equations) are
 #: in its basin: no second scoring for them.
 START_SAME = 2.0
+#: Start candidates whose poses differ by less than this predicted RMS change of the normalised residuals
+#: (noise standard deviations, :func:`_spread`) after a polishing step are one candidate from then on
+#: (:func:`_robust_start`).
+START_MERGE = 0.5
 #: Smallest MAD scale of a channel, as a fraction of the channel's typical normalised value (module
 #: docstring): residuals below it are interpolation error and float32 rounding, not noise.
 SCALE_FLOOR = 1e-5
@@ -272,8 +276,11 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     # pixels): polish every candidate by a few global IRLS steps before scoring it, so that the
     # score compares basins of attraction rather than raw linearisations.
     # The candidates go through the stages together (one batch per step).
-    active = list(range(len(poses)))
-    lins = st.linearise_many(prob, poses)
+    # Candidates that reach one basin are one: after each step a candidate within START_MERGE (_spread) of an
+    # earlier kept one is dropped, so that the later steps and the scoring polish each basin once.
+    keep = list(range(len(poses)))
+    active = list(keep)
+    lins = dict(zip(keep, st.linearise_many(prob, poses)))
     last = {}                                # each candidate's last normal equations
     for _ in range(START_REFINE):
         if not active:
@@ -287,21 +294,30 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
             if sol.ok:
                 poses[i] = compose(poses[i], pose_from_twist(sol.twist))
                 still.append(i)
-        active = still
-        lins = st.linearise_many(prob, poses)
-    costs = _start_costs(st, lins, kind, floors)
-    best = int(np.argmin(costs))
-    # A near-tie between different poses: at 80×60 pixels a smooth texture lets a wrong motion explain
-    # the background almost as well as the right one (a 30 % moving object, 1 scene in 10: costs within
-    # 4 %, the object's candidate lower), which the next level's finer texture tells apart (there: 1124
-    # against ≥ 1744). Score those candidates there, once; when they all lie in the best one's basin
-    # (a static scene) there is nothing to decide.
-    tied = [i for i in range(len(poses)) if costs[i] <= (1 + START_TIE) * costs[best]]
+        keep = _distinct(keep, poses, last)
+        active = [i for i in still if i in keep]
+        if active:                           # the others' poses did not move
+            lins.update(zip(active, st.linearise_many(prob, [poses[i] for i in active])))
+    if len(keep) == 1:                       # one basin (a static scene): nothing to score
+        return poses[keep[0]], solves
+    costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
+    best = min(keep, key=lambda i: costs[i])
+    tied = [i for i in keep if costs[i] <= (1 + START_TIE) * costs[best]]
     other = [i for i in tied if best in last and _spread(last[best], poses[best], poses[i]) > START_SAME]
     if finer is not None and other:
         cand = [best] + other
         best = cand[int(np.argmin(_start_costs(st, st.linearise_many(finer, [poses[i] for i in cand]), kind, floors)))]
     return poses[best], solves
+
+
+def _distinct(keep: List[int], poses, last) -> List[int]:
+    """``keep`` without the candidates within :data:`START_MERGE` (:func:`_spread` with the kept one's last normal
+    equations) of an earlier kept one."""
+    out: List[int] = []
+    for i in keep:
+        if not any(_spread(last[j], poses[j], poses[i]) < START_MERGE for j in out if j in last):
+            out.append(i)
+    return out
 
 
 def _prior_holds(st: ToFStages, prob, kind: str, pose, floors) -> bool:
