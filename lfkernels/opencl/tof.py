@@ -275,14 +275,13 @@ class OpenCLToF(KernelToF):
 
     # ------------------------------------------------------------------ reductions
     def _normal_sums(self, batch, wps, jobs, kind):
-        if not kind:
-            if batch.r is None:
-                self._residual_planes(batch)
+        if batch.r is not None:
             return self._normal_launch(batch.prob, batch.poses, batch.r, wps, jobs, kind)[0]
-        # Robust: one pass that forms the residuals, their weights and the sums together; over whole images
-        # (a step, the start's candidates) it also writes each candidate's weights (outputs) and counts.
+        # No residual planes (a robust problem): one pass that forms the residuals, their weights and the sums
+        # together; over whole images (a step, the start's candidates) it also writes each candidate's robust
+        # weights (outputs) and counts its valid warps.
         H, W = batch.prob.f0.shape
-        whole = all(j[1:] == (0, W, 0, H) for j in jobs) and len({j[0] for j in jobs}) == len(jobs)
+        whole = bool(kind) and all(tuple(j[1:]) == (0, W, 0, H) for j in jobs) and len({j[0] for j in jobs}) == len(jobs)
         wout = (self._buf(8 * batch.K * H * W), self._buf(batch.K * H * W)) if whole else None
         acc, ranges = self._normal_launch(batch.prob, batch.poses, self._buf(4), wps, jobs, kind, mode=ONEPASS,
                                           wout=wout)
@@ -391,39 +390,19 @@ def _vec(values, n: int) -> np.ndarray:
 
 def _mad_scales(r: np.ndarray) -> List[float]:
     """``1.4826·median(|x − median(x)|)`` of each row's finite values (reference.robust.mad_scale; NaN for a
-    row without any), from one sort per row (NaN sorts last; float32, which sorts faster than float64).
-
-    The deviations need no second sort: with ``v`` a row's sorted finite values and ``p`` of them ≤ the
-    median m, the deviations are two ascending runs, ``m − v[p−1], m − v[p−2], …`` and ``v[p] − m,
-    v[p+1] − m, …``, whose k-th smallest is a bisection (:func:`_kth_of_two`; faster than a second sort,
-    docs/results/2026-12-14-host-costs.md). The deviations are float32 like the residuals (the median
-    rounded to float32: a relative 6e-8): the values, and so the result, of sorting ``|x − m|``."""
-    n = np.count_nonzero(np.isfinite(r), axis=1)
-    s = np.sort(r, axis=1)
+    row without any), float32 like the residuals: the median (of the two middle order statistics, rounded to
+    float32: a relative 6e-8) and then the median of the float32 deviations from it, each by one partition
+    (the values of sorting ``x`` and ``|x − m|``)."""
     out = []
-    for row, c in zip(s, n):
+    for row in r:
+        v = row[np.isfinite(row)]
+        c = v.size
         if not c:
             out.append(float("nan"))
             continue
         lo, hi = (c - 1) // 2, c // 2
-        m = np.float32(0.5 * (float(row[lo]) + float(row[hi])))
-        v = row[:c]
-        p = int(np.searchsorted(v, m, side="right"))
-        below = m - v[p - 1::-1] if p else v[:0]          # ascending deviations of the values ≤ m
-        above = v[p:] - m
-        out.append(1.4826 * 0.5 * (float(_kth_of_two(below, above, lo)) + float(_kth_of_two(below, above, hi))))
+        s = np.partition(v, (lo, hi))
+        m = np.float32(0.5 * (float(s[lo]) + float(s[hi])))
+        d = np.partition(np.abs(v - m), (lo, hi))
+        out.append(1.4826 * 0.5 * (float(d[lo]) + float(d[hi])))
     return out
-
-
-def _kth_of_two(a: np.ndarray, b: np.ndarray, k: int):
-    """The k-th smallest (0-based) of the union of the ascending arrays ``a`` and ``b``: bisection on the
-    number i of them taken from ``a``, ``O(log n)``."""
-    lo, hi = max(0, k + 1 - len(b)), min(k + 1, len(a))
-    while lo < hi:
-        i = (lo + hi) // 2
-        if a[i] < b[k - i]:        # a[i] is below the largest of the k + 1 smallest: take more of a
-            lo = i + 1
-        else:
-            hi = i
-    i, j = lo, k + 1 - lo
-    return max(a[i - 1], b[j - 1]) if i and j else (a[i - 1] if i else b[j - 1])

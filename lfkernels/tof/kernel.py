@@ -328,7 +328,6 @@ class KernelToF(ToFStages):
         w, used = self._outputs(lin.batch, lin.k, wpar, kind)
         if not kind:
             return None, used
-        w = w.astype(np.float64)
         for c in (0, 1):
             if not lin.prob.use[c]:     # an unused channel's weights are 0 (the reference's)
                 w[..., c] = 0.0
