@@ -56,7 +56,8 @@ def test_moving_object_30_percent_robust_within_2x_static_while_plain_fails(seed
 def test_a_near_tie_of_the_robust_start_is_decided_at_the_next_finer_level(monkeypatch):
     # Scene seed 9 with a 30 % object: at 80×60 pixels the object's candidates cost 4 % less than the
     # background's (measured), and the start picked the object (92 mm error); scored again at 160×120
-    # the background's candidate wins. A static scene's candidates share one basin: no scoring at all.
+    # the background's candidate wins. A static scene's candidates share one basin: no second scoring
+    # (the start scores candidates at the coarsest level only, where its merges pick each basin's cheapest).
     from lfkernels.tof import odometry
 
     c = room(0.3, 9)
@@ -67,13 +68,16 @@ def test_a_near_tie_of_the_robust_start_is_decided_at_the_next_finer_level(monke
     monkeypatch.undo()
     calls = []
     real = odometry._start_costs
-    monkeypatch.setattr(odometry, "_start_costs", lambda *a: calls.append(len(a[1])) or real(*a))
+    monkeypatch.setattr(odometry, "_start_costs",
+                        lambda *a: calls.append((len(a[1]), a[1][0].prob.f0.shape)) or real(*a))
     s = room(0.0, 0)
     tof.estimate_motion(s.I0, s.Z0, s.I1, s.Z1, s.K)
-    assert calls == []               # its candidates merge into one basin (START_MERGE): nothing to score
+    coarsest = calls[0][1]
+    assert calls and all(shape == coarsest for _, shape in calls)      # never at the finer level
     calls.clear()
     tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
-    assert len(calls) == 2 and 1 < calls[1] < calls[0]        # the tied, distinct candidates again
+    (n0, s0), (n1, s1) = calls[-2], calls[-1]
+    assert s0 == coarsest and s1 != coarsest and 1 < n1 <= n0   # the tied, distinct candidates again, finer
 
 
 def test_cauchy_is_dragged_by_a_near_object_tukey_is_not():
@@ -320,9 +324,9 @@ def test_a_prior_start_skips_the_multi_start_and_keeps_the_estimate():
 
 
 def test_start_candidates_of_one_basin_are_polished_once(monkeypatch):
-    # START_MERGE: after a polishing step a start candidate within START_MERGE of an earlier one is dropped.
-    # On the static room every candidate reaches one basin after the first step; with a 30 % object more than
-    # one basin stays — and the estimate is the one without merging.
+    # START_MERGE: after a polishing step a start candidate within START_MERGE of a cheaper one is dropped.
+    # On the static room the candidates end in one basin; with a 30 % object more than one basin stays — and
+    # the estimate is the one without merging.
     from lfkernels.tof import odometry
 
     kept = []
@@ -330,7 +334,7 @@ def test_start_candidates_of_one_basin_are_polished_once(monkeypatch):
     monkeypatch.setattr(odometry, "_distinct", lambda *a: kept.append(real(*a)) or kept[-1])
     s = room(0.0, 0)
     tof.estimate_motion(s.I0, s.Z0, s.I1, s.Z1, s.K)
-    assert len(kept) == odometry.START_REFINE and all(len(k) == 1 for k in kept)
+    assert kept and len(kept[-1]) == 1
     kept.clear()
     c = room(0.3, 9)
     a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
@@ -339,5 +343,5 @@ def test_start_candidates_of_one_basin_are_polished_once(monkeypatch):
     monkeypatch.setattr(odometry, "START_MERGE", 0.0)              # no merging: every candidate to the end
     kept.clear()
     b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
-    assert [len(k) for k in kept] == [len(kept[0])] * odometry.START_REFINE and len(kept[0]) > merged[0]
+    assert kept == [] and merged[0] < 14                            # (14 to 18 candidates start)
     np.testing.assert_allclose(a.twist, b.twist, atol=1e-5)

@@ -294,10 +294,13 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
             if sol.ok:
                 poses[i] = compose(poses[i], pose_from_twist(sol.twist))
                 still.append(i)
-        keep = _distinct(keep, poses, last)
+        if still:                            # the others' poses did not move
+            lins.update(zip(still, st.linearise_many(prob, [poses[i] for i in still])))
+        if len(keep) > 1 and START_MERGE > 0:
+            # each basin keeps its cheapest candidate (the one the scoring would pick from it)
+            costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
+            keep = sorted(_distinct(sorted(keep, key=lambda i: costs[i]), poses, last))
         active = [i for i in still if i in keep]
-        if active:                           # the others' poses did not move
-            lins.update(zip(active, st.linearise_many(prob, [poses[i] for i in active])))
     if len(keep) == 1:                       # one basin (a static scene): nothing to score
         return poses[keep[0]], solves
     costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
