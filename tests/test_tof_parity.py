@@ -333,9 +333,10 @@ def test_noise_models_of_depth_given_by_name(dev, model):
         st.pyramid(I0, Z0, v0, "tof", K, 2, pair, 0.1)
 
 
-def test_host_mad_by_partitions_equals_sorting_the_deviations():
-    # The OpenCL port's host MAD of the scale samples (opencl.tof._mad_scales) takes both medians by partitions:
-    # the same order statistics as sorting x and |x - m| (ties, all-equal rows, NaN gaps, empty rows, one value)
+def test_host_mad_from_one_sort_equals_sorting_the_deviations():
+    # The OpenCL port's host MAD of the scale samples (opencl.tof._mad_scales) takes the deviations' median by
+    # bisection over two sorted runs: the same order statistics as sorting |x - m| (ties, all-equal rows, NaN
+    # gaps, empty rows, one value)
     pytest.importorskip("pyopencl")
     from lfkernels.opencl.tof import _mad_scales
 

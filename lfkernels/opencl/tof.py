@@ -29,7 +29,7 @@ from typing import Dict, List, NamedTuple, Optional
 import numpy as np
 
 from ..device import NBINS, ROBUST_CODES
-from ..reference.robust import robust_loss
+from ..reference.robust import TUNING
 from ..tof.kernel import Batch, KernelToF, Level
 from ..tof.stages import SNAP_PX
 from .backend import SOURCES as LF_SOURCES
@@ -339,17 +339,24 @@ class OpenCLToF(KernelToF):
         prob = batch.prob
         if batch.r is None and prob.complete:
             # the sample is every usable pixel: the cost on the host from it (the robust start's candidates)
-            parts = np.zeros((batch.K, 1))
-            for kc in range(batch.K):
-                rI, rZ = batch.sample[2 * kc].astype(np.float64), batch.sample[2 * kc + 1].astype(np.float64)
-                ok = np.isfinite(rI)
-                x2 = np.zeros(int(ok.sum()))
-                if prob.use[0]:
-                    x2 += (rI[ok] * float(wps[kc, 0])) ** 2
-                if prob.use[1]:
-                    x2 += (rZ[ok] * float(wps[kc, 1])) ** 2
-                parts[kc, 0] = robust_loss(np.sqrt(x2 * float(wps[kc, 3])), 1.0, kind)
-            return parts
+            # (every candidate at once: robust_loss's ρ per value, 0 where the warp is not valid)
+            w = wps.astype(np.float64)
+            rI, rZ = batch.sample[0::2].astype(np.float64), batch.sample[1::2].astype(np.float64)
+            ok = np.isfinite(rI)
+            x2 = np.zeros(rI.shape)
+            if prob.use[0]:
+                x2 += (np.where(ok, rI, 0.0) * w[:, :1]) ** 2
+            if prob.use[1]:
+                x2 += (np.where(ok, rZ, 0.0) * w[:, 1:2]) ** 2
+            u2 = x2 * w[:, 3:4] / TUNING[kind] ** 2          # (x / c)², x = √(Σ x_c² / channels)
+            if kind == "cauchy":
+                rho = 0.5 * np.log1p(u2)
+            elif kind == "huber":
+                au = np.sqrt(u2)
+                rho = np.where(au <= 1.0, 0.5 * u2, au - 0.5)
+            else:
+                rho = np.where(u2 < 1.0, (1.0 - (1.0 - u2) ** 3) / 6.0, 1.0 / 6.0)
+            return np.where(ok, rho, 0.0).sum(axis=1, keepdims=True)
         if batch.r is None:
             self._residual_planes(batch)
         groups = self.context.groups
@@ -390,19 +397,39 @@ def _vec(values, n: int) -> np.ndarray:
 
 def _mad_scales(r: np.ndarray) -> List[float]:
     """``1.4826·median(|x − median(x)|)`` of each row's finite values (reference.robust.mad_scale; NaN for a
-    row without any), float32 like the residuals: the median (of the two middle order statistics, rounded to
-    float32: a relative 6e-8) and then the median of the float32 deviations from it, each by one partition
-    (the values of sorting ``x`` and ``|x − m|``)."""
+    row without any), from one sort per row (NaN sorts last; float32, which sorts faster than float64).
+
+    The deviations need no second sort: with ``v`` a row's sorted finite values and ``p`` of them ≤ the
+    median m, the deviations are two ascending runs, ``m − v[p−1], m − v[p−2], …`` and ``v[p] − m,
+    v[p+1] − m, …``, whose k-th smallest is a bisection (:func:`_kth_of_two`; faster than a second sort,
+    docs/results/2026-12-14-host-costs.md). The deviations are float32 like the residuals (the median
+    rounded to float32: a relative 6e-8): the values, and so the result, of sorting ``|x − m|``."""
+    n = np.count_nonzero(np.isfinite(r), axis=1)
+    s = np.sort(r, axis=1)
     out = []
-    for row in r:
-        v = row[np.isfinite(row)]
-        c = v.size
+    for row, c in zip(s, n):
         if not c:
             out.append(float("nan"))
             continue
         lo, hi = (c - 1) // 2, c // 2
-        s = np.partition(v, (lo, hi))
-        m = np.float32(0.5 * (float(s[lo]) + float(s[hi])))
-        d = np.partition(np.abs(v - m), (lo, hi))
-        out.append(1.4826 * 0.5 * (float(d[lo]) + float(d[hi])))
+        m = np.float32(0.5 * (float(row[lo]) + float(row[hi])))
+        v = row[:c]
+        p = int(np.searchsorted(v, m, side="right"))
+        below = m - v[p - 1::-1] if p else v[:0]          # ascending deviations of the values ≤ m
+        above = v[p:] - m
+        out.append(1.4826 * 0.5 * (float(_kth_of_two(below, above, lo)) + float(_kth_of_two(below, above, hi))))
     return out
+
+
+def _kth_of_two(a: np.ndarray, b: np.ndarray, k: int):
+    """The k-th smallest (0-based) of the union of the ascending arrays ``a`` and ``b``: bisection on the
+    number i of them taken from ``a``, ``O(log n)``."""
+    lo, hi = max(0, k + 1 - len(b)), min(k + 1, len(a))
+    while lo < hi:
+        i = (lo + hi) // 2
+        if a[i] < b[k - i]:        # a[i] is below the largest of the k + 1 smallest: take more of a
+            lo = i + 1
+        else:
+            hi = i
+    i, j = lo, k + 1 - lo
+    return max(a[i - 1], b[j - 1]) if i and j else (a[i - 1] if i else b[j - 1])

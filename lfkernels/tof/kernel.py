@@ -20,7 +20,7 @@ Both ports share one device layout:
 from __future__ import annotations
 
 from abc import abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -121,6 +121,7 @@ class Batch:
     r: object                       # 2K residual planes of N floats
     acc: Optional[np.ndarray] = None  # (K, 60): each channel's sums with weights 1/σ_c², where a port's
     #                                   linearisation of a plain problem also accumulates (OpenCL)
+    scale_cache: Dict[int, List[float]] = field(default_factory=dict)   # scales() of candidate k, once taken
 
     @property
     def n_ok(self) -> np.ndarray:
@@ -252,8 +253,11 @@ class KernelToF(ToFStages):
     def scales_many(self, lins):
         out: List[List[float]] = [[] for _ in lins]
         for batch, idx in by_batch(lins):
-            for i, sc in zip(idx, self._scales(batch, [lins[i].k for i in idx])):
-                out[i] = sc
+            todo = sorted({lins[i].k for i in idx} - set(batch.scale_cache))
+            if todo:
+                batch.scale_cache.update(zip(todo, self._scales(batch, todo)))
+            for i in idx:
+                out[i] = list(batch.scale_cache[lins[i].k])
         return out
 
     @staticmethod
