@@ -364,7 +364,7 @@ TOF_INLINE void tof_pixel(__private tof_sums *S, __global const float8 *f0, __gl
             /* the robust weights of this pass's own residuals (tof_weights' values, written when asked) */
             float robI, robZ;
             tof_robust(bi, bz * is, wp, kind, &robI, &robZ);
-            if (wo) { wo[n] = (float2)(robI, robZ); uo[n] = 1; }
+            if (wo) wo[n] = (float2)(robI, robZ);
             S->n += 1.0f;
             wI = robI * wp.s0 * wp.s0;
             wZ = robZ * wp.s1 * wp.s1 * is * is;
@@ -383,6 +383,7 @@ TOF_INLINE void tof_pixel(__private tof_sums *S, __global const float8 *f0, __gl
             wI = robI * wp.s0 * wp.s0;
             wZ = robZ * wp.s1 * wp.s1 * is * is;
         }
+        if (uo) uo[n] = 1;
         float a[6];
         if (use_I) {
             tof_row(X, 0.5f * (p.s1 + v.s1), 0.5f * (p.s2 + v.s2), cam, 0.0f, a);
@@ -396,12 +397,13 @@ TOF_INLINE void tof_pixel(__private tof_sums *S, __global const float8 *f0, __gl
             S->swZ += wZ;
             S->cZ += 1.0;
         }
-    } else if (fused == TOF_FUSED) {
-        rI[n] = NAN;
-        rZ[n] = NAN;
-    } else if (fused == TOF_ONEPASS && wo) {
-        wo[n] = (float2)(0.0f);
-        uo[n] = 0;
+    } else {
+        if (fused == TOF_FUSED) {
+            rI[n] = NAN;
+            rZ[n] = NAN;
+        }
+        if (wo) wo[n] = (float2)(0.0f);
+        if (uo) uo[n] = 0;
     }
 }
 
@@ -485,9 +487,9 @@ TOF_INLINE void tof_pixels8(float8 sI[30], float8 sZ[30], float8 lo[2], float8 h
             vstore16((float16)(robI.s0, robZ.s0, robI.s1, robZ.s1, robI.s2, robZ.s2, robI.s3, robZ.s3,
                                robI.s4, robZ.s4, robI.s5, robZ.s5, robI.s6, robZ.s6, robI.s7, robZ.s7),
                      0, (__global float *)(wo + n));
-            vstore8(convert_uchar8(ok & (int8)(1)), 0, uo + n);
         }
     }
+    if (uo) vstore8(convert_uchar8(ok & (int8)(1)), 0, uo + n);
     *cnt += one;
     if (use_I) tof_acc8(sI, Xx, Xy, Xz, 0.5f * (Ix0 + Ix1), 0.5f * (Iy0 + Iy1), cam, 0.0f, wI, bI, one);
     if (use_Z) tof_acc8(sZ, Xx, Xy, Xz, 0.5f * (Zx0 + Zx1), 0.5f * (Zy0 + Zy1), cam, 1.0f, wZ, bZ, one);
@@ -506,7 +508,7 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
      *   fused = 0: w_c = rob_c · (1/scale_c)² / σ_c², rob from the residuals r of a residual pass at this pose;
      *   fused = 2 (one pass): w_c = rob_c · (1/scale_c)² / σ_c² with rob from this pass's own residuals (no
      *              residual pass, r unread); each work-group's count of valid warps in ranges (as fused);
-     *              with write_w also the robust weights and used flags of every pixel (tof_weights' values);
+     *              with write_w = 2 also the robust weights and used flags of every pixel (tof_weights' values);
      *   fused = 1: w_I = 1, w_Z = 1/σ_Z² (plain least squares, the scales applied on the host:
      *              M = M_I/s_I² + M_Z/s_Z²), and the residual planes of candidate k written here
      *              (r[2k] = b_I, r[2k+1] = b_Z/σ_Z, NaN where unused: header comment), with each
@@ -524,8 +526,8 @@ __kernel void tof_normal(__global const float8 *f0, const int W0, const int H0, 
     const float16 pose = poses[kc];
     const float8 wp = wps[kc];
     __global float *rI = r + 2 * kc * N, *rZ = rI + N;
-    /* one pass with write_w: candidate kc's robust weights and used flags, per pixel (a whole-image job) */
-    __global float2 *wo = write_w ? wout + kc * N : 0;
+    /* write_w (whole-image jobs): 1 candidate kc's used flags (valid warps), 2 also its robust weights (one pass) */
+    __global float2 *wo = write_w == 2 ? wout + kc * N : 0;
     __global uchar *uo = write_w ? uout + kc * N : 0;
     tof_sums S;
     for (int p = 0; p < 7; ++p) { S.accI[p] = (double8)(0.0); S.accZ[p] = (double8)(0.0); }

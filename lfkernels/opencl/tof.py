@@ -82,6 +82,7 @@ class _Batch(Batch):
     counts: Optional[np.ndarray] = None   # (K,): valid warps of each candidate counted by a one-pass normal
     wout: Optional[tuple] = None          # (weights, used, (K, 8) parameters) written by the last one-pass normal
     planes: Optional[object] = None       # OpenCLToF._residual_planes (a robust batch makes r only on demand)
+    used: Optional[object] = None         # (K, N) uchar: the valid warps, written with r
 
     @property
     def n_ok(self) -> np.ndarray:
@@ -248,12 +249,13 @@ class OpenCLToF(KernelToF):
         r = self._buf(4 * 2 * K * H * W)
         jobs = [(i, 0, W, 0, H) for i in range(K)]
         out = self._sample_launch(prob, batch.poses, K) if sample else None
+        used = self._buf(K * H * W)         # the valid warps (outputs' mask)
         acc, ranges = self._normal_launch(prob, batch.poses, r, np.zeros((K, 8), dtype=np.float32), jobs, None,
-                                          mode=FUSED)
+                                          mode=FUSED, wout=(self._dummy(), used), write_w=1)
         lo = ranges[..., [0, 3]].min(axis=1)
         hi = ranges[..., [1, 4]].max(axis=1)
         cnt = ranges[..., [2, 5]].astype(np.float64).sum(axis=1)
-        batch.r, batch.minmax = r, np.stack([lo, hi, cnt], axis=-1)
+        batch.r, batch.minmax, batch.used = r, np.stack([lo, hi, cnt], axis=-1), used
         if not prob.robust:
             batch.acc = acc
         if sample:
@@ -284,7 +286,7 @@ class OpenCLToF(KernelToF):
         whole = bool(kind) and all(tuple(j[1:]) == (0, W, 0, H) for j in jobs) and len({j[0] for j in jobs}) == len(jobs)
         wout = (self._buf(8 * batch.K * H * W), self._buf(batch.K * H * W)) if whole else None
         acc, ranges = self._normal_launch(batch.prob, batch.poses, self._buf(4), wps, jobs, kind, mode=ONEPASS,
-                                          wout=wout)
+                                          wout=wout, write_w=2)
         if whole:
             counts = np.full(batch.K, -1.0) if batch.counts is None else batch.counts
             for (kc, *_), n in zip(jobs, ranges[..., 2].astype(np.float64).sum(axis=1)):
@@ -292,12 +294,14 @@ class OpenCLToF(KernelToF):
             batch.counts, batch.wout = counts, (*wout, wps.copy())
         return acc
 
-    def _normal_launch(self, prob, pose_buf, r, wps: np.ndarray, jobs, kind, mode: int = WEIGHTED, wout=None):
+    def _normal_launch(self, prob, pose_buf, r, wps: np.ndarray, jobs, kind, mode: int = WEIGHTED, wout=None,
+                       write_w: int = 0):
         """tof_normal over ``jobs`` = [(candidate, x0, x1, y0, y1)], one launch: the 60 summed partials of
         each job (both channels' 30, index order: deterministic) and, unless ``mode`` is WEIGHTED, each
         work-group's (min, max, count) of the residual planes it wrote (FUSED) or of its valid warps (ONEPASS,
         count only), (jobs, groups, 8). FUSED on a robust problem writes the residuals only (no rows are
-        summed). ``wout``: ONEPASS writes each job's candidate's weights and used flags into these buffers."""
+        summed). ``wout`` = (weights, used) buffers of whole-image jobs: ``write_w`` 1 writes each job's candidate's
+        used flags (valid warps), 2 (ONEPASS) its robust weights too."""
         k = prob.f0.k
         q = self.context.queue
         H, W = prob.f0.shape
@@ -314,7 +318,7 @@ class OpenCLToF(KernelToF):
                         self._put(wps), self._put(table), np.int32(ROBUST_CODES[kind] if kind else 0),
                         np.int32(prob.use[0] and accumulate), np.int32(prob.use[1] and accumulate), np.int32(mode),
                         block, np.int32(n_acc), *(wout if wout else (self._dummy(), self._dummy())),
-                        np.int32(wout is not None))
+                        np.int32(write_w if wout is not None else 0))
         # one download (every read waits for the queue on PoCL): the partials, and the ranges when fused
         host = self._download(np.empty(8 * n_acc + (32 * groups * len(jobs) if fused else 0), dtype=np.uint8), block)
         acc = host[:8 * n_acc].view(np.float64).reshape(len(jobs), groups, 60)
@@ -376,6 +380,9 @@ class OpenCLToF(KernelToF):
             return self._download(np.empty((H, W, 2), dtype=np.float32), batch.wout[0], src_offset=8 * k * N), mask
         if batch.r is None:
             self._residual_planes(batch)
+        if not kind and batch.used is not None:
+            # the valid warps, flagged by the pass that wrote the residuals
+            return None, self._download(np.empty((H, W), dtype=np.uint8), batch.used, src_offset=k * N).astype(bool)
         w2, used = self._buf(8 * N), self._buf(N)
         batch.prob.f0.k["tof_weights"](self.context.queue, ((N + WG - 1) // WG * WG,), (WG,), batch.r, np.int32(k),
                                        np.int32(N), _vec(wpar, 8), np.int32(ROBUST_CODES[kind] if kind else 0), w2,

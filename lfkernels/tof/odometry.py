@@ -59,14 +59,15 @@ convergence ``b → 0`` so the fixed point does not depend on this choice). Coar
 pyramids, the twist carried from level to level unchanged (it is metric).
 
 Robustness: IRLS with Tukey (default), Cauchy or Huber weights (:mod:`lfkernels.reference.robust`)
-of each pixel's joint normalised residual ``x = √((x_I² + x_Z²)/2)``, ``x_c = b_c / (s_c σ_c)``, re-
-evaluated at every warp: one weight per pixel for both rows, because an independently moving surface
-violates both constraints (the bivariate weighting of Kerl et al., ICRA 2013). At the coarsest level
+of each pixel's joint normalised residual ``x = √((x_I² + x_Z²)/2)``, ``x_c = b_c / (s_c σ_c)`` (``s_c``:
+the MAD over a fixed sample of the usable pixels, :func:`~lfkernels.tof.stages.scale_sample`), re-evaluated
+at every warp: one weight per pixel for both rows, because an independently moving surface violates both constraints (the bivariate weighting of Kerl et al., ICRA 2013). At the coarsest level
 the iterations start from the best of several candidates (zero motion or ``init``, the least-squares
 solution, and the solutions of each tile of a 4×4 tiling), each
 polished by :data:`START_REFINE` global IRLS steps and scored by its robust cost at a common scale —
 a moving object that captures the global least-squares fit does not capture a tile that sees only
-background. Candidates of other basins whose cost comes within :data:`START_TIE` of the best are
+background. After each step the candidates that reached one basin (:data:`START_MERGE`) go on as one, its
+cheapest. Candidates of other basins whose cost comes within :data:`START_TIE` of the best are
 scored again at the next finer level, where texture that the coarsest level blurs tells a wrong
 motion from the right one. Pixels are masked (never used) where the depth is
 invalid within the gradient filter's support, where the depth spreads by more than
@@ -193,6 +194,7 @@ class Odometry:
     weights : ndarray (H, W, 2) or None
         Final IRLS weights in [0, 1] of the intensity (``[..., 0]``) and range (``[..., 1]``)
         constraint at each pixel of frame 0; 0 where the pixel was not used. None unless robust.
+        float64 from the NumPy reference, float32 (as computed) from the kernel backends.
         At the resolution of ``finest_level`` (``(H >> l, W >> l)``).
     valid : ndarray (H, W) bool
         Pixels of frame 0 whose constraints entered the last solve (at ``finest_level``'s resolution).

@@ -7,15 +7,13 @@ A pyramid level is one 8-float vector per pixel on the device; a batch of K cand
 one launch into 2K residual planes; normal equations and robust costs are tiled reductions whose per-block
 partials are added here in index order, so a result is the same from run to run on one device.
 
-MAD scales: unlike the OpenCL port (histogram selection on the device, ``lfkernels.device.select_ranks_many``),
-the residual planes of a batch are downloaded once and the medians are taken on the host with
-:func:`lfkernels.reference.robust.mad_scale` (``numpy.median``, i.e. partition). Why: it is exact — the
-median of the float32 residuals themselves, not a bin centre within 6e-8 of their range — and needs no
-extra kernels (Warp compiles a module's kernels together; two fewer kernels shorten the cold compile).
-On the CPU device the "download" is a copy in host memory and a histogram pass would be a serial
-loop of its own (docs/design.md §6); on CUDA it moves 8 bytes per pixel and candidate over the bus per
-linearisation, which every IRLS step needs anyway for the count of valid warps. A streaming/FPGA port would
-use the histogram selection instead (``kernels/README.md``).
+MAD scales: over the problem's fixed scale sample (:attr:`lfkernels.tof.kernel.Problem.sample`, as the reference
+and the OpenCL port). Unlike the OpenCL port (a sample kernel, and one weighted pass that forms the residuals
+itself), the residual planes of a batch are written by ``tof_residual``, downloaded once, and the sample's
+medians taken on the host with :func:`lfkernels.reference.robust.mad_scale`; the weighted pass reads the planes
+(two passes a robust step). That needs no extra kernels (Warp compiles a module's kernels together: fewer
+kernels shorten the cold compile); on the CPU device the download is a copy in host memory, on CUDA it moves 8
+bytes per pixel and candidate over the bus per linearisation, which gives the count of valid warps too.
 
 CPU: one thread takes all pixels of a job (Warp's CPU device runs a launch as a serial loop on one core);
 CUDA: :data:`lfkernels.warp.backend.CUDA_BLOCK` threads a block, ``BLOCKS_PER_SM`` blocks per multiprocessor,
