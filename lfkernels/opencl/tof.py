@@ -283,7 +283,8 @@ class OpenCLToF(KernelToF):
         # together; over whole images (a step, the start's candidates) it also writes each candidate's robust
         # weights (outputs) and counts its valid warps.
         H, W = batch.prob.f0.shape
-        whole = bool(kind) and all(tuple(j[1:]) == (0, W, 0, H) for j in jobs) and len({j[0] for j in jobs}) == len(jobs)
+        whole = (bool(kind) and all(tuple(j[1:]) == (0, W, 0, H) for j in jobs)
+                 and len({j[0] for j in jobs}) == len(jobs))
         wout = (self._buf(8 * batch.K * H * W), self._buf(batch.K * H * W)) if whole else None
         acc, ranges = self._normal_launch(batch.prob, batch.poses, self._buf(4), wps, jobs, kind, mode=ONEPASS,
                                           wout=wout, write_w=2)

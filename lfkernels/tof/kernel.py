@@ -27,8 +27,8 @@ import numpy as np
 
 from ..reference.normal import NormalEquations, unpack
 from ..reference.robust import TUNING, robust_loss
-from .camera import scale_intrinsics
 from . import stages as stages_mod
+from .camera import scale_intrinsics
 from .stages import ToFStages, tile_rects, tiny_scale, weight_params
 
 __all__ = ["KernelToF", "Level", "Problem", "Batch", "Lin", "by_batch", "unpack_sums"]
@@ -53,8 +53,8 @@ class Level:
 
     @property
     def sample(self) -> np.ndarray:
-        """Raster indices (int32) of the scale sample of the level's usable pixels (:func:`~lfkernels.tof.stages.scale_sample`),
-        computed once a level (from the lattice alone where it is sparse)."""
+        """Raster indices (int32) of the scale sample of the level's usable pixels
+        (:func:`~lfkernels.tof.stages.scale_sample`), computed once a level (from the lattice alone where sparse)."""
         size = stages_mod.SCALE_SAMPLE
         if self._sample is None or self._sample[0] != size:
             use = self.usable.ravel()

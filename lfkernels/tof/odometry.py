@@ -61,7 +61,8 @@ pyramids, the twist carried from level to level unchanged (it is metric).
 Robustness: IRLS with Tukey (default), Cauchy or Huber weights (:mod:`lfkernels.reference.robust`)
 of each pixel's joint normalised residual ``x = √((x_I² + x_Z²)/2)``, ``x_c = b_c / (s_c σ_c)`` (``s_c``:
 the MAD over a fixed sample of the usable pixels, :func:`~lfkernels.tof.stages.scale_sample`), re-evaluated
-at every warp: one weight per pixel for both rows, because an independently moving surface violates both constraints (the bivariate weighting of Kerl et al., ICRA 2013). At the coarsest level
+at every warp: one weight per pixel for both rows, because an independently moving surface violates both
+constraints (the bivariate weighting of Kerl et al., ICRA 2013). At the coarsest level
 the iterations start from the best of several candidates (zero motion or ``init``, the least-squares
 solution, and the solutions of each tile of a 4×4 tiling), each
 polished by :data:`START_REFINE` global IRLS steps and scored by its robust cost at a common scale —
@@ -278,8 +279,9 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     # pixels): polish every candidate by a few global IRLS steps before scoring it, so that the
     # score compares basins of attraction rather than raw linearisations.
     # The candidates go through the stages together (one batch per step).
-    # Candidates that reach one basin are one: after each step a candidate within START_MERGE (_spread) of an
-    # earlier kept one is dropped, so that the later steps and the scoring polish each basin once.
+    # Candidates that reach one basin are one: after each step the candidates are scored and one within
+    # START_MERGE (_spread) of a cheaper one is dropped, so that the later steps polish each basin once, from
+    # the candidate that scoring them all would have picked (docs/results/2026-12-18-tof-speed.md).
     keep = list(range(len(poses)))
     active = list(keep)
     lins = dict(zip(keep, st.linearise_many(prob, poses)))
@@ -306,6 +308,11 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     if len(keep) == 1:                       # one basin (a static scene): nothing to score
         return poses[keep[0]], solves
     costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
+    # A near-tie between different poses: at 80×60 pixels a smooth texture lets a wrong motion explain
+    # the background almost as well as the right one (a 30 % moving object, 1 scene in 10: costs within
+    # 4 %, the object's candidate lower), which the next level's finer texture tells apart (there: 1124
+    # against ≥ 1744). Score those candidates there, once; when they all lie in the best one's basin
+    # (a static scene) there is nothing to decide.
     best = min(keep, key=lambda i: costs[i])
     tied = [i for i in keep if costs[i] <= (1 + START_TIE) * costs[best]]
     other = [i for i in tied if best in last and _spread(last[best], poses[best], poses[i]) > START_SAME]

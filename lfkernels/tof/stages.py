@@ -13,8 +13,8 @@ data (NumPy arrays in :mod:`lfkernels.tof.reference`, device buffers in :mod:`lf
 * :meth:`ToFStages.linearise` — at a pose: warp, bilinear samples of frame 1, the residuals
   ``b_I = I₁(x') − I₀(x)``, ``b_Z = Z₁(x') − X'_z`` (and the rows, where a backend keeps them).
 * :meth:`ToFStages.scales` — per channel ``1.4826·MAD(b_c/σ_c)`` over the pixels with a valid warp among a
-  fixed regular sample of the problem's usable pixels (:func:`lfkernels.reference.robust.sample_positions`
-  of :data:`~lfkernels.reference.robust.SCALE_SAMPLE` in raster order: every one on small levels).
+  fixed sample of the problem's usable pixels (:func:`scale_sample`: those on a lattice of the image, about
+  :data:`SCALE_SAMPLE` of them; every one on small levels).
 * :meth:`ToFStages.normal` — the 28 accumulators (+ n, Σw) of both channels, weighted
   ``w_robust/(scale_c σ_c)²`` (:func:`lfkernels.tof.reference._weights`), whole or per tile of the image.
 * :meth:`ToFStages.cost` — the robust cost of a linearisation at fixed scales.
@@ -36,7 +36,8 @@ import numpy as np
 from ..reference.filters import FilterPair
 from ..reference.normal import NormalEquations
 
-__all__ = ["ToFStages", "SNAP_PX", "SCALE_SAMPLE", "scale_sample", "snap", "tile_rects", "tiny_scale", "weight_params", "model_sigma"]
+__all__ = ["ToFStages", "SNAP_PX", "SCALE_SAMPLE", "scale_sample", "snap", "tile_rects", "tiny_scale",
+           "weight_params", "model_sigma"]
 
 #: Warped coordinates within this many pixels of an integer are taken as that integer. At zero
 #: motion (the first step, and the one-shot solve) every pixel maps onto a pixel centre, and which
