@@ -259,10 +259,11 @@ def _auto_levels(shape) -> int:
 
 
 def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_pose, finer=None,
-                  floors=(0.0, 0.0)) -> Tuple[tuple, int]:
+                  floors=(0.0, 0.0)) -> Tuple[tuple, int, object]:
     """Least-median-style start of IRLS at the coarsest level (module docstring); ``finer``: the problem of
     the next finer level, where near-ties are scored again (None: there is none); ``floors``: each used
-    channel's smallest scale (:func:`_floored`)."""
+    channel's smallest scale (:func:`_floored`). Returns the start pose, the solves made, and the start's
+    linearisation of ``prob`` at that pose (IRLS's first)."""
     lin = st.linearise(prob, start_pose)
     tiles = st.normal(lin, _floored(st.scales(lin), floors), None, tiles=START_TILES)
     total = sum(tiles[1:], tiles[0])
@@ -306,7 +307,7 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
             keep = sorted(_distinct(sorted(keep, key=lambda i: costs[i]), poses, last))
         active = [i for i in still if i in keep]
     if len(keep) == 1:                       # one basin (a static scene): nothing to score
-        return poses[keep[0]], solves
+        return poses[keep[0]], solves, lins[keep[0]]
     costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
     # A near-tie between different poses: at 80×60 pixels a smooth texture lets a wrong motion explain
     # the background almost as well as the right one (a 30 % moving object, 1 scene in 10: costs within
@@ -319,7 +320,7 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     if finer is not None and other:
         cand = [best] + other
         best = cand[int(np.argmin(_start_costs(st, st.linearise_many(finer, [poses[i] for i in cand]), kind, floors)))]
-    return poses[best], solves
+    return poses[best], solves, lins[best]
 
 
 def _distinct(keep: List[int], poses, last) -> List[int]:
@@ -332,11 +333,13 @@ def _distinct(keep: List[int], poses, last) -> List[int]:
     return out
 
 
-def _prior_holds(st: ToFStages, prob, kind: str, pose, floors) -> bool:
+def _prior_holds(st: ToFStages, prob, kind: str, pose, floors) -> Tuple[bool, object]:
     """Whether the prior ``pose`` (``init``: e.g. the previous pair's motion) beats zero motion in robust cost
-    at the coarsest level: then IRLS starts there without the multi-start (a sequence's common case)."""
-    costs = _start_costs(st, st.linearise_many(prob, [pose, (np.eye(3), np.zeros(3))]), kind, floors)
-    return costs[0] < costs[1]
+    at the coarsest level: then IRLS starts there without the multi-start (a sequence's common case); and the
+    linearisation of ``prob`` at ``pose`` (IRLS's first, when it holds)."""
+    lins = st.linearise_many(prob, [pose, (np.eye(3), np.zeros(3))])
+    costs = _start_costs(st, lins, kind, floors)
+    return costs[0] < costs[1], lins[0]
 
 
 def _start_costs(st: ToFStages, lins, kind: str, floors=(0.0, 0.0)) -> List[float]:
@@ -695,13 +698,17 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
         prob = st.problem(p0[lev], p1[lev], channels, robust=kind is not None)
         if prob.n < 6:
             continue
-        if kind and lev == n_levels - 1 and not (init is not None and _prior_holds(st, prob, kind, pose, floors)):
-            finer = st.problem(p0[lev - 1], p1[lev - 1], channels, robust=True) if lev > finest else None
-            pose, k = _robust_start(st, prob, kind, max_condition, pose, finer, floors)
-            n_solves += k
+        first = None                     # a linearisation at `pose` that the start made already
+        if kind and lev == n_levels - 1:
+            holds, first = _prior_holds(st, prob, kind, pose, floors) if init is not None else (False, None)
+            if not holds:
+                finer = st.problem(p0[lev - 1], p1[lev - 1], channels, robust=True) if lev > finest else None
+                pose, k, first = _robust_start(st, prob, kind, max_condition, pose, finer, floors)
+                n_solves += k
         converged = False
         for _ in range(iters[lev - finest]):
-            lin, lin_level = st.linearise(prob, pose), lev
+            lin, lin_level = (first if first is not None else st.linearise(prob, pose)), lev
+            first = None
             scales = _floored(st.scales(lin), floors)
             ne = st.normal(lin, scales, kind)
             sol = solve(ne, max_condition=max_condition)
