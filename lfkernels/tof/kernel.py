@@ -20,13 +20,14 @@ Both ports share one device layout:
 from __future__ import annotations
 
 from abc import abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from ..reference.normal import NormalEquations, unpack
 from ..reference.robust import TUNING, robust_loss
+from . import stages as stages_mod
 from .camera import scale_intrinsics
 from .stages import ToFStages, tile_rects, tiny_scale, weight_params
 
@@ -47,6 +48,24 @@ class Level:
     cam: object                     # the camera as the kernels' 8-vector (KernelToF._cam)
     fetch: Optional[Callable[[], np.ndarray]] = None   # downloads the usable mask, at the first look
     _usable: Optional[np.ndarray] = None
+    _sample: Optional[tuple] = None  # (SCALE_SAMPLE, sample)
+    sample_buf: object = None       # the port's device copy of `sample`, made at its first use
+
+    @property
+    def sample(self) -> np.ndarray:
+        """Raster indices (int32) of the scale sample of the level's usable pixels
+        (:func:`~lfkernels.tof.stages.scale_sample`), computed once a level (from the lattice alone where sparse)."""
+        size = stages_mod.SCALE_SAMPLE
+        if self._sample is None or self._sample[0] != size:
+            use = self.usable.ravel()
+            step = max(1, int(np.count_nonzero(use)) // size)
+            if step == 1:
+                sample = np.flatnonzero(use).astype(np.int32)
+            else:       # scale_sample's lattice: the usable pixels at multiples of step
+                lattice = np.arange(0, use.size, step, dtype=np.int32)
+                sample = lattice[use[lattice]]
+            self._sample, self.sample_buf = (size, sample), None
+        return self._sample[1]
 
     @property
     def usable(self) -> np.ndarray:
@@ -75,6 +94,16 @@ class Problem:
     n: int                          # usable pixels of f0
     use: Tuple[bool, bool]          # intensity, range
     robust: bool                    # ToFStages.problem's hint: False = every normal() is plain least squares
+    sample: np.ndarray = None       # pixel indices (raster order, int32) of the scale sample (stages.scale_sample)
+
+    def __post_init__(self):
+        if self.sample is None:
+            self.sample = self.f0.sample
+
+    @property
+    def complete(self) -> bool:
+        """Whether the scale sample is every usable pixel."""
+        return self.sample.size == self.n
 
     @property
     def slots(self) -> List[int]:
@@ -92,6 +121,7 @@ class Batch:
     r: object                       # 2K residual planes of N floats
     acc: Optional[np.ndarray] = None  # (K, 60): each channel's sums with weights 1/σ_c², where a port's
     #                                   linearisation of a plain problem also accumulates (OpenCL)
+    scale_cache: Dict[int, List[float]] = field(default_factory=dict)   # scales() of candidate k, once taken
 
     @property
     def n_ok(self) -> np.ndarray:
@@ -223,8 +253,11 @@ class KernelToF(ToFStages):
     def scales_many(self, lins):
         out: List[List[float]] = [[] for _ in lins]
         for batch, idx in by_batch(lins):
-            for i, sc in zip(idx, self._scales(batch, [lins[i].k for i in idx])):
-                out[i] = sc
+            todo = sorted({lins[i].k for i in idx} - set(batch.scale_cache))
+            if todo:
+                batch.scale_cache.update(zip(todo, self._scales(batch, todo)))
+            for i in idx:
+                out[i] = list(batch.scale_cache[lins[i].k])
         return out
 
     @staticmethod
@@ -299,7 +332,6 @@ class KernelToF(ToFStages):
         w, used = self._outputs(lin.batch, lin.k, wpar, kind)
         if not kind:
             return None, used
-        w = w.astype(np.float64)
         for c in (0, 1):
             if not lin.prob.use[c]:     # an unused channel's weights are 0 (the reference's)
                 w[..., c] = 0.0

@@ -59,14 +59,16 @@ convergence ``b → 0`` so the fixed point does not depend on this choice). Coar
 pyramids, the twist carried from level to level unchanged (it is metric).
 
 Robustness: IRLS with Tukey (default), Cauchy or Huber weights (:mod:`lfkernels.reference.robust`)
-of each pixel's joint normalised residual ``x = √((x_I² + x_Z²)/2)``, ``x_c = b_c / (s_c σ_c)``, re-
-evaluated at every warp: one weight per pixel for both rows, because an independently moving surface
-violates both constraints (the bivariate weighting of Kerl et al., ICRA 2013). At the coarsest level
+of each pixel's joint normalised residual ``x = √((x_I² + x_Z²)/2)``, ``x_c = b_c / (s_c σ_c)`` (``s_c``:
+the MAD over a fixed sample of the usable pixels, :func:`~lfkernels.tof.stages.scale_sample`), re-evaluated
+at every warp: one weight per pixel for both rows, because an independently moving surface violates both
+constraints (the bivariate weighting of Kerl et al., ICRA 2013). At the coarsest level
 the iterations start from the best of several candidates (zero motion or ``init``, the least-squares
 solution, and the solutions of each tile of a 4×4 tiling), each
 polished by :data:`START_REFINE` global IRLS steps and scored by its robust cost at a common scale —
 a moving object that captures the global least-squares fit does not capture a tile that sees only
-background. Candidates of other basins whose cost comes within :data:`START_TIE` of the best are
+background. After each step the candidates that reached one basin (:data:`START_MERGE`) go on as one, its
+cheapest. Candidates of other basins whose cost comes within :data:`START_TIE` of the best are
 scored again at the next finer level, where texture that the coarsest level blurs tells a wrong
 motion from the right one. Pixels are masked (never used) where the depth is
 invalid within the gradient filter's support, where the depth spreads by more than
@@ -115,6 +117,10 @@ START_TIE = 0.1
 #: normalised residuals (noise standard deviations; ``_spread`` with the best one's normal equations) are
 #: in its basin: no second scoring for them.
 START_SAME = 2.0
+#: Start candidates whose poses differ by less than this predicted RMS change of the normalised residuals
+#: (noise standard deviations, :func:`_spread`) after a polishing step are one candidate from then on
+#: (:func:`_robust_start`).
+START_MERGE = 0.5
 #: Smallest MAD scale of a channel, as a fraction of the channel's typical normalised value (module
 #: docstring): residuals below it are interpolation error and float32 rounding, not noise.
 SCALE_FLOOR = 1e-5
@@ -189,6 +195,7 @@ class Odometry:
     weights : ndarray (H, W, 2) or None
         Final IRLS weights in [0, 1] of the intensity (``[..., 0]``) and range (``[..., 1]``)
         constraint at each pixel of frame 0; 0 where the pixel was not used. None unless robust.
+        float64 from the NumPy reference, float32 (as computed) from the kernel backends.
         At the resolution of ``finest_level`` (``(H >> l, W >> l)``).
     valid : ndarray (H, W) bool
         Pixels of frame 0 whose constraints entered the last solve (at ``finest_level``'s resolution).
@@ -252,10 +259,11 @@ def _auto_levels(shape) -> int:
 
 
 def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_pose, finer=None,
-                  floors=(0.0, 0.0)) -> Tuple[tuple, int]:
+                  floors=(0.0, 0.0)) -> Tuple[tuple, int, object]:
     """Least-median-style start of IRLS at the coarsest level (module docstring); ``finer``: the problem of
     the next finer level, where near-ties are scored again (None: there is none); ``floors``: each used
-    channel's smallest scale (:func:`_floored`)."""
+    channel's smallest scale (:func:`_floored`). Returns the start pose, the solves made, and the start's
+    linearisation of ``prob`` at that pose (IRLS's first)."""
     lin = st.linearise(prob, start_pose)
     tiles = st.normal(lin, _floored(st.scales(lin), floors), None, tiles=START_TILES)
     total = sum(tiles[1:], tiles[0])
@@ -272,8 +280,12 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
     # pixels): polish every candidate by a few global IRLS steps before scoring it, so that the
     # score compares basins of attraction rather than raw linearisations.
     # The candidates go through the stages together (one batch per step).
-    active = list(range(len(poses)))
-    lins = st.linearise_many(prob, poses)
+    # Candidates that reach one basin are one: after each step the candidates are scored and one within
+    # START_MERGE (_spread) of a cheaper one is dropped, so that the later steps polish each basin once, from
+    # the candidate that scoring them all would have picked (docs/results/2026-12-18-tof-speed.md).
+    keep = list(range(len(poses)))
+    active = list(keep)
+    lins = dict(zip(keep, st.linearise_many(prob, poses)))
     last = {}                                # each candidate's last normal equations
     for _ in range(START_REFINE):
         if not active:
@@ -287,28 +299,47 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
             if sol.ok:
                 poses[i] = compose(poses[i], pose_from_twist(sol.twist))
                 still.append(i)
-        active = still
-        lins = st.linearise_many(prob, poses)
-    costs = _start_costs(st, lins, kind, floors)
-    best = int(np.argmin(costs))
+        if still:                            # the others' poses did not move
+            lins.update(zip(still, st.linearise_many(prob, [poses[i] for i in still])))
+        if len(keep) > 1 and START_MERGE > 0:
+            # each basin keeps its cheapest candidate (the one the scoring would pick from it)
+            costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
+            keep = sorted(_distinct(sorted(keep, key=lambda i: costs[i]), poses, last))
+        active = [i for i in still if i in keep]
+    if len(keep) == 1:                       # one basin (a static scene): nothing to score
+        return poses[keep[0]], solves, lins[keep[0]]
+    costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
     # A near-tie between different poses: at 80×60 pixels a smooth texture lets a wrong motion explain
     # the background almost as well as the right one (a 30 % moving object, 1 scene in 10: costs within
     # 4 %, the object's candidate lower), which the next level's finer texture tells apart (there: 1124
     # against ≥ 1744). Score those candidates there, once; when they all lie in the best one's basin
     # (a static scene) there is nothing to decide.
-    tied = [i for i in range(len(poses)) if costs[i] <= (1 + START_TIE) * costs[best]]
+    best = min(keep, key=lambda i: costs[i])
+    tied = [i for i in keep if costs[i] <= (1 + START_TIE) * costs[best]]
     other = [i for i in tied if best in last and _spread(last[best], poses[best], poses[i]) > START_SAME]
     if finer is not None and other:
         cand = [best] + other
         best = cand[int(np.argmin(_start_costs(st, st.linearise_many(finer, [poses[i] for i in cand]), kind, floors)))]
-    return poses[best], solves
+    return poses[best], solves, lins[best]
 
 
-def _prior_holds(st: ToFStages, prob, kind: str, pose, floors) -> bool:
+def _distinct(keep: List[int], poses, last) -> List[int]:
+    """``keep`` without the candidates within :data:`START_MERGE` (:func:`_spread` with the kept one's last normal
+    equations) of an earlier kept one."""
+    out: List[int] = []
+    for i in keep:
+        if not any(_spread(last[j], poses[j], poses[i]) < START_MERGE for j in out if j in last):
+            out.append(i)
+    return out
+
+
+def _prior_holds(st: ToFStages, prob, kind: str, pose, floors) -> Tuple[bool, object]:
     """Whether the prior ``pose`` (``init``: e.g. the previous pair's motion) beats zero motion in robust cost
-    at the coarsest level: then IRLS starts there without the multi-start (a sequence's common case)."""
-    costs = _start_costs(st, st.linearise_many(prob, [pose, (np.eye(3), np.zeros(3))]), kind, floors)
-    return costs[0] < costs[1]
+    at the coarsest level: then IRLS starts there without the multi-start (a sequence's common case); and the
+    linearisation of ``prob`` at ``pose`` (IRLS's first, when it holds)."""
+    lins = st.linearise_many(prob, [pose, (np.eye(3), np.zeros(3))])
+    costs = _start_costs(st, lins, kind, floors)
+    return costs[0] < costs[1], lins[0]
 
 
 def _start_costs(st: ToFStages, lins, kind: str, floors=(0.0, 0.0)) -> List[float]:
@@ -667,13 +698,17 @@ def _estimate(f0: RGBDFrame, f1: RGBDFrame, kind, iterations, tol, one_shot, cha
         prob = st.problem(p0[lev], p1[lev], channels, robust=kind is not None)
         if prob.n < 6:
             continue
-        if kind and lev == n_levels - 1 and not (init is not None and _prior_holds(st, prob, kind, pose, floors)):
-            finer = st.problem(p0[lev - 1], p1[lev - 1], channels, robust=True) if lev > finest else None
-            pose, k = _robust_start(st, prob, kind, max_condition, pose, finer, floors)
-            n_solves += k
+        first = None                     # a linearisation at `pose` that the start made already
+        if kind and lev == n_levels - 1:
+            holds, first = _prior_holds(st, prob, kind, pose, floors) if init is not None else (False, None)
+            if not holds:
+                finer = st.problem(p0[lev - 1], p1[lev - 1], channels, robust=True) if lev > finest else None
+                pose, k, first = _robust_start(st, prob, kind, max_condition, pose, finer, floors)
+                n_solves += k
         converged = False
         for _ in range(iters[lev - finest]):
-            lin, lin_level = st.linearise(prob, pose), lev
+            lin, lin_level = (first if first is not None else st.linearise(prob, pose)), lev
+            first = None
             scales = _floored(st.scales(lin), floors)
             ne = st.normal(lin, scales, kind)
             sol = solve(ne, max_condition=max_condition)
