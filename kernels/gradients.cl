@@ -120,3 +120,281 @@ __kernel void space_filter(__global const float *A, __global const float *B, __g
     Ll[o] = g[3];
     Ltau[o] = g[4];
 }
+
+/* ------------------------------------------------------------------------------------------------
+ * The fast gradient kernels: separable passes, VEC lanes along the contiguous axis, taps uniform
+ * across the lanes. Build options: -DVEC (1, 4, 8 or 16: lanes per work-item step; 8 on CPU devices,
+ * 1 on GPUs, where one work-item per sample with coalesced rows is the right shape), -DSMAX (most
+ * views along s a view_pencil work-item holds), -DWMAX (widest band of any axis). The host checks
+ * both bounds and builds with larger ones when a light field needs them (lfkernels/opencl/backend.py).
+ * Measured costs: docs/results/2026-12-18-gradients.md.
+ */
+#ifndef VEC
+#define VEC 1
+#endif
+#ifndef SMAX
+#define SMAX 16
+#endif
+#ifndef WMAX
+#define WMAX 9
+#endif
+
+/* VLD / VST: VEC floats at any float-aligned global address; VLDP / VSTP: the same in private memory.
+ * On clang-built compilers (PoCL) through a vector type of float alignment, which compiles to plain
+ * unaligned vector moves; the PoCL kernel library's vloadn / vstoren stayed out-of-line calls. */
+#if VEC == 1
+typedef float vf;
+#define VLD(p) (*(p))
+#define VST(x, p) (*(p) = (x))
+#define VLDP(p) (*(p))
+#define VSTP(x, p) (*(p) = (x))
+#elif VEC != 4 && VEC != 8 && VEC != 16
+#error "VEC must be 1, 4, 8 or 16"
+#else
+#if VEC == 4
+typedef float4 vf;
+#define VLOADN vload4
+#define VSTOREN vstore4
+#elif VEC == 8
+typedef float8 vf;
+#define VLOADN vload8
+#define VSTOREN vstore8
+#else
+typedef float16 vf;
+#define VLOADN vload16
+#define VSTOREN vstore16
+#endif
+#ifdef __clang__
+typedef float vfu __attribute__((ext_vector_type(VEC), aligned(4)));
+#define VLD(p) (*(__global const vfu *)(p))
+#define VST(x, p) (*(__global vfu *)(p) = (x))
+#define VLDP(p) (*(const vfu *)(p))
+#define VSTP(x, p) (*(vfu *)(p) = (x))
+#else
+#define VLD(p) VLOADN(0, (p))
+#define VST(x, p) VSTOREN((x), 0, (p))
+#define VLDP(p) VLOADN(0, (p))
+#define VSTP(x, p) VSTOREN((x), 0, (p))
+#endif
+#endif
+#define VZERO ((vf)(0.0f))
+
+/* n (< VEC at a row's end) lanes of p, the rest zero; all VEC lanes when n >= VEC */
+inline vf vld_n(__global const float *p, const int n) {
+    if (n >= VEC) return VLD(p);
+    float tmp[VEC];
+    for (int i = 0; i < VEC; ++i) tmp[i] = i < n ? p[i] : 0.0f;
+    return VLDP(tmp);
+}
+
+inline void vst_n(const vf x, __global float *p, const int n) {
+    if (n >= VEC) { VST(x, p); return; }
+    float tmp[VEC];
+    VSTP(x, tmp);
+    for (int i = 0; i < n; ++i) p[i] = tmp[i];
+}
+
+/* view_pencil — view_filter's output, separably. A work-item takes `chunk` consecutive samples p of a
+ * view (the view plane V·U·C is one flat axis here: the (t, s) filter does not mix pixels), VEC at a
+ * time, and walks the input view rows t in order: it loads M = (c0 L0 + c1 L1)/2 and Δ of every view
+ * (t, s) it needs once, runs the s-pass (Ps M, Ds M, Ps Δ) once per (t, output s) into a ring of the
+ * last W_t rows, and as soon as an output row j has its W_t input rows, the t-pass: A = Pt (Ps M),
+ * B = Dt (Ps M), C = Pt (Ds M), E = Pt (Ps Δ) for every output view (j, i) of [j0, j1) × [i0, i1).
+ * The sums run in view_filter's order. Per output sample and W = 5 on 9×9 views: 15 s-pass FMAs per
+ * (t, i) shared by the 5 output rows that read it, 20 t-pass FMAs, 4 ops for M, Δ; loads 8 B per input
+ * sample, stores 16 B per output sample. Needs S <= SMAX, W_t <= WMAX. */
+__kernel void view_pencil(__global const float *restrict L0, __global const float *restrict L1,
+                          const float c0, const float c1, const float dd, const bands_t b,
+                          __global const float *restrict taps, __global const int *restrict los,
+                          const int plane, const int chunk, const int j0, const int j1, const int i0,
+                          const int i1, __global float *restrict A, __global float *restrict B,
+                          __global float *restrict Cc, __global float *restrict E) {
+    const int p0 = get_global_id(0) * chunk;
+    if (p0 >= plane) return;
+    const int p1 = p0 + chunk < plane ? p0 + chunk : plane;
+    const int S = b.n[1], Wt = b.W[0], Ws = b.W[1], ni = i1 - i0;
+    __global const int *lot = los + b.offlo[0], *los_ = los + b.offlo[1];
+    const int ta = lot[j0], tb = lot[j1 - 1] + Wt;      /* input view rows [ta, tb) */
+    const int sa = los_[i0], sb = los_[i1 - 1] + Ws;    /* input view columns [sa, sb) */
+    for (int p = p0; p < p1; p += VEC) {
+        const int n = p1 - p;
+        vf ring[WMAX][SMAX][3];                         /* s-pass of the last W_t rows: Ps M, Ds M, Ps Δ */
+        int j = j0;
+        for (int t = ta; t < tb; ++t) {
+            vf m[SMAX], d[SMAX];
+            for (int s = sa; s < sb; ++s) {
+                const int o = (t * S + s) * plane + p;
+                const vf u0 = vld_n(L0 + o, n), u1 = vld_n(L1 + o, n);
+                m[s - sa] = 0.5f * (c0 * u0 + c1 * u1);
+                d[s - sa] = (c1 * u1 - c0 * u0) + dd;
+            }
+            const int slot = t % Wt;
+            for (int i = i0; i < i1; ++i) {
+                const int lo = los_[i] - sa;
+                __global const float *ps = taps + b.offP[1] + i * Ws, *ds = taps + b.offD[1] + i * Ws;
+                vf mp = VZERO, md = VZERO, dp = VZERO;
+                for (int y = 0; y < Ws; ++y) {
+                    const float py = ps[y];
+                    mp += py * m[lo + y];
+                    md += ds[y] * m[lo + y];
+                    dp += py * d[lo + y];
+                }
+                ring[slot][i - i0][0] = mp;
+                ring[slot][i - i0][1] = md;
+                ring[slot][i - i0][2] = dp;
+            }
+            for (; j < j1 && lot[j] + Wt - 1 == t; ++j) {   /* output rows whose window ends at t */
+                const int lo = lot[j];
+                __global const float *pt = taps + b.offP[0] + j * Wt, *dt = taps + b.offD[0] + j * Wt;
+                for (int i = 0; i < ni; ++i) {
+                    vf a = VZERO, bb = VZERO, c = VZERO, e = VZERO;
+                    for (int x = 0; x < Wt; ++x) {
+                        const int sl = (lo + x) % Wt;
+                        const float px = pt[x];
+                        a += px * ring[sl][i][0];
+                        bb += dt[x] * ring[sl][i][0];
+                        c += px * ring[sl][i][1];
+                        e += px * ring[sl][i][2];
+                    }
+                    const int o = ((j - j0) * ni + i) * plane + p;
+                    vst_n(a, A + o, n);
+                    vst_n(bb, B + o, n);
+                    vst_n(c, Cc + o, n);
+                    vst_n(e, E + o, n);
+                }
+            }
+        }
+    }
+}
+
+/* One input row of the u-pass: PuA, DuA, PuB, PuC, PuE (out: 5 rows of stride UCP) of the rows a, bq,
+ * c, e (UC = U·C samples each). Samples kc in [ca, cb) — k in [kin0, kin1), where the band row is the
+ * filter itself and lo_u[k] = k - r (the host checks) — take VEC at a time with the uniform taps
+ * pu, du and unaligned loads; the border and the tail take the band row of their own k. */
+inline void upass_row(__global const float *restrict a, __global const float *restrict bq,
+                      __global const float *restrict c, __global const float *restrict e,
+                      __global float *restrict out, const int UC, const int UCP, const int C,
+                      __global const float *restrict Pu, __global const float *restrict Du,
+                      __global const int *restrict lou, const int Wu, const int ca, const int cb,
+                      const float pu[WMAX], const float du[WMAX]) {
+    const int r = Wu / 2;
+    int kc = ca;
+    for (; kc + VEC <= cb; kc += VEC) {
+        vf ap = VZERO, ad = VZERO, bp = VZERO, cp = VZERO, ep = VZERO;
+        for (int y = 0; y < Wu; ++y) {
+            const int o = kc + (y - r) * C;
+            const float py = pu[y];
+            const vf av = VLD(a + o);
+            ap += py * av;
+            ad += du[y] * av;
+            bp += py * VLD(bq + o);
+            cp += py * VLD(c + o);
+            ep += py * VLD(e + o);
+        }
+        VST(ap, out + kc);
+        VST(ad, out + UCP + kc);
+        VST(bp, out + 2 * UCP + kc);
+        VST(cp, out + 3 * UCP + kc);
+        VST(ep, out + 4 * UCP + kc);
+    }
+    for (int part = 0; part < 2; ++part) {            /* the scalar samples: [0, ca) and [kc, UC) */
+        const int x0 = part ? kc : 0, x1 = part ? UC : ca;
+        for (int x = x0; x < x1; ++x) {
+            const int k = x / C, ch = x - k * C;
+            const int row = lou[k] * C + ch;
+            __global const float *pk = Pu + k * Wu, *dk = Du + k * Wu;
+            float ap = 0.0f, ad = 0.0f, bp = 0.0f, cp = 0.0f, ep = 0.0f;
+            for (int y = 0; y < Wu; ++y) {
+                const int o = row + y * C;
+                const float py = pk[y], av = a[o];
+                ap += py * av;
+                ad += dk[y] * av;
+                bp += py * bq[o];
+                cp += py * c[o];
+                ep += py * e[o];
+            }
+            out[x] = ap;
+            out[UCP + x] = ad;
+            out[2 * UCP + x] = bp;
+            out[3 * UCP + x] = cp;
+            out[4 * UCP + x] = ep;
+        }
+    }
+}
+
+/* The v-pass of output row l from the ring of u-passed rows (slot = input row mod W_v, each slot 5 rows
+ * of stride UCP: PuA, DuA, PuB, PuC, PuE): the five index gradients of the row into gi .. gt. Full
+ * vectors read the ring's padding past UC; only n = UC - kc lanes are stored. */
+inline void vpass_row(__global const float *restrict ring, const int UC, const int UCP,
+                      __global const float *restrict pv, __global const float *restrict dv, const int lo,
+                      const int Wv, __global float *restrict oi, __global float *restrict oj,
+                      __global float *restrict ok, __global float *restrict ol, __global float *restrict ot) {
+    for (int kc = 0; kc < UC; kc += VEC) {
+        vf gi = VZERO, gj = VZERO, gk = VZERO, gl = VZERO, gt = VZERO;
+        for (int x = 0; x < Wv; ++x) {
+            __global const float *rs = ring + ((lo + x) % Wv) * 5 * UCP + kc;
+            const float px = pv[x];
+            gl += dv[x] * VLD(rs);
+            gk += px * VLD(rs + UCP);
+            gj += px * VLD(rs + 2 * UCP);
+            gi += px * VLD(rs + 3 * UCP);
+            gt += px * VLD(rs + 4 * UCP);
+        }
+        const int n = UC - kc;
+        vst_n(gi, oi + kc, n);
+        vst_n(gj, oj + kc, n);
+        vst_n(gk, ok + kc, n);
+        vst_n(gl, ol + kc, n);
+        vst_n(gt, ot + kc, n);
+    }
+}
+
+/* The walk of one (view q, strip of output rows [la, lb)) work-item over its input rows: the u-pass of
+ * each row into the ring, then the v-pass of every output row l whose W_v input rows are in, into the
+ * five rows at OUT(0) .. OUT(4) (an expression of l), then BODY. Shared by space_rows (OUT: the
+ * light-field arrays) and normal_rows (normal.cl; OUT: a row buffer it then sums). */
+#define SPACE_WALK(OUT, BODY)                                                                         \
+    {                                                                                                 \
+        const int V = b.n[2], U = b.n[3], UC = U * C, plane = V * UC, Wv = b.W[2], Wu = b.W[3];       \
+        __global const int *lov = los + b.offlo[2], *lou = los + b.offlo[3];                          \
+        float pu[WMAX], du[WMAX];                                                                     \
+        for (int y = 0; y < Wu; ++y) {                                                                \
+            pu[y] = taps[b.offP[3] + kin0 * Wu + y];                                                  \
+            du[y] = taps[b.offD[3] + kin0 * Wu + y];                                                  \
+        }                                                                                             \
+        const int ra = lov[la], rb = lov[lb - 1] + Wv;                                                \
+        int l = la;                                                                                   \
+        for (int rr = ra; rr < rb; ++rr) {                                                            \
+            const int o = q * plane + rr * UC;                                                        \
+            upass_row(A + o, B + o, Cc + o, E + o, ring + (rr % Wv) * 5 * UCP, UC, UCP, C,            \
+                      taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du);       \
+            for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {                                            \
+                vpass_row(ring, UC, UCP, taps + b.offP[2] + l * Wv, taps + b.offD[2] + l * Wv, lov[l], \
+                          Wv, OUT(0), OUT(1), OUT(2), OUT(3), OUT(4));                                \
+                BODY                                                                                  \
+            }                                                                                         \
+        }                                                                                             \
+    }
+
+/* space_rows — space_filter's output, separably: work-item (strip, q) takes output rows
+ * [strip·rows, (strip+1)·rows) of compact view q and walks them with a ring of W_v u-passed rows in
+ * its own part of `scratch` (5·W_v rows of UCP floats; cache-resident), writing the five gradients
+ * straight into the light-field arrays. Per sample and W = 5: 25 u-pass and 25 v-pass FMAs (the fused
+ * 2D stencil: 150); loads 16 B, stores 20 B. */
+__kernel void space_rows(__global const float *restrict A, __global const float *restrict B,
+                         __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
+                         __global const float *restrict taps, __global const int *restrict los, const int C,
+                         const int vj0, const int vi0, const int vni, const int rows, const int kin0,
+                         const int kin1, const int UCP, __global float *restrict scratch,
+                         __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
+                         __global float *restrict Ll, __global float *restrict Ltau) {
+    const int strip = get_global_id(0), q = get_global_id(1);
+    const int la = strip * rows, lb = la + rows < b.n[2] ? la + rows : b.n[2];
+    if (la >= lb) return;
+    __global float *ring = scratch + (size_t)(q * get_global_size(0) + strip) * (5 * b.W[2]) * UCP;
+    const int view = (vj0 + q / vni) * b.n[1] + vi0 + q % vni;
+    const int UC0 = b.n[3] * C;
+#define SR_OUT(f) ((f) == 0 ? Li : (f) == 1 ? Lj : (f) == 2 ? Lk : (f) == 3 ? Ll : Ltau) + (view * b.n[2] + l) * UC0
+    SPACE_WALK(SR_OUT, {})
+#undef SR_OUT
+}

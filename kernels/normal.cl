@@ -234,3 +234,76 @@ __kernel void residual_at(__global const float *Li, __global const float *Lj, __
     __global const float *q = tw + 6 * kk;
     out[kk * m + p] = Ltau[n] - (a[0] * q[0] + a[1] * q[1] + a[2] * q[2] + a[3] * q[3] + a[4] * q[4] + a[5] * q[5]);
 }
+
+/* Fold the rays k in [k0, k1) of one row (j, i, l) of gradient rows g (5 rows of stride gs: L_i, L_j,
+ * L_k, L_l, L_τ; sample (k, c) at k·C + c) into the 28 accumulators, unweighted. C = 1 with VEC = 8:
+ * 8 rays at a time as float8 lanes, their products summed per lane over the row, then in double (as
+ * normal_partials); the rest one ray at a time. */
+inline void accumulate_row(double acc[28], __global const float *restrict g, const int gs, const int C,
+                           const int k0, const int k1, const int i, const int j, const int l,
+                           const float16 G, const float16 h0, const float4 h1, const float D, const float invD) {
+    int k = k0;
+#if VEC == 8
+    if (C == 1 && k1 - k0 >= 8) {
+        float8 s8[28];
+        for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
+        const float fi = (float)i, fj = (float)j, fl = (float)l;
+        for (; k + 8 <= k1; k += 8) {
+            const float8 fk = (float8)((float)k) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+            float8 a[6];
+            ray_row8(G, h0, h1, D, invD, VLD(g + k), VLD(g + gs + k), VLD(g + 2 * gs + k), VLD(g + 3 * gs + k),
+                     fi, fj, fk, fl, a);
+            const float8 bb = VLD(g + 4 * gs + k);
+            int qq = 0;
+            for (int p2 = 0; p2 < 6; ++p2) {
+                for (int m = p2; m < 6; ++m) s8[qq++] += a[p2] * a[m];
+                s8[21 + p2] += a[p2] * bb;
+            }
+            s8[27] += bb * bb;
+        }
+        for (int p = 0; p < 28; ++p) {
+            const double8 d = convert_double8(s8[p]);
+            acc[p] += ((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7));
+        }
+    }
+#endif
+    for (int x = k * C; x < k1 * C; ++x) {
+        const int kk = x / C;
+        float a[6];
+        ray_row(G, h0, h1, D, invD, g[x], g[gs + x], g[2 * gs + x], g[3 * gs + x], i, j, kk, l, a);
+        accumulate(acc, a, 1.0, (double)g[4 * gs + x]);
+    }
+}
+
+/* normal_rows — normal_fused's sums with the separable space filter of gradients.cl (SPACE_WALK):
+ * work-item (strip, q) takes the slab's rows [l0 + strip·rows, ..) of its view q (of the slab's views,
+ * in order), filters them row by row into a row buffer after its ring in `scratch` (never stored
+ * elsewhere) and sums the rows of the slab's k range. One partial of 28 doubles per work-item, added
+ * on the host in index order. */
+__kernel void normal_rows(__global const float *restrict A, __global const float *restrict B,
+                          __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
+                          __global const float *restrict taps, __global const int *restrict los,
+                          const int vj0, const int vi0, const int vni, const slab_t sl, const int rows,
+                          const int kin0, const int kin1, const int UCP, __global float *restrict scratch,
+                          const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+                          __global double *restrict partials) {
+    const int strip = get_global_id(0), qs = get_global_id(1);
+    const int wi = qs * get_global_size(0) + strip;
+    double acc[28];
+    for (int p = 0; p < 28; ++p) acc[p] = 0.0;
+    const int la = sl.l0 + strip * rows, lb = la + rows < sl.l1 ? la + rows : sl.l1;
+    if (la < lb) {
+        const int nsi = sl.i1 - sl.i0;
+        const int j = sl.j0 + qs / nsi, i = sl.i0 + qs % nsi;
+        const int q = (j - vj0) * vni + (i - vi0);       /* the view's place among the intermediates */
+        const int C = sl.C;
+        __global float *ring = scratch + (size_t)wi * (5 * b.W[2] + 5) * UCP;
+        __global float *grow = ring + 5 * b.W[2] * UCP;
+#define NR_OUT(f) (grow + (f) * UCP)
+        SPACE_WALK(NR_OUT, {
+            if (l >= sl.l0) accumulate_row(acc, grow, UCP, C, sl.k0, sl.k1, i, j, l, G, h0, h1, D, invD);
+        })
+#undef NR_OUT
+    }
+    for (int p = 0; p < 28; ++p) partials[wi * 28 + p] = acc[p];
+}

@@ -24,8 +24,14 @@ __all__ = ["OpenCLBackend", "ARG_INFO", "BANDS_DTYPE", "ENV", "KERNELS", "SLAB_D
            "kernel_source", "list_devices", "pick_device", "typed_kernels"]
 
 WG = 64
+#: Bounds of the fast gradient kernels' private arrays (gradients.cl): views along s, band width. A light
+#: field beyond them gets a program built with larger ones.
+SMAX, WMAX = 16, 9
+#: Samples per view_pencil work-item, in vectors of VEC lanes (CPU devices).
+PENCIL_VECTORS = 8
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-KERNELS = ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "residual_at",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "normal_partials", "normal_fused",
+           "normal_rows", "residual", "residual_at",
            "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
@@ -36,21 +42,61 @@ def kernel_source(names: Sequence[str] = SOURCES) -> str:
     return _kernel_source(names)
 
 
+def u_interior(bands) -> Tuple[int, int]:
+    """``(kin0, kin1)``: the pixel columns k around the middle where the u-band row is the filter itself
+    (``lo_u[k] = k - r``, the same taps as the middle row), which the fast space kernels filter with
+    uniform taps VEC samples at a time; ``(0, 0)`` when there is none (every column through its own row)."""
+    U, W = bands.n[3], bands.W[3]
+    r = W // 2
+    P = bands.taps[bands.offP[3]:bands.offP[3] + U * W].reshape(U, W)
+    Dm = bands.taps[bands.offD[3]:bands.offD[3] + U * W].reshape(U, W)
+    lo = bands.los[bands.offlo[3]:bands.offlo[3] + U]
+    mid = U // 2
+    ok = (lo == np.arange(U) - r) & (P == P[mid]).all(axis=1) & (Dm == Dm[mid]).all(axis=1)
+    if not ok[mid]:
+        return 0, 0
+    a, b = mid, mid + 1
+    while a > 0 and ok[a - 1]:
+        a -= 1
+    while b < U and ok[b]:
+        b += 1
+    return a, b
+
+
 class OpenCLBackend(KernelBackend):
     """Every stage as an OpenCL kernel (PoCL on the CPU, or a GPU driver), on the device's one context."""
 
     name = "opencl"
 
-    def __init__(self, device: Optional[str] = None) -> None:
+    def __init__(self, device: Optional[str] = None, vec: Optional[int] = None,
+                 space: Optional[str] = None) -> None:
+        """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 8 on a CPU
+        device, 1 on a GPU). ``space``: the (v, u) pass, ``"rows"`` (separable, a ring of u-passed rows per
+        work-item: ``space_rows``, ``normal_rows``; the CPU default) or ``"stencil"`` (the 2D stencil, one
+        work-item per sample: ``space_filter``, ``normal_fused``; the GPU default)."""
         self.context = c = get_context(device)
         # The context's resources as plain attributes: the launches below use them, and so do the ToF
         # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
         # profiling script can give this backend a queue of its own (perf/gpu_diag.py).
         self.cl, self.device, self.ctx, self.queue, self.pool = c.cl, c.device, c.ctx, c.queue, c.pool
         self.is_cpu, self.groups, self.label = c.is_cpu, c.groups, c.label
-        opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}"]
+        self.vec = int(vec) if vec is not None else (8 if c.is_cpu else 1)
+        if self.vec not in (1, 4, 8, 16):
+            raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
+        self.space = space if space is not None else ("rows" if c.is_cpu else "stencil")
+        if self.space not in ("rows", "stencil"):
+            raise ValueError(f"space: expected 'rows' or 'stencil', got {space!r}")
+        self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}"]
         # A dict of this backend's own (the context's is shared): perf scripts swap kernels in it.
-        self.k = dict(c.program(SOURCES, opts))
+        self.k = dict(c.program(SOURCES, self._opts + [f"-DSMAX={SMAX}", f"-DWMAX={WMAX}"]))
+
+    def _grad_kernels(self, bands) -> dict:
+        """The kernels whose private arrays hold this light field's views and bands: ``self.k``, or a build
+        with larger bounds (``SMAX``, ``WMAX``), memoised by the context."""
+        smax, wmax = max(SMAX, bands.n[1]), max(WMAX, max(bands.W))
+        if (smax, wmax) == (SMAX, WMAX):
+            return self.k
+        return self.context.program(SOURCES, self._opts + [f"-DSMAX={smax}", f"-DWMAX={wmax}"])
 
     # ------------------------------------------------------------------ buffers
     def _alloc(self, n: int):
@@ -130,31 +176,73 @@ class OpenCLBackend(KernelBackend):
 
     def _bands(self, bands):
         st = np.array([bands.struct], dtype=BANDS_DTYPE)[0]
-        return st, self._const(bands.taps), self._const(bands.los)
+        return st, self._const(bands.taps), self._const(bands.los), u_interior(bands)
 
     def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out) -> None:
-        st, taps, los = dev
+        st, taps, los = dev[:3]
         j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
         c0, c1, dd = (np.float32(x) for x in coef)
-        self.k["view_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), L0, L1, c0, c1, dd, st,
-                              taps, los, np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *out)
+        plane = V * U * C
+        chunk = self.vec * (PENCIL_VECTORS if self.is_cpu else 1)
+        local = 4 if self.is_cpu else WG
+        n = (plane + chunk - 1) // chunk
+        self._grad_kernels(bands)["view_pencil"](
+            self.queue, ((n + local - 1) // local * local,), (local,), L0, L1, c0, c1, dd, st, taps, los,
+            np.int32(plane), np.int32(chunk), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), *out)
+
+    def _strips(self, rows: int, views: int) -> int:
+        """Output rows per space_rows / normal_rows work-item: at least 16, and at least 8 work-items
+        per compute unit where the rows allow."""
+        want = 8 * self.device.max_compute_units
+        strips = max(1, min(rows // 16, -(-want // max(views, 1))))
+        return -(-rows // strips)
+
+    def _row_scratch(self, bands, C: int, items: int, extra: int):
+        """Ring (and row) buffers of ``items`` walkers: (5·W_v + extra) rows of UCP floats each."""
+        UC = bands.n[3] * C
+        UCP = -(-UC // self.vec) * self.vec
+        return self._alloc(items * (5 * bands.W[2] + extra) * UCP), UCP
 
     def _space_filter(self, inter, dev, bands, C: int, views, grads) -> None:
-        st, taps, los = dev
+        st, taps, los, (kin0, kin1) = dev
         j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
-        self.k["space_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), *inter, st, taps, los,
-                               np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0),
-                               *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
+        nv = (j1 - j0) * (i1 - i0)
+        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
+        if self.space == "stencil":
+            self.k["space_filter"](self.queue, *self._grid(U * C, V, nv), *inter, st, taps, los,
+                                   np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *outs)
+            return
+        rows = self._strips(V, nv)
+        strips = -(-V // rows)
+        scratch, UCP = self._row_scratch(bands, C, strips * nv, 0)
+        self._grad_kernels(bands)["space_rows"](
+            self.queue, (strips, nv), (1, 1), *inter, st, taps, los, np.int32(C), np.int32(j0), np.int32(i0),
+            np.int32(i1 - i0), np.int32(rows), np.int32(kin0), np.int32(kin1), np.int32(UCP), scratch, *outs)
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
-        st, taps, los = data["dev_bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
         j0, j1, i0, i1 = views
-        parts = self._run_partials(self.k["normal_fused"], (self.groups, 28), np.float64, *inter, st, taps, los,
-                                   np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds),
-                                   *data["geom"])
-        return parts.sum(axis=0)  # index order: deterministic
+        if self.space == "stencil":
+            parts = self._run_partials(self.k["normal_fused"], (self.groups, 28), np.float64, *inter, st, taps,
+                                       los, np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds),
+                                       *data["geom"])
+            return parts.sum(axis=0)  # index order: deterministic
+        bands = data["bands"]
+        T, S, V, U, C, sj0, sj1, si0, si1, l0, l1, k0, k1 = bounds
+        nv = (sj1 - sj0) * (si1 - si0)
+        rows = self._strips(l1 - l0, nv)
+        strips = -(-(l1 - l0) // rows)
+        scratch, UCP = self._row_scratch(bands, C, strips * nv, 5)
+        out = np.empty((nv * strips, 28), dtype=np.float64)
+        buf = self.pool.allocate(out.nbytes)
+        self._grad_kernels(bands)["normal_rows"](
+            self.queue, (strips, nv), (1, 1), *inter, st, taps, los, np.int32(j0), np.int32(i0),
+            np.int32(i1 - i0), self._slab(bounds), np.int32(rows), np.int32(kin0), np.int32(kin1), np.int32(UCP),
+            scratch, *data["geom"], buf)
+        self.cl.enqueue_copy(self.queue, out, buf)
+        return out.sum(axis=0)  # index order: deterministic
 
     def _normal_acc(self, data, weights, bounds) -> np.ndarray:
         return self._normal_acc_many(data, weights, [bounds])[0]
