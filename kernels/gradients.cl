@@ -178,6 +178,23 @@ typedef float vfu __attribute__((ext_vector_type(VEC), aligned(4)));
 #endif
 #endif
 #define VZERO ((vf)(0.0f))
+/* Band width of axis a: -DWFIX=W when every axis has W taps (the host checks; loops of constant trip
+ * count unroll), else 0 and the bands' own widths. */
+#ifndef WFIX
+#define WFIX 0
+#endif
+#if WFIX
+#define BW(a) WFIX
+#else
+#define BW(a) (b.W[a])
+#endif
+/* 8 floats at any float-aligned global address, whatever VEC (the rows' float8 path, normal.cl) */
+#ifdef __clang__
+typedef float f8u __attribute__((ext_vector_type(8), aligned(4)));
+#define VLD8(p) (*(__global const f8u *)(p))
+#else
+#define VLD8(p) vload8(0, (p))
+#endif
 
 /* n (< VEC at a row's end) lanes of p, the rest zero; all VEC lanes when n >= VEC */
 inline vf vld_n(__global const float *p, const int n) {
@@ -203,30 +220,65 @@ inline void vst_n(const vf x, __global float *p, const int n) {
  * The sums run in view_filter's order. Per output sample and W = 5 on 9×9 views: 15 s-pass FMAs per
  * (t, i) shared by the 5 output rows that read it, 20 t-pass FMAs, 4 ops for M, Δ; loads 8 B per input
  * sample, stores 16 B per output sample. Needs S <= SMAX, W_t <= WMAX. */
-__kernel void view_pencil(__global const float *restrict L0, __global const float *restrict L1,
-                          const float c0, const float c1, const float dd, const bands_t b,
-                          __global const float *restrict taps, __global const int *restrict los,
-                          const int plane, const int chunk, const int j0, const int j1, const int i0,
-                          const int i1, __global float *restrict A, __global float *restrict B,
-                          __global float *restrict Cc, __global float *restrict E) {
-    const int p0 = get_global_id(0) * chunk;
-    if (p0 >= plane) return;
-    const int p1 = p0 + chunk < plane ? p0 + chunk : plane;
-    const int S = b.n[1], Wt = b.W[0], Ws = b.W[1], ni = i1 - i0;
+/* -DSTAGE=1 (CPU devices): view_span copies blocks of M and Δ to a staging buffer first (below), a
+ * part of the work-item's scratch. */
+#ifndef STAGE
+#define STAGE 0
+#endif
+/* Floats per staged row for blocks of PB samples: an odd number of 64-byte lines. */
+#define STAGE_STRIDE(PB) (((((PB) + 15) / 16) | 1) * 16)
+
+/* The body of view_pencil over the samples [p0, p1) of the view plane, VEC at a time; output view
+ * q = (j - j0)·(i1 - i0) + (i - i0), sample p goes to X[q·ostride + p - obase] for X = A, B, Cc, E
+ * (view_pencil: the compact intermediates; grad_lines: its ring of view-filtered rows).
+ *
+ * Staged: blocks of up to PB samples of M and Δ of every input view are first copied to `stage`
+ * (rows of PS floats, PS = PB + VEC: a stride that is no power of two), then filtered from there. The
+ * views of a light field usually lie a power of two apart, so the pencil's loads straight from the
+ * frames all fall into one cache set; a block per view is one sequential run instead. */
+inline void view_span(__global const float *restrict L0, __global const float *restrict L1,
+                      const float c0, const float c1, const float dd, const bands_t b,
+                      __global const float *restrict taps, __global const int *restrict los,
+                      const int plane, const int p0, const int p1, const int j0, const int j1, const int i0,
+                      const int i1, __global float *restrict A, __global float *restrict B,
+                      __global float *restrict Cc, __global float *restrict E, const int ostride,
+                      const int obase, __global float *restrict stage, const int PB) {
+    const int S = b.n[1], Wt = BW(0), Ws = BW(1), ni = i1 - i0;
     __global const int *lot = los + b.offlo[0], *los_ = los + b.offlo[1];
     const int ta = lot[j0], tb = lot[j1 - 1] + Wt;      /* input view rows [ta, tb) */
     const int sa = los_[i0], sb = los_[i1 - 1] + Ws;    /* input view columns [sa, sb) */
-    for (int p = p0; p < p1; p += VEC) {
-        const int n = p1 - p;
+    const int ns = sb - sa, PS = STAGE_STRIDE(PB);
+    for (int pb = p0; pb < p1; pb += PB) {
+      const int pe = pb + PB < p1 ? pb + PB : p1;
+#if STAGE
+      for (int t = ta; t < tb; ++t)
+          for (int s = sa; s < sb; ++s) {
+              __global const float *a0 = L0 + (t * S + s) * plane, *a1 = L1 + (t * S + s) * plane;
+              __global float *sm = stage + ((t - ta) * ns + (s - sa)) * 2 * PS - pb, *sd = sm + PS;
+              for (int p = pb; p < pe; p += VEC) {
+                  const vf u0 = vld_n(a0 + p, pe - p), u1 = vld_n(a1 + p, pe - p);
+                  VST(0.5f * (c0 * u0 + c1 * u1), sm + p);
+                  VST((c1 * u1 - c0 * u0) + dd, sd + p);
+              }
+          }
+#endif
+      for (int p = pb; p < pe; p += VEC) {
+        const int n = pe - p;
         vf ring[WMAX][SMAX][3];                         /* s-pass of the last W_t rows: Ps M, Ds M, Ps Δ */
         int j = j0;
         for (int t = ta; t < tb; ++t) {
             vf m[SMAX], d[SMAX];
             for (int s = sa; s < sb; ++s) {
+#if STAGE
+                __global const float *sm = stage + ((t - ta) * ns + (s - sa)) * 2 * PS + (p - pb);
+                m[s - sa] = VLD(sm);
+                d[s - sa] = VLD(sm + PS);
+#else
                 const int o = (t * S + s) * plane + p;
                 const vf u0 = vld_n(L0 + o, n), u1 = vld_n(L1 + o, n);
                 m[s - sa] = 0.5f * (c0 * u0 + c1 * u1);
                 d[s - sa] = (c1 * u1 - c0 * u0) + dd;
+#endif
             }
             const int slot = t % Wt;
             for (int i = i0; i < i1; ++i) {
@@ -244,19 +296,20 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
                 ring[slot][i - i0][2] = dp;
             }
             for (; j < j1 && lot[j] + Wt - 1 == t; ++j) {   /* output rows whose window ends at t */
-                const int lo = lot[j];
                 __global const float *pt = taps + b.offP[0] + j * Wt, *dt = taps + b.offD[0] + j * Wt;
+                int slots[WMAX];                        /* ring slot of input row lot[j] + x */
+                for (int x = 0, sl = lot[j] % Wt; x < Wt; ++x, sl = sl + 1 == Wt ? 0 : sl + 1) slots[x] = sl;
                 for (int i = 0; i < ni; ++i) {
                     vf a = VZERO, bb = VZERO, c = VZERO, e = VZERO;
                     for (int x = 0; x < Wt; ++x) {
-                        const int sl = (lo + x) % Wt;
+                        const int sl = slots[x];
                         const float px = pt[x];
                         a += px * ring[sl][i][0];
                         bb += dt[x] * ring[sl][i][0];
                         c += px * ring[sl][i][1];
                         e += px * ring[sl][i][2];
                     }
-                    const int o = ((j - j0) * ni + i) * plane + p;
+                    const int o = ((j - j0) * ni + i) * ostride + p - obase;
                     vst_n(a, A + o, n);
                     vst_n(bb, B + o, n);
                     vst_n(c, Cc + o, n);
@@ -264,7 +317,23 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
                 }
             }
         }
+      }
     }
+}
+
+__kernel void view_pencil(__global const float *restrict L0, __global const float *restrict L1,
+                          const float c0, const float c1, const float dd, const bands_t b,
+                          __global const float *restrict taps, __global const int *restrict los,
+                          const int plane, const int chunk, const int j0, const int j1, const int i0,
+                          const int i1, __global float *restrict A, __global float *restrict B,
+                          __global float *restrict Cc, __global float *restrict E,
+                          __global float *restrict stage, const int sstride, const int PB) {
+    /* stage: sstride floats per work-item (view_span: 2 STAGE_STRIDE(PB) per input view) */
+    const int p0 = get_global_id(0) * chunk;
+    if (p0 >= plane) return;
+    const int p1 = p0 + chunk < plane ? p0 + chunk : plane;
+    view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p1, j0, j1, i0, i1, A, B, Cc, E, plane, 0,
+              stage + (size_t)get_global_id(0) * sstride, PB);
 }
 
 /* One input row of the u-pass: PuA, DuA, PuB, PuC, PuE (out: 5 rows of stride UCP) of the rows a, bq,
@@ -329,10 +398,12 @@ inline void vpass_row(__global const float *restrict ring, const int UC, const i
                       __global const float *restrict pv, __global const float *restrict dv, const int lo,
                       const int Wv, __global float *restrict oi, __global float *restrict oj,
                       __global float *restrict ok, __global float *restrict ol, __global float *restrict ot) {
+    int offs[WMAX];                                   /* ring offset of input row lo + x */
+    for (int x = 0, sl = lo % Wv; x < Wv; ++x, sl = sl + 1 == Wv ? 0 : sl + 1) offs[x] = sl * 5 * UCP;
     for (int kc = 0; kc < UC; kc += VEC) {
         vf gi = VZERO, gj = VZERO, gk = VZERO, gl = VZERO, gt = VZERO;
         for (int x = 0; x < Wv; ++x) {
-            __global const float *rs = ring + ((lo + x) % Wv) * 5 * UCP + kc;
+            __global const float *rs = ring + offs[x] + kc;
             const float px = pv[x];
             gl += dv[x] * VLD(rs);
             gk += px * VLD(rs + UCP);
@@ -355,7 +426,7 @@ inline void vpass_row(__global const float *restrict ring, const int UC, const i
  * light-field arrays) and normal_rows (normal.cl; OUT: a row buffer it then sums). */
 #define SPACE_WALK(OUT, BODY)                                                                         \
     {                                                                                                 \
-        const int V = b.n[2], U = b.n[3], UC = U * C, plane = V * UC, Wv = b.W[2], Wu = b.W[3];       \
+        const int V = b.n[2], U = b.n[3], UC = U * C, plane = V * UC, Wv = BW(2), Wu = BW(3);         \
         __global const int *lov = los + b.offlo[2], *lou = los + b.offlo[3];                          \
         float pu[WMAX], du[WMAX];                                                                     \
         for (int y = 0; y < Wu; ++y) {                                                                \
@@ -397,4 +468,155 @@ __kernel void space_rows(__global const float *restrict A, __global const float 
 #define SR_OUT(f) ((f) == 0 ? Li : (f) == 1 ? Lj : (f) == 2 ? Lk : (f) == 3 ? Ll : Ltau) + (view * b.n[2] + l) * UC0
     SPACE_WALK(SR_OUT, {})
 #undef SR_OUT
+}
+
+/* ---- the fused pass: view filter, v-pass and u-pass through line buffers (grad_lines, normal_lines) ----
+ *
+ * A work-item takes a tile: output rows [la, lb) × columns [ka, kb) of every output view. It walks the
+ * input rows rr = lo_v[la] .. lo_v[lb-1] + W_v - 1 once: view_span filters row rr's input columns
+ * [ua, ub) = [lo_u[ka], lo_u[kb-1] + W_u) of every view into slot rr mod W_v of a ring (per slot and
+ * view A, B, C, E rows of TWP floats); when output row l has its W_v rows, each view's v-pass
+ * (vpass4: Pv A, Dv A, Pv B, Pv C, Pv E into a row buffer) and u-pass (upass5) give its five
+ * gradients over [ka, kb). The intermediates never leave the cache; the halo of a tile (W_u - 1
+ * columns, W_v - 1 rows) is view-filtered twice. The v-pass runs before the u-pass here (the reverse
+ * of space_rows): same products, summed in another order. */
+
+/* v-pass of output row l (taps pv, dv, first input row lo) of one view: from the ring (slot stride
+ * sstride, the view's rows at +0, +TWP, +2 TWP, +3 TWP for A, B, C, E) into vt: Pv A, Dv A, Pv B,
+ * Pv C, Pv E, rows of stride TWP, the first nx samples (whole vectors: the padding is scratch). */
+inline void vpass4(__global const float *restrict ring, const int sstride, const int TWP, const int nx,
+                   __global const float *restrict pv, __global const float *restrict dv, const int lo,
+                   const int Wv, __global float *restrict vt) {
+    int offs[WMAX];                                   /* ring offset of input row lo + y */
+    for (int y = 0, sl = lo % Wv; y < Wv; ++y, sl = sl + 1 == Wv ? 0 : sl + 1) offs[y] = sl * sstride;
+    for (int x = 0; x < nx; x += VEC) {
+        vf pa = VZERO, da = VZERO, pb = VZERO, pc = VZERO, pe = VZERO;
+        for (int y = 0; y < Wv; ++y) {
+            __global const float *rs = ring + offs[y] + x;
+            const float py = pv[y];
+            const vf av = VLD(rs);
+            pa += py * av;
+            da += dv[y] * av;
+            pb += py * VLD(rs + TWP);
+            pc += py * VLD(rs + 2 * TWP);
+            pe += py * VLD(rs + 3 * TWP);
+        }
+        VST(pa, vt + x);
+        VST(da, vt + TWP + x);
+        VST(pb, vt + 2 * TWP + x);
+        VST(pc, vt + 3 * TWP + x);
+        VST(pe, vt + 4 * TWP + x);
+    }
+}
+
+/* u-pass of one row: in = vpass4's five rows (stride TWP) indexed by the light field's sample kc;
+ * L_i = Pu PvC, L_j = Pu PvB, L_k = Du PvA, L_l = Pu DvA, L_τ = Pu PvE at kc in [xa, xb) into oi .. ot
+ * (indexed by kc). Uniform taps VEC at a time inside [ca, cb) (u_interior), the band rows elsewhere. */
+inline void upass5(__global const float *restrict in, const int TWP, __global float *restrict oi,
+                   __global float *restrict oj, __global float *restrict ok, __global float *restrict ol,
+                   __global float *restrict ot, const int xa, const int xb, const int C,
+                   __global const float *restrict Pu, __global const float *restrict Du,
+                   __global const int *restrict lou, const int Wu, const int ca, const int cb,
+                   const float pu[WMAX], const float du[WMAX]) {
+    const int r = Wu / 2;
+    const int va = ca > xa ? ca : xa;
+    const int vb0 = cb < xb ? cb : xb, vb = vb0 > va ? vb0 : va;
+    int kc = va;
+    for (; kc + VEC <= vb; kc += VEC) {
+        vf gi = VZERO, gj = VZERO, gk = VZERO, gl = VZERO, gt = VZERO;
+        for (int y = 0; y < Wu; ++y) {
+            const int o = kc + (y - r) * C;
+            const float py = pu[y];
+            gk += du[y] * VLD(in + o);
+            gl += py * VLD(in + TWP + o);
+            gj += py * VLD(in + 2 * TWP + o);
+            gi += py * VLD(in + 3 * TWP + o);
+            gt += py * VLD(in + 4 * TWP + o);
+        }
+        VST(gi, oi + kc);
+        VST(gj, oj + kc);
+        VST(gk, ok + kc);
+        VST(gl, ol + kc);
+        VST(gt, ot + kc);
+    }
+    for (int part = 0; part < 2; ++part) {            /* the scalar samples: [xa, va) and [kc, xb) */
+        const int x0 = part ? kc : xa, x1 = part ? xb : va;
+        for (int x = x0; x < x1; ++x) {
+            const int k = x / C, ch = x - k * C;
+            const int row = lou[k] * C + ch;
+            __global const float *pk = Pu + k * Wu, *dk = Du + k * Wu;
+            float gi = 0.0f, gj = 0.0f, gk = 0.0f, gl = 0.0f, gt = 0.0f;
+            for (int y = 0; y < Wu; ++y) {
+                const int o = row + y * C;
+                const float py = pk[y];
+                gk += dk[y] * in[o];
+                gl += py * in[TWP + o];
+                gj += py * in[2 * TWP + o];
+                gi += py * in[3 * TWP + o];
+                gt += py * in[4 * TWP + o];
+            }
+            oi[x] = gi;
+            oj[x] = gj;
+            ok[x] = gk;
+            ol[x] = gl;
+            ot[x] = gt;
+        }
+    }
+}
+
+/* The walk of a grad_lines / normal_lines work-item over its tile [la, lb) × [ka, kb) (set by the
+ * caller, with j0, j1, i0, i1 the output views and `ring` its scratch): for every output row l and view
+ * (j, i), the five gradient rows at OUT(0..4) (expressions of l, j, i; indexed by kc), then BODY. */
+#define LINES_WALK(OUT, BODY)                                                                         \
+    {                                                                                                 \
+        const int V = b.n[2], U = b.n[3], UC = U * C, plane = V * UC, Wv = BW(2), Wu = BW(3);         \
+        const int ni = i1 - i0, nq = (j1 - j0) * ni;                                                  \
+        __global const int *lov = los + b.offlo[2], *lou = los + b.offlo[3];                          \
+        float pu[WMAX], du[WMAX];                                                                     \
+        for (int y = 0; y < Wu; ++y) {                                                                \
+            pu[y] = taps[b.offP[3] + kin0 * Wu + y];                                                  \
+            du[y] = taps[b.offD[3] + kin0 * Wu + y];                                                  \
+        }                                                                                             \
+        const int ua = lou[ka], ub = lou[kb - 1] + Wu, nx = (ub - ua) * C;                            \
+        const int ra = lov[la], rb = lov[lb - 1] + Wv, sstride = nq * 4 * TWP;                        \
+        __global float *vt = ring + Wv * sstride, *stage = vt + 5 * TWP;                              \
+        int l = la;                                                                                   \
+        for (int rr = ra; rr < rb; ++rr) {                                                            \
+            __global float *slot = ring + (rr % Wv) * sstride;                                        \
+            const int p0 = rr * UC + ua * C;                                                          \
+            view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p0 + nx, j0, j1, i0, i1, slot,     \
+                      slot + TWP, slot + 2 * TWP, slot + 3 * TWP, 4 * TWP, p0, stage, TWP);           \
+            for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {                                            \
+                __global const float *pv = taps + b.offP[2] + l * Wv, *dv = taps + b.offD[2] + l * Wv; \
+                for (int q = 0; q < nq; ++q) {                                                        \
+                    const int j = j0 + q / ni, i = i0 + q % ni;                                       \
+                    vpass4(ring + q * 4 * TWP, sstride, TWP, nx, pv, dv, lov[l], Wv, vt);             \
+                    upass5(vt - ua * C, TWP, OUT(0), OUT(1), OUT(2), OUT(3), OUT(4), ka * C, kb * C, C, \
+                           taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du);  \
+                    BODY                                                                              \
+                }                                                                                     \
+            }                                                                                         \
+        }                                                                                             \
+    }
+
+/* grad_lines — the five gradient fields of the output views [j0, j1) × [i0, i1) straight from the
+ * frames (view_filter + space_filter in one pass): work-item (tile column, tile row) takes columns
+ * [tile·tw, ..) and rows [strip·rows, ..). Scratch per work-item: lines_scratch floats (host). DRAM
+ * traffic per sample: 8 B in (+ the halo), 20 B out. */
+__kernel void grad_lines(__global const float *restrict L0, __global const float *restrict L1,
+                         const float c0, const float c1, const float dd, const bands_t b,
+                         __global const float *restrict taps, __global const int *restrict los, const int C,
+                         const int j0, const int j1, const int i0, const int i1, const int rows, const int tw,
+                         const int kin0, const int kin1, const int TWP, const int wstride,
+                         __global float *restrict scratch, __global float *restrict Li,
+                         __global float *restrict Lj, __global float *restrict Lk, __global float *restrict Ll,
+                         __global float *restrict Ltau) {
+    const int ka = get_global_id(0) * tw, la = get_global_id(1) * rows;
+    const int kb = ka + tw < b.n[3] ? ka + tw : b.n[3], lb = la + rows < b.n[2] ? la + rows : b.n[2];
+    if (ka >= kb || la >= lb) return;
+    __global float *ring = scratch + (size_t)(get_global_id(1) * get_global_size(0) + get_global_id(0)) * wstride;
+    const int UC0 = b.n[3] * C;
+#define GL_OUT(f) ((f) == 0 ? Li : (f) == 1 ? Lj : (f) == 2 ? Lk : (f) == 3 ? Ll : Ltau) + ((j * b.n[1] + i) * b.n[2] + l) * UC0
+    LINES_WALK(GL_OUT, {})
+#undef GL_OUT
 }

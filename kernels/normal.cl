@@ -236,14 +236,14 @@ __kernel void residual_at(__global const float *Li, __global const float *Lj, __
 }
 
 /* Fold the rays k in [k0, k1) of one row (j, i, l) of gradient rows g (5 rows of stride gs: L_i, L_j,
- * L_k, L_l, L_τ; sample (k, c) at k·C + c) into the 28 accumulators, unweighted. C = 1 with VEC = 8:
+ * L_k, L_l, L_τ; sample (k, c) at k·C + c) into the 28 accumulators, unweighted. C = 1 with VEC > 1:
  * 8 rays at a time as float8 lanes, their products summed per lane over the row, then in double (as
  * normal_partials); the rest one ray at a time. */
 inline void accumulate_row(double acc[28], __global const float *restrict g, const int gs, const int C,
                            const int k0, const int k1, const int i, const int j, const int l,
                            const float16 G, const float16 h0, const float4 h1, const float D, const float invD) {
     int k = k0;
-#if VEC == 8
+#if VEC > 1
     if (C == 1 && k1 - k0 >= 8) {
         float8 s8[28];
         for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
@@ -251,9 +251,9 @@ inline void accumulate_row(double acc[28], __global const float *restrict g, con
         for (; k + 8 <= k1; k += 8) {
             const float8 fk = (float8)((float)k) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
             float8 a[6];
-            ray_row8(G, h0, h1, D, invD, VLD(g + k), VLD(g + gs + k), VLD(g + 2 * gs + k), VLD(g + 3 * gs + k),
+            ray_row8(G, h0, h1, D, invD, VLD8(g + k), VLD8(g + gs + k), VLD8(g + 2 * gs + k), VLD8(g + 3 * gs + k),
                      fi, fj, fk, fl, a);
-            const float8 bb = VLD(g + 4 * gs + k);
+            const float8 bb = VLD8(g + 4 * gs + k);
             int qq = 0;
             for (int p2 = 0; p2 < 6; ++p2) {
                 for (int m = p2; m < 6; ++m) s8[qq++] += a[p2] * a[m];
@@ -304,6 +304,33 @@ __kernel void normal_rows(__global const float *restrict A, __global const float
             if (l >= sl.l0) accumulate_row(acc, grow, UCP, C, sl.k0, sl.k1, i, j, l, G, h0, h1, D, invD);
         })
 #undef NR_OUT
+    }
+    for (int p = 0; p < 28; ++p) partials[wi * 28 + p] = acc[p];
+}
+
+/* normal_lines — normal_fused's sums straight from the frames: grad_lines' walk (gradients.cl) over
+ * tiles of the slab sl (its views, rows [l0, l1), columns [k0, k1)), each gradient row summed from a
+ * row buffer (never stored elsewhere). One partial of 28 doubles per work-item, added on the host in
+ * index order. The plain estimate in one pass over the frames. */
+__kernel void normal_lines(__global const float *restrict L0, __global const float *restrict L1,
+                           const float c0, const float c1, const float dd, const bands_t b,
+                           __global const float *restrict taps, __global const int *restrict los,
+                           const slab_t sl, const int rows, const int tw, const int kin0, const int kin1,
+                           const int TWP, const int wstride, const int OWP, __global float *restrict scratch,
+                           const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+                           __global double *restrict partials) {
+    const int wi = get_global_id(1) * get_global_size(0) + get_global_id(0);
+    double acc[28];
+    for (int p = 0; p < 28; ++p) acc[p] = 0.0;
+    const int ka = sl.k0 + get_global_id(0) * tw, la = sl.l0 + get_global_id(1) * rows;
+    const int kb = ka + tw < sl.k1 ? ka + tw : sl.k1, lb = la + rows < sl.l1 ? la + rows : sl.l1;
+    if (ka < kb && la < lb) {
+        const int C = sl.C, j0 = sl.j0, j1 = sl.j1, i0 = sl.i0, i1 = sl.i1;
+        __global float *ring = scratch + (size_t)wi * wstride;
+        __global float *grow = ring + wstride - 5 * OWP - ka * C;     /* indexed by kc */
+#define NL_OUT(f) (grow + (f) * OWP)
+        LINES_WALK(NL_OUT, { accumulate_row(acc, grow, OWP, C, ka, kb, i, j, l, G, h0, h1, D, invD); })
+#undef NL_OUT
     }
     for (int p = 0; p < 28; ++p) partials[wi * 28 + p] = acc[p];
 }

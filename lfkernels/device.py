@@ -415,9 +415,10 @@ class KernelBackend(Backend):
             return
         T, S, V, U, C = frames.shape
         views = self._used_views(frames) if used_only else (0, T, 0, S)
-        inter = self._intermediates(frames, views)
         grads = data["g"] if data["g"] is not None else {out: self._alloc(data["n"]) for out in OUTPUTS}
-        self._space_filter(inter, data["dev_bands"], data["bands"], C, views, grads)
+        if not self._gradients_direct(frames, views, grads):
+            inter = self._intermediates(frames, views)
+            self._space_filter(inter, data["dev_bands"], data["bands"], C, views, grads)
         data["g"], data["g_views"] = grads, ("used" if used_only else "all")
         data["views"] = None  # the intermediates are not needed any more
 
@@ -428,8 +429,10 @@ class KernelBackend(Backend):
         if weights_handle is None and data["g"] is None:
             # plain least squares: rows straight from the view-filtered fields of the used views
             views = self._used_views(frames)
-            inter = self._intermediates(frames, views)
-            accs = [self._normal_fused(data, inter, views, b) for b in bounds_list]
+            accs = self._normal_direct(frames, views, bounds_list)
+            if accs is None:
+                inter = self._intermediates(frames, views)
+                accs = [self._normal_fused(data, inter, views, b) for b in bounds_list]
         else:
             self.compute_gradients(frames, used_only=True)
             accs = self._normal_acc_many(data, weights_handle, bounds_list)
@@ -441,6 +444,16 @@ class KernelBackend(Backend):
                 acc = acc * (unit * unit)  # every accumulator is a product of two fields: in the caller's units²
             out.append(unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan")))
         return out
+
+    def _gradients_direct(self, frames: Frames, views, grads) -> bool:
+        """Both filter passes in one launch, frames to gradient fields, where a backend has such a kernel
+        (True: done); by default False, and ``compute_gradients`` runs ``view_filter`` then ``space_filter``."""
+        return False
+
+    def _normal_direct(self, frames: Frames, views, bounds_list) -> Optional[List[np.ndarray]]:
+        """The unweighted 28 accumulators of each slab straight from the frames (one pass), where a backend
+        has such a kernel; by default None: ``view_filter`` on ``views``, then ``normal_fused`` per slab."""
+        return None
 
     def _normal_acc_many(self, data, weights, bounds_list) -> List[np.ndarray]:
         """The 28 accumulators of each slab; a port may run them all in one launch."""

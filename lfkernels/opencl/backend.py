@@ -29,9 +29,13 @@ WG = 64
 SMAX, WMAX = 16, 9
 #: Samples per view_pencil work-item, in vectors of VEC lanes (CPU devices).
 PENCIL_VECTORS = 8
+#: Target size of a grad_lines / normal_lines work-item's ring of view-filtered rows (bytes): its tile
+#: width follows from it (a cache-resident ring; docs/results/2026-12-18-gradients.md).
+LINES_RING_BYTES = 1 << 18
+SPACES = ("lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "normal_partials", "normal_fused",
-           "normal_rows", "residual", "residual_at",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "grad_lines", "normal_partials",
+           "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
@@ -40,6 +44,11 @@ def kernel_source(names: Sequence[str] = SOURCES) -> str:
     """The files ``names`` of ``kernels/`` concatenated (:func:`lfkernels.opencl.context.kernel_source`);
     by default the light-field program."""
     return _kernel_source(names)
+
+
+def stage_stride(PB: int) -> int:
+    """Floats per staged row of view_span for blocks of ``PB`` samples (gradients.cl ``STAGE_STRIDE``)."""
+    return ((-(-PB // 16)) | 1) * 16
 
 
 def u_interior(bands) -> Tuple[int, int]:
@@ -71,9 +80,11 @@ class OpenCLBackend(KernelBackend):
     def __init__(self, device: Optional[str] = None, vec: Optional[int] = None,
                  space: Optional[str] = None) -> None:
         """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 8 on a CPU
-        device, 1 on a GPU). ``space``: the (v, u) pass, ``"rows"`` (separable, a ring of u-passed rows per
-        work-item: ``space_rows``, ``normal_rows``; the CPU default) or ``"stencil"`` (the 2D stencil, one
-        work-item per sample: ``space_filter``, ``normal_fused``; the GPU default)."""
+        device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass: tiles
+        of rows × columns through line buffers, ``grad_lines``, ``normal_lines``; the CPU default),
+        ``"rows"`` (after ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
+        ``normal_rows``) or ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
+        ``space_filter``, ``normal_fused``; the GPU default)."""
         self.context = c = get_context(device)
         # The context's resources as plain attributes: the launches below use them, and so do the ToF
         # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
@@ -83,10 +94,15 @@ class OpenCLBackend(KernelBackend):
         self.vec = int(vec) if vec is not None else (8 if c.is_cpu else 1)
         if self.vec not in (1, 4, 8, 16):
             raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
-        self.space = space if space is not None else ("rows" if c.is_cpu else "stencil")
-        if self.space not in ("rows", "stencil"):
-            raise ValueError(f"space: expected 'rows' or 'stencil', got {space!r}")
-        self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}"]
+        self.space = space if space is not None else ("lines" if c.is_cpu else "stencil")
+        if self.space not in SPACES:
+            raise ValueError(f"space: expected one of {', '.join(SPACES)}, got {space!r}")
+        self.lines_ring_bytes = LINES_RING_BYTES
+        #: Build the gradient kernels for the light field's band width when every axis has the same one
+        #: (-DWFIX: constant trip counts), memoised per width by the context.
+        self.specialise = True
+        self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
+                      f"-DSTAGE={int(c.is_cpu)}"]
         # A dict of this backend's own (the context's is shared): perf scripts swap kernels in it.
         self.k = dict(c.program(SOURCES, self._opts + [f"-DSMAX={SMAX}", f"-DWMAX={WMAX}"]))
 
@@ -94,9 +110,12 @@ class OpenCLBackend(KernelBackend):
         """The kernels whose private arrays hold this light field's views and bands: ``self.k``, or a build
         with larger bounds (``SMAX``, ``WMAX``), memoised by the context."""
         smax, wmax = max(SMAX, bands.n[1]), max(WMAX, max(bands.W))
-        if (smax, wmax) == (SMAX, WMAX):
-            return self.k
-        return self.context.program(SOURCES, self._opts + [f"-DSMAX={smax}", f"-DWMAX={wmax}"])
+        wfix = bands.W[0] if len(set(bands.W)) == 1 else 0
+        if (smax, wmax, wfix) == (SMAX, WMAX, 0) or not self.specialise:
+            if (smax, wmax) == (SMAX, WMAX):
+                return self.k
+            wfix = 0
+        return self.context.program(SOURCES, self._opts + [f"-DSMAX={smax}", f"-DWMAX={wmax}", f"-DWFIX={wfix}"])
 
     # ------------------------------------------------------------------ buffers
     def _alloc(self, n: int):
@@ -184,12 +203,20 @@ class OpenCLBackend(KernelBackend):
         V, U = bands.n[2], bands.n[3]
         c0, c1, dd = (np.float32(x) for x in coef)
         plane = V * U * C
-        chunk = self.vec * (PENCIL_VECTORS if self.is_cpu else 1)
-        local = 4 if self.is_cpu else WG
-        n = (plane + chunk - 1) // chunk
+        if self.is_cpu:   # a few work-items, each a contiguous chunk staged in blocks (gradients.cl: view_span)
+            items = 8 * self.device.max_compute_units
+            chunk = -(-plane // items)
+            chunk = -(-chunk // self.vec) * self.vec
+            n, local, PB = -(-plane // chunk), 1, self.vec * PENCIL_VECTORS
+            sstride = 2 * bands.n[0] * bands.n[1] * stage_stride(PB)
+        else:             # one work-item per VEC samples, straight from the frames
+            chunk, local, PB, sstride = self.vec, WG, self.vec, 0
+            n = -(-plane // chunk)
+        stage = self._alloc(max(1, n * sstride))
         self._grad_kernels(bands)["view_pencil"](
-            self.queue, ((n + local - 1) // local * local,), (local,), L0, L1, c0, c1, dd, st, taps, los,
-            np.int32(plane), np.int32(chunk), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), *out)
+            self.queue, (-(-n // local) * local,), (local,), L0, L1, c0, c1, dd, st, taps, los,
+            np.int32(plane), np.int32(chunk), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), *out,
+            stage, np.int32(sstride), np.int32(PB))
 
     def _strips(self, rows: int, views: int) -> int:
         """Output rows per space_rows / normal_rows work-item: at least 16, and at least 8 work-items
@@ -203,6 +230,67 @@ class OpenCLBackend(KernelBackend):
         UC = bands.n[3] * C
         UCP = -(-UC // self.vec) * self.vec
         return self._alloc(items * (5 * bands.W[2] + extra) * UCP), UCP
+
+    def _lines_plan(self, bands, C: int, nq: int, nrows: int, ncols: int):
+        """``(tw, rows, tiles, strips, TWP)`` of a grad_lines / normal_lines launch over ``nrows × ncols``
+        output pixels of ``nq`` views: the tile width from the ring's target size, rows per tile so that
+        there are at least 8 work-items per compute unit where the rows allow."""
+        Wv, Wu = bands.W[2], bands.W[3]
+        per_col = 4 * Wv * nq * 4 * C                     # ring bytes per input column
+        tw = max(8, self.lines_ring_bytes // per_col - (Wu - 1))
+        tw = min(ncols, -(-tw // self.vec) * self.vec)
+        tiles = -(-ncols // tw)
+        want = 8 * self.device.max_compute_units
+        strips = max(1, min(nrows // 16, -(-want // tiles)))
+        rows = -(-nrows // strips)
+        strips = -(-nrows // rows)
+        TWP = -(-((tw - 1 + Wu) * C) // self.vec) * self.vec
+        return tw, rows, tiles, strips, TWP
+
+    def _gradients_direct(self, frames, views, grads) -> bool:
+        if self.space != "lines":
+            return False
+        data = frames.data
+        bands = data["bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        T, S, V, U, C = frames.shape
+        nq = (j1 - j0) * (i1 - i0)
+        tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, V, U)
+        wstride = bands.W[2] * nq * 4 * TWP + 5 * TWP + 2 * T * S * stage_stride(TWP)
+        scratch = self._alloc(tiles * strips * wstride)
+        c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
+        self._grad_kernels(bands)["grad_lines"](
+            self.queue, (tiles, strips), (1, 1), *data["in"], c0, c1, dd, st, taps, los, np.int32(C),
+            np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), np.int32(rows), np.int32(tw), np.int32(kin0),
+            np.int32(kin1), np.int32(TWP), np.int32(wstride), scratch,
+            *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
+        return True
+
+    def _normal_direct(self, frames, views, bounds_list):
+        if self.space != "lines":
+            return None
+        data = frames.data
+        bands = data["bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
+        c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
+        kern = self._grad_kernels(bands)["normal_lines"]
+        outs = []
+        for bounds in bounds_list:
+            T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
+            nq = (j1 - j0) * (i1 - i0)
+            tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, l1 - l0, k1 - k0)
+            OWP = -(-(tw * C) // self.vec) * self.vec
+            wstride = bands.W[2] * nq * 4 * TWP + 5 * TWP + 2 * T * S * stage_stride(TWP) + 5 * OWP
+            scratch = self._alloc(tiles * strips * wstride)
+            out = np.empty((tiles * strips, 28), dtype=np.float64)
+            buf = self.pool.allocate(out.nbytes)
+            kern(self.queue, (tiles, strips), (1, 1), *data["in"], c0, c1, dd, st, taps, los, self._slab(bounds),
+                 np.int32(rows), np.int32(tw), np.int32(kin0), np.int32(kin1), np.int32(TWP), np.int32(wstride),
+                 np.int32(OWP), scratch, *data["geom"], buf)
+            self.cl.enqueue_copy(self.queue, out, buf)
+            outs.append(out.sum(axis=0))  # index order: deterministic
+        return outs
 
     def _space_filter(self, inter, dev, bands, C: int, views, grads) -> None:
         st, taps, los, (kin0, kin1) = dev
