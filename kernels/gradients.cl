@@ -211,6 +211,21 @@ inline void vst_n(const vf x, __global float *p, const int n) {
     for (int i = 0; i < n; ++i) p[i] = tmp[i];
 }
 
+#ifndef NTS
+#define NTS 1
+#endif
+/* vst_n, with a non-temporal store (no read for ownership, no cache pollution) when nt, all VEC lanes
+ * and p aligned to the vector: for outputs nothing reads back soon (clang-built compilers only). */
+inline void vst_nt(const vf x, __global float *p, const int n, const int nt) {
+#if VEC > 1 && defined(__clang__)
+    if (NTS && nt && n >= VEC && (((size_t)p) & (sizeof(vf) - 1)) == 0) {
+        __builtin_nontemporal_store(x, (__global vf *)p);
+        return;
+    }
+#endif
+    vst_n(x, p, n);
+}
+
 /* view_pencil — view_filter's output, separably. A work-item takes `chunk` consecutive samples p of a
  * view (the view plane V·U·C is one flat axis here: the (t, s) filter does not mix pixels), VEC at a
  * time, and walks the input view rows t in order: it loads M = (c0 L0 + c1 L1)/2 and Δ of every view
@@ -242,7 +257,7 @@ inline void view_span(__global const float *restrict L0, __global const float *r
                       const int plane, const int p0, const int p1, const int j0, const int j1, const int i0,
                       const int i1, __global float *restrict A, __global float *restrict B,
                       __global float *restrict Cc, __global float *restrict E, const int ostride,
-                      const int obase, __global float *restrict stage, const int PB) {
+                      const int obase, __global float *restrict stage, const int PB, const int nt) {
     const int S = b.n[1], Wt = BW(0), Ws = BW(1), ni = i1 - i0;
     __global const int *lot = los + b.offlo[0], *los_ = los + b.offlo[1];
     const int ta = lot[j0], tb = lot[j1 - 1] + Wt;      /* input view rows [ta, tb) */
@@ -310,10 +325,10 @@ inline void view_span(__global const float *restrict L0, __global const float *r
                         e += px * ring[sl][i][2];
                     }
                     const int o = ((j - j0) * ni + i) * ostride + p - obase;
-                    vst_n(a, A + o, n);
-                    vst_n(bb, B + o, n);
-                    vst_n(c, Cc + o, n);
-                    vst_n(e, E + o, n);
+                    vst_nt(a, A + o, n, nt);
+                    vst_nt(bb, B + o, n, nt);
+                    vst_nt(c, Cc + o, n, nt);
+                    vst_nt(e, E + o, n, nt);
                 }
             }
         }
@@ -333,7 +348,7 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
     if (p0 >= plane) return;
     const int p1 = p0 + chunk < plane ? p0 + chunk : plane;
     view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p1, j0, j1, i0, i1, A, B, Cc, E, plane, 0,
-              stage + (size_t)get_global_id(0) * sstride, PB);
+              stage + (size_t)get_global_id(0) * sstride, PB, 1);
 }
 
 /* One input row of the u-pass: PuA, DuA, PuB, PuC, PuE (out: 5 rows of stride UCP) of the rows a, bq,
@@ -397,7 +412,8 @@ inline void upass_row(__global const float *restrict a, __global const float *re
 inline void vpass_row(__global const float *restrict ring, const int UC, const int UCP,
                       __global const float *restrict pv, __global const float *restrict dv, const int lo,
                       const int Wv, __global float *restrict oi, __global float *restrict oj,
-                      __global float *restrict ok, __global float *restrict ol, __global float *restrict ot) {
+                      __global float *restrict ok, __global float *restrict ol, __global float *restrict ot,
+                      const int nt) {
     int offs[WMAX];                                   /* ring offset of input row lo + x */
     for (int x = 0, sl = lo % Wv; x < Wv; ++x, sl = sl + 1 == Wv ? 0 : sl + 1) offs[x] = sl * 5 * UCP;
     for (int kc = 0; kc < UC; kc += VEC) {
@@ -412,11 +428,11 @@ inline void vpass_row(__global const float *restrict ring, const int UC, const i
             gt += px * VLD(rs + 4 * UCP);
         }
         const int n = UC - kc;
-        vst_n(gi, oi + kc, n);
-        vst_n(gj, oj + kc, n);
-        vst_n(gk, ok + kc, n);
-        vst_n(gl, ol + kc, n);
-        vst_n(gt, ot + kc, n);
+        vst_nt(gi, oi + kc, n, nt);
+        vst_nt(gj, oj + kc, n, nt);
+        vst_nt(gk, ok + kc, n, nt);
+        vst_nt(gl, ol + kc, n, nt);
+        vst_nt(gt, ot + kc, n, nt);
     }
 }
 
@@ -424,7 +440,7 @@ inline void vpass_row(__global const float *restrict ring, const int UC, const i
  * each row into the ring, then the v-pass of every output row l whose W_v input rows are in, into the
  * five rows at OUT(0) .. OUT(4) (an expression of l), then BODY. Shared by space_rows (OUT: the
  * light-field arrays) and normal_rows (normal.cl; OUT: a row buffer it then sums). */
-#define SPACE_WALK(OUT, BODY)                                                                         \
+#define SPACE_WALK(OUT, NT, BODY)                                                                         \
     {                                                                                                 \
         const int V = b.n[2], U = b.n[3], UC = U * C, plane = V * UC, Wv = BW(2), Wu = BW(3);         \
         __global const int *lov = los + b.offlo[2], *lou = los + b.offlo[3];                          \
@@ -441,7 +457,7 @@ inline void vpass_row(__global const float *restrict ring, const int UC, const i
                       taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du);       \
             for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {                                            \
                 vpass_row(ring, UC, UCP, taps + b.offP[2] + l * Wv, taps + b.offD[2] + l * Wv, lov[l], \
-                          Wv, OUT(0), OUT(1), OUT(2), OUT(3), OUT(4));                                \
+                          Wv, OUT(0), OUT(1), OUT(2), OUT(3), OUT(4), NT);                            \
                 BODY                                                                                  \
             }                                                                                         \
         }                                                                                             \
@@ -466,7 +482,7 @@ __kernel void space_rows(__global const float *restrict A, __global const float 
     const int view = (vj0 + q / vni) * b.n[1] + vi0 + q % vni;
     const int UC0 = b.n[3] * C;
 #define SR_OUT(f) ((f) == 0 ? Li : (f) == 1 ? Lj : (f) == 2 ? Lk : (f) == 3 ? Ll : Ltau) + (view * b.n[2] + l) * UC0
-    SPACE_WALK(SR_OUT, {})
+    SPACE_WALK(SR_OUT, 1, {})
 #undef SR_OUT
 }
 
@@ -517,10 +533,16 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
                    __global float *restrict ot, const int xa, const int xb, const int C,
                    __global const float *restrict Pu, __global const float *restrict Du,
                    __global const int *restrict lou, const int Wu, const int ca, const int cb,
-                   const float pu[WMAX], const float du[WMAX]) {
+                   const float pu[WMAX], const float du[WMAX], const int nt) {
     const int r = Wu / 2;
-    const int va = ca > xa ? ca : xa;
+    int va = ca > xa ? ca : xa;
     const int vb0 = cb < xb ? cb : xb, vb = vb0 > va ? vb0 : va;
+#if VEC > 1
+    if (nt) {   /* start the vectors where the outputs are aligned (the five rows share an offset) */
+        const int mis = (int)((((size_t)(oi + va)) / sizeof(float)) & (VEC - 1));
+        va = mis ? (va + VEC - mis < vb ? va + VEC - mis : vb) : va;
+    }
+#endif
     int kc = va;
     for (; kc + VEC <= vb; kc += VEC) {
         vf gi = VZERO, gj = VZERO, gk = VZERO, gl = VZERO, gt = VZERO;
@@ -533,11 +555,11 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
             gi += py * VLD(in + 3 * TWP + o);
             gt += py * VLD(in + 4 * TWP + o);
         }
-        VST(gi, oi + kc);
-        VST(gj, oj + kc);
-        VST(gk, ok + kc);
-        VST(gl, ol + kc);
-        VST(gt, ot + kc);
+        vst_nt(gi, oi + kc, VEC, nt);
+        vst_nt(gj, oj + kc, VEC, nt);
+        vst_nt(gk, ok + kc, VEC, nt);
+        vst_nt(gl, ol + kc, VEC, nt);
+        vst_nt(gt, ot + kc, VEC, nt);
     }
     for (int part = 0; part < 2; ++part) {            /* the scalar samples: [xa, va) and [kc, xb) */
         const int x0 = part ? kc : xa, x1 = part ? xb : va;
@@ -567,7 +589,7 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
 /* The walk of a grad_lines / normal_lines work-item over its tile [la, lb) × [ka, kb) (set by the
  * caller, with j0, j1, i0, i1 the output views and `ring` its scratch): for every output row l and view
  * (j, i), the five gradient rows at OUT(0..4) (expressions of l, j, i; indexed by kc), then BODY. */
-#define LINES_WALK(OUT, BODY)                                                                         \
+#define LINES_WALK(OUT, NT, BODY)                                                                         \
     {                                                                                                 \
         const int V = b.n[2], U = b.n[3], UC = U * C, plane = V * UC, Wv = BW(2), Wu = BW(3);         \
         const int ni = i1 - i0, nq = (j1 - j0) * ni;                                                  \
@@ -585,14 +607,14 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
             __global float *slot = ring + (rr % Wv) * sstride;                                        \
             const int p0 = rr * UC + ua * C;                                                          \
             view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p0 + nx, j0, j1, i0, i1, slot,     \
-                      slot + TWP, slot + 2 * TWP, slot + 3 * TWP, 4 * TWP, p0, stage, TWP);           \
+                      slot + TWP, slot + 2 * TWP, slot + 3 * TWP, 4 * TWP, p0, stage, TWP, 0);        \
             for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {                                            \
                 __global const float *pv = taps + b.offP[2] + l * Wv, *dv = taps + b.offD[2] + l * Wv; \
                 for (int q = 0; q < nq; ++q) {                                                        \
                     const int j = j0 + q / ni, i = i0 + q % ni;                                       \
                     vpass4(ring + q * 4 * TWP, sstride, TWP, nx, pv, dv, lov[l], Wv, vt);             \
                     upass5(vt - ua * C, TWP, OUT(0), OUT(1), OUT(2), OUT(3), OUT(4), ka * C, kb * C, C, \
-                           taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du);  \
+                           taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du, NT); \
                     BODY                                                                              \
                 }                                                                                     \
             }                                                                                         \
@@ -617,6 +639,6 @@ __kernel void grad_lines(__global const float *restrict L0, __global const float
     __global float *ring = scratch + (size_t)(get_global_id(1) * get_global_size(0) + get_global_id(0)) * wstride;
     const int UC0 = b.n[3] * C;
 #define GL_OUT(f) ((f) == 0 ? Li : (f) == 1 ? Lj : (f) == 2 ? Lk : (f) == 3 ? Ll : Ltau) + ((j * b.n[1] + i) * b.n[2] + l) * UC0
-    LINES_WALK(GL_OUT, {})
+    LINES_WALK(GL_OUT, 1, {})
 #undef GL_OUT
 }

@@ -300,7 +300,7 @@ __kernel void normal_rows(__global const float *restrict A, __global const float
         __global float *ring = scratch + (size_t)wi * (5 * b.W[2] + 5) * UCP;
         __global float *grow = ring + 5 * b.W[2] * UCP;
 #define NR_OUT(f) (grow + (f) * UCP)
-        SPACE_WALK(NR_OUT, {
+        SPACE_WALK(NR_OUT, 0, {
             if (l >= sl.l0) accumulate_row(acc, grow, UCP, C, sl.k0, sl.k1, i, j, l, G, h0, h1, D, invD);
         })
 #undef NR_OUT
@@ -329,7 +329,7 @@ __kernel void normal_lines(__global const float *restrict L0, __global const flo
         __global float *ring = scratch + (size_t)wi * wstride;
         __global float *grow = ring + wstride - 5 * OWP - ka * C;     /* indexed by kc */
 #define NL_OUT(f) (grow + (f) * OWP)
-        LINES_WALK(NL_OUT, { accumulate_row(acc, grow, OWP, C, ka, kb, i, j, l, G, h0, h1, D, invD); })
+        LINES_WALK(NL_OUT, 0, { accumulate_row(acc, grow, OWP, C, ka, kb, i, j, l, G, h0, h1, D, invD); })
 #undef NL_OUT
     }
     for (int p = 0; p < 28; ++p) partials[wi * 28 + p] = acc[p];

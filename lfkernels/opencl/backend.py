@@ -78,7 +78,7 @@ class OpenCLBackend(KernelBackend):
     name = "opencl"
 
     def __init__(self, device: Optional[str] = None, vec: Optional[int] = None,
-                 space: Optional[str] = None) -> None:
+                 space: Optional[str] = None, extra_options: Sequence[str] = ()) -> None:
         """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 8 on a CPU
         device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass: tiles
         of rows × columns through line buffers, ``grad_lines``, ``normal_lines``; the CPU default),
@@ -91,7 +91,7 @@ class OpenCLBackend(KernelBackend):
         # profiling script can give this backend a queue of its own (perf/gpu_diag.py).
         self.cl, self.device, self.ctx, self.queue, self.pool = c.cl, c.device, c.ctx, c.queue, c.pool
         self.is_cpu, self.groups, self.label = c.is_cpu, c.groups, c.label
-        self.vec = int(vec) if vec is not None else (8 if c.is_cpu else 1)
+        self.vec = int(vec) if vec is not None else (16 if c.is_cpu else 1)
         if self.vec not in (1, 4, 8, 16):
             raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
         self.space = space if space is not None else ("lines" if c.is_cpu else "stencil")
@@ -102,7 +102,7 @@ class OpenCLBackend(KernelBackend):
         #: (-DWFIX: constant trip counts), memoised per width by the context.
         self.specialise = True
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
-                      f"-DSTAGE={int(c.is_cpu)}"]
+                      f"-DSTAGE={int(c.is_cpu)}"] + list(extra_options)
         # A dict of this backend's own (the context's is shared): perf scripts swap kernels in it.
         self.k = dict(c.program(SOURCES, self._opts + [f"-DSMAX={SMAX}", f"-DWMAX={WMAX}"]))
 
