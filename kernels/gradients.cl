@@ -363,7 +363,9 @@ inline void upass_row(__global const float *restrict a, __global const float *re
                       const float pu[WMAX], const float du[WMAX]) {
     const int r = Wu / 2;
     int kc = ca;
-    for (; kc + VEC <= cb; kc += VEC) {
+    /* whole vectors, the last one ending at cb (it may overlap the one before: same values) */
+    for (int last = 0; cb - ca >= VEC && !last; kc += VEC) {
+        if (kc + VEC >= cb) { kc = cb - VEC; last = 1; }
         vf ap = VZERO, ad = VZERO, bp = VZERO, cp = VZERO, ep = VZERO;
         for (int y = 0; y < Wu; ++y) {
             const int o = kc + (y - r) * C;
@@ -381,6 +383,7 @@ inline void upass_row(__global const float *restrict a, __global const float *re
         VST(cp, out + 3 * UCP + kc);
         VST(ep, out + 4 * UCP + kc);
     }
+    if (cb - ca >= VEC) kc = cb;
     for (int part = 0; part < 2; ++part) {            /* the scalar samples: [0, ca) and [kc, UC) */
         const int x0 = part ? kc : 0, x1 = part ? UC : ca;
         for (int x = x0; x < x1; ++x) {
@@ -535,34 +538,47 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
                    __global const int *restrict lou, const int Wu, const int ca, const int cb,
                    const float pu[WMAX], const float du[WMAX], const int nt) {
     const int r = Wu / 2;
-    int va = ca > xa ? ca : xa;
+    const int va = ca > xa ? ca : xa;
     const int vb0 = cb < xb ? cb : xb, vb = vb0 > va ? vb0 : va;
+    int sb = va;                            /* the vectors cover [va, sb); the scalar loop the rest */
+    if (vb - va >= VEC) {
+        /* vectors at va, then (non-temporal outputs) from the next aligned sample on, then one at
+         * vb - VEC if samples are left: overlapping vectors write the same values twice; the
+         * unaligned ones use plain stores */
+        int next0 = va + VEC;
 #if VEC > 1
-    if (nt) {   /* start the vectors where the outputs are aligned (the five rows share an offset) */
-        const int mis = (int)((((size_t)(oi + va)) / sizeof(float)) & (VEC - 1));
-        va = mis ? (va + VEC - mis < vb ? va + VEC - mis : vb) : va;
-    }
-#endif
-    int kc = va;
-    for (; kc + VEC <= vb; kc += VEC) {
-        vf gi = VZERO, gj = VZERO, gk = VZERO, gl = VZERO, gt = VZERO;
-        for (int y = 0; y < Wu; ++y) {
-            const int o = kc + (y - r) * C;
-            const float py = pu[y];
-            gk += du[y] * VLD(in + o);
-            gl += py * VLD(in + TWP + o);
-            gj += py * VLD(in + 2 * TWP + o);
-            gi += py * VLD(in + 3 * TWP + o);
-            gt += py * VLD(in + 4 * TWP + o);
+        if (nt) {
+            const int mis = (int)((((size_t)(oi + va)) / sizeof(float)) & (VEC - 1));
+            next0 = mis ? va + VEC - mis : va + VEC;
         }
-        vst_nt(gi, oi + kc, VEC, nt);
-        vst_nt(gj, oj + kc, VEC, nt);
-        vst_nt(gk, ok + kc, VEC, nt);
-        vst_nt(gl, ol + kc, VEC, nt);
-        vst_nt(gt, ot + kc, VEC, nt);
+#endif
+        int kc = va, plain = next0 != va + VEC;
+        for (;;) {
+            const int nts = nt && !plain;
+            vf gi = VZERO, gj = VZERO, gk = VZERO, gl = VZERO, gt = VZERO;
+            for (int y = 0; y < Wu; ++y) {
+                const int o = kc + (y - r) * C;
+                const float py = pu[y];
+                gk += du[y] * VLD(in + o);
+                gl += py * VLD(in + TWP + o);
+                gj += py * VLD(in + 2 * TWP + o);
+                gi += py * VLD(in + 3 * TWP + o);
+                gt += py * VLD(in + 4 * TWP + o);
+            }
+            vst_nt(gi, oi + kc, VEC, nts);
+            vst_nt(gj, oj + kc, VEC, nts);
+            vst_nt(gk, ok + kc, VEC, nts);
+            vst_nt(gl, ol + kc, VEC, nts);
+            vst_nt(gt, ot + kc, VEC, nts);
+            if (kc + VEC >= vb) break;
+            kc = kc == va ? next0 : kc + VEC;
+            plain = 0;
+            if (kc + VEC > vb) { kc = vb - VEC; plain = 1; }
+        }
+        sb = vb;
     }
-    for (int part = 0; part < 2; ++part) {            /* the scalar samples: [xa, va) and [kc, xb) */
-        const int x0 = part ? kc : xa, x1 = part ? xb : va;
+    for (int part = 0; part < 2; ++part) {            /* the scalar samples: [xa, va) and [sb, xb) */
+        const int x0 = part ? sb : xa, x1 = part ? xb : va;
         for (int x = x0; x < x1; ++x) {
             const int k = x / C, ch = x - k * C;
             const int row = lou[k] * C + ch;

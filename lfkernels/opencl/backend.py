@@ -244,7 +244,7 @@ class OpenCLBackend(KernelBackend):
         strips = max(1, min(nrows // 16, -(-want // tiles)))
         rows = -(-nrows // strips)
         strips = -(-nrows // rows)
-        TWP = -(-((tw - 1 + Wu) * C) // self.vec) * self.vec
+        TWP = stage_stride((tw - 1 + Wu) * C)             # ring rows an odd number of cache lines apart
         return tw, rows, tiles, strips, TWP
 
     def _gradients_direct(self, frames, views, grads) -> bool:
