@@ -617,7 +617,7 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
         }                                                                                             \
         const int ua = lou[ka], ub = lou[kb - 1] + Wu, nx = (ub - ua) * C;                            \
         const int ra = lov[la], rb = lov[lb - 1] + Wv, sstride = nq * 4 * TWP;                        \
-        __global float *vt = ring + Wv * sstride, *stage = vt + 5 * TWP;                              \
+        __global float *vt = ring + Wv * sstride, *stage = vt + 5 * nq * TWP;                         \
         int l = la;                                                                                   \
         for (int rr = ra; rr < rb; ++rr) {                                                            \
             __global float *slot = ring + (rr % Wv) * sstride;                                        \
@@ -626,10 +626,11 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
                       slot + TWP, slot + 2 * TWP, slot + 3 * TWP, 4 * TWP, p0, stage, TWP, 0);        \
             for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {                                            \
                 __global const float *pv = taps + b.offP[2] + l * Wv, *dv = taps + b.offD[2] + l * Wv; \
-                for (int q = 0; q < nq; ++q) {                                                        \
+                for (int q = 0; q < nq; ++q)                                       \
+                    vpass4(ring + q * 4 * TWP, sstride, TWP, nx, pv, dv, lov[l], Wv, vt + q * 5 * TWP); \
+                for (int q = 0; q < nq; ++q) {                                     \
                     const int j = j0 + q / ni, i = i0 + q % ni;                                       \
-                    vpass4(ring + q * 4 * TWP, sstride, TWP, nx, pv, dv, lov[l], Wv, vt);             \
-                    upass5(vt - ua * C, TWP, OUT(0), OUT(1), OUT(2), OUT(3), OUT(4), ka * C, kb * C, C, \
+                    upass5(vt + q * 5 * TWP - ua * C, TWP, OUT(0), OUT(1), OUT(2), OUT(3), OUT(4), ka * C, kb * C, C, \
                            taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du, NT); \
                     BODY                                                                              \
                 }                                                                                     \

@@ -22,8 +22,8 @@ from lfkernels.tolerances import ACC_RTOL, GRAD_RTOL
 
 pytest.importorskip("pyopencl")
 
-#: (VEC, space) builds: the CPU defaults, the GPU build on PoCL, and the other combinations.
-BUILDS = [(16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"), (4, "rows"), (1, "rows"), (16, "stencil"),
+#: (VEC, space) builds: the CPU default (16, auto), the GPU build on PoCL (1, stencil), and other combinations.
+BUILDS = [(16, "auto"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"), (4, "rows"), (1, "rows"), (16, "stencil"),
           (1, "stencil")]
 
 

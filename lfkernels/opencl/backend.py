@@ -31,8 +31,8 @@ SMAX, WMAX = 16, 9
 PENCIL_VECTORS = 8
 #: Target size of a grad_lines / normal_lines work-item's ring of view-filtered rows (bytes): its tile
 #: width follows from it (a cache-resident ring; docs/results/2026-12-18-gradients.md).
-LINES_RING_BYTES = 1 << 18
-SPACES = ("lines", "rows", "stencil")
+LINES_RING_BYTES = 384 << 10
+SPACES = ("auto", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "grad_lines", "normal_partials",
            "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
@@ -80,11 +80,13 @@ class OpenCLBackend(KernelBackend):
     def __init__(self, device: Optional[str] = None, vec: Optional[int] = None,
                  space: Optional[str] = None, extra_options: Sequence[str] = ()) -> None:
         """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 8 on a CPU
-        device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass: tiles
-        of rows × columns through line buffers, ``grad_lines``, ``normal_lines``; the CPU default),
-        ``"rows"`` (after ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
-        ``normal_rows``) or ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
-        ``space_filter``, ``normal_fused``; the GPU default)."""
+        device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass:
+        tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
+        ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
+        ``normal_rows``), ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
+        ``space_filter``, ``normal_fused``; the GPU default) or ``"auto"`` (the CPU default: ``rows`` for
+        the gradient fields, ``lines`` for the plain system — the faster of each on PoCL,
+        docs/results/2026-12-18-gradients.md). ``extra_options``: more build options (experiments)."""
         self.context = c = get_context(device)
         # The context's resources as plain attributes: the launches below use them, and so do the ToF
         # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
@@ -94,7 +96,7 @@ class OpenCLBackend(KernelBackend):
         self.vec = int(vec) if vec is not None else (16 if c.is_cpu else 1)
         if self.vec not in (1, 4, 8, 16):
             raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
-        self.space = space if space is not None else ("lines" if c.is_cpu else "stencil")
+        self.space = space if space is not None else ("auto" if c.is_cpu else "stencil")
         if self.space not in SPACES:
             raise ValueError(f"space: expected one of {', '.join(SPACES)}, got {space!r}")
         self.lines_ring_bytes = LINES_RING_BYTES
@@ -231,20 +233,26 @@ class OpenCLBackend(KernelBackend):
         UCP = -(-UC // self.vec) * self.vec
         return self._alloc(items * (5 * bands.W[2] + extra) * UCP), UCP
 
-    def _lines_plan(self, bands, C: int, nq: int, nrows: int, ncols: int):
+    def _lines_plan(self, bands, C: int, nq: int, nrows: int, ncols: int, views_in: int):
         """``(tw, rows, tiles, strips, TWP)`` of a grad_lines / normal_lines launch over ``nrows × ncols``
-        output pixels of ``nq`` views: the tile width from the ring's target size, rows per tile so that
-        there are at least 8 work-items per compute unit where the rows allow."""
+        output pixels of ``nq`` views (from ``views_in`` input views). Tiles start on a cache line (tw·C a
+        multiple of 16 floats: no line is written by two tiles, and the outputs' non-temporal stores
+        stay aligned); tw is the widest such whose ring, row buffers and staging (TWP floats per row,
+        an odd number of cache lines) fit ``lines_ring_bytes``. Then rows per tile so that there are at
+        least 8 work-items per compute unit where the rows allow."""
         Wv, Wu = bands.W[2], bands.W[3]
-        per_col = 4 * Wv * nq * 4 * C                     # ring bytes per input column
-        tw = max(8, self.lines_ring_bytes // per_col - (Wu - 1))
-        tw = min(ncols, -(-tw // self.vec) * self.vec)
+        per_float = 4 * (Wv * nq * 4 + 5 * nq + 2 * views_in)     # bytes per float of TWP
+        step = 16 // int(np.gcd(16, C))                               # columns per cache line multiple
+        tw = step
+        while tw + step <= ncols and stage_stride((tw + step - 1 + Wu) * C) * per_float <= self.lines_ring_bytes:
+            tw += step
+        tw = min(ncols, tw)
+        TWP = stage_stride((tw - 1 + Wu) * C)
         tiles = -(-ncols // tw)
         want = 8 * self.device.max_compute_units
         strips = max(1, min(nrows // 16, -(-want // tiles)))
         rows = -(-nrows // strips)
         strips = -(-nrows // rows)
-        TWP = stage_stride((tw - 1 + Wu) * C)             # ring rows an odd number of cache lines apart
         return tw, rows, tiles, strips, TWP
 
     def _gradients_direct(self, frames, views, grads) -> bool:
@@ -256,8 +264,8 @@ class OpenCLBackend(KernelBackend):
         j0, j1, i0, i1 = views
         T, S, V, U, C = frames.shape
         nq = (j1 - j0) * (i1 - i0)
-        tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, V, U)
-        wstride = bands.W[2] * nq * 4 * TWP + 5 * TWP + 2 * T * S * stage_stride(TWP)
+        tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, V, U, T * S)
+        wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * T * S * stage_stride(TWP)
         scratch = self._alloc(tiles * strips * wstride)
         c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
         self._grad_kernels(bands)["grad_lines"](
@@ -268,7 +276,7 @@ class OpenCLBackend(KernelBackend):
         return True
 
     def _normal_direct(self, frames, views, bounds_list):
-        if self.space != "lines":
+        if self.space not in ("lines", "auto"):
             return None
         data = frames.data
         bands = data["bands"]
@@ -279,9 +287,9 @@ class OpenCLBackend(KernelBackend):
         for bounds in bounds_list:
             T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
             nq = (j1 - j0) * (i1 - i0)
-            tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, l1 - l0, k1 - k0)
+            tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, l1 - l0, k1 - k0, T * S)
             OWP = -(-(tw * C) // self.vec) * self.vec
-            wstride = bands.W[2] * nq * 4 * TWP + 5 * TWP + 2 * T * S * stage_stride(TWP) + 5 * OWP
+            wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * T * S * stage_stride(TWP) + 5 * OWP
             scratch = self._alloc(tiles * strips * wstride)
             out = np.empty((tiles * strips, 28), dtype=np.float64)
             buf = self.pool.allocate(out.nbytes)
