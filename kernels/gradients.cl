@@ -242,6 +242,10 @@ inline void vst_nt(const vf x, __global float *p, const int n, const int nt) {
 #endif
 /* Floats per staged row for blocks of PB samples: an odd number of 64-byte lines. */
 #define STAGE_STRIDE(PB) (((((PB) + 15) / 16) | 1) * 16)
+/* -DTFIRST=1: with a stage, view_span runs the t-pass first (below); 0: the ring order */
+#ifndef TFIRST
+#define TFIRST 1
+#endif
 
 /* The body of view_pencil over the samples [p0, p1) of the view plane, VEC at a time; output view
  * q = (j - j0)·(i1 - i0) + (i - i0), sample p goes to X[q·ostride + p - obase] for X = A, B, Cc, E
@@ -277,6 +281,51 @@ inline void view_span(__global const float *restrict L0, __global const float *r
               }
           }
 #endif
+#if STAGE && TFIRST
+      /* From the stage the t-pass runs first: for each output row j, Pt M, Dt M, Pt Δ of every input
+       * column s (straight from the staged rows), then the s-pass of each output view (j, i):
+       * A = Ps (Pt M), B = Ps (Dt M), C = Ds (Pt M), E = Ps (Pt Δ). The same 35 FMAs per output sample
+       * as the ring order below, with no ring. */
+      for (int p = pb; p < pe; p += VEC) {
+        const int n = pe - p;
+        for (int j = j0; j < j1; ++j) {
+            const int lo = lot[j] - ta;
+            __global const float *pt = taps + b.offP[0] + j * Wt, *dt = taps + b.offD[0] + j * Wt;
+            vf tm[SMAX], td[SMAX], te[SMAX];
+            for (int s = 0; s < ns; ++s) {
+                __global const float *sm = stage + (lo * ns + s) * 2 * PS + (p - pb);
+                vf a = VZERO, bb = VZERO, e = VZERO;
+                for (int x = 0; x < Wt; ++x) {
+                    const vf m = VLD(sm + x * ns * 2 * PS), d = VLD(sm + x * ns * 2 * PS + PS);
+                    const float px = pt[x];
+                    a += px * m;
+                    bb += dt[x] * m;
+                    e += px * d;
+                }
+                tm[s] = a;
+                td[s] = bb;
+                te[s] = e;
+            }
+            for (int i = i0; i < i1; ++i) {
+                const int ls = los_[i] - sa;
+                __global const float *ps = taps + b.offP[1] + i * Ws, *ds = taps + b.offD[1] + i * Ws;
+                vf a = VZERO, bb = VZERO, c = VZERO, e = VZERO;
+                for (int y = 0; y < Ws; ++y) {
+                    const float py = ps[y];
+                    a += py * tm[ls + y];
+                    bb += py * td[ls + y];
+                    c += ds[y] * tm[ls + y];
+                    e += py * te[ls + y];
+                }
+                const int o = ((j - j0) * ni + (i - i0)) * ostride + p - obase;
+                vst_nt(a, A + o, n, nt);
+                vst_nt(bb, B + o, n, nt);
+                vst_nt(c, Cc + o, n, nt);
+                vst_nt(e, E + o, n, nt);
+            }
+        }
+      }
+#else
       for (int p = pb; p < pe; p += VEC) {
         const int n = pe - p;
         vf ring[WMAX][SMAX][3];                         /* s-pass of the last W_t rows: Ps M, Ds M, Ps Δ */
@@ -333,6 +382,7 @@ inline void view_span(__global const float *restrict L0, __global const float *r
             }
         }
       }
+#endif
     }
 }
 
