@@ -299,7 +299,8 @@ class KernelBackend(Backend):
 
     A subclass provides buffers (``_alloc``, ``_upload``, ``_download``, ``_zero``, ``_copy``,
     ``_wrap``) and kernel launches (``_view_filter``, ``_space_filter``, ``_normal_acc``,
-    ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``); this class
+    ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``; optionally
+    ``_gradients_direct`` and ``_normal_direct``, both passes in one launch); this class
     sequences them exactly as the reference sequences its stages, so every kernel backend behaves alike.
     A subclass also sets ``context``: its device's one context (:class:`lfkernels.opencl.context.OpenCLContext`,
     :class:`lfkernels.warp.context.WarpContext`), which the ToF stages and Richardson–Lucy of the same device use.
@@ -310,9 +311,10 @@ class KernelBackend(Backend):
     :class:`Field`), gradients and the MAD scale times the unit.
 
     Stage 1 is lazy. ``prepare`` only keeps the frames and the filter bands. The unweighted normal
-    equations of the plain estimate run ``view_filter`` on the used views and ``normal_fused``
-    (rows straight from the intermediates): the gradient fields are never written. Anything that
-    needs them (residual, weighted systems, ``gradients``) first materialises all five, once.
+    equations of the plain estimate run ``_normal_direct`` (rows straight from the frames) where the
+    backend has it, else ``view_filter`` on the used views and ``normal_fused`` (rows straight from
+    the intermediates): the gradient fields are never written. Anything that needs them (residual,
+    weighted systems, ``gradients``) first materialises all five, once.
     """
 
     #: The form of the constraint the kernels implement.

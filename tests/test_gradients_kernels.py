@@ -2,7 +2,7 @@
 
 The fast kernels (kernels/gradients.cl, normal.cl) have several code paths that the default parity
 tests (tests/test_backends.py) reach only in part: the lane count ``VEC`` (16 and 8 on CPU devices,
-1 the GPU build), the (v, u) pass (``lines``: grad_lines / normal_lines, the CPU default; ``rows``:
+1 the GPU build, whose view_pencil runs unstaged, one work-item per sample), the (v, u) pass (``lines``: grad_lines / normal_lines, the CPU default; ``rows``:
 view_pencil + space_rows / normal_rows; ``stencil``: view_pencil + the 2D space_filter /
 normal_fused, the GPU default), vector bodies with scalar borders and tails (U·C not a multiple of
 VEC, colour), band widths 3 to 11 (past the default private-array bound ``WMAX``: a second build),
@@ -22,16 +22,20 @@ from lfkernels.tolerances import ACC_RTOL, GRAD_RTOL
 
 pytest.importorskip("pyopencl")
 
-#: (VEC, space) builds: the CPU default (16, auto), the GPU build on PoCL (1, stencil), and other combinations.
+#: (VEC, space) builds: the CPU default (16, auto), the GPU build on PoCL (1, "gpu": the stencil path with
+#: view_pencil unstaged, one work-item per sample), and other combinations.
 BUILDS = [(16, "auto"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"), (4, "rows"), (1, "rows"), (16, "stencil"),
-          (1, "stencil")]
+          (1, "stencil"), (1, "gpu"), (8, "gpu")]
 
 
 def _backend(vec, space, ring=None):
     from lfkernels.opencl.backend import OpenCLBackend
 
     try:
-        be = OpenCLBackend(vec=vec, space=space)
+        if space == "gpu":
+            be = OpenCLBackend(vec=vec, space="stencil", stage=False)
+        else:
+            be = OpenCLBackend(vec=vec, space=space)
     except Exception as exc:  # noqa: BLE001 - no OpenCL device here
         pytest.skip(f"opencl: {exc}")
     if ring is not None:
@@ -108,7 +112,7 @@ def test_gradients_and_plain_system_match_reference(case, vec, space):
     assert ne.n == ne_ref.n
 
 
-@pytest.mark.parametrize("vec,space", [(16, "lines"), (16, "rows"), (1, "stencil")])
+@pytest.mark.parametrize("vec,space", [(16, "auto"), (16, "lines"), (16, "rows"), (1, "gpu")])
 def test_used_views_window_and_tiles(vec, space):
     """IRLS's gradients of the used views only, and the robust start's 4×4 tiles of the plain system."""
     shape, C = (7, 9, 26, 35), 1

@@ -78,7 +78,8 @@ class OpenCLBackend(KernelBackend):
     name = "opencl"
 
     def __init__(self, device: Optional[str] = None, vec: Optional[int] = None,
-                 space: Optional[str] = None, extra_options: Sequence[str] = ()) -> None:
+                 space: Optional[str] = None, stage: Optional[bool] = None,
+                 extra_options: Sequence[str] = ()) -> None:
         """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 8 on a CPU
         device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass:
         tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
@@ -86,7 +87,9 @@ class OpenCLBackend(KernelBackend):
         ``normal_rows``), ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
         ``space_filter``, ``normal_fused``; the GPU default) or ``"auto"`` (the CPU default: ``rows`` for
         the gradient fields, ``lines`` for the plain system — the faster of each on PoCL,
-        docs/results/2026-12-18-gradients.md). ``extra_options``: more build options (experiments)."""
+        docs/results/2026-12-18-gradients.md). ``stage``: ``view_pencil`` as on a CPU (True: a few work-items,
+        each a contiguous chunk staged in blocks; the CPU default) or as on a GPU (False: one work-item
+        per VEC samples straight from the frames). ``extra_options``: more build options (experiments)."""
         self.context = c = get_context(device)
         # The context's resources as plain attributes: the launches below use them, and so do the ToF
         # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
@@ -103,8 +106,9 @@ class OpenCLBackend(KernelBackend):
         #: Build the gradient kernels for the light field's band width when every axis has the same one
         #: (-DWFIX: constant trip counts), memoised per width by the context.
         self.specialise = True
+        self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
-                      f"-DSTAGE={int(c.is_cpu)}"] + list(extra_options)
+                      f"-DSTAGE={int(self.stage)}"] + list(extra_options)
         # A dict of this backend's own (the context's is shared): perf scripts swap kernels in it.
         self.k = dict(c.program(SOURCES, self._opts + [f"-DSMAX={SMAX}", f"-DWMAX={WMAX}"]))
 
@@ -205,7 +209,7 @@ class OpenCLBackend(KernelBackend):
         V, U = bands.n[2], bands.n[3]
         c0, c1, dd = (np.float32(x) for x in coef)
         plane = V * U * C
-        if self.is_cpu:   # a few work-items, each a contiguous chunk staged in blocks (gradients.cl: view_span)
+        if self.stage:    # a few work-items, each a contiguous chunk staged in blocks (gradients.cl: view_span)
             items = 8 * self.device.max_compute_units
             chunk = -(-plane // items)
             chunk = -(-chunk // self.vec) * self.vec
