@@ -228,13 +228,14 @@ inline void vst_nt(const vf x, __global float *p, const int n, const int nt) {
 
 /* view_pencil — view_filter's output, separably. A work-item takes `chunk` consecutive samples p of a
  * view (the view plane V·U·C is one flat axis here: the (t, s) filter does not mix pixels), VEC at a
- * time, and walks the input view rows t in order: it loads M = (c0 L0 + c1 L1)/2 and Δ of every view
- * (t, s) it needs once, runs the s-pass (Ps M, Ds M, Ps Δ) once per (t, output s) into a ring of the
- * last W_t rows, and as soon as an output row j has its W_t input rows, the t-pass: A = Pt (Ps M),
- * B = Dt (Ps M), C = Pt (Ds M), E = Pt (Ps Δ) for every output view (j, i) of [j0, j1) × [i0, i1).
- * The sums run in view_filter's order. Per output sample and W = 5 on 9×9 views: 15 s-pass FMAs per
- * (t, i) shared by the 5 output rows that read it, 20 t-pass FMAs, 4 ops for M, Δ; loads 8 B per input
- * sample, stores 16 B per output sample. Needs S <= SMAX, W_t <= WMAX. */
+ * time. Unstaged (GPUs) it walks the input view rows t in order: it loads M = (c0 L0 + c1 L1)/2 and Δ
+ * of every view (t, s) it needs once, runs the s-pass (Ps M, Ds M, Ps Δ) once per (t, output s) into a
+ * ring of the last W_t rows, and as soon as an output row j has its W_t input rows, the t-pass:
+ * A = Pt (Ps M), B = Dt (Ps M), C = Pt (Ds M), E = Pt (Ps Δ) for every output view (j, i) of
+ * [j0, j1) × [i0, i1), in view_filter's order. Staged (CPU devices, view_span below) the t-pass runs
+ * first, from the staged rows. Either way, per output sample and W = 5 on 9×9 views: 15 FMAs of the
+ * first pass (shared by the output views that read it), 20 of the second, 4 ops per input sample for
+ * M, Δ; loads 8 B per input sample, stores 16 B per output sample. Needs S <= SMAX, W_t <= WMAX. */
 /* -DSTAGE=1 (CPU devices): view_span copies blocks of M and Δ to a staging buffer first (below), a
  * part of the work-item's scratch. */
 #ifndef STAGE

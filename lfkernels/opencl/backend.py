@@ -31,7 +31,7 @@ SMAX, WMAX = 16, 9
 PENCIL_VECTORS = 8
 #: Target size of a grad_lines / normal_lines work-item's ring of view-filtered rows (bytes): its tile
 #: width follows from it (a cache-resident ring; docs/results/2026-12-18-gradients.md).
-LINES_RING_BYTES = 1 << 20
+LINES_RING_BYTES = 2 << 20
 SPACES = ("auto", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "grad_lines", "normal_partials",
