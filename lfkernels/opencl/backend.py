@@ -104,8 +104,9 @@ class OpenCLBackend(KernelBackend):
             raise ValueError(f"space: expected one of {', '.join(SPACES)}, got {space!r}")
         self.lines_ring_bytes = LINES_RING_BYTES
         #: Build the gradient kernels for the light field's band width when every axis has the same one
-        #: (-DWFIX: constant trip counts), memoised per width by the context.
-        self.specialise = True
+        #: (-DWFIX: constant trip counts), memoised per width by the context. Off: it measured no faster
+        #: on PoCL and costs a second program build (docs/results/2026-12-18-gradients.md).
+        self.specialise = False
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
