@@ -674,7 +674,7 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
             __global float *slot = ring + (rr % Wv) * sstride;                                        \
             const int p0 = rr * UC + ua * C;                                                          \
             view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p0 + nx, j0, j1, i0, i1, slot,     \
-                      slot + TWP, slot + 2 * TWP, slot + 3 * TWP, 4 * TWP, p0, stage, TWP, 0);        \
+                      slot + TWP, slot + 2 * TWP, slot + 3 * TWP, 4 * TWP, p0, stage, SPB, 0);        \
             for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {                                            \
                 __global const float *pv = taps + b.offP[2] + l * Wv, *dv = taps + b.offD[2] + l * Wv; \
                 for (int q = 0; q < nq; ++q)                                       \
@@ -696,15 +696,21 @@ inline void upass5(__global const float *restrict in, const int TWP, __global fl
 __kernel void grad_lines(__global const float *restrict L0, __global const float *restrict L1,
                          const float c0, const float c1, const float dd, const bands_t b,
                          __global const float *restrict taps, __global const int *restrict los, const int C,
-                         const int j0, const int j1, const int i0, const int i1, const int rows, const int tw,
-                         const int kin0, const int kin1, const int TWP, const int wstride,
-                         __global float *restrict scratch, __global float *restrict Li,
-                         __global float *restrict Lj, __global float *restrict Lk, __global float *restrict Ll,
-                         __global float *restrict Ltau) {
-    const int ka = get_global_id(0) * tw, la = get_global_id(1) * rows;
+                         const int vj0, const int vj1, const int i0, const int i1, const int jstep,
+                         const int rows, const int tw, const int kin0, const int kin1, const int TWP,
+                         const int SPB, const int wstride, __global float *restrict scratch,
+                         __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
+                         __global float *restrict Ll, __global float *restrict Ltau) {
+    /* work-item (view-row group, tile column, tile row): output view rows [j0, j1) (jstep of them; the
+     * view pass of one output row needs no other: each work-item's ring holds its rows' views only,
+     * and the groups of a tile read the same input rows close together in time), columns
+     * [tile·tw, ..), rows [strip·rows, ..); SPB: samples per staged block */
+    const int j0 = vj0 + get_global_id(0) * jstep, j1 = j0 + jstep < vj1 ? j0 + jstep : vj1;
+    const int ka = get_global_id(1) * tw, la = get_global_id(2) * rows;
     const int kb = ka + tw < b.n[3] ? ka + tw : b.n[3], lb = la + rows < b.n[2] ? la + rows : b.n[2];
-    if (ka >= kb || la >= lb) return;
-    __global float *ring = scratch + (size_t)(get_global_id(1) * get_global_size(0) + get_global_id(0)) * wstride;
+    if (j0 >= j1 || ka >= kb || la >= lb) return;
+    const size_t wi = (get_global_id(2) * get_global_size(1) + get_global_id(1)) * get_global_size(0) + get_global_id(0);
+    __global float *ring = scratch + wi * wstride;
     const int UC0 = b.n[3] * C;
 #define GL_OUT(f) ((f) == 0 ? Li : (f) == 1 ? Lj : (f) == 2 ? Lk : (f) == 3 ? Ll : Ltau) + ((j * b.n[1] + i) * b.n[2] + l) * UC0
     LINES_WALK(GL_OUT, 1, {})

@@ -325,7 +325,7 @@ __kernel void normal_lines(__global const float *restrict L0, __global const flo
     const int ka = sl.k0 + get_global_id(0) * tw, la = sl.l0 + get_global_id(1) * rows;
     const int kb = ka + tw < sl.k1 ? ka + tw : sl.k1, lb = la + rows < sl.l1 ? la + rows : sl.l1;
     if (ka < kb && la < lb) {
-        const int C = sl.C, j0 = sl.j0, j1 = sl.j1, i0 = sl.i0, i1 = sl.i1;
+        const int C = sl.C, j0 = sl.j0, j1 = sl.j1, i0 = sl.i0, i1 = sl.i1, SPB = TWP;
         __global float *ring = scratch + (size_t)wi * wstride;
         __global float *grow = ring + wstride - 5 * OWP - ka * C;     /* indexed by kc */
 #define NL_OUT(f) (grow + (f) * OWP)

@@ -107,6 +107,8 @@ class OpenCLBackend(KernelBackend):
         #: (-DWFIX: constant trip counts), memoised per width by the context. Off: it measured no faster
         #: on PoCL and costs a second program build (docs/results/2026-12-18-gradients.md).
         self.specialise = False
+        #: grad_lines: one output view row per work-item (a ring of S views), else every view at once.
+        self.lines_view_rows = True
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
@@ -238,7 +240,8 @@ class OpenCLBackend(KernelBackend):
         UCP = -(-UC // self.vec) * self.vec
         return self._alloc(items * (5 * bands.W[2] + extra) * UCP), UCP
 
-    def _lines_plan(self, bands, C: int, nq: int, nrows: int, ncols: int, views_in: int):
+    def _lines_plan(self, bands, C: int, nq: int, nrows: int, ncols: int, views_in: int, fixed: int = 0,
+                    items: int = 1):
         """``(tw, rows, tiles, strips, TWP)`` of a grad_lines / normal_lines launch over ``nrows × ncols``
         output pixels of ``nq`` views (from ``views_in`` input views). Tiles start on a cache line (tw·C a
         multiple of 16 floats: no line is written by two tiles, and the outputs' non-temporal stores
@@ -249,13 +252,14 @@ class OpenCLBackend(KernelBackend):
         per_float = 4 * (Wv * nq * 4 + 5 * nq + 2 * views_in)     # bytes per float of TWP
         step = 16 // int(np.gcd(16, C))                               # columns per cache line multiple
         tw = step
-        while tw + step <= ncols and stage_stride((tw + step - 1 + Wu) * C) * per_float <= self.lines_ring_bytes:
+        while (tw + step <= ncols
+               and stage_stride((tw + step - 1 + Wu) * C) * per_float + 4 * fixed <= self.lines_ring_bytes):
             tw += step
         tw = min(ncols, tw)
         TWP = stage_stride((tw - 1 + Wu) * C)
         tiles = -(-ncols // tw)
         want = 8 * self.device.max_compute_units
-        strips = max(1, min(nrows // 16, -(-want // tiles)))
+        strips = max(1, min(nrows // 16, -(-want // (tiles * items))))
         rows = -(-nrows // strips)
         strips = -(-nrows // rows)
         return tw, rows, tiles, strips, TWP
@@ -268,15 +272,21 @@ class OpenCLBackend(KernelBackend):
         st, taps, los, (kin0, kin1) = data["dev_bands"]
         j0, j1, i0, i1 = views
         T, S, V, U, C = frames.shape
-        nq = (j1 - j0) * (i1 - i0)
-        tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, V, U, T * S)
-        wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * T * S * stage_stride(TWP)
-        scratch = self._alloc(tiles * strips * wstride)
+        # one output view row per work-item (its ring holds S views, not all of them)
+        jstep = 1 if self.lines_view_rows else j1 - j0
+        groups = -(-(j1 - j0) // jstep)
+        nq = jstep * (i1 - i0)
+        SPB = self.vec * PENCIL_VECTORS
+        views_in = bands.W[0] * S if self.lines_view_rows else T * S
+        tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, V, U, 0,
+                                                        fixed=2 * views_in * stage_stride(SPB), items=groups)
+        wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * views_in * stage_stride(SPB)
+        scratch = self._alloc(groups * tiles * strips * wstride)
         c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
         self._grad_kernels(bands)["grad_lines"](
-            self.queue, (tiles, strips), (1, 1), *data["in"], c0, c1, dd, st, taps, los, np.int32(C),
-            np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), np.int32(rows), np.int32(tw), np.int32(kin0),
-            np.int32(kin1), np.int32(TWP), np.int32(wstride), scratch,
+            self.queue, (groups, tiles, strips), (1, 1, 1), *data["in"], c0, c1, dd, st, taps, los, np.int32(C),
+            np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), np.int32(jstep), np.int32(rows), np.int32(tw),
+            np.int32(kin0), np.int32(kin1), np.int32(TWP), np.int32(SPB), np.int32(wstride), scratch,
             *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
         return True
 
