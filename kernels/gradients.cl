@@ -542,9 +542,10 @@ __kernel void space_rows(__global const float *restrict A, __global const float 
 
 /* ---- the fused pass: view filter, v-pass and u-pass through line buffers (grad_lines, normal_lines) ----
  *
- * A work-item takes a tile: output rows [la, lb) × columns [ka, kb) of every output view. It walks the
+ * A work-item takes a tile: output rows [la, lb) × columns [ka, kb) of its output views (grad_lines:
+ * one output view row, or all; normal_lines: the slab's views). It walks the
  * input rows rr = lo_v[la] .. lo_v[lb-1] + W_v - 1 once: view_span filters row rr's input columns
- * [ua, ub) = [lo_u[ka], lo_u[kb-1] + W_u) of every view into slot rr mod W_v of a ring (per slot and
+ * [ua, ub) = [lo_u[ka], lo_u[kb-1] + W_u) of those views into slot rr mod W_v of a ring (per slot and
  * view A, B, C, E rows of TWP floats); when output row l has its W_v rows, each view's v-pass
  * (vpass4: Pv A, Dv A, Pv B, Pv C, Pv E into a row buffer) and u-pass (upass5) give its five
  * gradients over [ka, kb). The intermediates never leave the cache; the halo of a tile (W_u - 1
