@@ -390,16 +390,19 @@ inline void view_span(__global const float *restrict L0, __global const float *r
 __kernel void view_pencil(__global const float *restrict L0, __global const float *restrict L1,
                           const float c0, const float c1, const float dd, const bands_t b,
                           __global const float *restrict taps, __global const int *restrict los,
-                          const int plane, const int chunk, const int j0, const int j1, const int i0,
-                          const int i1, __global float *restrict A, __global float *restrict B,
-                          __global float *restrict Cc, __global float *restrict E,
+                          const int plane, const int pstart, const int pend, const int chunk, const int j0,
+                          const int j1, const int i0, const int i1, __global float *restrict A,
+                          __global float *restrict B, __global float *restrict Cc, __global float *restrict E,
+                          const int ostride, const int obase, const int nt,
                           __global float *restrict stage, const int sstride, const int PB) {
-    /* stage: sstride floats per work-item (view_span: 2 STAGE_STRIDE(PB) per input view) */
-    const int p0 = get_global_id(0) * chunk;
-    if (p0 >= plane) return;
-    const int p1 = p0 + chunk < plane ? p0 + chunk : plane;
-    view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p1, j0, j1, i0, i1, A, B, Cc, E, plane, 0,
-              stage + (size_t)get_global_id(0) * sstride, PB, 1);
+    /* samples [pstart, pend) of each view (plane: the frames' view stride); sample p of output view q at
+     * X[q·ostride + p - obase]; nt: non-temporal stores. stage: sstride floats per work-item
+     * (view_span: 2 STAGE_STRIDE(PB) per input view) */
+    const int p0 = pstart + get_global_id(0) * chunk;
+    if (p0 >= pend) return;
+    const int p1 = p0 + chunk < pend ? p0 + chunk : pend;
+    view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p1, j0, j1, i0, i1, A, B, Cc, E, ostride, obase,
+              stage + (size_t)get_global_id(0) * sstride, PB, nt);
 }
 
 /* One input row of the u-pass: PuA, DuA, PuB, PuC, PuE (out: 5 rows of stride UCP) of the rows a, bq,
@@ -506,7 +509,7 @@ inline void vpass_row(__global const float *restrict ring, const int UC, const i
         const int ra = lov[la], rb = lov[lb - 1] + Wv;                                                \
         int l = la;                                                                                   \
         for (int rr = ra; rr < rb; ++rr) {                                                            \
-            const int o = q * plane + rr * UC;                                                        \
+            const int o = q * IPLANE + rr * UC - IBASE;                                               \
             upass_row(A + o, B + o, Cc + o, E + o, ring + (rr % Wv) * 5 * UCP, UC, UCP, C,            \
                       taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du);       \
             for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {                                            \
@@ -525,12 +528,14 @@ inline void vpass_row(__global const float *restrict ring, const int UC, const i
 __kernel void space_rows(__global const float *restrict A, __global const float *restrict B,
                          __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
                          __global const float *restrict taps, __global const int *restrict los, const int C,
-                         const int vj0, const int vi0, const int vni, const int rows, const int kin0,
-                         const int kin1, const int UCP, __global float *restrict scratch,
+                         const int vj0, const int vi0, const int vni, const int lstart, const int lend,
+                         const int rows, const int kin0, const int kin1, const int UCP, const int IPLANE,
+                         const int IBASE, __global float *restrict scratch,
                          __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
                          __global float *restrict Ll, __global float *restrict Ltau) {
+    /* output rows [lstart, lend); the intermediates of view q, row r at X[q·IPLANE + r·U·C - IBASE] */
     const int strip = get_global_id(0), q = get_global_id(1);
-    const int la = strip * rows, lb = la + rows < b.n[2] ? la + rows : b.n[2];
+    const int la = lstart + strip * rows, lb = la + rows < lend ? la + rows : lend;
     if (la >= lb) return;
     __global float *ring = scratch + (size_t)(q * get_global_size(0) + strip) * (5 * b.W[2]) * UCP;
     const int view = (vj0 + q / vni) * b.n[1] + vi0 + q % vni;

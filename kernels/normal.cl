@@ -296,7 +296,7 @@ __kernel void normal_rows(__global const float *restrict A, __global const float
         const int nsi = sl.i1 - sl.i0;
         const int j = sl.j0 + qs / nsi, i = sl.i0 + qs % nsi;
         const int q = (j - vj0) * vni + (i - vi0);       /* the view's place among the intermediates */
-        const int C = sl.C;
+        const int C = sl.C, IPLANE = b.n[2] * b.n[3] * sl.C, IBASE = 0;
         __global float *ring = scratch + (size_t)wi * (5 * b.W[2] + 5) * UCP;
         __global float *grow = ring + 5 * b.W[2] * UCP;
 #define NR_OUT(f) (grow + (f) * UCP)

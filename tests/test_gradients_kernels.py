@@ -4,7 +4,8 @@ The fast kernels (kernels/gradients.cl, normal.cl) have several code paths that 
 tests (tests/test_backends.py) reach only in part: the lane count ``VEC`` (16 and 8 on CPU devices,
 1 the GPU build, whose view_pencil runs unstaged, one work-item per sample), the (v, u) pass (``lines``: grad_lines / normal_lines, the CPU default; ``rows``:
 view_pencil + space_rows / normal_rows; ``stencil``: view_pencil + the 2D space_filter /
-normal_fused, the GPU default), vector bodies with scalar borders and tails (U·C not a multiple of
+normal_fused, the GPU default; ``bands``: view_pencil + space_rows band by band of image rows, the CPU
+default for the gradient fields), vector bodies with scalar borders and tails (U·C not a multiple of
 VEC, colour), band widths 3 to 11 (past the default private-array bound ``WMAX``: a second build),
 singleton view axes, more views along s than ``SMAX`` (a second build), tiles smaller than the row
 (several tile columns and strips) and the used-views window of IRLS. Each case is checked on the
@@ -24,7 +25,7 @@ pytest.importorskip("pyopencl")
 
 #: (VEC, space) builds: the CPU default (16, auto), the GPU build on PoCL (1, "gpu": the stencil path with
 #: view_pencil unstaged, one work-item per sample), and other combinations.
-BUILDS = [(16, "auto"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"), (4, "rows"), (1, "rows"), (16, "stencil"),
+BUILDS = [(16, "auto"), (16, "bands"), (4, "bands"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"), (4, "rows"), (1, "rows"), (16, "stencil"),
           (1, "stencil"), (1, "gpu"), (8, "gpu")]
 
 
@@ -38,8 +39,9 @@ def _backend(vec, space, ring=None):
             be = OpenCLBackend(vec=vec, space=space)
     except Exception as exc:  # noqa: BLE001 - no OpenCL device here
         pytest.skip(f"opencl: {exc}")
-    if ring is not None:
+    if ring is not None:   # small rings and bands: many tiles, strips and bands (their halos)
         be.lines_ring_bytes = ring
+        be.band_bytes = ring
     return be
 
 
@@ -112,7 +114,7 @@ def test_gradients_and_plain_system_match_reference(case, vec, space):
     assert ne.n == ne_ref.n
 
 
-@pytest.mark.parametrize("vec,space", [(16, "auto"), (16, "lines"), (16, "rows"), (1, "gpu")])
+@pytest.mark.parametrize("vec,space", [(16, "auto"), (16, "bands"), (16, "lines"), (16, "rows"), (1, "gpu")])
 def test_used_views_window_and_tiles(vec, space):
     """IRLS's gradients of the used views only, and the robust start's 4×4 tiles of the plain system."""
     shape, C = (7, 9, 26, 35), 1

@@ -32,7 +32,9 @@ PENCIL_VECTORS = 8
 #: Target size of a grad_lines / normal_lines work-item's ring of view-filtered rows (bytes): its tile
 #: width follows from it (a cache-resident ring; docs/results/2026-12-18-gradients.md).
 LINES_RING_BYTES = 2 << 20
-SPACES = ("auto", "lines", "rows", "stencil")
+#: Target size of one band's intermediates for space="bands" (bytes; L3-resident on the CPU).
+BAND_BYTES = 16 << 20
+SPACES = ("auto", "bands", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "grad_lines", "normal_partials",
            "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
@@ -85,9 +87,10 @@ class OpenCLBackend(KernelBackend):
         tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
         ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
         ``normal_rows``), ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
-        ``space_filter``, ``normal_fused``; the GPU default) or ``"auto"`` (the CPU default: ``rows`` for
-        the gradient fields, ``lines`` for the plain system — the faster of each on PoCL,
-        docs/results/2026-12-18-gradients.md). ``stage``: ``view_pencil`` as on a CPU (True: a few work-items,
+        ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (``rows`` band by band of image
+        rows, the band's intermediates cache-resident between its two launches; gradient fields only, the
+        plain system as ``rows``) or ``"auto"`` (the CPU default: ``bands`` for the gradient fields,
+        ``lines`` for the plain system — the faster of each on PoCL, docs/results/2026-12-18-gradients.md). ``stage``: ``view_pencil`` as on a CPU (True: a few work-items,
         each a contiguous chunk staged in blocks; the CPU default) or as on a GPU (False: one work-item
         per VEC samples straight from the frames). ``extra_options``: more build options (experiments)."""
         self.context = c = get_context(device)
@@ -109,6 +112,8 @@ class OpenCLBackend(KernelBackend):
         self.specialise = False
         #: grad_lines: one output view row per work-item (a ring of S views), else every view at once.
         self.lines_view_rows = True
+        #: space="bands": bytes of one band's intermediates (cache-resident between its two launches).
+        self.band_bytes = BAND_BYTES
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
@@ -206,25 +211,31 @@ class OpenCLBackend(KernelBackend):
         st = np.array([bands.struct], dtype=BANDS_DTYPE)[0]
         return st, self._const(bands.taps), self._const(bands.los), u_interior(bands)
 
-    def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out) -> None:
+    def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out, span=None) -> None:
+        """view_pencil over ``views``; ``span = (pstart, pend, ostride, obase)``: only the samples
+        [pstart, pend) of each view, into ``out`` laid out with view stride ``ostride`` from sample
+        ``obase`` on, with plain stores (a band that the space pass reads back from the cache)."""
         st, taps, los = dev[:3]
         j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
         c0, c1, dd = (np.float32(x) for x in coef)
         plane = V * U * C
+        pstart, pend, ostride, obase = span if span is not None else (0, plane, plane, 0)
+        count = pend - pstart
         if self.stage:    # a few work-items, each a contiguous chunk staged in blocks (gradients.cl: view_span)
             items = 8 * self.device.max_compute_units
-            chunk = -(-plane // items)
+            chunk = -(-count // items)
             chunk = -(-chunk // self.vec) * self.vec
-            n, local, PB = -(-plane // chunk), 1, self.vec * PENCIL_VECTORS
+            n, local, PB = -(-count // chunk), 1, self.vec * PENCIL_VECTORS
             sstride = 2 * bands.n[0] * bands.n[1] * stage_stride(PB)
         else:             # one work-item per VEC samples, straight from the frames
             chunk, local, PB, sstride = self.vec, WG, self.vec, 0
-            n = -(-plane // chunk)
+            n = -(-count // chunk)
         stage = self._alloc(max(1, n * sstride))
         self._grad_kernels(bands)["view_pencil"](
             self.queue, (-(-n // local) * local,), (local,), L0, L1, c0, c1, dd, st, taps, los,
-            np.int32(plane), np.int32(chunk), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), *out,
+            np.int32(plane), np.int32(pstart), np.int32(pend), np.int32(chunk), np.int32(j0), np.int32(j1),
+            np.int32(i0), np.int32(i1), *out, np.int32(ostride), np.int32(obase), np.int32(span is None),
             stage, np.int32(sstride), np.int32(PB))
 
     def _strips(self, rows: int, views: int) -> int:
@@ -265,6 +276,9 @@ class OpenCLBackend(KernelBackend):
         return tw, rows, tiles, strips, TWP
 
     def _gradients_direct(self, frames, views, grads) -> bool:
+        if self.space in ("bands", "auto") and self.stage:
+            self._gradients_bands(frames, views, grads)
+            return True
         if self.space != "lines":
             return False
         data = frames.data
@@ -325,12 +339,49 @@ class OpenCLBackend(KernelBackend):
             self.k["space_filter"](self.queue, *self._grid(U * C, V, nv), *inter, st, taps, los,
                                    np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *outs)
             return
-        rows = self._strips(V, nv)
-        strips = -(-V // rows)
+        self._space_rows(inter, dev, bands, C, views, outs, 0, V, V * U * C, 0)
+
+    def _space_rows(self, inter, dev, bands, C, views, outs, la, lb, iplane, ibase) -> None:
+        """space_rows for the output rows [la, lb) from intermediates of view stride ``iplane``, row r at
+        ``r·U·C - ibase``."""
+        st, taps, los, (kin0, kin1) = dev
+        j0, j1, i0, i1 = views
+        nv = (j1 - j0) * (i1 - i0)
+        rows = self._strips(lb - la, nv)
+        strips = -(-(lb - la) // rows)
         scratch, UCP = self._row_scratch(bands, C, strips * nv, 0)
         self._grad_kernels(bands)["space_rows"](
             self.queue, (strips, nv), (1, 1), *inter, st, taps, los, np.int32(C), np.int32(j0), np.int32(i0),
-            np.int32(i1 - i0), np.int32(rows), np.int32(kin0), np.int32(kin1), np.int32(UCP), scratch, *outs)
+            np.int32(i1 - i0), np.int32(la), np.int32(lb), np.int32(rows), np.int32(kin0), np.int32(kin1),
+            np.int32(UCP), np.int32(iplane), np.int32(ibase), scratch, *outs)
+
+    def _gradients_bands(self, frames, views, grads) -> None:
+        """The gradient fields band by band of image rows: view_pencil of a band's input rows into one
+        band buffer (plain stores: it stays in the cache), then space_rows of the band's output rows
+        from it. The intermediates never go to memory; the W_v - 1 halo rows of each band are
+        view-filtered twice."""
+        data = frames.data
+        bands = data["bands"]
+        dev = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        T, S, V, U, C = frames.shape
+        UC, Wv = U * C, bands.W[2]
+        nq = (j1 - j0) * (i1 - i0)
+        lov = bands.los[bands.offlo[2]:bands.offlo[2] + V]
+        per_row = 4 * 4 * nq * UC                              # bytes of the four fields per image row
+        R = max(1, min(V, self.band_bytes // per_row - (Wv - 1)))
+        maxrows = R + Wv - 1
+        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
+        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
+        coef = data.get("coef", (1.0, 1.0, 0.0))
+        for la in range(0, V, R):
+            lb = min(V, la + R)
+            ra, rb = int(lov[la]), int(lov[lb - 1]) + Wv
+            self._view_filter(*data["in"], coef, dev, bands, C, views, inter,
+                              span=(ra * UC, rb * UC, maxrows * UC, ra * UC))
+            self._space_rows(inter, dev, bands, C, views, outs, la, lb, maxrows * UC, ra * UC)
+
+
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
         st, taps, los, (kin0, kin1) = data["dev_bands"]
