@@ -300,7 +300,7 @@ class KernelBackend(Backend):
     A subclass provides buffers (``_alloc``, ``_upload``, ``_download``, ``_zero``, ``_copy``,
     ``_wrap``) and kernel launches (``_view_filter``, ``_space_filter``, ``_normal_acc``,
     ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``; optionally
-    ``_gradients_direct`` and ``_normal_direct``, both passes in one launch); this class
+    ``_gradients_direct`` and ``_normal_direct``, both passes by the backend's own schedule); this class
     sequences them exactly as the reference sequences its stages, so every kernel backend behaves alike.
     A subclass also sets ``context``: its device's one context (:class:`lfkernels.opencl.context.OpenCLContext`,
     :class:`lfkernels.warp.context.WarpContext`), which the ToF stages and Richardson–Lucy of the same device use.
@@ -448,8 +448,9 @@ class KernelBackend(Backend):
         return out
 
     def _gradients_direct(self, frames: Frames, views, grads) -> bool:
-        """Both filter passes in one launch, frames to gradient fields, where a backend has such a kernel
-        (True: done); by default False, and ``compute_gradients`` runs ``view_filter`` then ``space_filter``."""
+        """Frames to gradient fields by the backend's own schedule of both filter passes (a fused launch, or
+        bands of image rows) where it has one (True: done); by default False, and ``compute_gradients``
+        runs ``view_filter`` then ``space_filter``."""
         return False
 
     def _normal_direct(self, frames: Frames, views, bounds_list) -> Optional[List[np.ndarray]]:
