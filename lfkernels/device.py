@@ -299,7 +299,8 @@ class KernelBackend(Backend):
 
     A subclass provides buffers (``_alloc``, ``_upload``, ``_download``, ``_zero``, ``_copy``,
     ``_wrap``) and kernel launches (``_view_filter``, ``_space_filter``, ``_normal_acc``,
-    ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``); this class
+    ``_normal_fused``, ``_residual``, ``_minmax``, ``_histogram``, ``_weights``, ``_loss``; optionally
+    ``_gradients_direct`` and ``_normal_direct``, both passes by the backend's own schedule); this class
     sequences them exactly as the reference sequences its stages, so every kernel backend behaves alike.
     A subclass also sets ``context``: its device's one context (:class:`lfkernels.opencl.context.OpenCLContext`,
     :class:`lfkernels.warp.context.WarpContext`), which the ToF stages and Richardson–Lucy of the same device use.
@@ -310,9 +311,10 @@ class KernelBackend(Backend):
     :class:`Field`), gradients and the MAD scale times the unit.
 
     Stage 1 is lazy. ``prepare`` only keeps the frames and the filter bands. The unweighted normal
-    equations of the plain estimate run ``view_filter`` on the used views and ``normal_fused``
-    (rows straight from the intermediates): the gradient fields are never written. Anything that
-    needs them (residual, weighted systems, ``gradients``) first materialises all five, once.
+    equations of the plain estimate run ``_normal_direct`` (rows straight from the frames) where the
+    backend has it, else ``view_filter`` on the used views and ``normal_fused`` (rows straight from
+    the intermediates): the gradient fields are never written. Anything that needs them (residual,
+    weighted systems, ``gradients``) first materialises all five, once.
     """
 
     #: The form of the constraint the kernels implement.
@@ -437,9 +439,10 @@ class KernelBackend(Backend):
             return
         T, S, V, U, C = frames.shape
         views = self._used_views(frames) if used_only else (0, T, 0, S)
-        inter = self._intermediates(frames, views)
         grads = data["g"] if data["g"] is not None else {out: self._alloc(data["n"]) for out in OUTPUTS}
-        self._space_filter(inter, data["dev_bands"], data["bands"], C, views, grads)
+        if not self._gradients_direct(frames, views, grads):
+            inter = self._intermediates(frames, views)
+            self._space_filter(inter, data["dev_bands"], data["bands"], C, views, grads)
         data["g"], data["g_views"] = grads, ("used" if used_only else "all")
         data["views"] = None  # the intermediates are not needed any more
 
@@ -450,8 +453,10 @@ class KernelBackend(Backend):
         if weights_handle is None and data["g"] is None:
             # plain least squares: rows straight from the view-filtered fields of the used views
             views = self._used_views(frames)
-            inter = self._intermediates(frames, views)
-            accs = [self._normal_fused(data, inter, views, b) for b in bounds_list]
+            accs = self._normal_direct(frames, views, bounds_list)
+            if accs is None:
+                inter = self._intermediates(frames, views)
+                accs = [self._normal_fused(data, inter, views, b) for b in bounds_list]
         else:
             self.compute_gradients(frames, used_only=True)
             accs = self._normal_acc_many(data, weights_handle, bounds_list)
@@ -463,6 +468,17 @@ class KernelBackend(Backend):
                 acc = acc * (unit * unit)  # every accumulator is a product of two fields: in the caller's units²
             out.append(unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan")))
         return out
+
+    def _gradients_direct(self, frames: Frames, views, grads) -> bool:
+        """Frames to gradient fields by the backend's own schedule of both filter passes (a fused launch, or
+        bands of image rows) where it has one (True: done); by default False, and ``compute_gradients``
+        runs ``view_filter`` then ``space_filter``."""
+        return False
+
+    def _normal_direct(self, frames: Frames, views, bounds_list) -> Optional[List[np.ndarray]]:
+        """The unweighted 28 accumulators of each slab straight from the frames (one pass), where a backend
+        has such a kernel; by default None: ``view_filter`` on ``views``, then ``normal_fused`` per slab."""
+        return None
 
     def _normal_acc_many(self, data, weights, bounds_list) -> List[np.ndarray]:
         """The 28 accumulators of each slab; a port may run them all in one launch."""

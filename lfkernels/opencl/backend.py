@@ -24,8 +24,20 @@ __all__ = ["OpenCLBackend", "ARG_INFO", "BANDS_DTYPE", "ENV", "KERNELS", "SLAB_D
            "kernel_source", "list_devices", "pick_device", "typed_kernels"]
 
 WG = 64
+#: Bounds of the fast gradient kernels' private arrays (gradients.cl): views along s, band width. A light
+#: field beyond them gets a program built with larger ones.
+SMAX, WMAX = 16, 9
+#: Samples per view_pencil work-item, in vectors of VEC lanes (CPU devices).
+PENCIL_VECTORS = 8
+#: Target size of a grad_lines / normal_lines work-item's ring of view-filtered rows (bytes): its tile
+#: width follows from it (a cache-resident ring; docs/results/2026-12-18-gradients.md).
+LINES_RING_BYTES = 2 << 20
+#: Target size of one band's intermediates for space="bands" (bytes; L3-resident on the CPU).
+BAND_BYTES = 16 << 20
+SPACES = ("auto", "bands", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-KERNELS = ("view_filter", "space_filter", "normal_partials", "normal_fused", "residual", "residual_at",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "grad_lines", "normal_partials",
+           "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
@@ -36,21 +48,88 @@ def kernel_source(names: Sequence[str] = SOURCES) -> str:
     return _kernel_source(names)
 
 
+def stage_stride(PB: int) -> int:
+    """Floats per staged row of view_span for blocks of ``PB`` samples (gradients.cl ``STAGE_STRIDE``)."""
+    return ((-(-PB // 16)) | 1) * 16
+
+
+def u_interior(bands) -> Tuple[int, int]:
+    """``(kin0, kin1)``: the pixel columns k around the middle where the u-band row is the filter itself
+    (``lo_u[k] = k - r``, the same taps as the middle row), which the fast space kernels filter with
+    uniform taps VEC samples at a time; ``(0, 0)`` when there is none (every column through its own row)."""
+    U, W = bands.n[3], bands.W[3]
+    r = W // 2
+    P = bands.taps[bands.offP[3]:bands.offP[3] + U * W].reshape(U, W)
+    Dm = bands.taps[bands.offD[3]:bands.offD[3] + U * W].reshape(U, W)
+    lo = bands.los[bands.offlo[3]:bands.offlo[3] + U]
+    mid = U // 2
+    ok = (lo == np.arange(U) - r) & (P == P[mid]).all(axis=1) & (Dm == Dm[mid]).all(axis=1)
+    if not ok[mid]:
+        return 0, 0
+    a, b = mid, mid + 1
+    while a > 0 and ok[a - 1]:
+        a -= 1
+    while b < U and ok[b]:
+        b += 1
+    return a, b
+
+
 class OpenCLBackend(KernelBackend):
     """Every stage as an OpenCL kernel (PoCL on the CPU, or a GPU driver), on the device's one context."""
 
     name = "opencl"
 
-    def __init__(self, device: Optional[str] = None) -> None:
+    def __init__(self, device: Optional[str] = None, vec: Optional[int] = None,
+                 space: Optional[str] = None, stage: Optional[bool] = None,
+                 extra_options: Sequence[str] = ()) -> None:
+        """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 8 on a CPU
+        device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass:
+        tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
+        ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
+        ``normal_rows``), ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
+        ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (``rows`` band by band of image
+        rows, the band's intermediates cache-resident between its two launches; gradient fields only, the
+        plain system as ``rows``) or ``"auto"`` (the CPU default: ``bands`` for the gradient fields,
+        ``lines`` for the plain system — the faster of each on PoCL, docs/results/2026-12-18-gradients.md). ``stage``: ``view_pencil`` as on a CPU (True: a few work-items,
+        each a contiguous chunk staged in blocks; the CPU default) or as on a GPU (False: one work-item
+        per VEC samples straight from the frames). ``extra_options``: more build options (experiments)."""
         self.context = c = get_context(device)
         # The context's resources as plain attributes: the launches below use them, and so do the ToF
         # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
         # profiling script can give this backend a queue of its own (perf/gpu_diag.py).
         self.cl, self.device, self.ctx, self.queue, self.pool = c.cl, c.device, c.ctx, c.queue, c.pool
         self.is_cpu, self.groups, self.label = c.is_cpu, c.groups, c.label
-        opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}"]
+        self.vec = int(vec) if vec is not None else (16 if c.is_cpu else 1)
+        if self.vec not in (1, 4, 8, 16):
+            raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
+        self.space = space if space is not None else ("auto" if c.is_cpu else "stencil")
+        if self.space not in SPACES:
+            raise ValueError(f"space: expected one of {', '.join(SPACES)}, got {space!r}")
+        self.lines_ring_bytes = LINES_RING_BYTES
+        #: Build the gradient kernels for the light field's band width when every axis has the same one
+        #: (-DWFIX: constant trip counts), memoised per width by the context. Off: it measured no faster
+        #: on PoCL and costs a second program build (docs/results/2026-12-18-gradients.md).
+        self.specialise = False
+        #: grad_lines: one output view row per work-item (a ring of S views), else every view at once.
+        self.lines_view_rows = True
+        #: space="bands": bytes of one band's intermediates (cache-resident between its two launches).
+        self.band_bytes = BAND_BYTES
+        self.stage = bool(c.is_cpu if stage is None else stage)
+        self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
+                      f"-DSTAGE={int(self.stage)}"] + list(extra_options)
         # A dict of this backend's own (the context's is shared): perf scripts swap kernels in it.
-        self.k = dict(c.program(SOURCES, opts))
+        self.k = dict(c.program(SOURCES, self._opts + [f"-DSMAX={SMAX}", f"-DWMAX={WMAX}"]))
+
+    def _grad_kernels(self, bands) -> dict:
+        """The kernels whose private arrays hold this light field's views and bands: ``self.k``, or a build
+        with larger bounds (``SMAX``, ``WMAX``), memoised by the context."""
+        smax, wmax = max(SMAX, bands.n[1]), max(WMAX, max(bands.W))
+        wfix = bands.W[0] if len(set(bands.W)) == 1 else 0
+        if (smax, wmax, wfix) == (SMAX, WMAX, 0) or not self.specialise:
+            if (smax, wmax) == (SMAX, WMAX):
+                return self.k
+            wfix = 0
+        return self.context.program(SOURCES, self._opts + [f"-DSMAX={smax}", f"-DWMAX={wmax}", f"-DWFIX={wfix}"])
 
     # ------------------------------------------------------------------ buffers
     def _alloc(self, n: int):
@@ -130,31 +209,202 @@ class OpenCLBackend(KernelBackend):
 
     def _bands(self, bands):
         st = np.array([bands.struct], dtype=BANDS_DTYPE)[0]
-        return st, self._const(bands.taps), self._const(bands.los)
+        return st, self._const(bands.taps), self._const(bands.los), u_interior(bands)
 
-    def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out) -> None:
-        st, taps, los = dev
+    def _view_filter(self, L0, L1, coef, dev, bands, C: int, views, out, span=None) -> None:
+        """view_pencil over ``views``; ``span = (pstart, pend, ostride, obase)``: only the samples
+        [pstart, pend) of each view, into ``out`` laid out with view stride ``ostride`` from sample
+        ``obase`` on, with plain stores (a band that the space pass reads back from the cache)."""
+        st, taps, los = dev[:3]
         j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
         c0, c1, dd = (np.float32(x) for x in coef)
-        self.k["view_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), L0, L1, c0, c1, dd, st,
-                              taps, los, np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *out)
+        plane = V * U * C
+        pstart, pend, ostride, obase = span if span is not None else (0, plane, plane, 0)
+        count = pend - pstart
+        if self.stage:    # a few work-items, each a contiguous chunk staged in blocks (gradients.cl: view_span)
+            items = 8 * self.device.max_compute_units
+            chunk = -(-count // items)
+            chunk = -(-chunk // self.vec) * self.vec
+            n, local, PB = -(-count // chunk), 1, self.vec * PENCIL_VECTORS
+            sstride = 2 * bands.n[0] * bands.n[1] * stage_stride(PB)
+        else:             # one work-item per VEC samples, straight from the frames
+            chunk, local, PB, sstride = self.vec, WG, self.vec, 0
+            n = -(-count // chunk)
+        stage = self._alloc(max(1, n * sstride))
+        self._grad_kernels(bands)["view_pencil"](
+            self.queue, (-(-n // local) * local,), (local,), L0, L1, c0, c1, dd, st, taps, los,
+            np.int32(plane), np.int32(pstart), np.int32(pend), np.int32(chunk), np.int32(j0), np.int32(j1),
+            np.int32(i0), np.int32(i1), *out, np.int32(ostride), np.int32(obase), np.int32(span is None),
+            stage, np.int32(sstride), np.int32(PB))
+
+    def _strips(self, rows: int, views: int) -> int:
+        """Output rows per space_rows / normal_rows work-item: at least 16, and at least 8 work-items
+        per compute unit where the rows allow."""
+        want = 8 * self.device.max_compute_units
+        strips = max(1, min(rows // 16, -(-want // max(views, 1))))
+        return -(-rows // strips)
+
+    def _row_scratch(self, bands, C: int, items: int, extra: int):
+        """Ring (and row) buffers of ``items`` walkers: (5·W_v + extra) rows of UCP floats each."""
+        UC = bands.n[3] * C
+        UCP = -(-UC // self.vec) * self.vec
+        return self._alloc(items * (5 * bands.W[2] + extra) * UCP), UCP
+
+    def _lines_plan(self, bands, C: int, nq: int, nrows: int, ncols: int, views_in: int, fixed: int = 0,
+                    items: int = 1):
+        """``(tw, rows, tiles, strips, TWP)`` of a grad_lines / normal_lines launch over ``nrows × ncols``
+        output pixels of ``nq`` views (from ``views_in`` input views). Tiles start on a cache line (tw·C a
+        multiple of 16 floats: no line is written by two tiles, and the outputs' non-temporal stores
+        stay aligned); tw is the widest such whose ring, row buffers and staging (TWP floats per row,
+        an odd number of cache lines) fit ``lines_ring_bytes``. Then rows per tile so that there are at
+        least 8 work-items per compute unit where the rows allow."""
+        Wv, Wu = bands.W[2], bands.W[3]
+        per_float = 4 * (Wv * nq * 4 + 5 * nq + 2 * views_in)     # bytes per float of TWP
+        step = 16 // int(np.gcd(16, C))                               # columns per cache line multiple
+        tw = step
+        while (tw + step <= ncols
+               and stage_stride((tw + step - 1 + Wu) * C) * per_float + 4 * fixed <= self.lines_ring_bytes):
+            tw += step
+        tw = min(ncols, tw)
+        TWP = stage_stride((tw - 1 + Wu) * C)
+        tiles = -(-ncols // tw)
+        want = 8 * self.device.max_compute_units
+        strips = max(1, min(nrows // 16, -(-want // (tiles * items))))
+        rows = -(-nrows // strips)
+        strips = -(-nrows // rows)
+        return tw, rows, tiles, strips, TWP
+
+    def _gradients_direct(self, frames, views, grads) -> bool:
+        if self.space in ("bands", "auto") and self.stage:
+            self._gradients_bands(frames, views, grads)
+            return True
+        if self.space != "lines":
+            return False
+        data = frames.data
+        bands = data["bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        T, S, V, U, C = frames.shape
+        # one output view row per work-item (its ring holds S views, not all of them)
+        jstep = 1 if self.lines_view_rows else j1 - j0
+        groups = -(-(j1 - j0) // jstep)
+        nq = jstep * (i1 - i0)
+        SPB = self.vec * PENCIL_VECTORS
+        views_in = bands.W[0] * S if self.lines_view_rows else T * S
+        tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, V, U, 0,
+                                                        fixed=2 * views_in * stage_stride(SPB), items=groups)
+        wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * views_in * stage_stride(SPB)
+        scratch = self._alloc(groups * tiles * strips * wstride)
+        c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
+        self._grad_kernels(bands)["grad_lines"](
+            self.queue, (groups, tiles, strips), (1, 1, 1), *data["in"], c0, c1, dd, st, taps, los, np.int32(C),
+            np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), np.int32(jstep), np.int32(rows), np.int32(tw),
+            np.int32(kin0), np.int32(kin1), np.int32(TWP), np.int32(SPB), np.int32(wstride), scratch,
+            *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
+        return True
+
+    def _normal_direct(self, frames, views, bounds_list):
+        if self.space not in ("lines", "auto"):
+            return None
+        data = frames.data
+        bands = data["bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
+        c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
+        kern = self._grad_kernels(bands)["normal_lines"]
+        outs = []
+        for bounds in bounds_list:
+            T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
+            nq = (j1 - j0) * (i1 - i0)
+            tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, l1 - l0, k1 - k0, T * S)
+            OWP = -(-(tw * C) // self.vec) * self.vec
+            wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * T * S * stage_stride(TWP) + 5 * OWP
+            scratch = self._alloc(tiles * strips * wstride)
+            out = np.empty((tiles * strips, 28), dtype=np.float64)
+            buf = self.pool.allocate(out.nbytes)
+            kern(self.queue, (tiles, strips), (1, 1), *data["in"], c0, c1, dd, st, taps, los, self._slab(bounds),
+                 np.int32(rows), np.int32(tw), np.int32(kin0), np.int32(kin1), np.int32(TWP), np.int32(wstride),
+                 np.int32(OWP), scratch, *data["geom"], buf)
+            self.cl.enqueue_copy(self.queue, out, buf)
+            outs.append(out.sum(axis=0))  # index order: deterministic
+        return outs
 
     def _space_filter(self, inter, dev, bands, C: int, views, grads) -> None:
-        st, taps, los = dev
+        st, taps, los, (kin0, kin1) = dev
         j0, j1, i0, i1 = views
         V, U = bands.n[2], bands.n[3]
-        self.k["space_filter"](self.queue, *self._grid(U * C, V, (j1 - j0) * (i1 - i0)), *inter, st, taps, los,
-                               np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0),
-                               *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
+        nv = (j1 - j0) * (i1 - i0)
+        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
+        if self.space == "stencil":
+            self.k["space_filter"](self.queue, *self._grid(U * C, V, nv), *inter, st, taps, los,
+                                   np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *outs)
+            return
+        self._space_rows(inter, dev, bands, C, views, outs, 0, V, V * U * C, 0)
+
+    def _space_rows(self, inter, dev, bands, C, views, outs, la, lb, iplane, ibase) -> None:
+        """space_rows for the output rows [la, lb) from intermediates of view stride ``iplane``, row r at
+        ``r·U·C - ibase``."""
+        st, taps, los, (kin0, kin1) = dev
+        j0, j1, i0, i1 = views
+        nv = (j1 - j0) * (i1 - i0)
+        rows = self._strips(lb - la, nv)
+        strips = -(-(lb - la) // rows)
+        scratch, UCP = self._row_scratch(bands, C, strips * nv, 0)
+        self._grad_kernels(bands)["space_rows"](
+            self.queue, (strips, nv), (1, 1), *inter, st, taps, los, np.int32(C), np.int32(j0), np.int32(i0),
+            np.int32(i1 - i0), np.int32(la), np.int32(lb), np.int32(rows), np.int32(kin0), np.int32(kin1),
+            np.int32(UCP), np.int32(iplane), np.int32(ibase), scratch, *outs)
+
+    def _gradients_bands(self, frames, views, grads) -> None:
+        """The gradient fields band by band of image rows: view_pencil of a band's input rows into one
+        band buffer (plain stores: it stays in the cache), then space_rows of the band's output rows
+        from it. The intermediates never go to memory; the W_v - 1 halo rows of each band are
+        view-filtered twice."""
+        data = frames.data
+        bands = data["bands"]
+        dev = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        T, S, V, U, C = frames.shape
+        UC, Wv = U * C, bands.W[2]
+        nq = (j1 - j0) * (i1 - i0)
+        lov = bands.los[bands.offlo[2]:bands.offlo[2] + V]
+        per_row = 4 * 4 * nq * UC                              # bytes of the four fields per image row
+        R = max(1, min(V, self.band_bytes // per_row - (Wv - 1)))
+        maxrows = R + Wv - 1
+        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
+        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
+        coef = data.get("coef", (1.0, 1.0, 0.0))
+        for la in range(0, V, R):
+            lb = min(V, la + R)
+            ra, rb = int(lov[la]), int(lov[lb - 1]) + Wv
+            self._view_filter(*data["in"], coef, dev, bands, C, views, inter,
+                              span=(ra * UC, rb * UC, maxrows * UC, ra * UC))
+            self._space_rows(inter, dev, bands, C, views, outs, la, lb, maxrows * UC, ra * UC)
+
+
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
-        st, taps, los = data["dev_bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
         j0, j1, i0, i1 = views
-        parts = self._run_partials(self.k["normal_fused"], (self.groups, 28), np.float64, *inter, st, taps, los,
-                                   np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds),
-                                   *data["geom"])
-        return parts.sum(axis=0)  # index order: deterministic
+        if self.space == "stencil":
+            parts = self._run_partials(self.k["normal_fused"], (self.groups, 28), np.float64, *inter, st, taps,
+                                       los, np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds),
+                                       *data["geom"])
+            return parts.sum(axis=0)  # index order: deterministic
+        bands = data["bands"]
+        T, S, V, U, C, sj0, sj1, si0, si1, l0, l1, k0, k1 = bounds
+        nv = (sj1 - sj0) * (si1 - si0)
+        rows = self._strips(l1 - l0, nv)
+        strips = -(-(l1 - l0) // rows)
+        scratch, UCP = self._row_scratch(bands, C, strips * nv, 5)
+        out = np.empty((nv * strips, 28), dtype=np.float64)
+        buf = self.pool.allocate(out.nbytes)
+        self._grad_kernels(bands)["normal_rows"](
+            self.queue, (strips, nv), (1, 1), *inter, st, taps, los, np.int32(j0), np.int32(i0),
+            np.int32(i1 - i0), self._slab(bounds), np.int32(rows), np.int32(kin0), np.int32(kin1), np.int32(UCP),
+            scratch, *data["geom"], buf)
+        self.cl.enqueue_copy(self.queue, out, buf)
+        return out.sum(axis=0)  # index order: deterministic
 
     def _normal_acc(self, data, weights, bounds) -> np.ndarray:
         return self._normal_acc_many(data, weights, [bounds])[0]
