@@ -1,17 +1,16 @@
 """The OpenCL gradient kernels in every build and path against the NumPy float64 reference.
 
-The fast kernels (kernels/gradients.cl, normal.cl) have several code paths that the default parity
-tests (tests/test_backends.py) reach only in part: the lane count ``VEC`` (16 and 8 on CPU devices,
-1 the GPU build, whose view_pencil runs unstaged, one work-item per sample), the (v, u) pass (``lines``: grad_lines / normal_lines, the CPU default; ``rows``:
-view_pencil + space_rows / normal_rows; ``stencil``: view_pencil + the 2D space_filter /
-normal_fused, the GPU default; ``bands``: view_pencil + space_rows band by band of image rows, the CPU
-default for the gradient fields), vector bodies with scalar borders and tails (U·C not a multiple of
-VEC, colour), band widths 3 to 11 (past the default private-array bound ``WMAX``: a second build),
-singleton view axes, more views along s than ``SMAX`` (a second build), tiles smaller than the row
-(several tile columns and strips) and the used-views window of IRLS. Each case is checked on the
-gradient fields (``GRAD_RTOL`` of max |ref|) and on the plain normal equations (``ACC_RTOL``), both
-from lfkernels/tolerances.py.
-"""
+The fast kernels (kernels/gradients.cl, normal.cl) have several code paths that the default parity tests
+(tests/test_backends.py) reach only in part: the lane count ``VEC`` (16 and 8 on CPU devices, 1 the GPU build,
+whose view_pencil runs unstaged, one work-item per sample), the (v, u) pass (``lines``: grad_lines /
+normal_lines, the CPU default; ``rows``: view_pencil + space_rows / normal_rows; ``stencil``: view_pencil +
+the 2D space_filter / normal_fused, the GPU default; ``bands``: view_pencil + space_rows band by band of image
+rows, the CPU default for the gradient fields), vector bodies with scalar borders and tails (U·C not a
+multiple of VEC, colour), band widths 3 to 11 (past the default private-array bound ``WMAX``: a second build),
+singleton view axes, more views along s than ``SMAX`` (a second build), tiles smaller than the row (several
+tile columns and strips) and the used-views window of IRLS. Each case is checked on the gradient fields
+(``GRAD_RTOL`` of max |ref|) and on the plain normal equations (``ACC_RTOL``), both from
+lfkernels/tolerances.py."""
 
 import numpy as np
 import pytest
@@ -25,8 +24,8 @@ pytest.importorskip("pyopencl")
 
 #: (VEC, space) builds: the CPU default (16, auto), the GPU build on PoCL (1, "gpu": the stencil path with
 #: view_pencil unstaged, one work-item per sample), and other combinations.
-BUILDS = [(16, "auto"), (16, "bands"), (4, "bands"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"), (4, "rows"), (1, "rows"), (16, "stencil"),
-          (1, "stencil"), (1, "gpu"), (8, "gpu")]
+BUILDS = [(16, "auto"), (16, "bands"), (4, "bands"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"),
+          (4, "rows"), (1, "rows"), (16, "stencil"), (1, "stencil"), (1, "gpu"), (8, "gpu")]
 
 
 def _backend(vec, space, ring=None):

@@ -90,9 +90,10 @@ class OpenCLBackend(KernelBackend):
         ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (``rows`` band by band of image
         rows, the band's intermediates cache-resident between its two launches; gradient fields only, the
         plain system as ``rows``) or ``"auto"`` (the CPU default: ``bands`` for the gradient fields,
-        ``lines`` for the plain system — the faster of each on PoCL, docs/results/2026-12-18-gradients.md). ``stage``: ``view_pencil`` as on a CPU (True: a few work-items,
-        each a contiguous chunk staged in blocks; the CPU default) or as on a GPU (False: one work-item
-        per VEC samples straight from the frames). ``extra_options``: more build options (experiments)."""
+        ``lines`` for the plain system — the faster of each on PoCL, docs/results/2026-12-18-gradients.md).
+        ``stage``: ``view_pencil`` as on a CPU (True: a few work-items, each a contiguous chunk staged in
+        blocks; the CPU default) or as on a GPU (False: one work-item per VEC samples straight from the
+        frames). ``extra_options``: more build options (experiments)."""
         self.context = c = get_context(device)
         # The context's resources as plain attributes: the launches below use them, and so do the ToF
         # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
