@@ -595,7 +595,10 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
     history, iterations, done, last, state = list(est.history), est.iterations, 0, est, None
     margin, refine_min = gate
     for _ in range(passes):
-        if displacement(A.shape, margin, intrinsics, T) < refine_min:
+        try:
+            if displacement(A.shape, margin, intrinsics, T) < refine_min:
+                break
+        except ValueError:   # a pose no ray of the light field can be re-warped to: nothing to refine
             break
         H = half_pose(T)
         fr = prepare_frames(be.resample(A, intrinsics, H), be.resample(B, intrinsics, invert(H)), intrinsics,
