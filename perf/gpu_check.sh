@@ -4,7 +4,7 @@
 # host/device split of a plain estimate on both GPU backends.
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
-# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [parity|bench|tof|reliability|robust|all]
+# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [quick|parity|bench|tof|reliability|robust|all]
 # (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution;
 #  robust: the light-field parity tests on both GPU backends, then plain and robust estimates and one IRLS step
 #  at the small and hci sizes, and the ToF timings)
@@ -23,6 +23,20 @@ if [ "$what" = reliability ]; then
   python -m pytest tests/test_reliability.py tests/test_input_numerics.py tests/test_tof_reliability.py \
     tests/test_backends.py --backends opencl:gpu -q -rs -p no:cacheprovider -k opencl 2>&1 \
     | tail -12 | tee "$out/reliability_opencl_nvidia.txt"
+  exit 0
+fi
+if [ "$what" = quick ]; then
+  # one call's worth (about 8 minutes): the parity of every light-field kernel path on the NVIDIA OpenCL driver
+  # and Warp CUDA, then the harness at small and hci with the PyTorch-on-CUDA baselines, then the ToF timings
+  timeout 170 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
+    tests/test_refine.py --backends opencl:gpu,warp-cuda -q -rs -x -p no:cacheprovider 2>&1 | tail -15 \
+    | tee "$out/parity_gpu.txt"
+  timeout 230 python -m perf --size small hci --backends warp-cuda opencl:gpu --stages gradients rows+reduction \
+    estimate-plain estimate-robust irls-iteration --no-opencv --repeat 10 --quiet --baselines torch-cuda \
+    --out "$out/perf" 2>&1 | tail -40 | tee "$out/bench.txt"
+  timeout 60 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
+  timeout 60 python perf/tof_speed.py --backends opencl:gpu warp-cuda --repeat 5 --out "$out/tof_speed.json" 2>&1 \
+    | grep -v Warning | tee "$out/tof_speed.txt"
   exit 0
 fi
 if [ "$what" = robust ]; then
