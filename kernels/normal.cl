@@ -84,6 +84,45 @@ inline float ray_weight(const float a[6], const float b, __global const float *w
     return robust_w(R * inv_cs, kind) * (has_prior ? prior[n] : 1.0f);
 }
 
+/* 8 floats stored at any float-aligned global address (VLD8's counterpart, gradients.cl) */
+#ifdef __clang__
+#define VST8(x, p) (*(__global f8u *)(p) = (x))
+#else
+#define VST8(x, p) vstore8((x), 0, (p))
+#endif
+
+/* normal_partials' float8 body (CPU devices): the rays n .. n + 7 of one (j, i, l) row at k = fk, weighted
+ * per the modes of normal_partials, folded into the per-lane sums s8; lanes below `from` (already folded: a
+ * row's tail taken as the last 8 rays of the row) get weight 0. With write_w the weights of all 8 lanes are
+ * stored to wout (the overlapped lanes' again, with the same value). */
+inline void fold8(float8 s8[28], const int n, const float8 fk, const int from, const float fi, const float fj,
+                  const float fl, __global const float *Li, __global const float *Lj, __global const float *Lk,
+                  __global const float *Ll, __global const float *Ltau, __global const float *w, const int weighted,
+                  __global const float *prior, const int has_prior, const float inv_cs, const int kind,
+                  const float8 tw, const float16 G, const float16 h0, const float4 h1, const float D,
+                  const float invD, __global float *wout, const int write_w) {
+    float8 a[6], ww;
+    ray_row8(G, h0, h1, D, invD, VLD8(Li + n), VLD8(Lj + n), VLD8(Lk + n), VLD8(Ll + n), fi, fj, fk, fl, a);
+    ww = (float8)(1.0f);
+    const float8 b = VLD8(Ltau + n);
+    if (weighted == 1) ww = VLD8(w + n);
+    if (weighted >= 2) {
+        const float8 R = weighted == 2 ? VLD8(w + n)
+            : b - (a[0] * tw.s0 + a[1] * tw.s1 + a[2] * tw.s2 + a[3] * tw.s3 + a[4] * tw.s4 + a[5] * tw.s5);
+        ww = robust_w8(R * inv_cs, kind);
+        if (has_prior) ww *= VLD8(prior + n);
+    }
+    if (write_w) VST8(ww, wout + n);
+    if (from) ww = select(ww, (float8)(0.0f), (int8)(0, 1, 2, 3, 4, 5, 6, 7) < (int8)(from));
+    int qq = 0;
+    for (int p2 = 0; p2 < 6; ++p2) {
+        const float8 wa = ww * a[p2];
+        for (int m = p2; m < 6; ++m) s8[qq++] += wa * a[m];
+        s8[21 + p2] += wa * b;
+    }
+    s8[27] += ww * b * b;
+}
+
 /* Work-group tree sum of the 28 accumulators; work-item 0..27 write the group's partial. */
 #define WRITE_PARTIAL(acc, partials)                                                  \
     __local double scratch[28 * WG];                                                  \
@@ -96,13 +135,14 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                               const int weighted, __global const float *prior, const int has_prior,
                               const float inv_cs, const int kind, const float8 tw, __global const slab_t *slabs,
                               const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
-                              __global double *partials_all) {
+                              __global float *wout, const int write_w, __global double *partials_all) {
     /* weighted: 0 none; 1 weights w; 2 IRLS weights straight from the residual w = R:
      * ψ(R/(cσ))/(R/(cσ)) · prior (robust.cl), so the weights are never stored during the iterations;
      * 3 the same with the residual R = L_τ - a·ṽ of the twist tw (s0-s5) formed here, as the residual
      * kernel forms it: an IRLS step is this one pass.
      * Dimension 1 picks the slab (the robust start's image tiles in one launch); each slab's work-groups
-     * write their partials after the previous slab's. */
+     * write their partials after the previous slab's. write_w: each ray's weight is also stored to wout
+     * (an IRLS step leaves its weights behind: the estimate's weights cost no extra pass). */
     const int lid = get_local_id(0);
     const slab_t sl = slabs[get_global_id(1)];
     __global double *partials = partials_all + (size_t)get_global_id(1) * get_num_groups(0) * 28;
@@ -118,7 +158,8 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         /* CPU: PoCL vectorises across work-items, never the chunk loop of a reduction — so the rays of
          * this chunk are taken 8 at a time as float8 lanes along k (contiguous in memory), their products
          * summed per lane in float8 over one k-segment (≤ U/8 steps), then added to the float64
-         * accumulators. Tails of a segment go through the scalar path below. */
+         * accumulators. A segment's tail is its last 8 rays with the lanes already folded at weight 0;
+         * only segments shorter than 8 rays (narrow tiles, chunk ends) go through the scalar path. */
         while (q.r < q.end) {
             const int seg = min(sl.k1 - q.k, q.end - q.r);      /* rays left on this (j, i, l) row */
             const int nv = seg / 8;
@@ -127,44 +168,35 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
                 const float fj = (float)q.j, fi = (float)q.i, fl = (float)q.l;
                 for (int v8 = 0; v8 < nv; ++v8) {
-                    const int n = q.n + 8 * v8;
                     const float8 fk = (float8)((float)(q.k + 8 * v8)) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
-                    float8 a[6], ww;
-                    ray_row8(G, h0, h1, D, invD, vload8(0, Li + n), vload8(0, Lj + n), vload8(0, Lk + n),
-                             vload8(0, Ll + n), fi, fj, fk, fl, a);
-                    ww = (float8)(1.0f);
-                    const float8 b = vload8(0, Ltau + n);
-                    if (weighted == 1) ww = vload8(0, w + n);
-                    if (weighted >= 2) {
-                        const float8 R = weighted == 2 ? vload8(0, w + n)
-                            : b - (a[0] * tw.s0 + a[1] * tw.s1 + a[2] * tw.s2 + a[3] * tw.s3 + a[4] * tw.s4 + a[5] * tw.s5);
-                        ww = robust_w8(R * inv_cs, kind);
-                        if (has_prior) ww *= vload8(0, prior + n);
-                    }
-                    int qq = 0;
-                    for (int p2 = 0; p2 < 6; ++p2) {
-                        const float8 wa = ww * a[p2];
-                        for (int m = p2; m < 6; ++m) s8[qq++] += wa * a[m];
-                        s8[21 + p2] += wa * b;
-                    }
-                    s8[27] += ww * b * b;
+                    fold8(s8, q.n + 8 * v8, fk, 0, fi, fj, fl, Li, Lj, Lk, Ll, Ltau, w, weighted, prior, has_prior,
+                          inv_cs, kind, tw, G, h0, h1, D, invD, wout, write_w);
+                }
+                const int rem = seg - 8 * nv;
+                if (rem) {  /* the row's tail: its last 8 rays, the first 8 - rem of them already folded */
+                    const int kt = q.k + seg - 8;
+                    const float8 fk = (float8)((float)kt) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+                    fold8(s8, q.n + seg - 8, fk, 8 - rem, fi, fj, fl, Li, Lj, Lk, Ll, Ltau, w, weighted, prior,
+                          has_prior, inv_cs, kind, tw, G, h0, h1, D, invD, wout, write_w);
                 }
                 for (int p = 0; p < 28; ++p) {
                     const double8 d = convert_double8(s8[p]);
                     acc[p] += ((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7));
                 }
-                /* advance the cursor over the vectorised rays (they never cross the row's end) */
-                q.r += 8 * nv;
-                q.k += 8 * nv;
-                q.n += 8 * nv;
+                /* advance the cursor over the segment (it never crosses the row's end) */
+                q.r += seg;
+                q.k += seg;
+                q.n += seg;
                 if (q.k >= sl.k1 && q.r < q.end) { q.r -= 1; q.k -= 1; q.n -= 1; ray_next(sl, &q); }
+                continue;
             }
-            /* the segment's tail (< 8 rays), scalar */
-            for (int t = 0; t < seg - 8 * nv && q.r < q.end; ++t) {
+            /* a segment of fewer than 8 rays, scalar */
+            for (int t = 0; t < seg && q.r < q.end; ++t) {
                 float a[6];
                 const int n = q.n;
                 ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], q.i, q.j, q.k, q.l, a);
                 const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
+                if (write_w) wout[n] = ww;
                 accumulate(acc, a, (double)ww, (double)Ltau[n]);
                 ray_next(sl, &q);
             }
@@ -177,6 +209,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         float a[6];
         ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
         const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
+        if (write_w) wout[n] = ww;
         accumulate(acc, a, (double)ww, (double)Ltau[n]);
     }
     WRITE_PARTIAL(acc, partials)
@@ -222,17 +255,22 @@ __kernel void residual(__global const float *Li, __global const float *Lj, __glo
 __kernel void residual_at(__global const float *Li, __global const float *Lj, __global const float *Lk,
                           __global const float *Ll, __global const float *Ltau, const slab_t sl,
                           const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
-                          __global const int *pos, const int m, __global const float *tw, __global float *out) {
-    /* R = L_τ - a·ṽ_k at the slab positions pos[0..m) for each twist k (dimension 1; 6 floats each):
-     * out[k m + p]. The same arithmetic as residual, so a sample equals the full residual there. */
-    const int p = get_global_id(0), kk = get_global_id(1);
+                          __global const int *pos, const int m, __global const float *tw, const int K,
+                          __global float *out) {
+    /* R = L_τ - a·ṽ_k at the slab positions pos[0..m) for each of the K twists (6 floats each):
+     * out[k m + p]. The same arithmetic as residual, so a sample equals the full residual there. Each
+     * position's row is formed once for all the twists (the robust start scores its candidates so). */
+    const int p = get_global_id(0);
     if (p >= m) return;
     int j, i, l, k;
     const int n = slab_index(sl, pos[p], &j, &i, &l, &k);
     float a[6];
     ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
-    __global const float *q = tw + 6 * kk;
-    out[kk * m + p] = Ltau[n] - (a[0] * q[0] + a[1] * q[1] + a[2] * q[2] + a[3] * q[3] + a[4] * q[4] + a[5] * q[5]);
+    const float b = Ltau[n];
+    for (int kk = 0; kk < K; ++kk) {
+        __global const float *q = tw + 6 * kk;
+        out[kk * m + p] = b - (a[0] * q[0] + a[1] * q[1] + a[2] * q[2] + a[3] * q[3] + a[4] * q[4] + a[5] * q[5]);
+    }
 }
 
 /* Fold the rays k in [k0, k1) of one row (j, i, l) of gradient rows g (5 rows of stride gs: L_i, L_j,

@@ -616,6 +616,13 @@ class KernelBackend(Backend):
         return self._upload(np.broadcast_to(array, frames.shape))
 
     def fetch(self, frames: Frames, handle):
+        data = frames.data
+        if handle is not None and data.get("w_written") is handle:
+            # the last IRLS step stored these weights (a backend's normal-equation kernel may): hand the
+            # buffer over, so that a later step of these frames writes a new one
+            buf = data.pop("w_out")
+            data["w_written"] = None
+            return lambda: self._download(buf, frames.shape).astype(np.float64)
         if isinstance(handle, RobustWeights) and handle.twist is not None:
             # weights formed inside the normal-equation kernel: keep their residual, not the frames' fields
             R = self.residual(frames, handle.twist, used_only=True)

@@ -424,11 +424,24 @@ class OpenCLBackend(KernelBackend):
         slabs = self._const(np.array([tuple(int(x) for x in b) for b in bounds_list], dtype=SLAB_DTYPE))
         out = np.empty((n, gps, 28), dtype=np.float64)
         buf = self.pool.allocate(out.nbytes)
+        # An IRLS step (weights formed in the kernel) leaves its weights in one buffer per frames, which
+        # `fetch` hands to the estimate: the estimate's weights then cost no pass of their own.
+        write = mode == 3 and n == 1
+        wout = self._weights_out(data) if write else g["L_tau"]
         self.k["normal_partials"](self.queue, (gps * WG, n), (WG, 1), g["L_i"], g["L_j"], g["L_k"], g["L_l"],
                                   g["L_tau"], w, np.int32(mode), prior, np.int32(has_prior), np.float32(inv_cs),
-                                  np.int32(kind), tw8, slabs, *data["geom"], buf)
+                                  np.int32(kind), tw8, slabs, *data["geom"], wout, np.int32(write), buf)
+        if write:
+            data["w_written"] = weights
         self.cl.enqueue_copy(self.queue, out, buf)
         return list(out.sum(axis=1))  # index order: deterministic
+
+    def _weights_out(self, data):
+        """The frames' weight buffer of the IRLS steps (zero outside the used rays), allocated once."""
+        if data.get("w_out") is None:
+            data["w_out"] = self._alloc(data["n"])
+            self._zero(data["w_out"], data["n"])
+        return data["w_out"]
 
     def _residual(self, data, twist, bounds, R) -> None:
         g = data["g"]
@@ -440,9 +453,9 @@ class OpenCLBackend(KernelBackend):
         g = data["g"]
         m, K = len(positions["host"]), len(twists)
         out = self._alloc(K * m)
-        self.k["residual_at"](self.queue, ((m + WG - 1) // WG * WG, K), (WG, 1), g["L_i"], g["L_j"], g["L_k"],
+        self.k["residual_at"](self.queue, ((m + WG - 1) // WG * WG,), (WG,), g["L_i"], g["L_j"], g["L_k"],
                               g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], positions["device"],
-                              np.int32(m), self._const(np.asarray(twists, np.float32)), out)
+                              np.int32(m), self._const(np.asarray(twists, np.float32)), np.int32(K), out)
         return self._download(out, (K, m))
 
     def _int_buffer(self, arr: np.ndarray):

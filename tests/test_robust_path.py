@@ -1,0 +1,89 @@
+"""The robust estimate's device path (issue 16): what it saves must not change what it returns.
+
+* The weights an IRLS step leaves behind (``normal_partials`` with ``write_w``, OpenCL) are the weights the
+  recipe materialises (the residual pass the estimate used to run), to float32 round-off, on the used rays and
+  zero elsewhere; a second estimate on the same frames writes a buffer of its own.
+* The start's candidates are scored in one launch that forms each sample row once: the same residuals as
+  one twist at a time.
+* A row's tail taken as its last 8 rays with the folded lanes at weight 0 (narrow tiles): the tiles' systems
+  still add up to the whole one and equal the reference's.
+"""
+
+import numpy as np
+import pytest
+from _backends import backend_params
+
+from lfkernels import estimate_motion, get_backend, synth
+from lfkernels.pipeline import prepare_frames
+from lfkernels.reference.robust import START_SAMPLE
+from lfkernels.tolerances import ACC_RTOL, WACC_RTOL
+
+KERNEL_BACKENDS = backend_params("lf", "kernel")
+
+
+def _case():
+    return synth.make_scene("moving-object", shape=(7, 7, 40, 52), seed=3)
+
+
+def _frames(be, case):
+    return prepare_frames(case.L0, case.L1, case.intrinsics, backend=be)
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_weights_left_by_the_last_step_equal_the_recipe(backend):
+    be = get_backend(backend)
+    case = _case()
+    fr = _frames(be, case)
+    twist = np.array([0.002, -0.001, 0.003, 0.002, -0.003, 0.002])
+    w = be.irls_weights(fr, twist, 0.02, "cauchy", None)
+    be.normal_equations(fr, w)
+    left = be.fetch(fr, w)
+    be.normal_equations(fr, be.irls_weights(fr, 0.5 * twist, 0.02, "cauchy", None))  # must not overwrite it
+    recipe = be.to_numpy(fr, w)                                                      # the residual pass
+    got = left()
+    assert got.shape == recipe.shape
+    assert np.abs(got - recipe).max() <= 1e-6
+    outside = ~fr.use
+    assert np.all(got[outside] == 0) and np.all(recipe[outside] == 0)
+    assert np.abs(got[fr.use] - 1.0).max() > 1e-3      # not trivially all ones
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_robust_estimate_weights_match_the_reference(backend):
+    case = _case()
+    ref = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
+    dev = estimate_motion(case.L0, case.L1, case.intrinsics, backend=backend)
+    assert dev.ok and ref.ok
+    assert np.abs(dev.weights - ref.weights).max() < 1e-2
+    assert np.mean(np.abs(dev.weights - ref.weights) > 1e-3) < 1e-3
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+def test_candidates_scored_in_one_launch_equal_one_at_a_time(backend):
+    be = get_backend(backend)
+    fr = _frames(be, _case())
+    rng = np.random.default_rng(0)
+    twists = rng.normal(0.0, 0.003, (9, 6))
+    many = be.residual_sample(fr, twists, START_SAMPLE)
+    one = np.stack([be.residual_sample(fr, tw[None], START_SAMPLE)[0] for tw in twists])
+    assert np.array_equal(many, one)
+
+
+@pytest.mark.parametrize("backend", KERNEL_BACKENDS)
+@pytest.mark.parametrize("tiles", [(1, 1), (3, 5), (4, 4), (6, 9)])
+def test_tiles_with_short_rows_add_up_to_the_reference(backend, tiles):
+    case = _case()
+    be, ref = get_backend(backend), get_backend("numpy")
+    fr, fr_ref = _frames(be, case), _frames(ref, case)
+    twist = np.array([0.002, -0.001, 0.003, 0.002, -0.003, 0.002])
+    for weights in (None, "robust"):
+        wd = None if weights is None else be.irls_weights(fr, twist, 0.02, "cauchy", None)
+        wr = None if weights is None else ref.irls_weights(fr_ref, twist, 0.02, "cauchy", None)
+        got = be.normal_equations(fr, wd, tiles=tiles)
+        want = ref.normal_equations(fr_ref, wr, tiles=tiles)
+        tol = ACC_RTOL if weights is None else WACC_RTOL
+        for grow, wrow in zip(got, want):
+            for g, w in zip(grow, wrow):
+                # r against its Cauchy-Schwarz bound sqrt(M_ii E): a tile's r can cancel far below it
+                assert g.n == w.n and np.abs(g.M - w.M).max() <= tol * np.abs(w.M).max()
+                assert np.abs(g.r - w.r).max() <= tol * np.sqrt(np.abs(np.diag(w.M)).max() * w.E)
