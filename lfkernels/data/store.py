@@ -1,0 +1,125 @@
+"""Where data sets are found: the local source, the cache, and the manifest check.
+
+The rule (docs/data.md):
+
+* ``$LFKERNELS_DATA`` set: that folder is the only place looked at, and fetched sets go there too. Its layout
+  is the one of ``../shared/data`` (``lf/NAME``, ``rgbd/NAME``, ``tof/NAME``: a set's ``folder``), so pointing
+  it at the shared folder finds the shared sets, and pointing it at an empty folder hides all data (CI does).
+* unset: the local source is ``../shared/data`` (found by :func:`lfkernels.eval.data_dir`) when present, read
+  only; fetched sets go to the user cache ``pooch.os_cache("lfkernels")`` (``~/.cache/lfkernels`` on Linux),
+  same layout. A set is looked up in the local source first, then in the cache.
+
+A set counts as present when its folder exists and, for a set with a manifest, every listed file exists;
+:func:`verify` also compares the bytes (sha256).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from importlib import resources
+from pathlib import Path
+from typing import Dict, List, Optional
+
+from ..eval import DATA_ENV, data_dir
+from .registry import Dataset, dataset
+
+__all__ = ["cache_dir", "local_dir", "roots", "find", "path", "manifest", "verify", "sha256_of", "fetch_hint"]
+
+
+def cache_dir() -> Path:
+    """Where :func:`lfkernels.data.fetch` puts sets: ``$LFKERNELS_DATA`` when set, else the user cache."""
+    env = os.environ.get(DATA_ENV)
+    if env:
+        return Path(env)
+    import pooch
+
+    return Path(pooch.os_cache("lfkernels"))
+
+
+def local_dir() -> Optional[Path]:
+    """The local source (``$LFKERNELS_DATA`` when set, else ``../shared/data`` when present), or None."""
+    env = os.environ.get(DATA_ENV)
+    return Path(env) if env else data_dir()
+
+
+def roots() -> List[Path]:
+    """The folders a set is looked up in, in order (the local source, then the cache; no duplicates)."""
+    out: List[Path] = []
+    for r in (local_dir(), cache_dir()):
+        if r is not None and r not in out:
+            out.append(r)
+    return out
+
+
+def manifest(ds: Dataset) -> Dict[str, str]:
+    """``{relative path: sha256}`` of the set's files (empty when the registry has no manifest for it)."""
+    if not ds.manifest:
+        return {}
+    text = resources.files(__package__).joinpath("manifests", f"{ds.name}.sha256").read_text()
+    out = {}
+    for n, line in enumerate(text.splitlines(), 1):
+        if line.strip():
+            digest, rel = line.split(None, 1)
+            if len(digest) != 64:
+                raise ValueError(f"manifests/{ds.name}.sha256:{n}: not a sha256 line: {line!r}")
+            out[rel.strip()] = digest
+    return out
+
+
+def _complete(folder: Path, ds: Dataset) -> bool:
+    return folder.is_dir() and all((folder / rel).is_file() for rel in manifest(ds))
+
+
+def find(name: str) -> Optional[Path]:
+    """The folder of set ``name`` in the first root that holds all of it, or None."""
+    ds = dataset(name)
+    for root in roots():
+        folder = root / ds.folder
+        if _complete(folder, ds):
+            return folder
+    return None
+
+
+def fetch_hint(name: str) -> str:
+    """The command that makes set ``name`` available, with where it would go."""
+    return f"run 'lfkernels data fetch {name}' (it goes to {cache_dir() / dataset(name).folder})"
+
+
+def path(name: str) -> Path:
+    """The folder of set ``name``; FileNotFoundError naming the places looked at and the fetch command."""
+    found = find(name)
+    if found is None:
+        looked = ", ".join(str(r / dataset(name).folder) for r in roots())
+        raise FileNotFoundError(f"name: data set {name!r} is not available (looked in {looked}); {fetch_hint(name)}")
+    return found
+
+
+def sha256_of(file: Path) -> str:
+    """The sha256 of a file, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(file, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify(folder: Path, ds: Dataset) -> int:
+    """Check every manifest file of ``ds`` in ``folder`` (exists, same sha256); the number checked.
+    A ValueError lists the missing and the differing files."""
+    missing, differ = [], []
+    listed = manifest(ds)
+    for rel, digest in listed.items():
+        f = folder / rel
+        if not f.is_file():
+            missing.append(rel)
+        elif sha256_of(f) != digest:
+            differ.append(rel)
+    if missing or differ:
+        parts = []
+        if missing:
+            parts.append(f"missing {len(missing)}: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+        if differ:
+            parts.append(f"sha256 differs for {len(differ)}: {', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''}")
+        raise ValueError(f"{folder}: data set {ds.name!r} does not match its registry manifest ({'; '.join(parts)})")
+    return len(listed)
