@@ -34,6 +34,17 @@ def requires_data(*parts: str) -> Path:
     return path
 
 
+def requires_dataset(name: str) -> Path:
+    """The folder of the registered data set ``name`` (:mod:`lfkernels.data`: ``$LFKERNELS_DATA``, which
+    tests/conftest.py sets to :data:`DATA`), or skip the test with the command that fetches it."""
+    from lfkernels import data
+
+    folder = data.find(name, [DATA])
+    if folder is None:
+        pytest.skip(f"data set {name!r} not available in {DATA}: {data.fetch_hint(name)}")
+    return folder
+
+
 # ------------------------------------------------------------------------------------------ light field
 #: Size of the scenes of the accuracy tests: 9×9 views of 64×64 pixels.
 TEST_SHAPE = (9, 9, 64, 64)

@@ -14,7 +14,7 @@ Command line: ``lfkernels data list | fetch NAME | path NAME``. How-to: docs/dat
 
 from .fetch import fetch
 from .registry import DATASETS, TUM_SEQUENCES, Dataset, dataset
-from .store import cache_dir, find, local_dir, manifest, path, roots, verify
+from .store import cache_dir, fetch_hint, find, local_dir, manifest, path, roots, verify
 
 __all__ = ["DATASETS", "TUM_SEQUENCES", "Dataset", "dataset", "fetch", "path", "find", "cache_dir", "local_dir",
-           "roots", "manifest", "verify"]
+           "roots", "manifest", "verify", "fetch_hint"]

@@ -94,8 +94,9 @@ def _from_mirror(ds: Dataset, mirror: str, dest: Path, log) -> Path:
 def _placed_by_hand(ds: Dataset, dest: Path, log) -> Path:
     if not dest.is_dir():
         where = f" from {ds.homepage}" if ds.homepage else ""
-        raise FileNotFoundError(f"name: data set {ds.name!r} has no public direct download ({ds.note}); get it{where} "
-                                f"and put its files in {dest}, then run 'lfkernels data fetch {ds.name}' to verify them")
+        raise FileNotFoundError(f"name: data set {ds.name!r} has no public direct download ({ds.note}); "
+                                f"get it{where} and put its files in {dest}, then run "
+                                f"'lfkernels data fetch {ds.name}' to verify them")
     n = verify(dest, ds)
     log(f"{ds.name}: {dest}: " + (f"{n} files match the registry's sha256" if n else
                                   "present; the registry holds no hashes for it, nothing could be verified"))

@@ -79,8 +79,10 @@ _TUM = "https://cvg.cit.tum.de/data/datasets/rgbd-dataset"
 _ICL = "https://www.doc.ic.ac.uk/~ahanda/VaFRIC/iclnuim.html"
 
 _TUM_LICENCE = "CC BY 4.0"
-_TUM_CITE = "Sturm, Engelhard, Endres, Burgard, Cremers: A Benchmark for the Evaluation of RGB-D SLAM Systems, IROS 2012"
-_ICL_CITE = "Handa, Whelan, McDonald, Davison: A Benchmark for RGB-D Visual Odometry, 3D Reconstruction and SLAM, ICRA 2014"
+_TUM_CITE = ("Sturm, Engelhard, Endres, Burgard, Cremers: "
+             "A Benchmark for the Evaluation of RGB-D SLAM Systems, IROS 2012")
+_ICL_CITE = ("Handa, Whelan, McDonald, Davison: "
+             "A Benchmark for RGB-D Visual Odometry, 3D Reconstruction and SLAM, ICRA 2014")
 
 #: TUM RGB-D sequences: name -> (freiburg number, sequence name). The fr3 walking_* ones are the dynamic scenes
 #: (two people walking through the view): the ones a robust estimator must survive.

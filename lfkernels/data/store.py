@@ -71,10 +71,11 @@ def _complete(folder: Path, ds: Dataset) -> bool:
     return folder.is_dir() and all((folder / rel).is_file() for rel in manifest(ds))
 
 
-def find(name: str) -> Optional[Path]:
-    """The folder of set ``name`` in the first root that holds all of it, or None."""
+def find(name: str, where: Optional[List[Path]] = None) -> Optional[Path]:
+    """The folder of set ``name`` in the first root (of ``where``, default :func:`roots`) that holds all of
+    it, or None."""
     ds = dataset(name)
-    for root in roots():
+    for root in roots() if where is None else where:
         folder = root / ds.folder
         if _complete(folder, ds):
             return folder
@@ -116,10 +117,12 @@ def verify(folder: Path, ds: Dataset) -> int:
         elif sha256_of(f) != digest:
             differ.append(rel)
     if missing or differ:
+        def few(names):
+            return ", ".join(names[:5]) + (" ..." if len(names) > 5 else "")
         parts = []
         if missing:
-            parts.append(f"missing {len(missing)}: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+            parts.append(f"missing {len(missing)}: {few(missing)}")
         if differ:
-            parts.append(f"sha256 differs for {len(differ)}: {', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''}")
+            parts.append(f"sha256 differs for {len(differ)}: {few(differ)}")
         raise ValueError(f"{folder}: data set {ds.name!r} does not match its registry manifest ({'; '.join(parts)})")
     return len(listed)
