@@ -14,10 +14,19 @@ save_lightfield_npy
     Cache a decoded light field as ``.npy``.
 read_pfm, write_pfm
     PFM (Portable Float Map) images, rows top-to-bottom.
+read_eslf, write_eslf
+    ESLF lenslet images (Stanford Lytro archive, LFToolbox ``LFReadESLF``), optional alpha weights.
+save_view_grid
+    One PNG per view, named by a pattern (``view_{t:02d}_{s:02d}.png``); read back with ``pattern=``.
+read_tum, write_tum, read_kitti, write_kitti, read_trajectory, Trajectory
+    Camera trajectories in the TUM (default) and KITTI formats (:mod:`.trajectory`).
 """
 
+from .eslf import read_eslf, write_eslf
 from .folders import LightFieldData, load_hci_disparity, load_lightfield, save_lightfield_npy
+from .grid import save_view_grid
 from .pfm import read_pfm, write_pfm
+from .trajectory import Trajectory, read_kitti, read_trajectory, read_tum, write_kitti, write_tum
 
 __all__ = [
     "LightFieldData",
@@ -26,4 +35,13 @@ __all__ = [
     "save_lightfield_npy",
     "read_pfm",
     "write_pfm",
+    "read_eslf",
+    "write_eslf",
+    "save_view_grid",
+    "Trajectory",
+    "read_tum",
+    "write_tum",
+    "read_kitti",
+    "write_kitti",
+    "read_trajectory",
 ]

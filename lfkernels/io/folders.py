@@ -1,4 +1,5 @@
-"""Light-field loaders: HCI-benchmark folders, ``NAME_RR_CC`` view grids, ``.npy``/``.npz`` arrays.
+"""Light-field loaders: HCI-benchmark folders, ``NAME_RR_CC`` view grids, folders named by a pattern
+(:mod:`.grid`), ESLF lenslet images (:mod:`.eslf`), ``.npy``/``.npz`` arrays.
 
 Every loader returns ``L[t, s, v, u, c]`` (view row, view column, pixel row, pixel column, colour)
 as a floating array; integer images are scaled to [0, 1] from their bit depth.
@@ -11,7 +12,6 @@ import os
 import re
 import zipfile
 import zlib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple, Union
 
@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import DTypeLike
 
 from .pfm import read_pfm
+from .samples import _INT_FULL_SCALE, LightFieldData, _check_finite, _float_dtype, _luminance, _to_float
 
 __all__ = ["LightFieldData", "load_lightfield", "load_hci_disparity", "save_lightfield_npy"]
 
@@ -30,40 +31,8 @@ ViewGrid = List[List[Path]]
 _HCI_RE = re.compile(r"^input_Cam(?P<index>\d+)\.png$")
 #: Grid view: NAME_RR_CC.ext with 1-based RR (view row) and CC (view column).
 _GRID_RE = re.compile(r"^(?P<name>.+)_(?P<row>\d+)_(?P<col>\d+)\.(?i:png|jpe?g|tiff?|bmp)$")
-#: Integer sample types and the value that maps to 1.0.
-_INT_FULL_SCALE = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}
-#: Rec. 601 luma weights for R, G, B.
-_REC601 = (0.299, 0.587, 0.114)
 #: HCI ground-truth disparity of the centre view.
 HCI_DISPARITY_FILE = "gt_disp_lowres.pfm"
-
-
-@dataclass(frozen=True)
-class LightFieldData:
-    """A loaded light field and where it came from.
-
-    Attributes
-    ----------
-    L : numpy.ndarray, shape (T, S, V, U, C)
-        Samples ``L[t, s, v, u, c]``, floating, integer sources scaled to [0, 1].
-    path : pathlib.Path
-        The folder or file that was loaded.
-    layout : str
-        ``"hci"`` (``input_CamKKK.png``), ``"grid"`` (``NAME_RR_CC.ext``) or ``"npy"``
-        (``.npy``/``.npz``).
-    names : tuple of tuple of str
-        File names read, ``names[t][s]`` for view ``(t, s)``; for ``.npy``/``.npz`` the single
-        file, ``((name,),)``.
-    """
-
-    L: np.ndarray
-    path: Path
-    layout: str
-    names: Tuple[Tuple[str, ...], ...]
-
-    def __repr__(self) -> str:
-        return (f"LightFieldData(L=<array {self.L.shape} {self.L.dtype}>, path={str(self.path)!r}, "
-                f"layout={self.layout!r}, names=<{len(self.names)}x{len(self.names[0])}>)")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -71,7 +40,7 @@ class LightFieldData:
 
 
 def load_lightfield(path: PathLike, *, grayscale: bool = False,
-                    dtype: DTypeLike = np.float32) -> LightFieldData:
+                    dtype: DTypeLike = np.float32, pattern: Optional[str] = None) -> LightFieldData:
     """Load a light field from a folder of views or a ``.npy``/``.npz`` array.
 
     Parameters
@@ -84,7 +53,10 @@ def load_lightfield(path: PathLike, *, grayscale: bool = False,
         * a folder of ``NAME_RR_CC.png`` (or ``.jpg``, ``.tif``, ``.bmp``) views, 1-based
           ``RR`` = view row (t), ``CC`` = view column (s), one ``NAME`` for all views;
         * a ``.npy`` file holding a 4D ``L[t, s, v, u]`` or 5D ``L[t, s, v, u, c]`` array, or a
-          ``.npz`` file with such an array under key ``"L"``.
+          ``.npz`` file with such an array under key ``"L"``;
+        * an ESLF image whose name ends in ``eslf.png`` (Stanford Lytro archive, 14 × 14 lenslets:
+          :func:`lfkernels.io.read_eslf`, which also takes other lenslet sizes); its alpha channel
+          becomes ``weight``.
 
         A folder holding both view layouts is read as HCI. Other files in a folder are ignored.
     grayscale : bool, optional
@@ -92,6 +64,10 @@ def load_lightfield(path: PathLike, *, grayscale: bool = False,
         axis of length 1 (default False). Single-channel data is returned unchanged.
     dtype : numpy dtype, optional
         Floating output type (default float32).
+    pattern : str, optional
+        Read a folder through a file-name pattern with fields ``{t}`` and ``{s}`` instead of
+        guessing its layout, e.g. ``"sa_{t}_{s}.png"`` (:mod:`lfkernels.io.grid`; layout
+        ``"pattern"``).
 
     Returns
     -------
@@ -117,12 +93,24 @@ def load_lightfield(path: PathLike, *, grayscale: bool = False,
     out_dtype = _float_dtype(dtype)
     if not path.exists():
         raise FileNotFoundError(f"load_lightfield: path does not exist: {path}")
+    if pattern is not None:
+        if not path.is_dir():
+            raise ValueError(f"pattern: {path} is not a folder (pattern= names the views of a folder)")
+        from .grid import pattern_grid
+
+        grid = pattern_grid(path, pattern)
+        names = tuple(tuple(p.name for p in row) for row in grid)
+        return LightFieldData(L=_read_views(grid, out_dtype, grayscale), path=path, layout="pattern", names=names)
     if path.is_dir():
         return _load_folder(path, out_dtype, grayscale)
+    if path.name.lower().endswith("eslf.png"):
+        from .eslf import read_eslf
+
+        return read_eslf(path, grayscale=grayscale, dtype=out_dtype)
     if path.suffix.lower() in (".npy", ".npz"):
         L = _load_array_file(path, out_dtype, grayscale)
         return LightFieldData(L=L, path=path, layout="npy", names=((path.name,),))
-    raise ValueError(f"load_lightfield: {path} is neither a folder of views nor a .npy/.npz file")
+    raise ValueError(f"load_lightfield: {path} is neither a folder of views, an ESLF *eslf.png nor a .npy/.npz file")
 
 
 def load_hci_disparity(folder: PathLike) -> np.ndarray:
@@ -351,42 +339,3 @@ def _load_array_file(path: Path, dtype: np.dtype, grayscale: bool) -> np.ndarray
     L = _to_float(arr, dtype, path)
     _check_finite(L, path)
     return _luminance(L, path) if grayscale else L
-
-
-def _to_float(arr: np.ndarray, dtype: np.dtype, source: Path) -> np.ndarray:
-    """Scale uint8 / uint16 samples to [0, 1]; cast float samples to ``dtype`` unchanged."""
-    if arr.dtype in _INT_FULL_SCALE:
-        return arr.astype(dtype) / dtype.type(_INT_FULL_SCALE[arr.dtype])
-    if arr.dtype.kind == "f":
-        with np.errstate(over="ignore"):   # a value beyond dtype's range becomes inf: _check_finite names it
-            return arr.astype(dtype, copy=False)
-    what = {"b": "boolean", "c": "complex", "O": "object", "i": "signed integer", "u": "unsigned integer"}
-    raise ValueError(f"{source}: unsupported sample type {arr.dtype} ({what.get(arr.dtype.kind, 'not numeric')}); "
-                     "expected uint8, uint16 or floating")
-
-
-def _check_finite(L: np.ndarray, source) -> None:
-    """Refuse NaN or infinite samples (also a float64 value beyond the range of the output dtype)."""
-    lo, hi = float(np.min(L)), float(np.max(L))   # NaN propagates into both: two reductions, no mask
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        n = int(L.size - np.count_nonzero(np.isfinite(L)))
-        raise ValueError(f"{source}: {n} samples are NaN, infinite or beyond the range of {L.dtype} (a light field "
-                         "must be finite)")
-
-
-def _luminance(x: np.ndarray, source: Path) -> np.ndarray:
-    """Rec. 601 luminance of an RGB array ``(..., 3)``, kept as ``(..., 1)``; ``(..., 1)`` as is."""
-    if x.shape[-1] == 1:
-        return x
-    if x.shape[-1] != 3:
-        raise ValueError(f"{source}: grayscale needs 1 or 3 colour channels, got {x.shape[-1]}")
-    weights = np.asarray(_REC601, dtype=x.dtype)
-    return (x @ weights)[..., None]
-
-
-def _float_dtype(dtype: DTypeLike) -> np.dtype:
-    """``dtype`` as a NumPy floating dtype, else ValueError."""
-    dt = np.dtype(dtype)
-    if dt.kind != "f":
-        raise ValueError(f"load_lightfield: dtype must be a floating type, got {dt}")
-    return dt
