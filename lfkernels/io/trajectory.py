@@ -5,8 +5,8 @@
   writes every number with ``repr`` (17 significant digits), so :func:`read_tum` gives back the same floats.
 * **KITTI** (the odometry benchmark's poses files): one pose per line, the 12 numbers of the upper 3×4 of the
   camera-to-world matrix, row by row; no timestamps (frame ``k`` has timestamp ``k`` here).
-* :func:`associate`: the TUM benchmark's ``associate.py`` (greedy unique matching of two timestamp lists,
-  closest first, within ``max_difference``), used to pair ``rgb.txt`` with ``depth.txt``.
+* :func:`associate` (:mod:`.timestamps`): the TUM benchmark's ``associate.py`` (greedy unique matching of two
+  timestamp lists, closest first, within ``max_difference``), used to pair ``rgb.txt`` with ``depth.txt``.
 
 The older readers of :mod:`lfkernels.tof.io` (``read_tum_trajectory`` / ``write_tum_trajectory``, 9 decimals;
 ``read_trajectory_log`` / ``write_trajectory_log``) stay as they are and are re-exported here.
@@ -30,6 +30,7 @@ from ..tof.io import (
     write_trajectory_log,
     write_tum_trajectory,
 )
+from .timestamps import associate
 
 __all__ = ["Trajectory", "read_tum", "write_tum", "read_kitti", "write_kitti", "read_trajectory", "associate",
            "read_tum_trajectory", "write_tum_trajectory", "read_trajectory_log", "write_trajectory_log"]
@@ -163,42 +164,3 @@ def read_trajectory(path: PathLike, fmt: Optional[str] = None) -> Trajectory:
         poses = [P for _, P in read_trajectory_log(path)]
         return Trajectory.from_poses(np.arange(len(poses), dtype=np.float64), poses)
     raise ValueError(f"fmt: expected 'tum', 'kitti' or 'log', got {fmt!r}")
-
-
-def associate(first: Sequence[float], second: Sequence[float], *, offset: float = 0.0,
-              max_difference: float = 0.02) -> List[Tuple[int, int]]:
-    """Pairs ``(i, j)`` of indices into ``first`` and ``second``, as the TUM benchmark's ``associate.py`` makes them.
-
-    Every pair with ``|first[i] - (second[j] + offset)| < max_difference`` is a candidate; candidates are taken
-    closest first (ties by the smaller ``first``, then ``second`` timestamp: Python's tuple order), each
-    timestamp used at most once; the result is sorted by ``first``. Repeated timestamps within one list are
-    refused (``associate.py`` keys a dict by them and would silently keep one).
-    """
-    a = np.asarray(first, dtype=np.float64)
-    b = np.asarray(second, dtype=np.float64) + offset
-    for name, x in (("first", a), ("second", np.asarray(second, dtype=np.float64))):
-        if x.ndim != 1 or not np.all(np.isfinite(x)):
-            raise ValueError(f"{name}: expected a 1-D list of finite timestamps")
-        if len(np.unique(x)) != len(x):
-            raise ValueError(f"{name}: repeated timestamps")
-    if not (math.isfinite(max_difference) and max_difference > 0):
-        raise ValueError(f"max_difference: expected a positive number of seconds, got {max_difference!r}")
-    order = np.argsort(b, kind="stable")
-    bs = b[order]
-    cands = []
-    for i, t in enumerate(a):   # candidates from a window of the sorted second list: O(N log M + pairs)
-        lo, hi = np.searchsorted(bs, t - max_difference, "left"), np.searchsorted(bs, t + max_difference, "right")
-        for k in range(lo, hi):
-            d = abs(t - bs[k])
-            if d < max_difference:
-                j = int(order[k])
-                cands.append((d, t, float(second[j]), i, j))
-    cands.sort(key=lambda c: c[:3])
-    used_a, used_b, pairs = set(), set(), []
-    for _, _, _, i, j in cands:
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            pairs.append((i, j))
-    pairs.sort(key=lambda p: a[p[0]])
-    return pairs

@@ -8,6 +8,12 @@
   integers (``i j n``, frame ids and count) and a 4×4 camera-to-world pose (metres), 4 lines.
   The relative pose of frame ``b`` in frame ``a`` is ``inv(P_a) · P_b`` — in the twist convention of
   docs/design.md §2 (``X_a = R X_b + q``) exactly the pose :func:`relative_twist` returns.
+* **TUM RGB-D sequences** (:func:`load_tum_rgbd`): ``rgb/``, ``depth/`` (uint16, 5000 per metre), ``rgb.txt`` and
+  ``depth.txt`` (``timestamp filename`` per line), optional ``groundtruth.txt`` (TUM trajectory); colour and
+  depth frames are paired by timestamp exactly as the benchmark's ``associate.py`` does
+  (:func:`lfkernels.io.timestamps.associate`, within 0.02 s).
+* **ICL-NUIM** (:func:`load_icl_nuim`): the TUM-compatible archives (``rgb/``, ``depth/`` at 5000 per metre,
+  ``associations.txt``, ground truth ``*.gt.freiburg``) or the Open3D / Redwood sample layout above.
 * **TUM trajectory**: one pose per line, ``timestamp tx ty tz qx qy qz qw`` (camera-to-world,
   Hamilton unit quaternion, scalar last); ``#`` comment lines.
 * **Azure Kinect capture** ``.npz``: ``depth_mm`` (uint16 millimetres) and ``ir`` (uint16 active
@@ -33,8 +39,9 @@ from ..geometry import twist_from_pose
 from .camera import MAX_METRIC_DEPTH, as_depth, as_intensity, check_intrinsics, intrinsics_matrix
 
 __all__ = ["ICL_INTRINSICS", "TUM_INTRINSICS", "to_gray", "read_intensity", "read_depth", "RGBDFolder",
-           "load_rgbd_folder", "read_trajectory_log", "write_trajectory_log", "read_tum_trajectory",
-           "write_tum_trajectory", "relative_pose", "relative_twist", "ToFCapture", "load_azure_kinect_npz",
+           "load_rgbd_folder", "load_tum_rgbd", "load_icl_nuim", "read_trajectory_log", "write_trajectory_log",
+           "read_tum_trajectory", "write_tum_trajectory", "relative_pose", "relative_twist", "ToFCapture",
+           "load_azure_kinect_npz",
            "quaternion_to_matrix", "matrix_to_quaternion", "DEFAULT_DEPTH_SCALE", "TUM_DEPTH_SCALE",
            "DEFAULT_INTRINSICS_SHAPE", "check_depth_scale", "parse_intrinsics", "check_metric_depth",
            "check_default_intrinsics"]
@@ -122,7 +129,12 @@ class RGBDFolder:
     depth_scale : float
         Raw depth units per metre.
     poses : list of ndarray (4, 4) or None
-        Camera-to-world ground truth from ``trajectory.log`` (metres).
+        Camera-to-world ground truth per frame (metres): from ``trajectory.log``, or for a TUM / ICL-NUIM
+        sequence the ground-truth pose associated with each frame's timestamp (None unless every frame has one).
+    timestamps : ndarray (N,) or None
+        Per frame, the colour image's timestamp (TUM / ICL-NUIM sequences), else None.
+    ground_truth : (ndarray (M,), list of ndarray (4, 4)) or None
+        The whole ground-truth trajectory of a TUM / ICL-NUIM sequence, as read (for ATE / RPE).
     """
 
     path: Path
@@ -131,6 +143,8 @@ class RGBDFolder:
     K: np.ndarray
     depth_scale: float
     poses: Optional[List[np.ndarray]]
+    timestamps: Optional[np.ndarray] = None
+    ground_truth: Optional[Tuple[np.ndarray, List[np.ndarray]]] = None
 
     def __len__(self) -> int:
         return len(self.color)
@@ -190,6 +204,131 @@ def load_rgbd_folder(path: PathLike, *, K=None, depth_scale: float = DEFAULT_DEP
             raise ValueError(f"{traj}: {len(poses)} poses for {len(color)} frames")
     return RGBDFolder(root, color, depth, ICL_INTRINSICS.copy() if K is None else np.asarray(K, np.float64),
                       float(depth_scale), poses)
+
+
+def _timestamped_files(path: Path) -> List[Tuple[float, str]]:
+    """``[(timestamp, file)]`` of a TUM ``rgb.txt`` / ``depth.txt`` (``#`` comments, ``timestamp filename``)."""
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        if len(parts) != 2:
+            raise ValueError(f"{path}:{n}: expected 'timestamp filename', got {line!r}")
+        try:
+            t = float(parts[0])
+        except ValueError:
+            raise ValueError(f"{path}:{n}: expected a timestamp in seconds, got {parts[0]!r}") from None
+        if not math.isfinite(t):
+            raise ValueError(f"{path}:{n}: the timestamp is NaN or infinite")
+        out.append((t, parts[1]))
+    if not out:
+        raise ValueError(f"{path}: lists no images")
+    return out
+
+
+def _check_files(root: Path, kind: str, files: Sequence[Path], listed_in: str) -> None:
+    for f in files:
+        if not f.is_file():
+            raise FileNotFoundError(f"path: {root}: the {kind} image {f.relative_to(root)} listed in {listed_in} "
+                                    "does not exist")
+
+
+def _frame_poses(timestamps: np.ndarray, gt_ts: np.ndarray, gt_poses: List[np.ndarray],
+                 max_difference: float) -> Optional[List[np.ndarray]]:
+    """The ground-truth pose of each frame (associated by timestamp), or None unless every frame has one."""
+    from ..io.timestamps import associate
+
+    pairs = dict(associate(timestamps, gt_ts, max_difference=max_difference))
+    if len(pairs) != len(timestamps):
+        return None
+    return [gt_poses[pairs[i]] for i in range(len(timestamps))]
+
+
+def load_tum_rgbd(path: PathLike, *, K=None, depth_scale: float = TUM_DEPTH_SCALE, max_difference: float = 0.02,
+                  offset: float = 0.0) -> RGBDFolder:
+    """A TUM RGB-D sequence folder (``rgbd_dataset_freiburgN_NAME``; module docstring).
+
+    Colour and depth frames are paired by :func:`lfkernels.io.timestamps.associate` (``associate.py``:
+    closest timestamps first, each used once, ``|t_rgb - (t_depth + offset)| < max_difference``); images
+    that find no partner are not frames (the benchmark's own rule). ``groundtruth.txt``, when present, is
+    kept whole in ``ground_truth`` and associated with the frames the same way for ``poses``. ``K`` defaults
+    to :data:`TUM_INTRINSICS`, ``depth_scale`` to 5000 raw units per metre.
+    """
+    from ..io.timestamps import associate
+
+    root = Path(path)
+    if not root.is_dir():
+        raise FileNotFoundError(f"path: not a folder: {root}")
+    for name in ("rgb.txt", "depth.txt"):
+        if not (root / name).is_file():
+            raise FileNotFoundError(f"path: {root} has no {name} (a TUM RGB-D sequence folder holds rgb.txt, "
+                                    "depth.txt, rgb/ and depth/)")
+    depth_scale = check_depth_scale(depth_scale)
+    rgb = _timestamped_files(root / "rgb.txt")
+    dep = _timestamped_files(root / "depth.txt")
+    pairs = associate([t for t, _ in rgb], [t for t, _ in dep], offset=offset, max_difference=max_difference)
+    if not pairs:
+        raise ValueError(f"path: {root}: no rgb.txt and depth.txt timestamps are within {max_difference} s")
+    color = [root / rgb[i][1] for i, _ in pairs]
+    depth = [root / dep[j][1] for _, j in pairs]
+    _check_files(root, "color", color, "rgb.txt")
+    _check_files(root, "depth", depth, "depth.txt")
+    ts = np.array([rgb[i][0] for i, _ in pairs])
+    gt = None
+    poses = None
+    if (root / "groundtruth.txt").is_file():
+        gt = read_tum_trajectory(root / "groundtruth.txt")
+        poses = _frame_poses(ts, gt[0], gt[1], max_difference)
+    return RGBDFolder(root, color, depth, TUM_INTRINSICS.copy() if K is None else np.asarray(K, np.float64),
+                      float(depth_scale), poses, ts, gt)
+
+
+def load_icl_nuim(path: PathLike, *, K=None, depth_scale: Optional[float] = None) -> RGBDFolder:
+    """An ICL-NUIM sequence: the TUM-compatible archive (``associations.txt`` of ``t depth/N.png t rgb/N.png``
+    lines, depth 5000 per metre, ground truth ``*.gt.freiburg`` or ``groundtruth.txt`` in TUM format) or the
+    Open3D / Redwood sample layout (``color/``, ``depth/`` in millimetres, ``trajectory.log``:
+    :func:`load_rgbd_folder`). ``K`` defaults to :data:`ICL_INTRINSICS`; ``depth_scale`` to the layout's."""
+    root = Path(path)
+    if not root.is_dir():
+        raise FileNotFoundError(f"path: not a folder: {root}")
+    assoc = root / "associations.txt"
+    if not assoc.is_file():
+        if (root / "color").is_dir() or (root / "rgbd.match").is_file():
+            return load_rgbd_folder(root, K=K, depth_scale=check_depth_scale(depth_scale))
+        raise ValueError(f"path: {root} is neither an ICL-NUIM TUM-compatible folder (associations.txt) nor an "
+                         "Open3D-style one (color/, depth/)")
+    scale = TUM_DEPTH_SCALE if depth_scale is None else check_depth_scale(depth_scale)
+    ts, color, depth = [], [], []
+    for n, line in enumerate(assoc.read_text().splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        if len(parts) != 4:
+            raise ValueError(f"{assoc}:{n}: expected 'timestamp depth/FILE timestamp rgb/FILE', got {line!r}")
+        first_depth = parts[1].startswith("depth")
+        d, c = (parts[0:2], parts[2:4]) if first_depth else (parts[2:4], parts[0:2])
+        if not (d[1].startswith("depth") and c[1].startswith("rgb")):
+            raise ValueError(f"{assoc}:{n}: expected one depth/ and one rgb/ image, got {parts[1]!r}, {parts[3]!r}")
+        try:
+            ts.append(float(c[0]))
+        except ValueError:
+            raise ValueError(f"{assoc}:{n}: expected a timestamp, got {c[0]!r}") from None
+        color.append(root / c[1])
+        depth.append(root / d[1])
+    if not color:
+        raise ValueError(f"{assoc}: lists no frames")
+    _check_files(root, "color", color, "associations.txt")
+    _check_files(root, "depth", depth, "associations.txt")
+    gts = sorted(root.glob("*.gt.freiburg")) or ([root / "groundtruth.txt"] if (root / "groundtruth.txt").is_file()
+                                                  else [])
+    if len(gts) > 1:
+        raise ValueError(f"path: {root} holds {len(gts)} ground-truth files {[g.name for g in gts]}; keep one")
+    gt = read_tum_trajectory(gts[0]) if gts else None
+    t = np.array(ts)
+    poses = _frame_poses(t, gt[0], gt[1], 0.02) if gt else None
+    return RGBDFolder(root, color, depth, ICL_INTRINSICS.copy() if K is None else np.asarray(K, np.float64),
+                      float(scale), poses, t, gt)
 
 
 # ------------------------------------------------------------------------ depth scale and intrinsics of a folder
