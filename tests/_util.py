@@ -30,8 +30,19 @@ def requires_data(*parts: str) -> Path:
     if not path.exists():
         where = (f"${DATA_ENV} is {DATA}" if FROM_ENV else
                  f"it ships beside the repository in ../shared/data, or set ${DATA_ENV}")
-        pytest.skip(f"real data not available: {path} is absent ({where})")
+        pytest.skip(f"real data not available: {path} is absent ({where}){_fetch_hint(parts)}")
     return path
+
+
+def _fetch_hint(parts) -> str:
+    """``; run 'lfkernels data fetch NAME' ...`` when ``parts`` lie in a registered data set's folder."""
+    from lfkernels import data
+
+    rel = "/".join(parts)
+    for ds in data.DATASETS.values():
+        if rel == ds.folder or rel.startswith(ds.folder + "/"):
+            return f"; {data.fetch_hint(ds.name)}"
+    return ""
 
 
 def requires_dataset(name: str) -> Path:
@@ -41,7 +52,8 @@ def requires_dataset(name: str) -> Path:
 
     folder = data.find(name, [DATA])
     if folder is None:
-        pytest.skip(f"data set {name!r} not available in {DATA}: {data.fetch_hint(name)}")
+        pytest.skip(f"data set {name!r} not available in {DATA}: run 'lfkernels data fetch {name}' with "
+                    f"${DATA_ENV}={DATA} (it goes to {DATA / data.dataset(name).folder})")
     return folder
 
 

@@ -5,9 +5,10 @@ The rule (docs/data.md):
 * ``$LFKERNELS_DATA`` set: that folder is the only place looked at, and fetched sets go there too. Its layout
   is the one of ``../shared/data`` (``lf/NAME``, ``rgbd/NAME``, ``tof/NAME``: a set's ``folder``), so pointing
   it at the shared folder finds the shared sets, and pointing it at an empty folder hides all data (CI does).
-* unset: the local source is ``../shared/data`` (found by :func:`lfkernels.eval.data_dir`) when present, read
-  only; fetched sets go to the user cache ``pooch.os_cache("lfkernels")`` (``~/.cache/lfkernels`` on Linux),
-  same layout. A set is looked up in the local source first, then in the cache.
+* unset: the local source is ``../shared/data`` (found by :func:`data_dir`: beside the working directory, a
+  checkout's root, else beside this source tree) when present, read only; fetched sets go to the user cache
+  ``pooch.os_cache("lfkernels")`` (``~/.cache/lfkernels`` on Linux), same layout. A set is looked up in the
+  local source first, then in the cache.
 
 A set counts as present when its folder exists and, for a set with a manifest, every listed file exists;
 :func:`verify` also compares the bytes (sha256).
@@ -21,10 +22,35 @@ from importlib import resources
 from pathlib import Path
 from typing import Dict, List, Optional
 
-from ..eval import DATA_ENV, data_dir
 from .registry import Dataset, dataset
 
-__all__ = ["cache_dir", "local_dir", "roots", "find", "path", "manifest", "verify", "sha256_of", "fetch_hint"]
+__all__ = ["DATA_ENV", "data_dir", "cache_dir", "local_dir", "roots", "find", "path", "manifest", "verify", "sha256_of",
+           "fetch_hint"]
+
+
+#: The environment variable naming the data folder (the local source and the cache when set).
+DATA_ENV = "LFKERNELS_DATA"
+
+
+def data_dir() -> Optional[Path]:
+    """The data folder of the shared layout (with ``lf/``, ``rgbd/``, ``tof/``), or None when absent.
+
+    ``$LFKERNELS_DATA`` when set: then it is the only place looked at, so pointing it at an empty folder
+    hides the data (what a user's fresh machine sees; the tests read the same variable). Unset, the
+    folder is ``../shared/data`` from the working directory (a checkout's root, where the CLI and the
+    tests run), else beside the source tree of this package (a checkout used with ``PYTHONPATH``). An
+    installed package has no fixed place beside it, hence the first two.
+    """
+    env = os.environ.get(DATA_ENV)
+    if env:
+        candidates = [Path(env)]
+    else:
+        candidates = [Path.cwd().parent / "shared" / "data",
+                      Path(__file__).resolve().parents[2].parent / "shared" / "data"]
+    for c in candidates:
+        if any((c / sub).is_dir() for sub in ("lf", "rgbd", "tof")):
+            return c
+    return None
 
 
 def cache_dir() -> Path:

@@ -20,33 +20,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List
 
-__all__ = ["Report", "EXPERIMENTS", "experiment", "run", "run_all", "data_dir", "DATA_ENV"]
+from ..data import store as _store
+from ..data.store import DATA_ENV
 
-#: The environment variable naming the shared data folder (read by :func:`data_dir` and the tests).
-DATA_ENV = "LFKERNELS_DATA"
+__all__ = ["Report", "EXPERIMENTS", "experiment", "run", "run_all", "data_dir", "dataset_dir", "missing_data_note",
+           "DATA_ENV"]
 
 
 def data_dir():
-    """The shared data folder (with ``lf/``, ``rgbd/``, ``tof/``), or None when absent.
+    """The shared data folder (with ``lf/``, ``rgbd/``, ``tof/``), or None when absent: ``$LFKERNELS_DATA`` when
+    set (the only place then; an empty folder hides the data), else ``../shared/data``
+    (:func:`lfkernels.data.store.data_dir`, where the rule lives with the rest of the data-set lookup)."""
+    return _store.data_dir()
 
-    ``$LFKERNELS_DATA`` when set: then it is the only place looked at, so pointing it at an empty folder
-    hides the data (what a user's fresh machine sees; the tests read the same variable). Unset, the
-    folder is ``../shared/data`` from the working directory (a checkout's root, where the CLI and the
-    tests run), else beside the source tree of this package (a checkout used with ``PYTHONPATH``). An
-    installed package has no fixed place beside it, hence the first two.
-    """
-    import os
 
-    env = os.environ.get(DATA_ENV)
-    if env:
-        candidates = [Path(env)]
-    else:
-        candidates = [Path.cwd().parent / "shared" / "data",
-                      Path(__file__).resolve().parents[2].parent / "shared" / "data"]
-    for c in candidates:
-        if any((c / sub).is_dir() for sub in ("lf", "rgbd", "tof")):
-            return c
-    return None
+def dataset_dir(name: str):
+    """The folder of the registered data set ``name`` (:mod:`lfkernels.data`: the local source, then the cache),
+    or None when it is absent; :func:`missing_data_note` says how to get it."""
+    return _store.find(name)
+
+
+def missing_data_note(name: str) -> str:
+    """A report's line for an experiment skipped because data set ``name`` is absent, with the fetch command."""
+    return f"Skipped: data set `{name}` is not available; {_store.fetch_hint(name)}."
 
 
 @dataclass
