@@ -5,7 +5,9 @@ from a real file or copied from the publisher's own code. Two kinds of hash:
 
 * ``manifest``: the sha256 of every file of the set as laid out in the data folder, a ``sha256sum`` listing in
   ``manifests/NAME.sha256`` (package data). Computed on 2026-12-19 from the copies in ``../shared/data``, which
-  are the files of the official downloads (unchanged names and bytes; the shared copy may hold a subset).
+  its README says came from the sources named here. That those bytes equal the official archive's files could
+  not be checked (the archives cannot be downloaded from here); if they do not, ``fetch`` of the archive
+  stops with a manifest mismatch naming the files.
 * ``archive_hash``: the hash of the official archive in pooch's ``"ALG:HEX"`` form, when its publisher states
   one (Open3D's data classes state an MD5 for each of their zips), else None: these machines cannot reach
   the sites, so no archive was downloaded and none was hashed here. A set with neither is fetched unverified
@@ -20,8 +22,8 @@ from typing import Dict, Optional, Tuple
 __all__ = ["Dataset", "DATASETS", "TUM_SEQUENCES", "dataset"]
 
 #: Where a hash listed in a manifest came from (the same text for every shared set).
-_FROM_SHARED = ("sha256 of each file computed on 2026-12-19 from the copy in ../shared/data (the official "
-                "download's files, unchanged)")
+_FROM_SHARED = ("sha256 of each file computed on 2026-12-19 from the copy in ../shared/data (not checked against "
+                "the official download, which cannot be reached from the development machines)")
 
 
 @dataclass(frozen=True)
