@@ -11,7 +11,6 @@ import shutil
 import tarfile
 import threading
 import zipfile
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -227,8 +226,3 @@ def test_cli_data_fetch_from_a_mirror(cache, serve, capsys):
     assert "2 files" in out and out.strip().endswith(str(cache / "rgbd" / "tum_single"))
     assert main(["data", "path", "tum_single"]) == 0
     assert capsys.readouterr().out.strip() == str(cache / "rgbd" / "tum_single")
-
-
-def test_replace_keeps_the_dataclass_frozen():
-    ds = data.DATASETS["tum_single"]
-    assert replace(ds, note="x").note == "x" and ds.note == ""

@@ -16,8 +16,11 @@ def cmd_data(args) -> int:
         out.write(f"local source: {data.local_dir() or '(none)'}\ncache: {data.cache_dir()}\n")
         for ds in data.DATASETS.values():
             where = data.find(ds.name)
-            state = f"at {where}" if where else ("fetch" if ds.url else "no direct download")
-            out.write(f"  {ds.name:30s} {ds.kind:10s} {ds.licence:16.16s} {state}\n")
+            state = f"at {where}" if where else ("absent: fetch NAME" if ds.url else "absent: no direct download")
+            licence = ds.licence.split(" (")[0]
+            out.write(f"  {ds.name:30s} {ds.kind:10s} {licence:16s} {state}\n")
+            if args.verbose:
+                out.write(f"      licence: {ds.licence}\n")
             if args.verbose:
                 out.write(f"      {ds.title}\n      url: {ds.url or '-'}  hash: {ds.archive_hash or '-'}"
                           f"  manifest: {'yes' if ds.manifest else 'no'}\n      hashes: {ds.hash_source}\n")

@@ -137,14 +137,14 @@ _SETS = [
     Dataset(
         name="lytro_2067", folder="lf/lytro_2067", kind="lightfield",
         title="A real Lytro capture decoded to 9x9 sub-aperture views of 383x552 RGB (2067_RR_CC.png)",
-        homepage="", licence="not recorded with the shared copy (../shared/data/README.md names none)",
+        homepage="", licence="unknown (../shared/data/README.md names none)",
         citation="", loader="lfkernels.io.load_lightfield", manifest=True, hash_source=_FROM_SHARED,
         note="the shared copy's origin is not recorded: no official URL is known, so fetch can only verify a "
              "copy placed in the cache"),
     Dataset(
         name="stanford_lytro", folder="lf/stanford_lytro", kind="lightfield",
         title="Stanford Lytro Light Field Archive (Lytro Illum captures as ESLF PNGs, 14x14 lenslets)",
-        homepage="http://lightfields.stanford.edu/LF2016.html", licence="see the archive's page (per collection)",
+        homepage="http://lightfields.stanford.edu/LF2016.html", licence="per collection (see the archive's page)",
         citation="Raj, Lowney, Shah, Wetzstein: Stanford Lytro Light Field Archive",
         loader="lfkernels.io.read_eslf",
         note="pick scenes on the page and save their *_eslf.png files into the cache folder; no hash is known"),
