@@ -11,6 +11,7 @@ import shutil
 import tarfile
 import threading
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -226,3 +227,45 @@ def test_cli_data_fetch_from_a_mirror(cache, serve, capsys):
     assert "2 files" in out and out.strip().endswith(str(cache / "rgbd" / "tum_single"))
     assert main(["data", "path", "tum_single"]) == 0
     assert capsys.readouterr().out.strip() == str(cache / "rgbd" / "tum_single")
+
+
+def test_fetch_with_url_checks_the_real_manifest(cache, serve, tmp_path):
+    """An archive in the Open3D sample's layout (files at the top), made from the shared copy and fetched with
+    ``url=``: no publisher hash applies to a copy elsewhere, but every file must match the registry's sha256."""
+    src = requires_dataset("tum_single")
+    www = tmp_path / "www"
+    www.mkdir()
+    with zipfile.ZipFile(www / "SampleTUMRGBDImage.zip", "w") as z:
+        for f in ("TUM_color.png", "TUM_depth.png"):
+            z.write(src / f, f)
+    lines = []
+    got = data.fetch("tum_single", url=serve(www) + "/SampleTUMRGBDImage.zip", log=lines.append)
+    assert got == cache / "rgbd" / "tum_single" and data.path("tum_single") == got
+    assert any("2 files match the registry's sha256" in ln for ln in lines)
+
+
+def test_fetched_tum_sequence_is_read_by_its_loader(cache, serve, tmp_path, monkeypatch):
+    """Registry -> fetch -> loader: a (tiny, synthetic) archive of the TUM layout under the official top folder."""
+    import cv2
+    import numpy as np
+
+    from lfkernels.tof.io import load_tum_rgbd
+
+    stem = "rgbd_dataset_freiburg3_walking_xyz"
+    seq = tmp_path / "src" / stem
+    (seq / "rgb").mkdir(parents=True)
+    (seq / "depth").mkdir()
+    for k in range(3):
+        cv2.imwrite(str(seq / "rgb" / f"{k}.png"), np.full((4, 5, 3), 40 * k, np.uint8))
+        cv2.imwrite(str(seq / "depth" / f"{k}.png"), np.full((4, 5), 5000 + k, np.uint16))
+    (seq / "rgb.txt").write_text("".join(f"{k / 30:.6f} rgb/{k}.png\n" for k in range(3)))
+    (seq / "depth.txt").write_text("".join(f"{k / 30 + 0.005:.6f} depth/{k}.png\n" for k in range(3)))
+    www = tmp_path / "www"
+    www.mkdir()
+    with tarfile.open(www / f"{stem}.tgz", "w:gz") as t:
+        t.add(seq, arcname=stem)
+    monkeypatch.setitem(registry.DATASETS, "tum_fr3_walking_xyz",
+                        replace(data.DATASETS["tum_fr3_walking_xyz"], url=serve(www) + f"/{stem}.tgz"))
+    folder = data.fetch("tum_fr3_walking_xyz")
+    frames = load_tum_rgbd(folder)
+    assert len(frames) == 3 and frames.frame(2)[1][0, 0] == 5002 / 5000
