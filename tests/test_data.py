@@ -269,3 +269,17 @@ def test_fetched_tum_sequence_is_read_by_its_loader(cache, serve, tmp_path, monk
     folder = data.fetch("tum_fr3_walking_xyz")
     frames = load_tum_rgbd(folder)
     assert len(frames) == 3 and frames.frame(2)[1][0, 0] == 5002 / 5000
+
+
+def test_fetch_does_not_overwrite_an_incomplete_folder_without_force(cache, serve, tmp_path, fake_set):
+    www = tmp_path / "www"
+    www.mkdir()
+    _tgz(www / "fake.tgz", {"a.txt": b"a"})
+    fake_set(url=serve(www) + "/fake.tgz")
+    mine = cache / "rgbd" / "fake" / "mine.txt"
+    mine.parent.mkdir(parents=True)
+    mine.write_text("a user's file")
+    with pytest.raises(ValueError, match="force: .* exists but does not hold all"):
+        data.fetch("fake", url=serve(www) + "/fake.tgz")
+    assert mine.read_text() == "a user's file"
+    assert (data.fetch("fake", url=serve(www) + "/fake.tgz", force=True) / "a.txt").read_text() == "a"

@@ -46,7 +46,8 @@ def fetch(name: str, *, url: Optional[str] = None, mirror: Optional[str] = None,
         Base URL of a data folder of the shared layout; the set's files are fetched one by one from
         ``MIRROR/FOLDER/FILE`` and checked against the manifest.
     force : bool
-        Fetch even when a complete copy is already in the local source or the cache.
+        Fetch even when a complete copy is already in the local source or the cache, replacing the cache
+        folder (without it an incomplete cache folder is refused, not overwritten).
     log : callable
         Receives one line per step (what was downloaded, what was verified, what could not be).
 
@@ -73,6 +74,9 @@ def fetch(name: str, *, url: Optional[str] = None, mirror: Optional[str] = None,
     source = url or ds.url
     if source is None:
         return _placed_by_hand(ds, dest, log)
+    if dest.exists() and not force:
+        raise ValueError(f"force: {dest} exists but does not hold all of {name!r}; pass force=True (--force) to "
+                         "replace it with the archive's contents")
     return _from_archive(ds, source, url is None, dest, log)
 
 
@@ -115,8 +119,9 @@ def _from_archive(ds: Dataset, source: str, official: bool, dest: Path, log) -> 
         (f", matching the publisher's {known.split(':')[0]}" if known else
          ", no published hash to check it against" if official else ""))
     with tempfile.TemporaryDirectory(dir=downloads) as tmp:
-        _unpack(archive, Path(tmp))
-        top = Path(tmp) / ds.strip if ds.strip else Path(tmp)
+        unpacked = Path(tmp) / "unpacked"
+        _unpack(archive, unpacked)
+        top = unpacked / ds.strip if ds.strip else unpacked
         if not top.is_dir():
             raise ValueError(f"{archive}: expected the folder {ds.strip!r} inside the archive")
         if dest.exists():
