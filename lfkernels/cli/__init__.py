@@ -14,8 +14,9 @@ creates it once the scene is valid); ``tof-odometry --out FILE`` refuses an exis
 
 Layout: :mod:`~lfkernels.cli._lightfield` (``demo``, ``detect``), :mod:`~lfkernels.cli._tof` (``tof-odometry``,
 ``tof-demo``), :mod:`~lfkernels.cli._harness` (``eval``; ``bench`` and ``golden``, which parse their own
-arguments), :mod:`~lfkernels.cli._data` (``data``), :mod:`~lfkernels.cli._common` (what the commands share) and :mod:`~lfkernels.cli._args` (the argument
-and output-path checks, shared with :mod:`lfkernels.bench` and :mod:`lfkernels.golden`).
+arguments), :mod:`~lfkernels.cli._data` (``data``), :mod:`~lfkernels.cli._common` (what the commands share) and
+:mod:`~lfkernels.cli._args` (the argument and output-path checks, shared with :mod:`lfkernels.bench` and
+:mod:`lfkernels.golden`).
 """
 
 from __future__ import annotations
