@@ -1,5 +1,5 @@
 """The ``lfkernels`` command line: ``demo``, ``detect``, ``bench``, ``eval``, ``golden``, ``tof-odometry``,
-``tof-demo``.
+``tof-demo``, ``data``.
 
 Run ``lfkernels COMMAND --help`` for each command's options.
 
@@ -14,8 +14,9 @@ creates it once the scene is valid); ``tof-odometry --out FILE`` refuses an exis
 
 Layout: :mod:`~lfkernels.cli._lightfield` (``demo``, ``detect``), :mod:`~lfkernels.cli._tof` (``tof-odometry``,
 ``tof-demo``), :mod:`~lfkernels.cli._harness` (``eval``; ``bench`` and ``golden``, which parse their own
-arguments), :mod:`~lfkernels.cli._common` (what the commands share) and :mod:`~lfkernels.cli._args` (the argument
-and output-path checks, shared with :mod:`lfkernels.bench` and :mod:`lfkernels.golden`).
+arguments), :mod:`~lfkernels.cli._data` (``data``), :mod:`~lfkernels.cli._common` (what the commands share) and
+:mod:`~lfkernels.cli._args` (the argument and output-path checks, shared with :mod:`lfkernels.bench` and
+:mod:`lfkernels.golden`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import sys
 from typing import List, Optional
 
 from .. import __version__
-from . import _harness, _lightfield, _tof
+from . import _data, _harness, _lightfield, _tof
 from ._args import ArgumentParser, check_out_file, report_error
 
 __all__ = ["main", "build_parser", "check_out_file"]
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     _lightfield.add_parsers(sub)
     _tof.add_parsers(sub)
     _harness.add_parsers(sub)
+    _data.add_parsers(sub)
     return p
 
 
