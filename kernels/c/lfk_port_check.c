@@ -246,6 +246,24 @@ static void parse_index(const char *path, int shape[5], int margin[4], int *bord
         } else if (strcmp(word, "twist_rtol") == 0) {
             if (sscanf(line + pos, "%lf", rtol) != 1)
                 die("bad twist_rtol line in ", path);
+        } else if (strcmp(word, "param") == 0) {
+            /* the folder's widths must be the ones this build's lfk_params.h was generated for */
+            static const char *const names[7] = {"input_bits", "acc_bits", "tap_bits", "grad_frac", "coef_bits",
+                                                 "row_bits", "weight_bits"};
+            static const int built[7] = {LFK_INPUT_BITS, LFK_ACC_BITS, LFK_TAP_BITS, LFK_GRAD_FRAC, LFK_COEF_BITS,
+                                         LFK_ROW_BITS, LFK_WEIGHT_BITS};
+            int v, i;
+            if (sscanf(line + pos, "%95s %d", key, &v) != 2)
+                die("bad param line in ", path);
+            for (i = 0; i < 7 && strcmp(names[i], key) != 0; i++)
+                ;
+            if (i == 7)
+                die("unknown param in the index: ", key);
+            if (built[i] != v) {
+                fprintf(stderr, "lfk_port_check: %s = %d in the folder, %d in lfk_params.h: regenerate the header "
+                        "(lfkernels golden --port-check does)\n", key, v, built[i]);
+                exit(2);
+            }
         } else if (strcmp(word, "entry") == 0) {
             entry *e;
             int d, p2 = 0, p3 = 0;
@@ -526,9 +544,12 @@ int main(int argc, char **argv)
     {
         int64_t *S = load_int("fixed_normal.acc", LFK_NACC);
         double *want = load_f64("fixed_solve.twist", 6);
-        if (lfk_solve(S, scale, twist) != 0)
-            die("fixed_solve: the normal matrix is not positive definite", "");
-        cmp_twist("fixed_solve.twist", twist, want, rtol);
+        if (lfk_solve(S, scale, twist) != 0) {
+            n_diff++;
+            printf("%-34s DIFF: the normal matrix is not positive definite\n", "fixed_solve.twist");
+        } else {
+            cmp_twist("fixed_solve.twist", twist, want, rtol);
+        }
         free(S); free(want);
     }
 
@@ -554,9 +575,12 @@ int main(int argc, char **argv)
         cmp_double_exact("fixed_irls.scale", scale, sc, LFK_NACC);
         S = load_int("fixed_irls.acc", LFK_NACC);
         tw = load_f64("fixed_irls.twist", 6);
-        if (lfk_solve(S, scale, twist) != 0)
-            die("fixed_irls: the weighted normal matrix is not positive definite", "");
-        cmp_twist("fixed_irls.twist", twist, tw, rtol);
+        if (lfk_solve(S, scale, twist) != 0) {
+            n_diff++;
+            printf("%-34s DIFF: the weighted normal matrix is not positive definite\n", "fixed_irls.twist");
+        } else {
+            cmp_twist("fixed_irls.twist", twist, tw, rtol);
+        }
         free(sc); free(S); free(tw); free(w_q); free(w_exp); free(wq32);
     }
     free(chain_w);

@@ -35,6 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--out", metavar="DIR", help="write the golden vectors and manifest.json into DIR")
     mode.add_argument("--check", metavar="DIR", help="re-run --backend on DIR's inputs and compare every stage")
+    mode.add_argument("--port-check", metavar="DIR", help="build the C reference kernels/c/ with the system C compiler "
+                      "and compare its words with DIR (written with --fixed) stage by stage, bit for bit")
     p.add_argument("--backend", metavar="B", help="with --check: numpy, opencl[:device], warp-cpu, warp-cuda[:N], "
                    "fixed (default for a directory written with --fixed)")
     p.add_argument("--fixed", nargs="?", const="", metavar="SPEC",
@@ -96,6 +98,12 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 0
         if args.fixed is not None or args.input_range is not None:
             p.error("--fixed and --input-range go with --out (--check reads the configuration from the manifest)")
+        if args.port_check is not None:
+            from ._port import port_check
+
+            if args.backend is not None:
+                p.error("--backend goes with --check (--port-check runs the C reference)")
+            return port_check(args.port_check).returncode
         if args.backend is None:
             if not _has_fixed(args.check):
                 p.error("--check needs --backend B")

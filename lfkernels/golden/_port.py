@@ -18,7 +18,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import Optional, Sequence
 
 from ._results import GoldenError
 
@@ -42,8 +42,9 @@ def _c_dir() -> Path:
     return Path(str(resources.files("lfkernels.kernels") / "c"))
 
 
-def header_text(params: dict, filters: str = "farid5") -> str:
-    """``lfk_params.h`` for the fixed model's ``params`` (the seven widths): widths, taps, maxima."""
+def header_text(params: dict, filters: str = "farid5", maxima: Optional[dict] = None) -> str:
+    """``lfk_params.h`` for the fixed model's ``params`` (the seven widths): widths, taps, maxima
+    (:data:`MAXIMA`, entries of ``maxima`` replacing them)."""
     from ..fixed.backend import DEFAULTS
     from ..fixed.gradients import SOURCES as FRAC
     from ..fixed.gradients import quantise_taps
@@ -73,7 +74,12 @@ def header_text(params: dict, filters: str = "farid5") -> str:
         lines.append(f"#define LFK_TAPS_P_{a.upper()} {{{', '.join(str(int(x)) for x in P)}}}")
         lines.append(f"#define LFK_TAPS_D_{a.upper()} {{{', '.join(str(int(x)) for x in D)}}}")
     lines.append("")
-    for k, v in MAXIMA.items():
+    limits = dict(MAXIMA)
+    for k, v in (maxima or {}).items():
+        if k not in MAXIMA or isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"maxima: expected positive integers for {', '.join(MAXIMA)}, got {k}={v!r}")
+        limits[k] = v
+    for k, v in limits.items():
         lines.append(f"#define {k} {v}")
     lines += ["", "#endif", ""]
     return "\n".join(lines)
@@ -100,6 +106,8 @@ def index_text(directory, manifest: dict) -> str:
     rng = cfg["input_range"]
     out.append("input_range pair" if rng == "pair" else f"input_range {float(rng[0])!r} {float(rng[1])!r}")
     out.append(f"twist_rtol {FIXED_TWIST_RTOL!r}")
+    for k, v in cfg["params"].items():
+        out.append(f"param {k} {int(v)}")
     fmts = []
     for e in manifest["entries"]:
         key = f"{e['stage']}.{e['name']}"
@@ -128,7 +136,8 @@ def find_compiler() -> Optional[str]:
     return None
 
 
-def build(build_dir, params: dict, extra_flags: Sequence[str] = (), compiler: Optional[str] = None) -> Path:
+def build(build_dir, params: dict, extra_flags: Sequence[str] = (), compiler: Optional[str] = None,
+          maxima: Optional[dict] = None) -> Path:
     """Write ``lfk_params.h`` for ``params`` into ``build_dir`` and compile the driver there; its path.
 
     Raises RuntimeError with the compiler's output when it fails (warnings are errors)."""
@@ -137,12 +146,14 @@ def build(build_dir, params: dict, extra_flags: Sequence[str] = (), compiler: Op
         raise RuntimeError("port-check: no C compiler found (set CC, or install cc/gcc/clang)")
     build_dir = Path(build_dir)
     build_dir.mkdir(parents=True, exist_ok=True)
-    (build_dir / "lfk_params.h").write_text(header_text(params))
+    # the sources are copied next to the generated header: a quoted #include looks beside the including
+    # file first, where the checked-in header of the defaults would otherwise win
     src = _c_dir()
+    for name in (*SOURCES, "lfk_fixed.h"):
+        shutil.copyfile(src / name, build_dir / name)
+    (build_dir / "lfk_params.h").write_text(header_text(params, maxima=maxima))
     exe = build_dir / "lfk_port_check"
-    # the generated header first on the include path: it replaces the checked-in one of the defaults
-    cmd = [cc, *CFLAGS, *extra_flags, "-I", str(build_dir), "-I", str(src), *(str(src / s) for s in SOURCES),
-           "-o", str(exe), "-lm"]
+    cmd = [cc, *CFLAGS, *extra_flags, *(str(build_dir / s) for s in SOURCES), "-o", str(exe), "-lm"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"port-check: {' '.join(cmd)} failed:\n{res.stdout}{res.stderr}")
@@ -150,7 +161,7 @@ def build(build_dir, params: dict, extra_flags: Sequence[str] = (), compiler: Op
 
 
 def port_check(directory, build_dir=None, extra_flags: Sequence[str] = (), compiler: Optional[str] = None,
-               quiet: bool = False) -> subprocess.CompletedProcess:
+               quiet: bool = False, maxima: Optional[dict] = None) -> subprocess.CompletedProcess:
     """Build the C reference for ``directory``'s fixed configuration and run it on the folder.
 
     The manifest is validated as ``golden --check`` does (:class:`GoldenError` otherwise, or when the
@@ -164,7 +175,10 @@ def port_check(directory, build_dir=None, extra_flags: Sequence[str] = (), compi
         else None
     if manifest is None:
         raise GoldenError(f"{directory}: no manifest.json (not a golden directory; write one with golden --out)")
-    _load(directory)   # the schema, entries, sizes and rules, as golden --check
+    _, _, bad = _load(directory)   # the schema, entries, sizes and rules, as golden --check
+    if bad:
+        raise GoldenError(f"{directory}: golden files were altered or are missing ({', '.join(r.name for r in bad)}); "
+                          "regenerate with golden --out")
     if "fixed" not in manifest:
         raise GoldenError(f"{directory}: no fixed-model words (write the folder with golden --out DIR --fixed)")
     tmp = None
@@ -172,7 +186,7 @@ def port_check(directory, build_dir=None, extra_flags: Sequence[str] = (), compi
         tmp = tempfile.TemporaryDirectory(prefix="lfk_port_")
         build_dir = tmp.name
     try:
-        exe = build(build_dir, manifest["fixed"]["params"], extra_flags, compiler)
+        exe = build(build_dir, manifest["fixed"]["params"], extra_flags, compiler, maxima)
         index = Path(build_dir) / "port_index.txt"
         index.write_text(index_text(directory, manifest))
         res = subprocess.run([str(exe), str(index)], capture_output=True, text=True)
@@ -184,12 +198,3 @@ def port_check(directory, build_dir=None, extra_flags: Sequence[str] = (), compi
     finally:
         if tmp is not None:
             tmp.cleanup()
-
-
-def main_port(directory, build_dir=None) -> int:
-    """``golden --port-check DIR``: the driver's exit code."""
-    return port_check(directory, build_dir).returncode
-
-
-def _lines(text: str) -> List[str]:
-    return [ln for ln in text.splitlines() if ln.strip()]

@@ -1,0 +1,153 @@
+"""The C reference of the fixed datapath (``kernels/c/``) against ``golden --fixed`` folders, bit for bit.
+
+Three scenes, sizes and width sets (the golden command's default scene and widths; 3 colours at
+12-bit input with narrower rows and coefficients; a small one at 8-bit input with 6-bit taps). Each
+folder is written once; the C reference is built with ``cc -std=c99 -O2 -Wall -Wextra -Werror`` by
+``lfkernels golden --port-check`` and must match every stage. The compile-and-run tests skip with a
+reason when there is no C compiler; the sanitizer run skips where the compiler cannot link ASan/UBSan.
+"""
+
+import hashlib
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from lfkernels.fixed import DEFAULTS
+from lfkernels.golden import GoldenError, main, write_golden
+from lfkernels.golden._port import C_DIR, find_compiler, header_text, index_text, port_check
+
+CC = find_compiler()
+requires_cc = pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc or clang; or $CC) on this machine")
+
+#: (scene, (T, S, V, U), channels, seed, fixed SPEC); the first is what `golden --out DIR --fixed` writes
+CASES = {
+    "golden-default": ("moving-object", (9, 9, 32, 32), 1, 0, ""),
+    "plane-rgb-12bit": ("plane", (5, 9, 20, 28), 3, 1, "12,40,row_bits=16,coef_bits=12"),
+    "two-planes-8bit": ("two-planes", (5, 5, 16, 16), 1, 2, "8,32,tap_bits=6,grad_frac=2,weight_bits=12"),
+}
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    out = {}
+    for name, (scene, shape, channels, seed, spec) in CASES.items():
+        d = tmp_path_factory.mktemp(name)
+        out[name] = (d, write_golden(d, scene=scene, shape=shape, channels=channels, seed=seed, fixed=spec))
+    return out
+
+
+def _fixed_keys(manifest):
+    return [f"{e['stage']}.{e['name']}" for e in manifest["entries"] if e.get("model") == "fixed"]
+
+
+def test_checked_in_header_is_the_generated_one():
+    assert (C_DIR / "lfk_params.h").read_text() == header_text(DEFAULTS)
+    text = header_text({**DEFAULTS, "input_bits": 12, "tap_bits": 8})
+    assert "#define LFK_INPUT_BITS 12" in text and "#define LFK_TAPS_P_T {8, 64, 112, 64, 8}" in text
+
+
+def test_header_refuses_bad_maxima():
+    with pytest.raises(ValueError, match="maxima"):
+        header_text(DEFAULTS, maxima={"LFK_MAX_FIELD": 0})
+    with pytest.raises(ValueError, match="maxima"):
+        header_text(DEFAULTS, maxima={"LFK_MAX_NOPE": 4})
+
+
+def test_index_lists_every_fixed_entry_with_its_formats(folders):
+    d, manifest = folders["two-planes-8bit"]
+    text = index_text(d, manifest)
+    listed = re.findall(r"^entry (\S+) ", text, flags=re.M)
+    assert set(_fixed_keys(manifest)) | {"input.L0", "input.L1"} == set(listed)
+    assert "param input_bits 8" in text and "param tap_bits 6" in text
+    assert re.search(r"^fmt fixed_normal\.acc 28 ", text, flags=re.M)
+    assert len(re.findall(r"^slabfmt fixed_gradients\.L_", text, flags=re.M)) == 5
+
+
+@requires_cc
+@pytest.mark.parametrize("case", list(CASES))
+def test_c_reference_matches_every_stage(folders, case, tmp_path):
+    d, manifest = folders[case]
+    res = port_check(d, tmp_path / "build", quiet=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    out = res.stdout
+    assert "DIFF" not in out and out.rstrip().endswith("PASS: 0 entries differ")
+    ok = set(re.findall(r"^(\S+)\s+\d+ (?:words|float64)\s+ok", out, flags=re.M))
+    # every stored fixed entry (integer words and the host's floats) was compared, except the
+    # configuration inputs: the geometry words the host quantises (their bounds are checked)
+    missing = set(_fixed_keys(manifest)) - ok
+    assert missing == {"fixed_geometry.chain", "fixed_geometry.rays", "fixed_irls.w_q", "fixed_irls.w_exp"}, missing
+    assert re.search(r"fixed_solve\.twist .*ok \(rel_norm", out)
+
+
+def _flip(directory, key, index):
+    """Add 1 to word ``index`` of ``key`` (its .bin, .npy and sha256 updated: a consistent but wrong folder)."""
+    manifest = json.loads((directory / "manifest.json").read_text())
+    e = next(e for e in manifest["entries"] if f"{e['stage']}.{e['name']}" == key)
+    f = directory / e["files"]["bin"]
+    a = np.frombuffer(f.read_bytes(), dtype=np.dtype(e["dtype"])).copy()
+    a[index] += 1
+    f.write_bytes(a.tobytes())
+    np.save(directory / e["files"]["npy"], a.reshape(e["shape"]))
+    e["sha256"] = hashlib.sha256(a.tobytes()).hexdigest()
+    (directory / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+
+
+@requires_cc
+def test_a_wrong_word_is_reported_at_its_index(folders, tmp_path):
+    src, _ = folders["two-planes-8bit"]
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    _flip(bad, "fixed_rows.a", 37)
+    res = port_check(bad, tmp_path / "build", quiet=True)
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert re.search(r"^fixed_rows\.a .*DIFF at index 37 ", res.stdout, flags=re.M), res.stdout
+    # the sums run from the stored rows: the wrong word shows there too, the gradients stay clean
+    assert re.search(r"^fixed_normal\.acc .*DIFF", res.stdout, flags=re.M)
+    assert not re.search(r"^fixed_gradients\.\S+ .*DIFF", res.stdout, flags=re.M)
+    assert res.stdout.rstrip().endswith("entries differ") and "FAIL" in res.stdout
+
+
+def test_an_altered_file_is_refused_before_building(folders, tmp_path):
+    src, _ = folders["two-planes-8bit"]
+    bad = tmp_path / "altered"
+    shutil.copytree(src, bad)
+    f = bad / "fixed_rows.b.bin"
+    raw = bytearray(f.read_bytes())
+    raw[0] ^= 1
+    f.write_bytes(bytes(raw))
+    with pytest.raises(GoldenError, match="altered or are missing"):
+        port_check(bad, tmp_path / "build", quiet=True)
+
+
+@requires_cc
+def test_a_scene_over_the_static_maxima_is_refused_by_name(folders, tmp_path):
+    d, _ = folders["two-planes-8bit"]
+    res = port_check(d, tmp_path / "build", quiet=True, maxima={"LFK_MAX_FIELD": 1000})
+    assert res.returncode == 2
+    assert "LFK_MAX_FIELD" in res.stderr and "6400" in res.stderr
+
+
+@requires_cc
+def test_sanitizers_find_nothing(folders, tmp_path):
+    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
+    probe = tmp_path / "probe.c"
+    probe.write_text("int main(void) { return 0; }\n")
+    if subprocess.run([CC, *flags, str(probe), "-o", str(tmp_path / "probe")], capture_output=True).returncode != 0:
+        pytest.skip(f"{CC} cannot build with {' '.join(flags)}")
+    d, _ = folders["plane-rgb-12bit"]
+    res = port_check(d, tmp_path / "build", extra_flags=flags, quiet=True)
+    assert res.returncode == 0, res.stdout + res.stderr[-3000:]
+    assert "runtime error" not in res.stderr and "AddressSanitizer" not in res.stderr
+
+
+@requires_cc
+def test_cli_port_check(folders, capsys, tmp_path):
+    d, _ = folders["two-planes-8bit"]
+    assert main(["--port-check", str(d)]) == 0
+    assert capsys.readouterr().out.rstrip().endswith("PASS: 0 entries differ")
+    assert main(["--port-check", str(tmp_path)]) == 2
+    assert "no manifest.json" in capsys.readouterr().err
