@@ -35,11 +35,11 @@ CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-c
 
 
 def _c_dir() -> Path:
-    if C_DIR.is_dir():
-        return C_DIR
-    from importlib import resources
-
-    return Path(str(resources.files("lfkernels.kernels") / "c"))
+    installed = Path(__file__).resolve().parents[1] / "kernels" / "c"   # site-packages/lfkernels/kernels/c
+    for d in (C_DIR, installed):
+        if (d / "lfk_fixed.c").is_file():
+            return d
+    raise RuntimeError(f"port-check: the C reference sources are missing (looked in {C_DIR} and {installed})")
 
 
 def header_text(params: dict, filters: str = "farid5", maxima: Optional[dict] = None) -> str:
