@@ -151,3 +151,27 @@ def test_cli_port_check(folders, capsys, tmp_path):
     assert capsys.readouterr().out.rstrip().endswith("PASS: 0 entries differ")
     assert main(["--port-check", str(tmp_path)]) == 2
     assert "no manifest.json" in capsys.readouterr().err
+
+
+def _readme_row(text, kernel):
+    row = next(ln for ln in text.splitlines() if ln.startswith(f"| `{kernel}` |"))
+    return [c.strip() for c in row.strip("|").split("|")]
+
+
+@requires_cc
+def test_cost_figures_match_the_kernel_table(folders, tmp_path):
+    d, _ = folders["golden-default"]
+    out = port_check(d, tmp_path / "build", quiet=True).stdout
+    cost = [ln for ln in out.splitlines() if ln.startswith(("cost per", "bits per"))]
+    assert len(cost) == 3, out
+    readme = (C_DIR.parent / "README.md").read_text()
+    for ln in cost:   # the note quotes the driver's lines for this scene
+        assert f"    {ln}\n" in readme, ln
+    macs = int(re.search(r"passes (\d+) MAC, (\d+) rshift", cost[0]).group(1))
+    # kernel table columns: kernel, formula, mul, add, loads, stores, bytes
+    assert _readme_row(readme, "grad_lines")[2].startswith(f"{macs} FMA")
+    m = re.search(r"accumulators (\d+) mul, (\d+) add, (\d+) rshift \(weighted \+(\d+) mul", cost[1])
+    acc, weighted = int(m.group(1)), int(m.group(4))
+    assert acc == 28 and weighted == 7
+    assert f"+ {acc + weighted} f64" in _readme_row(readme, "normal_partials")[2]
+    assert re.search(r"line buffers \(one line, 15-bit words\) t 9, s 9, v 32, u 32 words", cost[0])

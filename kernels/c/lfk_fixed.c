@@ -535,3 +535,50 @@ void lfk_accumulate_tiles(const lfk_config *cfg, const lfk_word_t *rows, int n_v
         }
     }
 }
+
+/* ------------------------------------------------------------------ cost figures */
+
+static int bits_signed(int64_t bound)
+{
+    return bit_length(bound) + 1;
+}
+
+void lfk_costs(const lfk_config *cfg, lfk_cost *cost)
+{
+    static const int row_terms[6] = {2, 2, 3, 3, 4, 1};    /* the terms of L_z, Q~, a3, a4, a5, b */
+    static const int row_coefs[6] = {2, 2, 2, 2, 4, 0};    /* of them with a geometry coefficient */
+    int p, a, r, k;
+    memset(cost, 0, sizeof *cost);
+    cost->source_adds = 2;
+    for (p = 0; p < LFK_NPASSES; p++) {
+        const lfk_band *bd = &cfg->band[cfg->pass[p].axis][cfg->pass[p].kind];
+        cost->pass_macs += bd->width;
+        cost->pass_rshifts++;
+    }
+    for (a = 0; a < LFK_NAXES; a++)
+        cost->line_words[a] = cfg->shape[a];
+    for (k = 0; k < LFK_NWORDS; k++)
+        if (bits_signed(cfg->word_fmt[k].bound) > cost->word_bits_max)
+            cost->word_bits_max = bits_signed(cfg->word_fmt[k].bound);
+    for (r = 0; r < 4; r++) {
+        int n = 0;
+        for (k = 0; k < 4; k++)
+            n += cfg->chain[r][k] != 0;
+        cost->chain_muls += n;
+        cost->chain_adds += n - 1;
+        cost->chain_rshifts++;
+    }
+    for (r = 0; r < 6; r++) {
+        cost->row_muls += row_coefs[r];
+        cost->row_adds += row_terms[r] - 1;
+        cost->row_rshifts++;
+    }
+    cost->acc_muls = cost->acc_adds = cost->acc_rshifts = LFK_NACC;
+    cost->weight_muls = cost->weight_rshifts = LFK_NROW;
+    for (k = 0; k < 5; k++)
+        cost->ray_in_bits += bits_signed(cfg->slab_fmt[k].bound);
+    cost->ray_in_bits += 4 * LFK_COEF_BITS;
+    for (k = 0; k < LFK_NROW; k++)
+        cost->row_out_bits += bits_signed(cfg->acc_word_fmt[k].bound);
+    cost->bank_bits = LFK_NACC * LFK_ACC_BITS;
+}

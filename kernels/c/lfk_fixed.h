@@ -134,6 +134,24 @@ void lfk_accumulate(const lfk_config *cfg, const lfk_word_t *rows, const uint32_
 void lfk_accumulate_tiles(const lfk_config *cfg, const lfk_word_t *rows, int n_v, int n_u,
                           int64_t tiles[LFK_MAX_TILES * LFK_NACC], int64_t tiles_n[LFK_MAX_TILES]);
 
+/* Operation and storage counts of the loops above for one configuration (what a port budgets): per
+ * field sample for the sources and passes, per used ray for the rows and accumulators. */
+typedef struct {
+    int source_adds;              /* M2, Delta */
+    int pass_macs, pass_rshifts;  /* over the 17 passes (band taps looped per output) */
+    int line_words[LFK_NAXES];    /* the line buffer of a pass along each axis: one line */
+    int word_bits_max;            /* widest gradient-stage word (the line buffers' width) */
+    int chain_muls, chain_adds, chain_rshifts;   /* G' (L_i..L_l), zero coefficients skipped */
+    int row_muls, row_adds, row_rshifts;         /* L_z, Q~, a3, a4, a5, b */
+    int acc_muls, acc_adds, acc_rshifts;         /* the 28 accumulators, unweighted */
+    int weight_muls, weight_rshifts;             /* IRLS: w_q x of the 7 row words */
+    int ray_in_bits;              /* 5 index-gradient words (used-slab widths) + 4 geometry words */
+    int row_out_bits;             /* the 7 row words */
+    int bank_bits;                /* one bank of 28 accumulators (acc_bits each) */
+} lfk_cost;
+
+void lfk_costs(const lfk_config *cfg, lfk_cost *cost);
+
 /* Host part (float64), lfk_host.c: dequantisation scales 2^(k - fx - fy) LSB^2 2^e and the
  * equilibrated Cholesky solve of M x = r (reference.normal.solve without its condition estimate).
  * lfk_solve returns 0, or -1 for a matrix that is not positive definite. */

@@ -583,6 +583,19 @@ int main(int argc, char **argv)
         }
         free(sc); free(S); free(tw); free(w_q); free(w_exp); free(wq32);
     }
+    {
+        lfk_cost ct;
+        lfk_costs(&cfg, &ct);
+        printf("cost per field sample: sources %d add; passes %d MAC, %d rshift; line buffers (one line, %d-bit "
+               "words) t %d, s %d, v %d, u %d words\n", ct.source_adds, ct.pass_macs, ct.pass_rshifts,
+               ct.word_bits_max, ct.line_words[0], ct.line_words[1], ct.line_words[2], ct.line_words[3]);
+        printf("cost per used ray: chain rule %d mul, %d add, %d rshift; rows %d mul, %d add, %d rshift; "
+               "accumulators %d mul, %d add, %d rshift (weighted +%d mul, +%d rshift)\n", ct.chain_muls,
+               ct.chain_adds, ct.chain_rshifts, ct.row_muls, ct.row_adds, ct.row_rshifts, ct.acc_muls, ct.acc_adds,
+               ct.acc_rshifts, ct.weight_muls, ct.weight_rshifts);
+        printf("bits per used ray: %d in (5 index gradients, 4 geometry words), %d row words; one bank of 28 "
+               "accumulators %d bits\n", ct.ray_in_bits, ct.row_out_bits, ct.bank_bits);
+    }
     free(chain_w);
     free(geo_w);
     printf("%s: %d entries differ\n", n_diff ? "FAIL" : "PASS", n_diff);
