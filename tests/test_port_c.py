@@ -40,6 +40,13 @@ def folders(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def builds(tmp_path_factory):
+    """One build folder per configuration, shared by the tests (port_check reuses an identical build)."""
+    root = tmp_path_factory.mktemp("builds")
+    return lambda name: root / name
+
+
 def _fixed_keys(manifest):
     return [f"{e['stage']}.{e['name']}" for e in manifest["entries"] if e.get("model") == "fixed"]
 
@@ -69,9 +76,9 @@ def test_index_lists_every_fixed_entry_with_its_formats(folders):
 
 @requires_cc
 @pytest.mark.parametrize("case", list(CASES))
-def test_c_reference_matches_every_stage(folders, case, tmp_path):
+def test_c_reference_matches_every_stage(folders, builds, case):
     d, manifest = folders[case]
-    res = port_check(d, tmp_path / "build", quiet=True)
+    res = port_check(d, builds(case), quiet=True)
     assert res.returncode == 0, res.stdout + res.stderr
     out = res.stdout
     assert "DIFF" not in out and out.rstrip().endswith("PASS: 0 entries differ")
@@ -83,13 +90,13 @@ def test_c_reference_matches_every_stage(folders, case, tmp_path):
     assert re.search(r"fixed_solve\.twist .*ok \(rel_norm", out)
 
 
-def _flip(directory, key, index):
-    """Add 1 to word ``index`` of ``key`` (its .bin, .npy and sha256 updated: a consistent but wrong folder)."""
+def _flip(directory, key, index, by=1):
+    """Add ``by`` to word ``index`` of ``key`` (its .bin, .npy and sha256 updated: a consistent but wrong folder)."""
     manifest = json.loads((directory / "manifest.json").read_text())
     e = next(e for e in manifest["entries"] if f"{e['stage']}.{e['name']}" == key)
     f = directory / e["files"]["bin"]
     a = np.frombuffer(f.read_bytes(), dtype=np.dtype(e["dtype"])).copy()
-    a[index] += 1
+    a[index] += by
     f.write_bytes(a.tobytes())
     np.save(directory / e["files"]["npy"], a.reshape(e["shape"]))
     e["sha256"] = hashlib.sha256(a.tobytes()).hexdigest()
@@ -97,18 +104,32 @@ def _flip(directory, key, index):
 
 
 @requires_cc
-def test_a_wrong_word_is_reported_at_its_index(folders, tmp_path):
+def test_a_wrong_word_is_reported_at_its_index(folders, builds, tmp_path):
     src, _ = folders["two-planes-8bit"]
     bad = tmp_path / "bad"
     shutil.copytree(src, bad)
     _flip(bad, "fixed_rows.a", 37)
-    res = port_check(bad, tmp_path / "build", quiet=True)
+    res = port_check(bad, builds("two-planes-8bit"), quiet=True)
     assert res.returncode == 1, res.stdout + res.stderr
     assert re.search(r"^fixed_rows\.a .*DIFF at index 37 ", res.stdout, flags=re.M), res.stdout
     # the sums run from the stored rows: the wrong word shows there too, the gradients stay clean
     assert re.search(r"^fixed_normal\.acc .*DIFF", res.stdout, flags=re.M)
     assert not re.search(r"^fixed_gradients\.\S+ .*DIFF", res.stdout, flags=re.M)
     assert res.stdout.rstrip().endswith("entries differ") and "FAIL" in res.stdout
+
+
+@requires_cc
+def test_a_stored_input_outside_its_format_is_refused(folders, builds, tmp_path):
+    src, manifest = folders["plane-rgb-12bit"]   # codes stored as uint16: room for 2^B
+    bad = tmp_path / "wide"
+    shutil.copytree(src, bad)
+    top = 2 ** manifest["fixed"]["params"]["input_bits"] - 1
+    q0 = np.load(bad / "fixed_input.q0.npy").reshape(-1)
+    _flip(bad, "fixed_input.q0", 5, top + 1 - int(q0[5]))   # the code 2^B: one past the ADC's range
+    res = port_check(bad, builds("plane-rgb-12bit"), quiet=True)
+    assert res.returncode == 2
+    assert re.search(r"^fixed_input\.q0 .*DIFF at index 5 ", res.stdout, flags=re.M)
+    assert f"fixed_input.q0[5] = {top + 1} lies outside its format [0, {top}]" in res.stderr
 
 
 def test_an_altered_file_is_refused_before_building(folders, tmp_path):
@@ -131,6 +152,7 @@ def test_a_scene_over_the_static_maxima_is_refused_by_name(folders, tmp_path):
     assert "LFK_MAX_FIELD" in res.stderr and "6400" in res.stderr
 
 
+@pytest.mark.slow
 @requires_cc
 def test_sanitizers_find_nothing(folders, tmp_path):
     flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
@@ -159,9 +181,9 @@ def _readme_row(text, kernel):
 
 
 @requires_cc
-def test_cost_figures_match_the_kernel_table(folders, tmp_path):
+def test_cost_figures_match_the_kernel_table(folders, builds):
     d, _ = folders["golden-default"]
-    out = port_check(d, tmp_path / "build", quiet=True).stdout
+    out = port_check(d, builds("golden-default"), quiet=True).stdout
     cost = [ln for ln in out.splitlines() if ln.startswith(("cost per", "bits per"))]
     assert len(cost) == 3, out
     readme = (C_DIR.parent / "README.md").read_text()

@@ -399,7 +399,7 @@ int64_t lfk_quantise(const float *x, int64_t count, double lo, double hi, int32_
     int64_t i, bad = 0;
     for (i = 0; i < count; i++) {
         double v = floor(((double)x[i] - lo) * gain + 0.5);
-        if (v < 0.0 || v > top) {
+        if (!(v >= 0.0 && v <= top)) {   /* NaN included */
             q[i] = -1;
             bad++;
         } else {

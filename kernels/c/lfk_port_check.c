@@ -212,6 +212,19 @@ static void cmp_twist(const char *key, const double *got, const double *want, do
     printf("%-34s        6 float64  DIFF: rel_norm %.3g > %.2g\n", key, rel, rtol);
 }
 
+/* A stored word fed to a stage must lie within its format: the derived bounds are what keep the
+ * datapath's int64 arithmetic from overflowing. */
+static void check_input(const char *key, const int64_t *x, long count, int64_t lo, int64_t hi)
+{
+    long i;
+    for (i = 0; i < count; i++)
+        if (x[i] < lo || x[i] > hi) {
+            fprintf(stderr, "lfk_port_check: %s[%ld] = %lld lies outside its format [%lld, %lld]: not the words "
+                    "of this fixed configuration\n", key, i, (long long)x[i], (long long)lo, (long long)hi);
+            exit(2);
+        }
+}
+
 /* ------------------------------------------------------------------ index */
 
 static void parse_index(const char *path, int shape[5], int margin[4], int *border_odd, int tiles[2],
@@ -324,6 +337,17 @@ static lfk_fmt fmt_of(const char *key, int col)
 
 /* ------------------------------------------------------------------ stages */
 
+/* the word index of index gradient i (L_i, L_j, L_k, L_l, L_tau) */
+static int index_word_of(int i)
+{
+    int k;
+    static const char *const idx_names[5] = {"L_i", "L_j", "L_k", "L_l", "L_tau"};
+    for (k = 0; k < LFK_NWORDS; k++)
+        if (strcmp(lfk_word_name[k], idx_names[i]) == 0)
+            return k;
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     int shape[5] = {0}, margin[4] = {0}, tiles[2] = {1, 1}, border_odd = 1, pair = 1, a, k, i, c;
@@ -378,6 +402,8 @@ int main(int argc, char **argv)
         cmp_words("fixed_input.q1", q1, (long)field, q_buf[1], 1);
         lsb = (rng[1] - rng[0]) / (double)(((int64_t)1 << LFK_INPUT_BITS) - 1);
         /* the gradient stage runs from the stored codes */
+        check_input("fixed_input.q0", q0, (long)field, 0, ((int64_t)1 << LFK_INPUT_BITS) - 1);
+        check_input("fixed_input.q1", q1, (long)field, 0, ((int64_t)1 << LFK_INPUT_BITS) - 1);
         for (i = 0; i < field; i++) {
             q_buf[0][i] = (int32_t)q0[i];
             q_buf[1][i] = (int32_t)q1[i];
@@ -439,6 +465,8 @@ int main(int argc, char **argv)
         for (i = 0; i < 5; i++) {
             sprintf(key, "fixed_gradients.%s", idx_names[i]);
             L[i] = load_int(key, (long)field);
+            check_input(key, L[i], (long)field, -cfg.word_fmt[index_word_of(i)].bound,
+                        cfg.word_fmt[index_word_of(i)].bound);
         }
         geo_w = load_int("fixed_geometry.rays", (long)n * 4);
         for (r = 0; r < 4; r++) {   /* the configuration's coefficient bounds are the words' maxima */
@@ -494,6 +522,11 @@ int main(int argc, char **argv)
             cmp_words("fixed_rows.b", b_w, (long)n, got_b, 2);
             cmp_fmt("fixed_rows.b", 0, cfg.acc_word_fmt[6], fmt_of("fixed_rows.b", 0));
             /* the sums run from the stored rows */
+            for (k = 0; k < 6; k++)
+                for (r = 0; r < n; r++)
+                    check_input("fixed_rows.a", a_w + r * 6 + k, 1, -cfg.acc_word_fmt[k].bound,
+                                cfg.acc_word_fmt[k].bound);
+            check_input("fixed_rows.b", b_w, (long)n, -cfg.acc_word_fmt[6].bound, cfg.acc_word_fmt[6].bound);
             for (r = 0; r < n; r++) {
                 for (k = 0; k < 6; k++)
                     row_buf[r * LFK_NROW + k] = (lfk_word_t)a_w[r * 6 + k];

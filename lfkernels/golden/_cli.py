@@ -62,7 +62,8 @@ def _has_fixed(directory) -> bool:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """``golden --out DIR [--fixed [SPEC]] [...]`` → 0; ``golden --check DIR [--backend B]`` → 0 all pass,
+    """``golden --out DIR [--fixed [SPEC]] [...]`` → 0; ``golden --port-check DIR`` → the C reference's exit code
+    (0 every stage matches, 1 a word differs, 2 refused); ``golden --check DIR [--backend B]`` → 0 all pass,
     1 a stage failed (or a file was altered); 2 a usage error (unknown backend, not a golden directory,
     bad sizes, a fixed SPEC other than the stored one). ``--backend`` defaults to ``fixed`` for a
     directory written with ``--fixed``."""

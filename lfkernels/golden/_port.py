@@ -12,6 +12,7 @@ difference. ``kernels/c/lfk_params.h`` is the header of the fixed defaults (test
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -149,14 +150,20 @@ def build(build_dir, params: dict, extra_flags: Sequence[str] = (), compiler: Op
     # the sources are copied next to the generated header: a quoted #include looks beside the including
     # file first, where the checked-in header of the defaults would otherwise win
     src = _c_dir()
-    for name in (*SOURCES, "lfk_fixed.h"):
-        shutil.copyfile(src / name, build_dir / name)
-    (build_dir / "lfk_params.h").write_text(header_text(params, maxima=maxima))
+    texts = {name: (src / name).read_text() for name in (*SOURCES, "lfk_fixed.h")}
+    texts["lfk_params.h"] = header_text(params, maxima=maxima)
     exe = build_dir / "lfk_port_check"
     cmd = [cc, *CFLAGS, *extra_flags, *(str(build_dir / s) for s in SOURCES), "-o", str(exe), "-lm"]
+    # a build folder already holding this very build (same compiler line, sources and header) is reused
+    stamp = hashlib.sha256(json.dumps([cmd, texts], sort_keys=True).encode()).hexdigest()
+    if exe.is_file() and (build_dir / "build.sha256").is_file() and (build_dir / "build.sha256").read_text() == stamp:
+        return exe
+    for name, text in texts.items():
+        (build_dir / name).write_text(text)
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"port-check: {' '.join(cmd)} failed:\n{res.stdout}{res.stderr}")
+    (build_dir / "build.sha256").write_text(stamp)
     return exe
 
 
