@@ -130,8 +130,8 @@ static int combine_fmt(const cterm *t, int nt, int width, lfk_term *out, int *sh
 }
 
 /* The band of `taps` on an axis of n samples, border folded in (gradients.int_band). */
-static int build_band(lfk_band *bd, int n, const int32_t taps[LFK_NTAPS], int singleton, int border_odd,
-                      const char *axis, char *err, int errsz)
+static int build_band(lfk_band *bd, int n, const int32_t taps[LFK_NTAPS], int singleton, const char *axis,
+                      char *err, int errsz)
 {
     const int r = LFK_NTAPS / 2;
     int64_t row[LFK_MAX_AXIS];
@@ -159,12 +159,8 @@ static int build_band(lfk_band *bd, int n, const int32_t taps[LFK_NTAPS], int si
                 continue;
             }
             j = k < 0 ? -k : 2 * (n - 1) - k;       /* the mirrored sample */
-            if (border_odd) {                        /* x[-j] = 2 x[0] - x[j] (and at the far end) */
-                row[k < 0 ? 0 : n - 1] += 2 * tap;
-                row[j] -= tap;
-            } else {                                 /* x[-j] = x[j] */
-                row[j] += tap;
-            }
+            row[k < 0 ? 0 : n - 1] += 2 * tap;       /* odd extension: x[-j] = 2 x[0] - x[j], same at the end */
+            row[j] -= tap;
         }
         bd->lo[i] = i - r < 0 ? 0 : (i - r > n - bd->width ? n - bd->width : i - r);
         for (j = 0; j < n; j++) {
@@ -320,6 +316,8 @@ int lfk_configure(lfk_config *cfg, const int shape[5], const int margin[LFK_NAXE
         return fail(err, errsz, "the light field has more samples than LFK_MAX_FIELD", "", (long long)field);
     if (shape[4] > LFK_MAX_CHANNELS)
         return fail(err, errsz, "more channels than LFK_MAX_CHANNELS", "", shape[4]);
+    if (!border_odd)   /* golden folders are written with the odd extension; reflect is not ported */
+        return fail(err, errsz, "border: the C reference implements the odd extension only", "", 0);
     cfg->border_odd = border_odd;
     cfg->n_rays = shape[4];
     cfg->used[4] = shape[4];
@@ -330,7 +328,7 @@ int lfk_configure(lfk_config *cfg, const int shape[5], const int margin[LFK_NAXE
             return fail(err, errsz, "margin leaves no used sample on axis ", lfk_axis_name[a], margin[a]);
         cfg->n_rays *= cfg->used[a];
         for (k = 0; k < 2; k++)
-            if (build_band(&cfg->band[a][k], shape[a], lfk_taps[a][k], k == 0 ? 1 << LFK_TAP_BITS : 0, border_odd,
+            if (build_band(&cfg->band[a][k], shape[a], lfk_taps[a][k], k == 0 ? 1 << LFK_TAP_BITS : 0,
                            lfk_axis_name[a], err, errsz))
                 return -1;
     }

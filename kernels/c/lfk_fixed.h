@@ -60,7 +60,7 @@ typedef struct {
 typedef struct {
     int shape[5];                 /* T, S, V, U, C */
     int margin[LFK_NAXES];
-    int border_odd;               /* 1: odd extension x[-j] = 2 x[0] - x[j]; 0: reflect x[-j] = x[j] */
+    int border_odd;               /* 1: odd extension x[-j] = 2 x[0] - x[j] (the only one ported) */
     int used[5];                  /* used slab sizes (T', S', V', U', C) */
     int64_t n_rays;
     lfk_band band[LFK_NAXES][2];  /* [axis][P, D] */
