@@ -7,6 +7,7 @@ folder is written once; the C reference is built with ``cc -std=c99 -O2 -Wall -W
 reason when there is no C compiler; the sanitizer run skips where the compiler cannot link ASan/UBSan.
 """
 
+import ctypes
 import hashlib
 import json
 import re
@@ -17,8 +18,11 @@ import numpy as np
 import pytest
 
 from lfkernels.fixed import DEFAULTS
+from lfkernels.fixed.backend import FixedBackend
+from lfkernels.fixed.gradients import quantise_input
+from lfkernels.fixed.qformat import rshift_int
 from lfkernels.golden import GoldenError, main, write_golden
-from lfkernels.golden._port import C_DIR, find_compiler, header_text, index_text, port_check
+from lfkernels.golden._port import C_DIR, CFLAGS, find_compiler, header_text, index_text, port_check
 
 CC = find_compiler()
 requires_cc = pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc or clang; or $CC) on this machine")
@@ -197,3 +201,66 @@ def test_cost_figures_match_the_kernel_table(folders, builds):
     assert acc == 28 and weighted == 7
     assert f"+ {acc + weighted} f64" in _readme_row(readme, "normal_partials")[2]
     assert re.search(r"line buffers \(one line, 15-bit words\) t 9, s 9, v 32, u 32 words", cost[0])
+
+
+@pytest.fixture(scope="module")
+def clib(tmp_path_factory):
+    """The datapath and host functions of kernels/c as a shared library (the defaults' header)."""
+    if CC is None:
+        pytest.skip("no C compiler (cc, gcc or clang; or $CC) on this machine")
+    d = tmp_path_factory.mktemp("clib")
+    for name in ("lfk_fixed.c", "lfk_host.c", "lfk_fixed.h"):
+        shutil.copyfile(C_DIR / name, d / name)
+    (d / "lfk_params.h").write_text(header_text(DEFAULTS))
+    so = d / "liblfk.so"
+    subprocess.run([CC, *CFLAGS, "-shared", "-fPIC", str(d / "lfk_fixed.c"), str(d / "lfk_host.c"), "-o", str(so),
+                    "-lm"], check=True, capture_output=True)
+    lib = ctypes.CDLL(str(so))
+    lib.lfk_rshift.restype = ctypes.c_int64
+    lib.lfk_rshift.argtypes = [ctypes.c_int64, ctypes.c_int]
+    lib.lfk_quantise_weights.restype = ctypes.c_int
+    lib.lfk_quantise.restype = ctypes.c_int64
+    lib.lfk_quantise.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_void_p]
+    return lib
+
+
+def test_rshift_is_the_models(clib):
+    top = (1 << 62) - 1
+    xs = [0, 1, -1, 2, -2, 3, -3, 5, -5, 7, -7, 1023, -1024, 12345678901, -98765432109, top, -top, top - 1]
+    for x in xs:
+        for k in range(0, 66):
+            assert clib.lfk_rshift(x, k) == rshift_int(x, k), (x, k)
+    for x in (0, 1, -1, 1000, -12345):   # k < 0: exact left shifts
+        for k in range(-8, 0):
+            assert clib.lfk_rshift(x, k) == rshift_int(x, k)
+
+
+def test_weight_quantisation_is_the_models(clib):
+    rng = np.random.default_rng(4)
+    be = FixedBackend()
+    for w in (rng.uniform(0, 1, 500), rng.uniform(0, 5.3, 500), np.r_[rng.uniform(0, 1, 99), 1.0],
+              np.r_[rng.uniform(0, 1, 99), 2.0], np.zeros(10), np.array([0.5, 0.25 + 2 ** -40, 1e-300])):
+        w = np.ascontiguousarray(w, dtype=np.float64)
+        out = np.zeros(w.size, np.uint32)
+        e = clib.lfk_quantise_weights(w.ctypes.data_as(ctypes.c_void_p), ctypes.c_int64(w.size),
+                                      out.ctypes.data_as(ctypes.c_void_p))
+        w_q, e_ref = be._weights(w)
+        assert e == e_ref and np.array_equal(out.astype(np.int64), w_q)
+    bad = np.array([0.5, -0.1])
+    assert clib.lfk_quantise_weights(bad.ctypes.data_as(ctypes.c_void_p), ctypes.c_int64(2),
+                                     np.zeros(2, np.uint32).ctypes.data_as(ctypes.c_void_p)) == -1
+
+
+def test_input_quantisation_is_the_models(clib):
+    rng = np.random.default_rng(5)
+    lo, hi = 0.1, 0.9
+    top = 2 ** DEFAULTS["input_bits"] - 1
+    lsb = (hi - lo) / top
+    # random samples and the half-LSB decision points (rounded to float32: what the port's buffers hold)
+    x = np.r_[rng.uniform(lo, hi, 4000), lo + (np.arange(top) + 0.5) * lsb, [lo, hi]].astype(np.float32)
+    x = x[(x >= lo) & (x <= hi)]
+    q = np.zeros(x.size, np.int32)
+    bad = clib.lfk_quantise(x.ctypes.data, x.size, lo, hi, q.ctypes.data)
+    assert bad == 0 and np.array_equal(q, quantise_input(x, lo, hi, DEFAULTS["input_bits"]))
+    y = np.array([lo - lsb, 0.5, np.nan], np.float32)
+    assert clib.lfk_quantise(y.ctypes.data, 3, lo, hi, np.zeros(3, np.int32).ctypes.data) == 2

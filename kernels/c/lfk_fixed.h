@@ -156,6 +156,10 @@ void lfk_costs(const lfk_config *cfg, lfk_cost *cost);
  * equilibrated Cholesky solve of M x = r (reference.normal.solve without its condition estimate).
  * lfk_solve returns 0, or -1 for a matrix that is not positive definite. */
 void lfk_scales(const lfk_config *cfg, double lsb, int e, double scale[LFK_NACC]);
+/* The IRLS weights' integer part (backend.FixedBackend._weights): the block exponent
+ * e = max(0, ceil(log2 max w)) (0 for max w <= 0), w_q = floor(w 2^(weight_bits - e) + 1/2). Weights
+ * must be finite and >= 0; returns e, or -1 (w_q untouched) for a negative or non-finite weight. */
+int lfk_quantise_weights(const double *w, int64_t count, uint32_t *w_q);
 int lfk_solve(const int64_t acc[LFK_NACC], const double scale[LFK_NACC], double twist[6]);
 
 #endif

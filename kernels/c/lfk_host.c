@@ -64,3 +64,23 @@ int lfk_solve(const int64_t acc[LFK_NACC], const double scale[LFK_NACC], double 
         twist[i] = S[i] * x[i];
     return 0;
 }
+
+int lfk_quantise_weights(const double *w, int64_t count, uint32_t *w_q)
+{
+    double wmax = 0.0, gain;
+    int64_t i;
+    int e = 0;
+    for (i = 0; i < count; i++) {
+        if (!(w[i] >= 0.0 && w[i] <= 1e300))   /* negative, NaN or infinite */
+            return -1;
+        wmax = w[i] > wmax ? w[i] : wmax;
+    }
+    if (wmax > 0.0) {   /* libm's log2, as NumPy's: the same e where max w is within an ulp of a power of two */
+        e = (int)ceil(log2(wmax));
+        e = e > 0 ? e : 0;
+    }
+    gain = ldexp(1.0, LFK_WEIGHT_BITS - e);
+    for (i = 0; i < count; i++)
+        w_q[i] = (uint32_t)floor(w[i] * gain + 0.5);
+    return e;
+}
