@@ -22,7 +22,7 @@ from lfkernels.fixed.backend import FixedBackend
 from lfkernels.fixed.gradients import quantise_input
 from lfkernels.fixed.qformat import rshift_int
 from lfkernels.golden import GoldenError, main, write_golden
-from lfkernels.golden._port import C_DIR, CFLAGS, find_compiler, header_text, index_text, port_check
+from lfkernels.golden._port import CFLAGS, c_dir, find_compiler, header_text, index_text, port_check
 
 CC = find_compiler()
 requires_cc = pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc or clang; or $CC) on this machine")
@@ -56,7 +56,7 @@ def _fixed_keys(manifest):
 
 
 def test_checked_in_header_is_the_generated_one():
-    assert (C_DIR / "lfk_params.h").read_text() == header_text(DEFAULTS)
+    assert (c_dir() / "lfk_params.h").read_text() == header_text(DEFAULTS)
     text = header_text({**DEFAULTS, "input_bits": 12, "tap_bits": 8})
     assert "#define LFK_INPUT_BITS 12" in text and "#define LFK_TAPS_P_T {8, 64, 112, 64, 8}" in text
 
@@ -190,7 +190,7 @@ def test_cost_figures_match_the_kernel_table(folders, builds):
     out = port_check(d, builds("golden-default"), quiet=True).stdout
     cost = [ln for ln in out.splitlines() if ln.startswith(("cost per", "bits per"))]
     assert len(cost) == 3, out
-    readme = (C_DIR.parent / "README.md").read_text()
+    readme = (c_dir().parent / "README.md").read_text()
     for ln in cost:   # the note quotes the driver's lines for this scene
         assert f"    {ln}\n" in readme, ln
     macs = int(re.search(r"passes (\d+) MAC, (\d+) rshift", cost[0]).group(1))
@@ -210,7 +210,7 @@ def clib(tmp_path_factory):
         pytest.skip("no C compiler (cc, gcc or clang; or $CC) on this machine")
     d = tmp_path_factory.mktemp("clib")
     for name in ("lfk_fixed.c", "lfk_host.c", "lfk_fixed.h"):
-        shutil.copyfile(C_DIR / name, d / name)
+        shutil.copyfile(c_dir() / name, d / name)
     (d / "lfk_params.h").write_text(header_text(DEFAULTS))
     so = d / "liblfk.so"
     subprocess.run([CC, *CFLAGS, "-shared", "-fPIC", str(d / "lfk_fixed.c"), str(d / "lfk_host.c"), "-o", str(so),

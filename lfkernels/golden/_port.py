@@ -23,7 +23,8 @@ from typing import Optional, Sequence
 
 from ._results import GoldenError
 
-__all__ = ["C_DIR", "SOURCES", "MAXIMA", "CFLAGS", "header_text", "index_text", "find_compiler", "build", "port_check"]
+__all__ = ["C_DIR", "c_dir", "SOURCES", "MAXIMA", "CFLAGS", "header_text", "index_text", "find_compiler", "build",
+           "port_check"]
 
 #: The C sources (kernels/c/ in the repository, lfkernels/kernels/c/ when installed).
 C_DIR = Path(__file__).resolve().parents[2] / "kernels" / "c"
@@ -35,7 +36,8 @@ MAXIMA = {"LFK_MAX_AXIS": 128, "LFK_MAX_FIELD": 1 << 19, "LFK_MAX_RAYS": 1 << 19
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off")
 
 
-def _c_dir() -> Path:
+def c_dir() -> Path:
+    """The folder of the C sources: :data:`C_DIR` in a checkout, ``lfkernels/kernels/c`` when installed."""
     installed = Path(__file__).resolve().parents[1] / "kernels" / "c"   # site-packages/lfkernels/kernels/c
     for d in (C_DIR, installed):
         if (d / "lfk_fixed.c").is_file():
@@ -149,7 +151,7 @@ def build(build_dir, params: dict, extra_flags: Sequence[str] = (), compiler: Op
     build_dir.mkdir(parents=True, exist_ok=True)
     # the sources are copied next to the generated header: a quoted #include looks beside the including
     # file first, where the checked-in header of the defaults would otherwise win
-    src = _c_dir()
+    src = c_dir()
     texts = {name: (src / name).read_text() for name in (*SOURCES, "lfk_fixed.h")}
     texts["lfk_params.h"] = header_text(params, maxima=maxima)
     exe = build_dir / "lfk_port_check"
