@@ -66,8 +66,10 @@ The package, by concern: :mod:`~lfkernels.golden._rules` (the comparison rules, 
 bounds, the rules hash), :mod:`~lfkernels.golden._writer` (:func:`write_golden`, the float vectors),
 :mod:`~lfkernels.golden._fixed` (the fixed model's integer words), :mod:`~lfkernels.golden._manifest` (the schema,
 validation, loading), :mod:`~lfkernels.golden._compare` (the comparer, the re-run of a backend),
-:mod:`~lfkernels.golden._results` (:class:`StageResult`, :class:`GoldenError`, :func:`format_results`) and
-:mod:`~lfkernels.golden._cli` (``lfkernels golden``, ``python -m lfkernels.golden``).
+:mod:`~lfkernels.golden._results` (:class:`StageResult`, :class:`GoldenError`, :func:`format_results`),
+:mod:`~lfkernels.golden._port` (the C reference of ``kernels/c``: its generated header, the flat index of a
+folder, build and run — ``golden --port-check DIR``) and :mod:`~lfkernels.golden._cli` (``lfkernels golden``,
+``python -m lfkernels.golden``).
 """
 
 from __future__ import annotations
