@@ -33,7 +33,7 @@ from .lightfield import Intrinsics, check_same
 from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
-from .reference.normal import NormalEquations, Solution, solve
+from .reference.normal import NormalEquations, Solution, solve, solve_many
 from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
 from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
 
@@ -454,8 +454,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
             sub = [tiles[i][j] for i in range(a, min(a + 2, nv)) for j in range(b, min(b + 2, nu))]
             blocks.append(sum(sub[1:], sub[0]))
     candidates = [np.zeros(6)] + ([] if init is None else [init])
-    for ne in [total] + blocks + singles:
-        sol = solve(ne, max_condition=max_condition)
+    for sol in solve_many([total] + blocks + singles, max_condition=max_condition):  # one batched LAPACK call
         if sol.ok:
             candidates.append(sol.twist)
     costs, _ = sample.scores(candidates, kind)
