@@ -26,7 +26,7 @@ import sys
 from typing import List, Optional
 
 from .. import __version__
-from . import _harness, _lightfield, _tof
+from . import _batch, _harness, _lightfield, _tof
 from ._args import ArgumentParser, check_out_file, report_error
 
 __all__ = ["main", "build_parser", "check_out_file"]
@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     _lightfield.add_parsers(sub)
     _tof.add_parsers(sub)
     _harness.add_parsers(sub)
+    _batch.add_parsers(sub)
     return p
 
 
