@@ -68,14 +68,14 @@ def _lightfield(spec: SequenceSpec, start: int, stop: int, o: BatchOptions) -> D
 
     video = open_lightfield_video(spec.path)
     backend = _worker_backend(o.backend)
-    L0 = video.frame(start, grayscale=o.gray)
+    L0 = video.frame(start, grayscale=o.gray, dtype=np.float64)   # the files' precision, at most
     intr = video.intrinsics
     if intr is None:
         intr = Intrinsics.rectified(o.baseline, o.focal_px if o.focal_px is not None else float(L0.shape[3]),
                                     L0.shape, D=1.0)
     out = _rows(stop - start, L0.shape[2:4])
     for i, k in enumerate(range(start, stop)):
-        L1 = video.frame(k + 1, grayscale=o.gray)
+        L1 = video.frame(k + 1, grayscale=o.gray, dtype=np.float64)
         if L1.shape != L0.shape:
             raise ValueError(f"{video.frames[k + 1]}: a {L1.shape} light field after {L0.shape} ones (every frame "
                              "of a video must have one shape)")
