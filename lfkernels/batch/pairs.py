@@ -129,12 +129,21 @@ def _rgbd(spec: SequenceSpec, start: int, stop: int, o: BatchOptions) -> Dict[st
 
 
 def run_chunk(spec: SequenceSpec, start: int, stop: int, options: BatchOptions) -> Dict[str, np.ndarray]:
-    """The per-pair results (:data:`FIELDS`) of pairs ``start … stop − 1`` of ``spec`` (module docstring)."""
+    """The per-pair results (:data:`FIELDS`) of pairs ``start … stop − 1`` of ``spec`` (module docstring).
+
+    Runs with one BLAS / OpenMP thread (threadpoolctl), wherever it runs: a threaded BLAS sums in another order
+    (other bits), and on a loaded machine its threads spin — the NumPy reference ran many times slower in a
+    process with OpenBLAS's default threads than on a dask worker (docs/results/2026-12-19-batch.md).
+    """
     if not 0 <= start < stop <= spec.n_pairs:
         raise ValueError(f"start, stop: expected 0 <= start < stop <= {spec.n_pairs} (the pairs of {spec.name}), "
                          f"got {start}, {stop}")
-    if spec.kind == "lightfield":
-        return _lightfield(spec, start, stop, options)
-    if spec.kind == "rgbd":
-        return _rgbd(spec, start, stop, options)
-    raise ValueError(f"spec: unknown sequence kind {spec.kind!r}; expected one of ('lightfield', 'rgbd')")
+    if spec.kind not in ("lightfield", "rgbd"):
+        raise ValueError(f"spec: unknown sequence kind {spec.kind!r}; expected one of ('lightfield', 'rgbd')")
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        raise ImportError("lfkernels.batch needs threadpoolctl (pip install 'lfkernels[batch]')") from None
+    with threadpool_limits(limits=1):
+        work = _lightfield if spec.kind == "lightfield" else _rgbd
+        return work(spec, start, stop, options)

@@ -175,7 +175,7 @@ def local_cluster(workers: int, threads_per_worker: int = 1):
 
     Dask's default ``MALLOC_TRIM_THRESHOLD_`` for its workers is left out: setting it turns off glibc's dynamic
     mmap threshold, so every large NumPy temporary is mapped and unmapped afresh, which made the NumPy reference
-    several times slower on a worker than in a plain process (docs/batch.md).
+    several times slower on a worker than in a plain process (docs/results/2026-12-19-batch.md).
     """
     import dask
     from distributed import Client, LocalCluster
@@ -184,5 +184,5 @@ def local_cluster(workers: int, threads_per_worker: int = 1):
            if k != "MALLOC_TRIM_THRESHOLD_"}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")
     return cluster, Client(cluster)
