@@ -11,6 +11,7 @@ import pytest
 from lfkernels import estimate_motion, synth
 from lfkernels.batch import BatchOptions, compose_poses, find_sequences, run_batch
 from lfkernels.batch.outputs import TMP_MARK
+from lfkernels.cli import main
 from lfkernels.geometry import so3_exp
 from lfkernels.io.video import write_lightfield_video
 from lfkernels.tof import io as tof_io
@@ -201,6 +202,10 @@ def test_local_cluster_with_a_killed_worker_equals_one_process(inputs, reference
     try:
         opts = BatchOptions(backend="numpy", chunk=1, K=RGBD_K, retries=1)
         report = run_batch(find_sequences([inputs, bad]), out, opts, client=client, on_chunk=kill_a_busy_worker)
+        # an existing cluster, through the command line
+        assert main(["batch", str(inputs / "lf_b"), "--out", str(tmp_path / "cli"), "--scheduler",
+                     cluster.scheduler_address, "--backend", "numpy", "--intrinsics", ",".join(map(str, RGBD_K)),
+                     "--quiet"]) == 0
     finally:
         client.close()
         cluster.close()
@@ -208,4 +213,32 @@ def test_local_cluster_with_a_killed_worker_equals_one_process(inputs, reference
     assert sorted(report.finished) == NAMES and list(report.failed) == ["lf_bad"]
     assert "pairs 1-1" in report.failed["lf_bad"] and "frame_0002.npy" in report.failed["lf_bad"]
     assert_same_outputs(reference, out, NAMES)
+    assert_same_outputs(reference, tmp_path / "cli", ["lf_b"])
     assert not _temporaries(out)
+
+
+def test_cli_in_process(inputs, reference, tmp_path, capsys):
+    K = ",".join(map(str, RGBD_K))
+    args = ["batch", str(inputs / "lf_a"), "--out", str(tmp_path), "--workers", "0", "--backend", "numpy",
+            "--chunk", "2", "--intrinsics", K, "--quiet"]
+    assert main(args) == 0
+    assert "lf_a" in capsys.readouterr().out
+    assert_same_outputs(reference, tmp_path, ["lf_a"])
+    assert main(args) == 0 and "skipped (finished before)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers: give either --workers"),
+    (["--backend", "nonsense"], "--backend: unknown backend 'nonsense'"),
+    (["--intrinsics", "1,2,3"], "--intrinsics"),
+])
+def test_cli_usage_errors(inputs, tmp_path, capsys, extra, message):
+    assert main(["batch", str(inputs / "lf_a"), "--out", str(tmp_path / "o"), "--quiet", *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lfkernels batch: error: ") and message in err
+    assert not (tmp_path / "o").exists()      # checked before any work
+
+
+def test_cli_missing_sequence(tmp_path, capsys):
+    assert main(["batch", str(tmp_path / "absent"), "--out", str(tmp_path / "o")]) == 2
+    assert "lfkernels batch: error: SEQUENCE: not a folder" in capsys.readouterr().err
