@@ -13,7 +13,9 @@ work, no two the same pairs), to a temporary folder. For each worker count a ``L
 :func:`lfkernels.batch.run_batch` is timed ``--repeat`` times into fresh folders, the worker counts alternating so
 that a change of the machine's load hits both. Reported per count: the median and minimum wall time of the run, the
 cluster's start, the speed-up over one worker (ratio of medians: the run; and with the start added: what the
-command costs), and whether every ``pairs.npz`` and ``trajectory.txt`` equals the in-process run's byte for byte.
+command costs), the same tasks on a plain ``multiprocessing`` pool of as many processes, timed right after each
+batch run (what the machine gave at that moment: on a shared machine both scale alike or neither does), and
+whether every ``pairs.npz`` and ``trajectory.txt`` equals the in-process run's byte for byte.
 ``uptime`` before and after says how loaded the shared machine was. Writes ``batch_scaling.json`` and
 ``batch_scaling.md`` to ``--out`` (default ``perf/results``).
 """
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import platform
 import statistics
 import subprocess
@@ -36,6 +39,7 @@ if str(ROOT) not in sys.path:
 
 from lfkernels import synth  # noqa: E402
 from lfkernels.batch import BatchOptions, find_sequences, local_cluster, run_batch  # noqa: E402
+from lfkernels.batch.outputs import chunks_of  # noqa: E402
 from lfkernels.io.video import write_lightfield_video  # noqa: E402
 
 
@@ -59,6 +63,14 @@ def _same(a: Path, b: Path, names) -> bool:
         for f in ("pairs.npz", "trajectory.txt"):
             if (a / n / f).read_bytes() != (b / n / f).read_bytes():
                 return False
+    return True
+
+
+def _chunk(task):
+    """One task of the plain-process comparison: :func:`run_chunk` with the arguments of a batch task."""
+    from lfkernels.batch.pairs import run_chunk
+
+    run_chunk(*task)
     return True
 
 
@@ -96,8 +108,13 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         run_batch(seqs, tmp / "serial", opts)
         serial_s = time.perf_counter() - t0
-        clusters, runs = {}, {w: [] for w in a.workers}
+        tasks = [(s, b, e, opts) for s in seqs for b, e in chunks_of(s.n_pairs, a.chunk)]
+        clusters, pools, runs, plain = {}, {}, {w: [] for w in a.workers}, {w: [] for w in a.workers}
+        ctx = multiprocessing.get_context("spawn")
         try:
+            for w in a.workers:
+                pools[w] = ctx.Pool(w)
+                pools[w].map(_chunk, tasks[:w], chunksize=1)       # started and warmed
             for w in a.workers:
                 t0 = time.perf_counter()
                 cluster, client = local_cluster(w)
@@ -113,17 +130,25 @@ def main(argv=None) -> int:
                     runs[w].append(time.perf_counter() - t0)
                     for name, why in report.failed.items():
                         print(f"{w} worker(s), {name}: FAILED: {why}", file=sys.stderr)
+                    t0 = time.perf_counter()
+                    pools[w].map(_chunk, tasks, chunksize=1)
+                    plain[w].append(time.perf_counter() - t0)
                     same = same and not report.failed and _same(tmp / "serial", dest, names)
         finally:
+            for pool in pools.values():
+                pool.terminate()
             for cluster, client, _ in clusters.values():
                 client.close()
                 cluster.close()
     base = statistics.median(runs[a.workers[0]])
+    base_plain = statistics.median(plain[a.workers[0]])
     base_cmd = base + clusters[a.workers[0]][2]
     records = [{"workers": w, "median_s": statistics.median(runs[w]), "min_s": min(runs[w]), "runs_s": runs[w],
                 "cluster_start_s": clusters[w][2],
                 "speedup": base / statistics.median(runs[w]),
-                "speedup_with_start": base_cmd / (statistics.median(runs[w]) + clusters[w][2])} for w in a.workers]
+                "speedup_with_start": base_cmd / (statistics.median(runs[w]) + clusters[w][2]),
+                "plain_median_s": statistics.median(plain[w]), "plain_runs_s": plain[w],
+                "plain_speedup": base_plain / statistics.median(plain[w])} for w in a.workers]
     load_after = _uptime()
     result = {"sequences": a.sequences, "pairs": n_pairs, "shape": a.shape, "backend": a.backend, "chunk": a.chunk,
               "repeat": a.repeat, "render_s": render_s, "in_process_s": serial_s, "records": records,
@@ -134,11 +159,15 @@ def main(argv=None) -> int:
              f"backend {a.backend}, chunks of {a.chunk}", "",
              f"In-process run: {serial_s:.2f} s. Outputs of every cluster run equal the in-process ones byte for byte: "
              f"{'yes' if same else 'NO'}.", "",
-             "| workers | run median [s] | run min [s] | cluster start [s] | speed-up (run) | speed-up (with start) |",
-             "|---:|---:|---:|---:|---:|---:|"]
+             "Plain processes: the same tasks mapped over a `multiprocessing` pool of as many processes, timed right "
+             "after each batch run: the scaling the machine gave at that moment, without dask.", "",
+             "| workers | run median [s] | run min [s] | cluster start [s] | speed-up (run) | speed-up (with start) "
+             "| plain processes median [s] | plain speed-up |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in records:
         lines.append(f"| {r['workers']} | {r['median_s']:.2f} | {r['min_s']:.2f} | {r['cluster_start_s']:.2f} | "
-                     f"{r['speedup']:.2f} | {r['speedup_with_start']:.2f} |")
+                     f"{r['speedup']:.2f} | {r['speedup_with_start']:.2f} | {r['plain_median_s']:.2f} | "
+                     f"{r['plain_speedup']:.2f} |")
     lines += ["", f"Load before: `{load_before}`", f"Load after: `{load_after}`", ""]
     (out / "batch_scaling.md").write_text("\n".join(lines))
     print("\n".join(lines))
