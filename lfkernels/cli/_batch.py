@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from ._args import check_out_dir, count, make_out_dir
@@ -20,6 +21,16 @@ def _intrinsics4(text):
 
     K = io.parse_intrinsics(text, "--intrinsics")
     return (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+
+
+def _default_workers(backend: str, ran_on: str):
+    """``(workers, backend)`` of a local cluster when ``--workers`` is not given: one worker per GPU where the backend
+    runs on CUDA GPUs (``auto`` becomes ``warp-cuda``, which spreads the workers over the GPUs), else one per core."""
+    if ran_on.startswith("warp-cuda") and backend in ("auto", "warp-cuda"):
+        import warp as wp
+
+        return max(1, wp.get_cuda_device_count()), "warp-cuda"
+    return os.cpu_count() or 1, backend
 
 
 def cmd_batch(args) -> int:
@@ -42,9 +53,13 @@ def cmd_batch(args) -> int:
     except (ValueError, TypeError) as exc:
         name = str(exc).split(":", 1)[0]
         raise ValueError(_arg_message(exc, "--" + name.replace("_", "-"), (name,))) from None
+    workers = args.workers
     if args.scheduler is None:
-        _get_backend(args.backend)        # a backend that cannot start here fails now, naming --backend
-    workers = (os.cpu_count() or 1) if args.workers is None else args.workers
+        ran_on = _get_backend(args.backend).name   # a backend that cannot start here fails now, naming --backend
+        if workers is None:
+            workers, backend = _default_workers(args.backend, ran_on)
+            if backend != options.backend:
+                options = replace(options, backend=backend)
     make_out_dir(out)
     cluster = client = None
     where = "this process"
@@ -90,8 +105,8 @@ def add_parsers(sub) -> None:
     b.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="a sequence folder or a folder of them")
     b.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     b.add_argument("--workers", type=count(0), default=None, metavar="N",
-                   help="worker processes of the local cluster (default: the number of cores; 0: run in this "
-                   "process). For GPUs: one per GPU with --backend warp-cuda")
+                   help="worker processes of the local cluster (default: one per CUDA GPU when the backend runs "
+                   "on them, each worker on its own GPU, else one per core; 0: run in this process)")
     b.add_argument("--scheduler", default=None, metavar="ADDR", help="an existing cluster, e.g. tcp://host:8786 "
                    "(its workers must see the SEQUENCE folders at the same paths)")
     b.add_argument("--chunk", type=count(1), default=None, metavar="N",
