@@ -53,12 +53,17 @@ def _worker_backend(name: str) -> str:
     return f"warp-cuda:{index % n}" if n > 1 else name
 
 
-def _rows(n: int, mask_shape) -> Dict[str, np.ndarray]:
+def _rows(n: int, mask_shape) -> Dict[str, object]:
     return {"a": np.zeros(n, np.int64), "b": np.zeros(n, np.int64), "twist": np.full((n, 6), np.nan),
-            "ok": np.zeros(n, bool), "reason": np.zeros(n, "U200"), "condition": np.full(n, np.nan),
+            "ok": np.zeros(n, bool), "reason": [""] * n, "condition": np.full(n, np.nan),
             "iterations": np.zeros(n, np.int64), "converged": np.zeros(n, bool), "quality": np.full((n, 3), np.nan),
             "power_db": np.full((n, 3), np.nan), "mask": np.zeros((n,) + tuple(mask_shape), bool),
-            "backend": np.zeros(n, "U40")}
+            "backend": [""] * n}
+
+
+def _strings(out: Dict[str, object]) -> Dict[str, np.ndarray]:
+    """The string columns as arrays as wide as their longest entry (no reason cut short)."""
+    return {**out, "reason": np.array(out["reason"], dtype=str), "backend": np.array(out["backend"], dtype=str)}
 
 
 def _lightfield(spec: SequenceSpec, start: int, stop: int, o: BatchOptions) -> Dict[str, np.ndarray]:
@@ -95,7 +100,7 @@ def _lightfield(spec: SequenceSpec, start: int, stop: int, o: BatchOptions) -> D
             out["mask"][i] = cd.mask
             out["power_db"][i] = [cd.power_db[n] for n in POWER_NAMES]
         L0 = L1
-    return out
+    return _strings(out)
 
 
 def _rgbd(spec: SequenceSpec, start: int, stop: int, o: BatchOptions) -> Dict[str, np.ndarray]:
@@ -125,7 +130,7 @@ def _rgbd(spec: SequenceSpec, start: int, stop: int, o: BatchOptions) -> Dict[st
         if est.ok and est.weights is not None:
             out["mask"][i] = est.valid & (est.weights[..., 0] < 0.5)
         prev = cur
-    return out
+    return _strings(out)
 
 
 def run_chunk(spec: SequenceSpec, start: int, stop: int, options: BatchOptions) -> Dict[str, np.ndarray]:
