@@ -23,7 +23,7 @@ def test_help_of_every_command(cmd):
 
 def test_every_subcommand_is_listed():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert set(sub.choices) == {"demo", "detect", "bench", "eval", "golden", "tof-odometry", "tof-demo"}
+    assert set(sub.choices) == {"demo", "detect", "bench", "eval", "golden", "tof-odometry", "tof-demo", "batch"}
 
 
 def test_demo_prints_tables_and_writes_figures(tmp_path):
