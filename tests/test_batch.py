@@ -178,14 +178,36 @@ def test_find_sequences_errors(inputs, tmp_path):
         BatchOptions(chunk=0)
 
 
+def _flaky_lf_b(spec, start, stop, options):
+    """A task as the workers run it, whose first try fails for the sequence lf_b (a marker file beside it
+    remembers the try): the scheduler's retry must then compute it."""
+    from lfkernels.batch.pairs import run_chunk
+
+    if spec.name == "lf_b":
+        marker = spec.path.parent / f".flaky-{spec.name}-{start}"
+        if not marker.exists():
+            marker.touch()
+            raise RuntimeError(f"first try of lf_b {start} fails")
+    return run_chunk(spec, start, stop, options)
+
+
 @pytest.mark.slow
-def test_local_cluster_with_a_killed_worker_equals_one_process(inputs, reference, tmp_path):
+def test_local_cluster_with_a_killed_worker_equals_one_process(inputs, reference, tmp_path, monkeypatch):
     pytest.importorskip("distributed", reason="the batch extra (dask[distributed]) is not installed")
+    import cloudpickle
+
+    import lfkernels.batch.run as batch_run
     from lfkernels.batch import local_cluster
 
-    bad = tmp_path / "in" / "lf_bad"
+    src = tmp_path / "in"
+    bad = src / "lf_bad"
     write_lightfield_video(bad, [np.load(inputs / "lf_a" / "frame_0000.npy")] * 3)
     (bad / "frame_0002.npy").write_bytes(b"not an array")       # every try of its second chunk fails
+    flaky = src / "lf_b"                                          # its tasks fail once, then succeed
+    write_lightfield_video(flaky, [np.load(p) for p in sorted((inputs / "lf_b").glob("frame_*.npy"))])
+    (flaky / "intrinsics.txt").write_bytes((inputs / "lf_b" / "intrinsics.txt").read_bytes())
+    cloudpickle.register_pickle_by_value(__import__(__name__))
+    monkeypatch.setattr(batch_run, "run_chunk", _flaky_lf_b)
     out = tmp_path / "out"
     cluster, client = local_cluster(2)
     killed = []
@@ -201,7 +223,9 @@ def test_local_cluster_with_a_killed_worker_equals_one_process(inputs, reference
 
     try:
         opts = BatchOptions(backend="numpy", chunk=1, K=RGBD_K, retries=1)
-        report = run_batch(find_sequences([inputs, bad]), out, opts, client=client, on_chunk=kill_a_busy_worker)
+        seqs = find_sequences([inputs / "lf_a", inputs / "lf_c", inputs / "rgbd_a", src])
+        report = run_batch(seqs, out, opts, client=client, on_chunk=kill_a_busy_worker)
+        monkeypatch.undo()
         # an existing cluster, through the command line
         assert main(["batch", str(inputs / "lf_b"), "--out", str(tmp_path / "cli"), "--scheduler",
                      cluster.scheduler_address, "--backend", "numpy", "--intrinsics", ",".join(map(str, RGBD_K)),
@@ -209,9 +233,11 @@ def test_local_cluster_with_a_killed_worker_equals_one_process(inputs, reference
     finally:
         client.close()
         cluster.close()
+        cloudpickle.unregister_pickle_by_value(__import__(__name__))
     assert killed, "no worker was busy when the first chunk came in"
     assert sorted(report.finished) == NAMES and list(report.failed) == ["lf_bad"]
     assert "pairs 1-1" in report.failed["lf_bad"] and "frame_0002.npy" in report.failed["lf_bad"]
+    assert sorted(p.name for p in src.glob(".flaky-*")) == [f".flaky-lf_b-{k}" for k in range(5)]   # retried
     assert_same_outputs(reference, out, NAMES)
     assert_same_outputs(reference, tmp_path / "cli", ["lf_b"])
     assert not _temporaries(out)
