@@ -25,6 +25,8 @@ RGBD_SHAPE, RGBD_F = (48, 64), 60.0
 RGBD_K = (RGBD_F, RGBD_F, (RGBD_SHAPE[1] - 1) / 2, (RGBD_SHAPE[0] - 1) / 2)
 OPTIONS = BatchOptions(backend="numpy", chunk=2, K=RGBD_K)
 NAMES = ["lf_a", "lf_b", "lf_c", "rgbd_a"]
+#: The world frame of the RGB-D ground truth: the trajectory starts at its first pose, not at the identity.
+RGBD_WORLD = np.array([[0.0, -1.0, 0.0, 1.5], [1.0, 0.0, 0.0, -0.5], [0.0, 0.0, 1.0, 2.0], [0.0, 0.0, 0.0, 1.0]])
 
 
 def _write_rgbd(folder, n):
@@ -33,10 +35,16 @@ def _write_rgbd(folder, n):
     (folder / "depth").mkdir()
     K = intrinsics_matrix(*RGBD_K)
     scene = tof_synth.room_scene(np.random.default_rng(3), RGBD_F)
+    truth = []
     for k in range(n):
-        I, Z, _ = tof_synth.render_rgbd(scene, K, RGBD_SHAPE, (so3_exp([0.0, 0.004 * k, 0.0]), [0.01 * k, 0, 0]))
+        R, q = so3_exp([0.0, 0.004 * k, 0.0]), np.array([0.01 * k, 0.0, 0.0])
+        I, Z, _ = tof_synth.render_rgbd(scene, K, RGBD_SHAPE, (R, q))
         cv2.imwrite(str(folder / "color" / f"{k:05d}.png"), np.round(255 * I).astype(np.uint8))
         cv2.imwrite(str(folder / "depth" / f"{k:05d}.png"), np.round(1000 * np.nan_to_num(Z)).astype(np.uint16))
+        P = np.eye(4)
+        P[:3, :3], P[:3, 3] = R, q
+        truth.append(RGBD_WORLD @ P)
+    tof_io.write_trajectory_log(folder / "trajectory.log", truth)   # ground truth in another world frame
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +122,7 @@ def test_rgbd_poses_equal_track(inputs, reference):
     run = track(seq, init=None, backend="numpy", robust=True)
     p = _load(reference / "rgbd_a" / "pairs.npz")
     assert p["ok"].tolist() == [s.ok for s in run.steps] and p["ok"].all()
-    assert np.array_equal(p["poses"], np.array(run.poses))
+    assert np.array_equal(p["poses"], np.array(run.poses)) and np.array_equal(p["poses"][0], RGBD_WORLD)
     assert p["mask"].shape == (3,) + RGBD_SHAPE and list(p["timestamps"]) == [0.0, 1.0, 2.0, 3.0]
 
 
