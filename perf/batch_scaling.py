@@ -3,7 +3,7 @@ worker against two (and the in-process run), the outputs checked bit for bit aga
 
 Usage::
 
-    python perf/batch_scaling.py [--sequences 8] [--frames 7] [--shape 7 7 40 40] [--backend numpy]
+    python perf/batch_scaling.py [--sequences 8] [--frames 9] [--shape 7 7 48 48] [--backend numpy]
                                  [--workers 1 2] [--repeat 2] [--chunk 2] [--out DIR]
 
 The videos are one render of the ``two-planes`` scene along a smooth camera path (:func:`lfkernels.synth.
@@ -86,11 +86,11 @@ def _warm(client) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sequences", type=int, default=8)
-    ap.add_argument("--frames", type=int, default=7, help="frames per sequence (pairs: one fewer)")
-    ap.add_argument("--shape", type=int, nargs=4, default=[7, 7, 40, 40], metavar=("T", "S", "V", "U"))
+    ap.add_argument("--frames", type=int, default=9, help="frames per sequence (pairs: one fewer)")
+    ap.add_argument("--shape", type=int, nargs=4, default=[7, 7, 48, 48], metavar=("T", "S", "V", "U"))
     ap.add_argument("--backend", default="numpy", help="every worker's backend (default numpy: one core each)")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--chunk", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "perf" / "results"))
     a = ap.parse_args(argv)
