@@ -4,7 +4,7 @@ worker against two (and the in-process run), the outputs checked bit for bit aga
 Usage::
 
     python perf/batch_scaling.py [--sequences 8] [--frames 9] [--shape 7 7 48 48] [--backend numpy]
-                                 [--workers 1 2] [--repeat 2] [--chunk 2] [--out DIR]
+                                 [--workers 1 2] [--repeat 3] [--chunk 2] [--out DIR]
 
 The videos are one render of the ``two-planes`` scene along a smooth camera path (:func:`lfkernels.synth.
 render_sequence`), written ``--sequences`` times with the frames rotated by one per copy (every sequence the same
