@@ -20,6 +20,8 @@ save_view_grid
     One PNG per view, named by a pattern (``view_{t:02d}_{s:02d}.png``); read back with ``pattern=``.
 read_tum, write_tum, read_kitti, write_kitti, read_trajectory, Trajectory
     Camera trajectories in the TUM (default) and KITTI formats (:mod:`.trajectory`).
+open_lightfield_video, write_lightfield_video
+    A light-field video: a folder of ``frame_N`` light fields, optional timestamps and intrinsics (:mod:`.video`).
 """
 
 from .eslf import read_eslf, write_eslf
@@ -27,6 +29,7 @@ from .folders import LightFieldData, load_hci_disparity, load_lightfield, save_l
 from .grid import save_view_grid
 from .pfm import read_pfm, write_pfm
 from .trajectory import Trajectory, read_kitti, read_trajectory, read_tum, write_kitti, write_tum
+from .video import open_lightfield_video, write_lightfield_video
 
 __all__ = [
     "LightFieldData",
@@ -38,6 +41,8 @@ __all__ = [
     "read_eslf",
     "write_eslf",
     "save_view_grid",
+    "open_lightfield_video",
+    "write_lightfield_video",
     "Trajectory",
     "read_tum",
     "write_tum",
