@@ -24,7 +24,7 @@ from .geometry import Pose, compose, invert, pose_from_twist, so3_exp, twist_fro
 from .lightfield import Intrinsics
 
 __all__ = ["Texture", "Plane", "Scene", "SceneCase", "SequenceCase", "render", "make_scene", "SCENES",
-           "smooth_trajectory", "constant_motion", "render_sequence", "DEFAULT_SHAPE"]
+           "smooth_trajectory", "constant_motion", "render_sequence", "DEFAULT_SHAPE", "CHANGE_SCENES"]
 
 #: Default light-field shape (T, S, V, U) of the built-in scenes.
 DEFAULT_SHAPE = (9, 9, 96, 96)
@@ -239,10 +239,58 @@ def _build(name: str, rng, channels: int, focal_px: float, object_velocity) -> T
         obj = Plane.facing(0.8, _texture_for_depth(rng, 0.8, focal_px, channels, (5.0, 16.0)), centre=(0.08, 0.05),
                            half=(0.09, 0.09), velocity=object_velocity, name="object")
         return Scene([bg, mid, obj]), 2
-    raise ValueError(f"name: unknown scene {name!r}; expected one of {SCENES}")
+    if name in CHANGE_SCENES:
+        return _build_change(name, rng, channels, focal_px, object_velocity)
+    raise ValueError(f"name: unknown scene {name!r}; expected one of {SCENES + CHANGE_SCENES}")
 
 
 SCENES = ("plane", "two-planes", "moving-object")
+#: Scenes for the change-mask sweep (issue 18): static layers with occlusion edges and one or two moving
+#: objects. Kept apart from :data:`SCENES`, whose every scene the golden vectors and fixed-point sweeps render.
+CHANGE_SCENES = ("two-layers", "three-layers", "two-objects")
+
+
+def _object(rng, depth, focal_px, channels, centre, half, velocity, name) -> Plane:
+    # As the moving-object scene's: a finer texture (5-16 px), so that the change shows inside the object.
+    return Plane.facing(depth, _texture_for_depth(rng, depth, focal_px, channels, (5.0, 16.0)), centre=centre,
+                        half=half, velocity=velocity, name=name)
+
+
+def _build_change(name: str, rng, channels: int, focal_px: float, object_velocity) -> Tuple[Scene, Tuple[int, ...]]:
+    """The :data:`CHANGE_SCENES`; the second value holds the indices of the moving planes.
+
+    * ``two-layers``: a background and an occluding wall (one occlusion edge), an object moving in front of the
+      wall's edge, so that its rim and the occlusion edge meet.
+    * ``three-layers``: a background, a wall and a nearer post (two occlusion edges at different depths), one
+      object between the two edges.
+    * ``two-objects``: a background and a wall, two objects; the second moves at right angles to the first with
+      the same speed.
+    """
+    vel = np.asarray(object_velocity, dtype=np.float64)
+    bg = Plane.facing(1.8, _texture_for_depth(rng, 1.8, focal_px, channels), tilt=(0.1, -0.15), name="background")
+    if name == "two-layers":
+        wall = Plane.facing(1.1, _texture_for_depth(rng, 1.1, focal_px, channels), centre=(-0.25, 0.0),
+                            half=(0.25, 1.0), tilt=(0.0, 0.1), name="wall")
+        obj = _object(rng, 0.75, focal_px, channels, (0.0, 0.02), (0.08, 0.08), vel, "object")
+        return Scene([bg, wall, obj]), (2,)
+    if name == "three-layers":
+        wall = Plane.facing(1.2, _texture_for_depth(rng, 1.2, focal_px, channels), centre=(-0.35, 0.0),
+                            half=(0.22, 1.0), name="wall")
+        post = Plane.facing(0.6, _texture_for_depth(rng, 0.6, focal_px, channels), centre=(0.2, 0.0),
+                            half=(0.04, 1.0), tilt=(0.0, -0.1), name="post")
+        obj = _object(rng, 0.8, focal_px, channels, (0.02, -0.04), (0.08, 0.08), vel, "object")
+        return Scene([bg, wall, post, obj]), (3,)
+    wall = Plane.facing(1.0, _texture_for_depth(rng, 1.0, focal_px, channels), centre=(-0.32, 0.0),
+                        half=(0.18, 1.0), name="wall")
+    a = _object(rng, 0.8, focal_px, channels, (0.1, -0.12), (0.07, 0.07), vel, "object A")
+    b = _object(rng, 0.7, focal_px, channels, (-0.05, 0.12), (0.06, 0.06), (-vel[1], vel[0], vel[2]), "object B")
+    return Scene([bg, wall, a, b]), (2, 3)
+
+
+def _moving(scene: Scene, obj) -> List[int]:
+    """Indices of the planes that move (of ``obj``: None, one index or several): the rays that see one changed."""
+    idx = [] if obj is None else [obj] if np.isscalar(obj) else list(obj)
+    return [i for i in idx if scene.planes[i].moving]
 
 
 @dataclass
@@ -278,9 +326,10 @@ def make_scene(name: str = "moving-object", twist: Sequence[float] = (0.002, -0.
 
     Parameters
     ----------
-    name : {"plane", "two-planes", "moving-object"}
+    name : {"plane", "two-planes", "moving-object"} or one of :data:`CHANGE_SCENES`
         A tilted textured plane; a bounded foreground plane occluding a background plane; the two
-        with a wall and an independently moving textured square.
+        with a wall and an independently moving textured square; static layers with occlusion edges and
+        one or two moving squares (:func:`_build_change`).
     twist : 6 floats
         True camera motion ``(q, ω)`` (metres, radians), docs/design.md convention.
     shape : (T, S, V, U)
@@ -290,7 +339,8 @@ def make_scene(name: str = "moving-object", twist: Sequence[float] = (0.002, -0.
     baseline, focal_px : float
         Camera grid (:meth:`Intrinsics.rectified`).
     object_velocity : 3 floats
-        Displacement of the moving object between the frames (metres, world frame).
+        Displacement of the moving object between the frames (metres, world frame); in ``two-objects`` the
+        second object moves by this vector turned 90° about the optical axis.
     noise : float
         Standard deviation of additive Gaussian noise (same seed).
     """
@@ -309,10 +359,8 @@ def make_scene(name: str = "moving-object", twist: Sequence[float] = (0.002, -0.
         nrng = np.random.default_rng(seed + 7919)
         L0 = L0 + nrng.normal(0.0, noise, L0.shape)
         L1 = L1 + nrng.normal(0.0, noise, L1.shape)
-    if obj is None or not scene.planes[obj].moving:
-        change = np.zeros(shape, dtype=bool)
-    else:
-        change = (lab0 == obj) | (lab1 == obj)
+    moving = _moving(scene, obj)
+    change = np.isin(lab0, moving) | np.isin(lab1, moving)
     return SceneCase(L0=L0.astype(dtype), L1=L1.astype(dtype), intrinsics=intr, twist=twist, change=change,
                      change_mask=change[shape[0] // 2, shape[1] // 2].copy(), scene=scene, name=name)
 
@@ -382,10 +430,8 @@ def render_sequence(name: str = "two-planes", n_frames: int = 30, *, shape: Sequ
         if progress is not None:
             progress()
     twists = [twist_from_pose(*compose(invert(poses[k]), poses[k + 1])) for k in range(len(poses) - 1)]
-    if obj is None or not scene.planes[obj].moving:
-        changes = [np.zeros(shape, dtype=bool) for _ in twists]
-    else:
-        changes = [(labels[k] == obj) | (labels[k + 1] == obj) for k in range(len(twists))]
+    moving = _moving(scene, obj)
+    changes = [np.isin(labels[k], moving) | np.isin(labels[k + 1], moving) for k in range(len(twists))]
     masks = [c[shape[0] // 2, shape[1] // 2].copy() for c in changes]
     return SequenceCase(frames=frames, poses=poses, twists=twists, changes=changes, change_masks=masks,
                         intrinsics=intr, scene=scene, name=name)
