@@ -9,7 +9,7 @@ import numpy as np
 
 from ._plotting import imsave, subplots
 
-__all__ = ["change_figure", "additive_figure", "save_image"]
+__all__ = ["change_figure", "additive_figure", "save_image", "mask_overlay", "mask_figure"]
 
 
 def _centre(x: np.ndarray) -> np.ndarray:
@@ -93,3 +93,37 @@ def additive_figure(path: Path, L0: np.ndarray, L1: np.ndarray, static_view: np.
         ax.imshow(delta, cmap="RdBu_r", vmin=-lim, vmax=lim)
         ax.set_title(f"(L + κ a_{name}) − L")
     return _finish(fig, axes.ravel(), path, title)
+
+
+#: Colours of :func:`mask_overlay`: true positives, false positives, misses (RGB in [0, 1]).
+TP_COLOUR = (0.1, 0.8, 0.1)
+FP_COLOUR = (0.95, 0.1, 0.1)
+FN_COLOUR = (0.1, 0.35, 1.0)
+
+
+def mask_overlay(view: np.ndarray, mask: np.ndarray, truth: np.ndarray, alpha: float = 0.6) -> np.ndarray:
+    """RGB image: the grey ``view`` (V, U) or (V, U, 3) with the mask's true positives, false positives and misses
+    against ``truth`` blended in three colours (:data:`TP_COLOUR`, :data:`FP_COLOUR`, :data:`FN_COLOUR`)."""
+    v = np.asarray(view, np.float64)
+    grey = np.clip(v.mean(axis=-1) if v.ndim == 3 else v, 0.0, 1.0)
+    img = np.repeat(grey[..., None], 3, axis=2)
+    m, t = np.asarray(mask, bool), np.asarray(truth, bool)
+    for sel, colour in ((m & t, TP_COLOUR), (m & ~t, FP_COLOUR), (~m & t, FN_COLOUR)):
+        img[sel] = (1 - alpha) * img[sel] + alpha * np.asarray(colour)
+    return img
+
+
+def mask_figure(path: Path, panels, methods, title: str = "") -> Path:
+    """One row per pair, one column per rule: the mask over the central view, true positives green, false
+    positives red, misses blue. ``panels``: ``(label, L0, {method: mask}, truth)``."""
+    n = max(len(panels), 1)
+    fig, axes = subplots(n, len(methods), figsize=(2.6 * len(methods), 2.6 * n), constrained_layout=True,
+                         squeeze=False)
+    for row, (label, L0, masks, truth) in enumerate(panels):
+        view = _centre(L0)
+        for col, m in enumerate(methods):
+            ax = axes[row, col]
+            ax.imshow(mask_overlay(view, masks[m], truth))
+            ax.set_title(f"{label}: {m}" if col == 0 else m, fontsize=7)
+    return _finish(fig, axes.ravel(), path, title or "change masks — green: true positive, red: false positive, "
+                   "blue: missed")

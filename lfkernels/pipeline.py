@@ -34,7 +34,7 @@ from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
 from .reference.normal import NormalEquations, Solution, solve
-from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
+from .reference.residual import DEFAULT_MASK_K, change_mask, consistent_mask, power_db
 from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
@@ -178,8 +178,9 @@ class ChangeDetection:
     margin : (m_t, m_s, m_v, m_u)
         Samples without full filter support at each end of each axis.
     support : (r_v, r_u)
-        The radii the mask was eroded by (``method="support"``: the filters' along v and u; (0, 0) for
-        ``"linear"``); pass them to :func:`lfkernels.reference.residual.change_mask` to score another map alike.
+        The filter radii of the mask's rule (the filters' along v and u for ``"support"``, which erodes by them, and
+        ``"consistent"``; (0, 0) for ``"linear"``); pass them to :func:`lfkernels.reference.residual.change_mask`
+        to score another map alike.
     """
 
     twist: np.ndarray
@@ -629,12 +630,13 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
 
 
 #: The change mask's decision rules (:func:`detect_change`'s ``method``).
-MASK_METHODS = ("support", "linear")
+MASK_METHODS = ("support", "linear", "consistent")
 
 
 def mask_support(bank: FilterBank, method: str) -> Tuple[int, int]:
-    """The (v, u) radii the mask of ``method`` is eroded by: the filters' along v and u, or none (``"linear"``)."""
-    return (bank["v"].radius, bank["u"].radius) if method == "support" else (0, 0)
+    """The (v, u) filter radii the mask of ``method`` is built with: the filters' along v and u (``"support"``
+    erodes by them, ``"consistent"`` by half of them), or none (``"linear"``)."""
+    return (0, 0) if method == "linear" else (bank["v"].radius, bank["u"].radius)
 
 
 def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
@@ -691,11 +693,14 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         Absolute threshold on the view-aggregated residual magnitude (finite, ≥ 0).
     k : float
         Multiplier of the robust default threshold (finite, ≥ 0).
-    method : {"support", "linear"}
+    method : {"support", "linear", "consistent"}
         The mask's decision rule: ``"linear"`` thresholds the view-aggregated residual (the paper's rule);
         ``"support"`` (default) then erodes the mask by the gradient filter's (v, u) support, which removes
         the rim the filters add round a changed region and the thin streaks of occlusion edges
-        (:func:`lfkernels.reference.residual.change_mask`).
+        (:func:`lfkernels.reference.residual.change_mask`); ``"consistent"`` scores a pixel by a low quantile of
+        its residual over the views (changed in 90 % of them) and keeps the regions grown from confident seeds
+        that the camera motion leaves mostly unexplained (:func:`lfkernels.reference.residual.consistent_mask`;
+        ``score`` is then that quantile).
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
@@ -740,7 +745,10 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         L_tau = _resampled(be, np.asarray(be.gradients(fr, ("L_tau",))["L_tau"]).reshape(fr.shape), intrinsics, back)
     use = frames.use
     support = mask_support(_bank(filters, sigma), method)
-    cm = change_mask(R, frames.margin, threshold, k, support)
+    if method == "consistent":
+        cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k, support)
+    else:
+        cm = change_mask(R, frames.margin, threshold, k, support)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]
     return ChangeDetection(twist=tw, residual=R.reshape(shape_out), L_tau=np.asarray(L_tau).reshape(shape_out),
                            mask=cm.mask, score=cm.score, threshold=cm.threshold,

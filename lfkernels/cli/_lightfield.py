@@ -203,9 +203,9 @@ def add_parsers(sub) -> None:
     t.add_argument("--gray", action="store_true", help="convert to luminance first")
     t.add_argument("--crop", default=None, metavar="V0:V1,U0:U1", help="use only this pixel window of every view")
     t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
-    t.add_argument("--method", choices=("support", "linear"), default="support",
-                   help="change mask rule: threshold then erode by the filter support (default), or the threshold "
-                   "alone (linear, the paper's)")
+    t.add_argument("--method", choices=("support", "linear", "consistent"), default="support",
+                   help="change mask rule: threshold then erode by the filter support (default), the threshold "
+                   "alone (linear, the paper's), or regions consistent over the views grown from confident seeds")
     t.add_argument("--refine", type=count(0), default=0, metavar="N",
                    help="passes of symmetric re-warping after the closed form (removes the bias of motions of a "
                    "sample or more, e.g. --view-shift; default 0)")

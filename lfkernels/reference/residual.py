@@ -18,12 +18,20 @@
   if its whole ``(2 r_v + 1) × (2 r_u + 1)`` window is flagged) undoes the dilation and removes the
   streaks (measured: docs/refinement.md, change masks). ``support = (0, 0)``: the threshold alone (the
   paper's rule, and the golden vectors').
+* View consistency (``consistent_mask``): a moving object changes a pixel's ray in (nearly) every view, an
+  occlusion edge or the rim of a changed region only in the views where it falls inside the filter support,
+  and the linearisation error of a large camera motion is a part of a change that the motion mostly explains.
+  The score is therefore a low quantile over the views, ``ρ_q(v, u) = quantile_q |R|`` (``q = 0.1``: changed
+  in 90 % of the views). Pixels above the robust threshold of ``ρ_q``, eroded by half the filter support, are
+  grown into; a region is kept only if it holds a *seed*: a pixel far above that threshold (``med + 4 (thr −
+  med)``) whose residual the camera motion leaves mostly unexplained, ``median |R| / median |L_τ| > 0.3``
+  (hysteresis from confident seeds; measured: docs/results/2026-12-19-masks.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -31,9 +39,16 @@ from ..lightfield import RayCoordinates
 from .constraint import constraint_columns
 from .gradients import Gradients
 
-__all__ = ["residual", "power_db", "view_median", "change_mask", "erode", "ChangeMask", "DEFAULT_MASK_K"]
+__all__ = ["residual", "power_db", "view_median", "view_quantile", "change_mask", "consistent_mask", "erode",
+           "grow_from", "robust_threshold", "ChangeMask", "DEFAULT_MASK_K", "CONSISTENT_QUANTILE", "SEED_FACTOR",
+           "MIN_UNEXPLAINED"]
 
 DEFAULT_MASK_K = 10.0
+#: ``consistent_mask``: the quantile over the views of the score, how far above the threshold a seed lies (as a
+#: multiple of ``thr − median``) and the least unexplained fraction ``median |R| / median |L_τ|`` of a seed.
+CONSISTENT_QUANTILE = 0.1
+SEED_FACTOR = 4.0
+MIN_UNEXPLAINED = 0.3
 
 
 def residual(g: Gradients, rays: RayCoordinates, twist: Sequence[float], form: str = "ray") -> np.ndarray:
@@ -81,6 +96,32 @@ def view_median(x: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0)) -> np.ndarr
     return out
 
 
+def view_quantile(x: np.ndarray, q: float, margin: Sequence[int] = (0, 0, 0, 0)) -> np.ndarray:
+    """``quantile_q over the used views of sqrt(mean_c x²)`` per pixel; shape (V, U), 0 outside the slab
+    (``view_median`` is ``q = 0.5``)."""
+    x = np.asarray(x, np.float64)
+    if x.ndim != 5:
+        raise ValueError(f"x: expected a (T, S, V, U, C) array, got shape {x.shape}")
+    if not 0.0 <= float(q) <= 1.0:
+        raise ValueError(f"q: expected a quantile in [0, 1], got {q}")
+    T, S, V, U, _ = x.shape
+    mt, ms, mv, mu = (int(m) for m in margin)
+    mag = np.sqrt(np.mean(x[mt:T - mt, ms:S - ms, mv:V - mv, mu:U - mu] ** 2, axis=4))
+    out = np.zeros((V, U))
+    out[mv:V - mv, mu:U - mu] = np.quantile(mag.reshape(-1, *mag.shape[2:]), float(q), axis=0)
+    return out
+
+
+def robust_threshold(score: np.ndarray, margin: Sequence[int], k: float) -> Tuple[float, float]:
+    """``(median, median + k · 1.4826 · MAD)`` of ``score`` over the pixels inside the (v, u) margin."""
+    V, U = score.shape
+    mv, mu = int(margin[2]), int(margin[3])
+    inner = score[mv:V - mv, mu:U - mu]
+    med = float(np.median(inner))
+    mad = 1.4826 * float(np.median(np.abs(inner - med)))
+    return med, med + k * mad
+
+
 @dataclass
 class ChangeMask:
     """``mask`` (V, U) bool, the view-aggregated residual ``score`` (V, U) and the ``threshold`` used."""
@@ -125,15 +166,61 @@ def change_mask(R: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), threshold: 
         ``(0, 0)``: the threshold alone.
     """
     score = view_median(R, margin)
-    if threshold is None:
-        V, U = score.shape
-        mv, mu = int(margin[2]), int(margin[3])
-        inner = score[mv:V - mv, mu:U - mu]
-        med = float(np.median(inner))
-        mad = 1.4826 * float(np.median(np.abs(inner - med)))
-        threshold = med + k * mad
-    else:
-        threshold = float(threshold)
-        if not np.isfinite(threshold) or threshold < 0:
-            raise ValueError(f"threshold: expected a non-negative finite value, got {threshold}")
+    threshold = _threshold(score, margin, threshold, k)[1]
     return ChangeMask(mask=erode(score > threshold, support), score=score, threshold=float(threshold))
+
+
+def _threshold(score: np.ndarray, margin, threshold: Optional[float], k: float) -> Tuple[float, float]:
+    """``(median of the score, threshold)``: the given one, checked, or the robust default."""
+    med, thr = robust_threshold(score, margin, k)
+    if threshold is None:
+        return med, thr
+    threshold = float(threshold)
+    if not np.isfinite(threshold) or threshold < 0:
+        raise ValueError(f"threshold: expected a non-negative finite value, got {threshold}")
+    return med, threshold
+
+
+def grow_from(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """The connected components (8-neighbourhood) of ``region`` that hold a pixel of ``seeds`` (both (V, U) bool;
+    seeds outside ``region`` are added to it)."""
+    region = np.asarray(region, bool) | np.asarray(seeds, bool)
+    out = np.asarray(seeds, bool).copy()
+    V, U = out.shape
+    while True:   # reconstruction by dilation: grow the seeds by a 3 × 3 step inside the region until it stops
+        pad = np.zeros((V + 2, U + 2), bool)
+        pad[1:-1, 1:-1] = out
+        grown = np.zeros_like(out)
+        for dv in range(3):
+            for du in range(3):
+                grown |= pad[dv:dv + V, du:du + U]
+        grown &= region
+        if np.array_equal(grown, out):
+            return out
+        out = grown
+
+
+def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0),
+                    threshold: Optional[float] = None, k: float = DEFAULT_MASK_K, support: Sequence[int] = (0, 0),
+                    q: float = CONSISTENT_QUANTILE, seed_factor: float = SEED_FACTOR,
+                    min_unexplained: float = MIN_UNEXPLAINED) -> ChangeMask:
+    """The view-consistent change mask with hysteresis from confident seeds (module docstring).
+
+    ``score = view_quantile(R, q)``; ``region = erode(score > thr, support // 2)``; ``seeds = erode(score >
+    med + seed_factor · (thr − med), support // 2)`` where ``view_median(R) > min_unexplained ·
+    view_median(L_τ)``; the mask is the components of ``region`` holding a seed (:func:`grow_from`). ``thr`` is
+    ``threshold`` or the robust default of ``score`` (median + k·MAD), ``med`` the median of the score.
+    ``support`` is the filters' (r_v, r_u), as for :func:`change_mask`.
+    """
+    R = np.asarray(R, np.float64)
+    L_tau = np.asarray(L_tau, np.float64)
+    if L_tau.shape != R.shape:
+        raise ValueError(f"L_tau: expected the residual's shape {R.shape}, got {L_tau.shape}")
+    score = view_quantile(R, q, margin)
+    med, thr = _threshold(score, margin, threshold, k)
+    half = tuple(int(r) // 2 for r in support)
+    region = erode(score > thr, half)
+    # the part of the change the camera motion leaves unexplained, per pixel (0 where nothing changed)
+    unexplained = view_median(R, margin) > min_unexplained * view_median(L_tau, margin)
+    seeds = erode(score > med + seed_factor * (thr - med), half) & unexplained & region
+    return ChangeMask(mask=grow_from(seeds, region), score=score, threshold=float(thr))
