@@ -1,0 +1,131 @@
+"""Change masks: the change scenes' labels, the view-consistent rule's properties, every method= on every backend."""
+
+import numpy as np
+import pytest
+from _backends import backend_params
+
+from lfkernels import synth
+from lfkernels.metrics import precision_recall
+from lfkernels.pipeline import MASK_METHODS, detect_change
+from lfkernels.reference.residual import consistent_mask, grow_from, view_median, view_quantile
+
+KERNEL_BACKENDS = backend_params("lf", "kernel")
+SMALL = (3, 3, 32, 32)
+
+
+@pytest.mark.parametrize("name", synth.CHANGE_SCENES)
+def test_change_scene_labels(name):
+    """The change is exactly the rays that see a moving plane in either frame; a still object changes nothing;
+    the same seed renders the same light field."""
+    case = synth.make_scene(name, np.zeros(6), shape=SMALL, supersample=1)
+    moving = [i for i, pl in enumerate(case.scene.planes) if pl.moving]
+    assert len(moving) == (2 if name == "two-objects" else 1)
+    lab0 = synth.render_labels(case.scene, case.intrinsics, SMALL, (np.eye(3), np.zeros(3)), 0.0)
+    lab1 = synth.render_labels(case.scene, case.intrinsics, SMALL, (np.eye(3), np.zeros(3)), 1.0)
+    assert np.array_equal(case.change, np.isin(lab0, moving) | np.isin(lab1, moving))
+    assert 0 < case.change_mask.sum() < 0.5 * case.change_mask.size
+    assert len(case.scene.planes) >= 3                       # at least two static layers besides the objects
+    still = synth.make_scene(name, np.zeros(6), shape=SMALL, supersample=1, object_velocity=(0, 0, 0))
+    assert not still.change.any()
+    again = synth.make_scene(name, np.zeros(6), shape=SMALL, supersample=1)
+    assert np.array_equal(again.L0, case.L0) and np.array_equal(again.L1, case.L1)
+    colour = synth.make_scene(name, np.zeros(6), shape=SMALL, supersample=1, channels=3)
+    assert colour.L0.shape == SMALL + (3,) and np.array_equal(colour.change, case.change)
+
+
+def test_unknown_scene_names_every_scene():
+    with pytest.raises(ValueError, match="two-objects"):
+        synth.make_scene("three-objects", shape=SMALL)
+
+
+def test_view_quantile_and_grow_from():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(5, 5, 12, 12, 1))
+    assert np.allclose(view_quantile(x, 0.5, (1, 1, 2, 2)), view_median(x, (1, 1, 2, 2)))
+    with pytest.raises(ValueError, match="q"):
+        view_quantile(x, 1.5)
+    region = np.zeros((10, 10), bool)
+    region[1:4, 1:4] = True
+    region[6:9, 6:9] = True
+    seeds = np.zeros_like(region)
+    seeds[2, 2] = True
+    out = grow_from(seeds, region)
+    assert out[1:4, 1:4].all() and not out[6:9, 6:9].any()
+    assert not grow_from(np.zeros_like(region), region).any()
+
+
+def _field(change_views: float, block=(slice(9, 21), slice(9, 21)), level=1.0, seed=0):
+    """A residual of small noise with a block raised in a share ``change_views`` of the views (by default the
+    changed 10 × 10 pixels ``[10:20, 10:20]`` and a 1 px rim, as the filters spread it)."""
+    rng = np.random.default_rng(seed)
+    R = 1e-3 * rng.normal(size=(7, 7, 32, 32, 1))
+    views = rng.permutation(49)[:int(round(change_views * 49))]
+    for k in views:
+        R[k // 7, k % 7, block[0], block[1]] = level
+    return R
+
+
+def test_consistent_mask_finds_a_change_in_every_view_and_drops_a_few_views_streak():
+    R = _field(1.0)
+    streak = _field(0.3, (slice(2, 30), slice(26, 28)), seed=1)
+    R[..., 2:30, 26:28, :] = streak[..., 2:30, 26:28, :]
+    L_tau = R.copy()                                    # nothing of it explained by the camera motion
+    cm = consistent_mask(R, L_tau, (1, 1, 2, 2), support=(2, 2))
+    truth = np.zeros((32, 32), bool)
+    truth[10:20, 10:20] = True
+    s = precision_recall(cm.mask, truth)
+    assert s["recall"] >= 0.9 and s["precision"] == 1.0
+    assert not cm.mask[:, 24:].any()                    # the streak, changed in 30 % of the views, is gone
+
+
+def test_consistent_mask_needs_an_unexplained_seed():
+    """A change the camera motion mostly explains (|R| a tenth of |L_τ|, as linearisation error) flags nothing."""
+    R = _field(1.0)
+    assert consistent_mask(R, R, (1, 1, 2, 2), support=(2, 2)).mask.any()
+    assert not consistent_mask(R, 10 * R, (1, 1, 2, 2), support=(2, 2)).mask.any()
+    zero = np.zeros_like(R)
+    assert not consistent_mask(zero, zero, (1, 1, 2, 2), support=(2, 2)).mask.any()
+    with pytest.raises(ValueError, match="L_tau"):
+        consistent_mask(R, R[:, :, :4], (1, 1, 2, 2))
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """The quick apparent-motion scene (64×64, 0.4 px camera motion), and the same scene without the object."""
+    from lfkernels.eval.apparent_motion import _make_case, _scene_cases
+
+    spec = _scene_cases(True)[0]
+    case, _ = _make_case(spec)
+    still = synth.make_scene("moving-object", case.twist, shape=spec["shape"], seed=spec["seed"],
+                             object_velocity=(0.0, 0.0, 0.0), supersample=spec["supersample"])
+    return case, still
+
+
+def test_consistent_rule_on_numpy(pair):
+    case, still = pair
+    res = {m: detect_change(case.L0, case.L1, case.intrinsics, backend="numpy", method=m) for m in MASK_METHODS}
+    scores = {m: precision_recall(r.mask, case.change_mask) for m, r in res.items()}
+    assert scores["consistent"]["recall"] >= 0.9 and scores["consistent"]["f1"] >= 0.9
+    assert scores["consistent"]["f1"] > scores["support"]["f1"] > scores["linear"]["f1"]
+    assert res["consistent"].support == res["support"].support == (2, 2)
+    # Nothing moved: the occlusion edges of the still object are all that is flagged, fewer than by the support rule
+    flagged = {m: int(detect_change(still.L0, still.L1, still.intrinsics, backend="numpy", method=m).mask.sum())
+               for m in ("support", "consistent")}
+    assert flagged["consistent"] < 0.5 * flagged["support"] and flagged["consistent"] < 0.02 * still.L0[0, 0].size
+
+
+def test_consistent_rule_flags_nothing_on_a_static_plane():
+    case = synth.make_scene("plane", (0.002, -0.001, 0.003, 0.002, -0.003, 0.002), shape=(9, 9, 48, 48),
+                            supersample=1)
+    assert not detect_change(case.L0, case.L1, case.intrinsics, backend="numpy", method="consistent").mask.any()
+
+
+@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def test_every_method_on_the_kernel_backends(pair, name):
+    """Each rule through the pipeline on a kernel backend gives numpy's mask (to a few float32 border pixels)."""
+    case, _ = pair
+    for m in MASK_METHODS:
+        ref = detect_change(case.L0, case.L1, case.intrinsics, backend="numpy", method=m)
+        got = detect_change(case.L0, case.L1, case.intrinsics, backend=name, method=m)
+        assert np.sum(ref.mask != got.mask) <= 3, m
+        assert np.allclose(got.score, ref.score, rtol=1e-3, atol=1e-3 * float(ref.score.max()))
