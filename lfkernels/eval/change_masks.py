@@ -51,8 +51,8 @@ def _scaled_case(name: str, seed: int, px: float, direction: np.ndarray, shape, 
 
 def scene_cases(quick: bool) -> List[dict]:
     """Every synthetic pair of the table: ``{"name", "camera_px", "channels", "make"}`` (``make()`` renders it)."""
-    from .apparent_motion import _make_case, _scene_cases
     from ..synth import CHANGE_SCENES
+    from .apparent_motion import _make_case, _scene_cases
 
     out = []
     for spec in _scene_cases(quick):
@@ -177,8 +177,8 @@ def markdown(scenes, static, summary, note, quick, backend) -> str:
             break
         lines.append(f"| {m} | {s['f1']['mean']:.3f} / {s['f1']['min']:.3f} | {s['iou']['mean']:.3f} / "
                      f"{s['iou']['min']:.3f} | {s['recall']['min']:.3f} | {s['precision']['min']:.3f} "
-                     f"| {s['auc']['min']:.4f} | {s['static_max_percent']:.3f} % | {'yes' if s['targets_met'] else 'no'} "
-                     f"| {'yes' if s['static_met'] else 'no'} |")
+                     f"| {s['auc']['min']:.4f} | {s['static_max_percent']:.3f} % "
+                     f"| {'yes' if s['targets_met'] else 'no'} | {'yes' if s['static_met'] else 'no'} |")
     if static:
         lines += ["", "Real static pairs, one view apart along s (nothing moved): share of the pixels flagged.", "",
                   "| light field | " + " | ".join(METHODS) + " |", "|---|" + "---:|" * len(METHODS)]
