@@ -7,7 +7,9 @@ the ROC AUC of the score it was thresholded from, against the ground-truth chang
 * the six moving-object scenes of ``apparent-motion`` (camera motion 0.3–1 px);
 * the change scenes (:data:`lfkernels.synth.CHANGE_SCENES`: two and three static layers with occlusion edges,
   one or two moving objects), with the camera motion scaled to 0.2 and 2 px median image motion, grey and
-  colour.
+  colour. The 2 px pairs are detected with one re-warping pass (``refine=1``): a first-order residual of a motion
+  of two samples is mostly linearisation error (docs/refinement.md); below one sample the pass's gate leaves
+  the closed form alone, so ``refine=1`` is what a user asks for at such motions.
 
 And the real static pairs (``lfkernels detect LF --view-shift s``: views ``[:, :-1]`` against ``[:, 1:]``,
 grey, focal length = view width, baseline 1): nothing moved, so every flagged pixel is a false positive; the
@@ -56,10 +58,10 @@ def scene_cases(quick: bool) -> List[dict]:
 
     out = []
     for spec in _scene_cases(quick):
-        out.append({"name": f"moving-object seed {spec['seed']}", "camera_px": spec["px"], "channels": 1,
+        out.append({"name": f"moving-object seed {spec['seed']}", "camera_px": spec["px"], "channels": 1, "refine": 0,
                     "make": (lambda spec=spec: _make_case(spec)[0])})
     rng = np.random.default_rng(2019)
-    shape = (9, 9, 64, 64) if quick else (9, 9, 96, 96)
+    shape = (9, 9, 96, 96)     # at 64 × 64 the objects cover 12-16 % of the view and capture the estimate
     pxs = (1.0,) if quick else (0.2, 2.0)
     colours = (1,) if quick else (1, 3)
     for name in CHANGE_SCENES:
@@ -69,6 +71,7 @@ def scene_cases(quick: bool) -> List[dict]:
                 ang = rng.uniform(0, 2 * np.pi)
                 vel = (0.007 * np.cos(ang), 0.007 * np.sin(ang), 0.0)    # 0.7-0.9 px at the objects' depths
                 out.append({"name": f"{name}{' colour' if ch == 3 else ''}", "camera_px": px, "channels": ch,
+                            "refine": int(px > 1.0),
                             "make": (lambda name=name, px=px, d=d / np.linalg.norm(d), ch=ch, vel=vel:
                                      _scaled_case(name, 0, px, d, shape, ch, 1 if quick else 2, vel))})
     return out
@@ -95,17 +98,17 @@ def static_pairs(quick: bool):
     return out, " ".join(notes)
 
 
-def score_scene(case, be) -> dict:
-    """``{method: mask_scores}`` of one synthetic pair, and the masks (for the figure)."""
-    from ..metrics import mask_scores
+def score_scene(case, be, refine: int = 0) -> dict:
+    """``{method: mask_scores}`` of one synthetic pair, the masks (for the figure) and the relative twist error."""
+    from ..metrics import mask_scores, twist_error
     from ..pipeline import detect_change
 
     rows, masks = {}, {}
     for m in METHODS:
-        chg = detect_change(case.L0, case.L1, case.intrinsics, backend=be, method=m)
+        chg = detect_change(case.L0, case.L1, case.intrinsics, backend=be, method=m, refine=refine)
         rows[m] = {k: float(v) for k, v in mask_scores(chg.mask, chg.score, case.change_mask).items()}
         masks[m] = chg.mask
-    return {"rows": rows, "masks": masks}
+    return {"rows": rows, "masks": masks, "twist_err": twist_error(chg.twist, case.twist)}
 
 
 def flag_static(L0, L1, be) -> dict:
@@ -127,9 +130,10 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     scenes, panels = [], []
     for spec in scene_cases(quick):
         case = spec["make"]()
-        res = score_scene(case, be)
+        res = score_scene(case, be, spec["refine"])
         scenes.append({"name": spec["name"], "camera_px": spec["camera_px"], "channels": spec["channels"],
-                       "shape": list(case.L0.shape[:4]), "rows": res["rows"]})
+                       "refine": spec["refine"], "twist_err": res["twist_err"], "shape": list(case.L0.shape[:4]),
+                       "rows": res["rows"]})
         panels.append((f"{spec['name']}, {spec['camera_px']:g} px", case.L0, res["masks"], case.change_mask))
     pairs, note = static_pairs(quick)
     static = [{"name": name, "shape": list(L0.shape[:4]), "percent": flag_static(L0, L1, be)} for name, L0, L1 in pairs]
@@ -161,13 +165,14 @@ def markdown(scenes, static, summary, note, quick, backend) -> str:
              "(k = 10), robust estimate. Scores of the central view's mask against the ground truth; AUC of the "
              "rule's score. Targets (issue 18): F1 ≥ 0.9, IoU ≥ 0.8, recall ≥ 0.9, AUC ≥ 0.995 on every scene; "
              "≤ 0.1 % of a static pair flagged.", "",
-             "| scene | camera [px] | rule | precision | recall | F1 | IoU | AUC |",
-             "|---|---:|---|---:|---:|---:|---:|---:|"]
+             "| scene | camera [px] | refine | twist err | rule | precision | recall | F1 | IoU | AUC |",
+             "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
     for sc in scenes:
         for m in METHODS:
             r = sc["rows"][m]
-            lines.append(f"| {sc['name']} | {sc['camera_px']:g} | {m} | {r['precision']:.3f} | {r['recall']:.3f} "
-                         f"| {r['f1']:.3f} | {r['iou']:.3f} | {r['auc']:.4f} |")
+            lines.append(f"| {sc['name']} | {sc['camera_px']:g} | {sc['refine']} | {100 * sc['twist_err']:.1f} % | {m} "
+                         f"| {r['precision']:.3f} | {r['recall']:.3f} | {r['f1']:.3f} | {r['iou']:.3f} "
+                         f"| {r['auc']:.4f} |")
     lines += ["", "| rule | F1 mean / min | IoU mean / min | recall min | precision min | AUC min "
               "| static pairs, most flagged | scene targets met | static target met |",
               "|---|---|---|---:|---:|---:|---:|:---:|:---:|"]

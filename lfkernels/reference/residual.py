@@ -22,10 +22,12 @@
   occlusion edge or the rim of a changed region only in the views where it falls inside the filter support,
   and the linearisation error of a large camera motion is a part of a change that the motion mostly explains.
   The score is therefore a low quantile over the views, ``ρ_q(v, u) = quantile_q |R|`` (``q = 0.1``: changed
-  in 90 % of the views). Pixels above the robust threshold of ``ρ_q``, eroded by half the filter support, are
-  grown into; a region is kept only if it holds a *seed*: a pixel far above that threshold (``med + 4 (thr −
-  med)``) whose residual the camera motion leaves mostly unexplained, ``median |R| / median |L_τ| > 0.3``
-  (hysteresis from confident seeds; measured: docs/results/2026-12-19-masks.md).
+  in 90 % of the views), thresholded as above. *Seeds* are pixels far above that threshold (``med + 4 (thr −
+  med)``, eroded by half the filter support) whose residual the camera motion leaves mostly unexplained,
+  ``median |R| / median |L_τ| > 0.4``; the mask is the thresholded regions that hold a seed (hysteresis). The
+  rim is undone by the known support: up to ``max(r_v, r_u)`` layers of a region's boundary are peeled off
+  where the score is below a fifth of the seeds' median score (a rim pixel sees only the filter's tail of the
+  change; the pixels of the change itself keep their level). Measured: docs/results/2026-12-19-masks.md.
 """
 
 from __future__ import annotations
@@ -41,14 +43,16 @@ from .gradients import Gradients
 
 __all__ = ["residual", "power_db", "view_median", "view_quantile", "change_mask", "consistent_mask", "erode",
            "grow_from", "robust_threshold", "ChangeMask", "DEFAULT_MASK_K", "CONSISTENT_QUANTILE", "SEED_FACTOR",
-           "MIN_UNEXPLAINED"]
+           "MIN_UNEXPLAINED", "RIM_LEVEL"]
 
 DEFAULT_MASK_K = 10.0
 #: ``consistent_mask``: the quantile over the views of the score, how far above the threshold a seed lies (as a
-#: multiple of ``thr − median``) and the least unexplained fraction ``median |R| / median |L_τ|`` of a seed.
+#: multiple of ``thr − median``), the least unexplained fraction ``median |R| / median |L_τ|`` of a seed, and the
+#: share of the seeds' median score below which a boundary pixel is rim.
 CONSISTENT_QUANTILE = 0.1
 SEED_FACTOR = 4.0
-MIN_UNEXPLAINED = 0.3
+MIN_UNEXPLAINED = 0.4
+RIM_LEVEL = 0.2
 
 
 def residual(g: Gradients, rays: RayCoordinates, twist: Sequence[float], form: str = "ray") -> np.ndarray:
@@ -203,14 +207,15 @@ def grow_from(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
 def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0),
                     threshold: Optional[float] = None, k: float = DEFAULT_MASK_K, support: Sequence[int] = (0, 0),
                     q: float = CONSISTENT_QUANTILE, seed_factor: float = SEED_FACTOR,
-                    min_unexplained: float = MIN_UNEXPLAINED) -> ChangeMask:
-    """The view-consistent change mask with hysteresis from confident seeds (module docstring).
+                    min_unexplained: float = MIN_UNEXPLAINED, rim_level: float = RIM_LEVEL) -> ChangeMask:
+    """The view-consistent change mask, grown from confident seeds, its rim peeled off (module docstring).
 
-    ``score = view_quantile(R, q)``; ``region = erode(score > thr, support // 2)``; ``seeds = erode(score >
-    med + seed_factor · (thr − med), support // 2)`` where ``view_median(R) > min_unexplained ·
-    view_median(L_τ)``; the mask is the components of ``region`` holding a seed (:func:`grow_from`). ``thr`` is
-    ``threshold`` or the robust default of ``score`` (median + k·MAD), ``med`` the median of the score.
-    ``support`` is the filters' (r_v, r_u), as for :func:`change_mask`.
+    ``score = view_quantile(R, q)``; ``region = score > thr``; ``seeds = erode(score > med + seed_factor · (thr −
+    med), support // 2)`` where ``view_median(R) > min_unexplained · view_median(L_τ)``; up to ``max(support)``
+    times, the boundary pixels of ``region`` (those its 3 × 3 erosion drops) with ``score < rim_level ·
+    median(score[seeds])`` are removed; the mask is the components of ``region`` holding a seed
+    (:func:`grow_from`). ``thr`` is ``threshold`` or the robust default of ``score`` (median + k·MAD), ``med`` the
+    median of the score. ``support`` is the filters' (r_v, r_u), as for :func:`change_mask`.
     """
     R = np.asarray(R, np.float64)
     L_tau = np.asarray(L_tau, np.float64)
@@ -218,9 +223,15 @@ def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0
         raise ValueError(f"L_tau: expected the residual's shape {R.shape}, got {L_tau.shape}")
     score = view_quantile(R, q, margin)
     med, thr = _threshold(score, margin, threshold, k)
-    half = tuple(int(r) // 2 for r in support)
-    region = erode(score > thr, half)
     # the part of the change the camera motion leaves unexplained, per pixel (0 where nothing changed)
     unexplained = view_median(R, margin) > min_unexplained * view_median(L_tau, margin)
-    seeds = erode(score > med + seed_factor * (thr - med), half) & unexplained & region
-    return ChangeMask(mask=grow_from(seeds, region), score=score, threshold=float(thr))
+    region = score > thr
+    seeds = erode(score > med + seed_factor * (thr - med), tuple(int(r) // 2 for r in support)) & unexplained & region
+    if seeds.any():
+        weak = score < rim_level * float(np.median(score[seeds]))
+        for _ in range(max(int(r) for r in support)):
+            rim = region & ~erode(region, (1, 1)) & weak
+            if not rim.any():
+                break
+            region &= ~rim
+    return ChangeMask(mask=grow_from(seeds & region, region), score=score, threshold=float(thr))
