@@ -21,8 +21,9 @@ DEMO_TWIST = (0.005, -0.0025, 0.0075, 0.005, -0.0075, 0.005)
 
 def cmd_demo(args) -> int:
     from .. import detect_change, render_components, synth
-    from .._figures import additive_figure, change_figure
+    from .._figures import additive_figure, change_figure, mask_figure
     from ..metrics import best_f1, mask_scores, roc_auc, twist_error
+    from ..pipeline import MASK_METHODS
     from ..reference.constraint import TWIST_NAMES
     from ..reference.residual import change_mask
 
@@ -31,6 +32,7 @@ def cmd_demo(args) -> int:
     make_out_dir(out_dir)
     shape = (args.views, args.views, args.size, args.size)
     n_pairs = args.frames - 1
+    robust_method = "support"    # detect_change's default mask rule; the others are scored beside it
     stdout = sys.stdout
     with progress_bar(args.frames + 2 * n_pairs, "lfkernels demo", "step", args.quiet) as bar:
         bar.set_postfix_str("rendering")
@@ -44,15 +46,19 @@ def cmd_demo(args) -> int:
             plain = detect_change(L0, L1, seq.intrinsics, robust=False, backend=be)
             bar.update()
             bar.set_postfix_str(f"pair {k + 1}: robust")
-            robust = detect_change(L0, L1, seq.intrinsics, robust=True, backend=be)
+            robust = detect_change(L0, L1, seq.intrinsics, robust=True, backend=be, method=robust_method)
             bar.update()
             naive = change_mask(robust.L_tau.reshape(L0.shape), robust.margin, support=robust.support)
-            results.append((plain, robust, naive))
+            # the other mask rules, on the same estimate (method= changes the mask only)
+            rules = {m: robust if m == robust_method else
+                     detect_change(L0, L1, seq.intrinsics, twist=robust.twist, backend=be, method=m)
+                     for m in MASK_METHODS}
+            results.append((plain, robust, naive, rules))
     stdout.write(f"lfkernels {__version__} demo: scene 'moving-object', {args.frames} frames of "
                  f"{'x'.join(map(str, shape))}{'x3' if args.channels == 3 else ''}, backend {args.backend} "
                  f"({getattr(be, 'label', be.name)})\n")
     stdout.write(f"camera motion per frame (true twist): {_fmt_twist(seq.twists[0])}\n\n")
-    for k, (plain, robust, naive) in enumerate(results):
+    for k, (plain, robust, naive, rules) in enumerate(results):
         truth = seq.change_masks[k]
         stdout.write(f"pair {k + 1} (frames {k} -> {k + 1})\n")
         stdout.write("  twist " + "  ".join(f"{n:>8s}" for n in TWIST_NAMES) + "     rel. error\n")
@@ -63,8 +69,9 @@ def cmd_demo(args) -> int:
                            stdout)
         stdout.write("  change mask vs truth                   precision  recall      F1     IoU  ROC AUC\n")
         oracle = lambda score: {**best_f1(score, truth), "auc": roc_auc(score, truth)}  # noqa: E731
-        rows = (("plenoptic residual |R|", mask_scores(robust.mask, robust.score, truth)),
-                ("naive difference |L_tau|", mask_scores(naive.mask, naive.score, truth)),
+        rows = tuple((f"plenoptic |R|, {m}{' (default)' if m == robust_method else ''}",
+                      mask_scores(r.mask, r.score, truth)) for m, r in rules.items())
+        rows += (("naive difference |L_tau|", mask_scores(naive.mask, naive.score, truth)),
                 ("  |R|, best threshold (oracle)", oracle(robust.score)),
                 ("  |L_tau|, best threshold (oracle)", oracle(naive.score)))
         for name, m in rows:
@@ -75,6 +82,8 @@ def cmd_demo(args) -> int:
             L0, L1 = seq.frames[k], seq.frames[k + 1]
             change_figure(out_dir / f"pair{k + 1:02d}_change.png", L0, robust.L_tau, robust.residual, robust.mask,
                           naive.mask, truth, title=f"pair {k + 1}: change detection from a moving LF camera")
+            mask_figure(out_dir / f"pair{k + 1:02d}_masks.png",
+                        [(f"pair {k + 1}", L0, {m: r.mask for m, r in rules.items()}, truth)], MASK_METHODS)
             comps = render_components(L0, seq.intrinsics, kappa=0.02, backend=be)
             additive_figure(out_dir / f"pair{k + 1:02d}_additive.png", L0, L1, robust.static_view(L0), comps,
                             title=f"pair {k + 1}: additive rendering")
