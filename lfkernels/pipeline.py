@@ -167,7 +167,8 @@ class ChangeDetection:
     mask : ndarray (V, U) bool
         Pixels whose view-aggregated residual exceeds ``threshold``, eroded by ``support``.
     score : ndarray (V, U)
-        The view-aggregated residual: median over the used views of the per-ray magnitude.
+        The view-aggregated residual: median over the used views of the per-ray magnitude (``"consistent"``: its
+        10 % quantile).
     threshold : float
     power_db : dict
         ``{"L_tau", "R", "ratio"}`` in dB over the used rays (the paper's table).
@@ -635,7 +636,8 @@ MASK_METHODS = ("support", "linear", "consistent")
 
 def mask_support(bank: FilterBank, method: str) -> Tuple[int, int]:
     """The (v, u) filter radii the mask of ``method`` is built with: the filters' along v and u (``"support"``
-    erodes by them, ``"consistent"`` by half of them), or none (``"linear"``)."""
+    erodes by them; ``"consistent"`` erodes its seeds by half of them and peels up to ``max(r_v, r_u)`` rim layers),
+    or none (``"linear"``)."""
     return (0, 0) if method == "linear" else (bank["v"].radius, bank["u"].radius)
 
 
@@ -698,9 +700,9 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         ``"support"`` (default) then erodes the mask by the gradient filter's (v, u) support, which removes
         the rim the filters add round a changed region and the thin streaks of occlusion edges
         (:func:`lfkernels.reference.residual.change_mask`); ``"consistent"`` scores a pixel by a low quantile of
-        its residual over the views (changed in 90 % of them) and keeps the regions grown from confident seeds
-        that the camera motion leaves mostly unexplained (:func:`lfkernels.reference.residual.consistent_mask`;
-        ``score`` is then that quantile).
+        its residual over the views (changed in 90 % of them), keeps the regions that hold a confident seed the
+        camera motion leaves mostly unexplained, and peels off their rim where it is weak against the seeds
+        (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile).
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
