@@ -641,6 +641,20 @@ def mask_support(bank: FilterBank, method: str) -> Tuple[int, int]:
     return (0, 0) if method == "linear" else (bank["v"].radius, bank["u"].radius)
 
 
+def _black(fields, margin) -> np.ndarray:
+    """(V, U) bool: the pixels that record no light (every channel exactly 0) in some used view of one of the
+    ``fields`` (host or device arrays (T, S, V, U[, C])): a vignetted or masked region, not a change."""
+    mt, ms = int(margin[0]), int(margin[1])
+    out = None
+    for L in fields:
+        x = L.numpy() if isinstance(L, DeviceArray) else np.asarray(L)
+        x = x.reshape(x.shape[:4] + (-1,))
+        T, S = x.shape[:2]
+        b = np.all(x[mt:T - mt, ms:S - ms] == 0, axis=4).any(axis=(0, 1))
+        out = b if out is None else out | b
+    return out
+
+
 def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
     """A given twist as the estimate a refinement starts from (its normal equations: those of the frames)."""
     ne = frames.backend.normal_equations(frames)
@@ -702,7 +716,8 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         (:func:`lfkernels.reference.residual.change_mask`); ``"consistent"`` scores a pixel by a low quantile of
         its residual over the views (changed in 90 % of them), keeps the regions that hold a confident seed the
         camera motion leaves mostly unexplained, and peels off their rim where it is weak against the seeds
-        (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile).
+        (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). It leaves out the
+        pixels that record no light (exactly 0) in some used view of either frame, as vignetted: never flagged.
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
@@ -748,7 +763,8 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     use = frames.use
     support = mask_support(_bank(filters, sigma), method)
     if method == "consistent":
-        cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k, support)
+        cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k, support,
+                             valid=~_black((L0, L1), frames.margin))
     else:
         cm = change_mask(R, frames.margin, threshold, k, support)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]

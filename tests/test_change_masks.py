@@ -131,3 +131,17 @@ def test_every_method_on_the_kernel_backends(pair, name):
         got = detect_change(case.L0, case.L1, case.intrinsics, backend=name, method=m)
         assert np.sum(ref.mask != got.mask) <= 3, m
         assert np.allclose(got.score, ref.score, rtol=1e-3, atol=1e-3 * float(ref.score.max()))
+
+
+def test_consistent_rule_leaves_out_black_pixels(pair):
+    """Pixels that record no light in some view (vignetting) are never flagged, however much they change."""
+    case, _ = pair
+    L0, L1 = case.L0.copy(), case.L1.copy()
+    L0[:3, :, 40:64, 40:64] = 0.0          # black in three view rows of L0 only: a change, were it not invalid
+    res = detect_change(L0, L1, case.intrinsics, twist=case.twist, backend="numpy", method="consistent")
+    assert not res.mask[40:64, 40:64].any() and not res.score[40:64, 40:64].any()
+    plain = detect_change(L0, L1, case.intrinsics, twist=case.twist, backend="numpy", method="support")
+    assert plain.mask[40:62, 40:62].any()  # the other rules see the blackened corner as changed
+    R = _field(1.0)
+    with pytest.raises(ValueError, match="valid"):
+        consistent_mask(R, R, (1, 1, 2, 2), valid=np.ones((4, 4), bool))

@@ -116,11 +116,17 @@ def view_quantile(x: np.ndarray, q: float, margin: Sequence[int] = (0, 0, 0, 0))
     return out
 
 
-def robust_threshold(score: np.ndarray, margin: Sequence[int], k: float) -> Tuple[float, float]:
-    """``(median, median + k · 1.4826 · MAD)`` of ``score`` over the pixels inside the (v, u) margin."""
+def robust_threshold(score: np.ndarray, margin: Sequence[int], k: float,
+                     valid: Optional[np.ndarray] = None) -> Tuple[float, float]:
+    """``(median, median + k · 1.4826 · MAD)`` of ``score`` over the pixels inside the (v, u) margin (and in
+    ``valid``, (V, U) bool, when given; ``(0, 0)`` when no pixel is left)."""
     V, U = score.shape
     mv, mu = int(margin[2]), int(margin[3])
     inner = score[mv:V - mv, mu:U - mu]
+    if valid is not None:
+        inner = inner[np.asarray(valid, bool)[mv:V - mv, mu:U - mu]]
+        if inner.size == 0:
+            return 0.0, 0.0
     med = float(np.median(inner))
     mad = 1.4826 * float(np.median(np.abs(inner - med)))
     return med, med + k * mad
@@ -174,9 +180,10 @@ def change_mask(R: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), threshold: 
     return ChangeMask(mask=erode(score > threshold, support), score=score, threshold=float(threshold))
 
 
-def _threshold(score: np.ndarray, margin, threshold: Optional[float], k: float) -> Tuple[float, float]:
+def _threshold(score: np.ndarray, margin, threshold: Optional[float], k: float,
+               valid: Optional[np.ndarray] = None) -> Tuple[float, float]:
     """``(median of the score, threshold)``: the given one, checked, or the robust default."""
-    med, thr = robust_threshold(score, margin, k)
+    med, thr = robust_threshold(score, margin, k, valid)
     if threshold is None:
         return med, thr
     threshold = float(threshold)
@@ -207,7 +214,8 @@ def grow_from(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
 def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0),
                     threshold: Optional[float] = None, k: float = DEFAULT_MASK_K, support: Sequence[int] = (0, 0),
                     q: float = CONSISTENT_QUANTILE, seed_factor: float = SEED_FACTOR,
-                    min_unexplained: float = MIN_UNEXPLAINED, rim_level: float = RIM_LEVEL) -> ChangeMask:
+                    min_unexplained: float = MIN_UNEXPLAINED, rim_level: float = RIM_LEVEL,
+                    valid: Optional[np.ndarray] = None) -> ChangeMask:
     """The view-consistent change mask, grown from confident seeds, its rim peeled off (module docstring).
 
     ``score = view_quantile(R, q)``; ``region = score > thr``; ``seeds = erode(score > med + seed_factor · (thr −
@@ -215,17 +223,24 @@ def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0
     times, the boundary pixels of ``region`` (those its 3 × 3 erosion drops) with ``score < rim_level ·
     median(score[seeds])`` are removed; the mask is the components of ``region`` holding a seed
     (:func:`grow_from`). ``thr`` is ``threshold`` or the robust default of ``score`` (median + k·MAD), ``med`` the
-    median of the score. ``support`` is the filters' (r_v, r_u), as for :func:`change_mask`.
+    median of the score. ``support`` is the filters' (r_v, r_u), as for :func:`change_mask`. ``valid`` ((V, U)
+    bool, optional): the pixels that can be scored (e.g. not vignetted); the others get score 0, stay out of
+    the threshold's statistics and are never flagged.
     """
     R = np.asarray(R, np.float64)
     L_tau = np.asarray(L_tau, np.float64)
     if L_tau.shape != R.shape:
         raise ValueError(f"L_tau: expected the residual's shape {R.shape}, got {L_tau.shape}")
     score = view_quantile(R, q, margin)
-    med, thr = _threshold(score, margin, threshold, k)
+    if valid is not None:
+        valid = np.asarray(valid, bool)
+        if valid.shape != score.shape:
+            raise ValueError(f"valid: expected a (V, U) = {score.shape} bool array, got shape {valid.shape}")
+        score[~valid] = 0.0
+    med, thr = _threshold(score, margin, threshold, k, valid)
     # the part of the change the camera motion leaves unexplained, per pixel (0 where nothing changed)
     unexplained = view_median(R, margin) > min_unexplained * view_median(L_tau, margin)
-    region = score > thr
+    region = score > thr if valid is None else (score > thr) & valid
     seeds = erode(score > med + seed_factor * (thr - med), tuple(int(r) // 2 for r in support)) & unexplained & region
     if seeds.any():
         weak = score < rim_level * float(np.median(score[seeds]))
