@@ -34,7 +34,7 @@ from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
 from .reference.normal import NormalEquations, Solution, solve, solve_many
-from .reference.residual import DEFAULT_MASK_K, change_mask, power_db
+from .reference.residual import DEFAULT_MASK_K, change_mask, consistent_mask, power_db
 from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
@@ -167,7 +167,8 @@ class ChangeDetection:
     mask : ndarray (V, U) bool
         Pixels whose view-aggregated residual exceeds ``threshold``, eroded by ``support``.
     score : ndarray (V, U)
-        The view-aggregated residual: median over the used views of the per-ray magnitude.
+        The view-aggregated residual: median over the used views of the per-ray magnitude (``"consistent"``: its
+        10 % quantile).
     threshold : float
     power_db : dict
         ``{"L_tau", "R", "ratio"}`` in dB over the used rays (the paper's table).
@@ -178,8 +179,9 @@ class ChangeDetection:
     margin : (m_t, m_s, m_v, m_u)
         Samples without full filter support at each end of each axis.
     support : (r_v, r_u)
-        The radii the mask was eroded by (``method="support"``: the filters' along v and u; (0, 0) for
-        ``"linear"``); pass them to :func:`lfkernels.reference.residual.change_mask` to score another map alike.
+        The filter radii of the mask's rule (the filters' along v and u for ``"support"``, which erodes by them, and
+        ``"consistent"``; (0, 0) for ``"linear"``); pass them to :func:`lfkernels.reference.residual.change_mask`
+        to score another map alike.
     """
 
     twist: np.ndarray
@@ -628,12 +630,28 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
 
 
 #: The change mask's decision rules (:func:`detect_change`'s ``method``).
-MASK_METHODS = ("support", "linear")
+MASK_METHODS = ("support", "linear", "consistent")
 
 
 def mask_support(bank: FilterBank, method: str) -> Tuple[int, int]:
-    """The (v, u) radii the mask of ``method`` is eroded by: the filters' along v and u, or none (``"linear"``)."""
-    return (bank["v"].radius, bank["u"].radius) if method == "support" else (0, 0)
+    """The (v, u) filter radii the mask of ``method`` is built with: the filters' along v and u (``"support"``
+    erodes by them; ``"consistent"`` erodes its seeds by half of them and peels up to ``max(r_v, r_u)`` rim layers),
+    or none (``"linear"``)."""
+    return (0, 0) if method == "linear" else (bank["v"].radius, bank["u"].radius)
+
+
+def _black(fields, margin) -> np.ndarray:
+    """(V, U) bool: the pixels that record no light (every channel exactly 0) in some used view of one of the
+    ``fields`` (host or device arrays (T, S, V, U[, C])): a vignetted or masked region, not a change."""
+    mt, ms = int(margin[0]), int(margin[1])
+    out = None
+    for L in fields:
+        x = L.numpy() if isinstance(L, DeviceArray) else np.asarray(L)
+        x = x.reshape(x.shape[:4] + (-1,))
+        T, S = x.shape[:2]
+        b = np.all(x[mt:T - mt, ms:S - ms] == 0, axis=4).any(axis=(0, 1))
+        out = b if out is None else out | b
+    return out
 
 
 def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
@@ -690,11 +708,15 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         Absolute threshold on the view-aggregated residual magnitude (finite, ≥ 0).
     k : float
         Multiplier of the robust default threshold (finite, ≥ 0).
-    method : {"support", "linear"}
+    method : {"support", "linear", "consistent"}
         The mask's decision rule: ``"linear"`` thresholds the view-aggregated residual (the paper's rule);
         ``"support"`` (default) then erodes the mask by the gradient filter's (v, u) support, which removes
         the rim the filters add round a changed region and the thin streaks of occlusion edges
-        (:func:`lfkernels.reference.residual.change_mask`).
+        (:func:`lfkernels.reference.residual.change_mask`); ``"consistent"`` scores a pixel by a low quantile of
+        its residual over the views (changed in 90 % of them), keeps the regions that hold a confident seed the
+        camera motion leaves mostly unexplained, and peels off their rim where it is weak against the seeds
+        (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). It leaves out the
+        pixels that record no light (exactly 0) in some used view of either frame, as vignetted: never flagged.
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
@@ -739,7 +761,11 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         L_tau = _resampled(be, np.asarray(be.gradients(fr, ("L_tau",))["L_tau"]).reshape(fr.shape), intrinsics, back)
     use = frames.use
     support = mask_support(_bank(filters, sigma), method)
-    cm = change_mask(R, frames.margin, threshold, k, support)
+    if method == "consistent":
+        cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k, support,
+                             valid=~_black((L0, L1), frames.margin))
+    else:
+        cm = change_mask(R, frames.margin, threshold, k, support)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]
     return ChangeDetection(twist=tw, residual=R.reshape(shape_out), L_tau=np.asarray(L_tau).reshape(shape_out),
                            mask=cm.mask, score=cm.score, threshold=cm.threshold,
