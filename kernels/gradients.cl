@@ -545,6 +545,49 @@ __kernel void space_rows(__global const float *restrict A, __global const float 
 #undef SR_OUT
 }
 
+/* space_band — space_rows for one band of output rows [la, lb) of a light field walked band after band,
+ * with the u-passed rows kept between the bands: work-item q (one per compute view) owns the ring of
+ * W_v u-passed rows of view q in its part of `scratch` (5·W_v rows of UCP floats), which persists from
+ * one launch to the next. Rows below `rin` (the previous band's last input row + 1) are in the ring
+ * already; only the input rows [rin, rb) are u-passed, from the band buffer (row r of view q at
+ * X[q·IPLANE + (r - rin)·U·C]), which therefore holds the band's new rows only. No row is view-filtered
+ * or u-passed twice. The caller walks the bands in order with rin = 0 at the first and
+ * rin = lo_v[lb_prev - 1] + W_v after that (so the window of every output row of the band starts at or
+ * above rin - W_v: the ring holds it). Per sample the same 50 FMAs as space_rows. */
+__kernel void space_band(__global const float *restrict A, __global const float *restrict B,
+                         __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
+                         __global const float *restrict taps, __global const int *restrict los, const int C,
+                         const int vj0, const int vi0, const int vni, const int la, const int lb,
+                         const int rin, const int kin0, const int kin1, const int UCP, const int IPLANE,
+                         __global float *restrict scratch,
+                         __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
+                         __global float *restrict Ll, __global float *restrict Ltau) {
+    const int q = get_global_id(0);
+    const int V = b.n[2], U = b.n[3], UC = U * C, Wv = BW(2), Wu = BW(3);
+    __global const int *lov = los + b.offlo[2], *lou = los + b.offlo[3];
+    __global float *ring = scratch + (size_t)q * (5 * b.W[2]) * UCP;
+    const int view = (vj0 + q / vni) * b.n[1] + vi0 + q % vni;
+    float pu[WMAX], du[WMAX];
+    for (int y = 0; y < Wu; ++y) {
+        pu[y] = taps[b.offP[3] + kin0 * Wu + y];
+        du[y] = taps[b.offD[3] + kin0 * Wu + y];
+    }
+    const int ra = lov[la], rb = lov[lb - 1] + Wv;
+    int l = la;
+    for (int rr = ra; rr < rb; ++rr) {
+        if (rr >= rin) {
+            const int o = q * IPLANE + (rr - rin) * UC;
+            upass_row(A + o, B + o, Cc + o, E + o, ring + (rr % Wv) * 5 * UCP, UC, UCP, C,
+                      taps + b.offP[3], taps + b.offD[3], lou, Wu, kin0 * C, kin1 * C, pu, du);
+        }
+        for (; l < lb && lov[l] + Wv - 1 == rr; ++l) {
+            const size_t o = ((size_t)view * V + l) * UC;
+            vpass_row(ring, UC, UCP, taps + b.offP[2] + l * Wv, taps + b.offD[2] + l * Wv, lov[l], Wv,
+                      Li + o, Lj + o, Lk + o, Ll + o, Ltau + o, 1);
+        }
+    }
+}
+
 /* ---- the fused pass: view filter, v-pass and u-pass through line buffers (grad_lines, normal_lines) ----
  *
  * A work-item takes a tile: output rows [la, lb) × columns [ka, kb) of its output views (grad_lines:

@@ -34,10 +34,13 @@ PENCIL_VECTORS = 8
 LINES_RING_BYTES = 2 << 20
 #: Target size of one band's intermediates for space="bands" (bytes; L3-resident on the CPU).
 BAND_BYTES = 16 << 20
+#: space="bands" keeps each view's u-passed rows from band to band (space_band: one work-item per view)
+#: when there are at least this many views per compute unit; else space_rows, parallel within a view.
+BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "grad_lines", "normal_partials",
-           "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_lines",
+           "normal_partials", "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
@@ -358,9 +361,12 @@ class OpenCLBackend(KernelBackend):
 
     def _gradients_bands(self, frames, views, grads) -> None:
         """The gradient fields band by band of image rows: view_pencil of a band's input rows into one
-        band buffer (plain stores: it stays in the cache), then space_rows of the band's output rows
-        from it. The intermediates never go to memory; the W_v - 1 halo rows of each band are
-        view-filtered twice."""
+        band buffer (plain stores: it stays in the cache), then the space pass of the band's output rows
+        from it, so the intermediates never go to memory. With at least ``BAND_RING_VIEWS`` work-items
+        per compute unit (one per view), ``space_band``: each view's ring of u-passed rows persists from
+        band to band, and a band view-filters and u-passes only the input rows no earlier band had (no
+        halo). With fewer views, ``space_rows`` in strips of rows per band (parallel within a view), the
+        W_v - 1 halo rows of each band view-filtered twice."""
         data = frames.data
         bands = data["bands"]
         dev = data["dev_bands"]
@@ -371,18 +377,33 @@ class OpenCLBackend(KernelBackend):
         lov = bands.los[bands.offlo[2]:bands.offlo[2] + V]
         per_row = 4 * 4 * nq * UC                              # bytes of the four fields per image row
         R = max(1, min(V, self.band_bytes // per_row - (Wv - 1)))
-        maxrows = R + Wv - 1
-        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
-        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
-        coef = data.get("coef", (1.0, 1.0, 0.0))
+        ring = nq >= BAND_RING_VIEWS * self.device.max_compute_units
+        plan, rin = [], 0                                      # (la, lb, first new input row, rb)
         for la in range(0, V, R):
             lb = min(V, la + R)
             ra, rb = int(lov[la]), int(lov[lb - 1]) + Wv
-            self._view_filter(*data["in"], coef, dev, bands, C, views, inter,
-                              span=(ra * UC, rb * UC, maxrows * UC, ra * UC))
-            self._space_rows(inter, dev, bands, C, views, outs, la, lb, maxrows * UC, ra * UC)
-
-
+            start = max(ra, rin) if ring else ra
+            plan.append((la, lb, start, max(rb, start)))
+            rin = max(rin, rb)
+        maxrows = max(rb - start for _, _, start, rb in plan)
+        inter = tuple(self._alloc(nq * max(1, maxrows) * UC) for _ in range(4))
+        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
+        coef = data.get("coef", (1.0, 1.0, 0.0))
+        if ring:
+            st, taps, los, (kin0, kin1) = dev
+            UCP = -(-UC // self.vec) * self.vec
+            scratch = self._alloc(nq * 5 * Wv * UCP)
+            kern = self._grad_kernels(bands)["space_band"]
+        for la, lb, start, rb in plan:
+            if rb > start:
+                self._view_filter(*data["in"], coef, dev, bands, C, views, inter,
+                                  span=(start * UC, rb * UC, maxrows * UC, start * UC))
+            if not ring:
+                self._space_rows(inter, dev, bands, C, views, outs, la, lb, maxrows * UC, start * UC)
+                continue
+            kern(self.queue, (nq,), (1,), *inter, st, taps, los, np.int32(C), np.int32(j0), np.int32(i0),
+                 np.int32(i1 - i0), np.int32(la), np.int32(lb), np.int32(start), np.int32(kin0), np.int32(kin1),
+                 np.int32(UCP), np.int32(maxrows * UC), scratch, *outs)
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
         st, taps, los, (kin0, kin1) = data["dev_bands"]
