@@ -160,3 +160,26 @@ def test_bad_build_options_are_refused():
         OpenCLBackend(vec=3)
     with pytest.raises(ValueError, match="space"):
         OpenCLBackend(space="fused")
+
+
+@pytest.mark.parametrize("case", ["odd-grey", "odd-rgb", "w7-reflect", "mixed"])
+def test_band_rings_match_reference_and_halo_bands(case):
+    """space="bands" with each view's u-passed rows kept from band to band (space_band) at bands of 1, 2 and 5
+    output rows and one band for all: within GRAD_RTOL of the reference, and bit for bit the fields of the
+    halo schedule (space_rows per band, every band's halo rows filtered again): the same products in the same
+    order, only fewer of them."""
+    (L0, L1, K, kw), g_ref, _ = reference(case)
+    shape, C = CASES[case][:2]
+    nq = shape[0] * shape[1]
+    W = 7 if case == "w7-reflect" else 5
+    per_row = 16 * nq * shape[3] * C
+    for R in (1, 2, 5, shape[2]):
+        fields = []
+        for rings in (True, False):
+            be = _backend(16, "bands")
+            be.band_bytes = per_row * (R + W - 1)
+            be.band_rings = rings
+            fields.append(be.gradients(prepare_frames(L0, L1, K, backend=be, **kw)))
+        for name, ref in g_ref.items():
+            assert rel(fields[0][name], ref) <= GRAD_RTOL, (R, name, rel(fields[0][name], ref))
+            np.testing.assert_array_equal(fields[0][name], fields[1][name], err_msg=f"R={R} {name}")

@@ -118,6 +118,8 @@ class OpenCLBackend(KernelBackend):
         self.lines_view_rows = True
         #: space="bands": bytes of one band's intermediates (cache-resident between its two launches).
         self.band_bytes = BAND_BYTES
+        #: space="bands": each view's u-passed rows kept from band to band (no halo; ``_gradients_bands``).
+        self.band_rings = True
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
@@ -362,14 +364,15 @@ class OpenCLBackend(KernelBackend):
     def _gradients_bands(self, frames, views, grads) -> None:
         """The gradient fields band by band of image rows: view_pencil of a band's input rows into one
         band buffer (plain stores: it stays in the cache), then the space pass of the band's output rows
-        from it, so the intermediates never go to memory. With at least ``BAND_RING_VIEWS`` work-items
-        per compute unit (one per view), ``space_band``: each view's ring of u-passed rows persists from
-        band to band, and a band view-filters and u-passes only the input rows no earlier band had (no
-        halo). With fewer views, ``space_rows`` in strips of rows per band (parallel within a view), the
-        W_v - 1 halo rows of each band view-filtered twice."""
+        from it, so the intermediates never go to memory. ``band_rings`` (the default) with at least
+        ``BAND_RING_VIEWS`` views per compute unit: space_band, one work-item per view whose ring of
+        u-passed rows persists from band to band, so a band view-filters and u-passes only the input rows
+        no earlier band had. Else space_rows in strips of rows (parallel within a view), the W_v - 1 halo
+        rows of each band view-filtered and u-passed twice."""
         data = frames.data
         bands = data["bands"]
         dev = data["dev_bands"]
+        st, taps, los, (kin0, kin1) = dev
         j0, j1, i0, i1 = views
         T, S, V, U, C = frames.shape
         UC, Wv = U * C, bands.W[2]
@@ -377,8 +380,8 @@ class OpenCLBackend(KernelBackend):
         lov = bands.los[bands.offlo[2]:bands.offlo[2] + V]
         per_row = 4 * 4 * nq * UC                              # bytes of the four fields per image row
         R = max(1, min(V, self.band_bytes // per_row - (Wv - 1)))
-        ring = nq >= BAND_RING_VIEWS * self.device.max_compute_units
-        plan, rin = [], 0                                      # (la, lb, first new input row, rb)
+        ring = self.band_rings and nq >= BAND_RING_VIEWS * self.device.max_compute_units
+        plan, rin = [], 0                                      # (la, lb, first input row to filter, rb)
         for la in range(0, V, R):
             lb = min(V, la + R)
             ra, rb = int(lov[la]), int(lov[lb - 1]) + Wv
@@ -386,13 +389,12 @@ class OpenCLBackend(KernelBackend):
             plan.append((la, lb, start, max(rb, start)))
             rin = max(rin, rb)
         maxrows = max(rb - start for _, _, start, rb in plan)
-        inter = tuple(self._alloc(nq * max(1, maxrows) * UC) for _ in range(4))
+        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
         outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
         coef = data.get("coef", (1.0, 1.0, 0.0))
         if ring:
-            st, taps, los, (kin0, kin1) = dev
             UCP = -(-UC // self.vec) * self.vec
-            scratch = self._alloc(nq * 5 * Wv * UCP)
+            scratch = self._alloc(nq * 5 * Wv * UCP)           # the views' rings, kept across the bands
             kern = self._grad_kernels(bands)["space_band"]
         for la, lb, start, rb in plan:
             if rb > start:
