@@ -554,15 +554,14 @@ __kernel void space_rows(__global const float *restrict A, __global const float 
  * or u-passed twice. The caller walks the bands in order with rin = 0 at the first and
  * rin = lo_v[lb_prev - 1] + W_v after that (so the window of every output row of the band starts at or
  * above rin - W_v: the ring holds it). Per sample the same 50 FMAs as space_rows. */
-__kernel void space_band(__global const float *restrict A, __global const float *restrict B,
-                         __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
-                         __global const float *restrict taps, __global const int *restrict los, const int C,
-                         const int vj0, const int vi0, const int vni, const int la, const int lb,
-                         const int rin, const int kin0, const int kin1, const int UCP, const int IPLANE,
-                         __global float *restrict scratch,
-                         __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
-                         __global float *restrict Ll, __global float *restrict Ltau) {
-    const int q = get_global_id(0);
+inline void space_band_view(__global const float *restrict A, __global const float *restrict B,
+                            __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
+                            __global const float *restrict taps, __global const int *restrict los, const int C,
+                            const int vj0, const int vi0, const int vni, const int la, const int lb,
+                            const int rin, const int kin0, const int kin1, const int UCP, const int IPLANE,
+                            __global float *restrict scratch, __global float *restrict Li,
+                            __global float *restrict Lj, __global float *restrict Lk, __global float *restrict Ll,
+                            __global float *restrict Ltau, const int q) {
     const int V = b.n[2], U = b.n[3], UC = U * C, Wv = BW(2), Wu = BW(3);
     __global const int *lov = los + b.offlo[2], *lou = los + b.offlo[3];
     __global float *ring = scratch + (size_t)q * (5 * b.W[2]) * UCP;
@@ -585,6 +584,51 @@ __kernel void space_band(__global const float *restrict A, __global const float 
             vpass_row(ring, UC, UCP, taps + b.offP[2] + l * Wv, taps + b.offD[2] + l * Wv, lov[l], Wv,
                       Li + o, Lj + o, Lk + o, Ll + o, Ltau + o, 1);
         }
+    }
+}
+
+__kernel void space_band(__global const float *restrict A, __global const float *restrict B,
+                         __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
+                         __global const float *restrict taps, __global const int *restrict los, const int C,
+                         const int vj0, const int vi0, const int vni, const int la, const int lb,
+                         const int rin, const int kin0, const int kin1, const int UCP, const int IPLANE,
+                         __global float *restrict scratch,
+                         __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
+                         __global float *restrict Ll, __global float *restrict Ltau) {
+    space_band_view(A, B, Cc, E, b, taps, los, C, vj0, vi0, vni, la, lb, rin, kin0, kin1, UCP, IPLANE, scratch,
+                    Li, Lj, Lk, Ll, Ltau, get_global_id(0));
+}
+
+/* grad_band — one launch of the band walk: view_pencil of band k + 1 (work-items of role r >= 0: the
+ * r-th chunk of [pstart, pend), into the band buffer A0 .. E0) and space_band of band k (role r < 0:
+ * view q = -1 - r, from the other band buffer A1 .. E1), their work-items interleaved by `roles` (one
+ * entry per work-item; the host spreads the view items among the space items) so that the two cores
+ * mix the memory-bound staging of the frames with the arithmetic of the space pass, and a band costs one
+ * launch instead of two. la >= lb: no space part; pstart >= pend: no view part. */
+__kernel void grad_band(__global const float *restrict L0, __global const float *restrict L1,
+                        const float c0, const float c1, const float dd, const bands_t b,
+                        __global const float *restrict taps, __global const int *restrict los,
+                        const int plane, const int pstart, const int pend, const int chunk, const int j0,
+                        const int j1, const int i0, const int i1, __global float *restrict A0,
+                        __global float *restrict B0, __global float *restrict C0, __global float *restrict E0,
+                        const int obase, __global float *restrict stage, const int sstride, const int PB,
+                        __global const float *restrict A1, __global const float *restrict B1,
+                        __global const float *restrict C1, __global const float *restrict E1, const int C,
+                        const int la, const int lb, const int rin, const int kin0, const int kin1,
+                        const int UCP, const int IPLANE, __global float *restrict scratch,
+                        __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
+                        __global float *restrict Ll, __global float *restrict Ltau,
+                        __global const int *restrict roles) {
+    const int r = roles[get_global_id(0)];
+    if (r >= 0) {
+        const int p0 = pstart + r * chunk;
+        if (p0 >= pend) return;
+        const int p1 = p0 + chunk < pend ? p0 + chunk : pend;
+        view_span(L0, L1, c0, c1, dd, b, taps, los, plane, p0, p1, j0, j1, i0, i1, A0, B0, C0, E0, IPLANE, obase,
+                  stage + (size_t)r * sstride, PB, 0);
+    } else if (la < lb) {
+        space_band_view(A1, B1, C1, E1, b, taps, los, C, j0, i0, i1 - i0, la, lb, rin, kin0, kin1, UCP, IPLANE,
+                        scratch, Li, Lj, Lk, Ll, Ltau, -1 - r);
     }
 }
 

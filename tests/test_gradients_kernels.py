@@ -164,9 +164,10 @@ def test_bad_build_options_are_refused():
 
 @pytest.mark.parametrize("case", ["odd-grey", "odd-rgb", "w7-reflect", "mixed"])
 def test_band_rings_match_reference_and_halo_bands(case):
-    """space="bands" with each view's u-passed rows kept from band to band (space_band) at bands of 1, 2 and 5
-    output rows and one band for all: within GRAD_RTOL of the reference, and bit for bit the fields of the
-    halo schedule (space_rows per band, every band's halo rows filtered again): the same products in the same
+    """space="bands" with each view's u-passed rows kept from band to band at bands of 1, 2 and 5 output rows
+    and one band for all, in grad_band launches (view pass of a band with the space pass of the one before) and
+    as view_pencil + space_band: within GRAD_RTOL of the reference, and bit for bit the fields of the halo
+    schedule (space_rows per band, every band's halo rows filtered again): the same products in the same
     order, only fewer of them."""
     (L0, L1, K, kw), g_ref, _ = reference(case)
     shape, C = CASES[case][:2]
@@ -175,11 +176,12 @@ def test_band_rings_match_reference_and_halo_bands(case):
     per_row = 16 * nq * shape[3] * C
     for R in (1, 2, 5, shape[2]):
         fields = []
-        for rings in (True, False):
+        for rings, fuse in ((True, True), (True, False), (False, False)):
             be = _backend(16, "bands")
             be.band_bytes = per_row * (R + W - 1)
-            be.band_rings = rings
+            be.band_rings, be.band_fuse = rings, fuse
             fields.append(be.gradients(prepare_frames(L0, L1, K, backend=be, **kw)))
         for name, ref in g_ref.items():
             assert rel(fields[0][name], ref) <= GRAD_RTOL, (R, name, rel(fields[0][name], ref))
-            np.testing.assert_array_equal(fields[0][name], fields[1][name], err_msg=f"R={R} {name}")
+            for other in fields[1:]:
+                np.testing.assert_array_equal(fields[0][name], other[name], err_msg=f"R={R} {name}")

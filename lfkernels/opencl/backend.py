@@ -39,7 +39,7 @@ BAND_BYTES = 16 << 20
 BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_lines",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
            "normal_partials", "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
@@ -120,6 +120,8 @@ class OpenCLBackend(KernelBackend):
         self.band_bytes = BAND_BYTES
         #: space="bands": each view's u-passed rows kept from band to band (no halo; ``_gradients_bands``).
         self.band_rings = True
+        #: space="bands" with rings: a band's view pass and the previous band's space pass in one launch.
+        self.band_fuse = True
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
@@ -389,9 +391,12 @@ class OpenCLBackend(KernelBackend):
             plan.append((la, lb, start, max(rb, start)))
             rin = max(rin, rb)
         maxrows = max(rb - start for _, _, start, rb in plan)
-        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
         outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
         coef = data.get("coef", (1.0, 1.0, 0.0))
+        if ring and self.band_fuse:
+            self._grad_band_walk(data, views, C, plan, maxrows, outs)
+            return
+        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
         if ring:
             UCP = -(-UC // self.vec) * self.vec
             scratch = self._alloc(nq * 5 * Wv * UCP)           # the views' rings, kept across the bands
@@ -406,6 +411,57 @@ class OpenCLBackend(KernelBackend):
             kern(self.queue, (nq,), (1,), *inter, st, taps, los, np.int32(C), np.int32(j0), np.int32(i0),
                  np.int32(i1 - i0), np.int32(la), np.int32(lb), np.int32(start), np.int32(kin0), np.int32(kin1),
                  np.int32(UCP), np.int32(maxrows * UC), scratch, *outs)
+
+    def _grad_band_walk(self, data, views, C: int, plan, maxrows: int, outs) -> None:
+        """The band walk of ``_gradients_bands`` (rings) in grad_band launches: launch k runs view_pencil of
+        band k into band buffer k mod 2 and space_band of band k - 1 from the other, their work-items
+        interleaved (``_band_roles``)."""
+        bands = data["bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        T, S, V, U = bands.n
+        UC = U * C
+        nq = (j1 - j0) * (i1 - i0)
+        UCP = -(-UC // self.vec) * self.vec
+        c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
+        inter = [tuple(self._alloc(nq * maxrows * UC) for _ in range(4)) for _ in range(2)]
+        scratch = self._alloc(nq * 5 * bands.W[2] * UCP)      # the views' rings, kept across the bands
+        PB = self.vec * PENCIL_VECTORS
+        sstride = 2 * T * S * stage_stride(PB)
+        items = 8 * self.device.max_compute_units
+        stage = self._alloc(items * sstride)
+        kern = self._grad_kernels(bands)["grad_band"]
+        for k in range(len(plan) + 1):
+            if k < len(plan):
+                _, _, start, rb = plan[k]
+                count = (rb - start) * UC
+                chunk = -(-max(count, 1) // items)
+                chunk = -(-chunk // self.vec) * self.vec
+                nvp = -(-count // chunk)
+                pstart, pend, obase = start * UC, rb * UC, start * UC
+            else:
+                nvp, chunk, pstart, pend, obase = 0, self.vec, 0, 0, 0
+            if k > 0:
+                la, lb, rin, _ = plan[k - 1]
+                nsp = nq
+            else:
+                la = lb = rin = nsp = 0
+            roles = self._band_roles(nvp, nsp)
+            w, r = inter[k % 2], inter[(k - 1) % 2]
+            kern(self.queue, (nvp + nsp,), (1,), *data["in"], c0, c1, dd, st, taps, los,
+                 np.int32(V * UC), np.int32(pstart), np.int32(pend), np.int32(chunk), np.int32(j0), np.int32(j1),
+                 np.int32(i0), np.int32(i1), *w, np.int32(obase), stage, np.int32(sstride), np.int32(PB), *r,
+                 np.int32(C), np.int32(la), np.int32(lb), np.int32(rin), np.int32(kin0), np.int32(kin1),
+                 np.int32(UCP), np.int32(maxrows * UC), scratch, *outs, roles)
+
+    def _band_roles(self, nvp: int, nsp: int):
+        """grad_band's role of each work-item: the nvp view items (>= 0) spread evenly among the nsp space
+        items (-1 - q), in order of (index + 1/2) / count; a device buffer, memoised."""
+        cache = self.__dict__.setdefault("_roles", {})
+        if (nvp, nsp) not in cache:
+            pos = [((v + 0.5) / nvp, v) for v in range(nvp)] + [((q + 0.5) / nsp, -1 - q) for q in range(nsp)]
+            cache[nvp, nsp] = self._int_buffer(np.array([r for _, r in sorted(pos)] or [0], dtype=np.int32))
+        return cache[nvp, nsp]
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
         st, taps, los, (kin0, kin1) = data["dev_bands"]
