@@ -90,10 +90,11 @@ class OpenCLBackend(KernelBackend):
         tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
         ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
         ``normal_rows``), ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
-        ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (``rows`` band by band of image
-        rows, the band's intermediates cache-resident between its two launches; gradient fields only, the
-        plain system as ``rows``) or ``"auto"`` (the CPU default: ``bands`` for the gradient fields,
-        ``lines`` for the plain system — the faster of each on PoCL, docs/results/2026-12-18-gradients.md).
+        ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (band by band of image rows, the
+        band's intermediates cache-resident between its view and space pass, each view's u-passed rows kept
+        from band to band: ``grad_band``; gradient fields only, the plain system as ``rows``) or ``"auto"``
+        (the CPU default: ``bands`` for the gradient fields, ``lines`` for the plain system — the faster of
+        each on PoCL, docs/results/2026-12-18-gradients.md, 2026-12-19-gradients.md).
         ``stage``: ``view_pencil`` as on a CPU (True: a few work-items, each a contiguous chunk staged in
         blocks; the CPU default) or as on a GPU (False: one work-item per VEC samples straight from the
         frames). ``extra_options``: more build options (experiments)."""
@@ -116,12 +117,13 @@ class OpenCLBackend(KernelBackend):
         self.specialise = False
         #: grad_lines: one output view row per work-item (a ring of S views), else every view at once.
         self.lines_view_rows = True
-        #: space="bands": bytes of one band's intermediates (cache-resident between its two launches).
+        #: space="bands": bytes of one band's intermediates (cache-resident between its view and space pass).
         self.band_bytes = BAND_BYTES
         #: space="bands": each view's u-passed rows kept from band to band (no halo; ``_gradients_bands``).
         self.band_rings = True
         #: space="bands" with rings: a band's view pass and the previous band's space pass in one launch.
         self.band_fuse = True
+        self._roles = {}    # grad_band's role tables on the device, by (view items, space items)
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
@@ -457,7 +459,7 @@ class OpenCLBackend(KernelBackend):
     def _band_roles(self, nvp: int, nsp: int):
         """grad_band's role of each work-item: the nvp view items (>= 0) spread evenly among the nsp space
         items (-1 - q), in order of (index + 1/2) / count; a device buffer, memoised."""
-        cache = self.__dict__.setdefault("_roles", {})
+        cache = self._roles
         if (nvp, nsp) not in cache:
             pos = [((v + 0.5) / nvp, v) for v in range(nvp)] + [((q + 0.5) / nsp, -1 - q) for q in range(nsp)]
             cache[nvp, nsp] = self._int_buffer(np.array([r for _, r in sorted(pos)] or [0], dtype=np.int32))
