@@ -121,8 +121,10 @@ class OpenCLBackend(KernelBackend):
         self.band_bytes = BAND_BYTES
         #: space="bands": each view's u-passed rows kept from band to band (no halo; ``_gradients_bands``).
         self.band_rings = True
-        #: space="bands" with rings: a band's view pass and the previous band's space pass in one launch.
-        self.band_fuse = True
+        #: space="bands" with rings: a band's view pass and the previous band's space pass in one launch
+        #: (grad_band). Off: it measured no faster than two launches a band on the loaded 2-core machine and
+        #: needs two band buffers (docs/results/2026-12-19-gradients.md).
+        self.band_fuse = False
         self._roles = {}    # grad_band's role tables on the device, by (view items, space items)
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
