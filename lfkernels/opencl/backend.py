@@ -34,10 +34,13 @@ PENCIL_VECTORS = 8
 LINES_RING_BYTES = 2 << 20
 #: Target size of one band's intermediates for space="bands" (bytes; L3-resident on the CPU).
 BAND_BYTES = 16 << 20
+#: space="bands" keeps each view's u-passed rows from band to band (space_band: one work-item per view)
+#: when there are at least this many views per compute unit; else space_rows, parallel within a view.
+BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "grad_lines", "normal_partials",
-           "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
+           "normal_partials", "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
@@ -87,10 +90,11 @@ class OpenCLBackend(KernelBackend):
         tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
         ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
         ``normal_rows``), ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
-        ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (``rows`` band by band of image
-        rows, the band's intermediates cache-resident between its two launches; gradient fields only, the
-        plain system as ``rows``) or ``"auto"`` (the CPU default: ``bands`` for the gradient fields,
-        ``lines`` for the plain system — the faster of each on PoCL, docs/results/2026-12-18-gradients.md).
+        ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (band by band of image rows, the
+        band's intermediates cache-resident between its view and space pass, each view's u-passed rows kept
+        from band to band: ``grad_band``; gradient fields only, the plain system as ``rows``) or ``"auto"``
+        (the CPU default: ``bands`` for the gradient fields, ``lines`` for the plain system — the faster of
+        each on PoCL, docs/results/2026-12-18-gradients.md, 2026-12-19-gradients.md).
         ``stage``: ``view_pencil`` as on a CPU (True: a few work-items, each a contiguous chunk staged in
         blocks; the CPU default) or as on a GPU (False: one work-item per VEC samples straight from the
         frames). ``extra_options``: more build options (experiments)."""
@@ -113,8 +117,15 @@ class OpenCLBackend(KernelBackend):
         self.specialise = False
         #: grad_lines: one output view row per work-item (a ring of S views), else every view at once.
         self.lines_view_rows = True
-        #: space="bands": bytes of one band's intermediates (cache-resident between its two launches).
+        #: space="bands": bytes of one band's intermediates (cache-resident between its view and space pass).
         self.band_bytes = BAND_BYTES
+        #: space="bands": each view's u-passed rows kept from band to band (no halo; ``_gradients_bands``).
+        self.band_rings = True
+        #: space="bands" with rings: a band's view pass and the previous band's space pass in one launch
+        #: (grad_band). Off: it measured no faster than two launches a band on the loaded 2-core machine and
+        #: needs two band buffers (docs/results/2026-12-19-gradients.md).
+        self.band_fuse = False
+        self._roles = {}    # grad_band's role tables on the device, by (view items, space items)
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
@@ -358,12 +369,16 @@ class OpenCLBackend(KernelBackend):
 
     def _gradients_bands(self, frames, views, grads) -> None:
         """The gradient fields band by band of image rows: view_pencil of a band's input rows into one
-        band buffer (plain stores: it stays in the cache), then space_rows of the band's output rows
-        from it. The intermediates never go to memory; the W_v - 1 halo rows of each band are
-        view-filtered twice."""
+        band buffer (plain stores: it stays in the cache), then the space pass of the band's output rows
+        from it, so the intermediates never go to memory. ``band_rings`` (the default) with at least
+        ``BAND_RING_VIEWS`` views per compute unit: space_band, one work-item per view whose ring of
+        u-passed rows persists from band to band, so a band view-filters and u-passes only the input rows
+        no earlier band had. Else space_rows in strips of rows (parallel within a view), the W_v - 1 halo
+        rows of each band view-filtered and u-passed twice."""
         data = frames.data
         bands = data["bands"]
         dev = data["dev_bands"]
+        st, taps, los, (kin0, kin1) = dev
         j0, j1, i0, i1 = views
         T, S, V, U, C = frames.shape
         UC, Wv = U * C, bands.W[2]
@@ -371,18 +386,86 @@ class OpenCLBackend(KernelBackend):
         lov = bands.los[bands.offlo[2]:bands.offlo[2] + V]
         per_row = 4 * 4 * nq * UC                              # bytes of the four fields per image row
         R = max(1, min(V, self.band_bytes // per_row - (Wv - 1)))
-        maxrows = R + Wv - 1
-        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
-        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
-        coef = data.get("coef", (1.0, 1.0, 0.0))
+        ring = self.band_rings and nq >= BAND_RING_VIEWS * self.device.max_compute_units
+        plan, rin = [], 0                                      # (la, lb, first input row to filter, rb)
         for la in range(0, V, R):
             lb = min(V, la + R)
             ra, rb = int(lov[la]), int(lov[lb - 1]) + Wv
-            self._view_filter(*data["in"], coef, dev, bands, C, views, inter,
-                              span=(ra * UC, rb * UC, maxrows * UC, ra * UC))
-            self._space_rows(inter, dev, bands, C, views, outs, la, lb, maxrows * UC, ra * UC)
+            start = max(ra, rin) if ring else ra
+            plan.append((la, lb, start, max(rb, start)))
+            rin = max(rin, rb)
+        maxrows = max(rb - start for _, _, start, rb in plan)
+        outs = [grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")]
+        coef = data.get("coef", (1.0, 1.0, 0.0))
+        if ring and self.band_fuse:
+            self._grad_band_walk(data, views, C, plan, maxrows, outs)
+            return
+        inter = tuple(self._alloc(nq * maxrows * UC) for _ in range(4))
+        if ring:
+            UCP = -(-UC // self.vec) * self.vec
+            scratch = self._alloc(nq * 5 * Wv * UCP)           # the views' rings, kept across the bands
+            kern = self._grad_kernels(bands)["space_band"]
+        for la, lb, start, rb in plan:
+            if rb > start:
+                self._view_filter(*data["in"], coef, dev, bands, C, views, inter,
+                                  span=(start * UC, rb * UC, maxrows * UC, start * UC))
+            if not ring:
+                self._space_rows(inter, dev, bands, C, views, outs, la, lb, maxrows * UC, start * UC)
+                continue
+            kern(self.queue, (nq,), (1,), *inter, st, taps, los, np.int32(C), np.int32(j0), np.int32(i0),
+                 np.int32(i1 - i0), np.int32(la), np.int32(lb), np.int32(start), np.int32(kin0), np.int32(kin1),
+                 np.int32(UCP), np.int32(maxrows * UC), scratch, *outs)
 
+    def _grad_band_walk(self, data, views, C: int, plan, maxrows: int, outs) -> None:
+        """The band walk of ``_gradients_bands`` (rings) in grad_band launches: launch k runs view_pencil of
+        band k into band buffer k mod 2 and space_band of band k - 1 from the other, their work-items
+        interleaved (``_band_roles``)."""
+        bands = data["bands"]
+        st, taps, los, (kin0, kin1) = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        T, S, V, U = bands.n
+        UC = U * C
+        nq = (j1 - j0) * (i1 - i0)
+        UCP = -(-UC // self.vec) * self.vec
+        c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
+        inter = [tuple(self._alloc(nq * maxrows * UC) for _ in range(4)) for _ in range(2)]
+        scratch = self._alloc(nq * 5 * bands.W[2] * UCP)      # the views' rings, kept across the bands
+        PB = self.vec * PENCIL_VECTORS
+        sstride = 2 * T * S * stage_stride(PB)
+        items = 8 * self.device.max_compute_units
+        stage = self._alloc(items * sstride)
+        kern = self._grad_kernels(bands)["grad_band"]
+        for k in range(len(plan) + 1):
+            if k < len(plan):
+                _, _, start, rb = plan[k]
+                count = (rb - start) * UC
+                chunk = -(-max(count, 1) // items)
+                chunk = -(-chunk // self.vec) * self.vec
+                nvp = -(-count // chunk)
+                pstart, pend, obase = start * UC, rb * UC, start * UC
+            else:
+                nvp, chunk, pstart, pend, obase = 0, self.vec, 0, 0, 0
+            if k > 0:
+                la, lb, rin, _ = plan[k - 1]
+                nsp = nq
+            else:
+                la = lb = rin = nsp = 0
+            roles = self._band_roles(nvp, nsp)
+            w, r = inter[k % 2], inter[(k - 1) % 2]
+            kern(self.queue, (nvp + nsp,), (1,), *data["in"], c0, c1, dd, st, taps, los,
+                 np.int32(V * UC), np.int32(pstart), np.int32(pend), np.int32(chunk), np.int32(j0), np.int32(j1),
+                 np.int32(i0), np.int32(i1), *w, np.int32(obase), stage, np.int32(sstride), np.int32(PB), *r,
+                 np.int32(C), np.int32(la), np.int32(lb), np.int32(rin), np.int32(kin0), np.int32(kin1),
+                 np.int32(UCP), np.int32(maxrows * UC), scratch, *outs, roles)
 
+    def _band_roles(self, nvp: int, nsp: int):
+        """grad_band's role of each work-item: the nvp view items (>= 0) spread evenly among the nsp space
+        items (-1 - q), in order of (index + 1/2) / count; a device buffer, memoised."""
+        cache = self._roles
+        if (nvp, nsp) not in cache:
+            pos = [((v + 0.5) / nvp, v) for v in range(nvp)] + [((q + 0.5) / nsp, -1 - q) for q in range(nsp)]
+            cache[nvp, nsp] = self._int_buffer(np.array([r for _, r in sorted(pos)] or [0], dtype=np.int32))
+        return cache[nvp, nsp]
 
     def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
         st, taps, los, (kin0, kin1) = data["dev_bands"]
