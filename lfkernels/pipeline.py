@@ -38,7 +38,8 @@ from .reference.residual import DEFAULT_MASK_K, change_mask, consistent_mask, po
 from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
-           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN", "MASK_METHODS", "mask_support"]
+           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN", "MASK_METHODS", "DEFAULT_MASK_METHOD",
+           "mask_support"]
 
 #: Default ``max_condition``: beyond it the float32 rounding of the gradients and any model error are amplified
 #: past use, and the integer datapath finds the quantised system singular (docs/reliability.md).
@@ -631,6 +632,9 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
 
 #: The change mask's decision rules (:func:`detect_change`'s ``method``).
 MASK_METHODS = ("support", "linear", "consistent")
+#: The default rule: on the 18 built-in change pairs and the real static pairs it beats the others on the mean and
+#: the worst F1 and flags nothing on the static pairs (docs/results/2026-12-19-masks.md).
+DEFAULT_MASK_METHOD = "consistent"
 
 
 def mask_support(bank: FilterBank, method: str) -> Tuple[int, int]:
@@ -692,7 +696,8 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
                   sigma=None, border: str = "odd", margin=None, form: str = "ray", threshold: Optional[float] = None,
                   k: float = DEFAULT_MASK_K, max_iter: int = 20, tol: float = 1e-5,
                   max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT,
-                  refine: int = 0, refine_min: float = REFINE_MIN, method: str = "support") -> ChangeDetection:
+                  refine: int = 0, refine_min: float = REFINE_MIN,
+                  method: str = DEFAULT_MASK_METHOD) -> ChangeDetection:
     """Change detection from a moving light-field camera.
 
     Estimates the camera motion (unless ``twist`` is given), then the residual
@@ -708,15 +713,15 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         Absolute threshold on the view-aggregated residual magnitude (finite, ≥ 0).
     k : float
         Multiplier of the robust default threshold (finite, ≥ 0).
-    method : {"support", "linear", "consistent"}
+    method : {"consistent", "support", "linear"}
         The mask's decision rule: ``"linear"`` thresholds the view-aggregated residual (the paper's rule);
-        ``"support"`` (default) then erodes the mask by the gradient filter's (v, u) support, which removes
-        the rim the filters add round a changed region and the thin streaks of occlusion edges
-        (:func:`lfkernels.reference.residual.change_mask`); ``"consistent"`` scores a pixel by a low quantile of
-        its residual over the views (changed in 90 % of them), keeps the regions that hold a confident seed the
-        camera motion leaves mostly unexplained, and peels off their rim where it is weak against the seeds
-        (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). It leaves out the
-        pixels that record no light (exactly 0) in some used view of either frame, as vignetted: never flagged.
+        ``"support"`` then erodes the mask by the gradient filter's (v, u) support, which removes the rim the
+        filters add round a changed region and the thin streaks of occlusion edges
+        (:func:`lfkernels.reference.residual.change_mask`); ``"consistent"`` (default) scores a pixel by a low
+        quantile of its residual over the views (changed in 90 % of them), keeps the regions that hold a confident
+        seed the camera motion leaves mostly unexplained, and peels off their rim where it is weak against the
+        seeds (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). It leaves out
+        the pixels that record no light (exactly 0) in some used view of either frame, as vignetted: never flagged.
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is

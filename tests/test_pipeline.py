@@ -199,21 +199,24 @@ def test_init_starts_irls_from_a_prior_motion():
         estimate_motion(case.L0, case.L1, case.intrinsics, init=[0.0] * 5)
 
 
-def test_default_mask_erodes_the_filter_rim():
-    """The demo's scene: the support rule beats the threshold alone (the paper's rule, method="linear")."""
+def test_support_mask_erodes_the_filter_rim():
+    """The demo's scene: the support rule beats the threshold alone (the paper's rule, method="linear"), and the
+    default rule (consistent) is at least as good as the support rule."""
     from lfkernels.cli._lightfield import DEMO_TWIST
     from lfkernels.metrics import precision_recall
 
     seq = synth.render_sequence("moving-object", 2, shape=(9, 9, 96, 96), seed=0,
                                 poses=synth.constant_motion(DEMO_TWIST, 2))
     truth = seq.change_masks[0]
-    sup = detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy")
+    sup = detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy", method="support")
     lin = detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy", method="linear",
                         twist=sup.twist)
+    dft = detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy", twist=sup.twist)
     assert sup.support == (2, 2) and lin.support == (0, 0)
     assert np.array_equal(sup.score, lin.score)
-    a, b = precision_recall(sup.mask, truth), precision_recall(lin.mask, truth)
+    a, b, c = precision_recall(sup.mask, truth), precision_recall(lin.mask, truth), precision_recall(dft.mask, truth)
     assert a["f1"] >= 0.9 and a["iou"] >= 0.8 and a["recall"] >= 0.95
     assert b["f1"] < 0.7 and b["recall"] == 1.0
+    assert c["f1"] >= a["f1"] and c["iou"] >= 0.85 and c["recall"] >= 0.9
     with pytest.raises(ValueError, match="method"):
         detect_change(seq.frames[0], seq.frames[1], seq.intrinsics, backend="numpy", method="median")

@@ -23,7 +23,7 @@ def cmd_demo(args) -> int:
     from .. import detect_change, render_components, synth
     from .._figures import additive_figure, change_figure, mask_figure
     from ..metrics import best_f1, mask_scores, roc_auc, twist_error
-    from ..pipeline import MASK_METHODS
+    from ..pipeline import DEFAULT_MASK_METHOD, MASK_METHODS
     from ..reference.constraint import TWIST_NAMES
     from ..reference.residual import change_mask
 
@@ -32,7 +32,7 @@ def cmd_demo(args) -> int:
     make_out_dir(out_dir)
     shape = (args.views, args.views, args.size, args.size)
     n_pairs = args.frames - 1
-    robust_method = "support"    # detect_change's default mask rule; the others are scored beside it
+    robust_method = DEFAULT_MASK_METHOD    # detect_change's default mask rule; the others are scored beside it
     stdout = sys.stdout
     with progress_bar(args.frames + 2 * n_pairs, "lfkernels demo", "step", args.quiet) as bar:
         bar.set_postfix_str("rendering")
@@ -212,9 +212,9 @@ def add_parsers(sub) -> None:
     t.add_argument("--gray", action="store_true", help="convert to luminance first")
     t.add_argument("--crop", default=None, metavar="V0:V1,U0:U1", help="use only this pixel window of every view")
     t.add_argument("--plain", action="store_true", help="plain least squares instead of IRLS")
-    t.add_argument("--method", choices=("support", "linear", "consistent"), default="support",
-                   help="change mask rule: threshold then erode by the filter support (default), the threshold "
-                   "alone (linear, the paper's), or regions consistent over the views grown from confident seeds")
+    t.add_argument("--method", choices=("consistent", "support", "linear"), default="consistent",
+                   help="change mask rule: regions consistent over the views grown from confident seeds (default), "
+                   "threshold then erode by the filter support, or the threshold alone (linear, the paper's)")
     t.add_argument("--refine", type=count(0), default=0, metavar="N",
                    help="passes of symmetric re-warping after the closed form (removes the bias of motions of a "
                    "sample or more, e.g. --view-shift; default 0)")
