@@ -16,7 +16,8 @@ stage is repeated and the median, minimum and maximum are kept. Derived figures:
 The end-to-end stages are referenced to two passes over both frames (16 bytes per sample): the
 least a two-pass design (gradients, then rows + reduction) must move. The markdown and the JSON
 (``robust_over_plain``) also give the robust estimate's time over the plain one's, per backend and size,
-both measured in the same run.
+both measured in the same run, and the refined estimate's (one re-warping pass forced) over the robust one's
+(``refined_over_robust``).
 
 Baselines (:mod:`lfkernels.baselines`, ``--baselines``): the plain estimate as a user would write it
 instead — NumPy + OpenCV on the CPU, PyTorch on the CPU and on CUDA — timed as ``estimate-plain`` records
@@ -57,13 +58,14 @@ BYTES_PER_SAMPLE = {
     "irls-iteration": 4 * 5,         # read five fields (scale sample, weights, residual and rows in one pass, solve)
     "estimate-plain": 16,            # two passes over both frames
     "estimate-robust": 16,
+    "estimate-refined": 16,          # the robust estimate and one forced re-warping pass (refine=1, refine_min=0)
     "detect-change": 16,
     "opencv-sepFilter2D": 4 * (2 + 3),  # per view: read both frames, write three 2D-filtered fields
 }
 STAGES = tuple(k for k in BYTES_PER_SAMPLE if k != "opencv-sepFilter2D")
 #: Stages whose input is the used rays only (the margin's rays never enter the normal equations).
 USED_ONLY = ("rows+reduction", "irls-iteration")
-END_TO_END = ("estimate-plain", "estimate-robust", "detect-change")
+END_TO_END = ("estimate-plain", "estimate-robust", "estimate-refined", "detect-change")
 
 
 def bench_pair(shape, seed: int = 0):
@@ -143,6 +145,7 @@ def _stage_fns(be, L0, L1, K):
         "irls-iteration": irls,
         "estimate-plain": lambda: estimate_motion(D0, D1, K, robust=False),
         "estimate-robust": lambda: estimate_motion(D0, D1, K, robust=True),
+        "estimate-refined": lambda: estimate_motion(D0, D1, K, robust=True, refine=1, refine_min=0),
         "detect-change": lambda: detect_change(D0, D1, K),
     }
 
@@ -361,6 +364,18 @@ def robust_ratios(records: List[dict]) -> List[dict]:
     return out
 
 
+def refined_ratios(records: List[dict]) -> List[dict]:
+    """``estimate-refined`` over ``estimate-robust`` median time per backend and size (issue 18: at most 2)."""
+    by = {(r["backend"], r["size"], r["stage"]): r for r in records}
+    out = []
+    for (b, size, stage), r in by.items():
+        robust = by.get((b, size, "estimate-robust"))
+        if stage == "estimate-refined" and robust is not None and robust["median_s"] > 0:
+            out.append({"backend": b, "size": size, "shape": r["shape"], "robust_s": robust["median_s"],
+                        "refined_s": r["median_s"], "ratio": r["median_s"] / robust["median_s"]})
+    return out
+
+
 def markdown(records: List[dict]) -> str:
     """One row per record, then the robust / plain ratio of each backend and size."""
     lines = ["| backend | size | stage | median s (min–max) | first call s | Mrays/s | pairs/s | GB/s "
@@ -383,6 +398,11 @@ def markdown(records: List[dict]) -> str:
         lines += ["", "| backend | size | plain s | robust s | robust / plain |", "|---|---|---|---|---|"]
         lines += [f"| {q['backend']} | {q['size']} {'x'.join(map(str, q['shape']))} | {q['plain_s']:.4g} | "
                   f"{q['robust_s']:.4g} | {q['ratio']:.2f} |" for q in ratios]
+    ratios = refined_ratios(records)
+    if ratios:
+        lines += ["", "| backend | size | robust s | refined s (1 pass) | refined / robust |", "|---|---|---|---|---|"]
+        lines += [f"| {q['backend']} | {q['size']} {'x'.join(map(str, q['shape']))} | {q['robust_s']:.4g} | "
+                  f"{q['refined_s']:.4g} | {q['ratio']:.2f} |" for q in ratios]
     return "\n".join(lines) + "\n"
 
 
@@ -454,7 +474,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.machine(), "python": platform.python_version(),
             "numpy": np.__version__}
     (out / "results.json").write_text(json.dumps({"meta": meta, "records": records,
-                                               "robust_over_plain": robust_ratios(records)}, indent=1))
+                                               "robust_over_plain": robust_ratios(records),
+                                               "refined_over_robust": refined_ratios(records)}, indent=1))
     md = markdown(records)
     (out / "results.md").write_text(f"# lfkernels benchmark {meta['date']} ({meta['machine']})\n\n" + md)
     plot(records, out / "throughput.png")

@@ -571,6 +571,13 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     return est
 
 
+#: A refinement pass's IRLS stops once a step changes the twist by less than this, relative to the whole motion
+#: (or at the caller's ``tol`` if that is looser). IRLS converges linearly there (each step about half the one
+#: before), so the passes' last few steps at ``tol = 1e-5`` moved the twist by less than the refinement's own
+#: error and cost a third of the pass (docs/refinement.md, Cost).
+REFINE_TOL = 1e-4
+
+
 def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, passes: int, prep: dict,
             solver: tuple, weights, gate: tuple) -> Tuple[MotionEstimate, Optional[tuple]]:
     """Iterative refinement by symmetric re-warping of the estimate ``est`` of the pair ``A``, ``B``:
@@ -612,7 +619,8 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
             warnings.simplefilter("ignore", IllPosedWarning)    # a failed pass is reported by `refined`
             # the full robust start (zero motion is one of its candidates): where the estimate being refined
             # was captured by a moving object, a tile that sees only background still finds the way out
-            e = _estimate(fr, kind, max_iter, tol, max_condition, w, max_misfit, None, twist_from_pose(*T))
+            e = _estimate(fr, kind, max_iter, max(tol, REFINE_TOL), max_condition, w, max_misfit, None,
+                          twist_from_pose(*T))
         if not e.ok:
             break
         new = compose(compose(H, pose_from_twist(e.twist)), H)
