@@ -9,11 +9,15 @@
  * and L is read by quadrilinear interpolation of its 16 corners, as linear steps along u (two
  * neighbouring samples), v, s and t; a singleton axis reads its one sample with weight 1. Colours
  * innermost. The stored normalisation (L - offset)/scale is kept: interpolation commutes with it.
- * NDRange (U, V, T·S).
  *
- * Written out term by term, with no call to a builtin (clamp, floor, min, max): PoCL does not inline
- * those into the work-item loop, and a loop with a call is not vectorised — the version with loops over
- * P and the builtins ran several times slower on PoCL (docs/results/2026-12-19-refine.md).
+ * Two launches of the same arithmetic: `resample` takes one ray per work-item, NDRange (U, V, T·S) (GPUs);
+ * `resample_rows` one row (j, i, l) per work-item, NDRange (V, T·S) (CPUs: the host picks it there). A row
+ * is done in chunks of RS_CHUNK rays: first the chunk's coordinates, a loop with no data-dependent load
+ * that the compiler vectorises along u, then its gathers, scalar. On PoCL the per-ray kernel's coordinate
+ * arithmetic stayed scalar (the work-item loop holds the gathers, which the vectoriser declines), so
+ * splitting the two halves the time (docs/results/2026-12-19-refine.md). Everything is written out term
+ * by term, with no call to a builtin (clamp, floor, min, max): PoCL does not inline those, and a loop with
+ * a call is not vectorised.
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
@@ -32,31 +36,24 @@
 #define AFFINE(at, x0, x1, x2, x3) (P[(at)] * (x0) + P[(at) + 1] * (x1) + P[(at) + 2] * (x2) + P[(at) + 3] * (x3) \
                                     + P[(at) + 4])
 
-__kernel void resample(__global const float *L, const int T, const int S, const int V, const int U, const int C,
-                       __constant double *P, __global float *out) {
-    /* the launch's excess work-items along u repeat the row's last ray (the same value to the same place)
-     * instead of returning: an early return kept PoCL from hoisting the row's loads of P out of its
-     * work-item loop */
-    const int g = get_global_id(0), k = g < U ? g : U - 1, l = get_global_id(1), q = get_global_id(2);
-    const int j = q / S, i = q - j * S;
-    const double x0 = (double)i, x1 = (double)j, x2 = (double)k, x3 = (double)l;
-    const double o0 = AFFINE(0, x0, x1, x2, x3), o1 = AFFINE(5, x0, x1, x2, x3), o2 = AFFINE(10, x0, x1, x2, x3);
-    const double d0 = AFFINE(15, x0, x1, x2, x3), d1 = AFFINE(20, x0, x1, x2, x3), d2 = AFFINE(25, x0, x1, x2, x3);
-    const double r = 1.0 / d2, D = P[50], lam = -o2 * r;             /* one division */
-    const double y0 = o0 + lam * d0, y1 = o1 + lam * d1, y2 = D * d0 * r, y3 = D * d1 * r;
-    float ft, fs, fv, fu;
-    int bt, bs, bv, bu;
-    AXIS_BASE(AFFINE(35, y0, y1, y2, y3), T, bt, ft)     /* j' (along t) */
-    AXIS_BASE(AFFINE(30, y0, y1, y2, y3), S, bs, fs)     /* i' (along s) */
-    AXIS_BASE(AFFINE(45, y0, y1, y2, y3), V, bv, fv)     /* l' (along v) */
-    AXIS_BASE(AFFINE(40, y0, y1, y2, y3), U, bu, fu)     /* k' (along u) */
-    /* the upper neighbour along each axis; on a singleton axis the sample itself, with weight 0 */
-    const int su = C, sv = U * C, ss = V * U * C, st = S * V * U * C;
-    const int du = U > 1 ? su : 0, dv = V > 1 ? sv : 0, ds = S > 1 ? ss : 0, dt = T > 1 ? st : 0;
-    const int n0 = bt * st + bs * ss + bv * sv + bu * su, o = (((j * S + i) * V + l) * U + k) * C;
+/* the fractional source indices of ray (x0, x1, x2, x3) = (i, j, k, l): corners b* and offsets f* */
+#define RAY_SOURCE(x0, x1, x2, x3, bt, ft, bs, fs, bv, fv, bu, fu)                                         \
+    {                                                                                                    \
+        const double o0 = AFFINE(0, x0, x1, x2, x3), o1 = AFFINE(5, x0, x1, x2, x3);                     \
+        const double o2 = AFFINE(10, x0, x1, x2, x3), d0 = AFFINE(15, x0, x1, x2, x3);                   \
+        const double d1 = AFFINE(20, x0, x1, x2, x3), d2 = AFFINE(25, x0, x1, x2, x3);                   \
+        const double r_ = 1.0 / d2, lam_ = -o2 * r_;                         /* one division */          \
+        const double y0 = o0 + lam_ * d0, y1 = o1 + lam_ * d1, y2 = P[50] * d0 * r_, y3 = P[50] * d1 * r_; \
+        AXIS_BASE(AFFINE(35, y0, y1, y2, y3), T, bt, ft)     /* j' (along t) */                           \
+        AXIS_BASE(AFFINE(30, y0, y1, y2, y3), S, bs, fs)     /* i' (along s) */                           \
+        AXIS_BASE(AFFINE(45, y0, y1, y2, y3), V, bv, fv)     /* l' (along v) */                           \
+        AXIS_BASE(AFFINE(40, y0, y1, y2, y3), U, bu, fu)     /* k' (along u) */                           \
+    }
+
+/* out[at] from the 16 corners at n (+ the strides du, dv, ds, dt) with offsets fu, fv, fs, ft: linear along
+ * u (two neighbouring samples), then v, s, t, as the reference */
 #define CORNERS(n, at)                                                                                    \
     {                                                                                                     \
-        /* linear along u (two neighbouring samples), then v, s, t: the 16 corners of the reference */    \
         const int n1 = (n) + dv, n2 = (n) + ds, n3 = n2 + dv, n4 = (n) + dt, n5 = n4 + dv, n6 = n4 + ds;  \
         const int n7 = n6 + dv;                                                                           \
         const float e0 = L[(n)] + fu * (L[(n) + du] - L[(n)]), e1 = L[n1] + fu * (L[n1 + du] - L[n1]);    \
@@ -68,9 +65,79 @@ __kernel void resample(__global const float *L, const int T, const int S, const 
         const float s0 = v0 + fs * (v1 - v0), s1 = v2 + fs * (v3 - v2);                                  \
         out[(at)] = s0 + ft * (s1 - s0);                                                                  \
     }
-    if (C == 1) {                   /* grey: no colour loop (a uniform branch; the loop cost about 15 %) */
-        CORNERS(n0, o)
-    } else {
-        for (int c = 0; c < C; ++c) CORNERS(n0 + c, o + c)
+
+/* the strides of the upper neighbour along each axis; on a singleton axis the sample itself, with weight 0 */
+#define STRIDES                                                                                           \
+    const int su = C, sv = U * C, ss = V * U * C, st = S * V * U * C;                                     \
+    const int du = U > 1 ? su : 0, dv = V > 1 ? sv : 0, ds = S > 1 ? ss : 0, dt = T > 1 ? st : 0;
+
+__kernel void resample(__global const float *L, const int T, const int S, const int V, const int U, const int C,
+                       __constant double *P, __global float *out) {
+    /* the launch's excess work-items along u repeat the row's last ray (the same value to the same place)
+     * instead of returning: an early return kept PoCL from hoisting the loads of P out of its loop */
+    const int g = get_global_id(0), k = g < U ? g : U - 1, l = get_global_id(1), q = get_global_id(2);
+    const int j = q / S, i = q - j * S;
+    float ft, fs, fv, fu;
+    int bt, bs, bv, bu;
+    RAY_SOURCE((double)i, (double)j, (double)k, (double)l, bt, ft, bs, fs, bv, fv, bu, fu)
+    STRIDES
+    const int n0 = bt * st + bs * ss + bv * sv + bu * su, o = (((j * S + i) * V + l) * U + k) * C;
+    for (int c = 0; c < C; ++c) CORNERS(n0 + c, o + c)
+}
+
+#define RS_CHUNK 64
+
+__kernel void resample_rows(__global const float *L, const int T, const int S, const int V, const int U,
+                            const int C, __constant double *P, __global float *out) {
+    const int l = get_global_id(0), q = get_global_id(1);
+    const int j = q / S, i = q - j * S;
+    STRIDES
+    /* the row's constant part of Mo x and Md x, the coefficients of k, and Hi, held in registers: read from P
+     * inside the loop they were not hoisted (the loop's stores to the private arrays) */
+    const double x0 = (double)i, x1 = (double)j, x3 = (double)l, D = P[50];
+    const double bo0 = P[0] * x0 + P[1] * x1 + P[3] * x3 + P[4], co0 = P[2];
+    const double bo1 = P[5] * x0 + P[6] * x1 + P[8] * x3 + P[9], co1 = P[7];
+    const double bo2 = P[10] * x0 + P[11] * x1 + P[13] * x3 + P[14], co2 = P[12];
+    const double bd0 = P[15] * x0 + P[16] * x1 + P[18] * x3 + P[19], cd0 = P[17];
+    const double bd1 = P[20] * x0 + P[21] * x1 + P[23] * x3 + P[24], cd1 = P[22];
+    const double bd2 = P[25] * x0 + P[26] * x1 + P[28] * x3 + P[29], cd2 = P[27];
+    const double h00 = P[30], h01 = P[31], h02 = P[32], h03 = P[33], h04 = P[34];
+    const double h10 = P[35], h11 = P[36], h12 = P[37], h13 = P[38], h14 = P[39];
+    const double h20 = P[40], h21 = P[41], h22 = P[42], h23 = P[43], h24 = P[44];
+    const double h30 = P[45], h31 = P[46], h32 = P[47], h33 = P[48], h34 = P[49];
+    const int row = ((j * S + i) * V + l) * U;
+    int nb[RS_CHUNK];
+    float wt[RS_CHUNK], ws[RS_CHUNK], wv[RS_CHUNK], wu[RS_CHUNK];
+    for (int kb = 0; kb < U; kb += RS_CHUNK) {
+        const int m = U - kb < RS_CHUNK ? U - kb : RS_CHUNK;
+        for (int z = 0; z < m; ++z) {           /* coordinates (as RAY_SOURCE): no data-dependent load */
+            const double x2 = (double)(kb + z);
+            const double o0 = bo0 + co0 * x2, o1 = bo1 + co1 * x2, o2 = bo2 + co2 * x2;
+            const double d0 = bd0 + cd0 * x2, d1 = bd1 + cd1 * x2, d2 = bd2 + cd2 * x2;
+            const double r = 1.0 / d2, lam = -o2 * r;
+            const double y0 = o0 + lam * d0, y1 = o1 + lam * d1, y2 = D * d0 * r, y3 = D * d1 * r;
+            float ft, fs, fv, fu;
+            int bt, bs, bv, bu;
+            AXIS_BASE(h10 * y0 + h11 * y1 + h12 * y2 + h13 * y3 + h14, T, bt, ft)
+            AXIS_BASE(h00 * y0 + h01 * y1 + h02 * y2 + h03 * y3 + h04, S, bs, fs)
+            AXIS_BASE(h30 * y0 + h31 * y1 + h32 * y2 + h33 * y3 + h34, V, bv, fv)
+            AXIS_BASE(h20 * y0 + h21 * y1 + h22 * y2 + h23 * y3 + h24, U, bu, fu)
+            nb[z] = bt * st + bs * ss + bv * sv + bu * su;
+            wt[z] = ft;
+            ws[z] = fs;
+            wv[z] = fv;
+            wu[z] = fu;
+        }
+        if (C == 1) {                           /* gathers; grey without the colour loop */
+            for (int z = 0; z < m; ++z) {
+                const float ft = wt[z], fs = ws[z], fv = wv[z], fu = wu[z];
+                CORNERS(nb[z], row + kb + z)
+            }
+        } else {
+            for (int z = 0; z < m; ++z) {
+                const float ft = wt[z], fs = ws[z], fv = wv[z], fu = wu[z];
+                for (int c = 0; c < C; ++c) CORNERS(nb[z] + c, (row + kb + z) * C + c)
+            }
+        }
     }
 }

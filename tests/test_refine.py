@@ -136,3 +136,25 @@ def test_backend_resample_matches_the_reference(name):
     ref = resample(case.L0, case.intrinsics, P)
     assert got.shape == ref.shape
     assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def test_backend_resample_matches_the_reference_grey_and_colour(name, channels):
+    """Both launches of the OpenCL kernel (a row a work-item on a CPU, a ray a work-item on a GPU) and the grey
+    fast path: within 1e-5 of the largest value of the float64 reference, a width that is no multiple of the
+    row chunk or the work-group, a rotation and a translation along every axis."""
+    be = get_backend(name)
+    case = synth.make_scene("two-planes", np.zeros(6), shape=(4, 5, 22, 70), channels=channels, seed=5)
+    P = half_pose(pose_from_twist(np.array([0.011, 0.007, -0.005, -0.003, 0.002, 0.004])))
+    ref = resample(case.L0, case.intrinsics, P)
+    for rows in ((True, False) if hasattr(be, "is_cpu") else (None,)):
+        if rows is not None:
+            be.resample_rows = rows
+        try:
+            got = be.resample(be.to_device(case.L0), case.intrinsics, P).numpy()
+        finally:
+            if rows is not None:
+                del be.resample_rows
+        assert got.shape == ref.shape
+        assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0), rows

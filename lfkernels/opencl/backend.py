@@ -473,7 +473,10 @@ class OpenCLBackend(KernelBackend):
         return float(parts.sum())
 
     def _resample(self, src, shape, params: np.ndarray, out) -> None:
+        """One row a work-item on a CPU (``resample_rows``: its coordinates vectorise), one ray a work-item
+        elsewhere; ``resample_rows`` (attribute, default ``is_cpu``) picks, e.g. for a test of both."""
         T, S, V, U, C = shape
-        k = self.context.program(("resample.cl",))["resample"]
-        k(self.queue, *self._grid(U, V, T * S), src, *(np.int32(n) for n in shape),
-          self._const(np.asarray(params, np.float64)), out)
+        rows = getattr(self, "resample_rows", self.is_cpu)
+        k = self.context.program(("resample.cl",))["resample_rows" if rows else "resample"]
+        grid = ((V, T * S), None) if rows else self._grid(U, V, T * S)
+        k(self.queue, *grid, src, *(np.int32(n) for n in shape), self._const(np.asarray(params, np.float64)), out)
