@@ -128,7 +128,18 @@ __kernel void resample_rows(__global const float *L, const int T, const int S, c
             wv[z] = fv;
             wu[z] = fu;
         }
-        if (C == 1) {                           /* gathers; grey without the colour loop */
+        /* the chunk's rays usually share their corner rows (t, s, v) and their u offset (the warp's shift
+         * changes by far less than a sample over RS_CHUNK rays): then its loads are contiguous along u, and
+         * the grey loop below vectorises without gathers */
+        int apart = 0;
+        for (int z = 1; z < m; ++z) apart |= nb[z] - z * su - nb[0];
+        if (C == 1 && apart == 0) {
+            const int n0 = nb[0];
+            for (int z = 0; z < m; ++z) {
+                const float ft = wt[z], fs = ws[z], fv = wv[z], fu = wu[z];
+                CORNERS(n0 + z, row + kb + z)
+            }
+        } else if (C == 1) {                    /* gathers; grey without the colour loop */
             for (int z = 0; z < m; ++z) {
                 const float ft = wt[z], fs = ws[z], fv = wv[z], fu = wu[z];
                 CORNERS(nb[z], row + kb + z)
