@@ -1,6 +1,7 @@
 """Refinement by symmetric re-warping: accuracy and cost against the closed form (issue 18).
 
-``python perf/refine_table.py [--backend auto] [--passes 0 1 2] [--skip-real] [--skip-synthetic]``
+``python perf/refine_table.py [--backend auto] [--passes 0 1 2] [--skip-real] [--skip-synthetic] [--cost]
+[--repeat 5]``
 
 * Real view shifts: one light field of ``../shared/data`` (LFKERNELS_DATA) paired with itself one view
   step along s or t — a real camera translation of exactly one baseline, no rotation — with the robust
@@ -12,6 +13,13 @@
 
 Time per estimate is measured in the same run for each number of passes (ratios are what count on this
 shared machine).
+
+* ``--cost``: issue 18's cost target (the refined estimate at most 2× the unrefined one). On the harness's
+  pairs (:func:`lfkernels.bench.bench_pair`, sizes small and hci) and on the real hci view shift along s,
+  frames already in the backend's memory: the robust estimate, the robust estimate with one forced pass
+  (``refine=1, refine_min=0``) and one resample, timed in turns (each repetition runs all three), medians.
+  The harness reports the same ratio as its stage ``estimate-refined`` (``python -m perf --stages
+  estimate-robust estimate-refined --size small hci``).
 """
 
 from __future__ import annotations
@@ -85,7 +93,47 @@ def synthetic_rows(backend: str, passes):
     return rows
 
 
-def markdown(real, synthetic, passes) -> str:
+def cost_rows(backend: str, repeat: int):
+    from lfkernels import Intrinsics, estimate_motion
+    from lfkernels.backends import get_backend, to_device
+    from lfkernels.bench import SIZES, bench_pair
+    from lfkernels.geometry import half_pose, pose_from_twist
+
+    be = get_backend(backend)
+    pairs = [(f"harness {name}", *bench_pair(SIZES[name])) for name in ("small", "hci")]
+    folder = _data_root() / "lf" / "hci_antinous"
+    if folder.exists():
+        from lfkernels.io import load_lightfield
+
+        L = load_lightfield(folder, grayscale=True).L
+        L0, L1 = L[:, :-1], L[:, 1:]
+        pairs.append(("hci_antinous, s", L0, L1, Intrinsics.rectified(1.0, float(L0.shape[3]), L0.shape, D=1.0)))
+    else:
+        print(f"skipped hci_antinous: {folder} not found")
+    rows = []
+    for label, L0, L1, K in pairs:
+        A, B = to_device(L0, be), to_device(L1, be)
+        e = estimate_motion(A, B, K, refine=1, refine_min=0)          # first calls: builds, allocations
+        H = half_pose(pose_from_twist(e.twist))
+        calls = {"robust": lambda: estimate_motion(A, B, K),
+                 "refined": lambda: estimate_motion(A, B, K, refine=1, refine_min=0),
+                 "resample": lambda: be.resample(A, K, H)}
+        times = {k: [] for k in calls}
+        for _ in range(repeat):
+            for k, fn in calls.items():
+                be.synchronize()
+                t0 = time.perf_counter()
+                fn()
+                be.synchronize()
+                times[k].append(time.perf_counter() - t0)
+        med = {k: float(np.median(v)) for k, v in times.items()}
+        rows.append({"pair": label, "shape": "×".join(map(str, L0.shape[:4])), "backend": be.name, **med,
+                     "ratio": med["refined"] / med["robust"], "iterations": e.iterations})
+        print(rows[-1], flush=True)
+    return rows
+
+
+def markdown(real, synthetic, passes, cost=()) -> str:
     out = []
     if real:
         out += ["| light field | shift | passes | q along the shift | largest other q | largest rotation [px] | "
@@ -103,6 +151,13 @@ def markdown(real, synthetic, passes) -> str:
         for r in synthetic:
             out.append(f"| {r['scene']} | {r['motion']:g} | {r['disp']:.2f} | "
                        + " | ".join(f"{100 * r[f'err{n}']:.2f} %" for n in passes) + " |")
+        out.append("")
+    if cost:
+        out += ["| pair | backend | robust [s] | robust + 1 pass [s] | refined / robust | one resample [s] |",
+                "|---|---|---|---|---|---|"]
+        for r in cost:
+            out.append(f"| {r['pair']} {r['shape']} | {r['backend']} | {r['robust']:.3f} | {r['refined']:.3f} | "
+                       f"{r['ratio']:.2f}× | {r['resample']:.3f} |")
     return "\n".join(out)
 
 
@@ -112,10 +167,15 @@ def main(argv=None) -> int:
     ap.add_argument("--passes", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--cost", action="store_true", help="also time robust vs robust + 1 pass (module docstring)")
+    ap.add_argument("--repeat", type=int, default=5, help="--cost: timed repetitions of each call (default 5)")
     args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error(f"argument --repeat: expected an integer >= 1, got {args.repeat}")
     real = [] if args.skip_real else real_rows(args.backend, args.passes)
     synthetic = [] if args.skip_synthetic else synthetic_rows(args.backend, args.passes)
-    print(markdown(real, synthetic, args.passes))
+    cost = cost_rows(args.backend, args.repeat) if args.cost else []
+    print(markdown(real, synthetic, args.passes, cost))
     return 0
 
 

@@ -46,7 +46,12 @@ TITLE = "Visual odometry over a light-field video (integrated twists, ATE and RP
 
 #: "robust, prior start": the previous pair's robust estimate as IRLS's start (constant velocity,
 #: ``estimate_motion(init=...)``), the multi-start only where that start loses to the zero and plain twists.
-ESTIMATORS = ("plain", "robust", "robust, prior start", "robust+refine")
+#: "robust, refined start": the closed form on the pair itself, IRLS started at the robust+refine twist
+#: (``init=``). These motions are below the refinement gate, where a pass leaves a floor of 1–5 % relative
+#: error (its interpolation across views) and the closed form is better; but the pass's multi-start on the
+#: re-warped pair escapes where the moving object captured the robust start. Started there, the closed form
+#: keeps both: the rescue and its own accuracy (docs/refinement.md, Light-field odometry).
+ESTIMATORS = ("plain", "robust", "robust, prior start", "robust+refine", "robust, refined start")
 
 
 # ------------------------------------------------------------------------------ trajectory maths
@@ -124,8 +129,14 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
             # forced (refine_min=0): these motions are below the default gate, and the experiment shows what a
             # pass does to them (docs/refinement.md)
             est_r = estimate_motion(L0, L1, seq.intrinsics, backend=be, refine=1 if quick else 2, refine_min=0)
-            secs["robust+refine"] += time.perf_counter() - t0
+            dt_r = time.perf_counter() - t0
+            secs["robust+refine"] += dt_r
             est_twists["robust+refine"].append(est_r.twist)
+            t0 = time.perf_counter()
+            est_s = (estimate_motion(L0, L1, seq.intrinsics, backend=be, init=est_r.twist) if est_r.ok
+                     else estimate_motion(L0, L1, seq.intrinsics, backend=be))
+            secs["robust, refined start"] += dt_r + time.perf_counter() - t0   # with the refinement it starts from
+            est_twists["robust, refined start"].append(est_s.twist)
         tw_true = np.array(seq.twists)
         # Mean true image motion per step (px), a rough guide: in-plane translation at 1.4 m (between the
         # wall at 1.0 m and the background at 1.6 m) plus in-plane rotation, both times f.
@@ -180,7 +191,7 @@ def _plot(path: Path, results) -> None:
 
     fig, axes = subplots(len(results), 2, figsize=(10, 4.2 * len(results)), squeeze=False)
     styles = {"plain": ("tab:red", "--"), "robust": ("tab:blue", "-"), "robust, prior start": ("tab:purple", "-."),
-              "robust+refine": ("tab:green", ":")}
+              "robust+refine": ("tab:green", ":"), "robust, refined start": ("tab:orange", "-")}
     for row, r in zip(axes, results):
         for ax, (a, b, name) in zip(row, ((0, 2, "x-z"), (0, 1, "x-y"))):
             ax.plot(1000 * r["true"][:, a], 1000 * r["true"][:, b], "k-", lw=2.5, label="true", alpha=0.5)
