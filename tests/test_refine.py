@@ -158,3 +158,16 @@ def test_backend_resample_matches_the_reference_grey_and_colour(name, channels):
                 del be.resample_rows
         assert got.shape == ref.shape
         assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0), rows
+
+
+def test_harness_reports_the_refined_over_robust_ratio():
+    """The harness stage `estimate-refined` (one forced pass) is timed beside `estimate-robust` and their ratio
+    is reported (issue 18's cost target is read there)."""
+    from lfkernels import bench
+
+    recs = bench.run(["small"], ["numpy"], ["estimate-robust", "estimate-refined"], repeat=1, opencv=False,
+                     progress=False, baselines=[])
+    (q,) = bench.refined_ratios(recs)
+    assert q["backend"] == "numpy" and q["refined_s"] > 0
+    assert q["ratio"] == pytest.approx(q["refined_s"] / q["robust_s"])
+    assert "refined / robust" in bench.markdown(recs)
