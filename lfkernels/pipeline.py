@@ -564,10 +564,17 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     prep = dict(filters=filters, sigma=sigma, border=border, margin=margin, form=form)
     frames = prepare_frames(A, B, intrinsics, backend=be, **prep)
     w = _prior(weights, frames)
-    est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
-    if refine and est.ok:
-        est, _ = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
-                         weights, (frames.margin, refine_min))
+    if not refine:
+        return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
+    # The estimate a pass starts from only points the re-warp: IRLS stops at REFINE_START_TOL. Where no pass
+    # runs (the gate, or a failed pass) the closed form is returned as refine=0 gives it, at the caller's tol.
+    est = _estimate(frames, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, w, max_misfit, init)
+    state = None
+    if est.ok:
+        est, state = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
+                             weights, (frames.margin, refine_min))
+    if state is None:
+        est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
     return est
 
 
@@ -576,6 +583,9 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
 #: before), so the passes' last few steps at ``tol = 1e-5`` moved the twist by less than the refinement's own
 #: error and cost a third of the pass (docs/refinement.md, Cost).
 REFINE_TOL = 1e-4
+#: The estimate a refinement starts from stops at this relative IRLS step: its first-order bias (1.7–2.4 % on the
+#: real view shifts) is far above it, and the pass re-estimates whatever it leaves (docs/refinement.md, Cost).
+REFINE_START_TOL = 1e-3
 
 
 def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, passes: int, prep: dict,

@@ -54,7 +54,10 @@ def test_refine_removes_the_large_motion_bias():
     assert e0.refined == 0 and e2.refined >= 1
     assert err(e0) > 0.03
     assert err(e2) < 0.002
-    assert len(e2.history) == len(e0.history) + e2.refined
+    # the history: the start's IRLS iterates (the closed form's, stopped early at REFINE_START_TOL), one per pass
+    start = len(e2.history) - e2.refined
+    assert 1 <= start < len(e0.history)
+    assert np.allclose(np.array(e2.history[:start]), np.array(e0.history[:start]), rtol=0, atol=1e-12)
     assert np.allclose(e2.history[-1], e2.twist)
 
 
