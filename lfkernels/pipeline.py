@@ -566,15 +566,16 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     w = _prior(weights, frames)
     if not refine:
         return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
-    # The estimate a pass starts from only points the re-warp: IRLS stops at REFINE_START_TOL. Where no pass
-    # runs (the gate, or a failed pass) the closed form is returned as refine=0 gives it, at the caller's tol.
-    est = _estimate(frames, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, w, max_misfit, init)
-    state = None
-    if est.ok:
-        est, state = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
+    # The estimate a pass starts from only aims the re-warp: its IRLS stops at REFINE_START_TOL. Where no pass
+    # runs (the gate, or a failed pass), IRLS goes on from there to the caller's tol: the closed form.
+    start = _estimate(frames, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, w, max_misfit, init)
+    est, state = start, None
+    if start.ok:
+        est, state = _refine(start, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
                              weights, (frames.margin, refine_min))
     if state is None:
-        est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
+        go_on = start.twist if start.ok and kind is not None else init
+        est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, go_on)
     return est
 
 
