@@ -566,11 +566,29 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     prep = dict(filters=filters, sigma=sigma, border=border, margin=margin, form=form)
     frames = prepare_frames(A, B, intrinsics, backend=be, **prep)
     w = _prior(weights, frames)
-    est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
-    if refine and est.ok:
-        est, _ = _refine(est, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
-                         weights, (frames.margin, refine_min))
+    if not refine:
+        return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
+    # The estimate a pass starts from only aims the re-warp: its IRLS stops at REFINE_START_TOL. Where no pass
+    # runs (the gate, or a failed pass), IRLS goes on from there to the caller's tol: the closed form.
+    start = _estimate(frames, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, w, max_misfit, init)
+    est, state = start, None
+    if start.ok:
+        est, state = _refine(start, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
+                             weights, (frames.margin, refine_min))
+    if state is None:
+        go_on = start.twist if start.ok and kind is not None else init
+        est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, go_on)
     return est
+
+
+#: A refinement pass's IRLS stops once a step changes the twist by less than this, relative to the whole motion
+#: (or at the caller's ``tol`` if that is looser). IRLS converges linearly there (each step about half the one
+#: before), so the passes' last few steps at ``tol = 1e-5`` moved the twist by less than the refinement's own
+#: error and cost a third of the pass (docs/refinement.md, Cost).
+REFINE_TOL = 1e-4
+#: The estimate a refinement starts from stops at this relative IRLS step: its first-order bias (1.7–2.4 % on the
+#: real view shifts) is far above it, and the pass re-estimates whatever it leaves (docs/refinement.md, Cost).
+REFINE_START_TOL = 1e-3
 
 
 def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, passes: int, prep: dict,
@@ -614,7 +632,8 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
             warnings.simplefilter("ignore", IllPosedWarning)    # a failed pass is reported by `refined`
             # the full robust start (zero motion is one of its candidates): where the estimate being refined
             # was captured by a moving object, a tile that sees only background still finds the way out
-            e = _estimate(fr, kind, max_iter, tol, max_condition, w, max_misfit, None, twist_from_pose(*T))
+            e = _estimate(fr, kind, max_iter, max(tol, REFINE_TOL), max_condition, w, max_misfit, None,
+                          twist_from_pose(*T))
         if not e.ok:
             break
         new = compose(compose(H, pose_from_twist(e.twist)), H)

@@ -54,7 +54,10 @@ def test_refine_removes_the_large_motion_bias():
     assert e0.refined == 0 and e2.refined >= 1
     assert err(e0) > 0.03
     assert err(e2) < 0.002
-    assert len(e2.history) == len(e0.history) + e2.refined
+    # the history: the start's IRLS iterates (the closed form's, stopped early at REFINE_START_TOL), one per pass
+    start = len(e2.history) - e2.refined
+    assert 1 <= start < len(e0.history)
+    assert np.allclose(np.array(e2.history[:start]), np.array(e0.history[:start]), rtol=0, atol=1e-12)
     assert np.allclose(e2.history[-1], e2.twist)
 
 
@@ -136,3 +139,38 @@ def test_backend_resample_matches_the_reference(name):
     ref = resample(case.L0, case.intrinsics, P)
     assert got.shape == ref.shape
     assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def test_backend_resample_matches_the_reference_grey_and_colour(name, channels):
+    """Both launches of the OpenCL kernel (a row a work-item on a CPU, a ray a work-item on a GPU) and the grey
+    fast path: within 1e-5 of the largest value of the float64 reference, a width that is no multiple of the
+    row chunk or the work-group, a rotation and a translation along every axis."""
+    be = get_backend(name)
+    case = synth.make_scene("two-planes", np.zeros(6), shape=(4, 5, 22, 70), channels=channels, seed=5)
+    P = half_pose(pose_from_twist(np.array([0.011, 0.007, -0.005, -0.003, 0.002, 0.004])))
+    ref = resample(case.L0, case.intrinsics, P)
+    for rows in ((True, False) if hasattr(be, "is_cpu") else (None,)):
+        if rows is not None:
+            be.resample_rows = rows
+        try:
+            got = be.resample(be.to_device(case.L0), case.intrinsics, P).numpy()
+        finally:
+            if rows is not None:
+                del be.resample_rows
+        assert got.shape == ref.shape
+        assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0), rows
+
+
+def test_harness_reports_the_refined_over_robust_ratio():
+    """The harness stage `estimate-refined` (one forced pass) is timed beside `estimate-robust` and their ratio
+    is reported (issue 18's cost target is read there)."""
+    from lfkernels import bench
+
+    recs = bench.run(["small"], ["numpy"], ["estimate-robust", "estimate-refined"], repeat=1, opencv=False,
+                     progress=False, baselines=[])
+    (q,) = bench.refined_ratios(recs)
+    assert q["backend"] == "numpy" and q["refined_s"] > 0
+    assert q["ratio"] == pytest.approx(q["refined_s"] / q["robust_s"])
+    assert "refined / robust" in bench.markdown(recs)
