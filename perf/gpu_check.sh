@@ -26,16 +26,16 @@ if [ "$what" = reliability ]; then
   exit 0
 fi
 if [ "$what" = quick ]; then
-  # one call's worth (about 8 minutes): the parity of every light-field kernel path on the NVIDIA OpenCL driver
+  # one call's worth (about 7 minutes): the parity of every light-field kernel path on the NVIDIA OpenCL driver
   # and Warp CUDA, then the harness at small and hci with the PyTorch-on-CUDA baselines, then the ToF timings
-  timeout 170 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
+  timeout 130 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
     tests/test_refine.py --backends opencl:gpu,warp-cuda -q -rs -x -p no:cacheprovider 2>&1 | tail -15 \
     | tee "$out/parity_gpu.txt"
-  timeout 230 python -m perf --size small hci --backends warp-cuda opencl:gpu --stages gradients rows+reduction \
+  timeout 200 python -m perf --size small hci --backends warp-cuda opencl:gpu --stages gradients rows+reduction \
     estimate-plain estimate-robust irls-iteration --no-opencv --repeat 10 --quiet --baselines torch-cuda \
     --out "$out/perf" 2>&1 | tail -40 | tee "$out/bench.txt"
-  timeout 60 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
-  timeout 60 python perf/tof_speed.py --backends opencl:gpu warp-cuda --repeat 5 --out "$out/tof_speed.json" 2>&1 \
+  timeout 40 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
+  timeout 50 python perf/tof_speed.py --backends opencl:gpu warp-cuda --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
   exit 0
 fi
