@@ -28,12 +28,17 @@ fi
 if [ "$what" = quick ]; then
   # one call's worth (about 7 minutes): the parity of every light-field kernel path on the NVIDIA OpenCL driver
   # and Warp CUDA, then the harness at small and hci with the PyTorch-on-CUDA baselines, then the ToF timings
-  timeout 130 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
-    tests/test_refine.py --backends opencl:gpu,warp-cuda -q -rs -x -p no:cacheprovider 2>&1 | tail -15 \
+  timeout 110 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
+    tests/test_robust_path.py --backends opencl:gpu,warp-cuda -q -rs -x -p no:cacheprovider 2>&1 | tail -15 \
     | tee "$out/parity_gpu.txt"
-  timeout 200 python -m perf --size small hci --backends warp-cuda opencl:gpu --stages gradients rows+reduction \
+  # one backend a run (the harness writes its tables at the end): OpenCL on the NVIDIA driver with the PyTorch
+  # baseline, then Warp CUDA (its first call compiles the kernels)
+  timeout 150 python -m perf --size small hci --backends opencl:gpu --stages gradients rows+reduction \
     estimate-plain estimate-robust irls-iteration --no-opencv --repeat 10 --quiet --baselines torch-cuda \
-    --out "$out/perf" 2>&1 | tail -40 | tee "$out/bench.txt"
+    --out "$out/perf_opencl" 2>&1 | tail -40 | tee "$out/bench_opencl.txt"
+  timeout 120 python -m perf --size small hci --backends warp-cuda --stages gradients rows+reduction \
+    estimate-plain estimate-robust irls-iteration --no-opencv --repeat 10 --quiet --no-baselines \
+    --out "$out/perf_warp" 2>&1 | tail -40 | tee "$out/bench_warp.txt"
   timeout 40 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
   timeout 50 python perf/tof_speed.py --backends opencl:gpu warp-cuda --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
