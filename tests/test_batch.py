@@ -276,3 +276,16 @@ def test_cli_usage_errors(inputs, tmp_path, capsys, extra, message):
 def test_cli_missing_sequence(tmp_path, capsys):
     assert main(["batch", str(tmp_path / "absent"), "--out", str(tmp_path / "o")]) == 2
     assert "lfkernels batch: error: SEQUENCE: not a folder" in capsys.readouterr().err
+
+
+def test_cli_without_the_batch_extra_names_the_install(inputs, tmp_path, capsys, monkeypatch):
+    """A plain ``pip install .`` has no dask: a cluster run is a usage error naming the extra (before any work),
+    and ``--workers 0`` is offered."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a))
+    assert main(["batch", str(inputs / "lf_a"), "--out", str(tmp_path / "o"), "--workers", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert 'pip install "lfkernels[batch]"' in err and "--workers 0" in err
+    assert not (tmp_path / "o").exists()

@@ -38,6 +38,7 @@ def cmd_batch(args) -> int:
     from ..batch.options import DEFAULT_CHUNK
 
     # every argument, input and the output folder is checked before any work
+    _check_extra(args.workers != 0 or args.scheduler is not None)
     try:
         seqs = find_sequences(args.sequences)
     except (ValueError, TypeError, OSError) as exc:
@@ -90,6 +91,19 @@ def cmd_batch(args) -> int:
         sys.stdout.write(f"  {s.name:24s} {s.kind:10s} {s.n_pairs:5d} pair(s)  {state}\n")
     sys.stdout.write(f"{report.pairs_computed} pair(s) computed; outputs in {Path(out).resolve()}\n")
     return 1 if report.failed else 0
+
+
+def _check_extra(cluster: bool) -> None:
+    """The batch extra's packages (``pip install "lfkernels[batch]"``): threadpoolctl always, dask.distributed
+    for a cluster; a missing one is a usage error naming the install command, before any work."""
+    import importlib.util
+
+    need = ["threadpoolctl"] + (["distributed"] if cluster else [])
+    missing = [m for m in need if importlib.util.find_spec(m) is None]
+    if missing:
+        alone = " (or --workers 0 to run in this process)" if "distributed" in missing else ""
+        raise ValueError(f"--workers: lfkernels batch needs {' and '.join(missing)}: "
+                         f"pip install \"lfkernels[batch]\"{alone}")
 
 
 def add_parsers(sub) -> None:
