@@ -182,7 +182,10 @@ class ChangeDetection:
     support : (r_v, r_u)
         The filter radii of the mask's rule (the filters' along v and u for ``"support"``, which erodes by them, and
         ``"consistent"``; (0, 0) for ``"linear"``); pass them to :func:`lfkernels.reference.residual.change_mask`
-        to score another map alike.
+        to score another map alike (:data:`COMPENSATED_SUPPORT` on the compensated difference).
+    compensated : ndarray, same shape as L0, or None
+        ``"consistent"`` after a refinement pass: the pair's difference with the camera motion undone, on L0's rays
+        (:func:`_compensated`), which the mask was built on; None otherwise.
     """
 
     twist: np.ndarray
@@ -196,6 +199,7 @@ class ChangeDetection:
     use: np.ndarray
     margin: Tuple[int, int, int, int]
     support: Tuple[int, int] = (0, 0)
+    compensated: Optional[np.ndarray] = None
 
     def static_view(self, L0: np.ndarray) -> np.ndarray:
         """Additive rendering of the virtually static camera: ``L̃(τ1) = L(τ0) + R``."""
@@ -685,6 +689,23 @@ def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
                           scale=float("nan"), normal=ne, backend=frames.backend.name, robust=False)
 
 
+#: The (v, u) radii of the mask built on the compensated difference (:func:`_compensated`): quadrilinear
+#: resampling reads one sample on each side, so a change spreads by at most one sample (no filter rim).
+COMPENSATED_SUPPORT = (1, 1)
+
+
+def _compensated(be: Backend, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, twist) -> np.ndarray:
+    """``D = resample(B', Ĥ⁻¹)`` with ``B' − A' = resample(B, Ĥ⁻¹) − resample(A, Ĥ)``, ``Ĥ = half(T(twist))``: the
+    pair's difference after the camera motion is undone, formed on the midway camera's rays (both frames
+    interpolated alike, as in :func:`_refine`) and brought back onto ``L0``'s (host float64, ``A``'s shape).
+    Zero-order: no gradient filter, so no rim of the filters' support round a change and no linearisation error
+    of a motion of several samples."""
+    H = half_pose(pose_from_twist(np.asarray(twist, np.float64)))
+    mid = (np.asarray(be.resample(B, intrinsics, invert(H)).numpy(), np.float64)
+           - np.asarray(be.resample(A, intrinsics, H).numpy(), np.float64))
+    return _resampled(be, mid.reshape(A.shape), intrinsics, invert(H))
+
+
 def _resampled(be: Backend, field: np.ndarray, intrinsics: Intrinsics, pose) -> np.ndarray:
     """A host field (T, S, V, U, C) seen from ``pose``, resampled on ``be`` (float64 out)."""
     return np.asarray(be.resample(be.to_device(field), intrinsics, pose).numpy(), np.float64).reshape(field.shape)
@@ -739,8 +760,10 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         (:func:`lfkernels.reference.residual.change_mask`); ``"consistent"`` (default) scores a pixel by a low
         quantile of its residual over the views (changed in 90 % of them), keeps the regions that hold a confident
         seed the camera motion leaves mostly unexplained, and peels off their rim where it is weak against the
-        seeds (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). It leaves out
-        the pixels that record no light (exactly 0) in some used view of either frame, as vignetted: never flagged.
+        seeds (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). After a
+        refinement pass it scores the motion-compensated difference instead (``compensated``: zero-order, so no
+        filter rim and no linearisation error of a motion of samples; docs/results/2026-12-24-masks.md). It leaves
+        out the pixels that record no light (exactly 0) in some used view of either frame, as vignetted.
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
@@ -785,13 +808,23 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         L_tau = _resampled(be, np.asarray(be.gradients(fr, ("L_tau",))["L_tau"]).reshape(fr.shape), intrinsics, back)
     use = frames.use
     support = mask_support(_bank(filters, sigma), method)
+    compensated = None
     if method == "consistent":
-        cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k, support,
-                             valid=~_black((L0, L1), frames.margin))
+        valid = ~_black((L0, L1), frames.margin)
+        if last is None:
+            cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k,
+                                 support, valid=valid)
+        else:   # a motion of samples: the compensated pair's difference, which no filter has blurred
+            compensated = _compensated(be, A, B, intrinsics, tw)
+            support = COMPENSATED_SUPPORT
+            raw = np.asarray(B.numpy(), np.float64) - np.asarray(A.numpy(), np.float64)
+            cm = consistent_mask(compensated, raw.reshape(compensated.shape), frames.margin, threshold, k, support,
+                                 valid=valid)
     else:
         cm = change_mask(R, frames.margin, threshold, k, support)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]
     return ChangeDetection(twist=tw, residual=R.reshape(shape_out), L_tau=np.asarray(L_tau).reshape(shape_out),
                            mask=cm.mask, score=cm.score, threshold=cm.threshold,
                            power_db=power_db(L_tau, R, np.broadcast_to(use, R.shape)), estimate=est, use=use,
-                           margin=frames.margin, support=support)
+                           margin=frames.margin, support=support,
+                           compensated=None if compensated is None else compensated.reshape(shape_out))

@@ -302,7 +302,9 @@ class SceneCase:
     L0, L1 : ndarray (T, S, V, U, C)
     intrinsics : Intrinsics
     twist : ndarray (6,) — true camera motion, docs/design.md convention
-    change : ndarray (T, S, V, U) bool — rays that see a moving object in either frame
+    change : ndarray (T, S, V, U) bool — rays of ``L0`` that see a moving object at either time: each ray is held
+        fixed in the world (the virtually static camera of change detection, the rays a motion-compensated ``L1``
+        is compared on) and traced before and after the objects move
     change_mask : ndarray (V, U) bool — ``change`` in the central view ``[T//2, S//2]``
     scene : Scene
     """
@@ -354,13 +356,16 @@ def make_scene(name: str = "moving-object", twist: Sequence[float] = (0.002, -0.
     intr = Intrinsics.rectified(baseline, focal_px, shape)
     twist = np.asarray(twist, dtype=np.float64)
     L0, lab0 = render(scene, intr, shape, None, 0.0, supersample)
-    L1, lab1 = render(scene, intr, shape, pose_from_twist(twist), 1.0, supersample)
+    L1, _ = render(scene, intr, shape, pose_from_twist(twist), 1.0, supersample)
     if noise > 0:
         nrng = np.random.default_rng(seed + 7919)
         L0 = L0 + nrng.normal(0.0, noise, L0.shape)
         L1 = L1 + nrng.normal(0.0, noise, L1.shape)
     moving = _moving(scene, obj)
-    change = np.isin(lab0, moving) | np.isin(lab1, moving)
+    # L1's own labels would put the object's second position where the camera's motion moved it in L1's image:
+    # the change is that of L0's rays, traced again after the objects moved (not L1's rays)
+    lab01 = render_labels(scene, intr, shape, (np.eye(3), np.zeros(3)), 1.0)
+    change = np.isin(lab0, moving) | np.isin(lab01, moving)
     return SceneCase(L0=L0.astype(dtype), L1=L1.astype(dtype), intrinsics=intr, twist=twist, change=change,
                      change_mask=change[shape[0] // 2, shape[1] // 2].copy(), scene=scene, name=name)
 
@@ -431,7 +436,9 @@ def render_sequence(name: str = "two-planes", n_frames: int = 30, *, shape: Sequ
             progress()
     twists = [twist_from_pose(*compose(invert(poses[k]), poses[k + 1])) for k in range(len(poses) - 1)]
     moving = _moving(scene, obj)
-    changes = [np.isin(labels[k], moving) | np.isin(labels[k + 1], moving) for k in range(len(twists))]
+    # frame k's rays, traced again when the objects have moved on to frame k + 1 (as make_scene's change)
+    changes = [np.isin(labels[k], moving) | np.isin(render_labels(scene, intr, shape, poses[k], float(k + 1)), moving)
+               for k in range(len(twists))]
     masks = [c[shape[0] // 2, shape[1] // 2].copy() for c in changes]
     return SequenceCase(frames=frames, poses=poses, twists=twists, changes=changes, change_masks=masks,
                         intrinsics=intr, scene=scene, name=name)

@@ -5,6 +5,7 @@ import pytest
 from _backends import backend_params
 
 from lfkernels import synth
+from lfkernels.geometry import pose_from_twist
 from lfkernels.metrics import precision_recall
 from lfkernels.pipeline import MASK_METHODS, detect_change
 from lfkernels.reference.residual import consistent_mask, grow_from, view_median, view_quantile
@@ -145,3 +146,60 @@ def test_consistent_rule_leaves_out_black_pixels(pair):
     R = _field(1.0)
     with pytest.raises(ValueError, match="valid"):
         consistent_mask(R, R, (1, 1, 2, 2), valid=np.ones((4, 4), bool))
+
+
+def test_change_is_of_l0s_rays_traced_before_and_after_the_objects_move():
+    """The ground truth of a moving camera's pair: L0's rays held fixed in the world (the virtually static camera),
+    not L1's own rays, which see the object's second position where the camera's motion put it in L1's image."""
+    tw = (0.01, 0.0, 0.0, 0.0, 0.0, 0.0)     # a few samples of image motion
+    case = synth.make_scene("two-layers", tw, shape=SMALL, supersample=1)
+    moving = [i for i, pl in enumerate(case.scene.planes) if pl.moving]
+    I = (np.eye(3), np.zeros(3))
+    lab0 = synth.render_labels(case.scene, case.intrinsics, SMALL, I, 0.0)
+    lab01 = synth.render_labels(case.scene, case.intrinsics, SMALL, I, 1.0)
+    assert np.array_equal(case.change, np.isin(lab0, moving) | np.isin(lab01, moving))
+    lab1 = synth.render_labels(case.scene, case.intrinsics, SMALL, pose_from_twist(np.asarray(tw)), 1.0)
+    assert not np.array_equal(case.change, np.isin(lab0, moving) | np.isin(lab1, moving))
+    seq = synth.render_sequence("two-layers", 2, shape=SMALL, supersample=1)
+    lab = synth.render_labels(seq.scene, seq.intrinsics, SMALL, seq.poses[0], 0.0)
+    lab_next = synth.render_labels(seq.scene, seq.intrinsics, SMALL, seq.poses[0], 1.0)
+    assert np.array_equal(seq.changes[0], np.isin(lab, moving) | np.isin(lab_next, moving))
+
+
+@pytest.fixture(scope="module")
+def large_motion():
+    """A change scene with a 2 px camera motion (as the change-masks evaluation renders it, 96×96, no
+    supersampling), detected with one refinement pass on numpy."""
+    from lfkernels.eval.change_masks import _scaled_case
+
+    d = np.array([0.6, -0.3, 0.2, 0.5, -0.4, 0.3])
+    case = _scaled_case("two-layers", 0, 2.0, d / np.linalg.norm(d), (9, 9, 96, 96), 1, 1, (0.007, 0.0, 0.0))
+    return case, detect_change(case.L0, case.L1, case.intrinsics, backend="numpy", refine=1)
+
+
+def test_refined_consistent_mask_is_built_on_the_compensated_difference(large_motion):
+    """After a refinement pass the rule scores the motion-compensated difference: it equals the reference
+    resampling's, and its mask beats the same rule on the first-order residual (whose filters blur a rim)."""
+    from lfkernels.geometry import half_pose, invert, pose_from_twist
+    from lfkernels.pipeline import COMPENSATED_SUPPORT
+    from lfkernels.reference.resample import resample
+
+    case, chg = large_motion
+    assert chg.estimate.refined == 1 and chg.support == COMPENSATED_SUPPORT
+    H = half_pose(pose_from_twist(chg.twist))
+    want = resample(resample(case.L1, case.intrinsics, invert(H)) - resample(case.L0, case.intrinsics, H),
+                    case.intrinsics, invert(H))
+    assert np.allclose(chg.compensated, want, atol=1e-12)
+    on_residual = consistent_mask(chg.residual, chg.L_tau, chg.margin, support=(2, 2))
+    got, old = precision_recall(chg.mask, case.change_mask), precision_recall(on_residual.mask, case.change_mask)
+    assert got["f1"] >= 0.85 and got["precision"] > old["precision"] + 0.2 and got["f1"] > old["f1"] + 0.1  # 0.89, 0.75
+    assert detect_change(case.L0, case.L1, case.intrinsics, backend="numpy").compensated is None   # no pass: R
+
+
+@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def test_compensated_difference_on_the_kernel_backends(large_motion, name):
+    case, ref = large_motion
+    got = detect_change(case.L0, case.L1, case.intrinsics, twist=ref.twist, backend=name, refine=1)
+    again = detect_change(case.L0, case.L1, case.intrinsics, twist=ref.twist, backend="numpy", refine=1)
+    assert np.allclose(got.compensated, again.compensated, atol=2e-4 * float(np.abs(again.compensated).max()))
+    assert np.sum(got.mask != again.mask) <= 3

@@ -210,6 +210,21 @@ def twist_check(est: np.ndarray, truth: np.ndarray, focal_px: float) -> dict:
             "ok": bool(abs(dq[shift]) <= TARGET_Q_SHIFT and other <= TARGET_Q_OTHER and rot_px <= TARGET_ROT_PX)}
 
 
+def _untouched(case) -> np.ndarray:
+    """(T, S, V, U) bool: the rays whose samples see no moving object in either frame, at the same index. The
+    first-order residual compares ``L1`` and ``L0`` at the same index, so a ray whose ``L1`` sample sees the object
+    is corrupted too (linearisation error at its edge), although the change truth (``case.change``: ``L0``'s rays
+    held in the world) does not count it."""
+    from ..geometry import pose_from_twist
+    from ..synth import render_labels
+
+    moving = [i for i, pl in enumerate(case.scene.planes) if pl.moving]
+    shape = case.L0.shape[:4]
+    lab0 = render_labels(case.scene, case.intrinsics, shape, (np.eye(3), np.zeros(3)), 0.0)
+    lab1 = render_labels(case.scene, case.intrinsics, shape, pose_from_twist(case.twist), 1.0)
+    return ~(np.isin(lab0, moving) | np.isin(lab1, moving))
+
+
 # ------------------------------------------------------------------------------ experiment
 def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     """The dB table on the built-in scenes and the real view-shift pairs; ``apparent_motion.png``."""
@@ -220,7 +235,7 @@ def run(out: Path, *, quick: bool = False, backend="auto") -> Report:
     scenes = []
     for spec in _scene_cases(quick):
         case, px = _make_case(spec)
-        rows, twists, secs = _pair_rows(case.L0, case.L1, case.intrinsics, be, static=~case.change[..., None])
+        rows, twists, secs = _pair_rows(case.L0, case.L1, case.intrinsics, be, static=_untouched(case)[..., None])
         err = {k: float(np.linalg.norm(tw - case.twist) / np.linalg.norm(case.twist)) for k, tw in twists.items()}
         scenes.append({"name": f"moving-object seed {spec['seed']}", "shape": list(case.L0.shape[:4]),
                        "camera_px": px, "rows": rows, "twist_err": err, "seconds": secs,
