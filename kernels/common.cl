@@ -15,6 +15,15 @@
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
+/* Helpers are inlined by force on clang-based compilers (PoCL): `inline` alone is a hint, and PoCL's build
+ * left a helper with two call sites out of line, its float8 accumulators passed through memory
+ * (docs/results/2026-12-24-inline.md). */
+#ifdef __clang__
+#define INLINE __attribute__((always_inline)) inline
+#else
+#define INLINE inline
+#endif
+
 typedef struct {
     int T, S, V, U, C;
     int j0, j1, i0, i1, l0, l1, k0, k1;
@@ -22,16 +31,16 @@ typedef struct {
 
 /* Number of rays (times colours) in the slab. The host refuses light fields of 2^31 samples or more,
  * so positions and flat indices fit in 32 bits (64-bit division is slow on CPUs and GPUs alike). */
-inline int slab_count(const slab_t sl) {
+INLINE int slab_count(const slab_t sl) {
     return (sl.j1 - sl.j0) * (sl.i1 - sl.i0) * (sl.l1 - sl.l0) * (sl.k1 - sl.k0) * sl.C;
 }
 
-inline int flat_index(const slab_t sl, int j, int i, int l, int k, int c) {
+INLINE int flat_index(const slab_t sl, int j, int i, int l, int k, int c) {
     return (((j * sl.S + i) * sl.V + l) * sl.U + k) * sl.C + c;
 }
 
 /* Slab position r -> sample indices and the flat array index. */
-inline int slab_index(const slab_t sl, int r, int *j, int *i, int *l, int *k) {
+INLINE int slab_index(const slab_t sl, int r, int *j, int *i, int *l, int *k) {
     const int c = r % sl.C;
     int q = r / sl.C;
     const int nk = sl.k1 - sl.k0, nl = sl.l1 - sl.l0, ni = sl.i1 - sl.i0;
@@ -44,7 +53,7 @@ inline int slab_index(const slab_t sl, int r, int *j, int *i, int *l, int *k) {
 
 /* The pixel of a (k - k0, l - l0, view) launch over a slab (elementwise kernels, which loop over the
  * colours c = 0..C-1 at n0 + c); false past the row's end. No division varies along dim 0. */
-inline bool slab_pixel3(const slab_t sl, int *j, int *i, int *l, int *k, int *n0) {
+INLINE bool slab_pixel3(const slab_t sl, int *j, int *i, int *l, int *k, int *n0) {
     const int kk = get_global_id(0), ni = sl.i1 - sl.i0, q = get_global_id(2);
     if (kk >= sl.k1 - sl.k0) return false;
     *l = sl.l0 + get_global_id(1);
@@ -62,12 +71,12 @@ typedef struct {
     int j, i, l, k, c, n;
 } ray_cursor;
 
-inline void ray_decode(const slab_t sl, ray_cursor *q) {
+INLINE void ray_decode(const slab_t sl, ray_cursor *q) {
     q->c = q->r % sl.C;
     q->n = slab_index(sl, q->r, &q->j, &q->i, &q->l, &q->k);
 }
 
-inline void ray_begin(const slab_t sl, ray_cursor *q) {
+INLINE void ray_begin(const slab_t sl, ray_cursor *q) {
     const int n = slab_count(sl);
     const int g = get_global_id(0), G = get_global_size(0);
     if (INTERLEAVE) {
@@ -79,7 +88,7 @@ inline void ray_begin(const slab_t sl, ray_cursor *q) {
     if (q->r < q->end) ray_decode(sl, q);
 }
 
-inline void ray_next(const slab_t sl, ray_cursor *q) {
+INLINE void ray_next(const slab_t sl, ray_cursor *q) {
     q->r += q->step;
     if (q->r >= q->end) return;
     if (q->step != 1) { ray_decode(sl, q); return; }

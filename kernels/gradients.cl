@@ -68,7 +68,7 @@ __kernel void view_filter(__global const float *L0, __global const float *L1, co
 }
 
 /* The five index gradients of ray (l, k, c) of compact view q from the intermediates. */
-inline void space_grads(__global const float *A, __global const float *B, __global const float *Cc,
+INLINE void space_grads(__global const float *A, __global const float *B, __global const float *Cc,
                         __global const float *E, const bands_t b, __global const float *taps,
                         __global const int *los, const int C, const int q, const int l, const int k,
                         const int c, float g[5]) {
@@ -197,14 +197,14 @@ typedef float f8u __attribute__((ext_vector_type(8), aligned(4)));
 #endif
 
 /* n (< VEC at a row's end) lanes of p, the rest zero; all VEC lanes when n >= VEC */
-inline vf vld_n(__global const float *p, const int n) {
+INLINE vf vld_n(__global const float *p, const int n) {
     if (n >= VEC) return VLD(p);
     float tmp[VEC];
     for (int i = 0; i < VEC; ++i) tmp[i] = i < n ? p[i] : 0.0f;
     return VLDP(tmp);
 }
 
-inline void vst_n(const vf x, __global float *p, const int n) {
+INLINE void vst_n(const vf x, __global float *p, const int n) {
     if (n >= VEC) { VST(x, p); return; }
     float tmp[VEC];
     VSTP(x, tmp);
@@ -216,7 +216,7 @@ inline void vst_n(const vf x, __global float *p, const int n) {
 #endif
 /* vst_n, with a non-temporal store (no read for ownership, no cache pollution) when nt, all VEC lanes
  * and p aligned to the vector: for outputs nothing reads back soon (clang-built compilers only). */
-inline void vst_nt(const vf x, __global float *p, const int n, const int nt) {
+INLINE void vst_nt(const vf x, __global float *p, const int n, const int nt) {
 #if VEC > 1 && defined(__clang__)
     if (NTS && nt && n >= VEC && (((size_t)p) & (sizeof(vf) - 1)) == 0) {
         __builtin_nontemporal_store(x, (__global vf *)p);
@@ -256,7 +256,7 @@ inline void vst_nt(const vf x, __global float *p, const int n, const int nt) {
  * (rows of PS floats, PS = PB + VEC: a stride that is no power of two), then filtered from there. The
  * views of a light field usually lie a power of two apart, so the pencil's loads straight from the
  * frames all fall into one cache set; a block per view is one sequential run instead. */
-inline void view_span(__global const float *restrict L0, __global const float *restrict L1,
+INLINE void view_span(__global const float *restrict L0, __global const float *restrict L1,
                       const float c0, const float c1, const float dd, const bands_t b,
                       __global const float *restrict taps, __global const int *restrict los,
                       const int plane, const int p0, const int p1, const int j0, const int j1, const int i0,
@@ -409,7 +409,7 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
  * c, e (UC = U·C samples each). Samples kc in [ca, cb) — k in [kin0, kin1), where the band row is the
  * filter itself and lo_u[k] = k - r (the host checks) — take VEC at a time with the uniform taps
  * pu, du and unaligned loads; the border and the tail take the band row of their own k. */
-inline void upass_row(__global const float *restrict a, __global const float *restrict bq,
+INLINE void upass_row(__global const float *restrict a, __global const float *restrict bq,
                       __global const float *restrict c, __global const float *restrict e,
                       __global float *restrict out, const int UC, const int UCP, const int C,
                       __global const float *restrict Pu, __global const float *restrict Du,
@@ -466,7 +466,7 @@ inline void upass_row(__global const float *restrict a, __global const float *re
 /* The v-pass of output row l from the ring of u-passed rows (slot = input row mod W_v, each slot 5 rows
  * of stride UCP: PuA, DuA, PuB, PuC, PuE): the five index gradients of the row into gi .. gt. Full
  * vectors read the ring's padding past UC; only n = UC - kc lanes are stored. */
-inline void vpass_row(__global const float *restrict ring, const int UC, const int UCP,
+INLINE void vpass_row(__global const float *restrict ring, const int UC, const int UCP,
                       __global const float *restrict pv, __global const float *restrict dv, const int lo,
                       const int Wv, __global float *restrict oi, __global float *restrict oj,
                       __global float *restrict ok, __global float *restrict ol, __global float *restrict ot,
@@ -554,7 +554,7 @@ __kernel void space_rows(__global const float *restrict A, __global const float 
  * or u-passed twice. The caller walks the bands in order with rin = 0 at the first and
  * rin = lo_v[lb_prev - 1] + W_v after that (so the window of every output row of the band starts at or
  * above rin - W_v: the ring holds it). Per sample the same 50 FMAs as space_rows. */
-inline void space_band_view(__global const float *restrict A, __global const float *restrict B,
+INLINE void space_band_view(__global const float *restrict A, __global const float *restrict B,
                             __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
                             __global const float *restrict taps, __global const int *restrict los, const int C,
                             const int vj0, const int vi0, const int vni, const int la, const int lb,
@@ -647,7 +647,7 @@ __kernel void grad_band(__global const float *restrict L0, __global const float 
 /* v-pass of output row l (taps pv, dv, first input row lo) of one view: from the ring (slot stride
  * sstride, the view's rows at +0, +TWP, +2 TWP, +3 TWP for A, B, C, E) into vt: Pv A, Dv A, Pv B,
  * Pv C, Pv E, rows of stride TWP, the first nx samples (whole vectors: the padding is scratch). */
-inline void vpass4(__global const float *restrict ring, const int sstride, const int TWP, const int nx,
+INLINE void vpass4(__global const float *restrict ring, const int sstride, const int TWP, const int nx,
                    __global const float *restrict pv, __global const float *restrict dv, const int lo,
                    const int Wv, __global float *restrict vt) {
     int offs[WMAX];                                   /* ring offset of input row lo + y */
@@ -675,7 +675,7 @@ inline void vpass4(__global const float *restrict ring, const int sstride, const
 /* u-pass of one row: in = vpass4's five rows (stride TWP) indexed by the light field's sample kc;
  * L_i = Pu PvC, L_j = Pu PvB, L_k = Du PvA, L_l = Pu DvA, L_τ = Pu PvE at kc in [xa, xb) into oi .. ot
  * (indexed by kc). Uniform taps VEC at a time inside [ca, cb) (u_interior), the band rows elsewhere. */
-inline void upass5(__global const float *restrict in, const int TWP, __global float *restrict oi,
+INLINE void upass5(__global const float *restrict in, const int TWP, __global float *restrict oi,
                    __global float *restrict oj, __global float *restrict ok, __global float *restrict ol,
                    __global float *restrict ot, const int xa, const int xb, const int C,
                    __global const float *restrict Pu, __global const float *restrict Du,

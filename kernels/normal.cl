@@ -18,7 +18,7 @@
  * perf/rows_cost.py).
  */
 
-inline void ray_row(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+INLINE void ray_row(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
                     const float Li, const float Lj, const float Lk, const float Ll,
                     const int i, const int j, const int k, const int l, float a[6]) {
     const float Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;
@@ -41,7 +41,7 @@ inline void ray_row(const float16 G, const float16 h0, const float4 h1, const fl
 }
 
 /* ray_row for 8 rays of one (j, i, l) row at k = fk (lanes) — the CPU's explicit-vector path */
-inline void ray_row8(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+INLINE void ray_row8(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
                      const float8 Li, const float8 Lj, const float8 Lk, const float8 Ll,
                      const float fi, const float fj, const float8 fk, const float fl, float8 a[6]) {
     const float8 Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;
@@ -63,7 +63,7 @@ inline void ray_row8(const float16 G, const float16 h0, const float4 h1, const f
 }
 
 /* Fold one ray's row a (weight ww, right-hand side b) into the 28 accumulators. */
-inline void accumulate(double acc[28], const float a[6], const double ww, const double b) {
+INLINE void accumulate(double acc[28], const float a[6], const double ww, const double b) {
     double wa[6];
     for (int p = 0; p < 6; ++p) wa[p] = ww * (double)a[p];
     int q = 0;
@@ -74,7 +74,7 @@ inline void accumulate(double acc[28], const float a[6], const double ww, const 
 }
 
 /* The weight of one ray in normal_partials (its modes, below). */
-inline float ray_weight(const float a[6], const float b, __global const float *w, const int n, const int weighted,
+INLINE float ray_weight(const float a[6], const float b, __global const float *w, const int n, const int weighted,
                         __global const float *prior, const int has_prior, const float inv_cs, const int kind,
                         const float8 tw) {
     if (weighted == 0) return 1.0f;
@@ -95,7 +95,7 @@ inline float ray_weight(const float a[6], const float b, __global const float *w
  * per the modes of normal_partials, folded into the per-lane sums s8; lanes below `from` (already folded: a
  * row's tail taken as the last 8 rays of the row) get weight 0. With write_w the weights of all 8 lanes are
  * stored to wout (the overlapped lanes' again, with the same value). */
-inline void fold8(float8 s8[28], const int n, const float8 fk, const int from, const float fi, const float fj,
+INLINE void fold8(float8 s8[28], const int n, const float8 fk, const int from, const float fi, const float fj,
                   const float fl, __global const float *Li, __global const float *Lj, __global const float *Lk,
                   __global const float *Ll, __global const float *Ltau, __global const float *w, const int weighted,
                   __global const float *prior, const int has_prior, const float inv_cs, const int kind,
@@ -277,7 +277,7 @@ __kernel void residual_at(__global const float *Li, __global const float *Lj, __
  * L_k, L_l, L_τ; sample (k, c) at k·C + c) into the 28 accumulators, unweighted. C = 1 with VEC > 1:
  * 8 rays at a time as float8 lanes, their products summed per lane over the row, then in double (as
  * normal_partials); the rest one ray at a time. */
-inline void accumulate_row(double acc[28], __global const float *restrict g, const int gs, const int C,
+INLINE void accumulate_row(double acc[28], __global const float *restrict g, const int gs, const int C,
                            const int k0, const int k1, const int i, const int j, const int l,
                            const float16 G, const float16 h0, const float4 h1, const float D, const float invD) {
     int k = k0;

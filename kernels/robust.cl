@@ -87,14 +87,14 @@ __kernel void histogram(__global const float *x, const slab_t sl, const int absd
     #undef SLOT
 }
 
-inline float robust_w(const float x, const int kind) {
+INLINE float robust_w(const float x, const int kind) {
     if (kind == 0) return 1.0f / (1.0f + x * x);
     if (kind == 1) { const float ax = fabs(x); return ax <= 1.0f ? 1.0f : 1.0f / ax; }
     const float x2 = x * x;
     return x2 < 1.0f ? (1.0f - x2) * (1.0f - x2) : 0.0f;
 }
 
-inline float8 robust_w8(const float8 x, const int kind) {
+INLINE float8 robust_w8(const float8 x, const int kind) {
     /* robust_w on 8 lanes (the CPU's explicit-vector reduction path, normal.cl) */
     const float8 x2 = x * x;
     if (kind == 0) return 1.0f / (1.0f + x2);
@@ -102,7 +102,7 @@ inline float8 robust_w8(const float8 x, const int kind) {
     return select((float8)(0.0f), (1.0f - x2) * (1.0f - x2), isless(x2, (float8)(1.0f)));
 }
 
-inline double robust_rho(const double x, const int kind) {
+INLINE double robust_rho(const double x, const int kind) {
     const double x2 = x * x;
     if (kind == 0) return 0.5 * log1p(x2);
     if (kind == 1) { const double ax = fabs(x); return ax <= 1.0 ? 0.5 * x2 : ax - 0.5; }
