@@ -123,6 +123,15 @@ INLINE void fold8(float8 s8[28], const int n, const float8 fk, const int from, c
     s8[27] += ww * b * b;
 }
 
+/* normal_partials: float8 steps summed per lane before a flush into the float64 accumulators (512 rays). */
+#define FLUSH8 64
+#define FLUSH_S8(s8, acc)                                                                       \
+    for (int p = 0; p < 28; ++p) {                                                              \
+        const double8 d = convert_double8((s8)[p]);                                             \
+        (acc)[p] += ((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7));          \
+        (s8)[p] = (float8)(0.0f);                                                               \
+    }
+
 /* Work-group tree sum of the 28 accumulators; work-item 0..27 write the group's partial. */
 #define WRITE_PARTIAL(acc, partials)                                                  \
     __local double scratch[28 * WG];                                                  \
@@ -159,13 +168,23 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
          * this chunk are taken 8 at a time as float8 lanes along k (contiguous in memory), their products
          * summed per lane in float8 over one k-segment (≤ U/8 steps), then added to the float64
          * accumulators. A segment's tail is its last 8 rays with the lanes already folded at weight 0;
-         * only segments shorter than 8 rays (narrow tiles, chunk ends) go through the scalar path. */
+         * only segments shorter than 8 rays (narrow tiles, chunk ends) go through the scalar path.
+         * The float8 sums are flushed to float64 once they hold FLUSH8 steps (or one longer row), not after
+         * every row: a tile's short rows pay the flush (28 conversions and horizontal sums) once per
+         * FLUSH8 steps, and no lane sums more terms than one row of a 512-wide view does. */
+        float8 s8[28];
+        for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
+        int steps = 0;
         while (q.r < q.end) {
             const int seg = min(sl.k1 - q.k, q.end - q.r);      /* rays left on this (j, i, l) row */
             const int nv = seg / 8;
             if (nv) {
-                float8 s8[28];
-                for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
+                const int cost = nv + (seg > 8 * nv);
+                if (steps && steps + cost > FLUSH8) {
+                    FLUSH_S8(s8, acc);
+                    steps = 0;
+                }
+                steps += cost;
                 const float fj = (float)q.j, fi = (float)q.i, fl = (float)q.l;
                 for (int v8 = 0; v8 < nv; ++v8) {
                     const float8 fk = (float8)((float)(q.k + 8 * v8)) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
@@ -178,10 +197,6 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                     const float8 fk = (float8)((float)kt) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
                     fold8(s8, q.n + seg - 8, fk, 8 - rem, fi, fj, fl, Li, Lj, Lk, Ll, Ltau, w, weighted, prior,
                           has_prior, inv_cs, kind, tw, G, h0, h1, D, invD, wout, write_w);
-                }
-                for (int p = 0; p < 28; ++p) {
-                    const double8 d = convert_double8(s8[p]);
-                    acc[p] += ((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7));
                 }
                 /* advance the cursor over the segment (it never crosses the row's end) */
                 q.r += seg;
@@ -201,6 +216,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 ray_next(sl, &q);
             }
         }
+        if (steps) FLUSH_S8(s8, acc);
     }
 #endif
     for (; q.r < q.end; ray_next(sl, &q)) {
