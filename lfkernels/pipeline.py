@@ -169,7 +169,7 @@ class ChangeDetection:
         Pixels whose view-aggregated residual exceeds ``threshold``, eroded by ``support``.
     score : ndarray (V, U)
         The view-aggregated residual: median over the used views of the per-ray magnitude (``"consistent"``: its
-        10 % quantile).
+        10 % quantile, of ``compensated`` after a refinement pass).
     threshold : float
     power_db : dict
         ``{"L_tau", "R", "ratio"}`` in dB over the used rays (the paper's table).
