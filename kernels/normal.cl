@@ -166,8 +166,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
     if (sl.C == 1) {
         /* CPU: PoCL vectorises across work-items, never the chunk loop of a reduction — so the rays of
          * this chunk are taken 8 at a time as float8 lanes along k (contiguous in memory), their products
-         * summed per lane in float8 over one k-segment (≤ U/8 steps), then added to the float64
-         * accumulators. A segment's tail is its last 8 rays with the lanes already folded at weight 0;
+         * summed per lane in float8, then added to the float64 accumulators. A segment's tail is its last 8 rays with the lanes already folded at weight 0;
          * only segments shorter than 8 rays (narrow tiles, chunk ends) go through the scalar path.
          * The float8 sums are flushed to float64 once they hold FLUSH8 steps (or one longer row), not after
          * every row: a tile's short rows pay the flush (28 conversions and horizontal sums) once per
