@@ -123,6 +123,23 @@ INLINE void fold8(float8 s8[28], const int n, const float8 fk, const int from, c
     s8[27] += ww * b * b;
 }
 
+/* normal_partials' accumulator sets: NUT tiles along u of each slab, kept apart in one launch over whole
+ * rows (a build option; 1 by default). The tiles are the host's tile_slices: k0 + ⌊(k1 - k0) t / NUT⌋.
+ * On a CPU a launch over u-split slabs instead reads each row in NUT pieces at different times, which
+ * measured 2.5-3 times the whole-row pass (docs/results/2026-12-24-inline.md). */
+#ifndef NUT
+#define NUT 1
+#endif
+
+/* The u tile of column k, and (kend) the first column past it. */
+INLINE int u_tile(const slab_t sl, const int k, int *kend) {
+    const int n = sl.k1 - sl.k0;
+    int t = NUT - 1;
+    while (t > 0 && k < sl.k0 + (n * t) / NUT) --t;
+    *kend = sl.k0 + (n * (t + 1)) / NUT;
+    return t;
+}
+
 /* normal_partials: float8 steps summed per lane before a flush into the float64 accumulators (512 rays). */
 #define FLUSH8 64
 #define FLUSH_S8(s8, acc)                                                                       \
@@ -154,9 +171,9 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
      * (an IRLS step leaves its weights behind: the estimate's weights cost no extra pass). */
     const int lid = get_local_id(0);
     const slab_t sl = slabs[get_global_id(1)];
-    __global double *partials = partials_all + (size_t)get_global_id(1) * get_num_groups(0) * 28;
-    double acc[28];
-    for (int p = 0; p < 28; ++p) acc[p] = 0.0;
+    __global double *partials = partials_all + (size_t)get_global_id(1) * get_num_groups(0) * 28 * NUT;
+    double acc[28 * NUT];
+    for (int p = 0; p < 28 * NUT; ++p) acc[p] = 0.0;
     ray_cursor q;
     ray_begin(sl, &q);
 #ifndef ROWS_SIMD
@@ -173,16 +190,19 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
          * FLUSH8 steps, and no lane sums more terms than one row of a 512-wide view does. */
         float8 s8[28];
         for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
-        int steps = 0;
+        int steps = 0, held = 0;                                 /* held: the u tile the lane sums are of */
         while (q.r < q.end) {
-            const int seg = min(sl.k1 - q.k, q.end - q.r);      /* rays left on this (j, i, l) row */
+            int kend;
+            const int tt = u_tile(sl, q.k, &kend);
+            const int seg = min(kend - q.k, q.end - q.r);       /* rays left on this (j, i, l) row and u tile */
             const int nv = seg / 8;
             if (nv) {
                 const int cost = nv + (seg > 8 * nv);
-                if (steps && steps + cost > FLUSH8) {
-                    FLUSH_S8(s8, acc);
+                if (steps && (steps + cost > FLUSH8 || tt != held)) {
+                    FLUSH_S8(s8, acc + 28 * held);
                     steps = 0;
                 }
+                held = tt;
                 steps += cost;
                 const float fj = (float)q.j, fi = (float)q.i, fl = (float)q.l;
                 for (int v8 = 0; v8 < nv; ++v8) {
@@ -211,11 +231,11 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], q.i, q.j, q.k, q.l, a);
                 const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
                 if (write_w) wout[n] = ww;
-                accumulate(acc, a, (double)ww, (double)Ltau[n]);
+                accumulate(acc + 28 * tt, a, (double)ww, (double)Ltau[n]);
                 ray_next(sl, &q);
             }
         }
-        if (steps) FLUSH_S8(s8, acc);
+        if (steps) FLUSH_S8(s8, acc + 28 * held);
     }
 #endif
     for (; q.r < q.end; ray_next(sl, &q)) {
@@ -225,9 +245,16 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
         const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
         if (write_w) wout[n] = ww;
-        accumulate(acc, a, (double)ww, (double)Ltau[n]);
+        int kend;
+        accumulate(acc + 28 * u_tile(sl, k, &kend), a, (double)ww, (double)Ltau[n]);
     }
-    WRITE_PARTIAL(acc, partials)
+    __local double scratch[28 * WG];
+    for (int t = 0; t < NUT; ++t) {
+        for (int p = 0; p < 28; ++p) scratch[p * WG + lid] = acc[28 * t + p];
+        GROUP_SUM(scratch, 28)
+        if (lid < 28) partials[(get_group_id(0) * NUT + t) * 28 + lid] = scratch[lid * WG];
+        barrier(CLK_LOCAL_MEM_FENCE);  /* scratch is filled again for the next tile */
+    }
 }
 
 __kernel void normal_fused(__global const float *A, __global const float *B, __global const float *Cc,

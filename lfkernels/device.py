@@ -447,8 +447,9 @@ class KernelBackend(Backend):
         data["views"] = None  # the intermediates are not needed any more
 
     # ------------------------------------------------------------------ stages 2-3
-    def _normal_many(self, frames: Frames, weights_handle, bounds_list) -> List[NormalEquations]:
-        """The normal equations of each slab of ``bounds_list`` (the whole used slab, or the start's tiles)."""
+    def _normal_many(self, frames: Frames, weights_handle, bounds_list, grid=None) -> List[NormalEquations]:
+        """The normal equations of each slab of ``bounds_list`` (the whole used slab, or the start's tiles:
+        ``grid`` = (rows, columns) of them, row-major)."""
         data = frames.data
         if weights_handle is None and data["g"] is None:
             # plain least squares: rows straight from the view-filtered fields of the used views
@@ -459,7 +460,7 @@ class KernelBackend(Backend):
                 accs = [self._normal_fused(data, inter, views, b) for b in bounds_list]
         else:
             self.compute_gradients(frames, used_only=True)
-            accs = self._normal_acc_many(data, weights_handle, bounds_list)
+            accs = self._normal_acc_many(data, weights_handle, bounds_list, grid)
         unit = data.get("unit", 1.0)
         out = []
         for acc, bounds in zip(accs, bounds_list):
@@ -480,8 +481,9 @@ class KernelBackend(Backend):
         has such a kernel; by default None: ``view_filter`` on ``views``, then ``normal_fused`` per slab."""
         return None
 
-    def _normal_acc_many(self, data, weights, bounds_list) -> List[np.ndarray]:
-        """The 28 accumulators of each slab; a port may run them all in one launch."""
+    def _normal_acc_many(self, data, weights, bounds_list, grid=None) -> List[np.ndarray]:
+        """The 28 accumulators of each slab; a port may run them all in one launch (``grid``: the slabs are
+        the (rows, columns) tiles of one slab, row-major)."""
         return [self._normal_acc(data, weights, b) for b in bounds_list]
 
     @staticmethod
@@ -497,7 +499,8 @@ class KernelBackend(Backend):
         T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
         rows = [[(T, S, V, U, C, j0, j1, i0, i1, l0 + vs.start, l0 + vs.stop, k0 + us.start, k0 + us.stop)
                  for us in tile_slices(k1 - k0, tiles[1])] for vs in tile_slices(l1 - l0, tiles[0])]
-        flat = self._normal_many(frames, weights_handle, [b for row in rows for b in row])
+        flat = self._normal_many(frames, weights_handle, [b for row in rows for b in row],
+                                 grid=(len(rows), len(rows[0])))
         nu = len(rows[0])
         return [flat[r * nu:(r + 1) * nu] for r in range(len(rows))]
 

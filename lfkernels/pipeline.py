@@ -35,7 +35,8 @@ from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
 from .reference.normal import NormalEquations, Solution, solve, solve_many
 from .reference.residual import DEFAULT_MASK_K, change_mask, consistent_mask, power_db
-from .reference.robust import ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, robust_loss, sample_mad, sample_positions
+from .reference.robust import (ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, TUNING, robust_loss, sample_mad,
+                               sample_positions)
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
            "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN", "MASK_METHODS", "DEFAULT_MASK_METHOD",
@@ -407,7 +408,12 @@ class _Sample:
             flat = sample_flat_index(fr.shape, fr.margin, sample_positions(fr.n_used, START_SAMPLE))
             r = np.where(self.prior.reshape(-1)[flat] > 0, r, 0.0)
         ref = float(scales.min())
-        return np.array([robust_loss(rk, ref, kind) for rk in r]), scales
+        if kind == "cauchy" and ref > 0:
+            # the costs only rank the candidates: ρ in float32, whose log is vectorised (several times the speed
+            # of float64's log1p), summed in float64; ρ's float32 error is far below a cost's spread
+            x2 = np.minimum((r / (TUNING[kind] * ref)) ** 2, 1e37).astype(np.float32)  # finite in float32
+            return 0.5 * np.sum(np.log(np.float32(1.0) + x2), axis=-1, dtype=np.float64), scales
+        return robust_loss(r, ref, kind, axis=-1), scales  # one cost a candidate (row)
 
 
 def _irls_weights(frames: Frames, twist: np.ndarray, scale: float, kind: str, prior):

@@ -15,7 +15,7 @@ from lfkernels.reference import (
     robust_weights,
     view_median,
 )
-from lfkernels.reference.robust import TUNING, robust_loss
+from lfkernels.reference.robust import TUNING, robust_loss, sample_mad
 
 
 def random_gradients(shape=(3, 3, 6, 7, 2), seed=0):
@@ -69,6 +69,24 @@ def test_mad_scale_is_consistent_with_gaussian_sigma():
     r[:50_000] = 100.0  # 25 % gross outliers barely move it
     assert mad_scale(r) < 0.6
     assert mad_scale(np.array([1.0, 2.0, 3.0, 4.0, 100.0])) == pytest.approx(1.4826)
+
+
+@pytest.mark.parametrize("kind", ROBUST_KINDS)
+def test_robust_loss_along_an_axis_is_each_rows_loss(kind):
+    r = np.random.default_rng(3).standard_normal((5, 300)) * 3.0
+    for scale in (0.7, 0.0):
+        np.testing.assert_array_equal(robust_loss(r, scale, kind, axis=-1), [robust_loss(x, scale, kind) for x in r])
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 4096, 16384])
+def test_sample_mad_is_numpys_median_formula_bit_for_bit(n):
+    # sample_mad partitions once per median (NumPy's median partitions at two kth, its slow path): the
+    # result must still be np.median's exactly, ties and NaN rows included
+    rng = np.random.default_rng(n)
+    r = np.concatenate([rng.standard_normal((3, n)), rng.integers(-2, 3, (2, n)).astype(float)])
+    r[1, n // 2] = np.nan
+    ref = 1.4826 * np.median(np.abs(r - np.median(r, axis=-1, keepdims=True)), axis=-1)
+    np.testing.assert_array_equal(sample_mad(r), ref)
 
 
 @pytest.mark.parametrize("kind", ROBUST_KINDS)

@@ -493,31 +493,44 @@ class OpenCLBackend(KernelBackend):
     def _normal_acc(self, data, weights, bounds) -> np.ndarray:
         return self._normal_acc_many(data, weights, [bounds])[0]
 
-    def _normal_acc_many(self, data, weights, bounds_list) -> List[np.ndarray]:
+    def _normal_acc_many(self, data, weights, bounds_list, grid=None) -> List[np.ndarray]:
         """Every slab in one launch (dimension 1; normal.cl): the robust start's tiles cost one launch and
         one download. Each slab gets ``groups / len(bounds_list)`` work-groups (at least one), so a single
-        slab is reduced exactly as before."""
+        slab is reduced exactly as before. On a CPU device a ``grid`` of tiles with several columns is
+        launched as its rows (whole image rows, read in order) with the columns' sums kept apart (NUT)."""
         g = data["g"]
         import pyopencl.cltypes as clt
+
+        nut = 1
+        if grid is not None and grid[1] > 1 and self.is_cpu and bounds_list[0][4] == 1:
+            nv, nut = grid
+            rows = [bounds_list[r * nut:(r + 1) * nut] for r in range(nv)]
+            bounds_list = [row[0][:12] + (row[-1][12],) for row in rows]  # (..., k0 of the first, k1 of the last)
 
         mode, w, prior, has_prior, inv_cs, kind, tw = self._weight_args(weights, g["L_tau"])
         tw8 = np.array(tuple(np.float32(x) for x in tw) + (0.0, 0.0), dtype=clt.float8)
         n = len(bounds_list)
         gps = max(1, self.groups // n)
         slabs = self._const(np.array([tuple(int(x) for x in b) for b in bounds_list], dtype=SLAB_DTYPE))
-        out = np.empty((n, gps, 28), dtype=np.float64)
+        out = np.empty((n, gps, nut, 28), dtype=np.float64)
         buf = self.pool.allocate(out.nbytes)
         # An IRLS step (weights formed in the kernel) leaves its weights in one buffer per frames, which
         # `fetch` hands to the estimate: the estimate's weights then cost no pass of their own.
-        write = mode == 3 and n == 1
+        write = mode == 3 and n == 1 and nut == 1
         wout = self._weights_out(data) if write else g["L_tau"]
-        self.k["normal_partials"](self.queue, (gps * WG, n), (WG, 1), g["L_i"], g["L_j"], g["L_k"], g["L_l"],
-                                  g["L_tau"], w, np.int32(mode), prior, np.int32(has_prior), np.float32(inv_cs),
-                                  np.int32(kind), tw8, slabs, *data["geom"], wout, np.int32(write), buf)
+        kernel = self.k["normal_partials"] if nut == 1 else self._tiles_kernel(nut)
+        kernel(self.queue, (gps * WG, n), (WG, 1), g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w,
+               np.int32(mode), prior, np.int32(has_prior), np.float32(inv_cs), np.int32(kind), tw8, slabs,
+               *data["geom"], wout, np.int32(write), buf)
         if write:
             data["w_written"] = weights
         self.cl.enqueue_copy(self.queue, out, buf)
-        return list(out.sum(axis=1))  # index order: deterministic
+        return list(out.sum(axis=1).reshape(n * nut, 28))  # index order: deterministic
+
+    def _tiles_kernel(self, nut: int):
+        """``normal_partials`` built with ``nut`` accumulator sets along u (normal.cl's NUT), memoised."""
+        return self.context.program(SOURCES, self._opts + [f"-DSMAX={SMAX}", f"-DWMAX={WMAX}",
+                                                           f"-DNUT={int(nut)}"])["normal_partials"]
 
     def _weights_out(self, data):
         """The frames' weight buffer of the IRLS steps (zero outside the used rays), allocated once."""

@@ -57,11 +57,29 @@ def sample_positions(n_used: int, n: int) -> np.ndarray:
     return ((2 * k + 1) * n_used) // (2 * m)
 
 
+def _row_median(x: np.ndarray) -> np.ndarray:
+    """``np.median(x, axis=-1)``, bit for bit, from one single-``kth`` partition: the upper middle value is
+    the partition's ``h``-th element and, for an even ``n``, the lower one the largest to its left. (NumPy's
+    own median partitions at two ``kth`` at once, which takes its slow path: several times the time.)"""
+    n = x.shape[-1]
+    h = n // 2
+    p = np.partition(x, h, axis=-1)
+    upper = p[..., h]
+    if n % 2:
+        return np.where(np.isnan(p[..., -1]), np.nan, upper)
+    lower = p[..., :h].max(axis=-1)
+    out = (lower + upper) / 2.0
+    # a NaN sorts last, so the middle values miss it: the row's median is NaN, as np.median says
+    return np.where(np.isnan(p[..., -1]), np.nan, out)
+
+
 def sample_mad(r: np.ndarray) -> np.ndarray:
     """``1.4826 · median(|r - median(r)|)`` of each row of ``r`` (K, n): the MAD scale of K residual samples."""
     r = np.asarray(r, np.float64)
-    med = np.median(r, axis=-1, keepdims=True)
-    return 1.4826 * np.median(np.abs(r - med), axis=-1)
+    if r.shape[-1] == 0:
+        return np.full(r.shape[:-1], np.nan)
+    med = _row_median(r)[..., None]
+    return 1.4826 * _row_median(np.abs(r - med))
 
 
 def robust_weights(r: np.ndarray, scale: float, kind: str = "cauchy", c: Optional[float] = None) -> np.ndarray:
@@ -86,18 +104,23 @@ def robust_weights(r: np.ndarray, scale: float, kind: str = "cauchy", c: Optiona
     return np.where(x2 < 1.0, (1.0 - x2) ** 2, 0.0)
 
 
-def robust_loss(r: np.ndarray, scale: float, kind: str = "cauchy", c: Optional[float] = None) -> float:
-    """``Σ ρ(r / (c σ))`` over ``r`` (module docstring) — the robust cost of a residual at scale σ."""
+def robust_loss(r: np.ndarray, scale: float, kind: str = "cauchy", c: Optional[float] = None, axis=None):
+    """``Σ ρ(r / (c σ))`` over ``r`` (module docstring) — the robust cost of a residual at scale σ; with
+    ``axis`` (e.g. -1: one cost per row of several candidates' residuals) an array of sums along it."""
     if kind not in ROBUST_KINDS:
         raise ValueError(f"robust: expected one of {ROBUST_KINDS}, got {kind!r}")
     c = TUNING[kind] if c is None else float(c)
     r = np.asarray(r, np.float64)
     if not scale > 0:
-        return float(np.count_nonzero(r))
-    x2 = (r / (c * float(scale))) ** 2
-    if kind == "cauchy":
-        return float(0.5 * np.sum(np.log1p(x2)))
-    if kind == "huber":
-        ax = np.sqrt(x2)
-        return float(np.sum(np.where(ax <= 1.0, 0.5 * x2, ax - 0.5)))
-    return float(np.sum(np.where(x2 < 1.0, (1.0 - (1.0 - x2) ** 3) / 6.0, 1.0 / 6.0)))
+        out = np.count_nonzero(r, axis=axis)
+    else:
+        x2 = (r / (c * float(scale))) ** 2
+        if kind == "cauchy":
+            rho = 0.5 * np.log1p(x2)
+        elif kind == "huber":
+            ax = np.sqrt(x2)
+            rho = np.where(ax <= 1.0, 0.5 * x2, ax - 0.5)
+        else:
+            rho = np.where(x2 < 1.0, (1.0 - (1.0 - x2) ** 3) / 6.0, 1.0 / 6.0)
+        out = np.sum(rho, axis=axis)
+    return float(out) if axis is None else np.asarray(out, np.float64)
