@@ -123,6 +123,43 @@ INLINE void fold8(float8 s8[28], const int n, const float8 fk, const int from, c
     s8[27] += ww * b * b;
 }
 
+/* fold8 over the 16 rays n .. n + 15 (two float8 blocks, no overlap) with each accumulator updated once for
+ * both: the 28 lane sums do not fit in a CPU's vector registers, so every update is a load and a store,
+ * and pairing the blocks halves them. */
+INLINE void fold16(float8 s8[28], const int n, const float8 fk, const float fi, const float fj, const float fl,
+                   __global const float *Li, __global const float *Lj, __global const float *Lk,
+                   __global const float *Ll, __global const float *Ltau, __global const float *w, const int weighted,
+                   __global const float *prior, const int has_prior, const float inv_cs, const int kind,
+                   const float8 tw, const float16 G, const float16 h0, const float4 h1, const float D,
+                   const float invD, __global float *wout, const int write_w) {
+    float8 a[6], c[6], wa, wc;
+    const int n2 = n + 8;
+    ray_row8(G, h0, h1, D, invD, VLD8(Li + n), VLD8(Lj + n), VLD8(Lk + n), VLD8(Ll + n), fi, fj, fk, fl, a);
+    ray_row8(G, h0, h1, D, invD, VLD8(Li + n2), VLD8(Lj + n2), VLD8(Lk + n2), VLD8(Ll + n2), fi, fj, fk + 8.0f, fl,
+             c);
+    const float8 b = VLD8(Ltau + n), d = VLD8(Ltau + n2);
+    wa = (float8)(1.0f);
+    wc = (float8)(1.0f);
+    if (weighted == 1) { wa = VLD8(w + n); wc = VLD8(w + n2); }
+    if (weighted >= 2) {
+        const float8 Ra = weighted == 2 ? VLD8(w + n)
+            : b - (a[0] * tw.s0 + a[1] * tw.s1 + a[2] * tw.s2 + a[3] * tw.s3 + a[4] * tw.s4 + a[5] * tw.s5);
+        const float8 Rc = weighted == 2 ? VLD8(w + n2)
+            : d - (c[0] * tw.s0 + c[1] * tw.s1 + c[2] * tw.s2 + c[3] * tw.s3 + c[4] * tw.s4 + c[5] * tw.s5);
+        wa = robust_w8(Ra * inv_cs, kind);
+        wc = robust_w8(Rc * inv_cs, kind);
+        if (has_prior) { wa *= VLD8(prior + n); wc *= VLD8(prior + n2); }
+    }
+    if (write_w) { VST8(wa, wout + n); VST8(wc, wout + n2); }
+    int qq = 0;
+    for (int p2 = 0; p2 < 6; ++p2) {
+        const float8 xa = wa * a[p2], xc = wc * c[p2];
+        for (int m = p2; m < 6; ++m) s8[qq++] += xa * a[m] + xc * c[m];
+        s8[21 + p2] += xa * b + xc * d;
+    }
+    s8[27] += wa * b * b + wc * d * d;
+}
+
 /* normal_partials' accumulator sets: NUT tiles along u of each slab, kept apart in one launch over whole
  * rows (a build option; 1 by default). The tiles are the host's tile_slices: k0 + ⌊(k1 - k0) t / NUT⌋.
  * On a CPU a launch over u-split slabs instead reads each row in NUT pieces at different times, which
@@ -205,7 +242,13 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 held = tt;
                 steps += cost;
                 const float fj = (float)q.j, fi = (float)q.i, fl = (float)q.l;
-                for (int v8 = 0; v8 < nv; ++v8) {
+                int v8 = 0;
+                for (; v8 + 1 < nv; v8 += 2) {
+                    const float8 fk = (float8)((float)(q.k + 8 * v8)) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+                    fold16(s8, q.n + 8 * v8, fk, fi, fj, fl, Li, Lj, Lk, Ll, Ltau, w, weighted, prior, has_prior,
+                           inv_cs, kind, tw, G, h0, h1, D, invD, wout, write_w);
+                }
+                for (; v8 < nv; ++v8) {
                     const float8 fk = (float8)((float)(q.k + 8 * v8)) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
                     fold8(s8, q.n + 8 * v8, fk, 0, fi, fj, fl, Li, Lj, Lk, Ll, Ltau, w, weighted, prior, has_prior,
                           inv_cs, kind, tw, G, h0, h1, D, invD, wout, write_w);
