@@ -10,8 +10,9 @@
  * neighbouring samples), v, s and t; a singleton axis reads its one sample with weight 1. Colours
  * innermost. The stored normalisation (L - offset)/scale is kept: interpolation commutes with it.
  *
- * Two launches of the same arithmetic: `resample` takes one ray per work-item, NDRange (U, V, T·S) (GPUs);
- * `resample_rows` one row (j, i, l) per work-item, NDRange (V, T·S) (CPUs: the host picks it there). A row
+ * Two launches: `resample` takes one ray per work-item, NDRange (U, V, T·S) (GPUs), with the coordinates in
+ * double as above; `resample_rows` one row (j, i, l) per work-item, NDRange (V, T·S) (CPUs: the host picks it
+ * there), with the coordinates in the displacement form of ROW_AXIS (double per row, float per ray). A row
  * is done in chunks of RS_CHUNK rays: first the chunk's coordinates, a loop with no data-dependent load
  * that the compiler vectorises along u, then its gathers, scalar. On PoCL the per-ray kernel's coordinate
  * arithmetic stayed scalar (the work-item loop holds the gathers, which the vectoriser declines), so
@@ -87,13 +88,41 @@ __kernel void resample(__global const float *L, const int T, const int S, const 
 
 #define RS_CHUNK 64
 
+/* The row's source index along one axis in displacement form: index(k) = x + δ(k) with
+ * δ(k) = (m0 + m1 k + m2 k²) / (e0 + e1 k), x the output's own index along that axis (j, i, l, or k: then
+ * kx = 1 takes k · (e0 + e1 k) off). The coefficients are formed in double once per row (the
+ * identity part x cancels there, exactly); per ray only δ, which is as large as the warp's shift, is
+ * evaluated, in float: its rounding is relative to δ, not to the index (a float32 index of 512 samples is
+ * off by 3e-5), and float lanes are twice as many as double ones and divide faster. */
+#define ROW_AXIS(h0, h1, h2, h3, h4, x, kx, m0, m1, m2)                                                        \
+    {                                                                                                  \
+        const double a0_ = h0 * A00 + h1 * A10 + D * (h2 * bd0 + h3 * bd1) + h4 * bd2;                     \
+        const double a1_ = h0 * A01 + h1 * A11 + D * (h2 * cd0 + h3 * cd1) + h4 * cd2;                     \
+        const double a2_ = h0 * A02 + h1 * A12;                                                          \
+        m0 = (float)(a0_ - (x) * bd2);                                                                   \
+        m1 = (float)(a1_ - (x) * cd2 - (kx) * bd2);                                                      \
+        m2 = (float)(a2_ - (kx) * cd2);                                                                  \
+    }
+
+/* base b and offset f of x + δ (x an integer index) clamped to [0, n - 1], as AXIS_BASE: floor without a
+ * builtin call (PoCL does not inline those, and a loop with a call is not vectorised) */
+#define DISP_BASE(x, dlt, n, b, f)                                                                       \
+    {                                                                                                  \
+        const float d_ = (dlt) < -1.0e6f ? -1.0e6f : ((dlt) > 1.0e6f ? 1.0e6f : (dlt));                    \
+        int t_ = (int)d_;                                                                                \
+        t_ = d_ < (float)t_ ? t_ - 1 : t_;                                                               \
+        const int c_ = (x) + t_;                                                                         \
+        const float r_ = d_ - (float)t_;                                                                 \
+        b = (n) < 2 ? 0 : (c_ < 0 ? 0 : (c_ >= (n) - 1 ? (n) - 2 : c_));                                 \
+        f = (n) < 2 || c_ < 0 ? 0.0f : (c_ >= (n) - 1 ? 1.0f : r_);                                       \
+    }
+
 __kernel void resample_rows(__global const float *L, const int T, const int S, const int V, const int U,
                             const int C, __constant double *P, __global float *out) {
     const int l = get_global_id(0), q = get_global_id(1);
     const int j = q / S, i = q - j * S;
     STRIDES
-    /* the row's constant part of Mo x and Md x, the coefficients of k, and Hi, held in registers: read from P
-     * inside the loop they were not hoisted (the loop's stores to the private arrays) */
+    /* the row's Mo x and Md x as b + c k (k = x2) ... */
     const double x0 = (double)i, x1 = (double)j, x3 = (double)l, D = P[50];
     const double bo0 = P[0] * x0 + P[1] * x1 + P[3] * x3 + P[4], co0 = P[2];
     const double bo1 = P[5] * x0 + P[6] * x1 + P[8] * x3 + P[9], co1 = P[7];
@@ -101,27 +130,32 @@ __kernel void resample_rows(__global const float *L, const int T, const int S, c
     const double bd0 = P[15] * x0 + P[16] * x1 + P[18] * x3 + P[19], cd0 = P[17];
     const double bd1 = P[20] * x0 + P[21] * x1 + P[23] * x3 + P[24], cd1 = P[22];
     const double bd2 = P[25] * x0 + P[26] * x1 + P[28] * x3 + P[29], cd2 = P[27];
-    const double h00 = P[30], h01 = P[31], h02 = P[32], h03 = P[33], h04 = P[34];
-    const double h10 = P[35], h11 = P[36], h12 = P[37], h13 = P[38], h14 = P[39];
-    const double h20 = P[40], h21 = P[41], h22 = P[42], h23 = P[43], h24 = P[44];
-    const double h30 = P[45], h31 = P[46], h32 = P[47], h33 = P[48], h34 = P[49];
+    /* ... then (s, t) · d_z = (o0 d2 - o2 d0, o1 d2 - o2 d1) as quadratics A·0 + A·1 k + A·2 k², (u, v) · d_z =
+     * D (d0, d1), and every index (Hi of those) over the one denominator d2 = bd2 + cd2 k */
+    const double A00 = bo0 * bd2 - bo2 * bd0, A01 = bo0 * cd2 + co0 * bd2 - bo2 * cd0 - co2 * bd0;
+    const double A02 = co0 * cd2 - co2 * cd0;
+    const double A10 = bo1 * bd2 - bo2 * bd1, A11 = bo1 * cd2 + co1 * bd2 - bo2 * cd1 - co2 * bd1;
+    const double A12 = co1 * cd2 - co2 * cd1;
+    float mt0, mt1, mt2, ms0, ms1, ms2, mv0, mv1, mv2, mu0, mu1, mu2;
+    ROW_AXIS(P[35], P[36], P[37], P[38], P[39], x1, 0.0, mt0, mt1, mt2)     /* j' (along t): x = j */
+    ROW_AXIS(P[30], P[31], P[32], P[33], P[34], x0, 0.0, ms0, ms1, ms2)     /* i' (along s): x = i */
+    ROW_AXIS(P[45], P[46], P[47], P[48], P[49], x3, 0.0, mv0, mv1, mv2)     /* l' (along v): x = l */
+    ROW_AXIS(P[40], P[41], P[42], P[43], P[44], 0.0, 1.0, mu0, mu1, mu2)    /* k' (along u): x = k itself */
+    const float e0 = (float)bd2, e1 = (float)cd2;
     const int row = ((j * S + i) * V + l) * U;
     int nb[RS_CHUNK];
     float wt[RS_CHUNK], ws[RS_CHUNK], wv[RS_CHUNK], wu[RS_CHUNK];
     for (int kb = 0; kb < U; kb += RS_CHUNK) {
         const int m = U - kb < RS_CHUNK ? U - kb : RS_CHUNK;
-        for (int z = 0; z < m; ++z) {           /* coordinates (as RAY_SOURCE): no data-dependent load */
-            const double x2 = (double)(kb + z);
-            const double o0 = bo0 + co0 * x2, o1 = bo1 + co1 * x2, o2 = bo2 + co2 * x2;
-            const double d0 = bd0 + cd0 * x2, d1 = bd1 + cd1 * x2, d2 = bd2 + cd2 * x2;
-            const double r = 1.0 / d2, lam = -o2 * r;
-            const double y0 = o0 + lam * d0, y1 = o1 + lam * d1, y2 = D * d0 * r, y3 = D * d1 * r;
+        for (int z = 0; z < m; ++z) {           /* coordinates: no data-dependent load */
+            const int k = kb + z;
+            const float x2 = (float)k, r = 1.0f / (e0 + e1 * x2);
             float ft, fs, fv, fu;
             int bt, bs, bv, bu;
-            AXIS_BASE(h10 * y0 + h11 * y1 + h12 * y2 + h13 * y3 + h14, T, bt, ft)
-            AXIS_BASE(h00 * y0 + h01 * y1 + h02 * y2 + h03 * y3 + h04, S, bs, fs)
-            AXIS_BASE(h30 * y0 + h31 * y1 + h32 * y2 + h33 * y3 + h34, V, bv, fv)
-            AXIS_BASE(h20 * y0 + h21 * y1 + h22 * y2 + h23 * y3 + h24, U, bu, fu)
+            DISP_BASE(j, (mt0 + x2 * (mt1 + x2 * mt2)) * r, T, bt, ft)
+            DISP_BASE(i, (ms0 + x2 * (ms1 + x2 * ms2)) * r, S, bs, fs)
+            DISP_BASE(l, (mv0 + x2 * (mv1 + x2 * mv2)) * r, V, bv, fv)
+            DISP_BASE(k, (mu0 + x2 * (mu1 + x2 * mu2)) * r, U, bu, fu)
             nb[z] = bt * st + bs * ss + bv * sv + bu * su;
             wt[z] = ft;
             ws[z] = fs;
