@@ -4,7 +4,7 @@
 # host/device split of a plain estimate on both GPU backends.
 # The golden vectors of a port (lfkernels golden) are checked on both GPU backends too, and the ToF
 # estimator's kernels (OpenCL and Warp) are checked and timed there (perf/tof_speed.py).
-# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [quick|parity|bench|tof|reliability|robust|all]
+# Usage on the GPU host (after ../shared/gpu/install.sh): OUT=<results folder> bash perf/gpu_check.sh [quick|opencl|parity|bench|tof|reliability|robust|all]
 # (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution;
 #  robust: the light-field parity tests on both GPU backends, then plain and robust estimates and one IRLS step
 #  at the small and hci sizes, and the ToF timings)
@@ -23,6 +23,20 @@ if [ "$what" = reliability ]; then
   python -m pytest tests/test_reliability.py tests/test_input_numerics.py tests/test_tof_reliability.py \
     tests/test_backends.py --backends opencl:gpu -q -rs -p no:cacheprovider -k opencl 2>&1 \
     | tail -12 | tee "$out/reliability_opencl_nvidia.txt"
+  exit 0
+fi
+if [ "$what" = opencl ]; then
+  # the NVIDIA OpenCL driver alone (a host set up without Warp): parity of the light-field kernel paths and the
+  # resampling, the harness at small and hci with the PyTorch-on-CUDA baseline, the host/device split, ToF timings
+  timeout 100 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
+    tests/test_robust_path.py tests/test_refine.py --backends opencl:gpu -q -rs -x -p no:cacheprovider 2>&1 \
+    | tail -15 | tee "$out/parity_gpu.txt"
+  timeout 200 python -m perf --size small hci --backends opencl:gpu --stages gradients rows+reduction \
+    estimate-plain estimate-robust irls-iteration estimate-refined --no-opencv --repeat 10 --quiet \
+    --baselines torch-cuda --out "$out/perf_opencl" 2>&1 | tail -40 | tee "$out/bench_opencl.txt"
+  timeout 30 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
+  timeout 60 python perf/tof_speed.py --backends opencl:gpu --repeat 5 --out "$out/tof_speed.json" 2>&1 \
+    | grep -v Warning | tee "$out/tof_speed.txt"
   exit 0
 fi
 if [ "$what" = quick ]; then
