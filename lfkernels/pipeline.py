@@ -445,7 +445,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     (the smallest MAD scale among them) wins: a wrong twist that fits the background plus a moving
     object can reach a small median too, but it leaves more rays far out. Costs one tiled reduction
     and one batched residual of every candidate on the start sample (:class:`_Sample`); the winner's
-    scale is then taken on the scale sample.
+    scale there is the first IRLS step's.
     """
     be = frames.backend
     be.compute_gradients(frames, used_only=True)  # every step from here on reads the used rays' gradients: once
@@ -470,9 +470,11 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     for sol in solve_many([total] + blocks + singles, max_condition=max_condition):  # one batched LAPACK call
         if sol.ok:
             candidates.append(sol.twist)
-    costs, _ = sample.scores(candidates, kind)
-    best = candidates[int(np.argmin(costs))]
-    return best, sample.scale(best)
+    costs, scales = sample.scores(candidates, kind)
+    win = int(np.argmin(costs))
+    # the winner's MAD on the start sample starts IRLS (its first weights only; every later step takes its
+    # scale on the scale sample): no pass of its own
+    return candidates[win], float(scales[win])
 
 
 def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust,
