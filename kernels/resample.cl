@@ -18,7 +18,8 @@
  * arithmetic stayed scalar (the work-item loop holds the gathers, which the vectoriser declines), so
  * splitting the two halves the time (docs/results/2026-12-19-refine.md). Everything is written out term
  * by term, with no call to a builtin (clamp, floor, min, max): PoCL does not inline those, and a loop with
- * a call is not vectorised.
+ * a call is not vectorised. L and out are restrict: without it the CPU launch took 1.3-1.7 times as long on
+ * PoCL (2026-12-24).
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
@@ -72,8 +73,8 @@
     const int su = C, sv = U * C, ss = V * U * C, st = S * V * U * C;                                     \
     const int du = U > 1 ? su : 0, dv = V > 1 ? sv : 0, ds = S > 1 ? ss : 0, dt = T > 1 ? st : 0;
 
-__kernel void resample(__global const float *L, const int T, const int S, const int V, const int U, const int C,
-                       __constant double *P, __global float *out) {
+__kernel void resample(__global const float *restrict L, const int T, const int S, const int V, const int U, const int C,
+                       __constant double *P, __global float *restrict out) {
     /* the launch's excess work-items along u repeat the row's last ray (the same value to the same place)
      * instead of returning: an early return kept PoCL from hoisting the loads of P out of its loop */
     const int g = get_global_id(0), k = g < U ? g : U - 1, l = get_global_id(1), q = get_global_id(2);
@@ -117,8 +118,8 @@ __kernel void resample(__global const float *L, const int T, const int S, const 
         f = (n) < 2 || c_ < 0 ? 0.0f : (c_ >= (n) - 1 ? 1.0f : r_);                                       \
     }
 
-__kernel void resample_rows(__global const float *L, const int T, const int S, const int V, const int U,
-                            const int C, __constant double *P, __global float *out) {
+__kernel void resample_rows(__global const float *restrict L, const int T, const int S, const int V, const int U,
+                            const int C, __constant double *P, __global float *restrict out) {
     const int l = get_global_id(0), q = get_global_id(1);
     const int j = q / S, i = q - j * S;
     STRIDES
