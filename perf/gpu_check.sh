@@ -28,14 +28,14 @@ fi
 if [ "$what" = opencl ]; then
   # the NVIDIA OpenCL driver alone (a host set up without Warp): parity of the light-field kernel paths and the
   # resampling, the harness at small and hci with the PyTorch-on-CUDA baseline, the host/device split, ToF timings
-  timeout 100 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
+  timeout 70 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
     tests/test_robust_path.py tests/test_refine.py --backends opencl:gpu -q -rs -x -p no:cacheprovider 2>&1 \
     | tail -15 | tee "$out/parity_gpu.txt"
-  timeout 200 python -m perf --size small hci --backends opencl:gpu --stages gradients rows+reduction \
+  timeout 170 python -m perf --size small hci --backends opencl:gpu --stages gradients rows+reduction \
     estimate-plain estimate-robust irls-iteration estimate-refined --no-opencv --repeat 10 --quiet \
     --baselines torch-cuda --out "$out/perf_opencl" 2>&1 | tail -40 | tee "$out/bench_opencl.txt"
-  timeout 30 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
-  timeout 60 python perf/tof_speed.py --backends opencl:gpu --repeat 5 --out "$out/tof_speed.json" 2>&1 \
+  timeout 25 python perf/overhead.py --backend opencl:gpu 2>  timeout 30 python perf/overhead.py --backend opencl:gpu 2>&11 | tail -6 | tee "$out/overhead_opencl.txt"
+  timeout 45 python perf/tof_speed.py --backends opencl:gpu --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
   exit 0
 fi
