@@ -34,7 +34,7 @@ if [ "$what" = opencl ]; then
   timeout 170 python -m perf --size small hci --backends opencl:gpu --stages gradients rows+reduction \
     estimate-plain estimate-robust irls-iteration estimate-refined --no-opencv --repeat 10 --quiet \
     --baselines torch-cuda --out "$out/perf_opencl" 2>&1 | tail -40 | tee "$out/bench_opencl.txt"
-  timeout 25 python perf/overhead.py --backend opencl:gpu 2>  timeout 30 python perf/overhead.py --backend opencl:gpu 2>&11 | tail -6 | tee "$out/overhead_opencl.txt"
+  timeout 25 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
   timeout 45 python perf/tof_speed.py --backends opencl:gpu --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
   exit 0
