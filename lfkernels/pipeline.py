@@ -35,8 +35,15 @@ from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
 from .reference.normal import NormalEquations, Solution, solve, solve_many
 from .reference.residual import DEFAULT_MASK_K, change_mask, consistent_mask, power_db
-from .reference.robust import (ROBUST_KINDS, SCALE_SAMPLE, START_SAMPLE, TUNING, robust_loss, sample_mad,
-                               sample_positions)
+from .reference.robust import (
+    ROBUST_KINDS,
+    SCALE_SAMPLE,
+    START_SAMPLE,
+    TUNING,
+    robust_loss,
+    sample_mad,
+    sample_positions,
+)
 
 __all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
            "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN", "MASK_METHODS", "DEFAULT_MASK_METHOD",
