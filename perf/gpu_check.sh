@@ -8,6 +8,8 @@
 # (tof: only the ToF / RGB-D parity tests and timings, OpenCL and Warp, at full and half resolution;
 #  robust: the light-field parity tests on both GPU backends, then plain and robust estimates and one IRLS step
 #  at the small and hci sizes, and the ToF timings)
+# opencl: for a host with only pyopencl installed (the wheels of ../shared/gpu/prepare.sh's last part, pip-installed
+# with --target /tmp/gpu-site, OCL_ICD_VENDORS pointing at the NVIDIA ICD): one call, no Warp wheel to bring over.
 # The parity tests pick their devices with pytest's --backends (tests/_backends.py): opencl:gpu is the first
 # OpenCL GPU (the NVIDIA driver there); without --backends they run on every backend that starts.
 set -u
@@ -28,9 +30,9 @@ fi
 if [ "$what" = opencl ]; then
   # the NVIDIA OpenCL driver alone (a host set up without Warp): parity of the light-field kernel paths and the
   # resampling, the harness at small and hci with the PyTorch-on-CUDA baseline, the host/device split, ToF timings
-  timeout 70 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
-    tests/test_robust_path.py tests/test_refine.py --backends opencl:gpu -q -rs -x -p no:cacheprovider 2>&1 \
-    | tail -15 | tee "$out/parity_gpu.txt"
+  timeout 90 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
+    tests/test_robust_path.py tests/test_refine.py tests/test_change_masks.py --backends opencl:gpu -q -rfE \
+    -p no:cacheprovider -W ignore --tb=short > "$out/parity_gpu.txt" 2>&1; tail -40 "$out/parity_gpu.txt"
   timeout 170 python -m perf --size small hci --backends opencl:gpu --stages gradients rows+reduction \
     estimate-plain estimate-robust irls-iteration estimate-refined --no-opencv --repeat 10 --quiet \
     --baselines torch-cuda --out "$out/perf_opencl" 2>&1 | tail -40 | tee "$out/bench_opencl.txt"
