@@ -85,6 +85,7 @@ def test_sample_mad_is_numpys_median_formula_bit_for_bit(n):
     rng = np.random.default_rng(n)
     r = np.concatenate([rng.standard_normal((3, n)), rng.integers(-2, 3, (2, n)).astype(float)])
     r[1, n // 2] = np.nan
+    r[2, 0] = np.nan      # a NaN anywhere in the row: the partition leaves it somewhere past the middle
     ref = 1.4826 * np.median(np.abs(r - np.median(r, axis=-1, keepdims=True)), axis=-1)
     np.testing.assert_array_equal(sample_mad(r), ref)
 

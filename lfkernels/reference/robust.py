@@ -65,12 +65,13 @@ def _row_median(x: np.ndarray) -> np.ndarray:
     h = n // 2
     p = np.partition(x, h, axis=-1)
     upper = p[..., h]
+    # a NaN sorts above every number, so it lies at h or after, where the middle values miss it: the row's
+    # median is then NaN, as np.median says
+    nan = np.isnan(p[..., h:]).any(axis=-1)
     if n % 2:
-        return np.where(np.isnan(p[..., -1]), np.nan, upper)
+        return np.where(nan, np.nan, upper)
     lower = p[..., :h].max(axis=-1)
-    out = (lower + upper) / 2.0
-    # a NaN sorts last, so the middle values miss it: the row's median is NaN, as np.median says
-    return np.where(np.isnan(p[..., -1]), np.nan, out)
+    return np.where(nan, np.nan, (lower + upper) / 2.0)
 
 
 def sample_mad(r: np.ndarray) -> np.ndarray:
