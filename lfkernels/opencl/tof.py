@@ -29,7 +29,7 @@ from typing import Dict, List, NamedTuple, Optional
 import numpy as np
 
 from ..device import NBINS, ROBUST_CODES
-from ..reference.robust import TUNING
+from ..reference.robust import TUNING, robust_rho
 from ..tof.kernel import Batch, KernelToF, Level
 from ..tof.stages import SNAP_PX
 from .backend import SOURCES as LF_SOURCES
@@ -354,14 +354,7 @@ class OpenCLToF(KernelToF):
             if prob.use[1]:
                 x2 += (np.where(ok, rZ, 0.0) * w[:, 1:2]) ** 2
             u2 = x2 * w[:, 3:4] / TUNING[kind] ** 2          # (x / c)², x = √(Σ x_c² / channels)
-            if kind == "cauchy":
-                rho = 0.5 * np.log1p(u2)
-            elif kind == "huber":
-                au = np.sqrt(u2)
-                rho = np.where(au <= 1.0, 0.5 * u2, au - 0.5)
-            else:
-                rho = np.where(u2 < 1.0, (1.0 - (1.0 - u2) ** 3) / 6.0, 1.0 / 6.0)
-            return np.where(ok, rho, 0.0).sum(axis=1, keepdims=True)
+            return np.where(ok, robust_rho(u2, kind), 0.0).sum(axis=1, keepdims=True)
         if batch.r is None:
             self._residual_planes(batch)
         groups = self.context.groups

@@ -21,7 +21,7 @@ from typing import Optional
 import numpy as np
 
 __all__ = ["ROBUST_KINDS", "TUNING", "SCALE_SAMPLE", "START_SAMPLE", "mad_scale", "robust_weights", "robust_loss",
-           "sample_positions", "sample_mad"]
+           "robust_rho", "sample_positions", "sample_mad"]
 
 ROBUST_KINDS = ("cauchy", "huber", "tukey")
 TUNING = {"cauchy": 2.3849, "huber": 1.345, "tukey": 4.6851}
@@ -115,13 +115,15 @@ def robust_loss(r: np.ndarray, scale: float, kind: str = "cauchy", c: Optional[f
     if not scale > 0:
         out = np.count_nonzero(r, axis=axis)
     else:
-        x2 = (r / (c * float(scale))) ** 2
-        if kind == "cauchy":
-            rho = 0.5 * np.log1p(x2)
-        elif kind == "huber":
-            ax = np.sqrt(x2)
-            rho = np.where(ax <= 1.0, 0.5 * x2, ax - 0.5)
-        else:
-            rho = np.where(x2 < 1.0, (1.0 - (1.0 - x2) ** 3) / 6.0, 1.0 / 6.0)
-        out = np.sum(rho, axis=axis)
+        out = np.sum(robust_rho((r / (c * float(scale))) ** 2, kind), axis=axis)
     return float(out) if axis is None else np.asarray(out, np.float64)
+
+
+def robust_rho(x2: np.ndarray, kind: str) -> np.ndarray:
+    """``ρ`` of each value from ``x² = (r / (c σ))²`` (module docstring), elementwise."""
+    if kind == "cauchy":
+        return 0.5 * np.log1p(x2)
+    if kind == "huber":
+        ax = np.sqrt(x2)
+        return np.where(ax <= 1.0, 0.5 * x2, ax - 0.5)
+    return np.where(x2 < 1.0, (1.0 - (1.0 - x2) ** 3) / 6.0, 1.0 / 6.0)
