@@ -13,7 +13,7 @@ WACC_RTOL and the twist, end to end, TWIST_RTOL.
 
 import numpy as np
 import pytest
-from _backends import backend_params
+from _backends import backend_params, why_not_started
 from _util import scene
 
 from lfkernels import detect_change, estimate_motion, get_backend, synth
@@ -166,6 +166,9 @@ def test_lambertian_form_is_refused_by_kernel_backends(backend):
 def test_opencl_device_selection(monkeypatch):
     from lfkernels.opencl import list_devices, pick_device
 
+    why = why_not_started("opencl", "lf")
+    if why is not None:
+        pytest.skip(why)
     labels = [label for label, _ in list_devices()]
     assert labels
     first_word = labels[0].split(":")[0].split()[0]
@@ -177,6 +180,25 @@ def test_opencl_device_selection(monkeypatch):
         pick_device()
     be = get_backend(f"opencl:{first_word}")
     assert be.name == "opencl"
+
+
+def test_opencl_skips_a_device_that_cannot_compile_and_says_why(monkeypatch):
+    # pip's PoCL 3.0 starts on CPUs its LLVM 14 does not know (AMD Zen 5) but compiles nothing there: such a device
+    # is not chosen, and with no other device the error names the device, the compiler's message and the remedy
+    pytest.importorskip("pyopencl")
+    from lfkernels.opencl import context, list_devices, pick_device
+
+    devices = [d for _, d in list_devices()]
+    if not devices:
+        pytest.skip("no OpenCL platform here")
+    monkeypatch.setattr(context, "_compiler_errors", {d: "error: unknown target CPU 'generic'" for d in devices})
+    with pytest.raises(RuntimeError, match=r"cannot compile OpenCL C \(error: unknown target CPU 'generic'\); "
+                                           r".*apt install pocl-opencl-icd"):
+        pick_device()
+    with pytest.raises(RuntimeError, match="cannot compile OpenCL C"):
+        context.OpenCLContext(devices[0])
+    monkeypatch.setattr(context, "_compiler_errors", {**{d: "error: x" for d in devices}, devices[-1]: None})
+    assert pick_device() == devices[-1]
 
 
 def test_warp_cpu_takes_no_option_and_unknown_names_fail():

@@ -32,7 +32,7 @@ from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-__all__ = ["ARG_INFO", "BANDS_DTYPE", "ENV", "OpenCLContext", "SLAB_DTYPE", "STRUCTS", "get_context",
+__all__ = ["ARG_INFO", "BANDS_DTYPE", "ENV", "OpenCLContext", "SLAB_DTYPE", "STRUCTS", "compiler_error", "get_context",
            "kernel_source", "list_devices", "pick_device", "typed_kernels"]
 
 ENV = "LFKERNELS_OPENCL_DEVICE"
@@ -117,8 +117,42 @@ def list_devices():
     return out
 
 
+#: A kernel any OpenCL C compiler builds: a device whose compiler fails on it is not chosen by default.
+_PROBE = "__kernel void lfk_probe(__global float *a) { a[get_global_id(0)] *= 2.0f; }"
+_compiler_errors: Dict[object, Optional[str]] = {}
+
+
+def compiler_error(device) -> Optional[str]:
+    """None when ``device``'s OpenCL C compiler builds a trivial kernel, else what it said (checked once).
+
+    pip's PoCL 3.0 (LLVM 14) starts on a CPU that LLVM 14 does not know (AMD Zen 5, for one) but compiles
+    nothing there ("unknown target CPU 'generic'"); such a device is skipped, not chosen and failed later.
+    """
+    if device not in _compiler_errors:
+        import pyopencl as cl
+
+        try:
+            ctx = cl.Context([device])
+            cl.Program(ctx, _PROBE).build()
+            _compiler_errors[device] = None
+        except Exception as e:  # noqa: BLE001 - any failure to build means this device cannot run the kernels
+            lines = [ln.strip() for ln in str(e).splitlines() if ln.strip().startswith("error")]
+            _compiler_errors[device] = lines[0] if lines else str(e).strip().splitlines()[0]
+    return _compiler_errors[device]
+
+
+def _cannot_compile(label: str, error: str) -> str:
+    hint = ""
+    if "unknown target CPU" in error:
+        hint = ("; this PoCL's LLVM does not know this CPU: install the system's PoCL (Debian / Ubuntu: "
+                "apt install pocl-opencl-icd), which pyopencl finds in /etc/OpenCL/vendors, "
+                f"or pick another device with ${ENV}")
+    return f"backend 'opencl': {label} cannot compile OpenCL C ({error}){hint}"
+
+
 def pick_device(device: Optional[str] = None):
-    """The device matching ``device`` (or ``$LFKERNELS_OPENCL_DEVICE``), else the first CPU device."""
+    """The device matching ``device`` (or ``$LFKERNELS_OPENCL_DEVICE``), else the first CPU device whose
+    compiler works (:func:`compiler_error`), else the first other device that works."""
     import pyopencl as cl
 
     devices = list_devices()
@@ -131,15 +165,19 @@ def pick_device(device: Optional[str] = None):
         if not match:
             raise ValueError(f"backend 'opencl': no OpenCL {want.upper()} device; available: "
                              + "; ".join(label for label, _ in devices))
-        return match[0]
+        return next((d for d in match if compiler_error(d) is None), match[0])
     if want:
         match = [d for label, d in devices if want.lower() in label.lower()]
         if not match:
             raise ValueError(f"backend 'opencl': no OpenCL device matches {want!r}; available: "
                              + "; ".join(label for label, _ in devices))
-        return match[0]
+        return next((d for d in match if compiler_error(d) is None), match[0])
     cpus = [d for _, d in devices if d.type & cl.device_type.CPU]
-    return (cpus or [d for _, d in devices])[0]
+    ordered = cpus + [d for _, d in devices if not d.type & cl.device_type.CPU]
+    for d in ordered:
+        if compiler_error(d) is None:
+            return d
+    raise RuntimeError("; ".join(_cannot_compile(label, compiler_error(d)) for label, d in devices))
 
 
 # ---------------------------------------------------------------------- the context
@@ -156,6 +194,9 @@ class OpenCLContext:
 
         if "cl_khr_fp64" not in device.extensions:
             raise RuntimeError(f"backend 'opencl': device {device.name!r} lacks cl_khr_fp64 (double accumulators)")
+        error = compiler_error(device)
+        if error is not None:
+            raise RuntimeError(_cannot_compile(f"{device.platform.name.strip()}: {device.name.strip()}", error))
         self.cl = cl
         self.device = device
         self.label = f"{device.platform.name.strip()}: {device.name.strip()}"
