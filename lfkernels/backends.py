@@ -14,13 +14,14 @@ so the package's import graph has no cycle (``tools/import_cycles.py`` checks it
 
 from __future__ import annotations
 
+import warnings
 from functools import partial
 from typing import Callable, Dict, Optional, Tuple
 
 from .backend import Backend, DeviceArray
 
-__all__ = ["BACKENDS", "auto_name", "available_backends", "get_backend", "get_deconvolution", "get_tof_stages",
-           "register_backend", "to_device"]
+__all__ = ["BACKENDS", "FallbackWarning", "auto_name", "available_backends", "get_backend", "get_deconvolution",
+           "get_tof_stages", "register_backend", "to_device"]
 
 #: Light-field factories by base name: ``factory()`` for ``name``, ``factory(option)`` for ``name:option``.
 BACKENDS: Dict[str, Callable[..., Backend]] = {}
@@ -98,6 +99,10 @@ def get_backend(backend) -> Backend:
     return _instances[name]
 
 
+class FallbackWarning(RuntimeWarning):
+    """``backend="auto"`` found OpenCL installed but unable to run here, and chose the NumPy reference."""
+
+
 def _auto() -> Backend:
     """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, numpy."""
     if "auto" not in _instances:
@@ -106,13 +111,19 @@ def _auto() -> Backend:
         choice = "numpy"
         # Without an NVIDIA driver library, do not even initialise Warp (it would only say so).
         names = ("warp-cuda", "opencl:gpu", "opencl") if ctypes.util.find_library("cuda") else ("opencl:gpu", "opencl")
+        why = ""
         for name in names:
             try:
                 get_backend(name)
                 choice = name
                 break
-            except Exception:  # noqa: BLE001 - a backend that cannot start here is simply skipped
-                continue
+            except Exception as exc:  # noqa: BLE001 - a backend that cannot start here is skipped
+                why = str(exc) if name == "opencl" else why
+        if choice == "numpy" and why and "no OpenCL platform" not in why:
+            # OpenCL is installed but cannot run here (a compiler that fails on this CPU): say so once, since
+            # the reference is far slower than what the user installed
+            warnings.warn(f"backend 'auto': no kernel backend starts here, so the NumPy float64 reference runs "
+                          f"(far slower); {why}", FallbackWarning, stacklevel=3)
         _instances["auto"] = get_backend(choice)
         _auto_names["auto"] = choice
     return _instances["auto"]

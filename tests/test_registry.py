@@ -136,3 +136,20 @@ def test_no_import_cycles():
     out = subprocess.run([sys.executable, str(ROOT / "tools" / "import_cycles.py")], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
     assert out.stdout.startswith("import cycles: none")
+
+
+def test_auto_says_when_opencl_is_installed_but_cannot_run(monkeypatch):
+    # e.g. PyPI's PoCL on a CPU its LLVM does not know: `auto` falls back to the reference, and says why once
+    real = backends.get_backend
+
+    def fake(name, *a, **k):
+        if name in ("opencl", "opencl:gpu", "warp-cuda"):
+            raise RuntimeError("backend 'opencl': X cannot compile OpenCL C (error: unknown target CPU 'generic')")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(backends, "_instances", {})
+    monkeypatch.setattr(backends, "_auto_names", {})
+    monkeypatch.setattr(backends, "get_backend", fake)
+    with pytest.warns(backends.FallbackWarning, match="NumPy float64 reference runs.*unknown target CPU"):
+        be = backends._auto()
+    assert be.name == "numpy" and backends.auto_name() == "numpy"
