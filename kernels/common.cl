@@ -27,6 +27,8 @@
 typedef struct {
     int T, S, V, U, C;
     int j0, j1, i0, i1, l0, l1, k0, k1;
+    int jo;   /* the first view of this slab's light field along t in a batch stacked along t (else 0): ray
+               * coordinates are those of view j - jo (lfkernels.pipeline.estimate_motion_batch) */
 } slab_t;
 
 /* Number of rays (times colours) in the slab. The host refuses light fields of 2^31 samples or more,

@@ -241,7 +241,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 }
                 held = tt;
                 steps += cost;
-                const float fj = (float)q.j, fi = (float)q.i, fl = (float)q.l;
+                const float fj = (float)(q.j - sl.jo), fi = (float)q.i, fl = (float)q.l;
                 int v8 = 0;
                 for (; v8 + 1 < nv; v8 += 2) {
                     const float8 fk = (float8)((float)(q.k + 8 * v8)) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
@@ -271,7 +271,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
             for (int t = 0; t < seg && q.r < q.end; ++t) {
                 float a[6];
                 const int n = q.n;
-                ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], q.i, q.j, q.k, q.l, a);
+                ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], q.i, q.j - sl.jo, q.k, q.l, a);
                 const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
                 if (write_w) wout[n] = ww;
                 accumulate(acc + 28 * tt, a, (double)ww, (double)Ltau[n]);
@@ -285,7 +285,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         const int j = q.j, i = q.i, l = q.l, k = q.k;
         const int n = q.n;
         float a[6];
-        ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+        ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j - sl.jo, k, l, a);
         const float ww = ray_weight(a, Ltau[n], w, n, weighted, prior, has_prior, inv_cs, kind, tw);
         if (write_w) wout[n] = ww;
         int kend;
@@ -316,7 +316,7 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
         const int j = q.j, i = q.i, l = q.l, k = q.k;
         float g[5], a[6];
         space_grads(A, B, Cc, E, b, taps, los, sl.C, (j - vj0) * vni + (i - vi0), l, k, q.c, g);
-        ray_row(G, h0, h1, D, invD, g[0], g[1], g[2], g[3], i, j, k, l, a);
+        ray_row(G, h0, h1, D, invD, g[0], g[1], g[2], g[3], i, j - sl.jo, k, l, a);
         accumulate(acc, a, 1.0, (double)g[4]);
     }
     WRITE_PARTIAL(acc, partials)
@@ -332,7 +332,7 @@ __kernel void residual(__global const float *Li, __global const float *Lj, __glo
     if (!slab_pixel3(sl, &j, &i, &l, &k, &n0)) return;
     for (int n = n0; n < n0 + sl.C; ++n) {
         float a[6];
-        ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+        ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j - sl.jo, k, l, a);
         R[n] = Ltau[n] - (a[0] * q0 + a[1] * q1 + a[2] * q2 + a[3] * q3 + a[4] * q4 + a[5] * q5);
     }
 }
@@ -350,7 +350,7 @@ __kernel void residual_at(__global const float *Li, __global const float *Lj, __
     int j, i, l, k;
     const int n = slab_index(sl, pos[p], &j, &i, &l, &k);
     float a[6];
-    ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j, k, l, a);
+    ray_row(G, h0, h1, D, invD, Li[n], Lj[n], Lk[n], Ll[n], i, j - sl.jo, k, l, a);
     const float b = Ltau[n];
     for (int kk = 0; kk < K; ++kk) {
         __global const float *q = tw + 6 * kk;
@@ -424,7 +424,7 @@ __kernel void normal_rows(__global const float *restrict A, __global const float
         __global float *grow = ring + 5 * b.W[2] * UCP;
 #define NR_OUT(f) (grow + (f) * UCP)
         SPACE_WALK(NR_OUT, 0, {
-            if (l >= sl.l0) accumulate_row(acc, grow, UCP, C, sl.k0, sl.k1, i, j, l, G, h0, h1, D, invD);
+            if (l >= sl.l0) accumulate_row(acc, grow, UCP, C, sl.k0, sl.k1, i, j - sl.jo, l, G, h0, h1, D, invD);
         })
 #undef NR_OUT
     }
@@ -452,7 +452,7 @@ __kernel void normal_lines(__global const float *restrict L0, __global const flo
         __global float *ring = scratch + (size_t)wi * wstride;
         __global float *grow = ring + wstride - 5 * OWP - ka * C;     /* indexed by kc */
 #define NL_OUT(f) (grow + (f) * OWP)
-        LINES_WALK(NL_OUT, 0, { accumulate_row(acc, grow, OWP, C, ka, kb, i, j, l, G, h0, h1, D, invD); })
+        LINES_WALK(NL_OUT, 0, { accumulate_row(acc, grow, OWP, C, ka, kb, i, j - sl.jo, l, G, h0, h1, D, invD); })
 #undef NL_OUT
     }
     for (int p = 0; p < 28; ++p) partials[wi * 28 + p] = acc[p];

@@ -19,7 +19,14 @@ from .backend import Backend, DeviceArray
 from .backends import available_backends, get_backend, register_backend, to_device
 from .depth import DisparityEstimate, disparity_from_gradients
 from .lightfield import Intrinsics, RayCoordinates, as_lightfield
-from .pipeline import ChangeDetection, IllPosedWarning, MotionEstimate, detect_change, estimate_motion
+from .pipeline import (
+    ChangeDetection,
+    IllPosedWarning,
+    MotionEstimate,
+    detect_change,
+    estimate_motion,
+    estimate_motion_batch,
+)
 from .reference.constraint import TWIST_NAMES
 from .reference.filters import FilterBank, FilterPair, make_filter_bank
 from .render import render_components, render_motion, render_static
@@ -30,6 +37,7 @@ __all__ = [
     "Backend", "ChangeDetection", "DeviceArray", "DisparityEstimate", "disparity_from_gradients", "FilterBank",
     "FilterPair", "IllPosedWarning", "Intrinsics", "MotionEstimate",
     "RayCoordinates", "TWIST_NAMES", "as_lightfield", "available_backends", "detect_change", "estimate_motion",
+    "estimate_motion_batch",
     "get_backend", "make_filter_bank", "register_backend", "render_components", "render_motion", "render_static",
     "to_device",
     "__version__",

@@ -177,6 +177,36 @@ class Backend(ABC):
         sum is the whole system.
         """
 
+    def normal_equations_batch(self, frames: Frames, pairs: int) -> list:
+        """Stage 2+3 of ``pairs`` light-field pairs stacked along t in ``frames``: the unweighted
+        :class:`NormalEquations` of each, as :meth:`normal_equations` of the pair alone gives them.
+
+        ``frames.shape[0] = pairs · T``; the margin along t is at least the t filter's radius, so no used
+        ray's filter support reaches another pair. Pair ``b``'s used rays are its views
+        ``[b T + m_t, (b + 1) T - m_t)``, its ray coordinates those of view ``j - b T``. Default: the ray
+        gradients on the host (:meth:`gradients`), each pair's rows and sums by the float64 reference;
+        a kernel backend sums every pair on the device with one download.
+        """
+        from .reference.constraint import constraint_columns
+        from .reference.gradients import Gradients
+        from .reference.normal import normal_equations
+
+        TT, S, V, U, _ = frames.shape
+        T = TT // pairs
+        mt, ms, mv, mu = frames.margin
+        g = self.gradients(frames)
+        rays = frames.intrinsics.rays((T, S, V, U))
+        local = (slice(mt, T - mt), slice(ms, S - ms), slice(mv, V - mv), slice(mu, U - mu))
+        rc = type(rays)(*(np.broadcast_to(getattr(rays, n), (T, S, V, U))[local] for n in ("s", "t", "u", "v")),
+                        D=rays.D)
+        out = []
+        for b in range(pairs):
+            sl = (slice(b * T + mt, (b + 1) * T - mt),) + local[1:]
+            gc = Gradients(*(g[n][sl] for n in GRADIENTS))
+            cols, valid = constraint_columns(gc, rc, frames.form)
+            out.append(normal_equations(cols, gc.L_tau, None if np.all(valid) else valid.astype(np.float64)))
+        return out
+
     @abstractmethod
     def residual(self, frames: Frames, twist: np.ndarray, used_only: bool = False):
         """Stage 4: ``R = L_τ - a·ṽ`` for every ray; returns a handle.

@@ -5,7 +5,9 @@
 For every backend × size × stage: the first call (compilation, allocation) is timed apart, then the
 stage is repeated and the median, minimum and maximum are kept. Derived figures:
 
-* rays/s = samples (T·S·V·U·C) / median; frame pairs/s = 1 / median for the end-to-end stages;
+* rays/s = samples (T·S·V·U·C) / median; frame pairs/s = 1 / median for the end-to-end stages (B / median
+  for ``estimate-batch``, which estimates :func:`batch_pairs` pairs a call; compare it with
+  ``estimate-plain-host``, the same estimate one pair a call from host arrays);
 * GB/s = minimal bytes / median, the minimal bytes of a stage being each input read once and each
   output written once in float32 (table ``BYTES_PER_SAMPLE``), per sample of the light field — or,
   for the stages that only read the used rays (``USED_ONLY``: the rows of the rays with full filter
@@ -41,7 +43,7 @@ import numpy as np
 
 from ._progress import progress_bar
 
-__all__ = ["SIZES", "STAGES", "BYTES_PER_SAMPLE", "bench_pair", "run", "main"]
+__all__ = ["SIZES", "STAGES", "BYTES_PER_SAMPLE", "batch_pairs", "bench_pair", "run", "main"]
 
 SIZES = {"small": (9, 9, 96, 96), "hci": (9, 9, 512, 512), "illum": (15, 15, 434, 625)}
 SWEEP = (32, 64, 128, 256, 512)
@@ -57,6 +59,8 @@ BYTES_PER_SAMPLE = {
     "residual": 4 * (5 + 1),         # read five fields, write R
     "irls-iteration": 4 * 5,         # read five fields (scale sample, weights, residual and rows in one pass, solve)
     "estimate-plain": 16,            # two passes over both frames
+    "estimate-plain-host": 16,       # the same from host arrays (validation and upload included)
+    "estimate-batch": 16,            # estimate_motion_batch of batch_pairs() copies of the pair, from host arrays
     "estimate-robust": 16,
     "estimate-refined": 16,          # the robust estimate and one forced re-warping pass (refine=1, refine_min=0)
     "detect-change": 16,
@@ -65,7 +69,14 @@ BYTES_PER_SAMPLE = {
 STAGES = tuple(k for k in BYTES_PER_SAMPLE if k != "opencv-sepFilter2D")
 #: Stages whose input is the used rays only (the margin's rays never enter the normal equations).
 USED_ONLY = ("rows+reduction", "irls-iteration")
-END_TO_END = ("estimate-plain", "estimate-robust", "estimate-refined", "detect-change")
+END_TO_END = ("estimate-plain", "estimate-plain-host", "estimate-batch", "estimate-robust", "estimate-refined",
+              "detect-change")
+
+
+def batch_pairs(n_samples: int) -> int:
+    """Pairs per ``estimate-batch`` call: 16 where the stack stays under 2^24 samples a frame (small light
+    fields, where launch latency dominates), fewer (at least 1) for larger ones."""
+    return int(max(1, min(16, (1 << 24) // max(int(n_samples), 1))))
 
 
 def bench_pair(shape, seed: int = 0):
@@ -115,7 +126,7 @@ def _stage_fns(be, L0, L1, K):
     """``(used rays, {stage: timed call})``. Every stage after ``upload`` starts from frames already
     in the backend's memory (:func:`lfkernels.to_device`), as a camera pipeline that keeps them there."""
     from .backends import to_device
-    from .pipeline import detect_change, estimate_motion, prepare_frames
+    from .pipeline import detect_change, estimate_motion, estimate_motion_batch, prepare_frames
     from .reference.normal import solve
     from .reference.robust import SCALE_SAMPLE, sample_mad
 
@@ -136,6 +147,9 @@ def _stage_fns(be, L0, L1, K):
         be.compute_gradients(f)
         return f
 
+    nb = batch_pairs(L0.size)
+    B0, B1 = (np.stack([x] * nb) for x in (L0, L1))   # the batch stage's (B, T, S, V, U) host arrays
+
     return frames.n_used, {
         "upload": lambda: (to_device(L0, be), to_device(L1, be)),
         "gradients": grads,
@@ -144,6 +158,8 @@ def _stage_fns(be, L0, L1, K):
         "residual": lambda: be.residual(frames, tw),
         "irls-iteration": irls,
         "estimate-plain": lambda: estimate_motion(D0, D1, K, robust=False),
+        "estimate-plain-host": lambda: estimate_motion(L0, L1, K, robust=False, backend=be),
+        "estimate-batch": lambda: estimate_motion_batch(B0, B1, K, backend=be),
         "estimate-robust": lambda: estimate_motion(D0, D1, K, robust=True),
         "estimate-refined": lambda: estimate_motion(D0, D1, K, robust=True, refine=1, refine_min=0),
         "detect-change": lambda: detect_change(D0, D1, K),
@@ -297,8 +313,9 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                     bar.set_postfix_str(f"{bname} {size_name}: {stage}")
                     reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
                     first, times = _timed(fns[stage], be.synchronize, reps)
-                    records.append(_record(bname, be, stage, size_name, shape, n_used if stage in USED_ONLY else n,
-                                           first, times, copy_bw))
+                    pairs = batch_pairs(n) if stage == "estimate-batch" else 1
+                    records.append(_record(bname, be, stage, size_name, shape,
+                                           n_used if stage in USED_ONLY else n * pairs, first, times, copy_bw, pairs))
                     bar.update()
             if opencv and "gradients" in stages:
                 bar.set_postfix_str(f"opencv {size_name}")
@@ -327,7 +344,7 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     return records
 
 
-def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw) -> dict:
+def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw, pairs: int = 1) -> dict:
     med = statistics.median(times)
     nbytes = BYTES_PER_SAMPLE[stage] * n
     gbps = nbytes / med / 1e9 if med > 0 else float("nan")
@@ -337,7 +354,7 @@ def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw) -> dic
         "median_s": med, "min_s": min(times), "max_s": max(times), "repeats": len(times),
         "first_call_s": first, "compile_s": max(first - med, 0.0),
         "rays_per_s": n / med if med > 0 else float("nan"),
-        "pairs_per_s": 1.0 / med if stage in END_TO_END and med > 0 else None,
+        "pairs_per_s": pairs / med if stage in END_TO_END and med > 0 else None, "pairs": int(pairs),
         "bytes": int(nbytes), "gbps": gbps, "copy_gbps": copy_bw / 1e9,
         "roofline_fraction": gbps / (copy_bw / 1e9) if nbytes else None,
     }

@@ -24,7 +24,7 @@ from .reference.robust import TUNING, sample_positions
 
 __all__ = ["KernelBackend", "RobustWeights", "Stored", "Field", "normalisation", "Bands", "band_tables",
            "geometry_tables", "select_rank", "select_ranks", "select_ranks_many", "select_median", "median_ranks",
-           "ROBUST_CODES", "NBINS", "LEVELS", "OUTPUTS", "slab_bounds", "slab_size"]
+           "ROBUST_CODES", "NBINS", "LEVELS", "OUTPUTS", "batch_slabs", "slab_bounds", "slab_size"]
 
 #: Robust weight functions as the kernels number them.
 ROBUST_CODES = {"cauchy": 0, "huber": 1, "tukey": 2}
@@ -179,6 +179,16 @@ def slab_bounds(shape, margin) -> Tuple[int, ...]:
     T, S, V, U, C = shape
     mt, ms, mv, mu = margin
     return (T, S, V, U, C, mt, T - mt, ms, S - ms, mv, V - mv, mu, U - mu)
+
+
+def batch_slabs(frames: Frames, pairs: int) -> Tuple[List[Tuple[int, ...]], List[int]]:
+    """``(bounds, jos)`` of each pair of a batch stacked along t (:meth:`Backend.normal_equations_batch`): its
+    used slab in the stacked frames and its first view ``b T`` (``slab_t.jo``)."""
+    TT, S, V, U, C = frames.shape
+    T = TT // pairs
+    mt, ms, mv, mu = frames.margin
+    bounds = [(TT, S, V, U, C, b * T + mt, (b + 1) * T - mt, ms, S - ms, mv, V - mv, mu, U - mu) for b in range(pairs)]
+    return bounds, [b * T for b in range(pairs)]
 
 
 def slab_size(bounds) -> int:
@@ -461,7 +471,11 @@ class KernelBackend(Backend):
         else:
             self.compute_gradients(frames, used_only=True)
             accs = self._normal_acc_many(data, weights_handle, bounds_list, grid)
-        unit = data.get("unit", 1.0)
+        return self._unpacked(frames, accs, bounds_list, weights_handle)
+
+    @staticmethod
+    def _unpacked(frames: Frames, accs, bounds_list, weights_handle) -> List[NormalEquations]:
+        unit = frames.data.get("unit", 1.0)
         out = []
         for acc, bounds in zip(accs, bounds_list):
             n_rays = slab_size(bounds)
@@ -476,15 +490,34 @@ class KernelBackend(Backend):
         runs ``view_filter`` then ``space_filter``."""
         return False
 
-    def _normal_direct(self, frames: Frames, views, bounds_list) -> Optional[List[np.ndarray]]:
+    def _normal_direct(self, frames: Frames, views, bounds_list, jos=None) -> Optional[List[np.ndarray]]:
         """The unweighted 28 accumulators of each slab straight from the frames (one pass), where a backend
         has such a kernel; by default None: ``view_filter`` on ``views``, then ``normal_fused`` per slab."""
         return None
 
-    def _normal_acc_many(self, data, weights, bounds_list, grid=None) -> List[np.ndarray]:
+    def _normal_acc_many(self, data, weights, bounds_list, grid=None, jos=None) -> List[np.ndarray]:
         """The 28 accumulators of each slab; a port may run them all in one launch (``grid``: the slabs are
-        the (rows, columns) tiles of one slab, row-major)."""
-        return [self._normal_acc(data, weights, b) for b in bounds_list]
+        the (rows, columns) tiles of one slab, row-major; ``jos``: each slab's first view in a batch stacked
+        along t, ``slab_t.jo``)."""
+        jos = [0] * len(bounds_list) if jos is None else jos
+        return [self._normal_acc(data, weights, b, jo) for b, jo in zip(bounds_list, jos)]
+
+    def normal_equations_batch(self, frames: Frames, pairs: int) -> List[NormalEquations]:
+        """Each pair by the plain estimate's own pass over its used views (``_normal_direct``, else its
+        view-filtered intermediates and ``_normal_fused``), with its own ray coordinates (``slab_t.jo``); from
+        stored gradient fields, every pair's slab through ``_normal_acc_many`` (one launch where a backend has
+        one)."""
+        bounds, jos = batch_slabs(frames, pairs)
+        data = frames.data
+        if data["g"] is not None:
+            return self._unpacked(frames, self._normal_acc_many(data, None, bounds, jos=jos), bounds, None)
+        accs = self._normal_direct(frames, self._used_views(frames), bounds, jos)
+        if accs is None:
+            accs = []
+            for b, jo in zip(bounds, jos):
+                views = tuple(b[5:9])    # the pair's used views (j0, j1, i0, i1)
+                accs.append(self._normal_fused(data, self._intermediates(frames, views), views, b, jo))
+        return self._unpacked(frames, accs, bounds, None)
 
     @staticmethod
     def _used_views(frames: Frames) -> Tuple[int, int, int, int]:

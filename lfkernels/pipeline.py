@@ -45,9 +45,9 @@ from .reference.robust import (
     sample_positions,
 )
 
-__all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "detect_change", "IllPosedWarning",
-           "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN", "MASK_METHODS", "DEFAULT_MASK_METHOD",
-           "mask_support"]
+__all__ = ["MotionEstimate", "ChangeDetection", "FitQuality", "estimate_motion", "estimate_motion_batch",
+           "detect_change", "IllPosedWarning", "prepare_frames", "MAX_CONDITION", "MAX_MISFIT", "REFINE_MIN",
+           "MASK_METHODS", "DEFAULT_MASK_METHOD", "mask_support"]
 
 #: Default ``max_condition``: beyond it the float32 rounding of the gradients and any model error are amplified
 #: past use, and the integer datapath finds the quantised system singular (docs/reliability.md).
@@ -598,6 +598,68 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
         go_on = start.twist if start.ok and kind is not None else init
         est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, go_on)
     return est
+
+
+def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, Backend] = None,
+                          filters="farid5", sigma=None, border: str = "odd", margin=None,
+                          max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT) -> List[MotionEstimate]:
+    """The plain (least-squares) estimate of many pairs of one shape at once: ``L0[b] → L1[b]`` for each ``b``.
+
+    ``L0``, ``L1``: sequences of B light fields of one shape (each as :func:`estimate_motion` takes it), or host
+    arrays with a leading batch axis: 5-D (B, T, S, V, U) is grey, 6-D (B, T, S, V, U, C) has colour. The pairs
+    are stacked along t into one light field of B·T views and uploaded once; every pair's
+    normal equations then come from one queue of launches and one download
+    (:meth:`Backend.normal_equations_batch`), each pair's rays with its own ray coordinates. Where launch
+    latency dominates (small light fields, a GPU) that is many times the pairs per second of separate calls
+    (``python -m perf --stages estimate-batch``). Each result is that of ``estimate_motion(L0[b], L1[b],
+    intrinsics, robust=False, ...)`` with the same options, up to float32 rounding on the kernel backends (the
+    stack is normalised as one array). A robust estimate is per pair: its start and IRLS differ from pair to pair.
+
+    The margin along t must cover the t filter's support (the default does), so that no used ray's filter reads
+    another pair's views. Returns a list of :class:`MotionEstimate`, one per pair.
+    """
+    _, _, _, max_condition, max_misfit = _options(False, 1, 1.0, max_condition, max_misfit)
+    A0, A1 = _batch_array(L0, "L0"), _batch_array(L1, "L1")
+    if A0.shape != A1.shape:
+        raise ValueError(f"L1: expected the shape of L0, {A0.shape}, got {A1.shape}")
+    if not isinstance(intrinsics, Intrinsics):
+        raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
+    pairs, pair_shape = A0.shape[0], A0.shape[1:]
+    bank = _bank(filters, sigma)
+    m = _margin(margin, bank, pair_shape)
+    rt = bank[AXES[0]].radius
+    if pair_shape[0] < 2 or m[0] < rt:
+        raise ValueError(f"margin: a batch is stacked along t, so each pair needs T ≥ 2 views and a margin along t of "
+                         f"at least the t filter's radius {rt} (got T = {pair_shape[0]}, margin {m[0]}): else a used "
+                         "ray's filter would read the next pair's views")
+    stacked = [a.reshape((pairs * a.shape[1],) + a.shape[2:]) for a in (A0, A1)]
+    frames = prepare_frames(*stacked, intrinsics, backend=backend, filters=bank, border=border, margin=m)
+    nes = frames.backend.normal_equations_batch(frames, pairs)
+    one = Frames(backend=frames.backend, shape=(frames.shape[0] // pairs,) + tuple(frames.shape[1:]),
+                 intrinsics=intrinsics, form="ray", margin=frames.margin, data=None, ndim=frames.ndim)
+    one.misfit_unrelated = _misfit_unrelated(bank, one.shape)
+    return [_result(one, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
+            for sol, ne in zip(solve_many(nes, max_condition=max_condition), nes)]
+
+
+def _batch_array(L, name: str) -> np.ndarray:
+    """A batch of light fields as one (B, T, S, V, U[, C]) host array (no copy when it is one already)."""
+    if isinstance(L, DeviceArray) or (isinstance(L, (list, tuple)) and any(isinstance(x, DeviceArray) for x in L)):
+        raise TypeError(f"{name}: a batch is host arrays (it is stacked and uploaded once), not DeviceArray")
+    if isinstance(L, (list, tuple)):
+        if not L:
+            raise ValueError(f"{name}: expected at least one light field, got an empty sequence")
+        shapes = {np.shape(x) for x in L}
+        if len(shapes) > 1:
+            raise ValueError(f"{name}: every light field of a batch must have one shape, got {sorted(shapes)}")
+        L = np.stack([np.asarray(x) for x in L])
+        if L.ndim == 5:
+            L = L[..., None]          # 4-D light fields: grey
+    A = np.asarray(L)
+    if A.ndim not in (5, 6) or A.shape[0] < 1:
+        raise ValueError(f"{name}: expected a batch of shape (B, T, S, V, U) or (B, T, S, V, U, C) with B ≥ 1, "
+                         f"got shape {A.shape}")
+    return A
 
 
 #: A refinement pass's IRLS stops once a step changes the twist by less than this, relative to the whole motion

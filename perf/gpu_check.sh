@@ -31,10 +31,12 @@ if [ "$what" = opencl ]; then
   # the NVIDIA OpenCL driver alone (a host set up without Warp): parity of the light-field kernel paths and the
   # resampling, the harness at small and hci with the PyTorch-on-CUDA baseline, the host/device split, ToF timings
   timeout 90 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
-    tests/test_robust_path.py tests/test_refine.py tests/test_change_masks.py --backends opencl:gpu -q -rfE \
+    tests/test_robust_path.py tests/test_refine.py tests/test_change_masks.py tests/test_batch_estimate.py \
+    --backends opencl:gpu -q -rfE \
     -p no:cacheprovider -W ignore --tb=short > "$out/parity_gpu.txt" 2>&1; tail -40 "$out/parity_gpu.txt"
   timeout 170 python -m perf --size small hci --backends opencl:gpu --stages gradients rows+reduction \
-    estimate-plain estimate-robust irls-iteration estimate-refined --no-opencv --repeat 10 --quiet \
+    estimate-plain estimate-plain-host estimate-batch estimate-robust irls-iteration estimate-refined --no-opencv \
+    --repeat 10 --quiet \
     --baselines torch-cuda --out "$out/perf_opencl" 2>&1 | tail -40 | tee "$out/bench_opencl.txt"
   timeout 25 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
   timeout 45 python perf/tof_speed.py --backends opencl:gpu --repeat 5 --out "$out/tof_speed.json" 2>&1 \

@@ -278,6 +278,11 @@ class FixedBackend(NumpyBackend):
                                   words)}  # one slab kept
         return data["rows"][key]
 
+    def normal_equations_batch(self, frames: Frames, pairs: int):
+        # the word formats are planned for one light field's shape and bounds: a stack is another datapath
+        raise ValueError("backend: 'fixed' models one pair's integer datapath; estimate_motion_batch is not "
+                         "part of it (call estimate_motion per pair)")
+
     def normal_equations(self, frames: Frames, weights_handle=None, tiles=None):
         plan, words = self._row_plan(frames)
         lsb2 = frames.data["lsb"] * frames.data["lsb"]

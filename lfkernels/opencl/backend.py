@@ -148,8 +148,12 @@ class OpenCLBackend(KernelBackend):
         return self.pool.allocate(max(4 * int(n), 4))
 
     def _upload(self, arr: np.ndarray):
+        # a pool buffer: a fresh one per call costs its page faults (on a CPU device, a frame's upload took
+        # several times the copy itself)
         a = np.ascontiguousarray(arr, dtype=np.float32)
-        return self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE | self.cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+        buf = self.pool.allocate(max(a.nbytes, 4))
+        self.cl.enqueue_copy(self.queue, buf, a)
+        return buf
 
     def _download(self, handle, shape) -> np.ndarray:
         out = np.empty(shape, dtype=np.float32)
@@ -185,8 +189,10 @@ class OpenCLBackend(KernelBackend):
         return self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_ONLY | self.cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
 
     @staticmethod
-    def _slab(bounds) -> np.void:
-        return np.array([tuple(int(b) for b in bounds)], dtype=SLAB_DTYPE)[0]
+    def _slab(bounds, jo: int = 0) -> np.void:
+        """``slab_t`` of ``bounds`` (13 ints); ``jo``: the first view of the slab's light field in a batch
+        stacked along t (:meth:`normal_equations_batch`)."""
+        return np.array([tuple(int(b) for b in bounds) + (int(jo),)], dtype=SLAB_DTYPE)[0]
 
     @staticmethod
     def _grid(n0: int, n1: int, n2: int):
@@ -316,7 +322,9 @@ class OpenCLBackend(KernelBackend):
             *[grads[k] for k in ("L_i", "L_j", "L_k", "L_l", "L_tau")])
         return True
 
-    def _normal_direct(self, frames, views, bounds_list):
+    def _normal_direct(self, frames, views, bounds_list, jos=None):
+        """normal_lines over each slab (``jos``: their view offsets in a stacked batch), one launch a slab,
+        every partial in one buffer and one download."""
         if self.space not in ("lines", "auto"):
             return None
         data = frames.data
@@ -324,22 +332,37 @@ class OpenCLBackend(KernelBackend):
         st, taps, los, (kin0, kin1) = data["dev_bands"]
         c0, c1, dd = (np.float32(x) for x in data.get("coef", (1.0, 1.0, 0.0)))
         kern = self._grad_kernels(bands)["normal_lines"]
-        outs = []
+        plans = []
         for bounds in bounds_list:
             T, S, V, U, C, j0, j1, i0, i1, l0, l1, k0, k1 = bounds
             nq = (j1 - j0) * (i1 - i0)
-            tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, l1 - l0, k1 - k0, T * S)
+            views_in = min(T, j1 - j0 + bands.W[0] - 1) * S     # the input views the slab's view pass stages
+            tw, rows, tiles, strips, TWP = self._lines_plan(bands, C, nq, l1 - l0, k1 - k0, views_in)
             OWP = -(-(tw * C) // self.vec) * self.vec
-            wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * T * S * stage_stride(TWP) + 5 * OWP
+            wstride = bands.W[2] * nq * 4 * TWP + 5 * nq * TWP + 2 * views_in * stage_stride(TWP) + 5 * OWP
+            plans.append((tw, rows, tiles, strips, TWP, OWP, wstride))
+        outs, keep = [], []
+        for b, (bounds, (tw, rows, tiles, strips, TWP, OWP, wstride)) in enumerate(zip(bounds_list, plans)):
             scratch = self._alloc(tiles * strips * wstride)
             out = np.empty((tiles * strips, 28), dtype=np.float64)
             buf = self.pool.allocate(out.nbytes)
-            kern(self.queue, (tiles, strips), (1, 1), *data["in"], c0, c1, dd, st, taps, los, self._slab(bounds),
-                 np.int32(rows), np.int32(tw), np.int32(kin0), np.int32(kin1), np.int32(TWP), np.int32(wstride),
-                 np.int32(OWP), scratch, *data["geom"], buf)
-            self.cl.enqueue_copy(self.queue, out, buf)
-            outs.append(out.sum(axis=0))  # index order: deterministic
-        return outs
+            kern(self.queue, (tiles, strips), (1, 1), *data["in"], c0, c1, dd, st, taps, los,
+                 self._slab(bounds, 0 if jos is None else jos[b]), np.int32(rows), np.int32(tw), np.int32(kin0),
+                 np.int32(kin1), np.int32(TWP), np.int32(wstride), np.int32(OWP), scratch, *data["geom"], buf)
+            self.cl.enqueue_copy(self.queue, out, buf, is_blocking=False)
+            outs.append(out)
+            keep.append((scratch, buf))
+        self.queue.finish()        # one wait for every slab's launch and download
+        return [out.sum(axis=0) for out in outs]  # index order: deterministic
+
+    def normal_equations_batch(self, frames, pairs: int):
+        """On a CPU, normal_lines per pair straight from the stacked frames, one wait for all (the kernels are
+        compute-bound there: no launch to save). Elsewhere the pairs share launches: the gradient fields of
+        the whole stack's used view range (the seams' views too), then one normal_partials launch over every
+        pair's slab (``slab_t.jo``: the pair's first view) and one download."""
+        if not self.is_cpu:
+            self.compute_gradients(frames, used_only=True)
+        return super().normal_equations_batch(frames, pairs)
 
     def _space_filter(self, inter, dev, bands, C: int, views, grads) -> None:
         st, taps, los, (kin0, kin1) = dev
@@ -467,12 +490,12 @@ class OpenCLBackend(KernelBackend):
             cache[nvp, nsp] = self._int_buffer(np.array([r for _, r in sorted(pos)] or [0], dtype=np.int32))
         return cache[nvp, nsp]
 
-    def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
+    def _normal_fused(self, data, inter, views, bounds, jo: int = 0) -> np.ndarray:
         st, taps, los, (kin0, kin1) = data["dev_bands"]
         j0, j1, i0, i1 = views
         if self.space == "stencil":
             parts = self._run_partials(self.k["normal_fused"], (self.groups, 28), np.float64, *inter, st, taps,
-                                       los, np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds),
+                                       los, np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds, jo),
                                        *data["geom"])
             return parts.sum(axis=0)  # index order: deterministic
         bands = data["bands"]
@@ -485,15 +508,15 @@ class OpenCLBackend(KernelBackend):
         buf = self.pool.allocate(out.nbytes)
         self._grad_kernels(bands)["normal_rows"](
             self.queue, (strips, nv), (1, 1), *inter, st, taps, los, np.int32(j0), np.int32(i0),
-            np.int32(i1 - i0), self._slab(bounds), np.int32(rows), np.int32(kin0), np.int32(kin1), np.int32(UCP),
+            np.int32(i1 - i0), self._slab(bounds, jo), np.int32(rows), np.int32(kin0), np.int32(kin1), np.int32(UCP),
             scratch, *data["geom"], buf)
         self.cl.enqueue_copy(self.queue, out, buf)
         return out.sum(axis=0)  # index order: deterministic
 
-    def _normal_acc(self, data, weights, bounds) -> np.ndarray:
-        return self._normal_acc_many(data, weights, [bounds])[0]
+    def _normal_acc(self, data, weights, bounds, jo: int = 0) -> np.ndarray:
+        return self._normal_acc_many(data, weights, [bounds], jos=[jo])[0]
 
-    def _normal_acc_many(self, data, weights, bounds_list, grid=None) -> List[np.ndarray]:
+    def _normal_acc_many(self, data, weights, bounds_list, grid=None, jos=None) -> List[np.ndarray]:
         """Every slab in one launch (dimension 1; normal.cl): the robust start's tiles cost one launch and
         one download. Each slab gets ``groups / len(bounds_list)`` work-groups (at least one), so a single
         slab is reduced exactly as before. On a CPU device a ``grid`` of tiles with several columns is
@@ -511,7 +534,9 @@ class OpenCLBackend(KernelBackend):
         tw8 = np.array(tuple(np.float32(x) for x in tw) + (0.0, 0.0), dtype=clt.float8)
         n = len(bounds_list)
         gps = max(1, self.groups // n)
-        slabs = self._const(np.array([tuple(int(x) for x in b) for b in bounds_list], dtype=SLAB_DTYPE))
+        jos = [0] * len(bounds_list) if jos is None else jos
+        slabs = self._const(np.array([tuple(int(x) for x in b) + (int(jo),) for b, jo in zip(bounds_list, jos)],
+                                     dtype=SLAB_DTYPE))
         out = np.empty((n, gps, nut, 28), dtype=np.float64)
         buf = self.pool.allocate(out.nbytes)
         # An IRLS step (weights formed in the kernel) leaves its weights in one buffer per frames, which

@@ -39,7 +39,7 @@ ENV = "LFKERNELS_OPENCL_DEVICE"
 #: Build option that keeps the kernels' argument types (for :func:`typed_kernels`).
 ARG_INFO = "-cl-kernel-arg-info"
 
-_SLAB_FIELDS = ["T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"]
+_SLAB_FIELDS = ["T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1", "jo"]
 #: ``slab_t`` of ``kernels/common.cl``: the light field's shape and the slab a launch covers.
 SLAB_DTYPE = np.dtype([(f, np.int32) for f in _SLAB_FIELDS])
 #: ``bands_t`` of ``kernels/gradients.cl``: the banded filter tables' sizes and offsets.

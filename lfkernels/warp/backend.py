@@ -69,10 +69,11 @@ class WarpBackend(KernelBackend):
     def _copy(self, src, dst, n: int) -> None:
         self.wp.copy(dst, src)
 
-    def _slab(self, bounds):
+    def _slab(self, bounds, jo: int = 0):
         sl = self.K.Slab()
         for name, val in zip(("T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"), bounds):
             setattr(sl, name, int(val))
+        sl.jo = int(jo)
         return sl
 
     def _launch(self, kernel, dim: int, inputs) -> None:
@@ -110,19 +111,19 @@ class WarpBackend(KernelBackend):
         self.context.launch_tiled(kernel, [self.blocks], [*inputs, self.interleave, self.block, parts])
         return parts.numpy().sum(axis=0)
 
-    def _normal_acc(self, data, weights, bounds) -> np.ndarray:
+    def _normal_acc(self, data, weights, bounds, jo: int = 0) -> np.ndarray:
         g = data["g"]
         mode, w, prior, has_prior, inv_cs, kind, tw = self._weight_args(weights, g["L_tau"])
         return self._partials(self.K.normal_partials, [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w,
                                                        int(mode), prior, int(has_prior), float(inv_cs), int(kind),
                                                        self.wp.spatial_vector(*[float(x) for x in tw]),
-                                                       self._slab(bounds), *data["geom"]])
+                                                       self._slab(bounds, jo), *data["geom"]])
 
-    def _normal_fused(self, data, inter, views, bounds) -> np.ndarray:
+    def _normal_fused(self, data, inter, views, bounds, jo: int = 0) -> np.ndarray:
         st, taps, los = data["dev_bands"]
         j0, j1, i0, i1 = views
         return self._partials(self.K.normal_fused, [*inter, st, taps, los, int(j0), int(i0), int(i1 - i0),
-                                                    self._slab(bounds), *data["geom"]])
+                                                    self._slab(bounds, jo), *data["geom"]])
 
     def _residual(self, data, twist, bounds, R) -> None:
         g = data["g"]

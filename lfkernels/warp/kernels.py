@@ -32,6 +32,7 @@ class Slab:
     l1: int
     k0: int
     k1: int
+    jo: int    # the first view of the slab's light field in a batch stacked along t (else 0): rays of view j - jo
 
 
 @wp.func
@@ -239,7 +240,7 @@ def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp
     for r in range(rng[0], rng[1], rng[2]):
         ix = slab_ijkl(sl, r)
         n = ix[4]
-        a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2])
+        a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0] - sl.jo, ix[3], ix[2])
         ad = widen(a)
         wf = float(1.0)
         if weighted == 1:
@@ -278,7 +279,7 @@ def normal_fused(A: wp.array(dtype=float), B: wp.array(dtype=float), Cc: wp.arra
         ix = slab_ijkl(sl, r)
         c = ix[4] % sl.C
         g = space_grads(A, B, Cc, E, b, taps, los, sl.C, (ix[0] - vj0) * vni + (ix[1] - vi0), ix[2], ix[3], c)
-        ad = widen(ray_row(G, hr, D, invD, g[0], g[1], g[2], g[3], ix[1], ix[0], ix[3], ix[2]))
+        ad = widen(ray_row(G, hr, D, invD, g[0], g[1], g[2], g[3], ix[1], ix[0] - sl.jo, ix[3], ix[2]))
         bt = wp.float64(g[4])
         M = M + wp.outer(ad, ad)
         rv = rv + ad * bt
@@ -295,7 +296,7 @@ def residual(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(
     g = wp.tid()
     ix = slab_ijkl(sl, g)
     n = ix[4]
-    a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2])
+    a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0] - sl.jo, ix[3], ix[2])
     R[n] = Ltau[n] - wp.dot(a, tw)
 
 
@@ -308,7 +309,7 @@ def residual_at(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.arr
     kk, p = wp.tid()
     ix = slab_ijkl(sl, pos[p])
     n = ix[4]
-    a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0], ix[3], ix[2])
+    a = ray_row(G, hr, D, invD, Li[n], Lj[n], Lk[n], Ll[n], ix[1], ix[0] - sl.jo, ix[3], ix[2])
     q = wp.spatial_vector(tw[kk, 0], tw[kk, 1], tw[kk, 2], tw[kk, 3], tw[kk, 4], tw[kk, 5])
     out[kk, p] = Ltau[n] - wp.dot(a, q)
 
