@@ -185,7 +185,7 @@ class Backend(ABC):
         ray's filter support reaches another pair. Pair ``b``'s used rays are its views
         ``[b T + m_t, (b + 1) T - m_t)``, its ray coordinates those of view ``j - b T``. Default: the ray
         gradients on the host (:meth:`gradients`), each pair's rows and sums by the float64 reference;
-        a kernel backend sums every pair on the device with one download.
+        the kernel backends sum on the device (:meth:`lfkernels.device.KernelBackend.normal_equations_batch`).
         """
         from .reference.constraint import constraint_columns
         from .reference.gradients import Gradients
