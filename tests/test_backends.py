@@ -266,6 +266,9 @@ def test_device_arrays_give_the_host_result(backend):
 
 
 def test_native_device_arrays_are_wrapped_and_checked():
+    why = why_not_started("opencl", "lf")
+    if why is not None:
+        pytest.skip(why)
     import pyopencl.array as cla
 
     from lfkernels import to_device
