@@ -30,7 +30,8 @@ fi
 if [ "$what" = opencl ]; then
   # the NVIDIA OpenCL driver alone (a host set up without Warp): parity of the light-field kernel paths and the
   # resampling, the harness at small and hci with the PyTorch-on-CUDA baseline, the host/device split, ToF timings
-  timeout 90 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
+  # (a 90 s limit cut the parity run at about a third on an H200 host, 2026-12-24: it now has 300 s)
+  timeout 300 env LFKERNELS_OPENCL_DEVICE=gpu python -m pytest tests/test_gradients_kernels.py tests/test_backends.py \
     tests/test_robust_path.py tests/test_refine.py tests/test_change_masks.py tests/test_batch_estimate.py \
     --backends opencl:gpu -q -rfE \
     -p no:cacheprovider -W ignore --tb=short > "$out/parity_gpu.txt" 2>&1; tail -40 "$out/parity_gpu.txt"
