@@ -6,8 +6,8 @@ For every backend × size × stage: the first call (compilation, allocation) is 
 stage is repeated and the median, minimum and maximum are kept. Derived figures:
 
 * rays/s = samples (T·S·V·U·C) / median; frame pairs/s = 1 / median for the end-to-end stages (B / median
-  for ``estimate-batch``, which estimates :func:`batch_pairs` pairs a call; compare it with
-  ``estimate-plain-host``, the same estimate one pair a call from host arrays);
+  for ``estimate-batch``, which estimates :func:`batch_pairs` pairs a call from a stack in the backend's memory;
+  compare it with ``estimate-plain``, one pair a call from frames in the backend's memory);
 * GB/s = minimal bytes / median, the minimal bytes of a stage being each input read once and each
   output written once in float32 (table ``BYTES_PER_SAMPLE``), per sample of the light field — or,
   for the stages that only read the used rays (``USED_ONLY``: the rows of the rays with full filter
@@ -60,7 +60,7 @@ BYTES_PER_SAMPLE = {
     "irls-iteration": 4 * 5,         # read five fields (scale sample, weights, residual and rows in one pass, solve)
     "estimate-plain": 16,            # two passes over both frames
     "estimate-plain-host": 16,       # the same from host arrays (validation and upload included)
-    "estimate-batch": 16,            # estimate_motion_batch of batch_pairs() copies of the pair, from host arrays
+    "estimate-batch": 16,            # estimate_motion_batch of batch_pairs() copies of the pair (a device stack)
     "estimate-robust": 16,
     "estimate-refined": 16,          # the robust estimate and one forced re-warping pass (refine=1, refine_min=0)
     "detect-change": 16,
@@ -148,7 +148,8 @@ def _stage_fns(be, L0, L1, K):
         return f
 
     nb = batch_pairs(L0.size)
-    B0, B1 = (np.stack([x] * nb) for x in (L0, L1))   # the batch stage's (B, T, S, V, U) host arrays
+    # the batch stage's stack of nb copies of the pair along t, in the backend's memory as the other stages' frames
+    S0, S1 = (to_device(np.concatenate([x] * nb), be) for x in (L0, L1))
 
     return frames.n_used, {
         "upload": lambda: (to_device(L0, be), to_device(L1, be)),
@@ -159,7 +160,7 @@ def _stage_fns(be, L0, L1, K):
         "irls-iteration": irls,
         "estimate-plain": lambda: estimate_motion(D0, D1, K, robust=False),
         "estimate-plain-host": lambda: estimate_motion(L0, L1, K, robust=False, backend=be),
-        "estimate-batch": lambda: estimate_motion_batch(B0, B1, K, backend=be),
+        "estimate-batch": lambda: estimate_motion_batch(S0, S1, K, pairs=nb),
         "estimate-robust": lambda: estimate_motion(D0, D1, K, robust=True),
         "estimate-refined": lambda: estimate_motion(D0, D1, K, robust=True, refine=1, refine_min=0),
         "detect-change": lambda: detect_change(D0, D1, K),

@@ -600,9 +600,10 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     return est
 
 
-def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, Backend] = None,
-                          filters="farid5", sigma=None, border: str = "odd", margin=None,
-                          max_condition: float = MAX_CONDITION, max_misfit: float = MAX_MISFIT) -> List[MotionEstimate]:
+def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, pairs: Optional[int] = None,
+                          backend: Union[None, str, Backend] = None, filters="farid5", sigma=None, border: str = "odd",
+                          margin=None, max_condition: float = MAX_CONDITION,
+                          max_misfit: float = MAX_MISFIT) -> List[MotionEstimate]:
     """The plain (least-squares) estimate of many pairs of one shape at once: ``L0[b] → L1[b]`` for each ``b``.
 
     ``L0``, ``L1``: sequences of B light fields of one shape (each as :func:`estimate_motion` takes it), or host
@@ -615,16 +616,26 @@ def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, backend: Union[None
     intrinsics, robust=False, ...)`` with the same options, up to float32 rounding on the kernel backends (the
     stack is normalised as one array). A robust estimate is per pair: its start and IRLS differ from pair to pair.
 
+    A stack already in a backend's memory skips validation and upload, as :func:`estimate_motion`'s device arrays
+    do: ``L0``, ``L1`` are then :class:`DeviceArray` s of the stacked shape (B·T, S, V, U[, C]) (``to_device`` of the
+    (B, T, …) array reshaped so), and ``pairs = B`` says where the pairs part.
+
     The margin along t must cover the t filter's support (the default does), so that no used ray's filter reads
     another pair's views. Returns a list of :class:`MotionEstimate`, one per pair.
     """
     _, _, _, max_condition, max_misfit = _options(False, 1, 1.0, max_condition, max_misfit)
-    A0, A1 = _batch_array(L0, "L0"), _batch_array(L1, "L1")
-    if A0.shape != A1.shape:
-        raise ValueError(f"L1: expected the shape of L0, {A0.shape}, got {A1.shape}")
     if not isinstance(intrinsics, Intrinsics):
         raise TypeError(f"intrinsics: expected lfkernels.Intrinsics, got {type(intrinsics).__name__}")
-    pairs, pair_shape = A0.shape[0], A0.shape[1:]
+    if isinstance(L0, DeviceArray) or isinstance(L1, DeviceArray):
+        stacked, pairs, pair_shape = _device_stack(L0, L1, pairs)
+    else:
+        A0, A1 = _batch_array(L0, "L0"), _batch_array(L1, "L1")
+        if A0.shape != A1.shape:
+            raise ValueError(f"L1: expected the shape of L0, {A0.shape}, got {A1.shape}")
+        if pairs is not None and opt.integer("pairs", pairs, 1) != A0.shape[0]:
+            raise ValueError(f"pairs: the batch holds {A0.shape[0]} pairs, got pairs={pairs!r}")
+        pairs, pair_shape = A0.shape[0], A0.shape[1:]
+        stacked = [a.reshape((pairs * a.shape[1],) + a.shape[2:]) for a in (A0, A1)]
     bank = _bank(filters, sigma)
     m = _margin(margin, bank, pair_shape)
     rt = bank[AXES[0]].radius
@@ -632,7 +643,6 @@ def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, backend: Union[None
         raise ValueError(f"margin: a batch is stacked along t, so each pair needs T ≥ 2 views and a margin along t of "
                          f"at least the t filter's radius {rt} (got T = {pair_shape[0]}, margin {m[0]}): else a used "
                          "ray's filter would read the next pair's views")
-    stacked = [a.reshape((pairs * a.shape[1],) + a.shape[2:]) for a in (A0, A1)]
     frames = prepare_frames(*stacked, intrinsics, backend=backend, filters=bank, border=border, margin=m)
     nes = frames.backend.normal_equations_batch(frames, pairs)
     one = Frames(backend=frames.backend, shape=(frames.shape[0] // pairs,) + tuple(frames.shape[1:]),
@@ -642,10 +652,24 @@ def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, backend: Union[None
             for sol, ne in zip(solve_many(nes, max_condition=max_condition), nes)]
 
 
+def _device_stack(L0, L1, pairs) -> Tuple[list, int, tuple]:
+    """``([L0, L1], pairs, one pair's shape)`` of a stack held as two :class:`DeviceArray` s."""
+    for name, L in (("L0", L0), ("L1", L1)):
+        if not isinstance(L, DeviceArray):
+            raise TypeError(f"{name}: with a DeviceArray stack both frames are DeviceArray, got {type(L).__name__}")
+    if pairs is None:
+        raise ValueError("pairs: required with DeviceArray inputs (how many pairs the stack along t holds)")
+    pairs = opt.integer("pairs", pairs, 1)
+    if L0.shape[0] % pairs:
+        raise ValueError(f"pairs: {pairs} pairs do not divide the stack's {L0.shape[0]} views along t")
+    return [L0, L1], pairs, (L0.shape[0] // pairs,) + tuple(L0.shape[1:])
+
+
 def _batch_array(L, name: str) -> np.ndarray:
     """A batch of light fields as one (B, T, S, V, U[, C]) host array (no copy when it is one already)."""
-    if isinstance(L, DeviceArray) or (isinstance(L, (list, tuple)) and any(isinstance(x, DeviceArray) for x in L)):
-        raise TypeError(f"{name}: a batch is host arrays (it is stacked and uploaded once), not DeviceArray")
+    if isinstance(L, (list, tuple)) and any(isinstance(x, DeviceArray) for x in L):
+        raise TypeError(f"{name}: a sequence of DeviceArray; pass host arrays, or the stack as one DeviceArray "
+                        "with pairs=")
     if isinstance(L, (list, tuple)):
         if not L:
             raise ValueError(f"{name}: expected at least one light field, got an empty sequence")

@@ -72,6 +72,25 @@ def test_opencl_batch_from_stored_gradients_is_the_same(backend):
             np.testing.assert_allclose(ne.r, ref.r, rtol=1e-4, atol=1e-5 * np.abs(ref.r).max())
 
 
+@pytest.mark.parametrize("backend", ["numpy"] + KERNEL_BACKENDS)
+def test_a_stack_in_backend_memory_gives_the_same(backend):
+    from lfkernels import to_device
+
+    L0, L1, K = _pairs()
+    host = estimate_motion_batch(L0, L1, K, backend=backend)
+    D0, D1 = (to_device(np.concatenate(x), backend) for x in (L0, L1))   # (B·T, S, V, U, C) stacks
+    dev = estimate_motion_batch(D0, D1, K, pairs=len(L0))
+    for a, b in zip(dev, host):
+        assert a.ok and a.backend == b.backend
+        assert _close(a.twist, b.twist, 1e-6)
+    with pytest.raises(ValueError, match="pairs: required with DeviceArray inputs"):
+        estimate_motion_batch(D0, D1, K)
+    with pytest.raises(ValueError, match="pairs: 2 pairs do not divide the stack's 27 views"):
+        estimate_motion_batch(D0, D1, K, pairs=2)
+    with pytest.raises(TypeError, match="L1: with a DeviceArray stack both frames are DeviceArray"):
+        estimate_motion_batch(D0, np.concatenate(L1), K, pairs=3)
+
+
 def test_a_pair_that_fails_fails_alone():
     # a pair without motion information (a constant light field) is refused; its neighbours are not
     L0, L1, K = _pairs()
@@ -98,5 +117,7 @@ def test_batch_inputs_are_checked():
         estimate_motion_batch(L0, L1, None)
     with pytest.raises(ValueError, match="max_condition"):
         estimate_motion_batch(L0, L1, K, max_condition=0.5)
+    with pytest.raises(ValueError, match="pairs: the batch holds 3 pairs"):
+        estimate_motion_batch(L0, L1, K, pairs=2)
     with pytest.raises(ValueError, match="'fixed' models one pair's integer datapath"):
         estimate_motion_batch(L0, L1, K, backend="fixed")
