@@ -6,12 +6,16 @@ import sys
 from pathlib import Path
 
 import pytest
+from _backends import why_not_started
 from _util import requires_data
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_perf_small_runs_and_writes_json_markdown_and_plot(tmp_path):
+    why = why_not_started("opencl")
+    if why is not None:
+        pytest.skip(why)
     cmd = [sys.executable, "-m", "perf", "--size", "small", "--repeat", "1", "--backends", "numpy", "opencl",
            "--stages", "gradients", "rows+reduction", "residual", "estimate-plain", "--out", str(tmp_path), "--quiet"]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)

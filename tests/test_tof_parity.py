@@ -145,7 +145,11 @@ def test_scales_are_the_mad_of_the_fixed_sample(dev, channels, monkeypatch):
     from lfkernels.reference.robust import mad_scale
 
     monkeypatch.setattr(stages, "SCALE_SAMPLE", 1024)
-    p = prepared("opencl" if dev == "numpy" else dev, 0.3)
+    port = "opencl" if dev == "numpy" else dev       # the numpy case reads its problem from the OpenCL one's
+    why = why_not_started(port, "tof")
+    if why is not None:
+        pytest.skip(why)
+    p = prepared(port, 0.3)
     (ref, r0, r1), (st, k0, k1) = p["numpy"], (p["numpy"] if dev == "numpy" else p["port"])
     pr, pk = ref.problem(r0[0], r1[0], channels), st.problem(k0[0], k1[0], channels)
     pose = plain_pose(0.3)

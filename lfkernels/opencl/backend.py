@@ -98,6 +98,10 @@ class OpenCLBackend(KernelBackend):
         ``stage``: ``view_pencil`` as on a CPU (True: a few work-items, each a contiguous chunk staged in
         blocks; the CPU default) or as on a GPU (False: one work-item per VEC samples straight from the
         frames). ``extra_options``: more build options (experiments)."""
+        if vec is not None and vec not in (1, 4, 8, 16):   # the arguments first: a bad one is named on any machine
+            raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
+        if space is not None and space not in SPACES:
+            raise ValueError(f"space: expected one of {', '.join(SPACES)}, got {space!r}")
         self.context = c = get_context(device)
         # The context's resources as plain attributes: the launches below use them, and so do the ToF
         # stages (opencl/tof.py) until they read backend.context. Plain, not properties, so that a
