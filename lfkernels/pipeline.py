@@ -608,13 +608,13 @@ def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, pairs: Optional[int
 
     ``L0``, ``L1``: sequences of B light fields of one shape (each as :func:`estimate_motion` takes it), or host
     arrays with a leading batch axis: 5-D (B, T, S, V, U) is grey, 6-D (B, T, S, V, U, C) has colour. The pairs
-    are stacked along t into one light field of B·T views and uploaded once; every pair's
-    normal equations then come from one queue of launches and one download
-    (:meth:`Backend.normal_equations_batch`), each pair's rays with its own ray coordinates. Where launch
-    latency dominates (small light fields, a GPU) that is many times the pairs per second of separate calls
-    (``python -m perf --stages estimate-batch``). Each result is that of ``estimate_motion(L0[b], L1[b],
-    intrinsics, robust=False, ...)`` with the same options, up to float32 rounding on the kernel backends (the
-    stack is normalised as one array). A robust estimate is per pair: its start and IRLS differ from pair to pair.
+    are stacked along t into one light field of B·T views and uploaded once; every pair's normal equations then
+    come from one queue of launches and one wait (:meth:`Backend.normal_equations_batch`), each pair's rays with
+    its own ray coordinates. That saves the per-call launches and waits where they dominate (small light fields
+    on a GPU), not on a CPU, whose kernels are compute-bound (``python -m perf --stages estimate-batch``;
+    docs/kernels.md). Each result is that of ``estimate_motion(L0[b], L1[b], intrinsics, robust=False, ...)``
+    with the same options, up to float32 rounding on the kernel backends (the stack is normalised as one array).
+    A robust estimate is per pair: its start and IRLS differ from pair to pair.
 
     A stack already in a backend's memory skips validation and upload, as :func:`estimate_motion`'s device arrays
     do: ``L0``, ``L1`` are then :class:`DeviceArray` s of the stacked shape (B·T, S, V, U[, C]) (``to_device`` of the

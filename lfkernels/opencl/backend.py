@@ -327,8 +327,8 @@ class OpenCLBackend(KernelBackend):
         return True
 
     def _normal_direct(self, frames, views, bounds_list, jos=None):
-        """normal_lines over each slab (``jos``: their view offsets in a stacked batch), one launch a slab,
-        every partial in one buffer and one download."""
+        """normal_lines over each slab (``jos``: their view offsets in a stacked batch): one launch and one
+        non-blocking download a slab, then one wait for all of them."""
         if self.space not in ("lines", "auto"):
             return None
         data = frames.data
