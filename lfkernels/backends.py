@@ -100,17 +100,20 @@ def get_backend(backend) -> Backend:
 
 
 class FallbackWarning(RuntimeWarning):
-    """``backend="auto"`` found OpenCL installed but unable to run here, and chose the NumPy reference."""
+    """``backend="auto"`` found OpenCL installed but unable to run here, and chose a slower backend."""
 
 
 def _auto() -> Backend:
-    """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, numpy."""
+    """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, Warp on the CPU (2–4× the
+    NumPy reference's speed where OpenCL cannot run: docs/results/2026-12-24-zen5.md), numpy."""
     if "auto" not in _instances:
         import ctypes.util
 
         choice = "numpy"
         # Without an NVIDIA driver library, do not even initialise Warp (it would only say so).
-        names = ("warp-cuda", "opencl:gpu", "opencl") if ctypes.util.find_library("cuda") else ("opencl:gpu", "opencl")
+        names = ("opencl:gpu", "opencl", "warp-cpu")
+        if ctypes.util.find_library("cuda"):
+            names = ("warp-cuda",) + names
         why = ""
         for name in names:
             try:
@@ -119,11 +122,11 @@ def _auto() -> Backend:
                 break
             except Exception as exc:  # noqa: BLE001 - a backend that cannot start here is skipped
                 why = str(exc) if name == "opencl" else why
-        if choice == "numpy" and why and "no OpenCL platform" not in why:
+        if choice in ("warp-cpu", "numpy") and why and "no OpenCL platform" not in why:
             # OpenCL is installed but cannot run here (a compiler that fails on this CPU): say so once, since
-            # the reference is far slower than what the user installed
-            warnings.warn(f"backend 'auto': no kernel backend starts here, so the NumPy float64 reference runs "
-                          f"(far slower); {why}", FallbackWarning, stacklevel=3)
+            # what runs instead is several times slower than what the user installed
+            warnings.warn(f"backend 'auto': OpenCL cannot run here, so {choice} runs (several times slower); {why}",
+                          FallbackWarning, stacklevel=3)
         _instances["auto"] = get_backend(choice)
         _auto_names["auto"] = choice
     return _instances["auto"]

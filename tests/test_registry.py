@@ -124,7 +124,7 @@ def test_builtin_families():
     assert backends.auto_name("tof") == backends.auto_name("deconvolution") == backends.auto_name("lf")
     assert backends.get_tof_stages(None) is backends.get_tof_stages("auto") is backends.get_tof_stages(
         backends.auto_name("tof"))
-    assert backends.auto_name("lf") in ("warp-cuda", "opencl:gpu", "opencl", "numpy")
+    assert backends.auto_name("lf") in ("warp-cuda", "opencl:gpu", "opencl", "warp-cpu", "numpy")
     with pytest.raises(ValueError, match="the ToF stages run on"):
         backends.get_tof_stages("fixed")
     assert lfk.available_backends("depth") == ("numpy", "opencl", "warp-cpu", "warp-cuda", "fixed")
@@ -142,14 +142,18 @@ def test_auto_says_when_opencl_is_installed_but_cannot_run(monkeypatch):
     # e.g. PyPI's PoCL on a CPU its LLVM does not know: `auto` falls back to the reference, and says why once
     real = backends.get_backend
 
+    failing = {"opencl", "opencl:gpu", "warp-cuda"}
+
     def fake(name, *a, **k):
-        if name in ("opencl", "opencl:gpu", "warp-cuda"):
+        if name in failing:
             raise RuntimeError("backend 'opencl': X cannot compile OpenCL C (error: unknown target CPU 'generic')")
         return real(name, *a, **k)
 
-    monkeypatch.setattr(backends, "_instances", {})
-    monkeypatch.setattr(backends, "_auto_names", {})
     monkeypatch.setattr(backends, "get_backend", fake)
-    with pytest.warns(backends.FallbackWarning, match="NumPy float64 reference runs.*unknown target CPU"):
-        be = backends._auto()
-    assert be.name == "numpy" and backends.auto_name() == "numpy"
+    for fallback in ("warp-cpu", "numpy"):   # Warp on the CPU where it starts, else the reference
+        monkeypatch.setattr(backends, "_instances", {})
+        monkeypatch.setattr(backends, "_auto_names", {})
+        with pytest.warns(backends.FallbackWarning, match=f"OpenCL cannot run here, so {fallback} runs.*unknown"):
+            be = backends._auto()
+        assert be.name == fallback and backends.auto_name() == fallback
+        failing.add("warp-cpu")
