@@ -104,7 +104,7 @@ class FallbackWarning(RuntimeWarning):
 
 
 def _auto() -> Backend:
-    """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, Warp on the CPU (2–4× the
+    """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, Warp on the CPU (1.3–4× the
     NumPy reference's speed where OpenCL cannot run: docs/results/2026-12-24-zen5.md), numpy."""
     if "auto" not in _instances:
         import ctypes.util
