@@ -148,8 +148,12 @@ def _stage_fns(be, L0, L1, K):
         return f
 
     nb = batch_pairs(L0.size)
-    # the batch stage's stack of nb copies of the pair along t, in the backend's memory as the other stages' frames
-    S0, S1 = (to_device(np.concatenate([x] * nb), be) for x in (L0, L1))
+    stack: list = []
+
+    def batch():  # nb copies of the pair stacked along t in the backend's memory, made at the stage's first call
+        if not stack:
+            stack.extend(to_device(np.concatenate([x] * nb), be) for x in (L0, L1))
+        return estimate_motion_batch(*stack, K, pairs=nb)
 
     return frames.n_used, {
         "upload": lambda: (to_device(L0, be), to_device(L1, be)),
@@ -160,7 +164,7 @@ def _stage_fns(be, L0, L1, K):
         "irls-iteration": irls,
         "estimate-plain": lambda: estimate_motion(D0, D1, K, robust=False),
         "estimate-plain-host": lambda: estimate_motion(L0, L1, K, robust=False, backend=be),
-        "estimate-batch": lambda: estimate_motion_batch(S0, S1, K, pairs=nb),
+        "estimate-batch": batch,
         "estimate-robust": lambda: estimate_motion(D0, D1, K, robust=True),
         "estimate-refined": lambda: estimate_motion(D0, D1, K, robust=True, refine=1, refine_min=0),
         "detect-change": lambda: detect_change(D0, D1, K),

@@ -96,6 +96,14 @@ def why_not_started(name: str, family: str = "lf") -> Optional[str]:
     return None
 
 
+def require(name: str, family: str = "lf") -> None:
+    """Skip the calling test, with the reason, when backend ``name`` does not start here for ``family`` (a test that
+    names a backend outside :func:`backend_params`)."""
+    why = why_not_started(name, family)
+    if why is not None:
+        pytest.skip(why)
+
+
 def why_skipped(name: str, family: str = "lf") -> Optional[str]:
     """Why the params of ``name`` skip (not selected, or it does not start here), None when they run."""
     if name not in selected():

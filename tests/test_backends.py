@@ -13,7 +13,7 @@ WACC_RTOL and the twist, end to end, TWIST_RTOL.
 
 import numpy as np
 import pytest
-from _backends import backend_params, why_not_started
+from _backends import backend_params, require
 from _util import scene
 
 from lfkernels import detect_change, estimate_motion, get_backend, synth
@@ -166,9 +166,7 @@ def test_lambertian_form_is_refused_by_kernel_backends(backend):
 def test_opencl_device_selection(monkeypatch):
     from lfkernels.opencl import list_devices, pick_device
 
-    why = why_not_started("opencl", "lf")
-    if why is not None:
-        pytest.skip(why)
+    require("opencl", "lf")
     labels = [label for label, _ in list_devices()]
     assert labels
     first_word = labels[0].split(":")[0].split()[0]
@@ -266,9 +264,7 @@ def test_device_arrays_give_the_host_result(backend):
 
 
 def test_native_device_arrays_are_wrapped_and_checked():
-    why = why_not_started("opencl", "lf")
-    if why is not None:
-        pytest.skip(why)
+    require("opencl", "lf")
     import pyopencl.array as cla
 
     from lfkernels import to_device

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _backends import why_not_started
+from _backends import require
 
 from lfkernels import Intrinsics, baselines, bench, synth
 from lfkernels.reference.constraint import TWIST_NAMES
@@ -100,9 +100,7 @@ def test_unknown_baseline_is_a_usage_error(tmp_path):
 
 
 def _perf(tmp_path, *extra):
-    why = why_not_started("opencl")
-    if why is not None:
-        pytest.skip(why)
+    require("opencl")
     cmd = [sys.executable, "-m", "perf", "--size", "small", "--repeat", "1", "--backends", "opencl",
            "--stages", "estimate-plain", "--out", str(tmp_path), "--quiet", *extra]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)

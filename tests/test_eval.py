@@ -7,7 +7,7 @@ it (a user's fresh machine) the experiments that need it say so instead, and the
 import json
 
 import pytest
-from _backends import why_not_started
+from _backends import require
 from _util import DATA
 from test_cli import run
 
@@ -21,9 +21,7 @@ SKIP_STATEMENT = {"depth": "Skipped: the HCI scene is not available"}
 
 @pytest.mark.slow
 def test_eval_all_quick_writes_every_report(tmp_path):
-    why = why_not_started("opencl")
-    if why is not None:
-        pytest.skip(why)
+    require("opencl")
     p = run("eval", "all", "--quick", "--backend", "opencl", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr[-2000:]
     index = (tmp_path / "README.md").read_text()

@@ -6,16 +6,14 @@ import sys
 from pathlib import Path
 
 import pytest
-from _backends import why_not_started
+from _backends import require
 from _util import requires_data
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_perf_small_runs_and_writes_json_markdown_and_plot(tmp_path):
-    why = why_not_started("opencl")
-    if why is not None:
-        pytest.skip(why)
+    require("opencl")
     cmd = [sys.executable, "-m", "perf", "--size", "small", "--repeat", "1", "--backends", "numpy", "opencl",
            "--stages", "gradients", "rows+reduction", "residual", "estimate-plain", "--out", str(tmp_path), "--quiet"]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -46,7 +44,7 @@ def test_tof_compare_runs_on_icl_and_tracking_gives_the_pair_estimates(tmp_path)
     # and ours (started from the previous pair's motion, as trajectory.track) stays within a millimetre /
     # milliradian of its pair estimates (pose entries; the one-shot closed form, whose own error is ~4 mm,
     # within 10)
-    pytest.importorskip("pyopencl")
+    require("opencl", "tof")
     data = requires_data("rgbd", "icl_livingroom1").parents[1]
     cmd = [sys.executable, "perf/tof_compare.py", "--data", str(data), "--backends", "opencl", "--finest-levels", "1",
            "--repeat", "1", "--fractions", "0.3", "--seeds", "1", "--out", str(tmp_path), "--quiet"]

@@ -7,7 +7,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from _backends import why_not_started
+from _backends import require
 from _util import requires_data
 
 from lfkernels.cli import main
@@ -48,9 +48,7 @@ def synthetic_folder(tmp_path_factory):
 
 @pytest.mark.parametrize("backend", [pytest.param("numpy", marks=pytest.mark.slow), "opencl"])
 def test_tof_demo_prints_errors_and_writes_the_figure(tmp_path, backend):
-    why = why_not_started(backend, "tof")
-    if why is not None:
-        pytest.skip(why)
+    require(backend, "tof")
     p = run("tof-demo", "--out", str(tmp_path), "--quiet", "--backend", backend)
     assert p.returncode == 0, p.stderr
     rows = {}
@@ -140,9 +138,7 @@ def test_tof_odometry_on_icl_two_pairs(tmp_path, capsys):
 
 def test_tof_odometry_on_the_opencl_kernels_matches_numpy(synthetic_folder, tmp_path, capsys):
     pytest.importorskip("pyopencl")
-    why = why_not_started("opencl", "tof")
-    if why is not None:
-        pytest.skip(why)
+    require("opencl", "tof")
     root, _ = synthetic_folder
     out = {}
     for be in ("numpy", "opencl"):

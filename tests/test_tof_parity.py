@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-from _backends import backend_params, why_not_started
+from _backends import backend_params, require, why_not_started
 from _util import requires_data, rl_scene
 
 from lfkernels import tof
@@ -146,9 +146,7 @@ def test_scales_are_the_mad_of_the_fixed_sample(dev, channels, monkeypatch):
 
     monkeypatch.setattr(stages, "SCALE_SAMPLE", 1024)
     port = "opencl" if dev == "numpy" else dev       # the numpy case reads its problem from the OpenCL one's
-    why = why_not_started(port, "tof")
-    if why is not None:
-        pytest.skip(why)
+    require(port, "tof")
     p = prepared(port, 0.3)
     (ref, r0, r1), (st, k0, k1) = p["numpy"], (p["numpy"] if dev == "numpy" else p["port"])
     pr, pk = ref.problem(r0[0], r1[0], channels), st.problem(k0[0], k1[0], channels)
