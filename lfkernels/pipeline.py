@@ -435,11 +435,31 @@ def _irls_weights(frames: Frames, twist: np.ndarray, scale: float, kind: str, pr
 
 #: Tiles of the (v, u) image for the robust start: 4×4 tiles, candidates from every 2×2 block.
 START_TILES = (4, 4)
+#: The robust start's early exit: the plain least-squares twist starts IRLS at once, with no candidate solved or
+#: scored, where it leaves at most this fraction of the temporal change unexplained in every tile, each tile's
+#: residual measured against its share of the whole change (:func:`_consistent`). On the built-in scenes the static
+#: pairs stay far below it and every pair with a moving object or an occlusion far above (docs/robust.md, Early exit).
+START_CONSISTENT = 2e-3
+
+
+def _consistent(tiles: Sequence[NormalEquations], total: NormalEquations, twist: np.ndarray) -> bool:
+    """Whether ``twist`` explains the change in every tile: ``max_i C_i(ṽ) · n / E ≤`` :data:`START_CONSISTENT`,
+    with ``C_i(ṽ) = E_i - 2 ṽ·r_i + ṽᵀ M_i ṽ`` tile ``i``'s squared residual, ``n`` the tiles and ``E = Σ w L_τ²``.
+
+    A moving object or an occlusion edge large enough to capture the least-squares fit leaves its tile's change (or
+    the background's, where the fit followed the object) unexplained; a static scene leaves only the linear model's
+    small error. ``E = 0`` (no change at all) is consistent with any twist that leaves none."""
+    worst = max(ne.cost(twist) for ne in tiles)
+    return bool(np.isfinite(worst) and worst * len(tiles) <= START_CONSISTENT * total.E)
 
 
 def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_condition: float,
                   init: Optional[np.ndarray] = None):
     """Least-median-style initialisation of IRLS: ``(twist, scale)`` of the best candidate.
+
+    Early exit: where the plain least-squares twist explains the change in every tile (:func:`_consistent`), IRLS
+    starts there, its scale that of the scale sample: nothing moved enough to capture the fit, and the tiles'
+    candidates are neither solved nor scored.
 
     ``init`` (e.g. the previous pair's motion in a video): scored first against the zero-motion and the
     plain least-squares twists on the start sample; when it is the cheapest of the three it starts IRLS
@@ -462,8 +482,10 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     tiles = be.normal_equations(frames, prior, tiles=(nv, nu))   # one launch; their sum is the whole system
     singles = [ne for row in tiles for ne in row]
     total = sum(singles[1:], singles[0])
+    plain = solve(total, max_condition=max_condition)
+    if plain.ok and _consistent(singles, total, plain.twist):
+        return plain.twist, sample.scale(plain.twist)
     if init is not None:
-        plain = solve(total, max_condition=max_condition)
         first = [init, np.zeros(6)] + ([plain.twist] if plain.ok else [])
         costs, _ = sample.scores(first, kind)
         if int(np.argmin(costs)) == 0:

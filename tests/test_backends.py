@@ -189,6 +189,7 @@ def test_opencl_skips_a_device_that_cannot_compile_and_says_why(monkeypatch):
     devices = [d for _, d in list_devices()]
     if not devices:
         pytest.skip("no OpenCL platform here")
+    monkeypatch.delenv(context.ENV, raising=False)   # a device named there is returned (OpenCLContext refuses it)
     monkeypatch.setattr(context, "_compiler_errors", {d: "error: unknown target CPU 'generic'" for d in devices})
     with pytest.raises(RuntimeError, match=r"cannot compile OpenCL C \(error: unknown target CPU 'generic'\); "
                                            r".*apt install pocl-opencl-icd"):
@@ -282,8 +283,7 @@ def test_native_device_arrays_are_wrapped_and_checked():
     ref = estimate_motion(c.L0, c.L1, c.intrinsics, backend=ocl, robust=False)
     assert np.allclose(estimate_motion(*good, c.intrinsics, robust=False).twist, ref.twist, rtol=0, atol=1e-12)
 
-    import warp as wp
-
+    wp = pytest.importorskip("warp", reason="its Warp half needs warp-lang (a host set up for OpenCL only)")
     wcpu = get_backend("warp-cpu")
     with pytest.raises(ValueError, match="4D warp array"):
         to_device(wp.array(c.L0.astype(np.float32).reshape(-1), device="cpu"), wcpu, name="L0")
@@ -294,7 +294,7 @@ def test_native_device_arrays_are_wrapped_and_checked():
 
 def test_warp_kernels_compile_for_cuda(tmp_path):
     """The CUDA build of every Warp kernel (tile reductions included) compiles, GPU or not (NVRTC)."""
-    import warp as wp
+    wp = pytest.importorskip("warp", reason="needs warp-lang (a host set up for OpenCL only has none)")
 
     wp.config.quiet = True
     wp.init()

@@ -87,3 +87,49 @@ def test_tiles_with_short_rows_add_up_to_the_reference(backend, tiles):
                 # r against its Cauchy-Schwarz bound sqrt(M_ii E): a tile's r can cancel far below it
                 assert g.n == w.n and np.abs(g.M - w.M).max() <= tol * np.abs(w.M).max()
                 assert np.abs(g.r - w.r).max() <= tol * np.sqrt(np.abs(np.diag(w.M)).max() * w.E)
+
+
+@pytest.mark.parametrize("backend", ["numpy"] + KERNEL_BACKENDS)
+def test_the_start_exits_early_only_where_the_plain_fit_explains_every_tile(backend, monkeypatch):
+    # a static scene: IRLS starts at the plain twist, no candidate scored; a moving object that captures the plain
+    # fit: every candidate scored, and the estimate is the background's motion, not the plain one
+    from lfkernels import pipeline
+
+    scored = []
+    real = pipeline._Sample.scores
+    monkeypatch.setattr(pipeline._Sample, "scores",
+                        lambda self, tw, kind: scored.append(len(tw)) or real(self, tw, kind))
+    starts = []
+    start = pipeline._robust_start
+    monkeypatch.setattr(pipeline, "_robust_start", lambda *a, **k: starts.append(start(*a, **k)) or starts[-1])
+    static = synth.make_scene("plane", shape=(7, 7, 40, 52), seed=3)
+    est = estimate_motion(static.L0, static.L1, static.intrinsics, backend=backend)
+    plain = estimate_motion(static.L0, static.L1, static.intrinsics, backend=backend, robust=False)
+    assert est.ok and scored == []
+    assert np.allclose(starts[0][0], plain.twist, rtol=1e-5, atol=1e-12) and starts[0][1] > 0   # IRLS starts at plain
+    moving = synth.make_scene("moving-object", np.array([0.002, 0, 0, 0, 0, 0]), shape=(9, 9, 64, 64))
+    est = estimate_motion(moving.L0, moving.L1, moving.intrinsics, backend=backend)
+    plain = estimate_motion(moving.L0, moving.L1, moving.intrinsics, backend=backend, robust=False)
+    assert scored and scored[0] > 3
+    assert est.ok and np.linalg.norm(est.twist - moving.twist) < 0.05 * np.linalg.norm(moving.twist)
+    assert np.linalg.norm(plain.twist - moving.twist) > 0.5 * np.linalg.norm(moving.twist)
+
+
+def test_consistency_of_a_twist_with_every_tile():
+    from lfkernels.pipeline import START_CONSISTENT, _consistent
+    from lfkernels.reference.normal import NormalEquations
+
+    def tile(M, r, E):
+        return NormalEquations(np.diag(M).astype(float), np.asarray(r, float), float(E), 100, 100.0)
+
+    x = np.array([1.0, 0, 0, 0, 0, 0])
+    fits = [tile([1] * 6, [1, 0, 0, 0, 0, 0], 1.0 + 1e-9) for _ in range(4)]   # x leaves 1e-9 in each tile
+    total = sum(fits[1:], fits[0])
+    assert _consistent(fits, total, x)
+    # one tile of four left with a residual above the bound's share: not consistent, though the whole sum is
+    off = fits[:3] + [tile([1] * 6, [1, 0, 0, 0, 0, 0], 1.0 + 2 * START_CONSISTENT)]
+    total = sum(off[1:], off[0])
+    assert total.cost(x) <= START_CONSISTENT * total.E and not _consistent(off, total, x)
+    zero = [tile([1] * 6, [0] * 6, 0.0)] * 4                                   # no change at all
+    assert _consistent(zero, sum(zero[1:], zero[0]), np.zeros(6))
+    assert not _consistent(zero, sum(zero[1:], zero[0]), x)
