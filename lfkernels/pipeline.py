@@ -394,15 +394,35 @@ class _Sample:
     Each step's scale is the MAD of the residual on :data:`SCALE_SAMPLE` rays (one small pass and
     ``SCALE_SAMPLE`` floats to the host), not a selection over every ray: the median of 2^14 values is
     within about 1 % of the full one, and the weighted fit hardly moves with that (docs/robust.md).
+
+    The residual is linear in the twist, ``R = b - A ṽ``, so the scale sample's ``b`` and ``A`` are taken once,
+    from the residuals of seven twists in one pass (:meth:`rows`), and every later scale is formed on the host:
+    an IRLS step then runs no sample pass and no synchronisation of its own.
     """
 
     def __init__(self, frames: Frames, prior: Optional[np.ndarray]) -> None:
         self.frames = frames
         self.prior = prior
+        self._rows: Optional[Tuple[np.ndarray, np.ndarray]] = None
+
+    def rows(self, ne: NormalEquations) -> None:
+        """Take the scale sample's ``(b, A)`` from the residuals of ``0`` and of ``u_i e_i``: ``A_i = (R(0) -
+        R(u_i e_i)) / u_i``, with ``u_i = √(E / M_ii)`` of the system ``ne`` (so each ``u_i A_i`` is about as large
+        as ``b``, and the float32 residuals lose no more to rounding than one residual does)."""
+        d = np.diag(ne.M)
+        u = np.where(d > 0, np.sqrt(max(ne.E, 0.0) / np.where(d > 0, d, 1.0)), 0.0)
+        u = np.where((u > 0) & np.isfinite(u), u, 1.0)
+        r = self.frames.backend.residual_sample(self.frames, np.vstack([np.zeros(6), np.diag(u)]), SCALE_SAMPLE)
+        r = np.asarray(r, np.float64)
+        self._rows = (r[0], (r[0] - r[1:]) / u[:, None])
 
     def scale(self, twist: np.ndarray) -> float:
         """The MAD scale of ``twist``'s residual on the scale sample."""
-        r = self.frames.backend.residual_sample(self.frames, np.asarray(twist)[None], SCALE_SAMPLE)
+        if self._rows is None:
+            r = self.frames.backend.residual_sample(self.frames, np.asarray(twist)[None], SCALE_SAMPLE)
+        else:
+            b, A = self._rows
+            r = (b - np.asarray(twist, np.float64) @ A)[None]
         return float(sample_mad(r)[0])
 
     def scores(self, twists: Sequence[np.ndarray], kind: str) -> Tuple[np.ndarray, np.ndarray]:
@@ -483,6 +503,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     singles = [ne for row in tiles for ne in row]
     total = sum(singles[1:], singles[0])
     plain = solve(total, max_condition=max_condition)
+    sample.rows(total)
     if plain.ok and _consistent(singles, total, plain.twist):
         return plain.twist, sample.scale(plain.twist)
     if init is not None:

@@ -133,3 +133,22 @@ def test_consistency_of_a_twist_with_every_tile():
     zero = [tile([1] * 6, [0] * 6, 0.0)] * 4                                   # no change at all
     assert _consistent(zero, sum(zero[1:], zero[0]), np.zeros(6))
     assert not _consistent(zero, sum(zero[1:], zero[0]), x)
+
+
+@pytest.mark.parametrize("backend", ["numpy"] + KERNEL_BACKENDS)
+def test_scales_from_the_sample_rows_equal_the_sample_pass(backend):
+    # every IRLS step's scale is formed on the host from the sample's b and A (the residual is linear in the twist):
+    # the MAD of the residual pass of the same twists, to float32 round-off
+    from lfkernels.pipeline import _Sample
+    from lfkernels.reference.robust import SCALE_SAMPLE, sample_mad
+
+    be = get_backend(backend)
+    case = _case()
+    fr = _frames(be, case)
+    be.compute_gradients(fr, used_only=True)
+    sample = _Sample(fr, None)
+    sample.rows(be.normal_equations(fr))
+    rng = np.random.default_rng(5)
+    for tw in [np.zeros(6), case.twist, case.twist * (1 + 0.3 * rng.normal(size=6)), 10 * case.twist]:
+        direct = float(sample_mad(be.residual_sample(fr, tw[None], SCALE_SAMPLE))[0])
+        assert abs(sample.scale(tw) - direct) <= 1e-5 * direct
