@@ -128,6 +128,10 @@ class MotionEstimate:
     quality : FitQuality or None
         How well the motion explains the data (None when the solve was refused); ``ok`` is False when
         ``quality.misfit_ratio`` exceeds ``max_misfit``.
+    start : str
+        How IRLS was started (:func:`_robust_start`): ``"plain"`` (the plain twist explained the change in every
+        image tile: no candidate scored), ``"init"`` (the given ``init`` was the cheapest), ``"multi-start"`` (the
+        cheapest of the candidates); ``""`` for plain least squares.
     refined : int
         Re-warping passes applied (``estimate_motion(refine=N)``; 0: the closed form). After refinement,
         ``weights``, ``normal``, ``scale`` and ``quality`` are those of the last pass, on the rays of the
@@ -149,6 +153,7 @@ class MotionEstimate:
     robust: Union[bool, str]
     quality: Optional[FitQuality] = None
     refined: int = 0
+    start: str = ""
 
     @property
     def weights(self) -> Optional[np.ndarray]:
@@ -354,10 +359,13 @@ def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray, floor: f
 
 def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
               weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
-              init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None) -> MotionEstimate:
+              init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None,
+              consistent: bool = False) -> MotionEstimate:
     """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`.
     ``step_floor`` (refinement): IRLS's relative step is measured against this twist when the estimate is
-    smaller (the whole motion, of which a pass estimates a small correction)."""
+    smaller (the whole motion, of which a pass estimates a small correction). ``consistent``: the scene is known
+    to follow one motion (a refinement pass of an estimate that started at its plain twist): IRLS starts at the
+    plain twist (:func:`_robust_start`)."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
     if kind is None:
@@ -365,7 +373,7 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         sol = solve(ne, max_condition=max_condition)
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
     sample = _Sample(frames, weights)
-    twist, scale = _robust_start(frames, kind, prior, sample, max_condition, init)
+    twist, scale, start = _robust_start(frames, kind, prior, sample, max_condition, init, consistent)
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
@@ -385,7 +393,8 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
             converged = True
             break
     weights_out = be.fetch(frames, w) if w is not None else None
-    return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit)
+    return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit,
+                   start)
 
 
 class _Sample:
@@ -474,12 +483,16 @@ def _consistent(tiles: Sequence[NormalEquations], total: NormalEquations, twist:
 
 
 def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_condition: float,
-                  init: Optional[np.ndarray] = None):
-    """Least-median-style initialisation of IRLS: ``(twist, scale)`` of the best candidate.
+                  init: Optional[np.ndarray] = None, consistent: bool = False) -> Tuple[np.ndarray, float, str]:
+    """Least-median-style initialisation of IRLS: ``(twist, scale, how)`` of the best candidate, ``how`` as
+    :attr:`MotionEstimate.start` says.
 
     Early exit: where the plain least-squares twist explains the change in every tile (:func:`_consistent`), IRLS
     starts there, its scale that of the scale sample: nothing moved enough to capture the fit, and the tiles'
-    candidates are neither solved nor scored.
+    candidates are neither solved nor scored. ``consistent`` (a refinement pass of such an estimate: the re-warped
+    pair is the same scene, whose small change left is mostly resampling error, so the test does not apply to it):
+    the cheaper of zero motion and the plain twist of one untiled pass starts IRLS (``how`` ``"zero"`` or
+    ``"plain"``), the two candidates the multi-start picks there.
 
     ``init`` (e.g. the previous pair's motion in a video): scored first against the zero-motion and the
     plain least-squares twists on the start sample; when it is the cheapest of the three it starts IRLS
@@ -496,6 +509,15 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     """
     be = frames.backend
     be.compute_gradients(frames, used_only=True)  # every step from here on reads the used rays' gradients: once
+    if consistent:
+        total = be.normal_equations(frames, prior)
+        plain = solve(total, max_condition=max_condition)
+        if plain.ok:
+            sample.rows(total)
+            pair = [np.zeros(6), plain.twist]
+            costs, scales = sample.scores(pair, kind)
+            win = int(np.argmin(costs))
+            return pair[win], float(scales[win]), ("zero", "plain")[win]
     T, S, V, U, _ = frames.shape
     mt, ms, mv, mu = frames.margin
     nv, nu = (min(START_TILES[0], V - 2 * mv), min(START_TILES[1], U - 2 * mu))
@@ -505,12 +527,12 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     plain = solve(total, max_condition=max_condition)
     sample.rows(total)
     if plain.ok and _consistent(singles, total, plain.twist):
-        return plain.twist, sample.scale(plain.twist)
+        return plain.twist, sample.scale(plain.twist), "plain"
     if init is not None:
         first = [init, np.zeros(6)] + ([plain.twist] if plain.ok else [])
         costs, _ = sample.scores(first, kind)
         if int(np.argmin(costs)) == 0:
-            return init, sample.scale(init)
+            return init, sample.scale(init), "init"
     blocks = []
     for a in range(max(nv - 1, 1)):
         for b in range(max(nu - 1, 1)):
@@ -524,11 +546,11 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     win = int(np.argmin(costs))
     # the winner's MAD on the start sample starts IRLS (its first weights only; every later step takes its
     # scale on the scale sample): no pass of its own
-    return candidates[win], float(scales[win])
+    return candidates[win], float(scales[win]), "multi-start"
 
 
 def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust,
-            max_misfit: float = MAX_MISFIT) -> MotionEstimate:
+            max_misfit: float = MAX_MISFIT, start: str = "") -> MotionEstimate:
     ok, reason, twist = sol.ok, sol.reason, sol.twist
     quality = fit_quality(frames, ne, sol.twist) if sol.ok else None
     degenerate = _degenerate(frames)
@@ -544,7 +566,7 @@ def _result(frames, sol: Solution, ne, iterations, converged, history, weights, 
     return MotionEstimate(twist=twist, ok=ok, reason=reason, condition=sol.condition,
                           eigenvalues=sol.eigenvalues, iterations=iterations, converged=converged and ok,
                           history=history, _weights=weights, scale=scale, normal=ne, backend=frames.backend.name,
-                          robust=robust, quality=quality)
+                          robust=robust, quality=quality, start=start)
 
 
 def _options(robust, max_iter, tol, max_condition, max_misfit) -> Tuple[Optional[str], int, float, float, float]:
@@ -781,7 +803,7 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
             # the full robust start (zero motion is one of its candidates): where the estimate being refined
             # was captured by a moving object, a tile that sees only background still finds the way out
             e = _estimate(fr, kind, max_iter, max(tol, REFINE_TOL), max_condition, w, max_misfit, None,
-                          twist_from_pose(*T))
+                          twist_from_pose(*T), consistent=est.start == "plain")
         if not e.ok:
             break
         new = compose(compose(H, pose_from_twist(e.twist)), H)
@@ -794,7 +816,8 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
             break
     if done == 0:
         return est, None
-    return replace(last, twist=twist_from_pose(*T), iterations=iterations, history=history, refined=done), state
+    return (replace(last, twist=twist_from_pose(*T), iterations=iterations, history=history, refined=done,
+                    start=est.start), state)
 
 
 #: The change mask's decision rules (:func:`detect_change`'s ``method``).

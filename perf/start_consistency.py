@@ -56,7 +56,7 @@ def main() -> None:
         seen["exit"] = pipeline._consistent(tiles, total, plain)
         if seen.get("force"):
             sample.rows(total)
-            return plain, sample.scale(plain)
+            return plain, sample.scale(plain), "plain"
         return real(frames, kind, prior, sample, max_condition, init)
 
     pipeline._robust_start = probe

@@ -174,3 +174,36 @@ def test_harness_reports_the_refined_over_robust_ratio():
     assert q["backend"] == "numpy" and q["refined_s"] > 0
     assert q["ratio"] == pytest.approx(q["refined_s"] / q["robust_s"])
     assert "refined / robust" in bench.markdown(recs)
+
+
+def test_a_pass_of_an_estimate_that_started_at_plain_skips_the_tiles(monkeypatch):
+    """A static plane: the closed form starts at its plain twist (``start == "plain"``), so the pass, on the same
+    scene re-warped, starts at zero motion or its plain twist (no tile's candidate) and reaches the twist of the
+    multi-start's pass; a scene with an occlusion takes the multi-start in both."""
+    from lfkernels import pipeline
+
+    tw = np.array([0.008, 0.0, 0.0, 0.0, 0.0, 0.0])
+    plane = synth.make_scene("plane", tw, shape=(9, 9, 64, 64), seed=1)
+    starts = []
+    real = pipeline._robust_start
+
+    def spy(*a, **k):
+        out = real(*a, **k)
+        starts.append(out[2])
+        return out
+
+    monkeypatch.setattr(pipeline, "_robust_start", spy)
+    e1 = estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", refine=1, refine_min=0)
+    assert e1.start == "plain" and e1.refined == 1 and starts[0] == "plain" and starts[1] in ("zero", "plain")
+    monkeypatch.setattr(pipeline, "_consistent", lambda *a: False)      # every start the multi-start
+    starts.clear()
+    m1 = estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", refine=1, refine_min=0)
+    assert starts == ["multi-start", "multi-start"]
+    assert np.linalg.norm(e1.twist - m1.twist) < 1e-3 * np.linalg.norm(tw)
+    monkeypatch.undo()
+    starts.clear()
+    monkeypatch.setattr(pipeline, "_robust_start", spy)
+    occl = synth.make_scene("two-planes", tw, shape=(9, 9, 64, 64), seed=1)
+    e2 = estimate_motion(occl.L0, occl.L1, occl.intrinsics, backend="numpy", refine=1, refine_min=0)
+    assert e2.start == "multi-start" and starts == ["multi-start", "multi-start"]
+    assert estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", robust=False).start == ""
