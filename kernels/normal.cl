@@ -457,3 +457,17 @@ __kernel void normal_lines(__global const float *restrict L0, __global const flo
     }
     for (int p = 0; p < 28; ++p) partials[wi * 28 + p] = acc[p];
 }
+
+/* The work-groups' partial sums reduced on the device, in index order: out[s][c] = Σ_g parts[s][g][c] for
+ * g = 0, 1, … in turn, one work-item per (c, s) — the host's sum over the groups axis, add for add (numpy adds
+ * the rows of a non-innermost axis in order), so the twist is bit for bit the same. A GPU then downloads
+ * `width` numbers a slab instead of one partial row per work-group (hundreds of kilobytes a pass). */
+__kernel void sum_partials(__global const double *restrict parts, const int groups, const int width,
+                           __global double *restrict out) {
+    const int c = get_global_id(0), s = get_global_id(1);
+    if (c >= width) return;
+    __global const double *p = parts + (long)s * groups * width + c;
+    double acc = p[0];
+    for (int g = 1; g < groups; ++g) acc += p[(long)g * width];
+    out[s * width + c] = acc;
+}

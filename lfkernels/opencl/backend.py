@@ -212,6 +212,22 @@ class OpenCLBackend(KernelBackend):
     def _reduction(self):
         return (self.groups * WG,), (WG,)
 
+    def _group_sums(self, buf, n: int, groups: int, width: int) -> np.ndarray:
+        """``(n, width)``: the float64 partials ``(n, groups, width)`` in ``buf`` summed over the groups in index
+        order. On a GPU by ``sum_partials`` (normal.cl; the same adds as the host's), so a pass downloads
+        ``n · width`` numbers, not a partial row per work-group; on a CPU device, where the groups are few, the
+        host sums them."""
+        out = np.empty((n, width), dtype=np.float64)
+        if self.is_cpu:
+            parts = np.empty((n, groups, width), dtype=np.float64)
+            self.cl.enqueue_copy(self.queue, parts, buf)
+            return parts.sum(axis=1)
+        dst = self.pool.allocate(out.nbytes)
+        self.k["sum_partials"](self.queue, (-(-width // 32) * 32, n), (32, 1), buf, np.int32(groups),
+                               np.int32(width), dst)
+        self.cl.enqueue_copy(self.queue, out, dst)
+        return out
+
     def _run_partials(self, kernel, shape, dtype, *args) -> np.ndarray:
         out = np.empty(shape, dtype=dtype)
         buf = self.pool.allocate(out.nbytes)
@@ -498,10 +514,10 @@ class OpenCLBackend(KernelBackend):
         st, taps, los, (kin0, kin1) = data["dev_bands"]
         j0, j1, i0, i1 = views
         if self.space == "stencil":
-            parts = self._run_partials(self.k["normal_fused"], (self.groups, 28), np.float64, *inter, st, taps,
-                                       los, np.int32(j0), np.int32(i0), np.int32(i1 - i0), self._slab(bounds, jo),
-                                       *data["geom"])
-            return parts.sum(axis=0)  # index order: deterministic
+            buf = self.pool.allocate(self.groups * 28 * 8)
+            self.k["normal_fused"](self.queue, *self._reduction(), *inter, st, taps, los, np.int32(j0), np.int32(i0),
+                                   np.int32(i1 - i0), self._slab(bounds, jo), *data["geom"], buf)
+            return self._group_sums(buf, 1, self.groups, 28)[0]  # index order: deterministic
         bands = data["bands"]
         T, S, V, U, C, sj0, sj1, si0, si1, l0, l1, k0, k1 = bounds
         nv = (sj1 - sj0) * (si1 - si0)
@@ -541,8 +557,7 @@ class OpenCLBackend(KernelBackend):
         jos = [0] * len(bounds_list) if jos is None else jos
         slabs = self._const(np.array([tuple(int(x) for x in b) + (int(jo),) for b, jo in zip(bounds_list, jos)],
                                      dtype=SLAB_DTYPE))
-        out = np.empty((n, gps, nut, 28), dtype=np.float64)
-        buf = self.pool.allocate(out.nbytes)
+        buf = self.pool.allocate(n * gps * nut * 28 * 8)
         # An IRLS step (weights formed in the kernel) leaves its weights in one buffer per frames, which
         # `fetch` hands to the estimate: the estimate's weights then cost no pass of their own.
         write = mode == 3 and n == 1 and nut == 1
@@ -553,8 +568,7 @@ class OpenCLBackend(KernelBackend):
                *data["geom"], wout, np.int32(write), buf)
         if write:
             data["w_written"] = weights
-        self.cl.enqueue_copy(self.queue, out, buf)
-        return list(out.sum(axis=1).reshape(n * nut, 28))  # index order: deterministic
+        return list(self._group_sums(buf, n, gps, nut * 28).reshape(n * nut, 28))  # index order: deterministic
 
     def _tiles_kernel(self, nut: int):
         """``normal_partials`` built with ``nut`` accumulator sets along u (normal.cl's NUT), memoised."""
