@@ -304,6 +304,16 @@ class RobustWeights:
     frames: Optional[Frames] = None
 
 
+def _used_only(w: np.ndarray, margin) -> np.ndarray:
+    """``w`` (T, S, V, U, C) with every ray outside the used ones (the margin) set to 0: a weight buffer that the
+    IRLS kernel wrote on the used rays only."""
+    T, S, V, U, _ = w.shape
+    mt, ms, mv, mu = margin
+    out = np.zeros_like(w)
+    out[mt:T - mt, ms:S - ms, mv:V - mv, mu:U - mu] = w[mt:T - mt, ms:S - ms, mv:V - mv, mu:U - mu]
+    return out
+
+
 class KernelBackend(Backend):
     """The stage logic of every kernel backend, over a handful of device primitives.
 
@@ -658,7 +668,8 @@ class KernelBackend(Backend):
             # buffer over, so that a later step of these frames writes a new one
             buf = data.pop("w_out")
             data["w_written"] = None
-            return lambda: self._download(buf, frames.shape).astype(np.float64)
+            shape, margin = frames.shape, frames.margin
+            return lambda: _used_only(self._download(buf, shape).astype(np.float64), margin)
         if isinstance(handle, RobustWeights) and handle.twist is not None:
             # weights formed inside the normal-equation kernel: keep their residual, not the frames' fields
             R = self.residual(frames, handle.twist, used_only=True)

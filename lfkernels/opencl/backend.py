@@ -576,10 +576,11 @@ class OpenCLBackend(KernelBackend):
                                                            f"-DNUT={int(nut)}"])["normal_partials"]
 
     def _weights_out(self, data):
-        """The frames' weight buffer of the IRLS steps (zero outside the used rays), allocated once."""
+        """The frames' weight buffer of the IRLS steps (the used rays'; fetched with zeros elsewhere), allocated once."""
         if data.get("w_out") is None:
+            # not zeroed: the kernel writes the used rays, and the download zeroes the rest (KernelBackend.fetch),
+            # which saves a device fill of the whole field per estimate
             data["w_out"] = self._alloc(data["n"])
-            self._zero(data["w_out"], data["n"])
         return data["w_out"]
 
     def _residual(self, data, twist, bounds, R) -> None:
