@@ -360,12 +360,13 @@ def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray, floor: f
 def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
               weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
               init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None,
-              consistent: bool = False) -> MotionEstimate:
+              consistent: bool = False, aim: bool = False) -> MotionEstimate:
     """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`.
     ``step_floor`` (refinement): IRLS's relative step is measured against this twist when the estimate is
     smaller (the whole motion, of which a pass estimates a small correction). ``consistent``: the scene is known
     to follow one motion (a refinement pass of an estimate that started at its plain twist): IRLS starts at the
-    plain twist (:func:`_robust_start`)."""
+    plain twist (:func:`_robust_start`). ``aim`` (the estimate a refinement starts from): where IRLS starts at the
+    plain twist, one step (the pass re-estimates what the start leaves, and the scene has no outliers to speak of)."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
     if kind is None:
@@ -374,6 +375,8 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
     sample = _Sample(frames, weights)
     twist, scale, start = _robust_start(frames, kind, prior, sample, max_condition, init, consistent)
+    if aim and start == "plain":
+        max_iter = 1
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
@@ -654,7 +657,8 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
         return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
     # The estimate a pass starts from only aims the re-warp: its IRLS stops at REFINE_START_TOL. Where no pass
     # runs (the gate, or a failed pass), IRLS goes on from there to the caller's tol: the closed form.
-    start = _estimate(frames, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, w, max_misfit, init)
+    start = _estimate(frames, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, w, max_misfit, init,
+                      aim=True)
     est, state = start, None
     if start.ok:
         est, state = _refine(start, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),

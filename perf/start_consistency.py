@@ -47,7 +47,7 @@ def main() -> None:
     real = pipeline._robust_start
     seen: dict = {}
 
-    def probe(frames, kind, prior, sample, max_condition, init=None):
+    def probe(frames, kind, prior, sample, max_condition, init=None, consistent=False):
         be.compute_gradients(frames, used_only=True)
         tiles = [ne for row in be.normal_equations(frames, prior, tiles=pipeline.START_TILES) for ne in row]
         total = sum(tiles[1:], tiles[0])
@@ -57,7 +57,7 @@ def main() -> None:
         if seen.get("force"):
             sample.rows(total)
             return plain, sample.scale(plain), "plain"
-        return real(frames, kind, prior, sample, max_condition, init)
+        return real(frames, kind, prior, sample, max_condition, init, consistent)
 
     pipeline._robust_start = probe
     print("| pair | max_i C_i n / E | early exit | plain error % | robust error % | IRLS from plain error % |")

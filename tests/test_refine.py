@@ -195,6 +195,7 @@ def test_a_pass_of_an_estimate_that_started_at_plain_skips_the_tiles(monkeypatch
     monkeypatch.setattr(pipeline, "_robust_start", spy)
     e1 = estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", refine=1, refine_min=0)
     assert e1.start == "plain" and e1.refined == 1 and starts[0] == "plain" and starts[1] in ("zero", "plain")
+    assert len(e1.history) == 2          # the start's one IRLS step (it only aims the re-warp), then the pass
     monkeypatch.setattr(pipeline, "_consistent", lambda *a: False)      # every start the multi-start
     starts.clear()
     m1 = estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", refine=1, refine_min=0)

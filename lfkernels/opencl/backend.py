@@ -576,7 +576,7 @@ class OpenCLBackend(KernelBackend):
                                                            f"-DNUT={int(nut)}"])["normal_partials"]
 
     def _weights_out(self, data):
-        """The frames' weight buffer of the IRLS steps (the used rays'; fetched with zeros elsewhere), allocated once."""
+        """The frames' IRLS weight buffer (the used rays'; fetched with zeros elsewhere), allocated once."""
         if data.get("w_out") is None:
             # not zeroed: the kernel writes the used rays, and the download zeroes the rest (KernelBackend.fetch),
             # which saves a device fill of the whole field per estimate
