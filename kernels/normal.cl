@@ -468,21 +468,6 @@ __kernel void sum_partials(__global const double *restrict parts, const int grou
     if (c >= width) return;
     __global const double *p = parts + (long)s * groups * width + c;
     double acc = p[0];
-    int g = 1;
-    /* eight loads issued together, then added in order: one work-item's sum is latency-bound otherwise */
-    for (; g + 8 <= groups; g += 8) {
-        const double v0 = p[(long)g * width], v1 = p[(long)(g + 1) * width], v2 = p[(long)(g + 2) * width];
-        const double v3 = p[(long)(g + 3) * width], v4 = p[(long)(g + 4) * width], v5 = p[(long)(g + 5) * width];
-        const double v6 = p[(long)(g + 6) * width], v7 = p[(long)(g + 7) * width];
-        acc += v0;
-        acc += v1;
-        acc += v2;
-        acc += v3;
-        acc += v4;
-        acc += v5;
-        acc += v6;
-        acc += v7;
-    }
-    for (; g < groups; ++g) acc += p[(long)g * width];
+    for (int g = 1; g < groups; ++g) acc += p[(long)g * width];
     out[s * width + c] = acc;
 }
