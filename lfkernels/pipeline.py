@@ -365,8 +365,9 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
     ``step_floor`` (refinement): IRLS's relative step is measured against this twist when the estimate is
     smaller (the whole motion, of which a pass estimates a small correction). ``consistent``: the scene is known
     to follow one motion (a refinement pass of an estimate that started at its plain twist): IRLS starts at the
-    plain twist (:func:`_robust_start`). ``aim`` (the estimate a refinement starts from): where IRLS starts at the
-    plain twist, one step (the pass re-estimates what the start leaves, and the scene has no outliers to speak of)."""
+    cheaper of zero motion and the plain twist, with no tile's candidate (:func:`_robust_start`). ``aim`` (the
+    estimate a refinement starts from): where IRLS starts at the plain twist, one step (the pass re-estimates what
+    the start leaves, and the scene has no outliers to speak of)."""
     be = frames.backend
     prior = None if weights is None else be.upload(frames, weights)
     if kind is None:
@@ -805,7 +806,8 @@ def _refine(est: MotionEstimate, A: DeviceArray, B: DeviceArray, intrinsics: Int
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", IllPosedWarning)    # a failed pass is reported by `refined`
             # the full robust start (zero motion is one of its candidates): where the estimate being refined
-            # was captured by a moving object, a tile that sees only background still finds the way out
+            # was captured by a moving object, a tile that sees only background still finds the way out; unless
+            # that estimate started at its plain twist (every tile consistent with it: nothing to escape from)
             e = _estimate(fr, kind, max_iter, max(tol, REFINE_TOL), max_condition, w, max_misfit, None,
                           twist_from_pose(*T), consistent=est.start == "plain")
         if not e.ok:
