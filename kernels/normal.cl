@@ -224,10 +224,14 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
          * only segments shorter than 8 rays (narrow tiles, chunk ends) go through the scalar path.
          * The float8 sums are flushed to float64 once they hold FLUSH8 steps (or one longer row), not after
          * every row: a tile's short rows pay the flush (28 conversions and horizontal sums) once per
-         * FLUSH8 steps, and no lane sums more terms than one row of a 512-wide view does. */
-        float8 s8[28];
-        for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
-        int steps = 0, held = 0;                                 /* held: the u tile the lane sums are of */
+         * FLUSH8 steps, and no lane sums more terms than one row of a 512-wide view does. Each u tile has lane
+         * sums of its own (NUT sets), so a row that crosses the tiles flushes none of them on the way: with
+         * a set flushed at every tile change, the start's tiles of a small light field (a few float8 steps a
+         * row and tile) cost over twice the untiled pass (2026-12-24, night). */
+        float8 s8all[28 * NUT];
+        int steps[NUT];
+        for (int p = 0; p < 28 * NUT; ++p) s8all[p] = (float8)(0.0f);
+        for (int t = 0; t < NUT; ++t) steps[t] = 0;
         while (q.r < q.end) {
             int kend;
             const int tt = u_tile(sl, q.k, &kend);
@@ -235,12 +239,12 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
             const int nv = seg / 8;
             if (nv) {
                 const int cost = nv + (seg > 8 * nv);
-                if (steps && (steps + cost > FLUSH8 || tt != held)) {
-                    FLUSH_S8(s8, acc + 28 * held);
-                    steps = 0;
+                float8 *s8 = s8all + 28 * tt;
+                if (steps[tt] && steps[tt] + cost > FLUSH8) {
+                    FLUSH_S8(s8, acc + 28 * tt);
+                    steps[tt] = 0;
                 }
-                held = tt;
-                steps += cost;
+                steps[tt] += cost;
                 const float fj = (float)(q.j - sl.jo), fi = (float)q.i, fl = (float)q.l;
                 int v8 = 0;
                 for (; v8 + 1 < nv; v8 += 2) {
@@ -278,7 +282,8 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 ray_next(sl, &q);
             }
         }
-        if (steps) FLUSH_S8(s8, acc + 28 * held);
+        for (int t = 0; t < NUT; ++t)
+            if (steps[t]) FLUSH_S8(s8all + 28 * t, acc + 28 * t);
     }
 #endif
     for (; q.r < q.end; ray_next(sl, &q)) {
