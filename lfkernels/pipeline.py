@@ -543,7 +543,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
             sub = [tiles[i][j] for i in range(a, min(a + 2, nv)) for j in range(b, min(b + 2, nu))]
             blocks.append(sum(sub[1:], sub[0]))
     candidates = [np.zeros(6)] + ([] if init is None else [init])
-    for sol in solve_many([total] + blocks + singles, max_condition=max_condition):  # one batched LAPACK call
+    for sol in [plain] + solve_many(blocks + singles, max_condition=max_condition):  # one batched LAPACK call
         if sol.ok:
             candidates.append(sol.twist)
     costs, scales = sample.scores(candidates, kind)
