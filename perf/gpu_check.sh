@@ -41,7 +41,7 @@ if [ "$what" = opencl ]; then
     --baselines torch-cuda --out "$out/perf_opencl" 2>&1 | tail -40 | tee "$out/bench_opencl.txt"
   timeout 25 python perf/overhead.py --backend opencl:gpu 2>&1 | tail -6 | tee "$out/overhead_opencl.txt"
   # per-kernel device time (profiling events) against wall time, and the reduction grid's effect
-  timeout 60 python perf/gpu_diag.py --backends opencl:gpu --size hci 2>&1 | tail -12 | tee "$out/diag_opencl.txt"
+  timeout 90 python perf/gpu_diag.py --backends opencl:gpu --size hci --tof 2>&1 | tail -45 | tee "$out/diag_opencl.txt"
   timeout 45 python perf/tof_speed.py --backends opencl:gpu --repeat 5 --out "$out/tof_speed.json" 2>&1 \
     | grep -v Warning | tee "$out/tof_speed.txt"
   exit 0

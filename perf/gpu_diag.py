@@ -28,6 +28,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--backends", nargs="+", default=["warp-cuda", "opencl:gpu"])
     ap.add_argument("--size", default="hci", choices=sorted(SIZES))
+    ap.add_argument("--tof", action="store_true", help="OpenCL: also the ToF estimator's kernels against wall time")
     args = ap.parse_args()
     L0, L1, K = bench_pair(SIZES[args.size])
     for name in args.backends:
@@ -58,13 +59,15 @@ def main() -> None:
                   f"normal_partials {t_np * 1e3:7.3f} ms")
         setattr(be, attr, base)
     if any(b.startswith("opencl") for b in args.backends):
-        kernel_times(next(b for b in args.backends if b.startswith("opencl")), args.size)
+        ocl = next(b for b in args.backends if b.startswith("opencl"))
+        kernel_times(ocl, args.size)
+        if args.tof:
+            tof_kernel_times(ocl)
 
 
 def kernel_times(name: str = "opencl:gpu", size: str = "hci") -> None:
     """OpenCL only: device time of each kernel (profiling events) inside one plain estimate and one
     rows + reduction call, against the wall time of the call — what is kernel, what is host and sync."""
-    import time
 
     import pyopencl as cl
 
@@ -85,23 +88,76 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci") -> None:
     bounds = slab_bounds(frames.shape, frames.margin)
     be.compute_gradients(frames)
     calls = {"estimate_motion plain": lambda: estimate_motion(D0, D1, K, robust=False),
+             "estimate_motion robust": lambda: estimate_motion(D0, D1, K),
              "rows + reduction (normal_partials)": lambda: be._normal_acc(frames.data, None, bounds)}
+    _profiled(calls, events, be.synchronize)
+
+
+def _profiled(calls: dict, events: list, sync) -> None:
+    """Wall time of each call against the device time of the kernels it launched (``events``: (name, event)
+    pairs that the wrapped kernels append), medians of 10."""
+    import time
+
     for label, fn in calls.items():
         fn()
-        be.synchronize()
+        sync()
         walls, kern = [], {}
         for _ in range(10):
             events.clear()
             t0 = time.perf_counter()
             fn()
-            be.synchronize()
+            sync()
             walls.append(time.perf_counter() - t0)
             for n, ev in events:
                 kern.setdefault(n, []).append((ev.profile.end - ev.profile.start) * 1e-9)
         wall = statistics.median(walls)
-        per = {n: statistics.median(v) * len(v) / 10 for n, v in kern.items()}
+        per = {n: sum(v) / 10 for n, v in kern.items()}   # device time a call (launches of unequal sizes)
         print(f"  {label}: wall {wall * 1e3:.3f} ms, kernels {sum(per.values()) * 1e3:.3f} ms "
               + ", ".join(f"{n} {t * 1e3:.3f}" for n, t in per.items()))
+
+
+def tof_kernel_times(name: str = "opencl:gpu", shape=(480, 640)) -> None:
+    """OpenCL only: the ToF estimator's kernels (profiling events) inside one robust, plain and one-shot estimate of
+    a synthetic VGA pair (perf/tof_speed.py's) against the wall time, then where the host's time goes (cProfile,
+    the robust estimate)."""
+    import cProfile
+    import pstats
+
+    import pyopencl as cl
+
+    from lfkernels import tof
+    from lfkernels.backends import get_tof_stages
+
+    st = get_tof_stages(name)
+    ctx = st.context
+    ctx.queue = cl.CommandQueue(ctx.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    H, W = shape
+    c = tof.make_rgbd_scene(shape=(H, W), focal=0.9 * W, object_fraction=0.2, range_noise=1.425e-3,
+                            intensity_noise=0.004, supersample=1)
+    run = {"ToF robust": {}, "ToF plain": {"robust": False}, "ToF one-shot": {"one_shot": True}}
+    tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=st)        # builds the program
+    events = []
+    for prog in list(ctx._programs.values()):
+        for kname, kern in list(prog.items()):
+            if not kname.startswith("tof_") or getattr(kern, "_wrapped", False):
+                continue
+
+            def wrapped(*a, _k=kern, _n=kname, **kw):
+                ev = _k(*a, **kw)
+                events.append((_n, ev))
+                return ev
+            wrapped._wrapped = True
+            prog[kname] = wrapped
+    calls = {label: (lambda kw=kw: tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend=st, **kw))
+             for label, kw in run.items()}
+    print(f"{ctx.device.name}, ToF {W}x{H} synthetic pair:")
+    _profiled(calls, events, ctx.queue.finish)
+    pr = cProfile.Profile()
+    pr.enable()
+    for _ in range(5):
+        calls["ToF robust"]()
+    pr.disable()
+    pstats.Stats(pr).sort_stats("tottime").print_stats(18)
 
 
 if __name__ == "__main__":

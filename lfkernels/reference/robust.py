@@ -126,4 +126,6 @@ def robust_rho(x2: np.ndarray, kind: str) -> np.ndarray:
     if kind == "huber":
         ax = np.sqrt(x2)
         return np.where(ax <= 1.0, 0.5 * x2, ax - 0.5)
-    return np.where(x2 < 1.0, (1.0 - (1.0 - x2) ** 3) / 6.0, 1.0 / 6.0)
+    # (1 - min(x², 1))³ by two products: numpy's ``** 3`` calls pow, several times slower on the start's costs
+    t = 1.0 - np.minimum(x2, 1.0)
+    return (1.0 - t * t * t) / 6.0
