@@ -11,8 +11,9 @@ cheapest, in robust cost on a fixed sample of the used rays, of the zero-motion,
 and the image tiles' plain twists (or a given ``init``), so a moving object or occlusion edges cannot
 capture the first solve. Each iteration at ``ṽ``: ``σ = 1.4826·MAD(R)`` of ``R = L_τ - a·ṽ`` on a fixed
 sample of the used rays, then one pass over the used rays forming ``R`` and ``w = ψ(R/cσ)/(R/cσ)`` as it
-sums the weighted rows, and the re-solve; stop when the twist changes by less than ``tol`` relative
-(measured in the equilibrated coordinates ``√M_ii ṽ_i``, i.e. in units of predicted ``L_τ``) or after
+sums the weighted rows, and the re-solve; stop when the twist is within ``tol`` relative of IRLS's fixed point
+(measured in the equilibrated coordinates ``√M_ii ṽ_i``, i.e. in units of predicted ``L_τ``: the last step, or
+the distance a linear convergence at the last two steps' ratio still leaves, :func:`_converged`) or after
 ``max_iter`` iterations.
 """
 
@@ -357,6 +358,18 @@ def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray, floor: f
     return float(np.linalg.norm(d) / max(np.linalg.norm(a), floor, np.finfo(float).tiny))
 
 
+def _converged(step: float, last: float, tol: float) -> bool:
+    """Whether IRLS is within ``tol`` of its fixed point after a step of relative size ``step`` (the one before:
+    ``last``): the step itself is below ``tol``, or the distance still to go that a linearly converging iteration
+    leaves, ``step · ρ / (1 − ρ)`` with its ratio ``ρ = step / last < 1``, is. IRLS from a good start converges
+    linearly with ρ ≈ 0.1–0.2, so the second rule saves the step that would only confirm the first
+    (docs/robust.md, Stopping)."""
+    if step < tol:
+        return True
+    rho = step / last if last > 0 else float("inf")
+    return bool(rho < 1.0 and step * rho / (1.0 - rho) < tol)
+
+
 def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
               weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
               init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None,
@@ -381,6 +394,7 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
+    last = float("inf")                  # the previous step
     for it in range(1, max_iter + 1):
         if it > 1:
             scale = sample.scale(twist)
@@ -393,9 +407,10 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
         floor = 0.0 if step_floor is None else float(np.linalg.norm(step_floor / sol.scale))
         step = _relative_step(sol.twist, twist, sol.scale, floor)
         twist = sol.twist
-        if it > 1 and step < tol:
+        if it > 1 and _converged(step, last, tol):
             converged = True
             break
+        last = step
     weights_out = be.fetch(frames, w) if w is not None else None
     return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit,
                    start)
