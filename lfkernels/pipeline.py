@@ -366,7 +366,7 @@ def _converged(step: float, last: float, tol: float) -> bool:
     (docs/robust.md, Stopping)."""
     if step < tol:
         return True
-    rho = step / last if last > 0 else float("inf")
+    rho = step / last if 0 < last < float("inf") else float("inf")     # no step before: no ratio
     return bool(rho < 1.0 and step * rho / (1.0 - rho) < tol)
 
 
