@@ -7,6 +7,8 @@ views, the fused plain reduction (``normal_fused``) and the reduction from store
 (``normal_partials``), each with the backend's reduction grid scaled ×1/4 … ×16 (OpenCL: work-groups,
 ``OpenCLBackend.groups``; Warp: blocks, ``blocks``), plus a device copy of one frame for the bandwidth
 reference. If time falls as the grid grows, the kernels are latency-bound with too few threads in flight.
+Then (OpenCL) the device time of each kernel inside a plain and a robust estimate against their wall time, and with
+``--tof`` the same for the ToF estimator on a synthetic VGA pair, with a profile of its host time.
 """
 
 from __future__ import annotations
@@ -66,8 +68,8 @@ def main() -> None:
 
 
 def kernel_times(name: str = "opencl:gpu", size: str = "hci") -> None:
-    """OpenCL only: device time of each kernel (profiling events) inside one plain estimate and one
-    rows + reduction call, against the wall time of the call — what is kernel, what is host and sync."""
+    """OpenCL only: device time of each kernel (profiling events) inside one plain estimate, one robust estimate and
+    one rows + reduction call, against the wall time of the call — what is kernel, what is host and sync."""
 
     import pyopencl as cl
 
