@@ -5,6 +5,7 @@
   zero elsewhere; a second estimate on the same frames writes a buffer of its own.
 * The start's candidates are scored in one launch that forms each sample row once: the same residuals as
   one twist at a time.
+* IRLS stops within tol of its fixed point (the step, or a linear convergence's distance left).
 * A row's tail taken as its last 8 rays with the folded lanes at weight 0 (narrow tiles): the tiles' systems
   still add up to the whole one and equal the reference's.
 """
@@ -133,6 +134,34 @@ def test_consistency_of_a_twist_with_every_tile():
     zero = [tile([1] * 6, [0] * 6, 0.0)] * 4                                   # no change at all
     assert _consistent(zero, sum(zero[1:], zero[0]), np.zeros(6))
     assert not _consistent(zero, sum(zero[1:], zero[0]), x)
+
+
+def test_irls_stops_within_tol_of_its_fixed_point(monkeypatch):
+    # the step itself below tol, or a linear convergence's distance left (step·ρ/(1−ρ), ρ = step/last) below it
+    from lfkernels.pipeline import _converged
+
+    tol = 1e-5
+    assert _converged(0.9e-5, 1e-3, tol)                       # the old rule
+    assert _converged(1.5e-5, 1.1e-4, tol)                     # ρ ≈ 0.14: 2.4e-6 left
+    assert not _converged(5e-5, 1e-4, tol)                     # ρ = 0.5: 5e-5 left
+    assert not _converged(1.5e-5, 1.0e-5, tol)                 # growing steps: no ratio rule
+    assert not _converged(1.5e-5, float("inf"), tol)           # no step before: the old rule alone
+    assert not _converged(1.5e-5, 0.0, tol)
+    # on a static pair IRLS from the plain start stops once the steps say it is within tol, and reports convergence
+    case = synth.make_scene("plane", shape=(7, 7, 40, 52), seed=3)
+    steps = []
+    import lfkernels.pipeline as pl
+    real = pl._relative_step
+
+    def spy(*a, **k):
+        steps.append(real(*a, **k))
+        return steps[-1]
+    monkeypatch.setattr(pl, "_relative_step", spy)
+    est = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
+    assert est.converged and est.iterations == len(steps) >= 2
+    last, prev = steps[-1], steps[-2]
+    assert last < tol or last * (last / prev) / (1 - last / prev) < tol
+    assert all(not (b < tol or (b < a and b * (b / a) / (1 - b / a) < tol)) for a, b in zip(steps[:-2], steps[1:-1]))
 
 
 @pytest.mark.parametrize("backend", ["numpy"] + KERNEL_BACKENDS)
