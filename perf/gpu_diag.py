@@ -31,6 +31,7 @@ def main() -> None:
     ap.add_argument("--backends", nargs="+", default=["warp-cuda", "opencl:gpu"])
     ap.add_argument("--size", default="hci", choices=sorted(SIZES))
     ap.add_argument("--tof", action="store_true", help="OpenCL: also the ToF estimator's kernels against wall time")
+    ap.add_argument("--profile", action="store_true", help="OpenCL: a profile of the robust estimate's host time")
     args = ap.parse_args()
     L0, L1, K = bench_pair(SIZES[args.size])
     for name in args.backends:
@@ -62,14 +63,15 @@ def main() -> None:
         setattr(be, attr, base)
     if any(b.startswith("opencl") for b in args.backends):
         ocl = next(b for b in args.backends if b.startswith("opencl"))
-        kernel_times(ocl, args.size)
+        kernel_times(ocl, args.size, args.profile)
         if args.tof:
             tof_kernel_times(ocl)
 
 
-def kernel_times(name: str = "opencl:gpu", size: str = "hci") -> None:
+def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = False) -> None:
     """OpenCL only: device time of each kernel (profiling events) inside one plain estimate, one robust estimate and
-    one rows + reduction call, against the wall time of the call — what is kernel, what is host and sync."""
+    one rows + reduction call, against the wall time of the call — what is kernel, what is host and sync;
+    ``profile``: then where the host's time goes in the robust estimate."""
 
     import pyopencl as cl
 
@@ -93,6 +95,22 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci") -> None:
              "estimate_motion robust": lambda: estimate_motion(D0, D1, K),
              "rows + reduction (normal_partials)": lambda: be._normal_acc(frames.data, None, bounds)}
     _profiled(calls, events, be.synchronize)
+    if profile:
+        _host_profile(calls["estimate_motion robust"], be.synchronize)
+
+
+def _host_profile(fn, sync, n: int = 10, top: int = 25) -> None:
+    """Where the host's time goes in ``n`` calls of ``fn`` (cProfile, by own time)."""
+    import cProfile
+    import pstats
+
+    pr = cProfile.Profile()
+    pr.enable()
+    for _ in range(n):
+        fn()
+    sync()
+    pr.disable()
+    pstats.Stats(pr).sort_stats("tottime").print_stats(top)
 
 
 def _profiled(calls: dict, events: list, sync) -> None:
@@ -122,9 +140,6 @@ def tof_kernel_times(name: str = "opencl:gpu", shape=(480, 640)) -> None:
     """OpenCL only: the ToF estimator's kernels (profiling events) inside one robust, plain and one-shot estimate of
     a synthetic VGA pair (perf/tof_speed.py's) against the wall time, then where the host's time goes (cProfile,
     the robust estimate)."""
-    import cProfile
-    import pstats
-
     import pyopencl as cl
 
     from lfkernels import tof
@@ -154,12 +169,7 @@ def tof_kernel_times(name: str = "opencl:gpu", shape=(480, 640)) -> None:
              for label, kw in run.items()}
     print(f"{ctx.device.name}, ToF {W}x{H} synthetic pair:")
     _profiled(calls, events, ctx.queue.finish)
-    pr = cProfile.Profile()
-    pr.enable()
-    for _ in range(5):
-        calls["ToF robust"]()
-    pr.disable()
-    pstats.Stats(pr).sort_stats("tottime").print_stats(18)
+    _host_profile(calls["ToF robust"], ctx.queue.finish, n=5, top=18)
 
 
 if __name__ == "__main__":
