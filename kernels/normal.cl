@@ -196,16 +196,23 @@ INLINE int u_tile(const slab_t sl, const int k, int *kend) {
 __kernel void normal_partials(__global const float *Li, __global const float *Lj, __global const float *Lk,
                               __global const float *Ll, __global const float *Ltau, __global const float *w,
                               const int weighted, __global const float *prior, const int has_prior,
-                              const float inv_cs, const int kind, const float8 tw, __global const slab_t *slabs,
-                              const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
-                              __global float *wout, const int write_w, __global double *partials_all) {
+                              const float inv_cs_arg, const int kind, const float8 tw_arg,
+                              __global const slab_t *slabs, const float16 G, const float16 h0, const float4 h1,
+                              const float D, const float invD, __global float *wout, const int write_w,
+                              __global double *partials_all, __global const double *state, const int from_state) {
     /* weighted: 0 none; 1 weights w; 2 IRLS weights straight from the residual w = R:
      * ψ(R/(cσ))/(R/(cσ)) · prior (robust.cl), so the weights are never stored during the iterations;
      * 3 the same with the residual R = L_τ - a·ṽ of the twist tw (s0-s5) formed here, as the residual
      * kernel forms it: an IRLS step is this one pass.
      * Dimension 1 picks the slab (the robust start's image tiles in one launch); each slab's work-groups
      * write their partials after the previous slab's. write_w: each ray's weight is also stored to wout
-     * (an IRLS step leaves its weights behind: the estimate's weights cost no extra pass). */
+     * (an IRLS step leaves its weights behind: the estimate's weights cost no extra pass).
+     * from_state: mode 3's twist and 1/(cσ) come from the IRLS state buffer (irls.cl) instead of the arguments,
+     * and the launch does nothing once that loop has stopped (the host queues steps without waiting). */
+    if (from_state && state[7] != 0.0) return;       /* irls.cl: IRLS_DONE */
+    const float inv_cs = from_state ? (float)state[6] : inv_cs_arg;
+    const float8 tw = from_state ? (float8)((float)state[0], (float)state[1], (float)state[2], (float)state[3],
+                                            (float)state[4], (float)state[5], 0.0f, 0.0f) : tw_arg;
     const int lid = get_local_id(0);
     const slab_t sl = slabs[get_global_id(1)];
     __global double *partials = partials_all + (size_t)get_global_id(1) * get_num_groups(0) * 28 * NUT;
@@ -468,9 +475,10 @@ __kernel void normal_lines(__global const float *restrict L0, __global const flo
  * the rows of a non-innermost axis in order), so the twist is bit for bit the same. A GPU then downloads
  * `width` numbers a slab instead of one partial row per work-group (hundreds of kilobytes a pass). */
 __kernel void sum_partials(__global const double *restrict parts, const int groups, const int width,
-                           __global double *restrict out) {
+                           __global double *restrict out, __global const double *state, const int from_state) {
+    /* from_state: nothing once the device's IRLS loop has stopped (normal_partials' from_state) */
     const int c = get_global_id(0), s = get_global_id(1);
-    if (c >= width) return;
+    if (c >= width || (from_state && state[7] != 0.0)) return;
     __global const double *p = parts + (long)s * groups * width + c;
     double acc = p[0];
     for (int g = 1; g < groups; ++g) acc += p[(long)g * width];

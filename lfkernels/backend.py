@@ -245,6 +245,16 @@ class Backend(ABC):
             w = w * self.to_numpy(frames, prior_handle)
         return self.upload(frames, w)
 
+    def irls_steps(self, frames: Frames, twist: np.ndarray, scale: float, kind: str, prior_handle,
+                   rows: Optional[Tuple[np.ndarray, np.ndarray]], max_iter: int, tol: float, max_condition: float,
+                   step_floor: Optional[np.ndarray]):
+        """The whole IRLS loop of :func:`lfkernels.pipeline._estimate` run by the backend itself, from ``twist`` with
+        the first step's ``scale`` (``rows``: the scale sample's ``(b, A)``, ``R = b − A ṽ``, of every later step):
+        ``(history of twists, last normal equations, last scale, last weights' handle, converged)``. The default,
+        None, lets the pipeline's host loop run it: one synchronisation a step. A GPU backend runs it on the
+        device (OpenCL: irls.cl), with the same stopping rule; results equal to rounding."""
+        return None
+
     def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:
         """``R = L_τ - a·ṽ`` of each of ``twists`` (K, 6) at the used rays of the regular sample
         :func:`~lfkernels.reference.robust.sample_positions` ``(frames.n_used, n)``: (K, m) float64.

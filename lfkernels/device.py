@@ -669,7 +669,9 @@ class KernelBackend(Backend):
             buf = data.pop("w_out")
             data["w_written"] = None
             shape, margin = frames.shape, frames.margin
-            return lambda: _used_only(self._download(buf, shape).astype(np.float64), margin)
+            # the margin's values are whatever the pooled buffer held: dropped before the cast (a NaN pattern there
+            # raised numpy's invalid-cast warning)
+            return lambda: _used_only(self._download(buf, shape), margin).astype(np.float64)
         if isinstance(handle, RobustWeights) and handle.twist is not None:
             # weights formed inside the normal-equation kernel: keep their residual, not the frames' fields
             R = self.residual(frames, handle.twist, used_only=True)

@@ -395,6 +395,11 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
     converged = False
     sol = ne = w = None
     last = float("inf")                  # the previous step
+    run = be.irls_steps(frames, twist, scale, kind, prior, sample.arrays, max_iter, tol, max_condition, step_floor)
+    if run is not None:                  # the backend ran the loop (on a GPU: no round trip a step)
+        history, ne, scale, w, converged = run
+        sol = solve(ne, max_condition=max_condition)
+        max_iter = 0
     for it in range(1, max_iter + 1):
         if it > 1:
             scale = sample.scale(twist)
@@ -443,6 +448,11 @@ class _Sample:
         r = self.frames.backend.residual_sample(self.frames, np.vstack([np.zeros(6), np.diag(u)]), SCALE_SAMPLE)
         r = np.asarray(r, np.float64)
         self._rows = (r[0], (r[0] - r[1:]) / u[:, None])
+
+    @property
+    def arrays(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+        """The scale sample's ``(b, A)`` once :meth:`rows` has taken them (else None)."""
+        return self._rows
 
     def scale(self, twist: np.ndarray) -> float:
         """The MAD scale of ``twist``'s residual on the scale sample."""

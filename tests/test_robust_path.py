@@ -136,6 +136,37 @@ def test_consistency_of_a_twist_with_every_tile():
     assert not _consistent(zero, sum(zero[1:], zero[0]), x)
 
 
+OPENCL_BACKENDS = backend_params("lf", "kernel", only="opencl")
+
+
+@pytest.mark.parametrize("backend", OPENCL_BACKENDS)
+@pytest.mark.parametrize("what", ["moving-object", "plane", "colour", "prior", "refine", "one-step", "exact"])
+def test_irls_loop_on_the_device_equals_the_host_loop(backend, what):
+    # irls.cl: the scale (an exact selection), the pass, the solve and the stopping rule on the device give the
+    # host loop's estimate: the same steps, the same last system (so the same twist), scale and weights
+    be = get_backend(backend)
+    case = synth.make_scene("plane" if what in ("plane", "exact") else "moving-object", shape=(7, 7, 40, 52),
+                            channels=3 if what == "colour" else 1, seed=3)
+    L1 = case.L0.copy() if what == "exact" else case.L1             # nothing moved: every sample residual 0
+    kw = {"prior": {"weights": np.linspace(0.5, 1.0, case.L0.size).reshape(case.L0.shape)},
+          "refine": {"refine": 1, "refine_min": 0}, "one-step": {"max_iter": 1}}.get(what, {})
+    out = {}
+    for on in (False, True):
+        be.device_irls = on
+        try:
+            out[on] = estimate_motion(case.L0, L1, case.intrinsics, backend=be, **kw)
+        finally:
+            be.device_irls = not be.is_cpu
+    host, dev = out[False], out[True]
+    assert host.ok == dev.ok and host.iterations == dev.iterations and host.converged == dev.converged
+    if host.ok:
+        np.testing.assert_allclose(dev.twist, host.twist, rtol=1e-12, atol=1e-15)
+        assert dev.scale == pytest.approx(host.scale, rel=1e-9, abs=1e-300)   # the residual summed in another order
+        np.testing.assert_allclose(dev.weights, host.weights, rtol=1e-6, atol=1e-7)
+        assert np.array_equal(np.asarray(dev.history), np.asarray(host.history)) or np.allclose(
+            dev.history, host.history, rtol=1e-12, atol=1e-15)
+
+
 def test_irls_stops_within_tol_of_its_fixed_point(monkeypatch):
     # the step itself below tol, or a linear convergence's distance left (step·ρ/(1−ρ), ρ = step/last) below it
     from lfkernels.pipeline import _converged

@@ -38,7 +38,9 @@ BAND_BYTES = 16 << 20
 #: when there are at least this many views per compute unit; else space_rows, parallel within a view.
 BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "lines", "rows", "stencil")
-SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
+SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl", "irls.cl")
+#: irls.cl's state buffer: the twists of the steps from this double on (IRLS_HIST)
+IRLS_HIST = 48
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
            "normal_partials", "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
@@ -130,6 +132,11 @@ class OpenCLBackend(KernelBackend):
         #: needs two band buffers (docs/results/2026-12-19-gradients.md).
         self.band_fuse = False
         self._roles = {}    # grad_band's role tables on the device, by (view items, space items)
+        #: An estimate's IRLS loop on the device (irls.cl: the scale, the pass, the solve and the stopping rule, one
+        #: read of the state a few steps): on GPUs, where a step's round trip to the host cost more than its kernels
+        #: (docs/robust.md, "The loop on a GPU"). CPU devices take the pipeline's host loop (their synchronisations
+        #: are cheap, and the selection of the scale runs on one work-group); tests switch it on there.
+        self.device_irls = not c.is_cpu
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
@@ -224,7 +231,7 @@ class OpenCLBackend(KernelBackend):
             return parts.sum(axis=1)
         dst = self.pool.allocate(out.nbytes)
         self.k["sum_partials"](self.queue, (-(-width // 32) * 32, n), (32, 1), buf, np.int32(groups),
-                               np.int32(width), dst)
+                               np.int32(width), dst, dst, np.int32(0))
         self.cl.enqueue_copy(self.queue, out, dst)
         return out
 
@@ -565,10 +572,78 @@ class OpenCLBackend(KernelBackend):
         kernel = self.k["normal_partials"] if nut == 1 else self._tiles_kernel(nut)
         kernel(self.queue, (gps * WG, n), (WG, 1), g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w,
                np.int32(mode), prior, np.int32(has_prior), np.float32(inv_cs), np.int32(kind), tw8, slabs,
-               *data["geom"], wout, np.int32(write), buf)
+               *data["geom"], wout, np.int32(write), buf, buf, np.int32(0))
         if write:
             data["w_written"] = weights
         return list(self._group_sums(buf, n, gps, nut * 28).reshape(n * nut, 28))  # index order: deterministic
+
+    #: IRLS steps queued between two reads of the device loop's state (irls.cl): static pairs stop after 2–3.
+    IRLS_CHUNK = 3
+
+    def irls_steps(self, frames, twist, scale, kind, prior_handle, rows, max_iter, tol, max_condition, step_floor):
+        """The IRLS loop on the device (:meth:`lfkernels.backend.Backend.irls_steps`; kernels in irls.cl): each step
+        the sample's MAD scale, the weighted pass (``normal_partials`` at the state's twist), ``sum_partials`` and the
+        solve with the stopping rule, queued :data:`IRLS_CHUNK` steps at a time with one read of the state after
+        them. None where it does not apply (``device_irls`` off, no sample rows, a scale of 0 at any step: the host
+        loop then runs the estimate)."""
+        if not self.device_irls or rows is None or not scale > 0 or rows[0].size == 0:
+            return None
+        from ..device import slab_bounds, slab_size
+        from ..reference.robust import TUNING
+
+        self.compute_gradients(frames, used_only=True)
+        data, g = frames.data, frames.data["g"]
+        b, A = rows
+        m = int(b.size)
+        ct_unit = TUNING[kind] / data.get("unit", 1.0)
+        state = np.zeros(IRLS_HIST + 6 * max_iter)
+        state[:6] = twist
+        state[6], state[9], state[10] = 1.0 / (ct_unit * scale), np.inf, scale
+        if step_floor is not None:
+            state[11], state[12:18] = 1.0, step_floor
+        mf = self.cl.mem_flags
+        sbuf = self.cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=state)
+        rbuf = self._const(np.concatenate([b, np.asarray(A, np.float64).ravel()]))
+        rdev, ddev = self.pool.allocate(8 * m), self.pool.allocate(8 * m)
+        handle = self.irls_weights(frames, twist, scale, kind, prior_handle)
+        _, _, prior, has_prior, _, code, _ = self._weight_args(handle, g["L_tau"])
+        bounds = slab_bounds(frames.shape, frames.margin)
+        slabs = self._const(np.array([tuple(int(x) for x in bounds) + (0,)], dtype=SLAB_DTYPE))
+        parts, sums = self.pool.allocate(self.groups * 28 * 8), self.pool.allocate(28 * 8)
+        import pyopencl.cltypes as clt
+
+        wout, zero8 = self._weights_out(data), np.array((0.0,) * 8, dtype=clt.float8)
+        scale_wg = 256
+        queued = 0
+        while True:
+            for _ in range(min(self.IRLS_CHUNK, max_iter - queued)):
+                if queued:           # the scale at the last step's twist (irls.cl)
+                    grid = ((m + WG - 1) // WG * WG,), (WG,)
+                    self.k["irls_residual"](self.queue, *grid, rbuf, np.int32(m), sbuf, rdev)
+                    self.k["irls_select2"](self.queue, (scale_wg,), (scale_wg,), rdev, np.int32(m), sbuf,
+                                           np.int32(0), np.float64(ct_unit))
+                    self.k["irls_absdev"](self.queue, *grid, rdev, np.int32(m), sbuf, ddev)
+                    self.k["irls_select2"](self.queue, (scale_wg,), (scale_wg,), ddev, np.int32(m), sbuf,
+                                           np.int32(1), np.float64(ct_unit))
+                self.k["normal_partials"](self.queue, (self.groups * WG, 1), (WG, 1), g["L_i"], g["L_j"], g["L_k"],
+                                          g["L_l"], g["L_tau"], g["L_tau"], np.int32(3), prior, np.int32(has_prior),
+                                          np.float32(0), np.int32(code), zero8, slabs, *data["geom"], wout,
+                                          np.int32(1), parts, sbuf, np.int32(1))
+                self.k["sum_partials"](self.queue, (32, 1), (32, 1), parts, np.int32(self.groups), np.int32(28),
+                                       sums, sbuf, np.int32(1))
+                self.k["irls_solve"](self.queue, (1,), (1,), sums, sbuf, np.float64(slab_size(bounds)),
+                                     np.float64(max_condition), np.float64(tol), np.int32(max_iter))
+                queued += 1
+            self.cl.enqueue_copy(self.queue, state, sbuf)
+            if state[7] != 0 or queued >= max_iter:
+                break
+        if state[7] == 4:            # a scale of 0: the host loop's fallback (every ray's residual) takes over
+            return None
+        data["w_written"] = handle   # the last pass's weights are in the frames' buffer (fetch hands it over)
+        it = int(state[8])
+        history = [state[IRLS_HIST + 6 * i:IRLS_HIST + 6 * i + 6].copy() for i in range(it)]
+        ne = self._unpacked(frames, [state[18:46].copy()], [bounds], handle)[0]
+        return history, ne, float(state[10]), handle, bool(state[7] == 1)
 
     def _tiles_kernel(self, nut: int):
         """``normal_partials`` built with ``nut`` accumulator sets along u (normal.cl's NUT), memoised."""
