@@ -32,7 +32,14 @@ def main() -> None:
     ap.add_argument("--size", default="hci", choices=sorted(SIZES))
     ap.add_argument("--tof", action="store_true", help="OpenCL: also the ToF estimator's kernels against wall time")
     ap.add_argument("--profile", action="store_true", help="OpenCL: a profile of the robust estimate's host time")
+    ap.add_argument("--irls", action="store_true", help="OpenCL: only the robust estimate, IRLS on the host against "
+                    "on the device, alternated")
     args = ap.parse_args()
+    if args.irls:
+        for name in args.backends:
+            print(name)
+            irls_ab(name)
+        return
     L0, L1, K = bench_pair(SIZES[args.size])
     for name in args.backends:
         be = get_backend(name)
@@ -97,6 +104,39 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = Fa
     _profiled(calls, events, be.synchronize)
     if profile:
         _host_profile(calls["estimate_motion robust"], be.synchronize)
+
+
+def irls_ab(name: str = "opencl:gpu", sizes=("small", "hci"), rounds: int = 3, n: int = 15) -> None:
+    """The robust estimate with the IRLS loop on the host and on the device (``device_irls``), alternated on one
+    machine: medians of ``n`` calls a round, and the twists' largest relative difference."""
+    import time
+
+    import numpy as np
+
+    from lfkernels import estimate_motion
+
+    be = get_backend(name)
+    default = be.device_irls
+    for size in sizes:
+        L0, L1, K = bench_pair(SIZES[size])
+        D0, D1 = to_device(L0, be), to_device(L1, be)
+        times, est = {False: [], True: []}, {}
+        for _ in range(rounds):
+            for on in (False, True):
+                be.device_irls = on
+                est[on] = estimate_motion(D0, D1, K)            # warm
+                ts = []
+                for _ in range(n):
+                    t0 = time.perf_counter()
+                    estimate_motion(D0, D1, K)
+                    be.synchronize()
+                    ts.append(time.perf_counter() - t0)
+                times[on].append(statistics.median(ts))
+        be.device_irls = default
+        d = float(np.abs(est[True].twist - est[False].twist).max() / np.abs(est[False].twist).max())
+        print(f"  robust {size}: host loop " + " · ".join(f"{t * 1e3:.3f}" for t in times[False])
+              + " ms; device loop " + " · ".join(f"{t * 1e3:.3f}" for t in times[True])
+              + f" ms; steps {est[False].iterations} · {est[True].iterations}; twists differ by {d:.1e} (relative)")
 
 
 def _host_profile(fn, sync, n: int = 10, top: int = 25) -> None:

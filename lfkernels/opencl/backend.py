@@ -38,7 +38,7 @@ BAND_BYTES = 16 << 20
 #: when there are at least this many views per compute unit; else space_rows, parallel within a view.
 BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "lines", "rows", "stencil")
-SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl", "irls.cl")
+SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 #: irls.cl's state buffer: the twists of the steps from this double on (IRLS_HIST)
 IRLS_HIST = 48
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
@@ -588,6 +588,9 @@ class OpenCLBackend(KernelBackend):
         loop then runs the estimate)."""
         if not self.device_irls or rows is None or not scale > 0 or rows[0].size == 0:
             return None
+        kirls = self._irls_kernels()
+        if kirls is None:
+            return None
         from ..device import slab_bounds, slab_size
         from ..reference.robust import TUNING
 
@@ -619,20 +622,20 @@ class OpenCLBackend(KernelBackend):
             for _ in range(min(self.IRLS_CHUNK, max_iter - queued)):
                 if queued:           # the scale at the last step's twist (irls.cl)
                     grid = ((m + WG - 1) // WG * WG,), (WG,)
-                    self.k["irls_residual"](self.queue, *grid, rbuf, np.int32(m), sbuf, rdev)
-                    self.k["irls_select2"](self.queue, (scale_wg,), (scale_wg,), rdev, np.int32(m), sbuf,
-                                           np.int32(0), np.float64(ct_unit))
-                    self.k["irls_absdev"](self.queue, *grid, rdev, np.int32(m), sbuf, ddev)
-                    self.k["irls_select2"](self.queue, (scale_wg,), (scale_wg,), ddev, np.int32(m), sbuf,
-                                           np.int32(1), np.float64(ct_unit))
+                    kirls["irls_residual"](self.queue, *grid, rbuf, np.int32(m), sbuf, rdev)
+                    kirls["irls_select2"](self.queue, (scale_wg,), (scale_wg,), rdev, np.int32(m), sbuf,
+                                          np.int32(0), np.float64(ct_unit))
+                    kirls["irls_absdev"](self.queue, *grid, rdev, np.int32(m), sbuf, ddev)
+                    kirls["irls_select2"](self.queue, (scale_wg,), (scale_wg,), ddev, np.int32(m), sbuf,
+                                          np.int32(1), np.float64(ct_unit))
                 self.k["normal_partials"](self.queue, (self.groups * WG, 1), (WG, 1), g["L_i"], g["L_j"], g["L_k"],
                                           g["L_l"], g["L_tau"], g["L_tau"], np.int32(3), prior, np.int32(has_prior),
                                           np.float32(0), np.int32(code), zero8, slabs, *data["geom"], wout,
                                           np.int32(1), parts, sbuf, np.int32(1))
                 self.k["sum_partials"](self.queue, (32, 1), (32, 1), parts, np.int32(self.groups), np.int32(28),
                                        sums, sbuf, np.int32(1))
-                self.k["irls_solve"](self.queue, (1,), (1,), sums, sbuf, np.float64(slab_size(bounds)),
-                                     np.float64(max_condition), np.float64(tol), np.int32(max_iter))
+                kirls["irls_solve"](self.queue, (1,), (1,), sums, sbuf, np.float64(slab_size(bounds)),
+                                    np.float64(max_condition), np.float64(tol), np.int32(max_iter))
                 queued += 1
             self.cl.enqueue_copy(self.queue, state, sbuf)
             if state[7] != 0 or queued >= max_iter:
@@ -644,6 +647,22 @@ class OpenCLBackend(KernelBackend):
         history = [state[IRLS_HIST + 6 * i:IRLS_HIST + 6 * i + 6].copy() for i in range(it)]
         ne = self._unpacked(frames, [state[18:46].copy()], [bounds], handle)[0]
         return history, ne, float(state[10]), handle, bool(state[7] == 1)
+
+    def _irls_kernels(self):
+        """irls.cl's kernels, built at the first device loop (a program of its own: a driver that cannot build it
+        leaves every other kernel as it was). A build that fails switches the device loop off, with a warning
+        naming the driver's error: the host loop then runs every estimate."""
+        if getattr(self, "_irls_k", None) is None:
+            try:
+                self._irls_k = self.context.program(("irls.cl",), [f"-DWG={WG}"])
+            except Exception as exc:  # noqa: BLE001 - a driver's build error, reported and survived
+                import warnings
+
+                self.device_irls = False
+                warnings.warn(f"OpenCL on {self.label}: irls.cl does not build ({exc}); IRLS runs on the host",
+                              RuntimeWarning, stacklevel=3)
+                return None
+        return self._irls_k
 
     def _tiles_kernel(self, nut: int):
         """``normal_partials`` built with ``nut`` accumulator sets along u (normal.cl's NUT), memoised."""
