@@ -156,7 +156,7 @@ def test_irls_loop_on_the_device_equals_the_host_loop(backend, what):
         try:
             out[on] = estimate_motion(case.L0, L1, case.intrinsics, backend=be, **kw)
         finally:
-            be.device_irls = not be.is_cpu
+            be.device_irls = False
     host, dev = out[False], out[True]
     assert host.ok == dev.ok and host.iterations == dev.iterations and host.converged == dev.converged
     if host.ok:

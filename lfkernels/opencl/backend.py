@@ -133,10 +133,10 @@ class OpenCLBackend(KernelBackend):
         self.band_fuse = False
         self._roles = {}    # grad_band's role tables on the device, by (view items, space items)
         #: An estimate's IRLS loop on the device (irls.cl: the scale, the pass, the solve and the stopping rule, one
-        #: read of the state a few steps): on GPUs, where a step's round trip to the host cost more than its kernels
-        #: (docs/robust.md, "The loop on a GPU"). CPU devices take the pipeline's host loop (their synchronisations
-        #: are cheap, and the selection of the scale runs on one work-group); tests switch it on there.
-        self.device_irls = not c.is_cpu
+        #: read of the state a few steps). Off: on an H200 it gave the host loop's estimates but no time back (small
+        #: 0.3 ms slower, hci within the noise: its scale's selections cost what the round trips did), and on a
+        #: CPU device it is slower (docs/robust.md, "The loop on a GPU"). On, the estimates are the same.
+        self.device_irls = False
         self.stage = bool(c.is_cpu if stage is None else stage)
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
                       f"-DSTAGE={int(self.stage)}"] + list(extra_options)
