@@ -251,8 +251,8 @@ class Backend(ABC):
         """The whole IRLS loop of :func:`lfkernels.pipeline._estimate` run by the backend itself, from ``twist`` with
         the first step's ``scale`` (``rows``: the scale sample's ``(b, A)``, ``R = b − A ṽ``, of every later step):
         ``(history of twists, last normal equations, last scale, last weights' handle, converged)``. The default,
-        None, lets the pipeline's host loop run it: one synchronisation a step. A GPU backend runs it on the
-        device (OpenCL: irls.cl), with the same stopping rule; results equal to rounding."""
+        None, lets the pipeline's host loop run it: one synchronisation a step. The OpenCL backend can run it on the
+        device (irls.cl, ``device_irls``), with the same stopping rule and the host loop's estimates."""
         return None
 
     def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:

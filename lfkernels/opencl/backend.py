@@ -16,7 +16,8 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..device import NBINS, KernelBackend
+from ..device import NBINS, KernelBackend, slab_bounds, slab_size
+from ..reference.robust import TUNING
 from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
 from .context import kernel_source as _kernel_source
 
@@ -591,9 +592,6 @@ class OpenCLBackend(KernelBackend):
         kirls = self._irls_kernels()
         if kirls is None:
             return None
-        from ..device import slab_bounds, slab_size
-        from ..reference.robust import TUNING
-
         self.compute_gradients(frames, used_only=True)
         data, g = frames.data, frames.data["g"]
         b, A = rows
