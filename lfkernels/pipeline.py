@@ -391,15 +391,27 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
     twist, scale, start = _robust_start(frames, kind, prior, sample, max_condition, init, consistent)
     if aim and start == "plain":
         max_iter = 1
+    run = be.irls_steps(frames, twist, scale, kind, prior, sample.arrays, max_iter, tol, max_condition, step_floor)
+    if run is not None:                  # the backend ran the loop itself (irls.cl: no round trip a step)
+        history, ne, scale, w, converged = run
+        sol = solve(ne, max_condition=max_condition)
+    else:
+        history, ne, sol, scale, w, converged = _irls_host(frames, sample, twist, scale, kind, prior, max_iter, tol,
+                                                           max_condition, step_floor)
+    weights_out = be.fetch(frames, w) if w is not None else None
+    return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit,
+                   start)
+
+
+def _irls_host(frames: Frames, sample: "_Sample", twist: np.ndarray, scale: float, kind: str, prior, max_iter: int,
+               tol: float, max_condition: float, step_floor: Optional[np.ndarray]):
+    """IRLS from ``twist`` (its first step at ``scale``), one synchronisation a step: ``(history, last normal
+    equations, last solution, last scale, last weights' handle, converged)``."""
+    be = frames.backend
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
     last = float("inf")                  # the previous step
-    run = be.irls_steps(frames, twist, scale, kind, prior, sample.arrays, max_iter, tol, max_condition, step_floor)
-    if run is not None:                  # the backend ran the loop (on a GPU: no round trip a step)
-        history, ne, scale, w, converged = run
-        sol = solve(ne, max_condition=max_condition)
-        max_iter = 0
     for it in range(1, max_iter + 1):
         if it > 1:
             scale = sample.scale(twist)
@@ -416,9 +428,7 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
             converged = True
             break
         last = step
-    weights_out = be.fetch(frames, w) if w is not None else None
-    return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit,
-                   start)
+    return history, ne, sol, scale, w, converged
 
 
 class _Sample:

@@ -40,8 +40,12 @@ BAND_BYTES = 16 << 20
 BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-#: irls.cl's state buffer: the twists of the steps from this double on (IRLS_HIST)
-IRLS_HIST = 48
+#: irls.cl's state buffer (doubles; the same names there): twist, 1/(cσ), done, steps, last step, σ, step floor,
+#: the last system's 28 sums, then each step's twist
+IRLS_TWIST, IRLS_INV_CS, IRLS_DONE, IRLS_IT, IRLS_LAST, IRLS_SCALE = 0, 6, 7, 8, 9, 10
+IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_HIST = 11, 12, 18, 48
+#: IRLS_DONE: converged, and a scale of 0 (the host loop takes over)
+IRLS_CONVERGED, IRLS_ZERO_SCALE = 1, 4
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
            "normal_partials", "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
@@ -598,10 +602,10 @@ class OpenCLBackend(KernelBackend):
         m = int(b.size)
         ct_unit = TUNING[kind] / data.get("unit", 1.0)
         state = np.zeros(IRLS_HIST + 6 * max_iter)
-        state[:6] = twist
-        state[6], state[9], state[10] = 1.0 / (ct_unit * scale), np.inf, scale
+        state[IRLS_TWIST:IRLS_TWIST + 6] = twist
+        state[IRLS_INV_CS], state[IRLS_LAST], state[IRLS_SCALE] = 1.0 / (ct_unit * scale), np.inf, scale
         if step_floor is not None:
-            state[11], state[12:18] = 1.0, step_floor
+            state[IRLS_HAS_FLOOR], state[IRLS_FLOOR:IRLS_FLOOR + 6] = 1.0, step_floor
         mf = self.cl.mem_flags
         sbuf = self.cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=state)
         rbuf = self._const(np.concatenate([b, np.asarray(A, np.float64).ravel()]))
@@ -636,15 +640,14 @@ class OpenCLBackend(KernelBackend):
                                     np.float64(max_condition), np.float64(tol), np.int32(max_iter))
                 queued += 1
             self.cl.enqueue_copy(self.queue, state, sbuf)
-            if state[7] != 0 or queued >= max_iter:
+            if state[IRLS_DONE] != 0 or queued >= max_iter:
                 break
-        if state[7] == 4:            # a scale of 0: the host loop's fallback (every ray's residual) takes over
+        if state[IRLS_DONE] == IRLS_ZERO_SCALE:   # the host loop's fallback (every ray's residual) takes over
             return None
         data["w_written"] = handle   # the last pass's weights are in the frames' buffer (fetch hands it over)
-        it = int(state[8])
-        history = [state[IRLS_HIST + 6 * i:IRLS_HIST + 6 * i + 6].copy() for i in range(it)]
-        ne = self._unpacked(frames, [state[18:46].copy()], [bounds], handle)[0]
-        return history, ne, float(state[10]), handle, bool(state[7] == 1)
+        history = [state[IRLS_HIST + 6 * i:IRLS_HIST + 6 * i + 6].copy() for i in range(int(state[IRLS_IT]))]
+        ne = self._unpacked(frames, [state[IRLS_SUMS:IRLS_SUMS + 28].copy()], [bounds], handle)[0]
+        return history, ne, float(state[IRLS_SCALE]), handle, bool(state[IRLS_DONE] == IRLS_CONVERGED)
 
     def _irls_kernels(self):
         """irls.cl's kernels, built at the first device loop (a program of its own: a driver that cannot build it
