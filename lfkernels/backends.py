@@ -104,24 +104,27 @@ class FallbackWarning(RuntimeWarning):
 
 
 def _auto() -> Backend:
-    """The fastest backend that starts here: warp-cuda, an OpenCL GPU, OpenCL on the CPU, Warp on the CPU (1.3–4× the
-    NumPy reference's speed where OpenCL cannot run: docs/results/2026-12-24-zen5.md), numpy."""
+    """The fastest backend that starts here: an OpenCL GPU, warp-cuda, OpenCL on the CPU, Warp on the CPU (1.3–4× the
+    NumPy reference's speed where OpenCL cannot run: docs/results/2026-12-24-zen5.md), numpy. An OpenCL GPU comes
+    before warp-cuda: on one H200 it ran every estimate 1.2–2.6 times as fast (docs/results/2026-12-24-late-h200.md)."""
     if "auto" not in _instances:
         import ctypes.util
 
         choice = "numpy"
         # Without an NVIDIA driver library, do not even initialise Warp (it would only say so).
-        names = ("opencl:gpu", "opencl", "warp-cpu")
-        if ctypes.util.find_library("cuda"):
-            names = ("warp-cuda",) + names
+        cuda = bool(ctypes.util.find_library("cuda"))
+        names = ("opencl:gpu", "warp-cuda", "opencl", "warp-cpu") if cuda else ("opencl:gpu", "opencl", "warp-cpu")
         why = ""
         for name in names:
             try:
-                get_backend(name)
-                choice = name
-                break
+                be = get_backend(name)
             except Exception as exc:  # noqa: BLE001 - a backend that cannot start here is skipped
                 why = str(exc) if name == "opencl" else why
+                continue
+            if name == "opencl:gpu" and cuda and "NVIDIA" not in be.device.vendor.upper():
+                continue   # another vendor's GPU (an integrated one) beside a CUDA card: the card, through Warp
+            choice = name
+            break
         if choice in ("warp-cpu", "numpy") and why and "no OpenCL platform" not in why:
             # OpenCL is installed but cannot run here (a compiler that fails on this CPU): say so once, since
             # what runs instead is several times slower than what the user installed

@@ -635,7 +635,7 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
         The camera's 5×5 ``H`` (0-based) and plane separation ``D``.
     backend : None, str or Backend
         Which implementation runs the stages: None (default: the device arrays' backend, else ``"auto"``,
-        the fastest that starts here — warp-cuda, an OpenCL GPU, OpenCL on the CPU, Warp on the CPU, numpy; the result's
+        the fastest that starts here — an OpenCL GPU, warp-cuda, OpenCL on the CPU, Warp on the CPU, numpy; the result's
         ``backend`` says which ran), ``"numpy"`` (the float64 reference), ``"opencl"`` (``"opencl:<device>"``),
         ``"warp-cpu"``, ``"warp-cuda"`` (``"warp-cuda:N"``), or a :class:`lfkernels.Backend` instance.
     robust : bool or {"cauchy", "huber", "tukey"}

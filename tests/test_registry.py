@@ -157,3 +157,28 @@ def test_auto_says_when_opencl_is_installed_but_cannot_run(monkeypatch):
             be = backends._auto()
         assert be.name == fallback and backends.auto_name() == fallback
         failing.add("warp-cpu")
+
+
+@pytest.mark.parametrize("vendor, chosen", [("NVIDIA Corporation", "opencl:gpu"),
+                                            ("Intel(R) Corporation", "warp-cuda")])
+def test_auto_prefers_nvidias_opencl_to_warp_cuda(monkeypatch, vendor, chosen):
+    # beside a CUDA card, NVIDIA's OpenCL ran every estimate faster than Warp CUDA
+    # (docs/results/2026-12-24-late-h200.md); another vendor's GPU (an integrated one) does not take the card's place
+    import ctypes.util
+    import types
+
+    started = []
+
+    def fake(name, *a, **k):
+        started.append(name)
+        if name not in ("opencl:gpu", "warp-cuda"):
+            raise AssertionError(f"auto went past the GPUs to {name}")
+        return types.SimpleNamespace(name=name, device=types.SimpleNamespace(vendor=vendor))
+
+    monkeypatch.setattr(ctypes.util, "find_library", lambda lib: "libcuda.so.1" if lib == "cuda" else None)
+    monkeypatch.setattr(backends, "get_backend", fake)
+    monkeypatch.setattr(backends, "_instances", {})
+    monkeypatch.setattr(backends, "_auto_names", {})
+    backends._auto()
+    assert backends._auto_names["auto"] == chosen
+    assert started[0] == "opencl:gpu"
