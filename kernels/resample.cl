@@ -14,7 +14,8 @@
  * double as above; `resample_rows` one row (j, i, l) per work-item, NDRange (V, T·S) (CPUs: the host picks it
  * there), with the coordinates in the displacement form of ROW_AXIS (double per row, float per ray). A row
  * is done in chunks of RS_CHUNK rays: first the chunk's coordinates, a loop with no data-dependent load
- * that the compiler vectorises along u, then its gathers, scalar. On PoCL the per-ray kernel's coordinate
+ * that the compiler vectorises along u, then its loads: in grey, runs of rays whose corners are contiguous along u
+ * (vectorised, no gathers), in colour gathers, scalar. On PoCL the per-ray kernel's coordinate
  * arithmetic stayed scalar (the work-item loop holds the gathers, which the vectoriser declines), so
  * splitting the two halves the time (docs/results/2026-12-19-refine.md). Everything is written out term
  * by term, with no call to a builtin (clamp, floor, min, max): PoCL does not inline those, and a loop with
@@ -105,15 +106,31 @@ __kernel void resample(__global const float *restrict L, const int T, const int 
         m2 = (float)(a2_ - (kx) * cd2);                                                                  \
     }
 
-/* base b and offset f of x + δ (x an integer index) clamped to [0, n - 1], as AXIS_BASE: floor without a
- * builtin call (PoCL does not inline those, and a loop with a call is not vectorised) */
+/* floor, min and max as clang's builtins where the compiler has them (PoCL, other clang-based CPU compilers): they
+ * are LLVM intrinsics, so the coordinate loop still vectorises (one vroundps for floor's four instructions: the
+ * launch 1.1 times as fast, docs/results/2026-12-24-refined.md); elsewhere written out, as every builtin call
+ * here would stop the vectoriser */
+#if defined(__has_builtin)
+#if __has_builtin(__builtin_floorf) && __has_builtin(__builtin_fminf) && __has_builtin(__builtin_fmaxf)
+#define RS_BUILTINS 1
+#endif
+#endif
+#ifdef RS_BUILTINS
+#define RS_FLOOR(d) __builtin_floorf(d)
+#define RS_CLAMP(d, a) __builtin_fminf(__builtin_fmaxf((d), -(a)), (a))
+#else
+#define RS_FLOOR(d) ((float)((int)(d)) > (d) ? (float)((int)(d)) - 1.0f : (float)((int)(d)))
+#define RS_CLAMP(d, a) ((d) < -(a) ? -(a) : ((d) > (a) ? (a) : (d)))
+#endif
+
+/* base b and offset f of x + δ (x an integer index) clamped to [0, n - 1], as AXIS_BASE; δ clamped to ±1e6 first,
+ * so that its floor converts to int */
 #define DISP_BASE(x, dlt, n, b, f)                                                                       \
     {                                                                                                  \
-        const float d_ = (dlt) < -1.0e6f ? -1.0e6f : ((dlt) > 1.0e6f ? 1.0e6f : (dlt));                    \
-        int t_ = (int)d_;                                                                                \
-        t_ = d_ < (float)t_ ? t_ - 1 : t_;                                                               \
-        const int c_ = (x) + t_;                                                                         \
-        const float r_ = d_ - (float)t_;                                                                 \
+        const float d_ = RS_CLAMP((dlt), 1.0e6f);                                                        \
+        const float fl_ = RS_FLOOR(d_);                                                                  \
+        const int c_ = (x) + (int)fl_;                                                                   \
+        const float r_ = d_ - fl_;                                                                       \
         b = (n) < 2 ? 0 : (c_ < 0 ? 0 : (c_ >= (n) - 1 ? (n) - 2 : c_));                                 \
         f = (n) < 2 || c_ < 0 ? 0.0f : (c_ >= (n) - 1 ? 1.0f : r_);                                       \
     }
@@ -174,10 +191,21 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
                 const float ft = wt[z], fs = ws[z], fv = wv[z], fu = wu[z];
                 CORNERS(n0 + z, row + kb + z)
             }
-        } else if (C == 1) {                    /* gathers; grey without the colour loop */
-            for (int z = 0; z < m; ++z) {
-                const float ft = wt[z], fs = ws[z], fv = wv[z], fu = wu[z];
-                CORNERS(nb[z], row + kb + z)
+        } else if (C == 1) {
+            /* grey: the chunk as runs of rays that share their corner rows, each contiguous as above. A chunk
+             * breaks where an index crosses a sample, and every row's last chunk at its last ray (whose u
+             * corners are clamped, U - 2 with weight 1); runs there instead of gathers made the launch 1.1-1.2
+             * times as fast on PoCL (docs/results/2026-12-24-refined.md) */
+            int z0 = 0;
+            while (z0 < m) {
+                const int n0 = nb[z0] - z0 * su;
+                int z1 = z0 + 1;
+                while (z1 < m && nb[z1] - z1 * su == n0) ++z1;
+                for (int z = z0; z < z1; ++z) {
+                    const float ft = wt[z], fs = ws[z], fv = wv[z], fu = wu[z];
+                    CORNERS(n0 + z, row + kb + z)
+                }
+                z0 = z1;
             }
         } else {
             for (int z = 0; z < m; ++z) {

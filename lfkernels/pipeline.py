@@ -390,7 +390,10 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
     sample = _Sample(frames, weights)
     twist, scale, start = _robust_start(frames, kind, prior, sample, max_condition, init, consistent)
     if aim and start == "plain":
-        max_iter = 1
+        # the plain twist aims the re-warp: nothing moved enough to capture it, and the pass re-estimates what it
+        # leaves, so no IRLS step (docs/refinement.md, Cost)
+        sol = solve(sample.system, max_condition=max_condition)
+        return _result(frames, sol, sample.system, 1, True, [sol.twist.copy()], None, scale, kind, max_misfit, start)
     run = be.irls_steps(frames, twist, scale, kind, prior, sample.arrays, max_iter, tol, max_condition, step_floor)
     if run is not None:                  # the backend ran the loop itself (irls.cl: no round trip a step)
         history, ne, scale, w, converged = run
@@ -447,6 +450,7 @@ class _Sample:
         self.frames = frames
         self.prior = prior
         self._rows: Optional[Tuple[np.ndarray, np.ndarray]] = None
+        self.system: Optional[NormalEquations] = None      # the unweighted system the rows were scaled by
 
     def rows(self, ne: NormalEquations) -> None:
         """Take the scale sample's ``(b, A)`` from the residuals of ``0`` and of ``u_i e_i``: ``A_i = (R(0) -
@@ -458,6 +462,7 @@ class _Sample:
         r = self.frames.backend.residual_sample(self.frames, np.vstack([np.zeros(6), np.diag(u)]), SCALE_SAMPLE)
         r = np.asarray(r, np.float64)
         self._rows = (r[0], (r[0] - r[1:]) / u[:, None])
+        self.system = ne
 
     @property
     def arrays(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
