@@ -336,3 +336,21 @@ def test_opencl_kernels_take_typed_scalar_arguments(backend):
     assert out[0] == 3 * 0.5 + 3.0 + 10
     with pytest.raises(Exception):
         cl.Kernel(prg, "f")(be.queue, (1,), None, buf, 3, 0.5, v, p)  # untyped: a Python int is refused
+
+
+@pytest.mark.parametrize("backend", backend_params("lf", "kernel", only="opencl"))
+@pytest.mark.parametrize("groups", [1, 7, 2112, 4500])
+def test_device_sum_of_partials_is_the_hosts_add_for_add(backend, groups, monkeypatch):
+    # sum_partials (a GPU's reduction of the work-groups' partials) adds in the host's order, so the twist is bit for
+    # bit the same on either path; more groups than one local chunk (SUM_CHUNK) take several rounds
+    be = get_backend(backend)
+    rng = np.random.default_rng(groups)
+    parts = rng.standard_normal((3, groups, 28)) * 10.0 ** rng.integers(-8, 8, (3, groups, 28))
+    buf = be.pool.allocate(parts.nbytes)
+    be.cl.enqueue_copy(be.queue, buf, parts)
+    sums = {}
+    for cpu in (True, False):
+        monkeypatch.setattr(be, "is_cpu", cpu)
+        sums[cpu] = be._group_sums(buf, 3, groups, 28)
+    assert np.array_equal(sums[True], sums[False])
+    assert np.array_equal(sums[True], parts.sum(axis=1))

@@ -25,6 +25,8 @@ __all__ = ["OpenCLBackend", "ARG_INFO", "BANDS_DTYPE", "ENV", "KERNELS", "SLAB_D
            "kernel_source", "list_devices", "pick_device", "typed_kernels"]
 
 WG = 64
+#: Work-group size of ``sum_partials`` (normal.cl's SUM_WG): one work-group a sum.
+SUM_WG = 256
 #: Bounds of the fast gradient kernels' private arrays (gradients.cl): views along s, band width. A light
 #: field beyond them gets a program built with larger ones.
 SMAX, WMAX = 16, 9
@@ -235,7 +237,7 @@ class OpenCLBackend(KernelBackend):
             self.cl.enqueue_copy(self.queue, parts, buf)
             return parts.sum(axis=1)
         dst = self.pool.allocate(out.nbytes)
-        self.k["sum_partials"](self.queue, (-(-width // 32) * 32, n), (32, 1), buf, np.int32(groups),
+        self.k["sum_partials"](self.queue, (width * SUM_WG, n), (SUM_WG, 1), buf, np.int32(groups),
                                np.int32(width), dst, dst, np.int32(0))
         self.cl.enqueue_copy(self.queue, out, dst)
         return out
@@ -634,8 +636,8 @@ class OpenCLBackend(KernelBackend):
                                           g["L_l"], g["L_tau"], g["L_tau"], np.int32(3), prior, np.int32(has_prior),
                                           np.float32(0), np.int32(code), zero8, slabs, *data["geom"], wout,
                                           np.int32(1), parts, sbuf, np.int32(1))
-                self.k["sum_partials"](self.queue, (32, 1), (32, 1), parts, np.int32(self.groups), np.int32(28),
-                                       sums, sbuf, np.int32(1))
+                self.k["sum_partials"](self.queue, (28 * SUM_WG, 1), (SUM_WG, 1), parts, np.int32(self.groups),
+                                       np.int32(28), sums, sbuf, np.int32(1))
                 kirls["irls_solve"](self.queue, (1,), (1,), sums, sbuf, np.float64(slab_size(bounds)),
                                     np.float64(max_condition), np.float64(tol), np.int32(max_iter))
                 queued += 1
