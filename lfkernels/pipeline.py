@@ -22,7 +22,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -373,29 +373,47 @@ def _converged(step: float, last: float, tol: float) -> bool:
 def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
               weights: Optional[np.ndarray], max_misfit: float = MAX_MISFIT,
               init: Optional[np.ndarray] = None, step_floor: Optional[np.ndarray] = None,
-              consistent: bool = False, aim: bool = False) -> MotionEstimate:
+              consistent: bool = False) -> MotionEstimate:
     """The plain (``kind`` None) or IRLS estimate on prepared frames; options checked by :func:`_options`.
     ``step_floor`` (refinement): IRLS's relative step is measured against this twist when the estimate is
     smaller (the whole motion, of which a pass estimates a small correction). ``consistent``: the scene is known
     to follow one motion (a refinement pass of an estimate that started at its plain twist): IRLS starts at the
-    cheaper of zero motion and the plain twist, with no tile's candidate (:func:`_robust_start`). ``aim`` (the
-    estimate a refinement starts from): where IRLS starts at the plain twist, one step (the pass re-estimates what
-    the start leaves, and the scene has no outliers to speak of)."""
-    be = frames.backend
-    prior = None if weights is None else be.upload(frames, weights)
+    cheaper of zero motion and the plain twist, with no tile's candidate (:func:`_robust_start`)."""
     if kind is None:
+        be = frames.backend
+        prior = None if weights is None else be.upload(frames, weights)
         ne = be.normal_equations(frames, prior)
         sol = solve(ne, max_condition=max_condition)
         return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
+    begun = _begin(frames, kind, weights, max_condition, init, consistent)
+    return _irls(frames, begun, kind, max_iter, tol, max_condition, max_misfit, step_floor)
+
+
+class _Begun(NamedTuple):
+    """An IRLS estimate's robust start (:func:`_begin`), from which :func:`_irls` runs the loop."""
+    sample: "_Sample"
+    prior: object
+    twist: np.ndarray
+    scale: float
+    start: str
+
+
+def _begin(frames: Frames, kind: str, weights: Optional[np.ndarray], max_condition: float,
+           init: Optional[np.ndarray] = None, consistent: bool = False) -> _Begun:
+    """The prior on the device, the scale sample and the robust start (:func:`_robust_start`) of an IRLS estimate."""
+    prior = None if weights is None else frames.backend.upload(frames, weights)
     sample = _Sample(frames, weights)
-    twist, scale, start = _robust_start(frames, kind, prior, sample, max_condition, init, consistent)
-    if aim and start == "plain":
-        # the plain twist aims the re-warp: nothing moved enough to capture it, and the pass re-estimates what it
-        # leaves, so no IRLS step (docs/refinement.md, Cost)
-        sol = solve(sample.system, max_condition=max_condition)
-        return _result(frames, sol, sample.system, 1, True, [sol.twist.copy()], None, scale, kind, max_misfit, start)
+    return _Begun(sample, prior, *_robust_start(frames, kind, prior, sample, max_condition, init, consistent))
+
+
+def _irls(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, max_condition: float,
+          max_misfit: float, step_floor: Optional[np.ndarray] = None) -> MotionEstimate:
+    """IRLS from the start ``begun`` to ``tol``: on the device where the backend runs the loop itself (irls.cl: no
+    round trip a step), else on the host (:func:`_irls_host`)."""
+    be = frames.backend
+    sample, prior, twist, scale, start = begun
     run = be.irls_steps(frames, twist, scale, kind, prior, sample.arrays, max_iter, tol, max_condition, step_floor)
-    if run is not None:                  # the backend ran the loop itself (irls.cl: no round trip a step)
+    if run is not None:
         history, ne, scale, w, converged = run
         sol = solve(ne, max_condition=max_condition)
     else:
@@ -404,6 +422,19 @@ def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, ma
     weights_out = be.fetch(frames, w) if w is not None else None
     return _result(frames, sol, ne, len(history) or 1, converged, history, weights_out, scale, kind, max_misfit,
                    start)
+
+
+def _aim(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, max_condition: float,
+         max_misfit: float) -> MotionEstimate:
+    """The estimate a refinement pass starts from (it only aims the re-warp): where the robust start exited early
+    at the plain twist (nothing moved enough to capture it), that twist itself, with no IRLS step; else IRLS to
+    ``tol`` (:data:`REFINE_START_TOL` or the caller's, if looser). The pass re-estimates whatever it leaves
+    (docs/refinement.md, Cost)."""
+    if begun.start != "plain":
+        return _irls(frames, begun, kind, max_iter, tol, max_condition, max_misfit)
+    ne = begun.sample.system
+    sol = solve(ne, max_condition=max_condition)
+    return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, begun.scale, kind, max_misfit, begun.start)
 
 
 def _irls_host(frames: Frames, sample: "_Sample", twist: np.ndarray, scale: float, kind: str, prior, max_iter: int,
@@ -696,17 +727,22 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     w = _prior(weights, frames)
     if not refine:
         return _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, init)
-    # The estimate a pass starts from only aims the re-warp: its IRLS stops at REFINE_START_TOL. Where no pass
-    # runs (the gate, or a failed pass), IRLS goes on from there to the caller's tol: the closed form.
-    start = _estimate(frames, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, w, max_misfit, init,
-                      aim=True)
+    # The estimate a pass starts from only aims the re-warp (_aim). Where no pass runs (the gate, or a failed pass),
+    # IRLS goes on from there to the caller's tol: from the robust start itself where that was the plain twist (then
+    # the estimate is refine=0's, and no work is done twice), else from the aimed twist.
+    begun = None if kind is None else _begin(frames, kind, w, max_condition, init)
+    start = (_estimate(frames, None, max_iter, tol, max_condition, w, max_misfit) if begun is None
+             else _aim(frames, begun, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, max_misfit))
     est, state = start, None
     if start.ok:
         est, state = _refine(start, A, B, intrinsics, refine, prep, (kind, max_iter, tol, max_condition, max_misfit),
                              weights, (frames.margin, refine_min))
-    if state is None:
-        go_on = start.twist if start.ok and kind is not None else init
-        est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, go_on)
+    if state is None and begun is not None:
+        if begun.start == "plain":
+            est = _irls(frames, begun, kind, max_iter, tol, max_condition, max_misfit)
+        else:
+            go_on = start.twist if start.ok else init
+            est = _estimate(frames, kind, max_iter, tol, max_condition, w, max_misfit, go_on)
     return est
 
 

@@ -85,6 +85,24 @@ def test_refine_leaves_small_motions_to_the_closed_form():
     assert c.refined == 1
 
 
+@pytest.mark.parametrize("name", ["numpy"] + backend_params("lf", "kernel", only="opencl"))
+def test_below_the_gate_a_plain_start_goes_on_to_the_closed_form_once(name, monkeypatch):
+    """A static plane below the gate: the robust start exits at the plain twist, no pass runs, and IRLS goes on from
+    that one start (no second robust start): refine=0's estimate bit for bit."""
+    from lfkernels import pipeline
+
+    be = get_backend(name)
+    tw = np.array([0.002, -0.001, 0.0, 0.001, 0.0, 0.0])
+    case = synth.make_scene("plane", tw, shape=(9, 9, 48, 48), seed=3)
+    a = estimate_motion(case.L0, case.L1, case.intrinsics, backend=be)
+    calls = []
+    real = pipeline._robust_start
+    monkeypatch.setattr(pipeline, "_robust_start", lambda *a, **k: calls.append(1) or real(*a, **k))
+    b = estimate_motion(case.L0, case.L1, case.intrinsics, backend=be, refine=1)
+    assert a.start == b.start == "plain" and b.refined == 0 and len(calls) == 1
+    assert np.array_equal(a.twist, b.twist) and a.iterations == b.iterations
+
+
 def test_refine_zero_is_the_closed_form():
     tw = np.array([0.004, -0.002, 0.0, 0.001, 0.0, 0.0])
     case = synth.make_scene("plane", tw, shape=(5, 5, 32, 32), seed=2)
@@ -195,7 +213,7 @@ def test_a_pass_of_an_estimate_that_started_at_plain_skips_the_tiles(monkeypatch
     monkeypatch.setattr(pipeline, "_robust_start", spy)
     e1 = estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", refine=1, refine_min=0)
     assert e1.start == "plain" and e1.refined == 1 and starts[0] == "plain" and starts[1] in ("zero", "plain")
-    assert len(e1.history) == 2          # the start's one IRLS step (it only aims the re-warp), then the pass
+    assert len(e1.history) == 2          # the start's plain twist (it only aims the re-warp: no IRLS step), the pass
     monkeypatch.setattr(pipeline, "_consistent", lambda *a: False)      # every start the multi-start
     starts.clear()
     m1 = estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", refine=1, refine_min=0)
