@@ -12,14 +12,17 @@
  *
  * Two launches: `resample` takes one ray per work-item, NDRange (U, V, T·S) (GPUs), with the coordinates in
  * double as above; `resample_rows` one row (j, i, l) per work-item, NDRange (V, T·S) (CPUs: the host picks it
- * there), with the coordinates in the displacement form of ROW_AXIS (double per row, float per ray). A row
- * is done in chunks of RS_CHUNK rays: first the chunk's coordinates, a loop with no data-dependent load
- * that the compiler vectorises along u, then its loads: in grey, runs of rays whose corners are contiguous along u
- * (vectorised, no gathers), in colour gathers, scalar. On PoCL the per-ray kernel's coordinate
+ * there), with the coordinates in the displacement form of ROW_AXIS (double per row, float per ray). A grey row
+ * whose every index keeps one floor over the row (the common case: row_range bounds δ over the row in double) is
+ * one loop of coordinates and interpolation, its loads contiguous along u: 1.7 times the speed of the chunked
+ * path on hci (docs/results/2026-12-24-refined.md). Any other row is done in chunks of RS_CHUNK rays: first the
+ * chunk's coordinates, a loop with no data-dependent load that the compiler vectorises along u, then its loads:
+ * in grey, runs of rays whose corners are contiguous along u (vectorised, no gathers), in colour gathers,
+ * scalar. On PoCL the per-ray kernel's coordinate
  * arithmetic stayed scalar (the work-item loop holds the gathers, which the vectoriser declines), so
- * splitting the two halves the time (docs/results/2026-12-19-refine.md). Everything is written out term
- * by term, with no call to a builtin (clamp, floor, min, max): PoCL does not inline those, and a loop with
- * a call is not vectorised. L and out are restrict: without it the CPU launch took 1.3-1.7 times as long on
+ * splitting the two halves the time (docs/results/2026-12-19-refine.md). In the per-ray loops everything is
+ * written out term by term, with no call to an OpenCL builtin (clamp, floor, min, max): PoCL does not inline
+ * those, and a loop with a call is not vectorised (clang's own builtins, RS_FLOOR, are intrinsics: they do). L and out are restrict: without it the CPU launch took 1.3-1.7 times as long on
  * PoCL (2026-12-24).
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
@@ -101,9 +104,73 @@ __kernel void resample(__global const float *restrict L, const int T, const int 
         const double a0_ = h0 * A00 + h1 * A10 + D * (h2 * bd0 + h3 * bd1) + h4 * bd2;                     \
         const double a1_ = h0 * A01 + h1 * A11 + D * (h2 * cd0 + h3 * cd1) + h4 * cd2;                     \
         const double a2_ = h0 * A02 + h1 * A12;                                                          \
-        m0 = (float)(a0_ - (x) * bd2);                                                                   \
-        m1 = (float)(a1_ - (x) * cd2 - (kx) * bd2);                                                      \
-        m2 = (float)(a2_ - (kx) * cd2);                                                                  \
+        m0##d = a0_ - (x) * bd2;                                                                         \
+        m1##d = a1_ - (x) * cd2 - (kx) * bd2;                                                            \
+        m2##d = a2_ - (kx) * cd2;                                                                        \
+        m0 = (float)m0##d;                                                                               \
+        m1 = (float)m1##d;                                                                               \
+        m2 = (float)m2##d;                                                                               \
+    }
+
+/* The least and greatest of δ(k) = (M0 + M1 k + M2 k²) / (E0 + E1 k) over k in [0, K], in double: at the ends
+ * and where the derivative's numerator M2 E1 k² + 2 M2 E0 k + (M1 E0 - M0 E1) vanishes (roots by the stable
+ * formula). 0 where the denominator changes sign on [0, K]. */
+int row_range(const double M0, const double M1, const double M2, const double E0, const double E1, const double K,
+              double *lo, double *hi) {
+    const double dK = E0 + E1 * K;
+    if (!((E0 > 0.0 && dK > 0.0) || (E0 < 0.0 && dK < 0.0))) return 0;
+    const double a = M0 / E0, b = (M0 + M1 * K + M2 * K * K) / dK;
+    double l = a < b ? a : b, h = a < b ? b : a;
+    const double qa = M2 * E1, qb = 2.0 * M2 * E0, qc = M1 * E0 - M0 * E1;
+    double r0 = -1.0, r1 = -1.0;
+    if (qa != 0.0) {
+        const double disc = qb * qb - 4.0 * qa * qc;
+        if (disc >= 0.0) {
+            const double q = -0.5 * (qb + (qb < 0.0 ? -sqrt(disc) : sqrt(disc)));
+            r0 = q / qa;
+            r1 = q != 0.0 ? qc / q : -1.0;
+        }
+    } else if (qb != 0.0) {
+        r0 = -qc / qb;
+    }
+    if (r0 > 0.0 && r0 < K) {
+        const double v = (M0 + M1 * r0 + M2 * r0 * r0) / (E0 + E1 * r0);
+        l = v < l ? v : l;
+        h = v > h ? v : h;
+    }
+    if (r1 > 0.0 && r1 < K) {
+        const double v = (M0 + M1 * r1 + M2 * r1 * r1) / (E0 + E1 * r1);
+        l = v < l ? v : l;
+        h = v > h ? v : h;
+    }
+    *lo = l;
+    *hi = h;
+    return 1;
+}
+
+/* One axis of a row, uniform when every ray's δ has the same floor fl (with a margin for δ's float rounding: 64
+ * float ulps of its largest term): then the row's corner c = x + fl (for t, s, v one for the whole row; along u, k + fl) and the
+ * offset f = g δ + h: δ - fl inside, 0 or 1 where c is clamped — DISP_BASE's, but for a last bit where the
+ * compiler fuses δ's product into the subtraction. ok = 0 otherwise. */
+#define ROW_UNIFORM(M0, M1, M2, x, n, fl, b, g, h)                                                         \
+    {                                                                                                  \
+        double lo_, hi_;                                                                               \
+        if (!row_range(M0, M1, M2, bd2, cd2, (double)(U - 1), &lo_, &hi_)) {                           \
+            ok = 0;                                                                                    \
+        } else {                                                                                       \
+            const double K_ = (double)(U - 1), d0_ = fabs(bd2), d1_ = fabs(bd2 + cd2 * K_);             \
+            const double e_ = 4.0e-6 * (fabs(M0) + fabs(M1) * K_ + fabs(M2) * K_ * K_) / (d0_ < d1_ ? d0_ : d1_); \
+            const double f0_ = floor(lo_ - e_);                                                        \
+            if (f0_ != floor(hi_ + e_) || fabs(f0_) > 1.0e5 || (n) < 2) {                              \
+                ok = 0;                                                                                \
+            } else {                                                                                   \
+                fl = (int)f0_;                                                                         \
+                const int c_ = (x) + fl;                                                               \
+                b = c_ < 0 ? 0 : (c_ >= (n) - 1 ? (n) - 2 : c_);                                       \
+                g = c_ < 0 || c_ >= (n) - 1 ? 0.0f : 1.0f;                                             \
+                h = c_ < 0 ? 0.0f : (c_ >= (n) - 1 ? 1.0f : -(float)fl);                               \
+            }                                                                                          \
+        }                                                                                              \
     }
 
 /* floor, min and max as clang's builtins where the compiler has them (PoCL, other clang-based CPU compilers): they
@@ -155,12 +222,50 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
     const double A10 = bo1 * bd2 - bo2 * bd1, A11 = bo1 * cd2 + co1 * bd2 - bo2 * cd1 - co2 * bd1;
     const double A12 = co1 * cd2 - co2 * cd1;
     float mt0, mt1, mt2, ms0, ms1, ms2, mv0, mv1, mv2, mu0, mu1, mu2;
+    double mt0d, mt1d, mt2d, ms0d, ms1d, ms2d, mv0d, mv1d, mv2d, mu0d, mu1d, mu2d;
     ROW_AXIS(P[35], P[36], P[37], P[38], P[39], x1, 0.0, mt0, mt1, mt2)     /* j' (along t): x = j */
     ROW_AXIS(P[30], P[31], P[32], P[33], P[34], x0, 0.0, ms0, ms1, ms2)     /* i' (along s): x = i */
     ROW_AXIS(P[45], P[46], P[47], P[48], P[49], x3, 0.0, mv0, mv1, mv2)     /* l' (along v): x = l */
     ROW_AXIS(P[40], P[41], P[42], P[43], P[44], 0.0, 1.0, mu0, mu1, mu2)    /* k' (along u): x = k itself */
     const float e0 = (float)bd2, e1 = (float)cd2;
     const int row = ((j * S + i) * V + l) * U;
+    if (C == 1) {
+        /* a row whose every axis is uniform (the common case: over a row, the warp's shift of each index crosses no
+         * integer) is one loop, its loads contiguous along u and no gathers; the rays whose u corner is clamped, at
+         * either end, take the per-ray path below */
+        int ok = 1, flt = 0, fls = 0, flv = 0, flu = 0, bt = 0, bs = 0, bv = 0, bu = 0;
+        float gt = 0.0f, ht = 0.0f, gs = 0.0f, hs = 0.0f, gv = 0.0f, hv = 0.0f, gu = 0.0f, hu = 0.0f;
+        ROW_UNIFORM(mt0d, mt1d, mt2d, j, T, flt, bt, gt, ht)
+        if (ok) ROW_UNIFORM(ms0d, ms1d, ms2d, i, S, fls, bs, gs, hs)
+        if (ok) ROW_UNIFORM(mv0d, mv1d, mv2d, l, V, flv, bv, gv, hv)
+        if (ok) ROW_UNIFORM(mu0d, mu1d, mu2d, 0, U, flu, bu, gu, hu)
+        if (ok) {
+            const float e0 = (float)bd2, e1 = (float)cd2;
+            const int klo = flu < 0 ? -flu : 0, khi = U - 1 - flu < U ? U - 1 - flu : U;
+            const int n0 = bt * st + bs * ss + bv * sv + flu * su;
+            for (int k = klo; k < khi; ++k) {
+                const float x2 = (float)k, r = 1.0f / (e0 + e1 * x2);
+                const float ft = gt * ((mt0 + x2 * (mt1 + x2 * mt2)) * r) + ht;
+                const float fs = gs * ((ms0 + x2 * (ms1 + x2 * ms2)) * r) + hs;
+                const float fv = gv * ((mv0 + x2 * (mv1 + x2 * mv2)) * r) + hv;
+                const float fu = (mu0 + x2 * (mu1 + x2 * mu2)) * r - (float)flu;
+                CORNERS(n0 + k, row + k)
+            }
+            for (int k = 0; k < U; ++k) {       /* the clamped ends along u, ray by ray */
+                if (k == klo) k = khi > klo ? khi : klo;
+                if (k >= U) break;
+                const float x2 = (float)k, r = 1.0f / (e0 + e1 * x2);
+                float ft, fs, fv, fu;
+                int ct, cs, cv, cu;
+                DISP_BASE(j, (mt0 + x2 * (mt1 + x2 * mt2)) * r, T, ct, ft)
+                DISP_BASE(i, (ms0 + x2 * (ms1 + x2 * ms2)) * r, S, cs, fs)
+                DISP_BASE(l, (mv0 + x2 * (mv1 + x2 * mv2)) * r, V, cv, fv)
+                DISP_BASE(k, (mu0 + x2 * (mu1 + x2 * mu2)) * r, U, cu, fu)
+                CORNERS(ct * st + cs * ss + cv * sv + cu * su, row + k)
+            }
+            return;
+        }
+    }
     int nb[RS_CHUNK];
     float wt[RS_CHUNK], ws[RS_CHUNK], wv[RS_CHUNK], wu[RS_CHUNK];
     for (int kb = 0; kb < U; kb += RS_CHUNK) {
