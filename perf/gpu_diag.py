@@ -76,8 +76,9 @@ def main() -> None:
 
 
 def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = False) -> None:
-    """OpenCL only: device time of each kernel (profiling events) inside one plain estimate, one robust estimate and
-    one rows + reduction call, against the wall time of the call — what is kernel, what is host and sync;
+    """OpenCL only: device time of each kernel (profiling events) inside one plain estimate, one robust estimate, one
+    refined estimate (a re-warping pass forced) and one rows + reduction call, against the wall time of the call —
+    what is kernel, what is host and sync;
     ``profile``: then where the host's time goes in the robust estimate."""
 
     import pyopencl as cl
@@ -87,12 +88,26 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = Fa
     be = get_backend(name)
     be.queue = cl.CommandQueue(be.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
     events = []
-    for kname, kern in list(be.k.items()):
-        def wrapped(*a, _k=kern, _n=kname, **kw):
-            ev = _k(*a, **kw)
-            events.append((_n, ev))
-            return ev
-        be.k[kname] = wrapped
+
+    def wrap(kernels: dict) -> dict:
+        for kname, kern in list(kernels.items()):
+            def wrapped(*a, _k=kern, _n=kname, **kw):
+                ev = _k(*a, **kw)
+                events.append((_n, ev))
+                return ev
+            kernels[kname] = wrapped
+        return kernels
+
+    wrap(be.k)
+    programs, build = {}, be.context.program       # the programs built apart (resample.cl, irls.cl) as well
+
+    def program(sources, options=()):
+        key = (tuple(sources), tuple(options))
+        if key not in programs:
+            programs[key] = wrap(dict(build(sources, options)))
+        return programs[key]
+
+    be.context.program = program
     L0, L1, K = bench_pair(SIZES[size])
     D0, D1 = to_device(L0, be), to_device(L1, be)
     frames = prepare_frames(D0, D1, K)
@@ -100,6 +115,7 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = Fa
     be.compute_gradients(frames)
     calls = {"estimate_motion plain": lambda: estimate_motion(D0, D1, K, robust=False),
              "estimate_motion robust": lambda: estimate_motion(D0, D1, K),
+             "estimate_motion refined (one pass forced)": lambda: estimate_motion(D0, D1, K, refine=1, refine_min=0),
              "rows + reduction (normal_partials)": lambda: be._normal_acc(frames.data, None, bounds)}
     _profiled(calls, events, be.synchronize)
     if profile:

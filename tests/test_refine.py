@@ -226,3 +226,18 @@ def test_a_pass_of_an_estimate_that_started_at_plain_skips_the_tiles(monkeypatch
     e2 = estimate_motion(occl.L0, occl.L1, occl.intrinsics, backend="numpy", refine=1, refine_min=0)
     assert e2.start == "multi-start" and starts == ["multi-start", "multi-start"]
     assert estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", robust=False).start == ""
+
+
+@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def test_backend_resample_matches_the_reference_on_random_poses(name):
+    """Small to large poses (the rows whose every index keeps one floor take resample_rows' one-loop path, the
+    others its chunks), odd widths, singleton view axes, grey and colour: within 1e-5 of the largest value."""
+    be = get_backend(name)
+    rng = np.random.default_rng(7)
+    for shape, channels, size in [((9, 9, 24, 40), 1, 1e-3), ((5, 7, 17, 70), 1, 1e-2), ((1, 9, 20, 33), 1, 3e-2),
+                                  ((9, 1, 12, 130), 1, 1e-2), ((3, 3, 30, 17), 3, 1e-2), ((9, 9, 16, 16), 1, 5e-2)]:
+        case = synth.make_scene("two-planes", np.zeros(6), shape=shape, channels=channels, seed=int(rng.integers(99)))
+        P = half_pose(pose_from_twist(rng.standard_normal(6) * size))
+        ref = resample(case.L0, case.intrinsics, P)
+        got = be.resample(be.to_device(case.L0), case.intrinsics, P).numpy()
+        assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0), (shape, channels, size)
