@@ -394,7 +394,7 @@ class _Begun(NamedTuple):
     sample: "_Sample"
     prior: object
     twist: np.ndarray
-    scale: float
+    scale: Optional[float]          # None: the scale sample's MAD at ``twist``, taken when IRLS starts
     start: str
 
 
@@ -412,6 +412,8 @@ def _irls(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, m
     round trip a step), else on the host (:func:`_irls_host`)."""
     be = frames.backend
     sample, prior, twist, scale, start = begun
+    if scale is None:
+        scale = sample.scale(twist)
     run = be.irls_steps(frames, twist, scale, kind, prior, sample.arrays, max_iter, tol, max_condition, step_floor)
     if run is not None:
         history, ne, scale, w, converged = run
@@ -434,7 +436,7 @@ def _aim(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, ma
         return _irls(frames, begun, kind, max_iter, tol, max_condition, max_misfit)
     ne = begun.sample.system
     sol = solve(ne, max_condition=max_condition)
-    return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, begun.scale, kind, max_misfit, begun.start)
+    return _result(frames, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), kind, max_misfit, begun.start)
 
 
 def _irls_host(frames: Frames, sample: "_Sample", twist: np.ndarray, scale: float, kind: str, prior, max_iter: int,
@@ -486,23 +488,28 @@ class _Sample:
     def rows(self, ne: NormalEquations) -> None:
         """Take the scale sample's ``(b, A)`` from the residuals of ``0`` and of ``u_i e_i``: ``A_i = (R(0) -
         R(u_i e_i)) / u_i``, with ``u_i = √(E / M_ii)`` of the system ``ne`` (so each ``u_i A_i`` is about as large
-        as ``b``, and the float32 residuals lose no more to rounding than one residual does)."""
-        d = np.diag(ne.M)
-        u = np.where(d > 0, np.sqrt(max(ne.E, 0.0) / np.where(d > 0, d, 1.0)), 0.0)
-        u = np.where((u > 0) & np.isfinite(u), u, 1.0)
-        r = self.frames.backend.residual_sample(self.frames, np.vstack([np.zeros(6), np.diag(u)]), SCALE_SAMPLE)
-        r = np.asarray(r, np.float64)
-        self._rows = (r[0], (r[0] - r[1:]) / u[:, None])
-        self.system = ne
+        as ``b``, and the float32 residuals lose no more to rounding than one residual does). Taken at first use
+        (:attr:`arrays`, :meth:`scale`): the estimate a refinement pass starts from may need none."""
+        self.system, self._rows = ne, None
+
+    def _taken(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+        if self._rows is None and self.system is not None:
+            d = np.diag(self.system.M)
+            u = np.where(d > 0, np.sqrt(max(self.system.E, 0.0) / np.where(d > 0, d, 1.0)), 0.0)
+            u = np.where((u > 0) & np.isfinite(u), u, 1.0)
+            r = self.frames.backend.residual_sample(self.frames, np.vstack([np.zeros(6), np.diag(u)]), SCALE_SAMPLE)
+            r = np.asarray(r, np.float64)
+            self._rows = (r[0], (r[0] - r[1:]) / u[:, None])
+        return self._rows
 
     @property
     def arrays(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-        """The scale sample's ``(b, A)`` once :meth:`rows` has taken them (else None)."""
-        return self._rows
+        """The scale sample's ``(b, A)`` once :meth:`rows` has been given a system (else None)."""
+        return self._taken()
 
     def scale(self, twist: np.ndarray) -> float:
         """The MAD scale of ``twist``'s residual on the scale sample."""
-        if self._rows is None:
+        if self._taken() is None:
             r = self.frames.backend.residual_sample(self.frames, np.asarray(twist)[None], SCALE_SAMPLE)
         else:
             b, A = self._rows
@@ -513,10 +520,19 @@ class _Sample:
         """``(costs, scales)`` of ``twists`` on the start sample: each MAD scale, and the robust cost
         ``Σ ρ(R/(cσ*))`` at the common scale ``σ*`` (the smallest), rays of zero prior weight left out."""
         fr = self.frames
-        r = fr.backend.residual_sample(fr, np.asarray(twists), START_SAMPLE)
+        return self._costs(fr.backend.residual_sample(fr, np.asarray(twists), START_SAMPLE), START_SAMPLE, kind)
+
+    def scores_on_rows(self, twists: Sequence[np.ndarray], kind: str) -> Tuple[np.ndarray, np.ndarray]:
+        """:meth:`scores` on the scale sample, formed on the host from its ``(b, A)`` (:meth:`rows` given): no pass
+        and no synchronisation, for a few candidates."""
+        b, A = self._taken()
+        return self._costs(b[None] - np.asarray(twists, np.float64).reshape(-1, 6) @ A, SCALE_SAMPLE, kind)
+
+    def _costs(self, r: np.ndarray, n: int, kind: str) -> Tuple[np.ndarray, np.ndarray]:
+        fr = self.frames
         scales = sample_mad(r)
         if self.prior is not None:
-            flat = sample_flat_index(fr.shape, fr.margin, sample_positions(fr.n_used, START_SAMPLE))
+            flat = sample_flat_index(fr.shape, fr.margin, sample_positions(fr.n_used, n))
             r = np.where(self.prior.reshape(-1)[flat] > 0, r, 0.0)
         ref = float(scales.min())
         if kind == "cauchy" and ref > 0:
@@ -558,9 +574,10 @@ def _consistent(tiles: Sequence[NormalEquations], total: NormalEquations, twist:
 
 
 def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_condition: float,
-                  init: Optional[np.ndarray] = None, consistent: bool = False) -> Tuple[np.ndarray, float, str]:
+                  init: Optional[np.ndarray] = None,
+                  consistent: bool = False) -> Tuple[np.ndarray, Optional[float], str]:
     """Least-median-style initialisation of IRLS: ``(twist, scale, how)`` of the best candidate, ``how`` as
-    :attr:`MotionEstimate.start` says.
+    :attr:`MotionEstimate.start` says (``scale`` None at the early exit: taken when IRLS starts).
 
     Early exit: where the plain least-squares twist explains the change in every tile (:func:`_consistent`), IRLS
     starts there, its scale that of the scale sample: nothing moved enough to capture the fit, and the tiles'
@@ -590,7 +607,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
         if plain.ok:
             sample.rows(total)
             pair = [np.zeros(6), plain.twist]
-            costs, scales = sample.scores(pair, kind)
+            costs, scales = sample.scores_on_rows(pair, kind)     # the scale sample IRLS takes anyway
             win = int(np.argmin(costs))
             return pair[win], float(scales[win]), ("zero", "plain")[win]
     T, S, V, U, _ = frames.shape
@@ -602,7 +619,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     plain = solve(total, max_condition=max_condition)
     sample.rows(total)
     if plain.ok and _consistent(singles, total, plain.twist):
-        return plain.twist, sample.scale(plain.twist), "plain"
+        return plain.twist, None, "plain"      # its scale at first use (_irls): the aim of a refinement needs none
     if init is not None:
         first = [init, np.zeros(6)] + ([plain.twist] if plain.ok else [])
         costs, _ = sample.scores(first, kind)

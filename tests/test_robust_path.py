@@ -107,7 +107,8 @@ def test_the_start_exits_early_only_where_the_plain_fit_explains_every_tile(back
     est = estimate_motion(static.L0, static.L1, static.intrinsics, backend=backend)
     plain = estimate_motion(static.L0, static.L1, static.intrinsics, backend=backend, robust=False)
     assert est.ok and scored == []
-    assert np.allclose(starts[0][0], plain.twist, rtol=1e-5, atol=1e-12) and starts[0][1] > 0   # IRLS starts at plain
+    assert np.allclose(starts[0][0], plain.twist, rtol=1e-5, atol=1e-12)   # IRLS starts at plain
+    assert starts[0][1] is None and est.scale > 0      # its scale taken when IRLS starts (none for a refinement's aim)
     moving = synth.make_scene("moving-object", np.array([0.002, 0, 0, 0, 0, 0]), shape=(9, 9, 64, 64))
     est = estimate_motion(moving.L0, moving.L1, moving.intrinsics, backend=backend)
     plain = estimate_motion(moving.L0, moving.L1, moving.intrinsics, backend=backend, robust=False)
