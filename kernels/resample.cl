@@ -202,6 +202,17 @@ int row_range(const double M0, const double M1, const double M2, const double E0
         f = (n) < 2 || c_ < 0 ? 0.0f : (c_ >= (n) - 1 ? 1.0f : r_);                                       \
     }
 
+/* ray k of a row (resample_rows' locals): the lower corner and offset of each index, DISP_BASE of its
+ * displacement along t, s, v, u */
+#define ROW_RAY(k, bt, ft, bs, fs, bv, fv, bu, fu)                                                       \
+    {                                                                                                  \
+        const float x2_ = (float)(k), rk_ = 1.0f / (e0 + e1 * x2_);                                     \
+        DISP_BASE(j, (mt0 + x2_ * (mt1 + x2_ * mt2)) * rk_, T, bt, ft)                                  \
+        DISP_BASE(i, (ms0 + x2_ * (ms1 + x2_ * ms2)) * rk_, S, bs, fs)                                  \
+        DISP_BASE(l, (mv0 + x2_ * (mv1 + x2_ * mv2)) * rk_, V, bv, fv)                                  \
+        DISP_BASE(k, (mu0 + x2_ * (mu1 + x2_ * mu2)) * rk_, U, bu, fu)                                  \
+    }
+
 __kernel void resample_rows(__global const float *restrict L, const int T, const int S, const int V, const int U,
                             const int C, __constant double *P, __global float *restrict out) {
     const int l = get_global_id(0), q = get_global_id(1);
@@ -254,13 +265,9 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
             for (int k = 0; k < U; ++k) {       /* the clamped ends along u, ray by ray */
                 if (k == klo) k = khi > klo ? khi : klo;
                 if (k >= U) break;
-                const float x2 = (float)k, r = 1.0f / (e0 + e1 * x2);
                 float ft, fs, fv, fu;
                 int ct, cs, cv, cu;
-                DISP_BASE(j, (mt0 + x2 * (mt1 + x2 * mt2)) * r, T, ct, ft)
-                DISP_BASE(i, (ms0 + x2 * (ms1 + x2 * ms2)) * r, S, cs, fs)
-                DISP_BASE(l, (mv0 + x2 * (mv1 + x2 * mv2)) * r, V, cv, fv)
-                DISP_BASE(k, (mu0 + x2 * (mu1 + x2 * mu2)) * r, U, cu, fu)
+                ROW_RAY(k, ct, ft, cs, fs, cv, fv, cu, fu)
                 CORNERS(ct * st + cs * ss + cv * sv + cu * su, row + k)
             }
             return;
@@ -272,13 +279,9 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
         const int m = U - kb < RS_CHUNK ? U - kb : RS_CHUNK;
         for (int z = 0; z < m; ++z) {           /* coordinates: no data-dependent load */
             const int k = kb + z;
-            const float x2 = (float)k, r = 1.0f / (e0 + e1 * x2);
             float ft, fs, fv, fu;
             int bt, bs, bv, bu;
-            DISP_BASE(j, (mt0 + x2 * (mt1 + x2 * mt2)) * r, T, bt, ft)
-            DISP_BASE(i, (ms0 + x2 * (ms1 + x2 * ms2)) * r, S, bs, fs)
-            DISP_BASE(l, (mv0 + x2 * (mv1 + x2 * mv2)) * r, V, bv, fv)
-            DISP_BASE(k, (mu0 + x2 * (mu1 + x2 * mu2)) * r, U, bu, fu)
+            ROW_RAY(k, bt, ft, bs, fs, bv, fv, bu, fu)
             nb[z] = bt * st + bs * ss + bv * sv + bu * su;
             wt[z] = ft;
             ws[z] = fs;
