@@ -255,16 +255,19 @@ class Backend(ABC):
         device (irls.cl, ``device_irls``), with the same stopping rule and the host loop's estimates."""
         return None
 
-    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:
+    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int, later: bool = False):
         """``R = L_τ - a·ṽ`` of each of ``twists`` (K, 6) at the used rays of the regular sample
         :func:`~lfkernels.reference.robust.sample_positions` ``(frames.n_used, n)``: (K, m) float64.
 
-        The default computes each whole residual and picks the sample on the host; a kernel backend
-        evaluates the sample rays only.
+        ``later``: a callable that returns it instead, so that a backend that queues its launches can send the
+        download with the next one's and wait once for both (the robust start queues the scale sample's rows
+        with its tiles). The default computes each whole residual and picks the sample on the host (at once,
+        ``later`` or not); a kernel backend evaluates the sample rays only.
         """
         flat = sample_flat_index(frames.shape, frames.margin, sample_positions(frames.n_used, n))
-        return np.stack([self.to_numpy(frames, self.residual(frames, tw, used_only=True)).reshape(-1)[flat]
-                         for tw in np.asarray(twists, np.float64).reshape(-1, 6)])
+        r = np.stack([self.to_numpy(frames, self.residual(frames, tw, used_only=True)).reshape(-1)[flat]
+                      for tw in np.asarray(twists, np.float64).reshape(-1, 6)])
+        return (lambda: r) if later else r
 
     @abstractmethod
     def upload(self, frames: Frames, array: np.ndarray):

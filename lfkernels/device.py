@@ -598,9 +598,10 @@ class KernelBackend(Backend):
         return RobustWeights(None, prior_handle, 1.0 / (TUNING[kind] * inner), ROBUST_CODES[kind],
                              slab_bounds(frames.shape, frames.margin), np.asarray(twist, np.float64).copy(), frames)
 
-    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:
+    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int, later: bool = False):
         """The sample rays only (``_residual_at``, one launch for every twist); the positions are uploaded
-        once per frames and sample size."""
+        once per frames and sample size. ``later``: the download is queued, and the callable returned waits
+        for it."""
         self.compute_gradients(frames, used_only=True)
         cache = frames.data.setdefault("samples", {})
         if n not in cache:
@@ -608,8 +609,11 @@ class KernelBackend(Backend):
             cache[n] = {"host": host, "device": self._int_buffer(host)}
         tw = np.asarray(twists, np.float64).reshape(-1, 6)
         bounds = slab_bounds(frames.shape, frames.margin)
-        r = self._residual_at(frames.data, tw, bounds, cache[n])
-        return np.asarray(r, np.float64) * frames.data.get("unit", 1.0)
+        got = self._residual_at(frames.data, tw, bounds, cache[n], later)
+        unit = frames.data.get("unit", 1.0)
+        if later:
+            return lambda: np.asarray(got(), np.float64) * unit
+        return np.asarray(got, np.float64) * unit
 
     @staticmethod
     def _weight_args(weights, dummy):

@@ -399,11 +399,14 @@ class _Begun(NamedTuple):
 
 
 def _begin(frames: Frames, kind: str, weights: Optional[np.ndarray], max_condition: float,
-           init: Optional[np.ndarray] = None, consistent: bool = False) -> _Begun:
-    """The prior on the device, the scale sample and the robust start (:func:`_robust_start`) of an IRLS estimate."""
+           init: Optional[np.ndarray] = None, consistent: bool = False, rows_now: bool = True) -> _Begun:
+    """The prior on the device, the scale sample and the robust start (:func:`_robust_start`) of an IRLS estimate.
+    ``rows_now``: the scale sample's rows are queued with the start's first pass (IRLS takes them); False for the
+    estimate a refinement pass starts from, which needs them only where the start is not the plain twist."""
     prior = None if weights is None else frames.backend.upload(frames, weights)
     sample = _Sample(frames, weights)
-    return _Begun(sample, prior, *_robust_start(frames, kind, prior, sample, max_condition, init, consistent))
+    return _Begun(sample, prior, *_robust_start(frames, kind, prior, sample, max_condition, init, consistent,
+                                                rows_now))
 
 
 def _irls(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, max_condition: float,
@@ -467,6 +470,14 @@ def _irls_host(frames: Frames, sample: "_Sample", twist: np.ndarray, scale: floa
     return history, ne, sol, scale, w, converged
 
 
+#: The scale sample's rows are the residuals of zero motion and of ``ROWS_STEP · e_i``: ``A_i = (R(0) − R(ROWS_STEP
+#: e_i)) / ROWS_STEP``. A power of two this large makes ``ROWS_STEP · a_i`` outweigh ``b`` on every ray that has a
+#: gradient, so the float32 residual rounds relative to ``a_i`` alone and each ``A_i`` comes out to float32 accuracy
+#: of its own size (a ray with ``a_i`` below ``b / ROWS_STEP`` loses ``b``'s rounding over ``ROWS_STEP``, far below
+#: anything a twist weighs). No system scales them, so their launch is queued with the robust start's first pass.
+ROWS_STEP = 2.0 ** 40
+
+
 class _Sample:
     """The fixed regular samples of the used rays that IRLS takes its scales and scores from.
 
@@ -475,46 +486,43 @@ class _Sample:
     within about 1 % of the full one, and the weighted fit hardly moves with that (docs/robust.md).
 
     The residual is linear in the twist, ``R = b - A ṽ``, so the scale sample's ``b`` and ``A`` are taken once,
-    from the residuals of seven twists in one pass (:meth:`rows`), and every later scale is formed on the host:
-    an IRLS step then runs no sample pass and no synchronisation of its own.
+    from the residuals of seven twists in one pass (:meth:`queue_rows`, :data:`ROWS_STEP`), and every later scale
+    is formed on the host: an IRLS step then runs no sample pass and no synchronisation of its own.
     """
 
     def __init__(self, frames: Frames, prior: Optional[np.ndarray]) -> None:
         self.frames = frames
         self.prior = prior
         self._rows: Optional[Tuple[np.ndarray, np.ndarray]] = None
-        self.system: Optional[NormalEquations] = None      # the unweighted system the rows were scaled by
+        self._pending = None                               # the queued rows' download (:meth:`queue_rows`)
+        self.system: Optional[NormalEquations] = None      # the robust start's unweighted system (the aim solves it)
 
-    def rows(self, ne: NormalEquations) -> None:
-        """Take the scale sample's ``(b, A)`` from the residuals of ``0`` and of ``u_i e_i``: ``A_i = (R(0) -
-        R(u_i e_i)) / u_i``, with ``u_i = √(E / M_ii)`` of the system ``ne`` (so each ``u_i A_i`` is about as large
-        as ``b``, and the float32 residuals lose no more to rounding than one residual does). Taken at first use
-        (:attr:`arrays`, :meth:`scale`): the estimate a refinement pass starts from may need none."""
-        self.system, self._rows = ne, None
+    def queue_rows(self) -> None:
+        """Queue the launch of the scale sample's rows, the residuals of ``0`` and of ``ROWS_STEP · e_i``, and their
+        download: the robust start's first pass then waits for both at once, one synchronisation fewer. Otherwise
+        they are taken at first use (:attr:`arrays`, :meth:`scale`): the estimate a refinement pass starts from
+        may need none."""
+        if self._rows is None and self._pending is None:
+            twists = np.vstack([np.zeros(6), ROWS_STEP * np.eye(6)])
+            self._pending = self.frames.backend.residual_sample(self.frames, twists, SCALE_SAMPLE, later=True)
 
-    def _taken(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-        if self._rows is None and self.system is not None:
-            d = np.diag(self.system.M)
-            u = np.where(d > 0, np.sqrt(max(self.system.E, 0.0) / np.where(d > 0, d, 1.0)), 0.0)
-            u = np.where((u > 0) & np.isfinite(u), u, 1.0)
-            r = self.frames.backend.residual_sample(self.frames, np.vstack([np.zeros(6), np.diag(u)]), SCALE_SAMPLE)
-            r = np.asarray(r, np.float64)
-            self._rows = (r[0], (r[0] - r[1:]) / u[:, None])
+    def _taken(self) -> Tuple[np.ndarray, np.ndarray]:
+        if self._rows is None:
+            self.queue_rows()
+            r = np.asarray(self._pending(), np.float64)
+            self._pending = None
+            self._rows = (r[0], (r[0] - r[1:]) / ROWS_STEP)
         return self._rows
 
     @property
-    def arrays(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-        """The scale sample's ``(b, A)`` once :meth:`rows` has been given a system (else None)."""
+    def arrays(self) -> Tuple[np.ndarray, np.ndarray]:
+        """The scale sample's ``(b, A)``: ``R = b − A ṽ`` on its rays."""
         return self._taken()
 
     def scale(self, twist: np.ndarray) -> float:
         """The MAD scale of ``twist``'s residual on the scale sample."""
-        if self._taken() is None:
-            r = self.frames.backend.residual_sample(self.frames, np.asarray(twist)[None], SCALE_SAMPLE)
-        else:
-            b, A = self._rows
-            r = (b - np.asarray(twist, np.float64) @ A)[None]
-        return float(sample_mad(r)[0])
+        b, A = self._taken()
+        return float(sample_mad((b - np.asarray(twist, np.float64) @ A)[None])[0])
 
     def scores(self, twists: Sequence[np.ndarray], kind: str) -> Tuple[np.ndarray, np.ndarray]:
         """``(costs, scales)`` of ``twists`` on the start sample: each MAD scale, and the robust cost
@@ -523,8 +531,8 @@ class _Sample:
         return self._costs(fr.backend.residual_sample(fr, np.asarray(twists), START_SAMPLE), START_SAMPLE, kind)
 
     def scores_on_rows(self, twists: Sequence[np.ndarray], kind: str) -> Tuple[np.ndarray, np.ndarray]:
-        """:meth:`scores` on the scale sample, formed on the host from its ``(b, A)`` (:meth:`rows` given): no pass
-        and no synchronisation, for a few candidates."""
+        """:meth:`scores` on the scale sample, formed on the host from its ``(b, A)``: no pass and no synchronisation
+        of its own, for a few candidates."""
         b, A = self._taken()
         return self._costs(b[None] - np.asarray(twists, np.float64).reshape(-1, 6) @ A, SCALE_SAMPLE, kind)
 
@@ -574,8 +582,8 @@ def _consistent(tiles: Sequence[NormalEquations], total: NormalEquations, twist:
 
 
 def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_condition: float,
-                  init: Optional[np.ndarray] = None,
-                  consistent: bool = False) -> Tuple[np.ndarray, Optional[float], str]:
+                  init: Optional[np.ndarray] = None, consistent: bool = False,
+                  rows_now: bool = True) -> Tuple[np.ndarray, Optional[float], str]:
     """Least-median-style initialisation of IRLS: ``(twist, scale, how)`` of the best candidate, ``how`` as
     :attr:`MotionEstimate.start` says (``scale`` None at the early exit: taken when IRLS starts).
 
@@ -601,11 +609,13 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     """
     be = frames.backend
     be.compute_gradients(frames, used_only=True)  # every step from here on reads the used rays' gradients: once
+    if rows_now:
+        sample.queue_rows()      # downloaded with the first pass's sums: one wait for both
     if consistent:
         total = be.normal_equations(frames, prior)
         plain = solve(total, max_condition=max_condition)
         if plain.ok:
-            sample.rows(total)
+            sample.system = total
             pair = [np.zeros(6), plain.twist]
             costs, scales = sample.scores_on_rows(pair, kind)     # the scale sample IRLS takes anyway
             win = int(np.argmin(costs))
@@ -617,7 +627,7 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     singles = [ne for row in tiles for ne in row]
     total = sum(singles[1:], singles[0])
     plain = solve(total, max_condition=max_condition)
-    sample.rows(total)
+    sample.system = total
     if plain.ok and _consistent(singles, total, plain.twist):
         return plain.twist, None, "plain"      # its scale at first use (_irls): the aim of a refinement needs none
     if init is not None:
@@ -747,7 +757,7 @@ def estimate_motion(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str,
     # The estimate a pass starts from only aims the re-warp (_aim). Where no pass runs (the gate, or a failed pass),
     # IRLS goes on from there to the caller's tol: from the robust start itself where that was the plain twist (then
     # the estimate is refine=0's, and no work is done twice), else from the aimed twist.
-    begun = None if kind is None else _begin(frames, kind, w, max_condition, init)
+    begun = None if kind is None else _begin(frames, kind, w, max_condition, init, rows_now=False)
     start = (_estimate(frames, None, max_iter, tol, max_condition, w, max_misfit) if begun is None
              else _aim(frames, begun, kind, max_iter, max(tol, REFINE_START_TOL), max_condition, max_misfit))
     est, state = start, None

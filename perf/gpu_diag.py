@@ -8,7 +8,8 @@ views, the fused plain reduction (``normal_fused``) and the reduction from store
 ``OpenCLBackend.groups``; Warp: blocks, ``blocks``), plus a device copy of one frame for the bandwidth
 reference. If time falls as the grid grows, the kernels are latency-bound with too few threads in flight.
 Then (OpenCL) the device time of each kernel inside a plain and a robust estimate against their wall time, and with
-``--tof`` the same for the ToF estimator on a synthetic VGA pair, with a profile of its host time.
+``--tof`` the same for the ToF estimator on a synthetic VGA pair, with a profile of its host time; each call's host
+thread CPU time beside them (what the host itself spends: Python, launches, copies).
 """
 
 from __future__ import annotations
@@ -166,29 +167,33 @@ def _host_profile(fn, sync, n: int = 10, top: int = 25) -> None:
         fn()
     sync()
     pr.disable()
-    pstats.Stats(pr).sort_stats("tottime").print_stats(top)
+    for key in ("tottime", "cumulative"):
+        pstats.Stats(pr).sort_stats(key).print_stats(top)
 
 
 def _profiled(calls: dict, events: list, sync) -> None:
     """Wall time of each call against the device time of the kernels it launched (``events``: (name, event)
-    pairs that the wrapped kernels append), medians of 10."""
+    pairs that the wrapped kernels append) and the CPU time of the calling thread (the host's own work: Python,
+    launches, copies; a driver that spins while it waits counts here too), medians of 10."""
     import time
 
     for label, fn in calls.items():
         fn()
         sync()
-        walls, kern = [], {}
+        walls, cpus, kern = [], [], {}
         for _ in range(10):
             events.clear()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             fn()
             sync()
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.thread_time() - c0)
             for n, ev in events:
                 kern.setdefault(n, []).append((ev.profile.end - ev.profile.start) * 1e-9)
         wall = statistics.median(walls)
         per = {n: sum(v) / 10 for n, v in kern.items()}   # device time a call (launches of unequal sizes)
-        print(f"  {label}: wall {wall * 1e3:.3f} ms, kernels {sum(per.values()) * 1e3:.3f} ms "
+        print(f"  {label}: wall {wall * 1e3:.3f} ms, host thread {statistics.median(cpus) * 1e3:.3f} ms, "
+              f"kernels {sum(per.values()) * 1e3:.3f} ms "
               + ", ".join(f"{n} {t * 1e3:.3f}" for n, t in per.items()))
 
 

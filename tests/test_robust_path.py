@@ -208,7 +208,7 @@ def test_scales_from_the_sample_rows_equal_the_sample_pass(backend):
     fr = _frames(be, case)
     be.compute_gradients(fr, used_only=True)
     sample = _Sample(fr, None)
-    sample.rows(be.normal_equations(fr))
+    sample.queue_rows()
     rng = np.random.default_rng(5)
     for tw in [np.zeros(6), case.twist, case.twist * (1 + 0.3 * rng.normal(size=6)), 10 * case.twist]:
         direct = float(sample_mad(be.residual_sample(fr, tw[None], SCALE_SAMPLE))[0])

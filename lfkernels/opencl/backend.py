@@ -27,6 +27,8 @@ __all__ = ["OpenCLBackend", "ARG_INFO", "BANDS_DTYPE", "ENV", "KERNELS", "SLAB_D
 WG = 64
 #: Work-group size of ``sum_partials`` (normal.cl's SUM_WG): one work-group a sum.
 SUM_WG = 256
+#: ``_const``'s buffers kept by content: at most this many, of at most this many bytes each.
+CONST_CACHE = (256, 4096)
 #: Bounds of the fast gradient kernels' private arrays (gradients.cl): views along s, band width. A light
 #: field beyond them gets a program built with larger ones.
 SMAX, WMAX = 16, 9
@@ -139,6 +141,7 @@ class OpenCLBackend(KernelBackend):
         #: needs two band buffers (docs/results/2026-12-19-gradients.md).
         self.band_fuse = False
         self._roles = {}    # grad_band's role tables on the device, by (view items, space items)
+        self._consts = {}   # _const's small read-only buffers, by content (insertion order: the oldest first)
         #: An estimate's IRLS loop on the device (irls.cl: the scale, the pass, the solve and the stopping rule, one
         #: read of the state a few steps). Off: on an H200 it gave the host loop's estimates but no time back (small
         #: 0.3 ms slower, hci within the noise: its scale's selections cost what the round trips did), and on a
@@ -203,8 +206,20 @@ class OpenCLBackend(KernelBackend):
         self.cl.enqueue_copy(self.queue, dst, src, byte_count=4 * n)
 
     def _const(self, arr: np.ndarray):
+        """A read-only buffer holding ``arr``. Small ones (a launch's slabs, twists, warp matrices) are kept by their
+        content (:data:`CONST_CACHE`): an IRLS step sends the slab of the step before, and a buffer made per launch
+        cost its creation each time (on a GPU driver an allocation and a copy)."""
         a = np.ascontiguousarray(arr)
-        return self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_ONLY | self.cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+        flags = self.cl.mem_flags.READ_ONLY | self.cl.mem_flags.COPY_HOST_PTR
+        if a.nbytes > CONST_CACHE[1]:
+            return self.cl.Buffer(self.ctx, flags, hostbuf=a)
+        key = (a.dtype.str, a.shape, a.tobytes())
+        buf = self._consts.get(key)
+        if buf is None:
+            if len(self._consts) >= CONST_CACHE[0]:
+                del self._consts[next(iter(self._consts))]      # the oldest
+            buf = self._consts[key] = self.cl.Buffer(self.ctx, flags, hostbuf=a)
+        return buf
 
     @staticmethod
     def _slab(bounds, jo: int = 0) -> np.void:
@@ -686,14 +701,22 @@ class OpenCLBackend(KernelBackend):
                            g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], *[np.float32(x) for x in twist],
                            R)
 
-    def _residual_at(self, data, twists, bounds, positions) -> np.ndarray:
+    def _residual_at(self, data, twists, bounds, positions, later: bool = False):
         g = data["g"]
         m, K = len(positions["host"]), len(twists)
         out = self._alloc(K * m)
         self.k["residual_at"](self.queue, ((m + WG - 1) // WG * WG,), (WG,), g["L_i"], g["L_j"], g["L_k"],
                               g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], positions["device"],
                               np.int32(m), self._const(np.asarray(twists, np.float32)), np.int32(K), out)
-        return self._download(out, (K, m))
+        if not later:
+            return self._download(out, (K, m))
+        host = np.empty((K, m), dtype=np.float32)
+        done = self.cl.enqueue_copy(self.queue, host, out, is_blocking=False)
+
+        def fetched(_buf=out):   # the pool buffer lives until the copy is waited for
+            done.wait()
+            return host
+        return fetched
 
     def _int_buffer(self, arr: np.ndarray):
         return self._const(np.ascontiguousarray(arr, dtype=np.int32))

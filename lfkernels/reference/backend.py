@@ -60,18 +60,18 @@ class NumpyBackend(Backend):
         # every ray either way: the reference has no cheaper path worth keeping apart
         return residual(frames.data["g"], frames.data["rays"], twist, frames.form)
 
-    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int) -> np.ndarray:
+    def residual_sample(self, frames: Frames, twists: np.ndarray, n: int, later: bool = False):
         """The reference residual evaluated at the sample rays only (the same arithmetic as :meth:`residual`)."""
         if frames.form != "ray":   # the Lambertian rows' validity is relative to the whole field's gradients
-            return super().residual_sample(frames, twists, n)
+            return super().residual_sample(frames, twists, n, later)
         g, rays = frames.data["g"], frames.data["rays"]
         flat = sample_flat_index(frames.shape, frames.margin, sample_positions(frames.n_used, n))
         j, i, l, k, c = np.unravel_index(flat, frames.shape)
         # (n, 1) fields and (n,) rays: the reference's (…, C) and (…) layout, one sample ray per row
         gs = Gradients(*(getattr(g, name)[j, i, l, k, c][:, None] for name in ("L_s", "L_t", "L_u", "L_v", "L_tau")))
         rs = type(rays)(*(np.broadcast_to(getattr(rays, a), frames.shape[:4])[j, i, l, k] for a in "stuv"), D=rays.D)
-        return np.stack([residual(gs, rs, tw, frames.form)[:, 0]
-                         for tw in np.asarray(twists, np.float64).reshape(-1, 6)])
+        r = np.stack([residual(gs, rs, tw, frames.form)[:, 0] for tw in np.asarray(twists, np.float64).reshape(-1, 6)])
+        return (lambda: r) if later else r
 
     def robust_scale(self, frames: Frames, residual_handle) -> float:
         return mad_scale(residual_handle[self._slab(frames)])

@@ -131,7 +131,7 @@ class WarpBackend(KernelBackend):
         self._launch(self.K.residual, slab_size(bounds), [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"],
                                                           self._slab(bounds), *data["geom"], tw, R])
 
-    def _residual_at(self, data, twists, bounds, positions) -> np.ndarray:
+    def _residual_at(self, data, twists, bounds, positions, later: bool = False):
         g = data["g"]
         m, K = len(positions["host"]), len(twists)
         tw = self.wp.array(np.asarray(twists, np.float32).reshape(K, 6), dtype=float, device=self.device)
@@ -139,7 +139,8 @@ class WarpBackend(KernelBackend):
         self.wp.launch(self.K.residual_at, dim=(K, m), inputs=[g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"],
                                                                self._slab(bounds), *data["geom"], positions["device"],
                                                                tw, out], device=self.device)
-        return out.numpy()
+        r = out.numpy()
+        return (lambda: r) if later else r
 
     def _int_buffer(self, arr: np.ndarray):
         return self.wp.array(np.ascontiguousarray(arr, dtype=np.int32), dtype=int, device=self.device)
