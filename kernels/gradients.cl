@@ -123,7 +123,7 @@ __kernel void space_filter(__global const float *A, __global const float *B, __g
 
 /* ------------------------------------------------------------------------------------------------
  * The fast gradient kernels: separable passes, VEC lanes along the contiguous axis, taps uniform
- * across the lanes. Build options: -DVEC (1, 4, 8 or 16: lanes per work-item step; 8 on CPU devices,
+ * across the lanes. Build options: -DVEC (1, 4, 8 or 16: lanes per work-item step; 16 on CPU devices,
  * 1 on GPUs, where one work-item per sample with coalesced rows is the right shape), -DSMAX (most
  * views along s a view_pencil work-item holds), -DWMAX (widest band of any axis). The host checks
  * both bounds and builds with larger ones when a light field needs them (lfkernels/opencl/backend.py).
@@ -188,12 +188,15 @@ typedef float vfu __attribute__((ext_vector_type(VEC), aligned(4)));
 #else
 #define BW(a) (b.W[a])
 #endif
-/* 8 floats at any float-aligned global address, whatever VEC (the rows' float8 path, normal.cl) */
+/* 8 and 16 floats at any float-aligned global address, whatever VEC (the rows' lanes, normal.cl) */
 #ifdef __clang__
 typedef float f8u __attribute__((ext_vector_type(8), aligned(4)));
+typedef float f16u __attribute__((ext_vector_type(16), aligned(4)));
 #define VLD8(p) (*(__global const f8u *)(p))
+#define VLD16(p) (*(__global const f16u *)(p))
 #else
 #define VLD8(p) vload8(0, (p))
+#define VLD16(p) vload16(0, (p))
 #endif
 
 /* n (< VEC at a row's end) lanes of p, the rest zero; all VEC lanes when n >= VEC */

@@ -15,8 +15,13 @@
  *
  * CPU devices (INTERLEAVE = 0) take normal_partials' rays 8 at a time as float8 lanes (ROWS_SIMD,
  * below): PoCL vectorises the lanes, not the scalar loop (measured: docs/results/2026-12-14-kernel-notes.md,
- * perf/rows_cost.py).
+ * perf/rows_cost.py). With -DROWS16=1 (the host sets it where the device prefers 16 float lanes: AVX-512,
+ * whose 16-wide vectors PoCL lowers to one register) the bulk of each row is taken 32 rays at a time as two
+ * float16 blocks (fold32).
  */
+#ifndef ROWS16
+#define ROWS16 0
+#endif
 
 INLINE void ray_row(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
                     const float Li, const float Lj, const float Lk, const float Ll,
@@ -62,6 +67,28 @@ INLINE void ray_row8(const float16 G, const float16 h0, const float4 h1, const f
     a[5] = s * Lt - t * Ls + u * Lv - v * Lu;
 }
 
+/* ray_row8 on 16 lanes (ROWS16) */
+INLINE void ray_row16(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+                      const float16 Li, const float16 Lj, const float16 Lk, const float16 Ll,
+                      const float fi, const float fj, const float16 fk, const float fl, float16 a[6]) {
+    const float16 Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;
+    const float16 Lt = G.s4 * Li + G.s5 * Lj + G.s6 * Lk + G.s7 * Ll;
+    const float16 Lu = G.s8 * Li + G.s9 * Lj + G.sa * Lk + G.sb * Ll;
+    const float16 Lv = G.sc * Li + G.sd * Lj + G.se * Lk + G.sf * Ll;
+    const float16 s = h0.s2 * fk + (h0.s0 * fi + h0.s1 * fj + h0.s3 * fl + h0.s4);
+    const float16 t = h0.s7 * fk + (h0.s5 * fi + h0.s6 * fj + h0.s8 * fl + h0.s9);
+    const float16 u = h0.sc * fk + (h0.sa * fi + h0.sb * fj + h0.sd * fl + h0.se);
+    const float16 v = h1.s1 * fk + (h0.sf * fi + h1.s0 * fj + h1.s2 * fl + h1.s3);
+    const float16 Lz = -(u * Ls + v * Lt) * invD;
+    const float16 Q = (u * Lu + v * Lv) * invD;
+    a[0] = Ls;
+    a[1] = Lt;
+    a[2] = Lz;
+    a[3] = t * Lz - D * Lv - v * Q;
+    a[4] = -s * Lz + D * Lu + u * Q;
+    a[5] = s * Lt - t * Ls + u * Lv - v * Lu;
+}
+
 /* Fold one ray's row a (weight ww, right-hand side b) into the 28 accumulators. */
 INLINE void accumulate(double acc[28], const float a[6], const double ww, const double b) {
     double wa[6];
@@ -87,8 +114,10 @@ INLINE float ray_weight(const float a[6], const float b, __global const float *w
 /* 8 floats stored at any float-aligned global address (VLD8's counterpart, gradients.cl) */
 #ifdef __clang__
 #define VST8(x, p) (*(__global f8u *)(p) = (x))
+#define VST16(x, p) (*(__global f16u *)(p) = (x))
 #else
 #define VST8(x, p) vstore8((x), 0, (p))
+#define VST16(x, p) vstore16((x), 0, (p))
 #endif
 
 /* normal_partials' float8 body (CPU devices): the rays n .. n + 7 of one (j, i, l) row at k = fk, weighted
@@ -160,6 +189,41 @@ INLINE void fold16(float8 s8[28], const int n, const float8 fk, const float fi, 
     s8[27] += wa * b * b + wc * d * d;
 }
 
+/* fold16 over the 32 rays n .. n + 31 as two float16 blocks (ROWS16): the accumulators s16 (in memory, as s8) are
+ * updated once for both, 32 rays a load and a store of each instead of 16 — 1.1 times the speed of fold16 on
+ * PoCL with AVX-512, where one float16 block alone was slower than fold16 (docs/results/2026-12-24-rows16.md) */
+INLINE void fold32(float16 s16[28], const int n, const float16 fk, const float fi, const float fj, const float fl,
+                   __global const float *Li, __global const float *Lj, __global const float *Lk,
+                   __global const float *Ll, __global const float *Ltau, __global const float *w, const int weighted,
+                   __global const float *prior, const int has_prior, const float inv_cs, const int kind,
+                   const float8 tw, const float16 G, const float16 h0, const float4 h1, const float D,
+                   const float invD, __global float *wout, const int write_w) {
+    float16 a[2][6], b[2], ww[2];
+    for (int q = 0; q < 2; ++q) {
+        const int m = n + 16 * q;
+        ray_row16(G, h0, h1, D, invD, VLD16(Li + m), VLD16(Lj + m), VLD16(Lk + m), VLD16(Ll + m), fi, fj,
+                  fk + (float)(16 * q), fl, a[q]);
+        b[q] = VLD16(Ltau + m);
+        ww[q] = (float16)(1.0f);
+        if (weighted == 1) ww[q] = VLD16(w + m);
+        if (weighted >= 2) {
+            const float16 R = weighted == 2 ? VLD16(w + m)
+                : b[q] - (a[q][0] * tw.s0 + a[q][1] * tw.s1 + a[q][2] * tw.s2 + a[q][3] * tw.s3 + a[q][4] * tw.s4
+                          + a[q][5] * tw.s5);
+            ww[q] = robust_w16(R * inv_cs, kind);
+            if (has_prior) ww[q] *= VLD16(prior + m);
+        }
+        if (write_w) VST16(ww[q], wout + m);
+    }
+    int qq = 0;
+    for (int p2 = 0; p2 < 6; ++p2) {
+        const float16 xa = ww[0] * a[0][p2], xc = ww[1] * a[1][p2];
+        for (int m = p2; m < 6; ++m) s16[qq++] += xa * a[0][m] + xc * a[1][m];
+        s16[21 + p2] += xa * b[0] + xc * b[1];
+    }
+    s16[27] += ww[0] * b[0] * b[0] + ww[1] * b[1] * b[1];
+}
+
 /* normal_partials' accumulator sets: NUT tiles along u of each slab, kept apart in one launch over whole
  * rows (a build option; 1 by default). The tiles are the host's tile_slices: k0 + ⌊(k1 - k0) t / NUT⌋.
  * On a CPU a launch over u-split slabs instead reads each row in NUT pieces at different times, which
@@ -185,6 +249,19 @@ INLINE int u_tile(const slab_t sl, const int k, int *kend) {
         (acc)[p] += ((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7));          \
         (s8)[p] = (float8)(0.0f);                                                               \
     }
+/* ROWS16: the float16 lane sums first (a set's rays are folded 32 at a time before the float8 rest) */
+#if ROWS16
+#define FLUSH_S16(s16, acc)                                                                     \
+    for (int p = 0; p < 28; ++p) {                                                              \
+        const double16 d = convert_double16((s16)[p]);                                          \
+        (acc)[p] += (((d.s0 + d.s1) + (d.s2 + d.s3)) + ((d.s4 + d.s5) + (d.s6 + d.s7)))         \
+                  + (((d.s8 + d.s9) + (d.sa + d.sb)) + ((d.sc + d.sd) + (d.se + d.sf)));        \
+        (s16)[p] = (float16)(0.0f);                                                             \
+    }
+#define FLUSH_SETS(s8, s16, acc) { FLUSH_S16(s16, acc) FLUSH_S8(s8, acc) }
+#else
+#define FLUSH_SETS(s8, s16, acc) FLUSH_S8(s8, acc)
+#endif
 
 /* Work-group tree sum of the 28 accumulators; work-item 0..27 write the group's partial. */
 #define WRITE_PARTIAL(acc, partials)                                                  \
@@ -236,6 +313,12 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
          * a set flushed at every tile change, the start's tiles of a small light field (a few float8 steps a
          * row and tile) cost over twice the untiled pass (2026-12-24, night). */
         float8 s8all[28 * NUT];
+#if ROWS16
+        float16 s16all[28 * NUT];
+        for (int p = 0; p < 28 * NUT; ++p) s16all[p] = (float16)(0.0f);
+#else
+        float8 *s16all = s8all;     /* unused */
+#endif
         int steps[NUT];
         for (int p = 0; p < 28 * NUT; ++p) s8all[p] = (float8)(0.0f);
         for (int t = 0; t < NUT; ++t) steps[t] = 0;
@@ -248,12 +331,21 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
                 const int cost = nv + (seg > 8 * nv);
                 float8 *s8 = s8all + 28 * tt;
                 if (steps[tt] && steps[tt] + cost > FLUSH8) {
-                    FLUSH_S8(s8, acc + 28 * tt);
+                    FLUSH_SETS(s8, s16all + 28 * tt, acc + 28 * tt);
                     steps[tt] = 0;
                 }
                 steps[tt] += cost;
                 const float fj = (float)(q.j - sl.jo), fi = (float)q.i, fl = (float)q.l;
                 int v8 = 0;
+#if ROWS16
+                for (; v8 + 3 < nv; v8 += 4) {
+                    const float16 fk = (float16)((float)(q.k + 8 * v8))
+                        + (float16)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f, 9.0f, 10.0f, 11.0f, 12.0f,
+                                    13.0f, 14.0f, 15.0f);
+                    fold32(s16all + 28 * tt, q.n + 8 * v8, fk, fi, fj, fl, Li, Lj, Lk, Ll, Ltau, w, weighted, prior,
+                           has_prior, inv_cs, kind, tw, G, h0, h1, D, invD, wout, write_w);
+                }
+#endif
                 for (; v8 + 1 < nv; v8 += 2) {
                     const float8 fk = (float8)((float)(q.k + 8 * v8)) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
                     fold16(s8, q.n + 8 * v8, fk, fi, fj, fl, Li, Lj, Lk, Ll, Ltau, w, weighted, prior, has_prior,
@@ -290,7 +382,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
             }
         }
         for (int t = 0; t < NUT; ++t)
-            if (steps[t]) FLUSH_S8(s8all + 28 * t, acc + 28 * t);
+            if (steps[t]) FLUSH_SETS(s8all + 28 * t, s16all + 28 * t, acc + 28 * t);
     }
 #endif
     for (; q.r < q.end; ray_next(sl, &q)) {

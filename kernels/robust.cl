@@ -94,6 +94,14 @@ INLINE float robust_w(const float x, const int kind) {
     return x2 < 1.0f ? (1.0f - x2) * (1.0f - x2) : 0.0f;
 }
 
+INLINE float16 robust_w16(const float16 x, const int kind) {
+    /* robust_w on 16 lanes (normal.cl's ROWS16 path) */
+    const float16 x2 = x * x;
+    if (kind == 0) return 1.0f / (1.0f + x2);
+    if (kind == 1) return select(1.0f / fabs(x), (float16)(1.0f), isless(fabs(x), (float16)(1.0f)) | isequal(fabs(x), (float16)(1.0f)));
+    return select((float16)(0.0f), (1.0f - x2) * (1.0f - x2), isless(x2, (float16)(1.0f)));
+}
+
 INLINE float8 robust_w8(const float8 x, const int kind) {
     /* robust_w on 8 lanes (the CPU's explicit-vector reduction path, normal.cl) */
     const float8 x2 = x * x;

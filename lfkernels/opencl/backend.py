@@ -95,8 +95,8 @@ class OpenCLBackend(KernelBackend):
 
     def __init__(self, device: Optional[str] = None, vec: Optional[int] = None,
                  space: Optional[str] = None, stage: Optional[bool] = None,
-                 extra_options: Sequence[str] = ()) -> None:
-        """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 8 on a CPU
+                 extra_options: Sequence[str] = (), rows16: Optional[bool] = None) -> None:
+        """``vec``: lanes of the gradient kernels (gradients.cl ``VEC``: 1, 4, 8 or 16; default 16 on a CPU
         device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass:
         tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
         ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
@@ -108,7 +108,8 @@ class OpenCLBackend(KernelBackend):
         each on PoCL, docs/results/2026-12-18-gradients.md, 2026-12-19-gradients.md).
         ``stage``: ``view_pencil`` as on a CPU (True: a few work-items, each a contiguous chunk staged in
         blocks; the CPU default) or as on a GPU (False: one work-item per VEC samples straight from the
-        frames). ``extra_options``: more build options (experiments)."""
+        frames). ``extra_options``: more build options (experiments). ``rows16``: normal_partials takes its rays
+        as float16 blocks on a CPU device (normal.cl ROWS16; default: where the device prefers 16 float lanes)."""
         if vec is not None and vec not in (1, 4, 8, 16):   # the arguments first: a bad one is named on any machine
             raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
         if space is not None and space not in SPACES:
@@ -148,8 +149,12 @@ class OpenCLBackend(KernelBackend):
         #: CPU device it is slower (docs/robust.md, "The loop on a GPU"). On, the estimates are the same.
         self.device_irls = False
         self.stage = bool(c.is_cpu if stage is None else stage)
+        #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device
+        #: prefers 16 float lanes (AVX-512: one register), else 16 as two float8 blocks.
+        prefer16 = c.is_cpu and getattr(c.device, "preferred_vector_width_float", 0) >= 16
+        self.rows16 = bool(prefer16 if rows16 is None else (rows16 and c.is_cpu))
         self._opts = [f"-DWG={WG}", f"-DNBINS={NBINS}", f"-DINTERLEAVE={c.interleave}", f"-DVEC={self.vec}",
-                      f"-DSTAGE={int(self.stage)}"] + list(extra_options)
+                      f"-DSTAGE={int(self.stage)}", f"-DROWS16={int(self.rows16)}"] + list(extra_options)
         # A dict of this backend's own (the context's is shared): perf scripts swap kernels in it.
         self.k = dict(c.program(SOURCES, self._opts + [f"-DSMAX={SMAX}", f"-DWMAX={WMAX}"]))
 
