@@ -72,6 +72,37 @@
         out[(at)] = s0 + ft * (s1 - s0);                                                                  \
     }
 
+/* -DRS16=1 (the host sets it on CPU devices that prefer 16 float lanes, AVX-512): a uniform row's loop takes 16
+ * rays a step as explicit float16 vectors, which PoCL lowers to one register where its loop vectoriser picks
+ * 8-wide ones (the same arithmetic: bit-identical; 1.04-1.07 times the speed, docs/results/2026-12-24-rows16.md) */
+#ifndef RS16
+#define RS16 0
+#endif
+#if RS16 && defined(__clang__)
+typedef float rs16u __attribute__((ext_vector_type(16), aligned(4)));
+#define RLD16(p) (*(__global const rs16u *)(p))
+#define RST16(x, p) (*(__global rs16u *)(p) = (x))
+#else
+#define RLD16(p) vload16(0, (p))
+#define RST16(x, p) vstore16((x), 0, (p))
+#endif
+/* CORNERS on 16 consecutive rays of a uniform row (the same corner rows, u corners n .. n + 15) */
+#define CORNERS16(n, at)                                                                                  \
+    {                                                                                                     \
+        const int n1 = (n) + dv, n2 = (n) + ds, n3 = n2 + dv, n4 = (n) + dt, n5 = n4 + dv, n6 = n4 + ds;  \
+        const int n7 = n6 + dv;                                                                           \
+        const float16 a0 = RLD16(L + (n)), a1 = RLD16(L + n1), a2 = RLD16(L + n2), a3 = RLD16(L + n3);    \
+        const float16 a4 = RLD16(L + n4), a5 = RLD16(L + n5), a6 = RLD16(L + n6), a7 = RLD16(L + n7);    \
+        const float16 e0_ = a0 + fu * (RLD16(L + (n) + du) - a0), e1_ = a1 + fu * (RLD16(L + n1 + du) - a1); \
+        const float16 e2_ = a2 + fu * (RLD16(L + n2 + du) - a2), e3_ = a3 + fu * (RLD16(L + n3 + du) - a3); \
+        const float16 e4_ = a4 + fu * (RLD16(L + n4 + du) - a4), e5_ = a5 + fu * (RLD16(L + n5 + du) - a5); \
+        const float16 e6_ = a6 + fu * (RLD16(L + n6 + du) - a6), e7_ = a7 + fu * (RLD16(L + n7 + du) - a7); \
+        const float16 v0 = e0_ + fv * (e1_ - e0_), v1 = e2_ + fv * (e3_ - e2_);                          \
+        const float16 v2 = e4_ + fv * (e5_ - e4_), v3 = e6_ + fv * (e7_ - e6_);                          \
+        const float16 s0 = v0 + fs * (v1 - v0), s1 = v2 + fs * (v3 - v2);                                \
+        RST16(s0 + ft * (s1 - s0), out + (at));                                                          \
+    }
+
 /* the strides of the upper neighbour along each axis; on a singleton axis the sample itself, with weight 0 */
 #define STRIDES                                                                                           \
     const int su = C, sv = U * C, ss = V * U * C, st = S * V * U * C;                                     \
@@ -254,7 +285,20 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
             const float e0 = (float)bd2, e1 = (float)cd2;
             const int klo = flu < 0 ? -flu : 0, khi = U - 1 - flu < U ? U - 1 - flu : U;
             const int n0 = bt * st + bs * ss + bv * sv + flu * su;
-            for (int k = klo; k < khi; ++k) {
+            int k = klo;
+#if RS16
+            for (; k + 16 <= khi; k += 16) {
+                const float16 x2 = (float16)((float)k) + (float16)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f,
+                                                                9.0f, 10.0f, 11.0f, 12.0f, 13.0f, 14.0f, 15.0f);
+                const float16 r = 1.0f / (e0 + e1 * x2);
+                const float16 ft = gt * ((mt0 + x2 * (mt1 + x2 * mt2)) * r) + ht;
+                const float16 fs = gs * ((ms0 + x2 * (ms1 + x2 * ms2)) * r) + hs;
+                const float16 fv = gv * ((mv0 + x2 * (mv1 + x2 * mv2)) * r) + hv;
+                const float16 fu = (mu0 + x2 * (mu1 + x2 * mu2)) * r - (float)flu;
+                CORNERS16(n0 + k, row + k)
+            }
+#endif
+            for (; k < khi; ++k) {
                 const float x2 = (float)k, r = 1.0f / (e0 + e1 * x2);
                 const float ft = gt * ((mt0 + x2 * (mt1 + x2 * mt2)) * r) + ht;
                 const float fs = gs * ((ms0 + x2 * (ms1 + x2 * ms2)) * r) + hs;

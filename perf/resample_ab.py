@@ -51,7 +51,8 @@ def main() -> None:
         first = text.splitlines()[0]
         grid = (tuple(int(eval(x, dict(V=V, T=T, S=S))) for x in first[7:].split(","))   # noqa: S307 - a dev tool
                 if first.startswith("//GRID") else (V, T * S))
-        kern = cl.Kernel(cl.Program(ctx, text).build(), "resample_rows")
+        kern = cl.Kernel(cl.Program(ctx, text).build(options=[f"-DRS16={int(getattr(be, 'rows16', False))}"]),
+                         "resample_rows")
         out = cl.Buffer(ctx, mf.READ_WRITE, L.nbytes)
         runs.append((f"{f.parent.name}/{f.name}", grid, kern, out))
 

@@ -228,11 +228,25 @@ def test_a_pass_of_an_estimate_that_started_at_plain_skips_the_tiles(monkeypatch
     assert estimate_motion(plane.L0, plane.L1, plane.intrinsics, backend="numpy", robust=False).start == ""
 
 
-@pytest.mark.parametrize("name", KERNEL_BACKENDS)
+def _resample_backends():
+    """Every kernel backend, and on a CPU OpenCL device with 16 float lanes its build without them (RS16: the
+    uniform rows' float16 loop; an AVX2 machine's build)."""
+    return list(KERNEL_BACKENDS) + [pytest.param("opencl-rows8", id="opencl-rows8")]
+
+
+@pytest.mark.parametrize("name", _resample_backends())
 def test_backend_resample_matches_the_reference_on_random_poses(name):
     """Small to large poses (the rows whose every index keeps one floor take resample_rows' one-loop path, the
     others its chunks), odd widths, singleton view axes, grey and colour: within 1e-5 of the largest value."""
-    be = get_backend(name)
+    if name == "opencl-rows8":
+        from lfkernels.opencl.backend import OpenCLBackend
+
+        try:
+            be = OpenCLBackend(rows16=False)
+        except Exception as exc:  # noqa: BLE001 - no OpenCL device here
+            pytest.skip(f"opencl: {exc}")
+    else:
+        be = get_backend(name)
     rng = np.random.default_rng(7)
     for shape, channels, size in [((9, 9, 24, 40), 1, 1e-3), ((5, 7, 17, 70), 1, 1e-2), ((1, 9, 20, 33), 1, 3e-2),
                                   ((9, 1, 12, 130), 1, 1e-2), ((3, 3, 30, 17), 3, 1e-2), ((9, 9, 16, 16), 1, 5e-2)]:

@@ -755,6 +755,7 @@ class OpenCLBackend(KernelBackend):
         elsewhere; ``resample_rows`` (attribute, default ``is_cpu``) picks, e.g. for a test of both."""
         T, S, V, U, C = shape
         rows = getattr(self, "resample_rows", self.is_cpu)
-        k = self.context.program(("resample.cl",))["resample_rows" if rows else "resample"]
+        prog = self.context.program(("resample.cl",), [f"-DRS16={int(self.rows16)}"])
+        k = prog["resample_rows" if rows else "resample"]
         grid = ((V, T * S), None) if rows else self._grid(U, V, T * S)
         k(self.queue, *grid, src, *(np.int32(n) for n in shape), self._const(np.asarray(params, np.float64)), out)
