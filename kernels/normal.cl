@@ -22,6 +22,11 @@
 #ifndef ROWS16
 #define ROWS16 0
 #endif
+/* accumulate_row (normal_lines, normal_rows) takes the float16 blocks on rows of at least ROWS16_MIN rays: it
+ * flushes its lane sums every call, and on shorter rows a second set's flush cost more than its blocks saved */
+#ifndef ROWS16_MIN
+#define ROWS16_MIN 128
+#endif
 
 INLINE void ray_row(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
                     const float Li, const float Lj, const float Lk, const float Ll,
@@ -472,9 +477,34 @@ INLINE void accumulate_row(double acc[28], __global const float *restrict g, con
     int k = k0;
 #if VEC > 1
     if (C == 1 && k1 - k0 >= 8) {
+        const float fi = (float)i, fj = (float)j, fl = (float)l;
+#if ROWS16
+        if (k1 - k >= ROWS16_MIN) {     /* the bulk 32 rays a step as two float16 blocks, as fold32 */
+            float16 s16[28];
+            for (int p = 0; p < 28; ++p) s16[p] = (float16)(0.0f);
+            for (; k + 32 <= k1; k += 32) {
+                const float16 fk = (float16)((float)k)
+                    + (float16)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f, 9.0f, 10.0f, 11.0f, 12.0f, 13.0f,
+                                14.0f, 15.0f);
+                float16 a[2][6], bb[2];
+                for (int q = 0; q < 2; ++q) {
+                    const int m = k + 16 * q;
+                    ray_row16(G, h0, h1, D, invD, VLD16(g + m), VLD16(g + gs + m), VLD16(g + 2 * gs + m),
+                              VLD16(g + 3 * gs + m), fi, fj, fk + (float)(16 * q), fl, a[q]);
+                    bb[q] = VLD16(g + 4 * gs + m);
+                }
+                int qq = 0;
+                for (int p2 = 0; p2 < 6; ++p2) {
+                    for (int m = p2; m < 6; ++m) s16[qq++] += a[0][p2] * a[0][m] + a[1][p2] * a[1][m];
+                    s16[21 + p2] += a[0][p2] * bb[0] + a[1][p2] * bb[1];
+                }
+                s16[27] += bb[0] * bb[0] + bb[1] * bb[1];
+            }
+            FLUSH_S16(s16, acc);
+        }
+#endif
         float8 s8[28];
         for (int p = 0; p < 28; ++p) s8[p] = (float8)(0.0f);
-        const float fi = (float)i, fj = (float)j, fl = (float)l;
         for (; k + 8 <= k1; k += 8) {
             const float8 fk = (float8)((float)k) + (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
             float8 a[6];

@@ -1,5 +1,6 @@
-"""normal_partials' CPU lanes: 32 rays a step as two float16 blocks (normal.cl ROWS16, the default where the device
-prefers 16 float lanes) and 16 as two float8 blocks, against the NumPy float64 reference and each other.
+"""The rows' CPU lanes: 32 rays a step as two float16 blocks (normal.cl ROWS16, the default where the device prefers 16
+float lanes; normal_partials, and accumulate_row of normal_lines on rows of ROWS16_MIN rays or more) and as float8
+blocks, against the NumPy float64 reference and each other.
 
 Rows whose length is no multiple of 32 (or 8) end in the float8 steps and the scalar tail; the robust start's tiles
 (several accumulator sets along u, NUT) and an IRLS step (the weights formed in the pass, a prior) are the other
@@ -15,7 +16,7 @@ from lfkernels.tolerances import ACC_RTOL, WACC_RTOL
 
 pytest.importorskip("pyopencl")
 
-SHAPES = [(9, 9, 40, 45), (9, 9, 24, 70), (5, 7, 33, 96)]
+SHAPES = [(9, 9, 40, 45), (9, 9, 24, 70), (5, 7, 33, 96), (5, 5, 20, 171)]   # the last: rows past ROWS16_MIN
 
 
 def _backend(rows16):
@@ -31,11 +32,13 @@ def _backend(rows16):
 
 
 def _systems(be, case, twist, prior):
+    # the plain system straight from the frames (normal_lines: accumulate_row) before any gradient field is stored
+    direct = be.normal_equations(prepare_frames(case.L0, case.L1, case.intrinsics, backend=be))
     fr = prepare_frames(case.L0, case.L1, case.intrinsics, backend=be)
     be.compute_gradients(fr, used_only=True)
     pr = None if prior is None else be.upload(fr, prior)
     tiles = be.normal_equations(fr, tiles=(4, 4))
-    return ([be.normal_equations(fr)] + [ne for row in tiles for ne in row]
+    return ([direct, be.normal_equations(fr)] + [ne for row in tiles for ne in row]
             + [be.normal_equations(fr, be.irls_weights(fr, twist, 2e-3, "cauchy", pr))])
 
 
