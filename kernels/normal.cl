@@ -195,8 +195,8 @@ INLINE void fold16(float8 s8[28], const int n, const float8 fk, const float fi, 
 }
 
 /* fold16 over the 32 rays n .. n + 31 as two float16 blocks (ROWS16): the accumulators s16 (in memory, as s8) are
- * updated once for both, 32 rays a load and a store of each instead of 16 — 1.1 times the speed of fold16 on
- * PoCL with AVX-512, where one float16 block alone was slower than fold16 (docs/results/2026-12-24-rows16.md) */
+ * updated once for both, 32 rays a load and a store of each instead of 16; one float16 block alone was slower
+ * than fold16 (docs/results/2026-12-24-rows16.md) */
 INLINE void fold32(float16 s16[28], const int n, const float16 fk, const float fi, const float fj, const float fl,
                    __global const float *Li, __global const float *Lj, __global const float *Lk,
                    __global const float *Ll, __global const float *Ltau, __global const float *w, const int weighted,

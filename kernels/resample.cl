@@ -74,7 +74,7 @@
 
 /* -DRS16=1 (the host sets it on CPU devices that prefer 16 float lanes, AVX-512): a uniform row's loop takes 16
  * rays a step as explicit float16 vectors, which PoCL lowers to one register where its loop vectoriser picks
- * 8-wide ones (the same arithmetic: bit-identical; 1.04-1.07 times the speed, docs/results/2026-12-24-rows16.md) */
+ * 8-wide ones (the same arithmetic: bit-identical; docs/results/2026-12-24-rows16.md) */
 #ifndef RS16
 #define RS16 0
 #endif
