@@ -50,49 +50,31 @@ INLINE void ray_row(const float16 G, const float16 h0, const float4 h1, const fl
     a[5] = s * Lt - t * Ls + u * Lv - v * Lu;
 }
 
-/* ray_row for 8 rays of one (j, i, l) row at k = fk (lanes) — the CPU's explicit-vector path */
-INLINE void ray_row8(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
-                     const float8 Li, const float8 Lj, const float8 Lk, const float8 Ll,
-                     const float fi, const float fj, const float8 fk, const float fl, float8 a[6]) {
-    const float8 Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;
-    const float8 Lt = G.s4 * Li + G.s5 * Lj + G.s6 * Lk + G.s7 * Ll;
-    const float8 Lu = G.s8 * Li + G.s9 * Lj + G.sa * Lk + G.sb * Ll;
-    const float8 Lv = G.sc * Li + G.sd * Lj + G.se * Lk + G.sf * Ll;
-    const float8 s = h0.s2 * fk + (h0.s0 * fi + h0.s1 * fj + h0.s3 * fl + h0.s4);
-    const float8 t = h0.s7 * fk + (h0.s5 * fi + h0.s6 * fj + h0.s8 * fl + h0.s9);
-    const float8 u = h0.sc * fk + (h0.sa * fi + h0.sb * fj + h0.sd * fl + h0.se);
-    const float8 v = h1.s1 * fk + (h0.sf * fi + h1.s0 * fj + h1.s2 * fl + h1.s3);
-    const float8 Lz = -(u * Ls + v * Lt) * invD;
-    const float8 Q = (u * Lu + v * Lv) * invD;
-    a[0] = Ls;
-    a[1] = Lt;
-    a[2] = Lz;
-    a[3] = t * Lz - D * Lv - v * Q;
-    a[4] = -s * Lz + D * Lu + u * Q;
-    a[5] = s * Lt - t * Ls + u * Lv - v * Lu;
-}
-
-/* ray_row8 on 16 lanes (ROWS16) */
-INLINE void ray_row16(const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
-                      const float16 Li, const float16 Lj, const float16 Lk, const float16 Ll,
-                      const float fi, const float fj, const float16 fk, const float fl, float16 a[6]) {
-    const float16 Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;
-    const float16 Lt = G.s4 * Li + G.s5 * Lj + G.s6 * Lk + G.s7 * Ll;
-    const float16 Lu = G.s8 * Li + G.s9 * Lj + G.sa * Lk + G.sb * Ll;
-    const float16 Lv = G.sc * Li + G.sd * Lj + G.se * Lk + G.sf * Ll;
-    const float16 s = h0.s2 * fk + (h0.s0 * fi + h0.s1 * fj + h0.s3 * fl + h0.s4);
-    const float16 t = h0.s7 * fk + (h0.s5 * fi + h0.s6 * fj + h0.s8 * fl + h0.s9);
-    const float16 u = h0.sc * fk + (h0.sa * fi + h0.sb * fj + h0.sd * fl + h0.se);
-    const float16 v = h1.s1 * fk + (h0.sf * fi + h1.s0 * fj + h1.s2 * fl + h1.s3);
-    const float16 Lz = -(u * Ls + v * Lt) * invD;
-    const float16 Q = (u * Lu + v * Lv) * invD;
-    a[0] = Ls;
-    a[1] = Lt;
-    a[2] = Lz;
-    a[3] = t * Lz - D * Lv - v * Q;
-    a[4] = -s * Lz + D * Lu + u * Q;
-    a[5] = s * Lt - t * Ls + u * Lv - v * Lu;
-}
+/* ray_row for N rays of one (j, i, l) row at k = fk (lanes) — the CPU's explicit-vector path: ray_row8, and
+ * ray_row16 for ROWS16 */
+#define RAY_ROW_LANES(N)                                                                                   \
+    INLINE void ray_row##N(const float16 G, const float16 h0, const float4 h1, const float D, const float invD, \
+                           const float##N Li, const float##N Lj, const float##N Lk, const float##N Ll,       \
+                           const float fi, const float fj, const float##N fk, const float fl, float##N a[6]) { \
+        const float##N Ls = G.s0 * Li + G.s1 * Lj + G.s2 * Lk + G.s3 * Ll;                                  \
+        const float##N Lt = G.s4 * Li + G.s5 * Lj + G.s6 * Lk + G.s7 * Ll;                                  \
+        const float##N Lu = G.s8 * Li + G.s9 * Lj + G.sa * Lk + G.sb * Ll;                                  \
+        const float##N Lv = G.sc * Li + G.sd * Lj + G.se * Lk + G.sf * Ll;                                  \
+        const float##N s = h0.s2 * fk + (h0.s0 * fi + h0.s1 * fj + h0.s3 * fl + h0.s4);                     \
+        const float##N t = h0.s7 * fk + (h0.s5 * fi + h0.s6 * fj + h0.s8 * fl + h0.s9);                     \
+        const float##N u = h0.sc * fk + (h0.sa * fi + h0.sb * fj + h0.sd * fl + h0.se);                     \
+        const float##N v = h1.s1 * fk + (h0.sf * fi + h1.s0 * fj + h1.s2 * fl + h1.s3);                     \
+        const float##N Lz = -(u * Ls + v * Lt) * invD;                                                      \
+        const float##N Q = (u * Lu + v * Lv) * invD;                                                        \
+        a[0] = Ls;                                                                                          \
+        a[1] = Lt;                                                                                          \
+        a[2] = Lz;                                                                                          \
+        a[3] = t * Lz - D * Lv - v * Q;                                                                     \
+        a[4] = -s * Lz + D * Lu + u * Q;                                                                    \
+        a[5] = s * Lt - t * Ls + u * Lv - v * Lu;                                                           \
+    }
+RAY_ROW_LANES(8)
+RAY_ROW_LANES(16)
 
 /* Fold one ray's row a (weight ww, right-hand side b) into the 28 accumulators. */
 INLINE void accumulate(double acc[28], const float a[6], const double ww, const double b) {

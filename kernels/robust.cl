@@ -94,21 +94,18 @@ INLINE float robust_w(const float x, const int kind) {
     return x2 < 1.0f ? (1.0f - x2) * (1.0f - x2) : 0.0f;
 }
 
-INLINE float16 robust_w16(const float16 x, const int kind) {
-    /* robust_w on 16 lanes (normal.cl's ROWS16 path) */
-    const float16 x2 = x * x;
-    if (kind == 0) return 1.0f / (1.0f + x2);
-    if (kind == 1) return select(1.0f / fabs(x), (float16)(1.0f), isless(fabs(x), (float16)(1.0f)) | isequal(fabs(x), (float16)(1.0f)));
-    return select((float16)(0.0f), (1.0f - x2) * (1.0f - x2), isless(x2, (float16)(1.0f)));
-}
-
-INLINE float8 robust_w8(const float8 x, const int kind) {
-    /* robust_w on 8 lanes (the CPU's explicit-vector reduction path, normal.cl) */
-    const float8 x2 = x * x;
-    if (kind == 0) return 1.0f / (1.0f + x2);
-    if (kind == 1) return select(1.0f / fabs(x), (float8)(1.0f), isless(fabs(x), (float8)(1.0f)) | isequal(fabs(x), (float8)(1.0f)));
-    return select((float8)(0.0f), (1.0f - x2) * (1.0f - x2), isless(x2, (float8)(1.0f)));
-}
+/* robust_w on N lanes: robust_w8 (the CPU's explicit-vector reduction path, normal.cl) and robust_w16 (ROWS16) */
+#define ROBUST_W_LANES(N)                                                                                  \
+    INLINE float##N robust_w##N(const float##N x, const int kind) {                                        \
+        const float##N x2 = x * x;                                                                         \
+        if (kind == 0) return 1.0f / (1.0f + x2);                                                          \
+        if (kind == 1)                                                                                     \
+            return select(1.0f / fabs(x), (float##N)(1.0f),                                               \
+                          isless(fabs(x), (float##N)(1.0f)) | isequal(fabs(x), (float##N)(1.0f)));        \
+        return select((float##N)(0.0f), (1.0f - x2) * (1.0f - x2), isless(x2, (float##N)(1.0f)));         \
+    }
+ROBUST_W_LANES(8)
+ROBUST_W_LANES(16)
 
 INLINE double robust_rho(const double x, const int kind) {
     const double x2 = x * x;
