@@ -143,6 +143,32 @@ __kernel void resample(__global const float *restrict L, const int T, const int 
         m2 = (float)m2##d;                                                                               \
     }
 
+/* floor, min and max as clang's builtins where the compiler has them (PoCL, other clang-based CPU compilers): they
+ * are LLVM intrinsics, so the coordinate loop still vectorises (one vroundps for floor's four instructions: the
+ * launch 1.1 times as fast, docs/results/2026-12-24-refined.md); elsewhere written out, as every builtin call
+ * here would stop the vectoriser */
+#if defined(__has_builtin)
+#if __has_builtin(__builtin_floorf) && __has_builtin(__builtin_fminf) && __has_builtin(__builtin_fmaxf) && \
+    __has_builtin(__builtin_floor) && __has_builtin(__builtin_fabs) && __has_builtin(__builtin_sqrt)
+#define RS_BUILTINS 1
+#endif
+#endif
+#ifdef RS_BUILTINS
+#define RS_FLOOR(d) __builtin_floorf(d)
+#define RS_CLAMP(d, a) __builtin_fminf(__builtin_fmaxf((d), -(a)), (a))
+/* the row set-up's double floor, |x| and square root likewise: as OpenCL builtins they were calls (PoCL does not
+ * inline them), a dozen a row */
+#define RS_FLOORD(x) __builtin_floor(x)
+#define RS_FABSD(x) __builtin_fabs(x)
+#define RS_SQRTD(x) __builtin_sqrt(x)
+#else
+#define RS_FLOORD(x) floor(x)
+#define RS_FABSD(x) fabs(x)
+#define RS_SQRTD(x) sqrt(x)
+#define RS_FLOOR(d) ((float)((int)(d)) > (d) ? (float)((int)(d)) - 1.0f : (float)((int)(d)))
+#define RS_CLAMP(d, a) ((d) < -(a) ? -(a) : ((d) > (a) ? (a) : (d)))
+#endif
+
 /* The least and greatest of δ(k) = (M0 + M1 k + M2 k²) / (E0 + E1 k) over k in [0, K], in double: at the ends
  * and where the derivative's numerator M2 E1 k² + 2 M2 E0 k + (M1 E0 - M0 E1) vanishes (roots by the stable
  * formula). 0 where the denominator changes sign on [0, K]. */
@@ -157,7 +183,7 @@ int row_range(const double M0, const double M1, const double M2, const double E0
     if (qa != 0.0) {
         const double disc = qb * qb - 4.0 * qa * qc;
         if (disc >= 0.0) {
-            const double q = -0.5 * (qb + (qb < 0.0 ? -sqrt(disc) : sqrt(disc)));
+            const double sq = RS_SQRTD(disc), q = -0.5 * (qb + (qb < 0.0 ? -sq : sq));
             r0 = q / qa;
             r1 = q != 0.0 ? qc / q : -1.0;
         }
@@ -189,10 +215,10 @@ int row_range(const double M0, const double M1, const double M2, const double E0
         if (!row_range(M0, M1, M2, bd2, cd2, (double)(U - 1), &lo_, &hi_)) {                           \
             ok = 0;                                                                                    \
         } else {                                                                                       \
-            const double K_ = (double)(U - 1), d0_ = fabs(bd2), d1_ = fabs(bd2 + cd2 * K_);             \
-            const double e_ = 4.0e-6 * (fabs(M0) + fabs(M1) * K_ + fabs(M2) * K_ * K_) / (d0_ < d1_ ? d0_ : d1_); \
-            const double f0_ = floor(lo_ - e_);                                                        \
-            if (f0_ != floor(hi_ + e_) || fabs(f0_) > 1.0e5 || (n) < 2) {                              \
+            const double K_ = (double)(U - 1), d0_ = RS_FABSD(bd2), d1_ = RS_FABSD(bd2 + cd2 * K_);     \
+            const double e_ = 4.0e-6 * (RS_FABSD(M0) + RS_FABSD(M1) * K_ + RS_FABSD(M2) * K_ * K_) / (d0_ < d1_ ? d0_ : d1_); \
+            const double f0_ = RS_FLOORD(lo_ - e_);                                                    \
+            if (f0_ != RS_FLOORD(hi_ + e_) || RS_FABSD(f0_) > 1.0e5 || (n) < 2) {                      \
                 ok = 0;                                                                                \
             } else {                                                                                   \
                 fl = (int)f0_;                                                                         \
@@ -204,22 +230,6 @@ int row_range(const double M0, const double M1, const double M2, const double E0
         }                                                                                              \
     }
 
-/* floor, min and max as clang's builtins where the compiler has them (PoCL, other clang-based CPU compilers): they
- * are LLVM intrinsics, so the coordinate loop still vectorises (one vroundps for floor's four instructions: the
- * launch 1.1 times as fast, docs/results/2026-12-24-refined.md); elsewhere written out, as every builtin call
- * here would stop the vectoriser */
-#if defined(__has_builtin)
-#if __has_builtin(__builtin_floorf) && __has_builtin(__builtin_fminf) && __has_builtin(__builtin_fmaxf)
-#define RS_BUILTINS 1
-#endif
-#endif
-#ifdef RS_BUILTINS
-#define RS_FLOOR(d) __builtin_floorf(d)
-#define RS_CLAMP(d, a) __builtin_fminf(__builtin_fmaxf((d), -(a)), (a))
-#else
-#define RS_FLOOR(d) ((float)((int)(d)) > (d) ? (float)((int)(d)) - 1.0f : (float)((int)(d)))
-#define RS_CLAMP(d, a) ((d) < -(a) ? -(a) : ((d) > (a) ? (a) : (d)))
-#endif
 
 /* base b and offset f of x + δ (x an integer index) clamped to [0, n - 1], as AXIS_BASE; δ clamped to ±1e6 first,
  * so that its floor converts to int */
