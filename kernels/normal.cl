@@ -139,77 +139,45 @@ INLINE void fold8(float8 s8[28], const int n, const float8 fk, const int from, c
     s8[27] += ww * b * b;
 }
 
-/* fold8 over the 16 rays n .. n + 15 (two float8 blocks, no overlap) with each accumulator updated once for
- * both: the 28 lane sums do not fit in a CPU's vector registers, so every update is a load and a store,
- * and pairing the blocks halves them. */
-INLINE void fold16(float8 s8[28], const int n, const float8 fk, const float fi, const float fj, const float fl,
-                   __global const float *Li, __global const float *Lj, __global const float *Lk,
-                   __global const float *Ll, __global const float *Ltau, __global const float *w, const int weighted,
-                   __global const float *prior, const int has_prior, const float inv_cs, const int kind,
-                   const float8 tw, const float16 G, const float16 h0, const float4 h1, const float D,
-                   const float invD, __global float *wout, const int write_w) {
-    float8 a[6], c[6], wa, wc;
-    const int n2 = n + 8;
-    ray_row8(G, h0, h1, D, invD, VLD8(Li + n), VLD8(Lj + n), VLD8(Lk + n), VLD8(Ll + n), fi, fj, fk, fl, a);
-    ray_row8(G, h0, h1, D, invD, VLD8(Li + n2), VLD8(Lj + n2), VLD8(Lk + n2), VLD8(Ll + n2), fi, fj, fk + 8.0f, fl,
-             c);
-    const float8 b = VLD8(Ltau + n), d = VLD8(Ltau + n2);
-    wa = (float8)(1.0f);
-    wc = (float8)(1.0f);
-    if (weighted == 1) { wa = VLD8(w + n); wc = VLD8(w + n2); }
-    if (weighted >= 2) {
-        const float8 Ra = weighted == 2 ? VLD8(w + n)
-            : b - (a[0] * tw.s0 + a[1] * tw.s1 + a[2] * tw.s2 + a[3] * tw.s3 + a[4] * tw.s4 + a[5] * tw.s5);
-        const float8 Rc = weighted == 2 ? VLD8(w + n2)
-            : d - (c[0] * tw.s0 + c[1] * tw.s1 + c[2] * tw.s2 + c[3] * tw.s3 + c[4] * tw.s4 + c[5] * tw.s5);
-        wa = robust_w8(Ra * inv_cs, kind);
-        wc = robust_w8(Rc * inv_cs, kind);
-        if (has_prior) { wa *= VLD8(prior + n); wc *= VLD8(prior + n2); }
+/* fold8 over two blocks of N lanes, the rays n .. n + 2N - 1, with each accumulator updated once for both: the 28
+ * lane sums do not fit in a CPU's vector registers, so every update is a load and a store, and pairing the blocks
+ * halves them. fold16: two float8 blocks; fold32 (ROWS16): two float16 blocks, 32 rays a load and a store of each
+ * sum (one float16 block alone was slower than fold16: docs/results/2026-12-24-rows16.md). */
+#define FOLD_PAIR(NAME, N)                                                                                   \
+    INLINE void NAME(float##N s[28], const int n, const float##N fk, const float fi, const float fj,         \
+                     const float fl, __global const float *Li, __global const float *Lj,                      \
+                     __global const float *Lk, __global const float *Ll, __global const float *Ltau,          \
+                     __global const float *w, const int weighted, __global const float *prior,                 \
+                     const int has_prior, const float inv_cs, const int kind, const float8 tw,                 \
+                     const float16 G, const float16 h0, const float4 h1, const float D, const float invD,     \
+                     __global float *wout, const int write_w) {                                               \
+        float##N a[2][6], b[2], ww[2];                                                                        \
+        for (int q = 0; q < 2; ++q) {                                                                         \
+            const int m = n + N * q;                                                                          \
+            ray_row##N(G, h0, h1, D, invD, VLD##N(Li + m), VLD##N(Lj + m), VLD##N(Lk + m), VLD##N(Ll + m),    \
+                       fi, fj, fk + (float)(N * q), fl, a[q]);                                                \
+            b[q] = VLD##N(Ltau + m);                                                                          \
+            ww[q] = (float##N)(1.0f);                                                                         \
+            if (weighted == 1) ww[q] = VLD##N(w + m);                                                         \
+            if (weighted >= 2) {                                                                              \
+                const float##N R = weighted == 2 ? VLD##N(w + m)                                              \
+                    : b[q] - (a[q][0] * tw.s0 + a[q][1] * tw.s1 + a[q][2] * tw.s2 + a[q][3] * tw.s3           \
+                              + a[q][4] * tw.s4 + a[q][5] * tw.s5);                                           \
+                ww[q] = robust_w##N(R * inv_cs, kind);                                                        \
+                if (has_prior) ww[q] *= VLD##N(prior + m);                                                    \
+            }                                                                                                 \
+            if (write_w) VST##N(ww[q], wout + m);                                                             \
+        }                                                                                                     \
+        int qq = 0;                                                                                           \
+        for (int p2 = 0; p2 < 6; ++p2) {                                                                      \
+            const float##N xa = ww[0] * a[0][p2], xc = ww[1] * a[1][p2];                                      \
+            for (int m = p2; m < 6; ++m) s[qq++] += xa * a[0][m] + xc * a[1][m];                              \
+            s[21 + p2] += xa * b[0] + xc * b[1];                                                              \
+        }                                                                                                     \
+        s[27] += ww[0] * b[0] * b[0] + ww[1] * b[1] * b[1];                                                   \
     }
-    if (write_w) { VST8(wa, wout + n); VST8(wc, wout + n2); }
-    int qq = 0;
-    for (int p2 = 0; p2 < 6; ++p2) {
-        const float8 xa = wa * a[p2], xc = wc * c[p2];
-        for (int m = p2; m < 6; ++m) s8[qq++] += xa * a[m] + xc * c[m];
-        s8[21 + p2] += xa * b + xc * d;
-    }
-    s8[27] += wa * b * b + wc * d * d;
-}
-
-/* fold16 over the 32 rays n .. n + 31 as two float16 blocks (ROWS16): the accumulators s16 (in memory, as s8) are
- * updated once for both, 32 rays a load and a store of each instead of 16; one float16 block alone was slower
- * than fold16 (docs/results/2026-12-24-rows16.md) */
-INLINE void fold32(float16 s16[28], const int n, const float16 fk, const float fi, const float fj, const float fl,
-                   __global const float *Li, __global const float *Lj, __global const float *Lk,
-                   __global const float *Ll, __global const float *Ltau, __global const float *w, const int weighted,
-                   __global const float *prior, const int has_prior, const float inv_cs, const int kind,
-                   const float8 tw, const float16 G, const float16 h0, const float4 h1, const float D,
-                   const float invD, __global float *wout, const int write_w) {
-    float16 a[2][6], b[2], ww[2];
-    for (int q = 0; q < 2; ++q) {
-        const int m = n + 16 * q;
-        ray_row16(G, h0, h1, D, invD, VLD16(Li + m), VLD16(Lj + m), VLD16(Lk + m), VLD16(Ll + m), fi, fj,
-                  fk + (float)(16 * q), fl, a[q]);
-        b[q] = VLD16(Ltau + m);
-        ww[q] = (float16)(1.0f);
-        if (weighted == 1) ww[q] = VLD16(w + m);
-        if (weighted >= 2) {
-            const float16 R = weighted == 2 ? VLD16(w + m)
-                : b[q] - (a[q][0] * tw.s0 + a[q][1] * tw.s1 + a[q][2] * tw.s2 + a[q][3] * tw.s3 + a[q][4] * tw.s4
-                          + a[q][5] * tw.s5);
-            ww[q] = robust_w16(R * inv_cs, kind);
-            if (has_prior) ww[q] *= VLD16(prior + m);
-        }
-        if (write_w) VST16(ww[q], wout + m);
-    }
-    int qq = 0;
-    for (int p2 = 0; p2 < 6; ++p2) {
-        const float16 xa = ww[0] * a[0][p2], xc = ww[1] * a[1][p2];
-        for (int m = p2; m < 6; ++m) s16[qq++] += xa * a[0][m] + xc * a[1][m];
-        s16[21 + p2] += xa * b[0] + xc * b[1];
-    }
-    s16[27] += ww[0] * b[0] * b[0] + ww[1] * b[1] * b[1];
-}
+FOLD_PAIR(fold16, 8)
+FOLD_PAIR(fold32, 16)
 
 /* normal_partials' accumulator sets: NUT tiles along u of each slab, kept apart in one launch over whole
  * rows (a build option; 1 by default). The tiles are the host's tile_slices: k0 + ⌊(k1 - k0) t / NUT⌋.
