@@ -272,7 +272,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
         float16 s16all[28 * NUT];
         for (int p = 0; p < 28 * NUT; ++p) s16all[p] = (float16)(0.0f);
 #else
-        float8 *s16all = s8all;     /* unused */
+        __private float8 *s16all = s8all;     /* unused */
 #endif
         int steps[NUT];
         for (int p = 0; p < 28 * NUT; ++p) s8all[p] = (float8)(0.0f);
@@ -284,7 +284,7 @@ __kernel void normal_partials(__global const float *Li, __global const float *Lj
             const int nv = seg / 8;
             if (nv) {
                 const int cost = nv + (seg > 8 * nv);
-                float8 *s8 = s8all + 28 * tt;
+                __private float8 *s8 = s8all + 28 * tt;   /* __private: unqualified, OpenCL C 2.0+ makes it generic */
                 if (steps[tt] && steps[tt] + cost > FLUSH8) {
                     FLUSH_SETS(s8, s16all + 28 * tt, acc + 28 * tt);
                     steps[tt] = 0;
