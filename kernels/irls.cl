@@ -1,9 +1,9 @@
 /* The IRLS loop on the device (spec: lfkernels/pipeline.py `_estimate`, lfkernels/reference/robust.py
  * `sample_mad`, lfkernels/reference/normal.py `solve`; docs/robust.md, "The loop on a GPU").
  *
- * One IRLS step is seven launches that read and write one state buffer (double, IRLS_* below):
- *   irls_residual, irls_select2, irls_absdev, irls_select2 (steps after the first) the MAD scale of the
- *                   residual b − A·ṽ on the scale sample, and the weight constant 1/(c σ) of the next pass;
+ * One IRLS step is four launches that read and write one state buffer (double, IRLS_* below):
+ *   irls_scale      the MAD scale of the residual b − A·ṽ on the scale sample (its rows stay on the device), and
+ *                   the weight constant 1/(c σ) of the next pass;
  *   normal_partials (normal.cl, from_state = 1) the weighted pass at the state's twist and constant;
  *   sum_partials    (normal.cl) the 28 sums;
  *   irls_solve      the equilibrated 6×6 solve, the relative step and the stopping rule.
@@ -34,75 +34,110 @@ inline double irls_unkey(const ulong k) {
     return as_double((k >> 63) ? (k & 0x7FFFFFFFFFFFFFFFUL) : ~k);
 }
 
-#define IRLS_MED 46       /* the sample residual's median (irls_select2 → irls_absdev) */
+/* irls_scale's work-group: one work-item per bin of a radix pass (8 bits) */
+#define SEL_BINS 256
+/* pipeline.ROWS_STEP: the scale sample's rows are the residuals of zero motion and of this times e_c */
+#define IRLS_ROWS_STEP 1099511627776.0
 
-__kernel void irls_residual(__global const double *rows, const int m, __global const double *state,
-                            __global double *r) {
-    /* the scale sample's residual at the state's twist: R = b − A·ṽ (rows: b, then A_0 … A_5, m each) */
-    const int i = get_global_id(0);
-    if (i >= m || state[IRLS_DONE] != 0.0) return;
-    r[i] = rows[i] - (state[0] * rows[m + i] + state[1] * rows[2 * m + i] + state[2] * rows[3 * m + i]
-                      + state[3] * rows[4 * m + i] + state[4] * rows[5 * m + i] + state[5] * rows[6 * m + i]);
-}
-
-__kernel void irls_absdev(__global const double *r, const int m, __global const double *state, __global double *d) {
-    /* |R − median R| */
-    const int i = get_global_id(0);
-    if (i >= m || state[IRLS_DONE] != 0.0) return;
-    d[i] = fabs(r[i] - state[IRLS_MED]);
-}
-
-__kernel void irls_select2(__global const double *x, const int m, __global double *state, const int finish,
-                           const double ct_unit) {
-    /* One work-group: np.median of x[0, m) from its (m/2)-th and (m/2 − 1)-th smallest values, each by radix
-     * selection on the order-preserving keys, 8 bits a pass (exact, so independent of the atomics' order).
-     * finish = 0: the median to IRLS_MED; 1: σ = 1.4826 · median (the MAD), and the next pass's constant
-     * 1/(c σ / unit) = 1/(ct_unit · σ); σ = 0 hands the loop to the host. (Two selections in one kernel as one
-     * loop: as two calls of a function that holds barriers, PoCL returned garbage for the second.) */
-    __local uint hist[256];
-    __local ulong sel[2];
+__kernel void irls_scale(__global const float *rows, const int m, const double unit, __global double *state,
+                         __global double *r, const double ct_unit) {
+    /* One work-group of SEL_BINS work-items: the MAD scale σ = 1.4826 · median |R − median R| of the scale sample's
+     * residual at the state's twist, and the next pass's constant 1/(c σ / unit) = 1/(ct_unit · σ); σ = 0 hands the
+     * loop to the host (IRLS_DONE 4).
+     *
+     * rows: the sample's residuals (float32, 7 rows of m) at zero motion and at IRLS_ROWS_STEP · e_c, in the kernels'
+     * units; as the host forms them (pipeline._Sample): b = unit · rows[0], A_c = (b − unit · rows[1 + c]) / STEP,
+     * R = b − Σ_c ṽ_c A_c (summed in another order than the host's matrix product: equal to rounding). R goes to r.
+     *
+     * Each median is exact (np.median), so independent of the atomics' order: the upper middle value, the h-th
+     * smallest (h = m/2), by radix selection on the order-preserving keys, 8 bits a pass from the top. Each pass
+     * counts the keys that share the prefix so far per next byte, and a work-group prefix sum over the SEL_BINS
+     * bins (one bin a work-item, log2 steps) finds the byte that holds rank h. Once a prefix is shared by one key
+     * alone, one more pass fetches that key and the rest of the bytes are skipped. For an even m the lower middle
+     * value is the same key where it is tied with a key ranked before it, else the largest key below it (a max
+     * reduction: one pass). The second median reads |R − median R| from r as it goes (no buffer of its own).
+     * One kernel body, no function that holds barriers: called twice, such a function returned garbage for its
+     * second call on PoCL. */
+    __local uint bins[SEL_BINS];
+    __local ulong red[SEL_BINS];
+    __local ulong sel[3];
     if (state[IRLS_DONE] != 0.0) return;
-    const int lid = get_local_id(0), L = get_local_size(0), h = m / 2;
-    double v[2];
-    for (int q = 0; q < 2; ++q) {
-        ulong prefix = 0, mask = 0;
-        int kk = q == 0 ? h : (h > 0 ? h - 1 : 0);
-        for (int shift = 56; shift >= 0; shift -= 8) {
-            for (int b = lid; b < 256; b += L) hist[b] = 0;
+    const int lid = get_local_id(0), h = m / 2;
+    double tw[6];
+    for (int c = 0; c < 6; ++c) tw[c] = state[IRLS_TWIST + c];
+    for (int i = lid; i < m; i += SEL_BINS) {
+        const double b = unit * (double)rows[i];
+        double R = b;
+        for (int c = 0; c < 6; ++c) R -= tw[c] * ((b - unit * (double)rows[(c + 1) * m + i]) / IRLS_ROWS_STEP);
+        r[i] = R;
+    }
+    barrier(CLK_GLOBAL_MEM_FENCE);
+    double med = 0.0;
+    for (int q = 0; q < 2; ++q) {           /* q = 0: median R; q = 1: median |R − median R| */
+        ulong prefix = 0, mask = 0, count = (ulong)m;
+        int kk = h, shift = 56;
+        for (; shift >= 0; shift -= 8) {
+            bins[lid] = 0;
             barrier(CLK_LOCAL_MEM_FENCE);
-            for (int i = lid; i < m; i += L) {
-                const ulong kv = irls_key(x[i]);
-                if ((kv & mask) == prefix) atomic_inc(&hist[(kv >> shift) & 255UL]);
+            for (int i = lid; i < m; i += SEL_BINS) {
+                const ulong kv = irls_key(q ? fabs(r[i] - med) : r[i]);
+                if ((kv & mask) == prefix) atomic_inc(&bins[(kv >> shift) & 255UL]);
             }
             barrier(CLK_LOCAL_MEM_FENCE);
-            if (lid == 0) {
-                uint c = 0;
-                int b = 0;
-                for (; b < 255; ++b) {
-                    if (c + hist[b] > (uint)kk) break;
-                    c += hist[b];
-                }
-                sel[0] = prefix | ((ulong)b << shift);
-                sel[1] = (ulong)(kk - (int)c);
+            const uint own = bins[lid];
+            for (int off = 1; off < SEL_BINS; off <<= 1) {      /* inclusive prefix sum (Hillis–Steele) */
+                const uint t = lid >= off ? bins[lid - off] : 0u;
+                barrier(CLK_LOCAL_MEM_FENCE);
+                bins[lid] += t;
+                barrier(CLK_LOCAL_MEM_FENCE);
+            }
+            const uint incl = bins[lid], excl = incl - own;
+            if (own && excl <= (uint)kk && (uint)kk < incl) {   /* exactly one bin holds rank kk */
+                sel[0] = prefix | ((ulong)lid << shift);
+                sel[1] = (ulong)(kk - (int)excl);
+                sel[2] = (ulong)own;
             }
             barrier(CLK_LOCAL_MEM_FENCE);
             prefix = sel[0];
             kk = (int)sel[1];
+            count = sel[2];
             mask |= 255UL << shift;
             barrier(CLK_LOCAL_MEM_FENCE);
+            if (count == 1) break;                              /* uniform: read from local memory */
         }
-        v[q] = irls_unkey(prefix);
+        if (count == 1 && shift > 0) {                          /* one key has the prefix: fetch it */
+            for (int i = lid; i < m; i += SEL_BINS) {
+                const ulong kv = irls_key(q ? fabs(r[i] - med) : r[i]);
+                if ((kv & mask) == prefix) sel[0] = kv;
+            }
+            barrier(CLK_LOCAL_MEM_FENCE);
+            prefix = sel[0];
+            barrier(CLK_LOCAL_MEM_FENCE);
+        }
+        const double upper = irls_unkey(prefix);
+        double lower = upper;
+        if (!(m % 2) && kk == 0) {   /* no tie ranked before: the largest key below the upper middle one */
+            ulong best = 0;
+            for (int i = lid; i < m; i += SEL_BINS) {
+                const ulong kv = irls_key(q ? fabs(r[i] - med) : r[i]);
+                if (kv < prefix && kv > best) best = kv;
+            }
+            red[lid] = best;
+            barrier(CLK_LOCAL_MEM_FENCE);
+            for (int off = SEL_BINS / 2; off > 0; off >>= 1) {
+                if (lid < off && red[lid + off] > red[lid]) red[lid] = red[lid + off];
+                barrier(CLK_LOCAL_MEM_FENCE);
+            }
+            lower = irls_unkey(red[0]);
+            barrier(CLK_LOCAL_MEM_FENCE);
+        }
+        med = (m % 2) ? upper : 0.5 * (lower + upper);
     }
     if (lid == 0) {
-        const double med = (m % 2) ? v[0] : 0.5 * (v[1] + v[0]);
-        if (!finish) {
-            state[IRLS_MED] = med;
-        } else {
-            const double sigma = 1.4826 * med;
-            state[IRLS_SCALE] = sigma;
-            if (sigma > 0.0) state[IRLS_INV_CS] = 1.0 / (ct_unit * sigma);
-            else state[IRLS_DONE] = 4.0;    /* more than half the sample fits exactly: the host's fallback */
-        }
+        const double sigma = 1.4826 * med;
+        state[IRLS_SCALE] = sigma;
+        if (sigma > 0.0) state[IRLS_INV_CS] = 1.0 / (ct_unit * sigma);
+        else state[IRLS_DONE] = 4.0;    /* more than half the sample fits exactly: the host's fallback */
     }
 }
 

@@ -18,7 +18,7 @@ from .lightfield import Intrinsics
 from .reference.filters import FilterBank
 from .reference.robust import robust_weights, sample_positions
 
-__all__ = ["Backend", "DeviceArray", "Frames", "GRADIENTS", "sample_flat_index", "tile_slices"]
+__all__ = ["Backend", "DeviceArray", "Frames", "GRADIENTS", "Pending", "sample_flat_index", "tile_slices"]
 
 
 #: The gradient fields of stage 1, by name.
@@ -54,6 +54,19 @@ class Frames:
         T, S, V, U, C = self.shape
         mt, ms, mv, mu = self.margin
         return max(T - 2 * mt, 0) * max(S - 2 * ms, 0) * max(V - 2 * mv, 0) * max(U - 2 * mu, 0) * C
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A queued result (:meth:`Backend.residual_sample` with ``later``): calling it waits for it and gives the host
+    array. ``handle``: the result where the backend keeps it (a device buffer), for a later launch that reads it in
+    place; None where the backend has none."""
+
+    fetch: Callable[[], np.ndarray]
+    handle: object = None
+
+    def __call__(self) -> np.ndarray:
+        return self.fetch()
 
 
 @dataclass(frozen=True)
@@ -245,11 +258,13 @@ class Backend(ABC):
             w = w * self.to_numpy(frames, prior_handle)
         return self.upload(frames, w)
 
-    def irls_steps(self, frames: Frames, twist: np.ndarray, scale: float, kind: str, prior_handle,
-                   rows: Optional[Tuple[np.ndarray, np.ndarray]], max_iter: int, tol: float, max_condition: float,
+    def irls_steps(self, frames: Frames, twist: np.ndarray, scale: Optional[float], kind: str, prior_handle,
+                   rows: Optional[Pending], max_iter: int, tol: float, max_condition: float,
                    step_floor: Optional[np.ndarray]):
         """The whole IRLS loop of :func:`lfkernels.pipeline._estimate` run by the backend itself, from ``twist`` with
-        the first step's ``scale`` (``rows``: the scale sample's ``(b, A)``, ``R = b − A ṽ``, of every later step):
+        the first step's ``scale`` (None: the MAD of ``twist``'s residual on the scale sample, as every later step's;
+        ``rows``: the sample's rows as :class:`lfkernels.pipeline._Sample` queued them, or None where they are not
+        queued; the sample: :func:`~lfkernels.reference.robust.sample_positions` ``(frames.n_used, SCALE_SAMPLE)``):
         ``(history of twists, last normal equations, last scale, last weights' handle, converged)``. The default,
         None, lets the pipeline's host loop run it: one synchronisation a step. The OpenCL backend can run it on the
         device (irls.cl, ``device_irls``), with the same stopping rule and the host loop's estimates."""

@@ -15,7 +15,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .backend import GRADIENTS, Backend, Frames, tile_slices
+from .backend import GRADIENTS, Backend, Frames, Pending, tile_slices
 from .lightfield import Intrinsics
 from .reference.filters import AXES, FilterBank
 from .reference.gradients import filter_axis
@@ -598,21 +598,33 @@ class KernelBackend(Backend):
         return RobustWeights(None, prior_handle, 1.0 / (TUNING[kind] * inner), ROBUST_CODES[kind],
                              slab_bounds(frames.shape, frames.margin), np.asarray(twist, np.float64).copy(), frames)
 
+    #: Sample positions kept on the device, by (used rays, sample size): :meth:`_sample_positions`.
+    POSITIONS_CACHE = 16
+
+    def _sample_positions(self, frames: Frames, n: int) -> dict:
+        """The positions of the regular sample of ``n`` used rays, on the host and the device: uploaded once per
+        count of used rays and sample size, not per frames (on a GPU driver a buffer made from host memory at each
+        estimate waited for the queue)."""
+        cache = self.__dict__.setdefault("_positions", {})
+        key = (int(frames.n_used), int(n))
+        if key not in cache:
+            if len(cache) >= self.POSITIONS_CACHE:
+                del cache[next(iter(cache))]          # the oldest
+            host = sample_positions(frames.n_used, n).astype(np.int32)
+            cache[key] = {"host": host, "device": self._int_buffer(host)}
+        return cache[key]
+
     def residual_sample(self, frames: Frames, twists: np.ndarray, n: int, later: bool = False):
         """The sample rays only (``_residual_at``, one launch for every twist); the positions are uploaded
-        once per frames and sample size. ``later``: the download is queued, and the callable returned waits
-        for it."""
+        once (:meth:`_sample_positions`). ``later``: a :class:`~lfkernels.backend.Pending` (the download is queued
+        or left for the first call; its handle the residuals on the device, in the kernels' units)."""
         self.compute_gradients(frames, used_only=True)
-        cache = frames.data.setdefault("samples", {})
-        if n not in cache:
-            host = sample_positions(frames.n_used, n).astype(np.int32)
-            cache[n] = {"host": host, "device": self._int_buffer(host)}
         tw = np.asarray(twists, np.float64).reshape(-1, 6)
         bounds = slab_bounds(frames.shape, frames.margin)
-        got = self._residual_at(frames.data, tw, bounds, cache[n], later)
+        got = self._residual_at(frames.data, tw, bounds, self._sample_positions(frames, n), later)
         unit = frames.data.get("unit", 1.0)
         if later:
-            return lambda: np.asarray(got(), np.float64) * unit
+            return Pending(lambda: np.asarray(got(), np.float64) * unit, getattr(got, "handle", None))
         return np.asarray(got, np.float64) * unit
 
     @staticmethod

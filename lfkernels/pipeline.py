@@ -415,13 +415,13 @@ def _irls(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, m
     round trip a step), else on the host (:func:`_irls_host`)."""
     be = frames.backend
     sample, prior, twist, scale, start = begun
-    if scale is None:
-        scale = sample.scale(twist)
-    run = be.irls_steps(frames, twist, scale, kind, prior, sample.arrays, max_iter, tol, max_condition, step_floor)
+    run = be.irls_steps(frames, twist, scale, kind, prior, sample.pending, max_iter, tol, max_condition, step_floor)
     if run is not None:
         history, ne, scale, w, converged = run
         sol = solve(ne, max_condition=max_condition)
     else:
+        if scale is None:
+            scale = sample.scale(twist)
         history, ne, sol, scale, w, converged = _irls_host(frames, sample, twist, scale, kind, prior, max_iter, tol,
                                                            max_condition, step_floor)
     weights_out = be.fetch(frames, w) if w is not None else None
@@ -513,6 +513,12 @@ class _Sample:
             self._pending = None
             self._rows = (r[0], (r[0] - r[1:]) / ROWS_STEP)
         return self._rows
+
+    @property
+    def pending(self):
+        """The queued rows (:class:`~lfkernels.backend.Pending`: its handle the residuals on the device, which a
+        backend's own IRLS loop reads in place), or None once the host has taken them."""
+        return self._pending
 
     @property
     def arrays(self) -> Tuple[np.ndarray, np.ndarray]:

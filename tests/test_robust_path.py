@@ -151,13 +151,13 @@ def test_irls_loop_on_the_device_equals_the_host_loop(backend, what):
     L1 = case.L0.copy() if what == "exact" else case.L1             # nothing moved: every sample residual 0
     kw = {"prior": {"weights": np.linspace(0.5, 1.0, case.L0.size).reshape(case.L0.shape)},
           "refine": {"refine": 1, "refine_min": 0}, "one-step": {"max_iter": 1}}.get(what, {})
-    out = {}
+    out, default = {}, be.device_irls
     for on in (False, True):
         be.device_irls = on
         try:
             out[on] = estimate_motion(case.L0, L1, case.intrinsics, backend=be, **kw)
         finally:
-            be.device_irls = False
+            be.device_irls = default
     host, dev = out[False], out[True]
     assert host.ok == dev.ok and host.iterations == dev.iterations and host.converged == dev.converged
     if host.ok:
@@ -166,6 +166,49 @@ def test_irls_loop_on_the_device_equals_the_host_loop(backend, what):
         np.testing.assert_allclose(dev.weights, host.weights, rtol=1e-6, atol=1e-7)
         assert np.array_equal(np.asarray(dev.history), np.asarray(host.history)) or np.allclose(
             dev.history, host.history, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("backend", OPENCL_BACKENDS)
+def test_device_scale_equals_the_host_mad(backend):
+    # irls.cl's irls_scale (radix selections with an early exit and a max pass for the lower middle) against the
+    # host's sample_mad, exactly at zero motion (R = b, the rows' first row): odd and even counts, ties at and
+    # across the middle, signs, keys that share every byte but the last, half the sample exact; and at a twist,
+    # where R = b − Σ ṽ_c A_c is summed in another order than the host's product, to rounding
+    from lfkernels.opencl.backend import IRLS_DONE, IRLS_SCALE, IRLS_TWIST, SEL_BINS
+    from lfkernels.pipeline import ROWS_STEP
+    from lfkernels.reference.robust import sample_mad
+
+    be = get_backend(backend)
+    k = be._irls_kernels()
+    rng = np.random.default_rng(11)
+    ulp = 1.0 + np.arange(3000) * 2.0 ** -23                       # one exponent, neighbours in the last bits
+    cases = [np.array([3.0]), np.array([2.0, -1.0]), np.array([5.0, 5.0]), np.array([1.0, 2.0, 3.0]),
+             np.full(1000, 0.25), np.repeat([1.0, 2.0], 500), np.repeat([1.0, 2.0, 2.0, 3.0], 77),
+             rng.standard_normal(4097), rng.standard_normal(16384) * 1e-4, -np.abs(rng.standard_normal(5000)), ulp,
+             np.concatenate([rng.standard_normal(999), np.zeros(1001)]), rng.integers(-3, 4, 2048).astype(float)]
+
+    def device_scale(rows, twist, unit=1.0):
+        m = rows.shape[1]
+        state = np.zeros(64)
+        state[IRLS_TWIST:IRLS_TWIST + 6] = twist
+        buf = be.cl.Buffer(be.ctx, be.cl.mem_flags.READ_WRITE | be.cl.mem_flags.COPY_HOST_PTR, hostbuf=state)
+        k["irls_scale"](be.queue, (SEL_BINS,), (SEL_BINS,), be._const(np.ascontiguousarray(rows, np.float32)),
+                        np.int32(m), np.float64(unit), buf, be.pool.allocate(8 * m), np.float64(2.0))
+        be.cl.enqueue_copy(be.queue, state, buf)
+        return state[IRLS_SCALE], state[IRLS_DONE]
+
+    for x in cases:
+        rows = np.vstack([x, rng.standard_normal((6, x.size))]).astype(np.float32)
+        sigma, done = device_scale(rows, np.zeros(6))
+        want = float(sample_mad(rows[:1].astype(np.float64))[0])
+        assert sigma == want, (x.size, x[:4])
+        assert done == (0.0 if want > 0 else 4.0)               # σ = 0: the host loop takes over
+    r = (rng.standard_normal((7, 3001)) * 1e-3).astype(np.float32)
+    tw, unit = rng.standard_normal(6) * 1e-11, 0.5
+    b = r[0].astype(np.float64) * unit
+    A = (b - r[1:].astype(np.float64) * unit) / ROWS_STEP
+    sigma, _ = device_scale(r, tw, unit)
+    assert sigma == pytest.approx(float(sample_mad((b - tw @ A)[None])[0]), rel=1e-12)
 
 
 def test_irls_stops_within_tol_of_its_fixed_point(monkeypatch):

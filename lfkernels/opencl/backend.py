@@ -16,8 +16,9 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from ..backend import Pending
 from ..device import NBINS, KernelBackend, slab_bounds, slab_size
-from ..reference.robust import TUNING
+from ..reference.robust import SCALE_SAMPLE, TUNING
 from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
 from .context import kernel_source as _kernel_source
 
@@ -48,6 +49,8 @@ SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 #: the last system's 28 sums, then each step's twist
 IRLS_TWIST, IRLS_INV_CS, IRLS_DONE, IRLS_IT, IRLS_LAST, IRLS_SCALE = 0, 6, 7, 8, 9, 10
 IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_HIST = 11, 12, 18, 48
+#: irls_scale's work-group size: one work-item per bin of its 8-bit radix passes (irls.cl: SEL_BINS)
+SEL_BINS = 256
 #: IRLS_DONE: converged, and a scale of 0 (the host loop takes over)
 IRLS_CONVERGED, IRLS_ZERO_SCALE = 1, 4
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
@@ -144,10 +147,10 @@ class OpenCLBackend(KernelBackend):
         self._roles = {}    # grad_band's role tables on the device, by (view items, space items)
         self._consts = {}   # _const's small read-only buffers, by content (insertion order: the oldest first)
         #: An estimate's IRLS loop on the device (irls.cl: the scale, the pass, the solve and the stopping rule, one
-        #: read of the state a few steps). Off: on an H200 it gave the host loop's estimates but no time back (small
-        #: 0.3 ms slower, hci within the noise: its scale's selections cost what the round trips did), and on a
-        #: CPU device it is slower (docs/robust.md, "The loop on a GPU"). On, the estimates are the same.
-        self.device_irls = False
+        #: read of the state a few steps), with the host loop's estimates. On for GPUs, where it takes the robust
+        #: estimate's round trips and most of its Python off the host; off on CPU devices, where PoCL ran both loops
+        #: in the same time and the host loop is the simpler one (docs/results/2026-12-25-device-loop.md).
+        self.device_irls = not c.is_cpu
         self.stage = bool(c.is_cpu if stage is None else stage)
         #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device
         #: prefers 16 float lanes (AVX-512: one register), else 16 as two float8 blocks.
@@ -609,67 +612,84 @@ class OpenCLBackend(KernelBackend):
 
     def irls_steps(self, frames, twist, scale, kind, prior_handle, rows, max_iter, tol, max_condition, step_floor):
         """The IRLS loop on the device (:meth:`lfkernels.backend.Backend.irls_steps`; kernels in irls.cl): each step
-        the sample's MAD scale, the weighted pass (``normal_partials`` at the state's twist), ``sum_partials`` and the
-        solve with the stopping rule, queued :data:`IRLS_CHUNK` steps at a time with one read of the state after
-        them. None where it does not apply (``device_irls`` off, no sample rows, a scale of 0 at any step: the host
-        loop then runs the estimate)."""
-        if not self.device_irls or rows is None or not scale > 0 or rows[0].size == 0:
+        the sample's MAD scale (``irls_scale``, from the sample's rows launched here and kept on the device), the
+        weighted pass (``normal_partials`` at the state's twist), ``sum_partials`` and the solve with the stopping
+        rule, queued :data:`IRLS_CHUNK` steps at a time with one read of the state after them. The four kernels'
+        arguments are the same every step (the state buffer carries the twist), so they are set once and each step
+        is four bare enqueues. None where it does not apply (``device_irls`` off, no used ray, a scale of 0 at any
+        step: the host loop then runs the estimate)."""
+        if not self.device_irls or (scale is not None and not scale > 0) or frames.n_used == 0:
             return None
         kirls = self._irls_kernels()
         if kirls is None:
             return None
+        import pyopencl.cltypes as clt
+
         self.compute_gradients(frames, used_only=True)
-        data, g = frames.data, frames.data["g"]
-        b, A = rows
-        m = int(b.size)
-        ct_unit = TUNING[kind] / data.get("unit", 1.0)
+        data, g, q = frames.data, frames.data["g"], self.queue
+        bounds = slab_bounds(frames.shape, frames.margin)
+        unit = float(data.get("unit", 1.0))
+        ct_unit = TUNING[kind] / unit
+        m = len(self._sample_positions(frames, SCALE_SAMPLE)["host"])
+        rows = rows.handle if rows is not None and rows.handle is not None else self._sample_rows(frames, bounds)
         state = np.zeros(IRLS_HIST + 6 * max_iter)
         state[IRLS_TWIST:IRLS_TWIST + 6] = twist
-        state[IRLS_INV_CS], state[IRLS_LAST], state[IRLS_SCALE] = 1.0 / (ct_unit * scale), np.inf, scale
+        state[IRLS_LAST] = np.inf
+        if scale is not None:
+            state[IRLS_INV_CS], state[IRLS_SCALE] = 1.0 / (ct_unit * scale), scale
         if step_floor is not None:
             state[IRLS_HAS_FLOOR], state[IRLS_FLOOR:IRLS_FLOOR + 6] = 1.0, step_floor
         mf = self.cl.mem_flags
         sbuf = self.cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=state)
-        rbuf = self._const(np.concatenate([b, np.asarray(A, np.float64).ravel()]))
-        rdev, ddev = self.pool.allocate(8 * m), self.pool.allocate(8 * m)
-        handle = self.irls_weights(frames, twist, scale, kind, prior_handle)
-        _, _, prior, has_prior, _, code, _ = self._weight_args(handle, g["L_tau"])
-        bounds = slab_bounds(frames.shape, frames.margin)
+        rdev = self.pool.allocate(8 * m)
+        recipe = self.irls_weights(frames, twist, 1.0, kind, prior_handle)    # its prior and weight function
+        _, _, prior, has_prior, _, code, _ = self._weight_args(recipe, g["L_tau"])
         slabs = self._const(np.array([tuple(int(x) for x in bounds) + (0,)], dtype=SLAB_DTYPE))
         parts, sums = self.pool.allocate(self.groups * 28 * 8), self.pool.allocate(28 * 8)
-        import pyopencl.cltypes as clt
-
         wout, zero8 = self._weights_out(data), np.array((0.0,) * 8, dtype=clt.float8)
-        scale_wg = 256
+        launches = [
+            (kirls["irls_scale"], (SEL_BINS,), (SEL_BINS,),
+             (rows, np.int32(m), np.float64(unit), sbuf, rdev, np.float64(ct_unit))),
+            (self.k["normal_partials"], (self.groups * WG, 1), (WG, 1),
+             (g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], g["L_tau"], np.int32(3), prior, np.int32(has_prior),
+              np.float32(0), np.int32(code), zero8, slabs, *data["geom"], wout, np.int32(1), parts, sbuf,
+              np.int32(1))),
+            (self.k["sum_partials"], (28 * SUM_WG, 1), (SUM_WG, 1),
+             (parts, np.int32(self.groups), np.int32(28), sums, sbuf, np.int32(1))),
+            (kirls["irls_solve"], (1,), (1,),
+             (sums, sbuf, np.float64(slab_size(bounds)), np.float64(max_condition), np.float64(tol),
+              np.int32(max_iter)))]
+        for kernel, _, _, args in launches:
+            kernel.set_args(*args)
         queued = 0
         while True:
             for _ in range(min(self.IRLS_CHUNK, max_iter - queued)):
-                if queued:           # the scale at the last step's twist (irls.cl)
-                    grid = ((m + WG - 1) // WG * WG,), (WG,)
-                    kirls["irls_residual"](self.queue, *grid, rbuf, np.int32(m), sbuf, rdev)
-                    kirls["irls_select2"](self.queue, (scale_wg,), (scale_wg,), rdev, np.int32(m), sbuf,
-                                          np.int32(0), np.float64(ct_unit))
-                    kirls["irls_absdev"](self.queue, *grid, rdev, np.int32(m), sbuf, ddev)
-                    kirls["irls_select2"](self.queue, (scale_wg,), (scale_wg,), ddev, np.int32(m), sbuf,
-                                          np.int32(1), np.float64(ct_unit))
-                self.k["normal_partials"](self.queue, (self.groups * WG, 1), (WG, 1), g["L_i"], g["L_j"], g["L_k"],
-                                          g["L_l"], g["L_tau"], g["L_tau"], np.int32(3), prior, np.int32(has_prior),
-                                          np.float32(0), np.int32(code), zero8, slabs, *data["geom"], wout,
-                                          np.int32(1), parts, sbuf, np.int32(1))
-                self.k["sum_partials"](self.queue, (28 * SUM_WG, 1), (SUM_WG, 1), parts, np.int32(self.groups),
-                                       np.int32(28), sums, sbuf, np.int32(1))
-                kirls["irls_solve"](self.queue, (1,), (1,), sums, sbuf, np.float64(slab_size(bounds)),
-                                    np.float64(max_condition), np.float64(tol), np.int32(max_iter))
+                # the scale at the last step's twist (and at the start where no scale was given)
+                for kernel, gsize, lsize, _ in launches[0 if (queued or scale is None) else 1:]:
+                    self.cl.enqueue_nd_range_kernel(q, kernel, gsize, lsize)
                 queued += 1
-            self.cl.enqueue_copy(self.queue, state, sbuf)
+            self.cl.enqueue_copy(q, state, sbuf)
             if state[IRLS_DONE] != 0 or queued >= max_iter:
                 break
         if state[IRLS_DONE] == IRLS_ZERO_SCALE:   # the host loop's fallback (every ray's residual) takes over
             return None
+        steps = int(state[IRLS_IT])
+        history = [state[IRLS_HIST + 6 * i:IRLS_HIST + 6 * i + 6].copy() for i in range(steps)]
+        # the last pass's recipe, as the host loop's: its twist (the one before the last solve) and scale
+        last = history[-2] if steps >= 2 else np.asarray(twist, np.float64)
+        handle = self.irls_weights(frames, last, float(state[IRLS_SCALE]), kind, prior_handle)
         data["w_written"] = handle   # the last pass's weights are in the frames' buffer (fetch hands it over)
-        history = [state[IRLS_HIST + 6 * i:IRLS_HIST + 6 * i + 6].copy() for i in range(int(state[IRLS_IT]))]
         ne = self._unpacked(frames, [state[IRLS_SUMS:IRLS_SUMS + 28].copy()], [bounds], handle)[0]
         return history, ne, float(state[IRLS_SCALE]), handle, bool(state[IRLS_DONE] == IRLS_CONVERGED)
+
+    def _sample_rows(self, frames, bounds):
+        """The scale sample's rows on the device, queued (where the pipeline's were taken already): the float32
+        buffer (7, m) of the residuals at its rays of zero motion and of ``ROWS_STEP · e_c``, in the kernels' units
+        (:class:`lfkernels.pipeline._Sample`)."""
+        from ..pipeline import ROWS_STEP
+
+        twists = np.vstack([np.zeros(6), ROWS_STEP * np.eye(6)])
+        return self._residual_at_launch(frames.data, twists, bounds, self._sample_positions(frames, SCALE_SAMPLE))
 
     def _irls_kernels(self):
         """irls.cl's kernels, built at the first device loop (a program of its own: a driver that cannot build it
@@ -706,22 +726,33 @@ class OpenCLBackend(KernelBackend):
                            g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], *[np.float32(x) for x in twist],
                            R)
 
-    def _residual_at(self, data, twists, bounds, positions, later: bool = False):
+    def _residual_at_launch(self, data, twists, bounds, positions):
+        """``residual_at`` of each of ``twists`` at the sample ``positions``, queued: the (K, m) float32 buffer."""
         g = data["g"]
         m, K = len(positions["host"]), len(twists)
         out = self._alloc(K * m)
         self.k["residual_at"](self.queue, ((m + WG - 1) // WG * WG,), (WG,), g["L_i"], g["L_j"], g["L_k"],
                               g["L_l"], g["L_tau"], self._slab(bounds), *data["geom"], positions["device"],
                               np.int32(m), self._const(np.asarray(twists, np.float32)), np.int32(K), out)
+        return out
+
+    def _residual_at(self, data, twists, bounds, positions, later: bool = False):
+        out = self._residual_at_launch(data, twists, bounds, positions)
+        K, m = len(twists), len(positions["host"])
         if not later:
             return self._download(out, (K, m))
+        if not self.is_cpu:
+            # A GPU driver's "non-blocking" read into pageable host memory waits for the queue when it is queued
+            # (the H100's OpenCL: the rows' launch took the wait of every kernel before it): read at first use, so
+            # an estimate that never uses them on the host (the device loop reads the buffer) waits for nothing.
+            return Pending(lambda: self._download(out, (K, m)), out)
         host = np.empty((K, m), dtype=np.float32)
         done = self.cl.enqueue_copy(self.queue, host, out, is_blocking=False)
 
-        def fetched(_buf=out):   # the pool buffer lives until the copy is waited for
+        def fetched():   # the pool buffer (the handle) lives until the copy is waited for
             done.wait()
             return host
-        return fetched
+        return Pending(fetched, out)
 
     def _int_buffer(self, arr: np.ndarray):
         return self._const(np.ascontiguousarray(arr, dtype=np.int32))
