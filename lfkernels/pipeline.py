@@ -583,7 +583,11 @@ def _consistent(tiles: Sequence[NormalEquations], total: NormalEquations, twist:
     A moving object or an occlusion edge large enough to capture the least-squares fit leaves its tile's change (or
     the background's, where the fit followed the object) unexplained; a static scene leaves only the linear model's
     small error. ``E = 0`` (no change at all) is consistent with any twist that leaves none."""
-    worst = max(ne.cost(twist) for ne in tiles)
+    x = np.asarray(twist, np.float64)
+    M = np.stack([ne.M for ne in tiles])                 # every tile at once: a loop of tiles was 16 small products
+    r = np.stack([ne.r for ne in tiles])
+    E = np.array([ne.E for ne in tiles])
+    worst = float(np.max(E - 2.0 * (r @ x) + (M @ x) @ x))   # a NaN tile: not consistent
     return bool(np.isfinite(worst) and worst * len(tiles) <= START_CONSISTENT * total.E)
 
 

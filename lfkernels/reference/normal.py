@@ -23,6 +23,8 @@ __all__ = ["NormalEquations", "Solution", "normal_equations", "solve", "pack", "
 
 #: (row, column) of the 21 upper-triangle accumulators of M, in packed order (row-major).
 UPPER = tuple((i, j) for i in range(6) for j in range(i, 6))
+#: The packed position of each entry of M (both triangles), row-major: ``M = acc[_FULL].reshape(6, 6)``.
+_FULL = np.array([UPPER.index((min(i, j), max(i, j))) for i in range(6) for j in range(6)])
 
 
 @dataclass
@@ -55,9 +57,7 @@ def unpack(acc: np.ndarray, n: int = 0, sum_w: float = float("nan")) -> NormalEq
     acc = np.asarray(acc, dtype=np.float64)
     if acc.shape != (28,):
         raise ValueError(f"acc: expected 28 accumulators, got shape {acc.shape}")
-    M = np.zeros((6, 6))
-    for idx, (i, j) in enumerate(UPPER):
-        M[i, j] = M[j, i] = acc[idx]
+    M = acc[_FULL].reshape(6, 6)        # one gather, not 21 element stores: unpacked per tile and IRLS step
     return NormalEquations(M, acc[21:27].copy(), float(acc[27]), int(n), float(sum_w))
 
 
@@ -130,6 +130,9 @@ class Solution:
     scale: np.ndarray = field(default_factory=lambda: np.ones(6))
 
 
+_TINY = float(np.finfo(float).tiny)
+
+
 def solve(ne: NormalEquations, max_condition: float = 1e8, min_rays: int = 6) -> Solution:
     """Solve ``M ṽ = r`` by Cholesky after equilibration; flag an ill-posed system.
 
@@ -138,18 +141,21 @@ def solve(ne: NormalEquations, max_condition: float = 1e8, min_rays: int = 6) ->
     e.g. a 1-view-wide light field for ``q_x`` — or when ``cond(M̃) > max_condition`` (textureless
     or degenerate input).
     """
-    from .constraint import TWIST_NAMES
-
+    # Every IRLS step solves once on the host, so the checks are few whole-array operations: on a slow host core
+    # their NumPy calls, not the LAPACK ones, were most of a solve's time (docs/results/2026-12-25-device-loop.md).
     nan6 = np.full(6, np.nan)
     M = np.asarray(ne.M, dtype=np.float64)
-    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(ne.r))):
+    if not (np.isfinite(M).all() and np.isfinite(ne.r).all()):
         return Solution(nan6, nan6, float("inf"), False, "normal equations contain non-finite values")
     if ne.n < min_rays:
         return Solution(nan6, nan6, float("inf"), False, f"only {ne.n} rays contributed (need {min_rays})")
-    diag = np.diag(M).copy()
+    diag = M.diagonal().copy()
     dmax = float(diag.max()) if diag.size else 0.0
-    dead = [TWIST_NAMES[i] for i in range(6) if not diag[i] > 1e-12 * max(dmax, np.finfo(float).tiny)]
-    if dmax <= 0 or dead:
+    live = diag > 1e-12 * max(dmax, _TINY)
+    if dmax <= 0 or not live.all():
+        from .constraint import TWIST_NAMES
+
+        dead = [TWIST_NAMES[i] for i in range(6) if not live[i]]
         return Solution(nan6, nan6, float("inf"), False,
                         f"no gradient supports motion component(s) {', '.join(dead) or 'all'} "
                         "(textureless input, or a light field one view wide along an axis)")
