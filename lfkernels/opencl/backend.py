@@ -149,7 +149,7 @@ class OpenCLBackend(KernelBackend):
         #: An estimate's IRLS loop on the device (irls.cl: the scale, the pass, the solve and the stopping rule, one
         #: read of the state a few steps), with the host loop's estimates. On for GPUs, where it takes the robust
         #: estimate's round trips and most of its Python off the host; off on CPU devices, where PoCL ran both loops
-        #: in the same time and the host loop is the simpler one (docs/results/2026-12-25-device-loop.md).
+        #: in the same time and the host loop is the simpler one (docs/results/2026-12-24-device-loop.md).
         self.device_irls = not c.is_cpu
         self.stage = bool(c.is_cpu if stage is None else stage)
         #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device

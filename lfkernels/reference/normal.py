@@ -142,7 +142,7 @@ def solve(ne: NormalEquations, max_condition: float = 1e8, min_rays: int = 6) ->
     or degenerate input).
     """
     # Every IRLS step solves once on the host, so the checks are few whole-array operations: on a slow host core
-    # their NumPy calls, not the LAPACK ones, were most of a solve's time (docs/results/2026-12-25-device-loop.md).
+    # their NumPy calls, not the LAPACK ones, were most of a solve's time (docs/results/2026-12-24-device-loop.md).
     nan6 = np.full(6, np.nan)
     M = np.asarray(ne.M, dtype=np.float64)
     if not (np.isfinite(M).all() and np.isfinite(ne.r).all()):
