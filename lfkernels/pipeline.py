@@ -38,6 +38,7 @@ from .reference.normal import NormalEquations, Solution, solve, solve_many
 from .reference.residual import DEFAULT_MASK_K, change_mask, consistent_mask, power_db
 from .reference.robust import (
     ROBUST_KINDS,
+    ROWS_STEP,
     SCALE_SAMPLE,
     START_SAMPLE,
     TUNING,
@@ -470,12 +471,6 @@ def _irls_host(frames: Frames, sample: "_Sample", twist: np.ndarray, scale: floa
     return history, ne, sol, scale, w, converged
 
 
-#: The scale sample's rows are the residuals of zero motion and of ``ROWS_STEP · e_i``: ``A_i = (R(0) − R(ROWS_STEP
-#: e_i)) / ROWS_STEP``. A power of two this large makes ``ROWS_STEP · a_i`` outweigh ``b`` on every ray that has a
-#: gradient, so the float32 residual rounds relative to ``a_i`` alone and each ``A_i`` comes out to float32 accuracy
-#: of its own size (a ray with ``a_i`` below ``b / ROWS_STEP`` loses ``b``'s rounding over ``ROWS_STEP``, far below
-#: anything a twist weighs). No system scales them, so their launch is queued with the robust start's first pass.
-ROWS_STEP = 2.0 ** 40
 
 
 class _Sample:

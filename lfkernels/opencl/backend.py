@@ -18,7 +18,7 @@ import numpy as np
 
 from ..backend import Pending
 from ..device import NBINS, KernelBackend, slab_bounds, slab_size
-from ..reference.robust import SCALE_SAMPLE, TUNING
+from ..reference.robust import ROWS_STEP, SCALE_SAMPLE, TUNING
 from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
 from .context import kernel_source as _kernel_source
 
@@ -612,12 +612,12 @@ class OpenCLBackend(KernelBackend):
 
     def irls_steps(self, frames, twist, scale, kind, prior_handle, rows, max_iter, tol, max_condition, step_floor):
         """The IRLS loop on the device (:meth:`lfkernels.backend.Backend.irls_steps`; kernels in irls.cl): each step
-        the sample's MAD scale (``irls_scale``, from the sample's rows launched here and kept on the device), the
-        weighted pass (``normal_partials`` at the state's twist), ``sum_partials`` and the solve with the stopping
-        rule, queued :data:`IRLS_CHUNK` steps at a time with one read of the state after them. The four kernels'
-        arguments are the same every step (the state buffer carries the twist), so they are set once and each step
-        is four bare enqueues. None where it does not apply (``device_irls`` off, no used ray, a scale of 0 at any
-        step: the host loop then runs the estimate)."""
+        the sample's MAD scale (``irls_scale``, from the sample's rows on the device: those the robust start queued,
+        ``rows.handle``, else launched here), the weighted pass (``normal_partials`` at the state's twist),
+        ``sum_partials`` and the solve with the stopping rule, queued :data:`IRLS_CHUNK` steps at a time with one
+        read of the state after them. The four kernels' arguments are the same every step (the state buffer carries
+        the twist), so they are set once and each step is four bare enqueues. None where it does not apply
+        (``device_irls`` off, no used ray, a scale of 0 at any step: the host loop then runs the estimate)."""
         if not self.device_irls or (scale is not None and not scale > 0) or frames.n_used == 0:
             return None
         kirls = self._irls_kernels()
@@ -686,8 +686,6 @@ class OpenCLBackend(KernelBackend):
         """The scale sample's rows on the device, queued (where the pipeline's were taken already): the float32
         buffer (7, m) of the residuals at its rays of zero motion and of ``ROWS_STEP · e_c``, in the kernels' units
         (:class:`lfkernels.pipeline._Sample`)."""
-        from ..pipeline import ROWS_STEP
-
         twists = np.vstack([np.zeros(6), ROWS_STEP * np.eye(6)])
         return self._residual_at_launch(frames.data, twists, bounds, self._sample_positions(frames, SCALE_SAMPLE))
 

@@ -20,8 +20,8 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["ROBUST_KINDS", "TUNING", "SCALE_SAMPLE", "START_SAMPLE", "mad_scale", "robust_weights", "robust_loss",
-           "robust_rho", "sample_positions", "sample_mad"]
+__all__ = ["ROBUST_KINDS", "TUNING", "SCALE_SAMPLE", "START_SAMPLE", "ROWS_STEP", "mad_scale", "robust_weights",
+           "robust_loss", "robust_rho", "sample_positions", "sample_mad"]
 
 ROBUST_KINDS = ("cauchy", "huber", "tukey")
 TUNING = {"cauchy": 2.3849, "huber": 1.345, "tukey": 4.6851}
@@ -31,6 +31,13 @@ TUNING = {"cauchy": 2.3849, "huber": 1.345, "tukey": 4.6851}
 SCALE_SAMPLE = 1 << 14
 #: Rays of the sample the robust start scores its candidates on (it only has to rank them).
 START_SAMPLE = 1 << 12
+#: The scale sample's rows (:class:`lfkernels.pipeline._Sample`) are the residuals of zero motion and of
+#: ``ROWS_STEP · e_i``: ``A_i = (R(0) − R(ROWS_STEP e_i)) / ROWS_STEP``. A power of two this large makes
+#: ``ROWS_STEP · a_i`` outweigh ``b`` on every ray that has a gradient, so the float32 residual rounds relative to
+#: ``a_i`` alone and each ``A_i`` comes out to float32 accuracy of its own size (a ray with ``a_i`` below
+#: ``b / ROWS_STEP`` loses ``b``'s rounding over ``ROWS_STEP``, far below anything a twist weighs). No system scales
+#: them, so their launch is queued with the robust start's first pass; irls.cl forms them from the same residuals.
+ROWS_STEP = 2.0 ** 40
 
 
 def mad_scale(r: np.ndarray, use: Optional[np.ndarray] = None) -> float:
