@@ -90,16 +90,33 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = Fa
     be.queue = cl.CommandQueue(be.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
     events = []
 
+    class Profiled:
+        """A kernel whose launches record their event: called with its arguments, or set up (``set_args``, read
+        through) and launched bare (the device loop: ``_enqueue`` below)."""
+
+        def __init__(self, kernel, name: str) -> None:
+            self.kernel, self.name = kernel, name
+
+        def __call__(self, *a, **kw):
+            ev = self.kernel(*a, **kw)
+            events.append((self.name, ev))
+            return ev
+
+        def __getattr__(self, attr):
+            return getattr(self.kernel, attr)
+
     def wrap(kernels: dict) -> dict:
         for kname, kern in list(kernels.items()):
-            def wrapped(*a, _k=kern, _n=kname, **kw):
-                ev = _k(*a, **kw)
-                events.append((_n, ev))
-                return ev
-            kernels[kname] = wrapped
+            kernels[kname] = Profiled(kern, kname)
         return kernels
 
+    def enqueue(kernel, gsize, lsize):
+        ev = cl.enqueue_nd_range_kernel(be.queue, kernel.kernel, gsize, lsize)
+        events.append((kernel.name, ev))
+        return ev
+
     wrap(be.k)
+    be._enqueue = enqueue
     programs, build = {}, be.context.program       # the programs built apart (resample.cl, irls.cl) as well
 
     def program(sources, options=()):

@@ -666,7 +666,7 @@ class OpenCLBackend(KernelBackend):
             for _ in range(min(self.IRLS_CHUNK, max_iter - queued)):
                 # the scale at the last step's twist (and at the start where no scale was given)
                 for kernel, gsize, lsize, _ in launches[0 if (queued or scale is None) else 1:]:
-                    self.cl.enqueue_nd_range_kernel(q, kernel, gsize, lsize)
+                    self._enqueue(kernel, gsize, lsize)
                 queued += 1
             self.cl.enqueue_copy(q, state, sbuf)
             if state[IRLS_DONE] != 0 or queued >= max_iter:
@@ -681,6 +681,10 @@ class OpenCLBackend(KernelBackend):
         data["w_written"] = handle   # the last pass's weights are in the frames' buffer (fetch hands it over)
         ne = self._unpacked(frames, [state[IRLS_SUMS:IRLS_SUMS + 28].copy()], [bounds], handle)[0]
         return history, ne, float(state[IRLS_SCALE]), handle, bool(state[IRLS_DONE] == IRLS_CONVERGED)
+
+    def _enqueue(self, kernel, gsize, lsize):
+        """A launch of ``kernel`` with the arguments already set (``set_args``): no argument conversion."""
+        return self.cl.enqueue_nd_range_kernel(self.queue, kernel, gsize, lsize)
 
     def _sample_rows(self, frames, bounds):
         """The scale sample's rows on the device, queued (where the pipeline's were taken already): the float32
