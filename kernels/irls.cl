@@ -34,16 +34,20 @@ inline double irls_unkey(const ulong k) {
     return as_double((k >> 63) ? (k & 0x7FFFFFFFFFFFFFFFUL) : ~k);
 }
 
-/* irls_scale's work-group: one work-item per bin of a radix pass (8 bits) */
+/* irls_scale: one work-item per bin of a radix pass (8 bits), and at most SEL_WG work-items (a power of two ≥ SEL_BINS:
+ * more keys loaded at once on a GPU) */
 #define SEL_BINS 256
+#ifndef SEL_WG
+#define SEL_WG 256
+#endif
 /* pipeline.ROWS_STEP: the scale sample's rows are the residuals of zero motion and of this times e_c */
 #define IRLS_ROWS_STEP 1099511627776.0
 
 __kernel void irls_scale(__global const float *rows, const int m, const double unit, __global double *state,
                          __global double *r, const double ct_unit) {
-    /* One work-group of SEL_BINS work-items: the MAD scale σ = 1.4826 · median |R − median R| of the scale sample's
-     * residual at the state's twist, and the next pass's constant 1/(c σ / unit) = 1/(ct_unit · σ); σ = 0 hands the
-     * loop to the host (IRLS_DONE 4).
+    /* One work-group of L work-items (a power of two, SEL_BINS ≤ L ≤ SEL_WG): the MAD scale
+     * σ = 1.4826 · median |R − median R| of the scale sample's residual at the state's twist, and the next pass's
+     * constant 1/(c σ / unit) = 1/(ct_unit · σ); σ = 0 hands the loop to the host (IRLS_DONE 4).
      *
      * rows: the sample's residuals (float32, 7 rows of m) at zero motion and at IRLS_ROWS_STEP · e_c, in the kernels'
      * units; as the host forms them (pipeline._Sample): b = unit · rows[0], A_c = (b − unit · rows[1 + c]) / STEP,
@@ -59,13 +63,14 @@ __kernel void irls_scale(__global const float *rows, const int m, const double u
      * One kernel body, no function that holds barriers: called twice, such a function returned garbage for its
      * second call on PoCL. */
     __local uint bins[SEL_BINS];
-    __local ulong red[SEL_BINS];
+    __local ulong red[SEL_WG];
     __local ulong sel[3];
     if (state[IRLS_DONE] != 0.0) return;
-    const int lid = get_local_id(0), h = m / 2;
+    const int lid = get_local_id(0), L = get_local_size(0), h = m / 2;
+    const bool bin = lid < SEL_BINS;            /* this work-item keeps a bin (the others load keys only) */
     double tw[6];
     for (int c = 0; c < 6; ++c) tw[c] = state[IRLS_TWIST + c];
-    for (int i = lid; i < m; i += SEL_BINS) {
+    for (int i = lid; i < m; i += L) {
         const double b = unit * (double)rows[i];
         double R = b;
         for (int c = 0; c < 6; ++c) R -= tw[c] * ((b - unit * (double)rows[(c + 1) * m + i]) / IRLS_ROWS_STEP);
@@ -77,21 +82,21 @@ __kernel void irls_scale(__global const float *rows, const int m, const double u
         ulong prefix = 0, mask = 0, count = (ulong)m;
         int kk = h, shift = 56;
         for (; shift >= 0; shift -= 8) {
-            bins[lid] = 0;
+            if (bin) bins[lid] = 0;
             barrier(CLK_LOCAL_MEM_FENCE);
-            for (int i = lid; i < m; i += SEL_BINS) {
+            for (int i = lid; i < m; i += L) {
                 const ulong kv = irls_key(q ? fabs(r[i] - med) : r[i]);
                 if ((kv & mask) == prefix) atomic_inc(&bins[(kv >> shift) & 255UL]);
             }
             barrier(CLK_LOCAL_MEM_FENCE);
-            const uint own = bins[lid];
+            const uint own = bin ? bins[lid] : 0u;
             for (int off = 1; off < SEL_BINS; off <<= 1) {      /* inclusive prefix sum (Hillis–Steele) */
-                const uint t = lid >= off ? bins[lid - off] : 0u;
+                const uint t = (bin && lid >= off) ? bins[lid - off] : 0u;
                 barrier(CLK_LOCAL_MEM_FENCE);
-                bins[lid] += t;
+                if (bin) bins[lid] += t;
                 barrier(CLK_LOCAL_MEM_FENCE);
             }
-            const uint incl = bins[lid], excl = incl - own;
+            const uint incl = bin ? bins[lid] : 0u, excl = incl - own;
             if (own && excl <= (uint)kk && (uint)kk < incl) {   /* exactly one bin holds rank kk */
                 sel[0] = prefix | ((ulong)lid << shift);
                 sel[1] = (ulong)(kk - (int)excl);
@@ -106,7 +111,7 @@ __kernel void irls_scale(__global const float *rows, const int m, const double u
             if (count == 1) break;                              /* uniform: read from local memory */
         }
         if (count == 1 && shift > 0) {                          /* one key has the prefix: fetch it */
-            for (int i = lid; i < m; i += SEL_BINS) {
+            for (int i = lid; i < m; i += L) {
                 const ulong kv = irls_key(q ? fabs(r[i] - med) : r[i]);
                 if ((kv & mask) == prefix) sel[0] = kv;
             }
@@ -118,13 +123,13 @@ __kernel void irls_scale(__global const float *rows, const int m, const double u
         double lower = upper;
         if (!(m % 2) && kk == 0) {   /* no tie ranked before: the largest key below the upper middle one */
             ulong best = 0;
-            for (int i = lid; i < m; i += SEL_BINS) {
+            for (int i = lid; i < m; i += L) {
                 const ulong kv = irls_key(q ? fabs(r[i] - med) : r[i]);
                 if (kv < prefix && kv > best) best = kv;
             }
             red[lid] = best;
             barrier(CLK_LOCAL_MEM_FENCE);
-            for (int off = SEL_BINS / 2; off > 0; off >>= 1) {
+            for (int off = L / 2; off > 0; off >>= 1) {         /* L a power of two */
                 if (lid < off && red[lid + off] > red[lid]) red[lid] = red[lid + off];
                 barrier(CLK_LOCAL_MEM_FENCE);
             }

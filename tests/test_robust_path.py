@@ -174,7 +174,7 @@ def test_device_scale_equals_the_host_mad(backend):
     # host's sample_mad, exactly at zero motion (R = b, the rows' first row): odd and even counts, ties at and
     # across the middle, signs, keys that share every byte but the last, half the sample exact; and at a twist,
     # where R = b − Σ ṽ_c A_c is summed in another order than the host's product, to rounding
-    from lfkernels.opencl.backend import IRLS_DONE, IRLS_SCALE, IRLS_TWIST, SEL_BINS
+    from lfkernels.opencl.backend import IRLS_DONE, IRLS_SCALE, IRLS_TWIST
     from lfkernels.pipeline import ROWS_STEP
     from lfkernels.reference.robust import sample_mad
 
@@ -192,7 +192,7 @@ def test_device_scale_equals_the_host_mad(backend):
         state = np.zeros(64)
         state[IRLS_TWIST:IRLS_TWIST + 6] = twist
         buf = be.cl.Buffer(be.ctx, be.cl.mem_flags.READ_WRITE | be.cl.mem_flags.COPY_HOST_PTR, hostbuf=state)
-        k["irls_scale"](be.queue, (SEL_BINS,), (SEL_BINS,), be._const(np.ascontiguousarray(rows, np.float32)),
+        k["irls_scale"](be.queue, (be.sel_wg,), (be.sel_wg,), be._const(np.ascontiguousarray(rows, np.float32)),
                         np.int32(m), np.float64(unit), buf, be.pool.allocate(8 * m), np.float64(2.0))
         be.cl.enqueue_copy(be.queue, state, buf)
         return state[IRLS_SCALE], state[IRLS_DONE]

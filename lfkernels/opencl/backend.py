@@ -49,7 +49,7 @@ SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 #: the last system's 28 sums, then each step's twist
 IRLS_TWIST, IRLS_INV_CS, IRLS_DONE, IRLS_IT, IRLS_LAST, IRLS_SCALE = 0, 6, 7, 8, 9, 10
 IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_HIST = 11, 12, 18, 48
-#: irls_scale's work-group size: one work-item per bin of its 8-bit radix passes (irls.cl: SEL_BINS)
+#: irls_scale's bins: one work-item per bin of its 8-bit radix passes (irls.cl: SEL_BINS), its least work-group
 SEL_BINS = 256
 #: IRLS_DONE: converged, and a scale of 0 (the host loop takes over)
 IRLS_CONVERGED, IRLS_ZERO_SCALE = 1, 4
@@ -89,6 +89,14 @@ def u_interior(bands) -> Tuple[int, int]:
     while b < U and ok[b]:
         b += 1
     return a, b
+
+
+def _pow2_at_most(n: int, least: int) -> int:
+    """The largest power of two ≤ ``n``, at least ``least``."""
+    p = least
+    while p * 2 <= n:
+        p *= 2
+    return p
 
 
 class OpenCLBackend(KernelBackend):
@@ -151,6 +159,9 @@ class OpenCLBackend(KernelBackend):
         #: estimate's round trips and most of its Python off the host; off on CPU devices, where PoCL ran both loops
         #: in the same time and the host loop is the simpler one (docs/results/2026-12-24-device-loop.md).
         self.device_irls = not c.is_cpu
+        #: irls_scale's work-group: its 256 bins on a CPU; on a GPU up to 1024 work-items, so that more of the
+        #: sample's keys are loaded at once (docs/results/2026-12-24-device-loop.md)
+        self.sel_wg = SEL_BINS if c.is_cpu else _pow2_at_most(min(1024, int(c.device.max_work_group_size)), SEL_BINS)
         self.stage = bool(c.is_cpu if stage is None else stage)
         #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device
         #: prefers 16 float lanes (AVX-512: one register), else 16 as two float8 blocks.
@@ -648,7 +659,7 @@ class OpenCLBackend(KernelBackend):
         parts, sums = self.pool.allocate(self.groups * 28 * 8), self.pool.allocate(28 * 8)
         wout, zero8 = self._weights_out(data), np.array((0.0,) * 8, dtype=clt.float8)
         launches = [
-            (kirls["irls_scale"], (SEL_BINS,), (SEL_BINS,),
+            (kirls["irls_scale"], (self.sel_wg,), (self.sel_wg,),
              (rows, np.int32(m), np.float64(unit), sbuf, rdev, np.float64(ct_unit))),
             (self.k["normal_partials"], (self.groups * WG, 1), (WG, 1),
              (g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], g["L_tau"], np.int32(3), prior, np.int32(has_prior),
@@ -699,7 +710,7 @@ class OpenCLBackend(KernelBackend):
         naming the driver's error: the host loop then runs every estimate."""
         if getattr(self, "_irls_k", None) is None:
             try:
-                self._irls_k = self.context.program(("irls.cl",), [f"-DWG={WG}"])
+                self._irls_k = self.context.program(("irls.cl",), [f"-DWG={WG}", f"-DSEL_WG={self.sel_wg}"])
             except Exception as exc:  # noqa: BLE001 - a driver's build error, reported and survived
                 import warnings
 
