@@ -709,15 +709,25 @@ class OpenCLBackend(KernelBackend):
         leaves every other kernel as it was). A build that fails switches the device loop off, with a warning
         naming the driver's error: the host loop then runs every estimate."""
         if getattr(self, "_irls_k", None) is None:
-            try:
-                self._irls_k = self.context.program(("irls.cl",), [f"-DWG={WG}", f"-DSEL_WG={self.sel_wg}"])
-            except Exception as exc:  # noqa: BLE001 - a driver's build error, reported and survived
-                import warnings
+            import warnings
 
+            try:
+                k = self.context.program(("irls.cl",), [f"-DWG={WG}", f"-DSEL_WG={self.sel_wg}"])
+                # the driver may run irls_scale on fewer work-items than the device allows (registers, local memory)
+                most = int(k["irls_scale"].get_work_group_info(self.cl.kernel_work_group_info.WORK_GROUP_SIZE,
+                                                               self.device))
+            except Exception as exc:  # noqa: BLE001 - a driver's build error, reported and survived
                 self.device_irls = False
                 warnings.warn(f"OpenCL on {self.label}: irls.cl does not build ({exc}); IRLS runs on the host",
                               RuntimeWarning, stacklevel=3)
                 return None
+            if most < SEL_BINS:
+                self.device_irls = False
+                warnings.warn(f"OpenCL on {self.label}: irls_scale runs on at most {most} work-items, fewer than its "
+                              f"{SEL_BINS} bins; IRLS runs on the host", RuntimeWarning, stacklevel=3)
+                return None
+            self.sel_wg = min(self.sel_wg, _pow2_at_most(most, SEL_BINS))   # ≤ the SEL_WG it was built with
+            self._irls_k = k
         return self._irls_k
 
     def _tiles_kernel(self, nut: int):
