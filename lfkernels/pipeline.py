@@ -39,6 +39,7 @@ from .reference.residual import DEFAULT_MASK_K, change_mask, consistent_mask, po
 from .reference.robust import (
     ROBUST_KINDS,
     ROWS_STEP,
+    ROWS_TWISTS,
     SCALE_SAMPLE,
     START_SAMPLE,
     TUNING,
@@ -498,8 +499,7 @@ class _Sample:
         they are taken at first use (:attr:`arrays`, :meth:`scale`): the estimate a refinement pass starts from
         may need none."""
         if self._rows is None and self._pending is None:
-            twists = np.vstack([np.zeros(6), ROWS_STEP * np.eye(6)])
-            self._pending = self.frames.backend.residual_sample(self.frames, twists, SCALE_SAMPLE, later=True)
+            self._pending = self.frames.backend.residual_sample(self.frames, ROWS_TWISTS, SCALE_SAMPLE, later=True)
 
     def _taken(self) -> Tuple[np.ndarray, np.ndarray]:
         if self._rows is None:

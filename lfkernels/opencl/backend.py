@@ -18,7 +18,7 @@ import numpy as np
 
 from ..backend import Pending
 from ..device import NBINS, KernelBackend, slab_bounds, slab_size
-from ..reference.robust import ROWS_STEP, SCALE_SAMPLE, TUNING
+from ..reference.robust import ROWS_TWISTS, SCALE_SAMPLE, TUNING
 from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
 from .context import kernel_source as _kernel_source
 
@@ -701,8 +701,7 @@ class OpenCLBackend(KernelBackend):
         """The scale sample's rows on the device, queued (where the pipeline's were taken already): the float32
         buffer (7, m) of the residuals at its rays of zero motion and of ``ROWS_STEP · e_c``, in the kernels' units
         (:class:`lfkernels.pipeline._Sample`)."""
-        twists = np.vstack([np.zeros(6), ROWS_STEP * np.eye(6)])
-        return self._residual_at_launch(frames.data, twists, bounds, self._sample_positions(frames, SCALE_SAMPLE))
+        return self._residual_at_launch(frames.data, ROWS_TWISTS, bounds, self._sample_positions(frames, SCALE_SAMPLE))
 
     def _irls_kernels(self):
         """irls.cl's kernels, built at the first device loop (a program of its own: a driver that cannot build it

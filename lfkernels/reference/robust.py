@@ -20,8 +20,8 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["ROBUST_KINDS", "TUNING", "SCALE_SAMPLE", "START_SAMPLE", "ROWS_STEP", "mad_scale", "robust_weights",
-           "robust_loss", "robust_rho", "sample_positions", "sample_mad"]
+__all__ = ["ROBUST_KINDS", "TUNING", "SCALE_SAMPLE", "START_SAMPLE", "ROWS_STEP", "ROWS_TWISTS", "mad_scale",
+           "robust_weights", "robust_loss", "robust_rho", "sample_positions", "sample_mad"]
 
 ROBUST_KINDS = ("cauchy", "huber", "tukey")
 TUNING = {"cauchy": 2.3849, "huber": 1.345, "tukey": 4.6851}
@@ -38,6 +38,9 @@ START_SAMPLE = 1 << 12
 #: ``b / ROWS_STEP`` loses ``b``'s rounding over ``ROWS_STEP``, far below anything a twist weighs). No system scales
 #: them, so their launch is queued with the robust start's first pass; irls.cl forms them from the same residuals.
 ROWS_STEP = 2.0 ** 40
+#: The seven twists whose residuals are the scale sample's rows: zero motion, then ``ROWS_STEP · e_i`` (read-only).
+ROWS_TWISTS = np.vstack([np.zeros(6), ROWS_STEP * np.eye(6)])
+ROWS_TWISTS.flags.writeable = False
 
 
 def mad_scale(r: np.ndarray, use: Optional[np.ndarray] = None) -> float:
