@@ -18,8 +18,9 @@ stage is repeated and the median, minimum and maximum are kept. Derived figures:
 The end-to-end stages are referenced to two passes over both frames (16 bytes per sample): the
 least a two-pass design (gradients, then rows + reduction) must move. The markdown and the JSON
 (``robust_over_plain``) also give the robust estimate's time over the plain one's, per backend and size,
-both measured in the same run, and the refined estimate's (one re-warping pass forced) over the robust one's
-(``refined_over_robust``).
+and the refined estimate's (one re-warping pass forced) over the robust one's (``refined_over_robust``). Those
+three stages (:data:`INTERLEAVED`) are timed side by side: in rounds that call each once, so a load that comes
+and goes on a shared machine lands on all three alike; every other stage's repetitions run back to back.
 
 Baselines (:mod:`lfkernels.baselines`, ``--baselines``): the plain estimate as a user would write it
 instead — NumPy + OpenCV on the CPU, PyTorch on the CPU and on CUDA — timed as ``estimate-plain`` records
@@ -71,6 +72,9 @@ STAGES = tuple(k for k in BYTES_PER_SAMPLE if k != "opencv-sepFilter2D")
 USED_ONLY = ("rows+reduction", "irls-iteration")
 END_TO_END = ("estimate-plain", "estimate-plain-host", "estimate-batch", "estimate-robust", "estimate-refined",
               "detect-change")
+#: The stages whose times are compared as ratios (robust / plain, refined / robust): timed in interleaved rounds
+#: (:func:`_timed_rounds`), so that a shared machine's load, which drifts over seconds, weighs on each alike.
+INTERLEAVED = ("estimate-plain", "estimate-robust", "estimate-refined")
 
 
 def batch_pairs(n_samples: int) -> int:
@@ -120,6 +124,26 @@ def _timed(fn: Callable[[], object], sync: Callable[[], None], repeat: int):
         sync()
         times.append(time.perf_counter() - t0)
     return first, times
+
+
+def _timed_rounds(fns: dict, sync: Callable[[], None], repeat: int) -> dict:
+    """``{stage: (first call, times)}`` of several stages timed side by side: each first call, then ``repeat``
+    rounds that call every stage once, the order rotated a place each round (no stage always runs after the same
+    one)."""
+    names = list(fns)
+    out = {name: [0.0, []] for name in names}
+    for name in names:
+        t0 = time.perf_counter()
+        fns[name]()
+        sync()
+        out[name][0] = time.perf_counter() - t0
+    for r in range(repeat):
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            t0 = time.perf_counter()
+            fns[name]()
+            sync()
+            out[name][1].append(time.perf_counter() - t0)
+    return {name: tuple(v) for name, v in out.items()}
 
 
 def _stage_fns(be, L0, L1, K):
@@ -314,10 +338,12 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 if bname == "numpy" and runnable:   # its plain twist is the baselines' reference: keep it
                     plain = fns["estimate-plain"]
                     fns["estimate-plain"] = lambda plain=plain: kept.__setitem__("ref", plain())
+                reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
+                side = [s for s in stages if s in INTERLEAVED]
+                rounds = _timed_rounds({s: fns[s] for s in side}, be.synchronize, reps) if len(side) > 1 else {}
                 for stage in stages:
                     bar.set_postfix_str(f"{bname} {size_name}: {stage}")
-                    reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
-                    first, times = _timed(fns[stage], be.synchronize, reps)
+                    first, times = rounds[stage] if stage in rounds else _timed(fns[stage], be.synchronize, reps)
                     pairs = batch_pairs(n) if stage == "estimate-batch" else 1
                     records.append(_record(bname, be, stage, size_name, shape,
                                            n_used if stage in USED_ONLY else n * pairs, first, times, copy_bw, pairs))

@@ -31,6 +31,18 @@ def test_perf_small_runs_and_writes_json_markdown_and_plot(tmp_path):
     assert (tmp_path / "throughput.png").stat().st_size > 5000
 
 
+def test_ratio_stages_are_timed_in_interleaved_rounds():
+    # the stages compared as ratios run side by side: each first call, then rounds of one call each, the order
+    # rotated a place a round, every stage timed `repeat` times
+    from lfkernels.bench import _timed_rounds
+
+    calls = []
+    fns = {name: (lambda name=name: calls.append(name)) for name in ("a", "b", "c")}
+    out = _timed_rounds(fns, lambda: None, 4)
+    assert calls == list("abc") + list("abc") + list("bca") + list("cab") + list("abc")
+    assert set(out) == set(fns) and all(len(times) == 4 and first >= 0 for first, times in out.values())
+
+
 def test_bench_cli_forwards_to_the_harness():
     p = subprocess.run([sys.executable, "-m", "lfkernels", "bench", "--help"], capture_output=True, text=True,
                        timeout=120)
