@@ -22,7 +22,10 @@
 #define IRLS_HAS_FLOOR 11
 #define IRLS_FLOOR 12     /* 6: step_floor (refinement) */
 #define IRLS_SUMS 18      /* 28: the last solved system's sums */
-#define IRLS_HIST 48      /* 6 per step: the twists */
+#define IRLS_COND 46      /* the last solve's cond(M̃) */
+#define IRLS_EIG 48       /* 6: the last solve's eigenvalues of M̃ (unordered) */
+#define IRLS_S 54         /* 6: the last solve's equilibration S = diag(M)^(-1/2) (the kernels' units) */
+#define IRLS_HIST 64      /* 6 per step: the twists */
 
 /* order-preserving 64-bit key of a double (negative: all bits flipped; positive: the sign bit set) */
 inline ulong irls_key(const double v) {
@@ -213,6 +216,11 @@ __kernel void irls_solve(__global const double *sums, __global double *state, co
         double lo = e[0], hi = e[0];
         for (int p = 1; p < 6; ++p) { lo = fmin(lo, e[p]); hi = fmax(hi, e[p]); }
         const double cond = lo > 0.0 ? hi / lo : INFINITY;
+        state[IRLS_COND] = cond;      /* the host's Solution of the last system (pipeline._irls) */
+        for (int p = 0; p < 6; ++p) {
+            state[IRLS_EIG + p] = e[p];
+            state[IRLS_S + p] = S[p];
+        }
         ok = cond <= max_condition;
         /* Cholesky M̃ = C Cᵀ (lower), in place */
         for (int j = 0; ok && j < 6; ++j) {

@@ -265,9 +265,12 @@ class Backend(ABC):
         the first step's ``scale`` (None: the MAD of ``twist``'s residual on the scale sample, as every later step's;
         ``rows``: the sample's rows as :class:`lfkernels.pipeline._Sample` queued them, or None where they are not
         queued; the sample: :func:`~lfkernels.reference.robust.sample_positions` ``(frames.n_used, SCALE_SAMPLE)``):
-        ``(history of twists, last normal equations, last scale, last weights' handle, converged)``. The default,
-        None, lets the pipeline's host loop run it: one synchronisation a step. The OpenCL backend can run it on the
-        device (irls.cl, ``device_irls``), with the same stopping rule and the host loop's estimates."""
+        ``(history of twists, last normal equations, last scale, last weights' handle, converged, solution)``, the
+        solution that of the last normal equations where the backend solved them (a
+        :class:`~lfkernels.reference.normal.Solution`, as
+        :func:`~lfkernels.reference.normal.solve` gives it to rounding), else None (the pipeline solves them). The
+        default, None, lets the pipeline's host loop run it: one synchronisation a step. The OpenCL backend can run
+        it on the device (irls.cl, ``device_irls``), with the same stopping rule and the host loop's estimates."""
         return None
 
     def residual_sample(self, frames: Frames, twists: np.ndarray, n: int, later: bool = False):

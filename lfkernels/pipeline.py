@@ -419,8 +419,9 @@ def _irls(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, m
     sample, prior, twist, scale, start = begun
     run = be.irls_steps(frames, twist, scale, kind, prior, sample.pending, max_iter, tol, max_condition, step_floor)
     if run is not None:
-        history, ne, scale, w, converged = run
-        sol = solve(ne, max_condition=max_condition)
+        history, ne, scale, w, converged, sol = run
+        if sol is None:      # the loop's last solve refused the system: the host's solve says why
+            sol = solve(ne, max_condition=max_condition)
     else:
         if scale is None:
             scale = sample.scale(twist)

@@ -162,6 +162,9 @@ def test_irls_loop_on_the_device_equals_the_host_loop(backend, what):
     assert host.ok == dev.ok and host.iterations == dev.iterations and host.converged == dev.converged
     if host.ok:
         np.testing.assert_allclose(dev.twist, host.twist, rtol=1e-12, atol=1e-15)
+        # the device's own solve of the last system (Jacobi eigenvalues) against LAPACK's
+        np.testing.assert_allclose(dev.eigenvalues, host.eigenvalues, rtol=0, atol=1e-12 * host.eigenvalues[-1])
+        assert dev.condition == pytest.approx(host.condition, rel=1e-9)
         assert dev.scale == pytest.approx(host.scale, rel=1e-9, abs=1e-300)   # the residual summed in another order
         np.testing.assert_allclose(dev.weights, host.weights, rtol=1e-6, atol=1e-7)
         assert np.array_equal(np.asarray(dev.history), np.asarray(host.history)) or np.allclose(

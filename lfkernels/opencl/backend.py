@@ -18,6 +18,7 @@ import numpy as np
 
 from ..backend import Pending
 from ..device import NBINS, KernelBackend, slab_bounds, slab_size
+from ..reference.normal import Solution
 from ..reference.robust import ROWS_TWISTS, SCALE_SAMPLE, TUNING
 from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
 from .context import kernel_source as _kernel_source
@@ -46,13 +47,13 @@ BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 #: irls.cl's state buffer (doubles; the same names there): twist, 1/(cσ), done, steps, last step, σ, step floor,
-#: the last system's 28 sums, then each step's twist
+#: the last system's 28 sums, its solve's condition, eigenvalues and equilibration, then each step's twist
 IRLS_TWIST, IRLS_INV_CS, IRLS_DONE, IRLS_IT, IRLS_LAST, IRLS_SCALE = 0, 6, 7, 8, 9, 10
-IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_HIST = 11, 12, 18, 48
+IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_COND, IRLS_EIG, IRLS_S, IRLS_HIST = 11, 12, 18, 46, 48, 54, 64
 #: irls_scale's bins: one work-item per bin of its 8-bit radix passes (irls.cl: SEL_BINS), its least work-group
 SEL_BINS = 256
-#: IRLS_DONE: converged, and a scale of 0 (the host loop takes over)
-IRLS_CONVERGED, IRLS_ZERO_SCALE = 1, 4
+#: IRLS_DONE: converged, the last step's solve refused, max_iter reached, a scale of 0 (the host loop takes over)
+IRLS_CONVERGED, IRLS_REFUSED, IRLS_MAX_ITER, IRLS_ZERO_SCALE = 1, 2, 3, 4
 KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
            "normal_partials", "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
            "minmax_partials",
@@ -691,7 +692,13 @@ class OpenCLBackend(KernelBackend):
         handle = self.irls_weights(frames, last, float(state[IRLS_SCALE]), kind, prior_handle)
         data["w_written"] = handle   # the last pass's weights are in the frames' buffer (fetch hands it over)
         ne = self._unpacked(frames, [state[IRLS_SUMS:IRLS_SUMS + 28].copy()], [bounds], handle)[0]
-        return history, ne, float(state[IRLS_SCALE]), handle, bool(state[IRLS_DONE] == IRLS_CONVERGED)
+        sol = None
+        if state[IRLS_DONE] in (IRLS_CONVERGED, IRLS_MAX_ITER):
+            # the last step's solve of `ne` (a refused one goes to the host's solve for its reason); S in the caller's
+            # units, as solve() of ne gives it: ne is the kernels' sums times unit²
+            sol = Solution(history[-1], np.sort(state[IRLS_EIG:IRLS_EIG + 6]), float(state[IRLS_COND]), True, "",
+                           state[IRLS_S:IRLS_S + 6] / unit)
+        return history, ne, float(state[IRLS_SCALE]), handle, bool(state[IRLS_DONE] == IRLS_CONVERGED), sol
 
     def _enqueue(self, kernel, gsize, lsize):
         """A launch of ``kernel`` with the arguments already set (``set_args``): no argument conversion."""
