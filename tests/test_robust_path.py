@@ -172,6 +172,35 @@ def test_irls_loop_on_the_device_equals_the_host_loop(backend, what):
 
 
 @pytest.mark.parametrize("backend", OPENCL_BACKENDS)
+def test_scale_launch_size_is_the_largest_that_runs_and_gives_the_known_scale(backend):
+    # a driver's CL_KERNEL_WORK_GROUP_SIZE may understate what irls_scale runs on (NVIDIA's: 256, where 1024 runs):
+    # trial launches from sel_wg down keep the largest that runs and gives the known scale; one that the driver
+    # refuses, or that computes a wrong scale, is passed over
+    be = get_backend(backend)
+    kernel = be._irls_kernels()["irls_scale"]
+    size = be.sel_wg
+    assert be._scale_launch_size(kernel, size) == size            # the driver allows it: no trial launch
+    assert be._scale_launch_size(kernel, 1) == size              # understated: the trial at sel_wg runs
+
+    def driver(refuse_above, wrong_above=None):
+        """irls_scale as a driver that refuses sizes above one limit and computes a wrong scale above another"""
+        def launch(queue, gsize, lsize, *args):
+            if lsize[0] > refuse_above:
+                raise RuntimeError("CL_INVALID_WORK_GROUP_SIZE")
+            ev = kernel(queue, gsize, lsize, *args)
+            if wrong_above is not None and lsize[0] > wrong_above:
+                be.cl.enqueue_fill_buffer(queue, args[3], np.float64(0.0), 0, 8 * 11)   # a scale of 0
+            return ev
+        return launch
+
+    if size > 256:
+        assert be._scale_launch_size(driver(256), 1) == 256
+        assert be._scale_launch_size(driver(size, wrong_above=256), 1) == 256
+        assert be._scale_launch_size(driver(size, wrong_above=256), 512) == 512   # the driver's own word at least
+    assert be._scale_launch_size(driver(128), 1) is None          # below the 256 bins: the host loop
+
+
+@pytest.mark.parametrize("backend", OPENCL_BACKENDS)
 def test_device_scale_equals_the_host_mad(backend):
     # irls.cl's irls_scale (radix selections with an early exit and a max pass for the lower middle) against the
     # host's sample_mad, exactly at zero motion (R = b, the rows' first row): odd and even counts, ties at and

@@ -727,14 +727,43 @@ class OpenCLBackend(KernelBackend):
                 warnings.warn(f"OpenCL on {self.label}: irls.cl does not build ({exc}); IRLS runs on the host",
                               RuntimeWarning, stacklevel=3)
                 return None
-            if most < SEL_BINS:
+            size = self._scale_launch_size(k["irls_scale"], most)
+            if size is None:
                 self.device_irls = False
                 warnings.warn(f"OpenCL on {self.label}: irls_scale runs on at most {most} work-items, fewer than its "
                               f"{SEL_BINS} bins; IRLS runs on the host", RuntimeWarning, stacklevel=3)
                 return None
-            self.sel_wg = min(self.sel_wg, _pow2_at_most(most, SEL_BINS))   # ≤ the SEL_WG it was built with
+            self.sel_wg = size
             self._irls_k = k
         return self._irls_k
+
+    def _scale_launch_size(self, kernel, most: int) -> Optional[int]:
+        """irls_scale's work-group size: ``sel_wg`` (the SEL_WG it was built with) where the driver's
+        CL_KERNEL_WORK_GROUP_SIZE (``most``) allows it; else the largest power of two from ``sel_wg`` down to
+        SEL_BINS at which a trial launch runs and gives a known scale exactly — NVIDIA's OpenCL reports 256 for
+        every kernel of irls.cl and runs irls_scale at 1024, 2.4 times as fast (docs/results/2026-12-25-gpu.md) —,
+        or ``most`` itself; None below SEL_BINS."""
+        size = self.sel_wg
+        if most >= size:
+            return size
+        # R = b at zero motion: median 3, median |R − 3| = 1, so σ = 1.4826 exactly as the host computes it
+        b = np.array([1.0, 2.0, 3.0, 4.0, 100.0], dtype=np.float32)
+        rows = self._const(np.tile(b, 7))
+        while size > max(most, SEL_BINS - 1):
+            state = np.zeros(IRLS_HIST)
+            mf = self.cl.mem_flags
+            sbuf = self.cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=state)
+            try:
+                kernel(self.queue, (size,), (size,), rows, np.int32(b.size), np.float64(1.0), sbuf,
+                       self.pool.allocate(8 * b.size), np.float64(1.0))
+                self.cl.enqueue_copy(self.queue, state, sbuf)
+            except Exception:  # noqa: BLE001 - the driver refuses this size: try the next one down
+                pass
+            else:
+                if state[IRLS_SCALE] == 1.4826 and state[IRLS_DONE] == 0:
+                    return size
+            size //= 2
+        return _pow2_at_most(most, SEL_BINS) if most >= SEL_BINS else None
 
     def _tiles_kernel(self, nut: int):
         """``normal_partials`` built with ``nut`` accumulator sets along u (normal.cl's NUT), memoised."""
