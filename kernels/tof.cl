@@ -627,6 +627,109 @@ __kernel void tof_sample(__global const float8 *f0, const int W0, __global const
     out[(2 * kc + 1) * m + i] = ok ? (v.s3 - X.z) * is : NAN;
 }
 
+/* tof_mad: one work-group of TOF_SEL_BINS work-items a row, one work-item a bin of the radix passes */
+#define TOF_SEL_BINS 256
+
+/* order-preserving 32-bit key of a float (negative: all bits flipped; positive: the sign bit set) */
+inline uint tof_key(const float v) {
+    const uint b = as_uint(v);
+    return (b >> 31) ? ~b : (b | 0x80000000u);
+}
+
+inline float tof_unkey(const uint k) {
+    return as_float((k >> 31) ? (k & 0x7FFFFFFFu) : ~k);
+}
+
+__kernel __attribute__((reqd_work_group_size(TOF_SEL_BINS, 1, 1)))
+void tof_mad(__global const float *vals, const int m, __global const int *rows, __global double *out,
+             __global int *counts) {
+    /* 1.4826 · median |x − median x| of the finite values of row rows[g] of vals (m floats a row) for work-group g,
+     * NaN where it has none, and their count: opencl/tof.py _mad_scales' values exactly. Each median is the mean of
+     * the (n−1)/2-th and n/2-th smallest, rounded to float32; the deviations are float32 like the values. Each of
+     * the four ranks is a radix selection on the order-preserving keys, 8 bits a pass from the top: each pass
+     * counts the keys that share the prefix so far per next byte, a work-group prefix sum over the bins finds the
+     * byte that holds the rank, and once one key alone has the prefix, one more pass fetches it. One kernel body,
+     * no function that holds barriers (irls.cl's irls_scale: such a function failed on PoCL). */
+    __local uint bins[TOF_SEL_BINS];
+    __local uint sel[3];
+    __local uint total;
+    const int lid = get_local_id(0), g = get_group_id(0);
+    __global const float *v = vals + (size_t)rows[g] * m;
+    if (lid == 0) total = 0u;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    uint mine = 0u;
+    for (int i = lid; i < m; i += TOF_SEL_BINS) mine += TOF_FINITE(v[i]) ? 1u : 0u;
+    atomic_add(&total, mine);
+    barrier(CLK_LOCAL_MEM_FENCE);
+    const int n = (int)total;
+    if (n == 0) {                                   /* uniform: the whole group returns */
+        if (lid == 0) {
+            out[g] = NAN;
+            counts[g] = 0;
+        }
+        return;
+    }
+    const int rank[2] = {(n - 1) / 2, n / 2};
+    float got[4], med = 0.0f;
+    for (int s = 0; s < 4; ++s) {                   /* s 0, 1: the values' two middle ranks; 2, 3: the deviations' */
+        const bool dev = s >= 2;
+        if (s == 2) med = (float)(0.5 * ((double)got[0] + (double)got[1]));
+        if ((s & 1) && rank[0] == rank[1]) {        /* n odd: one middle value (uniform) */
+            got[s] = got[s - 1];
+            continue;
+        }
+        uint prefix = 0u, mask = 0u, count = (uint)n;
+        int kk = rank[s & 1], shift = 24;
+        for (; shift >= 0; shift -= 8) {
+            bins[lid] = 0u;
+            barrier(CLK_LOCAL_MEM_FENCE);
+            for (int i = lid; i < m; i += TOF_SEL_BINS) {
+                const float x = v[i];
+                if (!TOF_FINITE(x)) continue;
+                const uint kv = tof_key(dev ? TOF_ABS(x - med) : x);
+                if ((kv & mask) == prefix) atomic_inc(&bins[(kv >> shift) & 255u]);
+            }
+            barrier(CLK_LOCAL_MEM_FENCE);
+            const uint own = bins[lid];
+            for (int off = 1; off < TOF_SEL_BINS; off <<= 1) {     /* inclusive prefix sum (Hillis–Steele) */
+                const uint t = lid >= off ? bins[lid - off] : 0u;
+                barrier(CLK_LOCAL_MEM_FENCE);
+                bins[lid] += t;
+                barrier(CLK_LOCAL_MEM_FENCE);
+            }
+            const uint incl = bins[lid], excl = incl - own;
+            if (own && excl <= (uint)kk && (uint)kk < incl) {      /* exactly one bin holds rank kk */
+                sel[0] = prefix | ((uint)lid << shift);
+                sel[1] = (uint)kk - excl;
+                sel[2] = own;
+            }
+            barrier(CLK_LOCAL_MEM_FENCE);
+            prefix = sel[0];
+            kk = (int)sel[1];
+            count = sel[2];
+            mask |= 255u << shift;
+            barrier(CLK_LOCAL_MEM_FENCE);
+            if (count == 1u) break;                                /* uniform: read from local memory */
+        }
+        if (count == 1u && shift > 0) {                            /* one key has the prefix: fetch it */
+            for (int i = lid; i < m; i += TOF_SEL_BINS) {
+                const float x = v[i];
+                if (!TOF_FINITE(x)) continue;
+                const uint kv = tof_key(dev ? TOF_ABS(x - med) : x);
+                if ((kv & mask) == prefix) sel[0] = kv;
+            }
+            barrier(CLK_LOCAL_MEM_FENCE);
+            prefix = sel[0];
+            barrier(CLK_LOCAL_MEM_FENCE);
+        }
+        got[s] = tof_unkey(prefix);
+    }
+    if (lid == 0) {
+        out[g] = 1.4826 * 0.5 * ((double)got[2] + (double)got[3]);
+        counts[g] = n;
+    }
+}
+
 __kernel void tof_cost(__global const float *r, const int N, __global const float4 *wps, const int kind,
                        const int use_I, const int use_Z, __global double *partials) {
     /* Σ ρ(x/c) over the pixels with a valid warp, x = sqrt(Σ_c (r_c / ref_c)² / channels)

@@ -370,6 +370,62 @@ def test_host_mad_from_one_sort_equals_sorting_the_deviations():
         assert all(x == y or (x != x and y != y) for x, y in zip(a, b)), (a, b, r)
 
 
+@pytest.mark.parametrize("backend", OPENCL)
+def test_device_mad_equals_the_host_mad(backend):
+    # tof_mad (the OpenCL port's MAD scales on the device, on GPUs) against the host's _mad_scales, exactly: ties,
+    # rows of equal values, NaN gaps, rows without a value, one value, long rows (several keys a work-item), keys
+    # that share all but their last bits; and the finite counts (each candidate's valid warps)
+    st = get_tof_stages(backend)
+    from lfkernels.opencl.tof import TOF_SEL_BINS, _mad_scales
+
+    k = st._kernels(2)["tof_mad"]
+    rng = np.random.default_rng(17)
+    cases = [np.float32(1.0) + np.arange(2000, dtype=np.float32) * np.float32(2.0 ** -23)]   # one exponent
+    for _ in range(60):
+        m = int(rng.choice([1, 2, 3, 17, 300, 4800, 16500]))
+        r = (rng.standard_normal((4, m)) * rng.choice([1e-3, 1.0, 50.0])).astype(np.float32)
+        if rng.random() < 0.4:
+            r = np.round(r * 4) / 4                              # ties
+        if rng.random() < 0.2:
+            r[1] = r[1, 0]                                       # a row of equal values
+        r[rng.random(r.shape) < rng.random() * 0.7] = np.nan
+        if rng.random() < 0.2:
+            r[2] = np.nan                                        # a row without any value
+        cases.append(r)
+    q = st.context.queue
+    for r in cases:
+        r = np.atleast_2d(np.ascontiguousarray(r, dtype=np.float32))
+        rows = np.arange(r.shape[0], dtype=np.int32)[::-1].copy()          # any order of rows
+        out, cnt = np.empty(rows.size), np.empty(rows.size, dtype=np.int32)
+        ob, cb = st._buf(out.nbytes), st._buf(cnt.nbytes)
+        k(q, (TOF_SEL_BINS * rows.size,), (TOF_SEL_BINS,), st._put(r), np.int32(r.shape[1]), st._put(rows), ob, cb)
+        st._download(out, ob)
+        st._download(cnt, cb)
+        want = _mad_scales(r[rows])
+        assert all(x == y or (x != x and y != y) for x, y in zip(out, want)), (out, want)
+        assert np.array_equal(cnt, np.count_nonzero(np.isfinite(r[rows]), axis=1))
+
+
+@pytest.mark.parametrize("backend", OPENCL)
+def test_device_mad_gives_the_host_mad_estimate(backend):
+    # the robust estimate with the MAD scales and the start's costs on the device (tof_mad, tof_cost on the sample)
+    # equals the host's: the same scales exactly, the costs to rounding
+    st = get_tof_stages(backend)
+    case = tof.make_rgbd_scene(shape=(96, 128), object_fraction=0.3, seed=4)
+    out, default = {}, st.device_mad
+    try:
+        for on in (False, True):
+            st.device_mad = on
+            out[on] = tof.estimate_motion(case.I0, case.Z0, case.I1, case.Z1, case.K, backend=st)
+    finally:
+        st.device_mad = default
+    a, b = out[False], out[True]
+    assert a.ok and b.ok and a.iterations == b.iterations
+    np.testing.assert_allclose(b.twist, a.twist, rtol=0, atol=1e-9)
+    assert b.scale == a.scale
+    np.testing.assert_array_equal(b.valid, a.valid)
+
+
 # ------------------------------------------------------------------------------------------ estimates
 #: id: (estimate_motion kwargs, object fraction, ports held to TOF_PLAIN_TWIST_ATOL instead of TOF_TWIST_ATOL)
 ESTIMATES = {

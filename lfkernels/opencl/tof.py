@@ -52,7 +52,9 @@ _SIGMA_MODES = {"kinect": 1, "uniform": 2}
 
 #: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
 SOURCES = LF_SOURCES + ("tof.cl",)
-KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_normal", "tof_sample", "tof_cost", "tof_weights")
+KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_normal", "tof_sample", "tof_mad", "tof_cost", "tof_weights")
+#: tof_mad's work-group: one work-item a bin of its radix passes (tof.cl: TOF_SEL_BINS).
+TOF_SEL_BINS = 256
 #: tof_normal's modes (tof.cl: TOF_WEIGHTED, TOF_FUSED, TOF_ONEPASS).
 WEIGHTED, FUSED, ONEPASS = 0, 1, 2
 
@@ -78,6 +80,9 @@ class _Images(NamedTuple):
 @dataclass
 class _Batch(Batch):
     sample: Optional[np.ndarray] = None   # (2K, m): the residuals at the problem's scale sample (tof_sample)
+    sample_dev: Optional[object] = None   # the same on the device (device_mad), downloaded only if the host needs it
+    fetch: Optional[object] = None        # downloads sample_dev into sample
+    finite: Optional[np.ndarray] = None   # (K,): finite intensity residuals of each candidate's sample (tof_mad)
     minmax: Optional[np.ndarray] = None   # (K, 2, 3): lo, hi, finite count per candidate and plane, once r exists
     counts: Optional[np.ndarray] = None   # (K,): valid warps of each candidate counted by a one-pass normal
     wout: Optional[tuple] = None          # (weights, used, (K, 8) parameters) written by the last one-pass normal
@@ -91,9 +96,18 @@ class _Batch(Batch):
         if self.counts is not None and np.all(self.counts >= 0):
             return self.counts
         if self.prob.complete:            # the sample is every usable pixel
-            return np.count_nonzero(np.isfinite(self.sample[0::2]), axis=1).astype(np.float64)
+            if self.finite is not None and np.all(self.finite >= 0):
+                return self.finite
+            return np.count_nonzero(np.isfinite(self.host_sample()[0::2]), axis=1).astype(np.float64)
         self.planes(self)
         return self.minmax[:, 0, 2]
+
+
+    def host_sample(self) -> np.ndarray:
+        """``sample`` on the host (downloaded at the first call where it stayed on the device)."""
+        if self.sample is None and self.fetch is not None:
+            self.sample, self.fetch = self.fetch(), None
+        return self.sample
 
 
 class OpenCLToF(KernelToF):
@@ -109,6 +123,9 @@ class OpenCLToF(KernelToF):
         super().__init__(backend)
         self.cl = self.context.cl
         self._wg = CPU_WG if self.context.is_cpu else WG     # tof_normal's work-group size (tof.cl: TOF_WG)
+        #: The MAD scales on the device (tof_mad) where the host would download the scale sample and sort it: on for
+        #: GPUs, where a robust ToF estimate was host-bound; off on CPU devices (docs/results/2026-12-25-gpu.md).
+        self.device_mad = not self.context.is_cpu
 
     # ------------------------------------------------------------------ plumbing
     def _kernels(self, radius: int) -> Dict[str, object]:
@@ -215,11 +232,15 @@ class OpenCLToF(KernelToF):
         else:
             # A robust step needs only the sample here: its one weighted pass (normal) forms the residuals
             # itself; the planes are made if something asks for them (_residual_planes).
-            batch.sample = self._sample(prob, pose_buf, K)
+            if self.device_mad:     # the sample stays on the device: tof_mad and tof_cost read it there
+                batch.sample_dev, batch.fetch = self._sample_launch(prob, pose_buf, K, download=False)
+            else:
+                batch.sample = self._sample(prob, pose_buf, K)
         return batch
 
-    def _sample_launch(self, prob, pose_buf, K: int):
-        """tof_sample of ``K`` poses at the problem's scale sample, enqueued: the (2K, m) host array it will fill."""
+    def _sample_launch(self, prob, pose_buf, K: int, download: bool = True):
+        """tof_sample of ``K`` poses at the problem's scale sample, enqueued: the (2K, m) host array it will fill;
+        ``download`` False: ``(device buffer, a callable that downloads it)`` instead."""
         idx = prob.f0.sample_buf if prob.sample is prob.f0.sample else None
         if idx is None:
             idx = self._put(prob.sample) if prob.sample.size else self._buf(4)
@@ -227,12 +248,15 @@ class OpenCLToF(KernelToF):
                 prob.f0.sample_buf = idx
         m = int(prob.sample.size)
         out = np.empty((2 * K, m), dtype=np.float32)
+        buf = self._buf(out.nbytes)
         if m:
-            buf = self._buf(out.nbytes)
             H1, W1 = prob.f1.shape
             prob.f0.k["tof_sample"](self.context.queue, ((m + WG - 1) // WG * WG, K), (WG, 1), prob.f0.data,
                                     np.int32(prob.f0.shape[1]), prob.f1.data, np.int32(W1), np.int32(H1), prob.f0.cam,
                                     pose_buf, idx, np.int32(m), buf)
+        if not download:
+            return buf, (lambda: self._download(out, buf) if m else out)
+        if m:
             self.cl.enqueue_copy(self.context.queue, out, buf, is_blocking=False)
         return out
 
@@ -265,9 +289,32 @@ class OpenCLToF(KernelToF):
         # the MAD of each plane's sample values (the problem's scale sample: kernel.Problem.sample)
         rows = [(i, 2 * kc + c) for i, kc in enumerate(ks) for c in batch.prob.slots]
         out: List[List[float]] = [[] for _ in ks]
-        for (i, _), sc in zip(rows, _mad_scales(batch.sample[[pl for _, pl in rows]])):
+        if batch.sample_dev is not None:
+            scales = self._device_mad(batch, ks, [pl for _, pl in rows])
+        else:
+            scales = _mad_scales(batch.host_sample()[[pl for _, pl in rows]])
+        for (i, _), sc in zip(rows, scales):
             out[i].append(sc)
         return out
+
+    def _device_mad(self, batch, ks, planes) -> List[float]:
+        """tof_mad of the sample's ``planes`` (and the intensity planes of the candidates ``ks``, whose finite
+        count is each one's valid warps, ``batch.finite``), one launch and one download."""
+        want = list(planes) + [2 * kc for kc in ks if 2 * kc not in planes]
+        m = int(batch.prob.sample.size)
+        res, cnt = np.full(len(want), np.nan), np.zeros(len(want), dtype=np.int32)
+        if m and want:
+            rbuf, cbuf = self._buf(8 * len(want)), self._buf(4 * len(want))
+            batch.prob.f0.k["tof_mad"](self.context.queue, (TOF_SEL_BINS * len(want),), (TOF_SEL_BINS,),
+                                       batch.sample_dev, np.int32(m), self._put(np.array(want, dtype=np.int32)), rbuf,
+                                       cbuf)
+            self.cl.enqueue_copy(self.context.queue, cnt, cbuf, is_blocking=False)
+            self._download(res, rbuf)
+        if batch.finite is None:
+            batch.finite = np.full(batch.K, -1.0)
+        for kc in ks:
+            batch.finite[kc] = cnt[want.index(2 * kc)]
+        return [float(x) for x in res[:len(planes)]]
 
     def _plane(self, batch, plane):
         if batch.r is None:
@@ -342,11 +389,15 @@ class OpenCLToF(KernelToF):
 
     def _cost_partials(self, batch, wps, kind):
         prob = batch.prob
+        if batch.r is None and prob.complete and batch.sample_dev is not None:
+            # the sample is every usable pixel and is on the device: tof_cost reads it as the planes (2K, m)
+            m = int(prob.sample.size)       # a few thousand values a candidate: a few work-groups
+            return self._cost_launch(batch, batch.sample_dev, m, wps, kind, max(1, -(-m // (WG * GPU_MIN_RUN))))
         if batch.r is None and prob.complete:
             # the sample is every usable pixel: the cost on the host from it (the robust start's candidates)
             # (every candidate at once: robust_loss's ρ per value, 0 where the warp is not valid)
             w = wps.astype(np.float64)
-            rI, rZ = batch.sample[0::2].astype(np.float64), batch.sample[1::2].astype(np.float64)
+            rI, rZ = batch.sample[0::2].astype(np.float64), batch.sample[1::2].astype(np.float64)   # on the host
             ok = np.isfinite(rI)
             x2 = np.zeros(rI.shape)
             if prob.use[0]:
@@ -357,10 +408,15 @@ class OpenCLToF(KernelToF):
             return np.where(ok, robust_rho(u2, kind), 0.0).sum(axis=1, keepdims=True)
         if batch.r is None:
             self._residual_planes(batch)
-        groups = self.context.groups
+        return self._cost_launch(batch, batch.r, prob.f0.n_pixels, wps, kind, self.context.groups)
+
+    def _cost_launch(self, batch, planes, N: int, wps, kind, groups: int):
+        """tof_cost over the (2K, N) ``planes`` (residual planes, or the sample's residuals) in ``groups``
+        work-groups a candidate: (K, groups) partials."""
+        prob = batch.prob
         parts = np.empty((batch.K, groups), dtype=np.float64)
         buf = self._buf(parts.nbytes)
-        prob.f0.k["tof_cost"](self.context.queue, (groups * WG, batch.K), (WG, 1), batch.r, np.int32(prob.f0.n_pixels),
+        prob.f0.k["tof_cost"](self.context.queue, (groups * WG, batch.K), (WG, 1), planes, np.int32(N),
                               self._put(wps), np.int32(ROBUST_CODES[kind]), np.int32(prob.use[0]),
                               np.int32(prob.use[1]), buf)
         return self._download(parts, buf)
