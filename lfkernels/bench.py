@@ -27,7 +27,9 @@ instead — NumPy + OpenCV on the CPU, PyTorch on the CPU and on CUDA — timed 
 of backends ``baseline:<name>`` on the same pair, referenced to the same roofline (16 bytes a sample over
 the copy bandwidth: NumPy's on the CPU, a torch device copy on CUDA). Each is checked first: its twist must
 be within :data:`lfkernels.baselines.TWIST_RTOL` (relative norm) of the NumPy reference's plain twist on the
-same pair; one that is not is recorded as failing (``check``), with no timing.
+same pair; one that is not is recorded as failing (``check``), with no timing. A baseline that passed is then timed
+once more in rounds with each backend's ``estimate-plain`` (``side_by_side``: both medians and their ratio), as the
+ratio stages are.
 """
 
 from __future__ import annotations
@@ -233,9 +235,11 @@ def _torch_copy_bandwidth(n_floats: int, repeat: int = 5) -> float:
 
 
 def _baseline_record(name: str, L0, L1, K, size_name: str, ref: np.ndarray, repeat: int,
-                     copy_bw: Callable[[], float]) -> dict:
+                     copy_bw: Callable[[], float], plains: Optional[dict] = None) -> dict:
     """Check baseline ``name`` against the reference twist on this pair, then time it (module docstring);
-    ``copy_bw()`` gives the roofline's copy bandwidth (called only for a baseline that passed)."""
+    ``copy_bw()`` gives the roofline's copy bandwidth (called only for a baseline that passed). ``plains``
+    (``{backend: (estimate-plain call, its synchronisation)}``): each is timed again in rounds with the baseline
+    (:func:`_timed_rounds`), and the record's ``side_by_side`` gives both medians of those rounds."""
     from . import baselines
 
     shape, n = L0.shape, L0.size
@@ -268,6 +272,12 @@ def _baseline_record(name: str, L0, L1, K, size_name: str, ref: np.ndarray, repe
             times.append(time.perf_counter() - t0)
         rec = _record(f"baseline:{name}", None, "estimate-plain", size_name, shape, n, first, times, copy_bw())
         rec["device"] = label
+        rec["side_by_side"] = {}
+        for bname, (plain, psync) in (plains or {}).items():
+            rounds = _timed_rounds({"baseline": lambda: (fn(), sync()), "plain": lambda p=plain, q=psync: (p(), q())},
+                                   lambda: None, repeat)
+            b, ours = (statistics.median(rounds[k][1]) for k in ("baseline", "plain"))
+            rec["side_by_side"][bname] = {"baseline_s": b, "plain_s": ours, "speedup": b / ours if ours > 0 else None}
     rec["check"] = chk
     return rec
 
@@ -329,16 +339,18 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
         for size_name, shape in shapes:
             L0, L1, K = bench_pair(shape)
             n = L0.size
-            kept = {}
+            kept, plains = {}, {}
             for bname, be in bes:
                 bar.set_postfix_str(f"{bname} {size_name}: copy")
                 copy_bw = be.copy_bandwidth(COPY_FLOATS)
                 bar.update()
                 n_used, fns = _stage_fns(be, L0, L1, K)
+                reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
+                if runnable and "estimate-plain" in stages and bname != "numpy" and reps == repeat:
+                    plains[bname] = (fns["estimate-plain"], be.synchronize)
                 if bname == "numpy" and runnable:   # its plain twist is the baselines' reference: keep it
                     plain = fns["estimate-plain"]
                     fns["estimate-plain"] = lambda plain=plain: kept.__setitem__("ref", plain())
-                reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
                 side = [s for s in stages if s in INTERLEAVED]
                 rounds = _timed_rounds({s: fns[s] for s in side}, be.synchronize, reps) if len(side) > 1 else {}
                 for stage in stages:
@@ -370,7 +382,8 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 for b in runnable:
                     bar.set_postfix_str(f"baseline {b} {size_name}")
                     dev = "cuda" if "cuda" in b else "cpu"
-                    records.append(_baseline_record(b, L0, L1, K, size_name, ref, repeat, lambda d=dev: copy_bw(d)))
+                    records.append(_baseline_record(b, L0, L1, K, size_name, ref, repeat, lambda d=dev: copy_bw(d),
+                                                    plains))
                     bar.update()
     return records
 
@@ -446,6 +459,12 @@ def markdown(records: List[dict]) -> str:
         lines += ["", "| backend | size | plain s | robust s | robust / plain |", "|---|---|---|---|---|"]
         lines += [f"| {q['backend']} | {q['size']} {'x'.join(map(str, q['shape']))} | {q['plain_s']:.4g} | "
                   f"{q['robust_s']:.4g} | {q['ratio']:.2f} |" for q in ratios]
+    side = [(r, b, q) for r in records for b, q in (r.get("side_by_side") or {}).items()]
+    if side:
+        lines += ["", "| baseline | size | backend | baseline s | plain s | baseline / plain (side by side) |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {b} | {q['baseline_s']:.4g} | "
+                  f"{q['plain_s']:.4g} | {q['speedup']:.2f} |" for r, b, q in side]
     ratios = refined_ratios(records)
     if ratios:
         lines += ["", "| backend | size | robust s | refined s (1 pass) | refined / robust |", "|---|---|---|---|---|"]

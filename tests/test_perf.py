@@ -29,6 +29,12 @@ def test_perf_small_runs_and_writes_json_markdown_and_plot(tmp_path):
         assert 0 < r["roofline_fraction"] < 2
     assert "| backend |" in (tmp_path / "results.md").read_text()
     assert (tmp_path / "throughput.png").stat().st_size > 5000
+    # the OpenCV baseline, once checked, timed again side by side with the kernel backend's plain estimate
+    base = [r for r in recs if r["backend"] == "baseline:opencv" and r["median_s"] is not None]
+    assert base and set(base[0]["side_by_side"]) == {"opencl"}
+    q = base[0]["side_by_side"]["opencl"]
+    assert q["baseline_s"] > 0 and q["plain_s"] > 0 and q["speedup"] == q["baseline_s"] / q["plain_s"]
+    assert "baseline / plain (side by side)" in (tmp_path / "results.md").read_text()
 
 
 def test_ratio_stages_are_timed_in_interleaved_rounds():
