@@ -335,6 +335,21 @@ def test_noise_models_of_depth_given_by_name(dev, model):
         st.pyramid(I0, Z0, v0, "tof", K, 2, pair, 0.1)
 
 
+def _mad_rows(rng, rows: int, m: int, ties: float, empty: float) -> np.ndarray:
+    """(rows, m) float32 residuals for the MAD tests: at one of three magnitudes, rounded to quarters (ties) with
+    probability ``ties``, row 1 all one value at times, NaN gaps, row 2 without any value with probability
+    ``empty``."""
+    r = (rng.standard_normal((rows, m)) * rng.choice([1e-3, 1.0, 50.0])).astype(np.float32)
+    if rng.random() < ties:
+        r = np.round(r * 4) / 4                              # ties
+    if rng.random() < 0.2:
+        r[1] = r[1, 0]                                       # a row of equal values
+    r[rng.random(r.shape) < rng.random() * 0.7] = np.nan
+    if rng.random() < empty:
+        r[2] = np.nan                                        # a row without any value
+    return r
+
+
 def test_host_mad_from_one_sort_equals_sorting_the_deviations():
     # The OpenCL port's host MAD of the scale samples (opencl.tof._mad_scales) takes the deviations' median by
     # bisection over two sorted runs: the same order statistics as sorting |x - m| (ties, all-equal rows, NaN
@@ -358,14 +373,7 @@ def test_host_mad_from_one_sort_equals_sorting_the_deviations():
 
     rng = np.random.default_rng(7)
     for _ in range(400):
-        r = (rng.standard_normal((3, int(rng.integers(1, 80)))) * rng.choice([1e-3, 1.0, 50.0])).astype(np.float32)
-        if rng.random() < 0.5:
-            r = np.round(r * 4) / 4                              # ties
-        if rng.random() < 0.2:
-            r[1] = r[1, 0]                                       # a row of equal values
-        r[rng.random(r.shape) < rng.random() * 0.7] = np.nan
-        if rng.random() < 0.1:
-            r[2] = np.nan                                        # a row without any value
+        r = _mad_rows(rng, 3, int(rng.integers(1, 80)), ties=0.5, empty=0.1)
         a, b = by_sorting(r), _mad_scales(r)
         assert all(x == y or (x != x and y != y) for x, y in zip(a, b)), (a, b, r)
 
@@ -382,16 +390,7 @@ def test_device_mad_equals_the_host_mad(backend):
     rng = np.random.default_rng(17)
     cases = [np.float32(1.0) + np.arange(2000, dtype=np.float32) * np.float32(2.0 ** -23)]   # one exponent
     for _ in range(60):
-        m = int(rng.choice([1, 2, 3, 17, 300, 4800, 16500]))
-        r = (rng.standard_normal((4, m)) * rng.choice([1e-3, 1.0, 50.0])).astype(np.float32)
-        if rng.random() < 0.4:
-            r = np.round(r * 4) / 4                              # ties
-        if rng.random() < 0.2:
-            r[1] = r[1, 0]                                       # a row of equal values
-        r[rng.random(r.shape) < rng.random() * 0.7] = np.nan
-        if rng.random() < 0.2:
-            r[2] = np.nan                                        # a row without any value
-        cases.append(r)
+        cases.append(_mad_rows(rng, 4, int(rng.choice([1, 2, 3, 17, 300, 4800, 16500])), ties=0.4, empty=0.2))
     q = st.context.queue
     for r in cases:
         r = np.atleast_2d(np.ascontiguousarray(r, dtype=np.float32))
