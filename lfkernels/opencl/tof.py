@@ -103,7 +103,6 @@ class _Batch(Batch):
         self.planes(self)
         return self.minmax[:, 0, 2]
 
-
     def host_sample(self) -> np.ndarray:
         """``sample`` on the host (downloaded at the first call where it stayed on the device)."""
         if self.sample is None and self.fetch is not None:
@@ -398,7 +397,7 @@ class OpenCLToF(KernelToF):
             # the sample is every usable pixel: the cost on the host from it (the robust start's candidates)
             # (every candidate at once: robust_loss's ρ per value, 0 where the warp is not valid)
             w = wps.astype(np.float64)
-            rI, rZ = batch.sample[0::2].astype(np.float64), batch.sample[1::2].astype(np.float64)   # on the host
+            rI, rZ = batch.sample[0::2].astype(np.float64), batch.sample[1::2].astype(np.float64)
             ok = np.isfinite(rI)
             x2 = np.zeros(rI.shape)
             if prob.use[0]:
