@@ -11,10 +11,11 @@ weights of every pixel are written on the way, for :meth:`OpenCLToF.outputs`). T
 ``tof_sample``: the residuals at the problem's fixed sample of at most
 :data:`~lfkernels.reference.robust.SCALE_SAMPLE` usable pixels (:attr:`lfkernels.tof.kernel.Problem.sample`),
 downloaded and sorted on the host on a CPU device; on a GPU (``device_mad``) the sample stays on the device, where
-``tof_mad`` takes the MADs (the host's values exactly) and ``tof_cost`` the robust start's costs from it. Residual planes of a robust batch are made only when something needs
-them (the robust cost of an incomplete sample, the RMS fallback of a zero MAD). Filters of up to 7 taps
-(radius 3). Storage and per-pixel arithmetic are float32, the accumulators float64; work-group partials
-are added on the host in index order, so a result is the same from run to run on one device.
+``tof_mad`` takes the MADs (the host's values exactly) and ``tof_cost`` the robust start's costs from it.
+Residual planes of a robust batch are made only when something needs them (the robust cost of an incomplete
+sample, the RMS fallback of a zero MAD). Filters of up to 7 taps (radius 3). Storage and per-pixel arithmetic
+are float32, the accumulators float64; work-group partials are added on the host in index order, so a result is
+the same from run to run on one device.
 
 Per level a frame is one float8 per pixel (``tof.cl``). What crosses to the host per step: the sample's
 residuals (8 bytes a sample pixel and candidate; on a GPU the scales and counts instead), 60 doubles and a count of
