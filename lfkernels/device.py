@@ -414,7 +414,7 @@ class KernelBackend(Backend):
         if int(np.prod(shape)) >= MAX_SAMPLES:
             raise ValueError(f"L0: {int(np.prod(shape))} samples; the kernel backends index in 32 bits "
                              f"(fewer than {MAX_SAMPLES} samples); use backend='numpy' or crop")
-        key = (shape, border, tuple((a, tuple(bank[a].prefilter), tuple(bank[a].derivative)) for a in AXES))
+        key = (shape, border, bank.taps_key)
         cache = self.__dict__.setdefault("_band_cache", {})
         if key not in cache:
             bands = band_tables(bank, shape, border)

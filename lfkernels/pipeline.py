@@ -308,8 +308,7 @@ def prepare_frames(L0, L1, intrinsics: Intrinsics, *, backend: Union[None, str, 
 def _misfit_unrelated(bank: FilterBank, shape) -> float:
     """``2 / √(Σ_a (‖d_a‖/‖p_a‖)²)`` over the axes with a derivative: the :class:`FitQuality` misfit of two
     unrelated white-noise frames (``R ≈ L_τ = P Δ`` against the gradients of ``M = (L0 + L1)/2``)."""
-    gain = sum((np.linalg.norm(bank[a].derivative) / np.linalg.norm(bank[a].prefilter)) ** 2
-               for i, a in enumerate(AXES) if shape[i] > 1)
+    gain = sum(bank.gains[a] for i, a in enumerate(AXES) if shape[i] > 1)
     return 2.0 / np.sqrt(gain) if gain > 0 else float("inf")
 
 

@@ -119,3 +119,18 @@ def test_filter_bank_per_axis_and_gaussian_sigma():
         make_filter_bank({"t": "central"})
     with pytest.raises(ValueError, match="sigma"):
         gaussian_derivative(0.0)
+
+
+def test_filter_bank_key_and_gains_are_its_taps():
+    # the set-up of every frame pair looks its band tables up by taps_key and its misfit scale by gains: both made
+    # once a bank, from the (read-only) taps
+    mixed = make_filter_bank({"t": "central", "s": "central", "v": "farid5", "u": "farid5"})
+    assert mixed.taps_key == tuple((a, tuple(mixed[a].prefilter), tuple(mixed[a].derivative)) for a in "tsvu")
+    assert mixed.taps_key is mixed.taps_key and hash(mixed.taps_key) == hash(make_filter_bank(
+        {"t": "central", "s": "central", "v": "farid5", "u": "farid5"}).taps_key)
+    assert mixed.taps_key != make_filter_bank("farid5").taps_key
+    for a in "tsvu":
+        p, d = mixed[a].prefilter, mixed[a].derivative
+        assert mixed.gains[a] == float((np.linalg.norm(d) / np.linalg.norm(p)) ** 2)
+    with pytest.raises(ValueError):
+        mixed.t.prefilter[0] = 1.0     # read-only taps: the key cannot go stale

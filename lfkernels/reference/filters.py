@@ -12,6 +12,7 @@ ramp is exact for every family — a hand-checkable property the tests assert.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Dict, Mapping, Optional, Sequence, Union
 
 import numpy as np
@@ -120,6 +121,17 @@ class FilterBank:
     def name(self) -> str:
         names = {self[a].name for a in AXES}
         return names.pop() if len(names) == 1 else ",".join(f"{a}:{self[a].name}" for a in AXES)
+
+    @cached_property
+    def taps_key(self) -> tuple:
+        """The taps as a hashable key, ``((axis, prefilter, derivative), ...)`` in AXES order: made once a bank (the
+        taps are read-only), since every frame pair's set-up looks its tables up by it."""
+        return tuple((a, tuple(self[a].prefilter.tolist()), tuple(self[a].derivative.tolist())) for a in AXES)
+
+    @cached_property
+    def gains(self) -> Dict[str, float]:
+        """``(‖d_a‖ / ‖p_a‖)²`` of each axis: a derivative's white-noise gain relative to its prefilter's."""
+        return {a: float((np.linalg.norm(self[a].derivative) / np.linalg.norm(self[a].prefilter)) ** 2) for a in AXES}
 
 
 def make_filter_bank(filters: Union[str, FilterPair, FilterBank, Mapping[str, AxisSpec]] = "farid5",
