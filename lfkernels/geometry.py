@@ -6,6 +6,7 @@ of τ0: ``X₀ = exp([ω]×) X₁ + q``. A pose is a pair ``(R, q)`` with the sa
 
 from __future__ import annotations
 
+import math
 from typing import Tuple
 
 import numpy as np
@@ -22,24 +23,36 @@ def skew(w) -> np.ndarray:
 
 
 def so3_exp(w) -> np.ndarray:
-    """Rodrigues: ``exp([ω]×) = I + sin θ/θ [ω]× + (1 - cos θ)/θ² [ω]×²``, θ = |ω|."""
+    """Rodrigues: ``exp([ω]×) = I + sin θ/θ [ω]× + (1 - cos θ)/θ² [ω]×²``, θ = |ω|.
+
+    Written out on the three floats (``[ω]×² = ω ωᵀ − θ² I``, its diagonal as ``−(ω_j² + ω_k²)``): the ToF
+    estimator composes a pose per candidate and step, and NumPy's per-call overhead on 3×3 arrays was most of
+    this function's time (docs/results/2026-12-25-gpu.md §8)."""
     w = np.asarray(w, dtype=np.float64)
-    th = float(np.linalg.norm(w))
-    K = skew(w)
+    if w.size != 3:
+        raise ValueError(f"w: expected 3 values (ω_x, ω_y, ω_z), got shape {w.shape}")
+    wx, wy, wz = (float(x) for x in w.reshape(3))
+    th = math.sqrt(wx * wx + wy * wy + wz * wz)
     if th < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th ** 2
+    xy, xz, yz = wx * wy, wx * wz, wy * wz
+    return np.array([[1.0 - b * (wy * wy + wz * wz), -a * wz + b * xy, a * wy + b * xz],
+                     [a * wz + b * xy, 1.0 - b * (wx * wx + wz * wz), -a * wx + b * yz],
+                     [-a * wy + b * xz, a * wx + b * yz, 1.0 - b * (wx * wx + wy * wy)]])
 
 
 def so3_log(R) -> np.ndarray:
-    """Inverse of :func:`so3_exp` for rotation angles below π."""
+    """Inverse of :func:`so3_exp` for rotation angles below π (on the nine floats, as :func:`so3_exp`)."""
     R = np.asarray(R, dtype=np.float64)
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    th = float(np.arccos(c))
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-8:
-        return 0.5 * v
-    return th / (2.0 * np.sin(th)) * v
+    if R.shape != (3, 3):
+        raise ValueError(f"R: expected a 3×3 rotation matrix, got shape {R.shape}")
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = min(max((r00 + r11 + r22 - 1.0) / 2.0, -1.0), 1.0)
+    th = math.acos(c)
+    f = 0.5 if th < 1e-8 else th / (2.0 * math.sin(th))
+    return np.array([f * (r21 - r12), f * (r02 - r20), f * (r10 - r01)])
 
 
 def pose_from_twist(twist) -> Pose:

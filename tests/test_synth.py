@@ -64,6 +64,27 @@ def test_rotation_helpers_round_trip():
     assert np.allclose(twist_from_pose(*pose_from_twist([1, 2, 3, 0.1, 0.2, 0.3])), [1, 2, 3, 0.1, 0.2, 0.3])
 
 
+def test_so3_exp_and_log_written_out_match_the_matrix_formulas():
+    # so3_exp / so3_log on the floats against Rodrigues and the log as matrix expressions, to rounding: angles
+    # from 1e-10 (the small-angle branch) to 2.5 rad; a shape other than 3 values or 3 × 3 is refused by name
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        w = rng.standard_normal(3) * 10.0 ** rng.uniform(-10, 0.4)
+        th = np.linalg.norm(w)
+        K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+        a, b = (1.0, 0.5) if th < 1e-8 else (np.sin(th) / th, (1.0 - np.cos(th)) / th ** 2)
+        R = np.eye(3) + a * K + b * K @ K
+        np.testing.assert_allclose(so3_exp(w), R, rtol=0, atol=1e-15)
+        c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+        f = 0.5 if np.arccos(c) < 1e-8 else np.arccos(c) / (2.0 * np.sin(np.arccos(c)))
+        ref = f * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        np.testing.assert_allclose(so3_log(R), ref, rtol=1e-13, atol=1e-300)
+    with pytest.raises(ValueError, match="w: expected 3 values"):
+        so3_exp([1.0, 2.0])
+    with pytest.raises(ValueError, match="R: expected a 3×3"):
+        so3_log(np.eye(2))
+
+
 def test_scene_arguments_are_validated():
     with pytest.raises(ValueError, match="unknown scene"):
         synth.make_scene("teapot")
