@@ -472,8 +472,6 @@ def _irls_host(frames: Frames, sample: "_Sample", twist: np.ndarray, scale: floa
     return history, ne, sol, scale, w, converged
 
 
-
-
 class _Sample:
     """The fixed regular samples of the used rays that IRLS takes its scales and scores from.
 

@@ -207,8 +207,7 @@ def test_device_scale_equals_the_host_mad(backend):
     # across the middle, signs, keys that share every byte but the last, half the sample exact; and at a twist,
     # where R = b − Σ ṽ_c A_c is summed in another order than the host's product, to rounding
     from lfkernels.opencl.backend import IRLS_DONE, IRLS_SCALE, IRLS_TWIST
-    from lfkernels.pipeline import ROWS_STEP
-    from lfkernels.reference.robust import sample_mad
+    from lfkernels.reference.robust import ROWS_STEP, sample_mad
 
     be = get_backend(backend)
     k = be._irls_kernels()
