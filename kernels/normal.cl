@@ -542,34 +542,28 @@ __kernel void normal_lines(__global const float *restrict L0, __global const flo
     for (int p = 0; p < 28; ++p) partials[wi * 28 + p] = acc[p];
 }
 
-/* The work-groups' partial sums reduced on the device, in index order: out[s][c] = Σ_g parts[s][g][c] for
- * g = 0, 1, … in turn — the host's sum over the groups axis, add for add (numpy adds the rows of a non-innermost
- * axis in order), so the twist is bit for bit the same. A GPU then downloads `width` numbers a slab instead of
- * one partial row per work-group (hundreds of kilobytes a pass). One work-group a sum (c, s): its SUM_WG
- * work-items load SUM_CHUNK partials at a time into local memory, all those loads in flight at once, and its first
- * work-item adds them in order from there (one work-item a sum reading global memory add by add waited on every
- * load: docs/results/2026-12-24-refined.md). */
+/* The work-groups' partial sums reduced on the device in a fixed order, one work-group a sum (c, s): lane t of SUM_WG
+ * adds x_t = Σ_{g ≡ t mod SUM_WG} parts[s][g][c] in the order of g (from 0; a lane with no partial holds 0), then
+ * the lanes' tree x_t += x_{t + off} for off = SUM_WG/2, …, 1 gives out[s][c] = x_0. The host's group_sums
+ * (lfkernels/opencl/backend.py) is the same adds, so a twist is bit for bit the same on either path. A GPU then
+ * downloads `width` numbers a slab instead of one partial row per work-group (hundreds of kilobytes a pass). The
+ * earlier order (the groups one by one, a single work-item's chain of dependent adds) took most of a small pass:
+ * docs/results/2026-12-25-cols.md. */
 #define SUM_WG 256
-#define SUM_CHUNK 2048
 __kernel __attribute__((reqd_work_group_size(SUM_WG, 1, 1)))
 void sum_partials(__global const double *restrict parts, const int groups, const int width,
                   __global double *restrict out, __global const double *state, const int from_state) {
     /* from_state: nothing once the device's IRLS loop has stopped (normal_partials' from_state; uniform) */
     if (from_state && state[7] != 0.0) return;
-    __local double col[SUM_CHUNK];
+    __local double x[SUM_WG];
     const int c = get_group_id(0), s = get_global_id(1), t = get_local_id(0);
     __global const double *p = parts + (long)s * groups * width + c;
     double acc = 0.0;
-    for (int g0 = 0; g0 < groups; g0 += SUM_CHUNK) {
-        const int m = groups - g0 < SUM_CHUNK ? groups - g0 : SUM_CHUNK;
-        for (int g = t; g < m; g += SUM_WG) col[g] = p[(long)(g0 + g) * width];
+    for (int g = t; g < groups; g += SUM_WG) acc += p[(long)g * width];
+    x[t] = acc;
+    for (int off = SUM_WG / 2; off > 0; off >>= 1) {
         barrier(CLK_LOCAL_MEM_FENCE);
-        if (t == 0) {
-            int g = 0;
-            if (g0 == 0) acc = col[g++];        /* the first partial itself, as numpy starts from the first row */
-            for (; g < m; ++g) acc += col[g];
-        }
-        barrier(CLK_LOCAL_MEM_FENCE);
+        if (t < off) x[t] += x[t + off];
     }
-    if (t == 0) out[s * width + c] = acc;
+    if (t == 0) out[s * width + c] = x[0];
 }

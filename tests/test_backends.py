@@ -11,6 +11,8 @@ RES_ATOL_OF_LTAU against max |L_τ| (it cancels), the MAD scale MAD_RTOL, the ro
 WACC_RTOL and the twist, end to end, TWIST_RTOL.
 """
 
+import math
+
 import numpy as np
 import pytest
 from _backends import backend_params, require
@@ -341,8 +343,10 @@ def test_opencl_kernels_take_typed_scalar_arguments(backend):
 @pytest.mark.parametrize("backend", backend_params("lf", "kernel", only="opencl"))
 @pytest.mark.parametrize("groups", [1, 7, 2112, 4500])
 def test_device_sum_of_partials_is_the_hosts_add_for_add(backend, groups, monkeypatch):
-    # sum_partials (a GPU's reduction of the work-groups' partials) adds in the host's order, so the twist is bit for
-    # bit the same on either path; more groups than one local chunk (SUM_CHUNK) take several rounds
+    # sum_partials (a GPU's reduction of the work-groups' partials) adds in the host's order (group_sums), so the
+    # twist is bit for bit the same on either path; more groups than SUM_WG lanes take several adds a lane
+    from lfkernels.opencl.backend import SUM_WG, group_sums
+
     be = get_backend(backend)
     rng = np.random.default_rng(groups)
     parts = rng.standard_normal((3, groups, 28)) * 10.0 ** rng.integers(-8, 8, (3, groups, 28))
@@ -353,4 +357,8 @@ def test_device_sum_of_partials_is_the_hosts_add_for_add(backend, groups, monkey
         monkeypatch.setattr(be, "is_cpu", cpu)
         sums[cpu] = be._group_sums(buf, 3, groups, 28)
     assert np.array_equal(sums[True], sums[False])
-    assert np.array_equal(sums[True], parts.sum(axis=1))
+    assert np.array_equal(sums[True], group_sums(parts))
+    exact = np.array([[math.fsum(parts[s, :, c]) for c in range(28)] for s in range(3)])
+    depth = -(-groups // SUM_WG) + int(np.log2(SUM_WG))   # adds on the longest path: a lane's, then the tree
+    bound = depth * np.finfo(np.float64).eps * np.abs(parts).sum(axis=1)
+    assert np.all(np.abs(sums[True] - exact) <= bound)

@@ -27,7 +27,8 @@ __all__ = ["OpenCLBackend", "ARG_INFO", "BANDS_DTYPE", "ENV", "KERNELS", "SLAB_D
            "kernel_source", "list_devices", "pick_device", "typed_kernels"]
 
 WG = 64
-#: Work-group size of ``sum_partials`` (normal.cl's SUM_WG): one work-group a sum.
+#: Work-group size of ``sum_partials`` (normal.cl's SUM_WG): one work-group a sum, its lanes' order that of
+#: :func:`group_sums`.
 SUM_WG = 256
 #: ``_const``'s buffers kept by content: at most this many, of at most this many bytes each.
 CONST_CACHE = (256, 4096)
@@ -98,6 +99,25 @@ def _pow2_at_most(n: int, least: int) -> int:
     while p * 2 <= n:
         p *= 2
     return p
+
+
+def group_sums(parts: np.ndarray) -> np.ndarray:
+    """``(n, width)``: the partials ``parts`` ``(n, groups, width)`` summed over the groups in ``sum_partials``'
+    fixed order (normal.cl), add for add: lane ``t`` of :data:`SUM_WG` sums the groups ``g ≡ t (mod SUM_WG)`` in the
+    order of ``g``, then the tree ``x_t += x_{t + off}``, ``off = SUM_WG/2, …, 1``, gives ``x_0``. Lanes that can
+    only hold 0 are left out here (adding 0 changes nothing), so a few groups cost a few adds."""
+    n, groups, width = parts.shape
+    lanes = np.zeros((n, min(groups, SUM_WG), width))
+    for g0 in range(0, groups, SUM_WG):
+        chunk = parts[:, g0:g0 + SUM_WG]
+        lanes[:, :chunk.shape[1]] += chunk
+    z, off = lanes.shape[1], SUM_WG // 2
+    while off:
+        if z > off:
+            lanes[:, :z - off] += lanes[:, off:z]
+            z = off
+        off //= 2
+    return lanes[:, 0].copy()
 
 
 class OpenCLBackend(KernelBackend):
@@ -263,14 +283,14 @@ class OpenCLBackend(KernelBackend):
 
     def _group_sums(self, buf, n: int, groups: int, width: int) -> np.ndarray:
         """``(n, width)``: the float64 partials ``(n, groups, width)`` in ``buf`` summed over the groups in index
-        order. On a GPU by ``sum_partials`` (normal.cl; the same adds as the host's), so a pass downloads
+        order (:func:`group_sums`). On a GPU by ``sum_partials`` (normal.cl; the same adds), so a pass downloads
         ``n · width`` numbers, not a partial row per work-group; on a CPU device, where the groups are few, the
         host sums them."""
         out = np.empty((n, width), dtype=np.float64)
         if self.is_cpu:
             parts = np.empty((n, groups, width), dtype=np.float64)
             self.cl.enqueue_copy(self.queue, parts, buf)
-            return parts.sum(axis=1)
+            return group_sums(parts)
         dst = self.pool.allocate(out.nbytes)
         self.k["sum_partials"](self.queue, (width * SUM_WG, n), (SUM_WG, 1), buf, np.int32(groups),
                                np.int32(width), dst, dst, np.int32(0))
