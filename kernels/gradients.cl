@@ -602,6 +602,94 @@ __kernel void space_band(__global const float *restrict A, __global const float 
                     Li, Lj, Lk, Ll, Ltau, get_global_id(0));
 }
 
+/* ------------------------------------------------------------------------------------------------
+ * The GPU's separable (v, u) pass: a column walk (space="cols"). Work-item (kc, strip, q) takes sample
+ * kc = k·C + c of the output rows [la, lb) of compact view q. Each input row r of the strip's window
+ * (lo_v[la] .. lo_v[lb - 1] + W_v - 1) is u-passed at kc — PuA, DuA, PuB, PuC, PuE from W_u samples of
+ * each intermediate, neighbouring work-items reading neighbouring samples (coalesced), k's u taps held
+ * in registers — into a ring of the last WMAX rows held in registers (shifted a row at a time, the
+ * newest last). Output row l, once its last input row lo_v[l] + W_v - 1 is in, is the v-pass over the
+ * ring's last W_v rows with the taps of l (uniform across the work-group). Loads a sample: 4 W_u (and
+ * 4 (W_v - 1) W_u a strip for its halo), against the 2D stencil's 4 W_u W_v (space_grads), whose loads
+ * bound it on a GPU; the same adds in the same order as space_grads. Needs lo_v + W_v - 1 increasing
+ * with l, as SPACE_WALK does. g: L_i, L_j, L_k, L_l, L_τ of (l, kc) in BODY.
+ */
+#define COLS_WALK(la, lb, q, kc, BODY)                                                                  \
+    {                                                                                                 \
+        const int UC_ = b.n[3] * C_, plane_ = b.n[2] * UC_, Wv = BW(2), Wu = BW(3);                   \
+        __global const int *lov = los + b.offlo[2];                                                   \
+        const int k_ = (kc) / C_;                                                                     \
+        const int o0 = (q) * plane_ + los[b.offlo[3] + k_] * C_ + ((kc) - k_ * C_);                   \
+        float pu[WMAX], du[WMAX], ring[5][WMAX];                                                      \
+        for (int y = 0; y < WMAX; ++y) {                                            \
+            pu[y] = y < Wu ? taps[b.offP[3] + k_ * Wu + y] : 0.0f;                                    \
+            du[y] = y < Wu ? taps[b.offD[3] + k_ * Wu + y] : 0.0f;                                    \
+            ring[0][y] = ring[1][y] = ring[2][y] = ring[3][y] = ring[4][y] = 0.0f;                    \
+        }                                                                                             \
+        const int ra = lov[la], rb = lov[(lb) - 1] + Wv;                                              \
+        int l = (la);                                                                                 \
+        for (int rr = ra; rr < rb; ++rr) {                                                            \
+            const int o = o0 + rr * UC_;                                                              \
+            float ap = 0.0f, ad = 0.0f, bp = 0.0f, cp = 0.0f, ep = 0.0f;                              \
+            for (int y = 0; y < WMAX; ++y) {                                        \
+                if (y < Wu) {                                                                         \
+                    const int oy = o + y * C_;                                                        \
+                    const float py = pu[y], av = A[oy];                                               \
+                    ap += py * av;                                                                    \
+                    ad += du[y] * av;                                                                 \
+                    bp += py * B[oy];                                                                 \
+                    cp += py * Cc[oy];                                                                \
+                    ep += py * E[oy];                                                                 \
+                }                                                                                     \
+            }                                                                                         \
+            for (int y = 0; y < WMAX - 1; ++y) {                                    \
+                ring[0][y] = ring[0][y + 1]; ring[1][y] = ring[1][y + 1]; ring[2][y] = ring[2][y + 1]; \
+                ring[3][y] = ring[3][y + 1]; ring[4][y] = ring[4][y + 1];                             \
+            }                                                                                         \
+            ring[0][WMAX - 1] = ap; ring[1][WMAX - 1] = ad; ring[2][WMAX - 1] = bp;                   \
+            ring[3][WMAX - 1] = cp; ring[4][WMAX - 1] = ep;                                           \
+            for (; l < (lb) && lov[l] + Wv - 1 == rr; ++l) {                                          \
+                __global const float *Pv = taps + b.offP[2] + l * Wv, *Dv = taps + b.offD[2] + l * Wv; \
+                float gk = 0.0f, gl = 0.0f, gj = 0.0f, gi = 0.0f, gt = 0.0f;                          \
+                for (int y = 0; y < WMAX; ++y) {                                    \
+                    const int x = y - (WMAX - Wv);                                                    \
+                    if (x >= 0) {                                                                     \
+                        const float pv = Pv[x];                                                       \
+                        gk += pv * ring[1][y];                                                        \
+                        gl += Dv[x] * ring[0][y];                                                     \
+                        gj += pv * ring[2][y];                                                        \
+                        gi += pv * ring[3][y];                                                        \
+                        gt += pv * ring[4][y];                                                        \
+                    }                                                                                 \
+                }                                                                                     \
+                const float g[5] = {gi, gj, gk, gl, gt};                                              \
+                BODY                                                                                  \
+            }                                                                                         \
+        }                                                                                             \
+    }
+
+/* space_cols — space_filter's output by the column walk: work-item (kc, strip, q) writes the five gradients of
+ * sample kc of the output rows [strip·rows, ..) of compact view q (NDRange (U·C, strips, views), WG along kc). */
+__kernel void space_cols(__global const float *restrict A, __global const float *restrict B,
+                         __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
+                         __global const float *restrict taps, __global const int *restrict los, const int C_,
+                         const int vj0, const int vi0, const int vni, const int rows,
+                         __global float *restrict Li, __global float *restrict Lj, __global float *restrict Lk,
+                         __global float *restrict Ll, __global float *restrict Ltau) {
+    const int kc = get_global_id(0), q = get_global_id(2), V = b.n[2], UC = b.n[3] * C_;
+    const int la = get_global_id(1) * rows, lb = la + rows < V ? la + rows : V;
+    if (kc >= UC || la >= lb) return;
+    const int view = (vj0 + q / vni) * b.n[1] + vi0 + q % vni;
+    COLS_WALK(la, lb, q, kc, {
+        const int o = (view * V + l) * UC + kc;
+        Li[o] = g[0];
+        Lj[o] = g[1];
+        Lk[o] = g[2];
+        Ll[o] = g[3];
+        Ltau[o] = g[4];
+    })
+}
+
 /* grad_band — one launch of the band walk: view_pencil of band k + 1 (work-items of role r >= 0: the
  * r-th chunk of [pstart, pend), into the band buffer A0 .. E0) and space_band of band k (role r < 0:
  * view q = -1 - r, from the other band buffer A1 .. E1), their work-items interleaved by `roles` (one

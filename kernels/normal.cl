@@ -381,6 +381,37 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
     WRITE_PARTIAL(acc, partials)
 }
 
+/* normal_cols — normal_fused's sums by the column walk of gradients.cl (COLS_WALK): work-item (kc, strip, q) folds
+ * sample kc of the slab's output rows [l0 + strip·rows, ..) of its view q (of the slab's views, in order) into its 28
+ * sums; NDRange ((k1 - k0)·C, strips, views), WG along kc. One partial a work-group, in the order of the groups'
+ * linear index (dimension 0 fastest). */
+__kernel void normal_cols(__global const float *restrict A, __global const float *restrict B,
+                          __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
+                          __global const float *restrict taps, __global const int *restrict los,
+                          const int vj0, const int vi0, const int vni, const slab_t sl, const int rows,
+                          const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
+                          __global double *restrict partials) {
+    const int lid = get_local_id(0), C_ = sl.C;
+    const int kcs = get_global_id(0), qs = get_global_id(2), ni = sl.i1 - sl.i0;
+    const int la = sl.l0 + get_global_id(1) * rows, lb = la + rows < sl.l1 ? la + rows : sl.l1;
+    double acc[28];
+    for (int p = 0; p < 28; ++p) acc[p] = 0.0;
+    if (kcs < (sl.k1 - sl.k0) * C_ && la < lb) {
+        const int j = sl.j0 + qs / ni, i = sl.i0 + qs % ni, kc = sl.k0 * C_ + kcs, k = kc / C_;
+        const int q = (j - vj0) * vni + (i - vi0);
+        COLS_WALK(la, lb, q, kc, {
+            float a[6];
+            ray_row(G, h0, h1, D, invD, g[0], g[1], g[2], g[3], i, j - sl.jo, k, l, a);
+            accumulate(acc, a, 1.0, (double)g[4]);
+        })
+    }
+    __local double scratch[28 * WG];
+    for (int p = 0; p < 28; ++p) scratch[p * WG + lid] = acc[p];
+    GROUP_SUM(scratch, 28)
+    const int grp = (get_group_id(2) * get_num_groups(1) + get_group_id(1)) * get_num_groups(0) + get_group_id(0);
+    if (lid < 28) partials[(size_t)grp * 28 + lid] = scratch[lid * WG];
+}
+
 __kernel void residual(__global const float *Li, __global const float *Lj, __global const float *Lk,
                        __global const float *Ll, __global const float *Ltau, const slab_t sl,
                        const float16 G, const float16 h0, const float4 h1, const float D, const float invD,

@@ -35,7 +35,12 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true", help="OpenCL: a profile of the robust estimate's host time")
     ap.add_argument("--irls", action="store_true", help="OpenCL: only the robust estimate, IRLS on the host against "
                     "on the device, alternated")
+    ap.add_argument("--space", choices=("stencil", "cols"), help="OpenCL: the (v, u) pass (OpenCLBackend.space)")
     args = ap.parse_args()
+    if args.space:
+        for name in args.backends:
+            if name.startswith("opencl"):
+                get_backend(name).space = args.space
     if args.irls:
         for name in args.backends:
             print(name)

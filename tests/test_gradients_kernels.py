@@ -3,8 +3,9 @@
 The fast kernels (kernels/gradients.cl, normal.cl) have several code paths that the default parity tests
 (tests/test_backends.py) reach only in part: the lane count ``VEC`` (16 and 8 on CPU devices, 1 the GPU build,
 whose view_pencil runs unstaged, one work-item per sample), the (v, u) pass (``lines``: grad_lines /
-normal_lines, the CPU default; ``rows``: view_pencil + space_rows / normal_rows; ``stencil``: view_pencil +
-the 2D space_filter / normal_fused, the GPU default; ``bands``: view_pencil + space_rows band by band of image
+normal_lines, the CPU default; ``rows``: view_pencil + space_rows / normal_rows; ``cols``: view_pencil + the
+column walk space_cols / normal_cols, the GPU default; ``stencil``: view_pencil + the 2D space_filter /
+normal_fused; ``bands``: view_pencil + space_rows band by band of image
 rows, the CPU default for the gradient fields), vector bodies with scalar borders and tails (U·C not a
 multiple of VEC, colour), band widths 3 to 11 (past the default private-array bound ``WMAX``: a second build),
 singleton view axes, more views along s than ``SMAX`` (a second build), tiles smaller than the row (several
@@ -22,18 +23,20 @@ from lfkernels.tolerances import ACC_RTOL, GRAD_RTOL
 
 pytest.importorskip("pyopencl")
 
-#: (VEC, space) builds: the CPU default (16, auto), the GPU build on PoCL (1, "gpu": the stencil path with
-#: view_pencil unstaged, one work-item per sample), and other combinations.
+#: (VEC, space) builds: the CPU default (16, auto), the GPU builds on PoCL (1, "gpu": the stencil path with
+#: view_pencil unstaged, one work-item per sample; 1, "gpu-cols": the same with the column walk), and other
+#: combinations.
 BUILDS = [(16, "auto"), (16, "bands"), (4, "bands"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"),
-          (4, "rows"), (1, "rows"), (16, "stencil"), (1, "stencil"), (1, "gpu"), (8, "gpu")]
+          (4, "rows"), (1, "rows"), (16, "stencil"), (1, "stencil"), (1, "gpu"), (8, "gpu"), (1, "gpu-cols"),
+          (16, "cols")]
 
 
 def _backend(vec, space, ring=None):
     from lfkernels.opencl.backend import OpenCLBackend
 
     try:
-        if space == "gpu":
-            be = OpenCLBackend(vec=vec, space="stencil", stage=False)
+        if space in ("gpu", "gpu-cols"):
+            be = OpenCLBackend(vec=vec, space="cols" if space == "gpu-cols" else "stencil", stage=False)
         else:
             be = OpenCLBackend(vec=vec, space=space)
     except Exception as exc:  # noqa: BLE001 - no OpenCL device here
@@ -41,6 +44,7 @@ def _backend(vec, space, ring=None):
     if ring is not None:   # small rings and bands: many tiles, strips and bands (their halos)
         be.lines_ring_bytes = ring
         be.band_bytes = ring
+        be.cols_rows = 7    # several column-walk strips, the last one short
     return be
 
 
@@ -113,7 +117,8 @@ def test_gradients_and_plain_system_match_reference(case, vec, space):
     assert ne.n == ne_ref.n
 
 
-@pytest.mark.parametrize("vec,space", [(16, "auto"), (16, "bands"), (16, "lines"), (16, "rows"), (1, "gpu")])
+@pytest.mark.parametrize("vec,space", [(16, "auto"), (16, "bands"), (16, "lines"), (16, "rows"), (1, "gpu"),
+                                       (1, "gpu-cols")])
 def test_used_views_window_and_tiles(vec, space):
     """IRLS's gradients of the used views only, and the robust start's 4×4 tiles of the plain system."""
     shape, C = (7, 9, 26, 35), 1

@@ -40,12 +40,14 @@ PENCIL_VECTORS = 8
 #: Target size of a grad_lines / normal_lines work-item's ring of view-filtered rows (bytes): its tile
 #: width follows from it (a cache-resident ring; docs/results/2026-12-18-gradients.md).
 LINES_RING_BYTES = 2 << 20
+#: space="cols": output rows per column-walk work-item (space_cols, normal_cols)
+COLS_ROWS = 32
 #: Target size of one band's intermediates for space="bands" (bytes; L3-resident on the CPU).
 BAND_BYTES = 16 << 20
 #: space="bands" keeps each view's u-passed rows from band to band (space_band: one work-item per view)
 #: when there are at least this many views per compute unit; else space_rows, parallel within a view.
 BAND_RING_VIEWS = 4
-SPACES = ("auto", "bands", "lines", "rows", "stencil")
+SPACES = ("auto", "bands", "cols", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
 #: irls.cl's state buffer (doubles; the same names there): twist, 1/(cσ), done, steps, last step, σ, step floor,
 #: the last system's 28 sums, its solve's condition, eigenvalues and equilibration, then each step's twist
@@ -55,8 +57,9 @@ IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_COND, IRLS_EIG, IRLS_S, IRLS_HIST = 
 SEL_BINS = 256
 #: IRLS_DONE: converged, the last step's solve refused, max_iter reached, a scale of 0 (the host loop takes over)
 IRLS_CONVERGED, IRLS_REFUSED, IRLS_MAX_ITER, IRLS_ZERO_SCALE = 1, 2, 3, 4
-KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "grad_band", "grad_lines",
-           "normal_partials", "normal_fused", "normal_rows", "normal_lines", "residual", "residual_at",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "space_cols", "grad_band",
+           "grad_lines", "normal_partials", "normal_fused", "normal_rows", "normal_cols", "normal_lines", "residual",
+           "residual_at",
            "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
@@ -132,8 +135,10 @@ class OpenCLBackend(KernelBackend):
         device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass:
         tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
         ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
-        ``normal_rows``), ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample:
-        ``space_filter``, ``normal_fused``; the GPU default), ``"bands"`` (band by band of image rows, the
+        ``normal_rows``), ``"cols"`` (after ``view_pencil``, separable, a work-item per sample column of a strip
+        of rows, its ring of u-passed rows in registers: ``space_cols``, ``normal_cols``; the GPU default),
+        ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample: ``space_filter``,
+        ``normal_fused``), ``"bands"`` (band by band of image rows, the
         band's intermediates cache-resident between its view and space pass, each view's u-passed rows kept
         from band to band: ``grad_band``; gradient fields only, the plain system as ``rows``) or ``"auto"``
         (the CPU default: ``bands`` for the gradient fields, ``lines`` for the plain system — the faster of
@@ -155,10 +160,13 @@ class OpenCLBackend(KernelBackend):
         self.vec = int(vec) if vec is not None else (16 if c.is_cpu else 1)
         if self.vec not in (1, 4, 8, 16):
             raise ValueError(f"vec: expected 1, 4, 8 or 16, got {vec!r}")
-        self.space = space if space is not None else ("auto" if c.is_cpu else "stencil")
+        self.space = space if space is not None else ("auto" if c.is_cpu else "cols")
         if self.space not in SPACES:
             raise ValueError(f"space: expected one of {', '.join(SPACES)}, got {space!r}")
         self.lines_ring_bytes = LINES_RING_BYTES
+        #: space="cols": output rows a column-walk work-item takes (its window's W_v - 1 halo rows are u-passed again
+        #: by the strip above)
+        self.cols_rows = COLS_ROWS
         #: Build the gradient kernels for the light field's band width when every axis has the same one
         #: (-DWFIX: constant trip counts), memoised per width by the context. Off: it measured no faster
         #: on PoCL and costs a second program build (docs/results/2026-12-18-gradients.md).
@@ -463,6 +471,12 @@ class OpenCLBackend(KernelBackend):
             self.k["space_filter"](self.queue, *self._grid(U * C, V, nv), *inter, st, taps, los,
                                    np.int32(C), np.int32(j0), np.int32(i0), np.int32(i1 - i0), *outs)
             return
+        if self.space == "cols":
+            rows = self.cols_rows
+            self._grad_kernels(bands)["space_cols"](
+                self.queue, *self._grid(U * C, -(-V // rows), nv), *inter, st, taps, los, np.int32(C), np.int32(j0),
+                np.int32(i0), np.int32(i1 - i0), np.int32(rows), *outs)
+            return
         self._space_rows(inter, dev, bands, C, views, outs, 0, V, V * U * C, 0)
 
     def _space_rows(self, inter, dev, bands, C, views, outs, la, lb, iplane, ibase) -> None:
@@ -590,6 +604,15 @@ class OpenCLBackend(KernelBackend):
         bands = data["bands"]
         T, S, V, U, C, sj0, sj1, si0, si1, l0, l1, k0, k1 = bounds
         nv = (sj1 - sj0) * (si1 - si0)
+        if self.space == "cols":
+            rows = self.cols_rows
+            gsize, lsize = self._grid((k1 - k0) * C, -(-(l1 - l0) // rows), nv)
+            groups = gsize[0] // WG * gsize[1] * gsize[2]
+            buf = self.pool.allocate(groups * 28 * 8)
+            self._grad_kernels(bands)["normal_cols"](
+                self.queue, gsize, lsize, *inter, st, taps, los, np.int32(j0), np.int32(i0), np.int32(i1 - i0),
+                self._slab(bounds, jo), np.int32(rows), *data["geom"], buf)
+            return self._group_sums(buf, 1, groups, 28)[0]  # the groups' linear order: deterministic
         rows = self._strips(l1 - l0, nv)
         strips = -(-(l1 - l0) // rows)
         scratch, UCP = self._row_scratch(bands, C, strips * nv, 5)
