@@ -408,6 +408,70 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
               stage + (size_t)get_global_id(0) * sstride, PB, nt);
 }
 
+/* view_cols — view_pencil's output on a GPU: work-item (p, i) takes sample p of the view plane for the output view
+ * column i of [i0, i1) (local size (32, i1 - i0): the columns of a sample share their loads in one work-group's
+ * cache). It walks the input view rows t of [lo_t[j0], lo_t[j1 - 1] + W_t) in order: the s-pass of column i
+ * (Ps M, Ds M, Ps Δ over the W_s views lo_s[i] ..) into a ring of the last WMAX rows held in registers (shifted a row
+ * at a time, the newest last); an output row j, once its last input row lo_t[j] + W_t - 1 is in, is the t-pass over
+ * the ring's last W_t rows: A, B, C, E of view (j, i) at p. The same adds in the same order as view_pencil's ring;
+ * 2 W_s loads a sample and input row, 27 floats of ring, where view_pencil's work-item holds every column's ring
+ * (W_t × S × 3 floats, spilled to memory on a GPU). Needs lo_t + W_t - 1 increasing with j. */
+__kernel void view_cols(__global const float *restrict L0, __global const float *restrict L1,
+                        const float c0, const float c1, const float dd, const bands_t b,
+                        __global const float *restrict taps, __global const int *restrict los, const int plane,
+                        const int j0, const int j1, const int i0, const int i1, __global float *restrict A,
+                        __global float *restrict B, __global float *restrict Cc, __global float *restrict E) {
+    const int p = get_global_id(0), i = i0 + get_global_id(1);
+    if (p >= plane || i >= i1) return;
+    const int S = b.n[1], Wt = BW(0), Ws = BW(1), ni = i1 - i0;
+    __global const int *lot = los + b.offlo[0];
+    const int sa = los[b.offlo[1] + i];
+    float ps[WMAX], ds[WMAX], ring[3][WMAX];
+    for (int y = 0; y < WMAX; ++y) {
+        ps[y] = y < Ws ? taps[b.offP[1] + i * Ws + y] : 0.0f;
+        ds[y] = y < Ws ? taps[b.offD[1] + i * Ws + y] : 0.0f;
+        ring[0][y] = ring[1][y] = ring[2][y] = 0.0f;
+    }
+    const int ta = lot[j0], tb = lot[j1 - 1] + Wt;
+    int j = j0;
+    for (int t = ta; t < tb; ++t) {
+        float mp = 0.0f, md = 0.0f, dp = 0.0f;
+        for (int y = 0; y < WMAX; ++y) {
+            if (y < Ws) {
+                const int o = (t * S + sa + y) * plane + p;
+                const float u0 = L0[o], u1 = L1[o];
+                const float m = 0.5f * (c0 * u0 + c1 * u1), d = (c1 * u1 - c0 * u0) + dd;
+                mp += ps[y] * m;
+                md += ds[y] * m;
+                dp += ps[y] * d;
+            }
+        }
+        for (int y = 0; y < WMAX - 1; ++y) {
+            ring[0][y] = ring[0][y + 1]; ring[1][y] = ring[1][y + 1]; ring[2][y] = ring[2][y + 1];
+        }
+        ring[0][WMAX - 1] = mp; ring[1][WMAX - 1] = md; ring[2][WMAX - 1] = dp;
+        for (; j < j1 && lot[j] + Wt - 1 == t; ++j) {     /* output rows whose window ends at t */
+            __global const float *pt = taps + b.offP[0] + j * Wt, *dt = taps + b.offD[0] + j * Wt;
+            float a = 0.0f, bb = 0.0f, c = 0.0f, e = 0.0f;
+            for (int y = 0; y < WMAX; ++y) {
+                const int x = y - (WMAX - Wt);
+                if (x >= 0) {
+                    const float px = pt[x];
+                    a += px * ring[0][y];
+                    bb += dt[x] * ring[0][y];
+                    c += px * ring[1][y];
+                    e += px * ring[2][y];
+                }
+            }
+            const int o = ((j - j0) * ni + (i - i0)) * plane + p;
+            A[o] = a;
+            B[o] = bb;
+            Cc[o] = c;
+            E[o] = e;
+        }
+    }
+}
+
 /* One input row of the u-pass: PuA, DuA, PuB, PuC, PuE (out: 5 rows of stride UCP) of the rows a, bq,
  * c, e (UC = U·C samples each). Samples kc in [ca, cb) — k in [kin0, kin1), where the band row is the
  * filter itself and lo_u[k] = k - r (the host checks) — take VEC at a time with the uniform taps

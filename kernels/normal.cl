@@ -381,29 +381,57 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
     WRITE_PARTIAL(acc, partials)
 }
 
-/* normal_cols — normal_fused's sums by the column walk of gradients.cl (COLS_WALK): work-item (kc, strip, q) folds
- * sample kc of the slab's output rows [l0 + strip·rows, ..) of its view q (of the slab's views, in order) into its 28
- * sums; NDRange ((k1 - k0)·C, strips, views), WG along kc. One partial a work-group, in the order of the groups'
- * linear index (dimension 0 fastest). */
+/* Fold one ray's row a (right-hand side b) into 28 float sums (normal_cols with COLS_FACC). */
+INLINE void accumulate_f(float s[28], const float a[6], const float b) {
+    int q = 0;
+    for (int p = 0; p < 6; ++p)
+        for (int m = p; m < 6; ++m) s[q++] += a[p] * a[m];
+    for (int p = 0; p < 6; ++p) s[21 + p] += a[p] * b;
+    s[27] += b * b;
+}
+
+/* -DCOLS_FACC=1: a normal_cols work-item sums its strip's products in float32 (as the CPU's lanes sum a row's),
+ * then in float64 across work-items; 0: every product in float64. */
+#ifndef COLS_FACC
+#define COLS_FACC 0
+#endif
+
+/* normal_cols — normal_fused's sums by the column walk of gradients.cl (COLS_WALK) over one or several slabs of
+ * nv views each (a batch's pairs): work-item (kc, strip, z) folds sample kc of the output rows [l0 + strip·rows, ..)
+ * of view z % nv (of the slab's views, in order) of slab z / nv into its 28 sums; NDRange ((k1 - k0)·C, strips,
+ * slabs·nv), WG along kc. One partial a work-group, in the order of the groups' linear index (dimension 0
+ * fastest): the slabs' partials one after the other. */
 __kernel void normal_cols(__global const float *restrict A, __global const float *restrict B,
                           __global const float *restrict Cc, __global const float *restrict E, const bands_t b,
                           __global const float *restrict taps, __global const int *restrict los,
-                          const int vj0, const int vi0, const int vni, const slab_t sl, const int rows,
-                          const float16 G, const float16 h0, const float4 h1, const float D, const float invD,
-                          __global double *restrict partials) {
-    const int lid = get_local_id(0), C_ = sl.C;
-    const int kcs = get_global_id(0), qs = get_global_id(2), ni = sl.i1 - sl.i0;
+                          const int vj0, const int vi0, const int vni, __global const slab_t *slabs, const int nv,
+                          const int rows, const float16 G, const float16 h0, const float4 h1, const float D,
+                          const float invD, __global double *restrict partials) {
+    const int lid = get_local_id(0);
+    const slab_t sl = slabs[get_global_id(2) / nv];
+    const int C_ = sl.C, kcs = get_global_id(0), qs = get_global_id(2) % nv, ni = sl.i1 - sl.i0;
     const int la = sl.l0 + get_global_id(1) * rows, lb = la + rows < sl.l1 ? la + rows : sl.l1;
     double acc[28];
     for (int p = 0; p < 28; ++p) acc[p] = 0.0;
     if (kcs < (sl.k1 - sl.k0) * C_ && la < lb) {
         const int j = sl.j0 + qs / ni, i = sl.i0 + qs % ni, kc = sl.k0 * C_ + kcs, k = kc / C_;
         const int q = (j - vj0) * vni + (i - vi0);
+#if COLS_FACC
+        float s[28];
+        for (int p = 0; p < 28; ++p) s[p] = 0.0f;
+#endif
         COLS_WALK(la, lb, q, kc, {
             float a[6];
             ray_row(G, h0, h1, D, invD, g[0], g[1], g[2], g[3], i, j - sl.jo, k, l, a);
+#if COLS_FACC
+            accumulate_f(s, a, g[4]);
+#else
             accumulate(acc, a, 1.0, (double)g[4]);
+#endif
         })
+#if COLS_FACC
+        for (int p = 0; p < 28; ++p) acc[p] = (double)s[p];
+#endif
     }
     __local double scratch[28 * WG];
     for (int p = 0; p < 28; ++p) scratch[p * WG + lid] = acc[p];

@@ -37,6 +37,7 @@ def _backend(vec, space, ring=None):
     try:
         if space in ("gpu", "gpu-cols"):
             be = OpenCLBackend(vec=vec, space="cols" if space == "gpu-cols" else "stencil", stage=False)
+            be.view_cols = space == "gpu-cols"    # the GPU's view pass too (off on a CPU device)
         else:
             be = OpenCLBackend(vec=vec, space=space)
     except Exception as exc:  # noqa: BLE001 - no OpenCL device here

@@ -17,7 +17,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 
 from ..backend import Pending
-from ..device import NBINS, KernelBackend, slab_bounds, slab_size
+from ..device import NBINS, KernelBackend, batch_slabs, slab_bounds, slab_size
 from ..reference.normal import Solution
 from ..reference.robust import ROWS_TWISTS, SCALE_SAMPLE, TUNING
 from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
@@ -40,6 +40,8 @@ PENCIL_VECTORS = 8
 #: Target size of a grad_lines / normal_lines work-item's ring of view-filtered rows (bytes): its tile
 #: width follows from it (a cache-resident ring; docs/results/2026-12-18-gradients.md).
 LINES_RING_BYTES = 2 << 20
+#: view_cols' work-group: samples of the view plane × output view columns (at most)
+VIEW_COLS_WG = (32, 32)
 #: space="cols": output rows per column-walk work-item (space_cols, normal_cols)
 COLS_ROWS = 32
 #: Target size of one band's intermediates for space="bands" (bytes; L3-resident on the CPU).
@@ -57,10 +59,9 @@ IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_COND, IRLS_EIG, IRLS_S, IRLS_HIST = 
 SEL_BINS = 256
 #: IRLS_DONE: converged, the last step's solve refused, max_iter reached, a scale of 0 (the host loop takes over)
 IRLS_CONVERGED, IRLS_REFUSED, IRLS_MAX_ITER, IRLS_ZERO_SCALE = 1, 2, 3, 4
-KERNELS = ("view_filter", "space_filter", "view_pencil", "space_rows", "space_band", "space_cols", "grad_band",
-           "grad_lines", "normal_partials", "normal_fused", "normal_rows", "normal_cols", "normal_lines", "residual",
-           "residual_at",
-           "minmax_partials",
+KERNELS = ("view_filter", "space_filter", "view_pencil", "view_cols", "space_rows", "space_band", "space_cols",
+           "grad_band", "grad_lines", "normal_partials", "normal_fused", "normal_rows", "normal_cols", "normal_lines",
+           "residual", "residual_at", "minmax_partials",
            "histogram", "robust_weights", "loss_partials")
 
 
@@ -192,6 +193,8 @@ class OpenCLBackend(KernelBackend):
         #: sample's keys are loaded at once (docs/results/2026-12-24-device-loop.md)
         self.sel_wg = SEL_BINS if c.is_cpu else _pow2_at_most(min(1024, int(c.device.max_work_group_size)), SEL_BINS)
         self.stage = bool(c.is_cpu if stage is None else stage)
+        #: The view pass as view_cols (a work-item per sample and output view column; GPUs) instead of view_pencil.
+        self.view_cols = not c.is_cpu and not self.stage
         #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device
         #: prefers 16 float lanes (AVX-512: one register), else 16 as two float8 blocks.
         prefer16 = c.is_cpu and getattr(c.device, "preferred_vector_width_float", 0) >= 16
@@ -337,6 +340,12 @@ class OpenCLBackend(KernelBackend):
         plane = V * U * C
         pstart, pend, ostride, obase = span if span is not None else (0, plane, plane, 0)
         count = pend - pstart
+        if self.view_cols and span is None and i1 - i0 <= VIEW_COLS_WG[1]:
+            lsize = (VIEW_COLS_WG[0], i1 - i0)
+            self._grad_kernels(bands)["view_cols"](
+                self.queue, (-(-plane // lsize[0]) * lsize[0], i1 - i0), lsize, L0, L1, c0, c1, dd, st, taps, los,
+                np.int32(plane), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), *out)
+            return
         if self.stage:    # a few work-items, each a contiguous chunk staged in blocks (gradients.cl: view_span)
             items = 8 * self.device.max_compute_units
             chunk = -(-count // items)
@@ -457,8 +466,16 @@ class OpenCLBackend(KernelBackend):
         compute-bound there: no launch to save). Elsewhere the pairs share launches: the gradient fields of
         the whole stack's used view range (the seams' views too), then one normal_partials launch over every
         pair's slab (``slab_t.jo``: the pair's first view) and one download."""
-        if not self.is_cpu:
-            self.compute_gradients(frames, used_only=True)
+        if self.is_cpu:
+            return super().normal_equations_batch(frames, pairs)
+        if self.space == "cols" and frames.data["g"] is None:
+            # the plain system of every pair by one normal_cols launch from the stack's intermediates (the
+            # gradient fields never stored)
+            bounds, jos = batch_slabs(frames, pairs)
+            views = self._used_views(frames)
+            accs = self._normal_cols(frames.data, self._intermediates(frames, views), views, bounds, jos)
+            return self._unpacked(frames, accs, bounds, None)
+        self.compute_gradients(frames, used_only=True)
         return super().normal_equations_batch(frames, pairs)
 
     def _space_filter(self, inter, dev, bands, C: int, views, grads) -> None:
@@ -605,14 +622,7 @@ class OpenCLBackend(KernelBackend):
         T, S, V, U, C, sj0, sj1, si0, si1, l0, l1, k0, k1 = bounds
         nv = (sj1 - sj0) * (si1 - si0)
         if self.space == "cols":
-            rows = self.cols_rows
-            gsize, lsize = self._grid((k1 - k0) * C, -(-(l1 - l0) // rows), nv)
-            groups = gsize[0] // WG * gsize[1] * gsize[2]
-            buf = self.pool.allocate(groups * 28 * 8)
-            self._grad_kernels(bands)["normal_cols"](
-                self.queue, gsize, lsize, *inter, st, taps, los, np.int32(j0), np.int32(i0), np.int32(i1 - i0),
-                self._slab(bounds, jo), np.int32(rows), *data["geom"], buf)
-            return self._group_sums(buf, 1, groups, 28)[0]  # the groups' linear order: deterministic
+            return self._normal_cols(data, inter, views, [bounds], [jo])[0]
         rows = self._strips(l1 - l0, nv)
         strips = -(-(l1 - l0) // rows)
         scratch, UCP = self._row_scratch(bands, C, strips * nv, 5)
@@ -624,6 +634,23 @@ class OpenCLBackend(KernelBackend):
             scratch, *data["geom"], buf)
         self.cl.enqueue_copy(self.queue, out, buf)
         return out.sum(axis=0)  # index order: deterministic
+
+    def _normal_cols(self, data, inter, views, bounds_list, jos) -> List[np.ndarray]:
+        """normal_cols over the slabs of ``bounds_list`` (one shape of slab; ``jos``: their view offsets in a
+        stacked batch) from the intermediates of ``views``: one launch, one download of their sums."""
+        st, taps, los, _ = data["dev_bands"]
+        j0, j1, i0, i1 = views
+        T, S, V, U, C, sj0, sj1, si0, si1, l0, l1, k0, k1 = bounds_list[0]
+        nv, rows, n = (sj1 - sj0) * (si1 - si0), self.cols_rows, len(bounds_list)
+        slabs = self._const(np.array([tuple(int(x) for x in b) + (int(jo),) for b, jo in zip(bounds_list, jos)],
+                                     dtype=SLAB_DTYPE))
+        gsize, lsize = self._grid((k1 - k0) * C, -(-(l1 - l0) // rows), n * nv)
+        groups = gsize[0] // WG * gsize[1] * nv     # a slab's
+        buf = self.pool.allocate(n * groups * 28 * 8)
+        self._grad_kernels(data["bands"])["normal_cols"](
+            self.queue, gsize, lsize, *inter, st, taps, los, np.int32(j0), np.int32(i0), np.int32(i1 - i0), slabs,
+            np.int32(nv), np.int32(rows), *data["geom"], buf)
+        return list(self._group_sums(buf, n, groups, 28))  # the groups' linear order: deterministic
 
     def _normal_acc(self, data, weights, bounds, jo: int = 0) -> np.ndarray:
         return self._normal_acc_many(data, weights, [bounds], jos=[jo])[0]
