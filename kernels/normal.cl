@@ -381,21 +381,6 @@ __kernel void normal_fused(__global const float *A, __global const float *B, __g
     WRITE_PARTIAL(acc, partials)
 }
 
-/* Fold one ray's row a (right-hand side b) into 28 float sums (normal_cols with COLS_FACC). */
-INLINE void accumulate_f(float s[28], const float a[6], const float b) {
-    int q = 0;
-    for (int p = 0; p < 6; ++p)
-        for (int m = p; m < 6; ++m) s[q++] += a[p] * a[m];
-    for (int p = 0; p < 6; ++p) s[21 + p] += a[p] * b;
-    s[27] += b * b;
-}
-
-/* -DCOLS_FACC=1: a normal_cols work-item sums its strip's products in float32 (as the CPU's lanes sum a row's),
- * then in float64 across work-items; 0: every product in float64. */
-#ifndef COLS_FACC
-#define COLS_FACC 0
-#endif
-
 /* normal_cols — normal_fused's sums by the column walk of gradients.cl (COLS_WALK) over one or several slabs of
  * nv views each (a batch's pairs): work-item (kc, strip, z) folds sample kc of the output rows [l0 + strip·rows, ..)
  * of view z % nv (of the slab's views, in order) of slab z / nv into its 28 sums; NDRange ((k1 - k0)·C, strips,
@@ -416,22 +401,11 @@ __kernel void normal_cols(__global const float *restrict A, __global const float
     if (kcs < (sl.k1 - sl.k0) * C_ && la < lb) {
         const int j = sl.j0 + qs / ni, i = sl.i0 + qs % ni, kc = sl.k0 * C_ + kcs, k = kc / C_;
         const int q = (j - vj0) * vni + (i - vi0);
-#if COLS_FACC
-        float s[28];
-        for (int p = 0; p < 28; ++p) s[p] = 0.0f;
-#endif
         COLS_WALK(la, lb, q, kc, {
             float a[6];
             ray_row(G, h0, h1, D, invD, g[0], g[1], g[2], g[3], i, j - sl.jo, k, l, a);
-#if COLS_FACC
-            accumulate_f(s, a, g[4]);
-#else
             accumulate(acc, a, 1.0, (double)g[4]);
-#endif
         })
-#if COLS_FACC
-        for (int p = 0; p < 28; ++p) acc[p] = (double)s[p];
-#endif
     }
     __local double scratch[28 * WG];
     for (int p = 0; p < 28; ++p) scratch[p * WG + lid] = acc[p];
