@@ -312,16 +312,28 @@ def _misfit_unrelated(bank: FilterBank, shape) -> float:
     return 2.0 / np.sqrt(gain) if gain > 0 else float("inf")
 
 
+#: _gradient_power's matrices by the intrinsics' (D, H) (a few cameras per process; the oldest dropped past 64)
+_POWER_MATRICES: dict = {}
+
+
 def _gradient_power(ne: NormalEquations, intrinsics: Intrinsics) -> float:
     """``Σ w |∇ₙL|²`` (index units) from the normal matrix: the ray gradients are, to first order in the
     ray coordinates, ``∇_φL ≈ (a_0, a_1, a_4/D, −a_3/D)`` (the q_x, q_y, ω_y, ω_x columns, docs/design.md §3),
-    and ``∇ₙL = H₄ᵀ ∇_φL``; so ``Σ w |∇ₙL|² ≈ tr(Jᵀ H₄ H₄ᵀ J M)``."""
-    D = float(intrinsics.D)
-    J = np.zeros((4, 6))
-    J[0, 0] = J[1, 1] = 1.0
-    J[2, 4], J[3, 3] = 1.0 / D, -1.0 / D
-    H4 = intrinsics.H[:4, :4]
-    return float(np.trace(J.T @ H4 @ H4.T @ J @ ne.M))
+    and ``∇ₙL = H₄ᵀ ∇_φL``; so ``Σ w |∇ₙL|² ≈ tr(X M) = Σ X ⊙ M`` with ``X = Jᵀ H₄ H₄ᵀ J`` (M symmetric), X kept
+    per camera: forming it was most of an estimate's quality check."""
+    key = (float(intrinsics.D), intrinsics.H.tobytes())
+    X = _POWER_MATRICES.get(key)
+    if X is None:
+        D = key[0]
+        J = np.zeros((4, 6))
+        J[0, 0] = J[1, 1] = 1.0
+        J[2, 4], J[3, 3] = 1.0 / D, -1.0 / D
+        H4 = intrinsics.H[:4, :4]
+        X = J.T @ H4 @ H4.T @ J
+        if len(_POWER_MATRICES) >= 64:
+            del _POWER_MATRICES[next(iter(_POWER_MATRICES))]
+        _POWER_MATRICES[key] = X
+    return float(np.vdot(X, ne.M))
 
 
 def fit_quality(frames: Frames, ne: NormalEquations, twist: np.ndarray) -> FitQuality:
