@@ -18,7 +18,7 @@ import argparse
 import statistics
 
 from lfkernels import get_backend, to_device
-from lfkernels.bench import SIZES, _timed, bench_pair
+from lfkernels.bench import SIZES, _timed, batch_pairs, bench_pair
 from lfkernels.device import slab_bounds
 from lfkernels.pipeline import prepare_frames
 
@@ -87,9 +87,10 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = Fa
     what is kernel, what is host and sync;
     ``profile``: then where the host's time goes in the robust estimate."""
 
+    import numpy as np
     import pyopencl as cl
 
-    from lfkernels import estimate_motion
+    from lfkernels import estimate_motion, estimate_motion_batch
 
     be = get_backend(name)
     be.queue = cl.CommandQueue(be.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
@@ -140,6 +141,10 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = Fa
              "estimate_motion robust": lambda: estimate_motion(D0, D1, K),
              "estimate_motion refined (one pass forced)": lambda: estimate_motion(D0, D1, K, refine=1, refine_min=0),
              "rows + reduction (normal_partials)": lambda: be._normal_acc(frames.data, None, bounds)}
+    nb = batch_pairs(L0.size)
+    if nb > 1:      # the harness's batch (estimate-batch): its pairs stacked along t in the device's memory
+        S0, S1 = (to_device(np.concatenate([x] * nb), be) for x in (L0, L1))
+        calls[f"estimate_motion_batch of {nb} pairs"] = lambda: estimate_motion_batch(S0, S1, K, pairs=nb)
     _profiled(calls, events, be.synchronize)
     if profile:
         _host_profile(calls["estimate_motion robust"], be.synchronize)
