@@ -32,7 +32,8 @@ def main() -> None:
     ap.add_argument("--backends", nargs="+", default=["warp-cuda", "opencl:gpu"])
     ap.add_argument("--size", default="hci", choices=sorted(SIZES))
     ap.add_argument("--tof", action="store_true", help="OpenCL: also the ToF estimator's kernels against wall time")
-    ap.add_argument("--profile", action="store_true", help="OpenCL: a profile of the robust estimate's host time")
+    ap.add_argument("--profile", nargs="?", const="robust", choices=("robust", "plain"),
+                    help="OpenCL: a profile of the host time of the robust (default) or the plain estimate")
     ap.add_argument("--irls", action="store_true", help="OpenCL: only the robust estimate, IRLS on the host against "
                     "on the device, alternated")
     ap.add_argument("--space", choices=("stencil", "cols"), help="OpenCL: the (v, u) pass (OpenCLBackend.space)")
@@ -81,11 +82,11 @@ def main() -> None:
             tof_kernel_times(ocl)
 
 
-def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = False) -> None:
+def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: str = "") -> None:
     """OpenCL only: device time of each kernel (profiling events) inside one plain estimate, one robust estimate, one
     refined estimate (a re-warping pass forced) and one rows + reduction call, against the wall time of the call —
     what is kernel, what is host and sync;
-    ``profile``: then where the host's time goes in the robust estimate."""
+    ``profile`` ("robust", "plain"): then where the host's time goes in that estimate."""
 
     import numpy as np
     import pyopencl as cl
@@ -147,7 +148,7 @@ def kernel_times(name: str = "opencl:gpu", size: str = "hci", profile: bool = Fa
         calls[f"estimate_motion_batch of {nb} pairs"] = lambda: estimate_motion_batch(S0, S1, K, pairs=nb)
     _profiled(calls, events, be.synchronize)
     if profile:
-        _host_profile(calls["estimate_motion robust"], be.synchronize)
+        _host_profile(calls[f"estimate_motion {profile}"], be.synchronize, n=10 if profile == "robust" else 100)
 
 
 def irls_ab(name: str = "opencl:gpu", sizes=("small", "hci"), rounds: int = 3, n: int = 15) -> None:

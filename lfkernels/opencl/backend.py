@@ -195,6 +195,8 @@ class OpenCLBackend(KernelBackend):
         self.stage = bool(c.is_cpu if stage is None else stage)
         #: The view pass as view_cols (a work-item per sample and output view column; GPUs) instead of view_pencil.
         self.view_cols = not c.is_cpu and not self.stage
+        #: view_cols' work-group: (samples, at most this many output view columns)
+        self.view_cols_wg = VIEW_COLS_WG
         #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device
         #: prefers 16 float lanes (AVX-512: one register), else 16 as two float8 blocks.
         prefer16 = c.is_cpu and getattr(c.device, "preferred_vector_width_float", 0) >= 16
@@ -340,8 +342,8 @@ class OpenCLBackend(KernelBackend):
         plane = V * U * C
         pstart, pend, ostride, obase = span if span is not None else (0, plane, plane, 0)
         count = pend - pstart
-        if self.view_cols and span is None and i1 - i0 <= VIEW_COLS_WG[1]:
-            lsize = (VIEW_COLS_WG[0], i1 - i0)
+        if self.view_cols and span is None and i1 - i0 <= self.view_cols_wg[1]:
+            lsize = (self.view_cols_wg[0], i1 - i0)
             self._grad_kernels(bands)["view_cols"](
                 self.queue, (-(-plane // lsize[0]) * lsize[0], i1 - i0), lsize, L0, L1, c0, c1, dd, st, taps, los,
                 np.int32(plane), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), *out)
