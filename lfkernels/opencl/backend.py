@@ -274,6 +274,14 @@ class OpenCLBackend(KernelBackend):
             buf = self._consts[key] = self.cl.Buffer(self.ctx, flags, hostbuf=a)
         return buf
 
+    def _slabs(self, bounds_list, jos):
+        """A read-only buffer of the ``slab_t`` of each of ``bounds_list`` with its ``jos`` (:meth:`_slab`), made
+        from one int32 array (a batch has a slab a pair)."""
+        rows = np.empty((len(bounds_list), 14), dtype=np.int32)
+        rows[:, :13] = bounds_list
+        rows[:, 13] = jos
+        return self._const(rows.view(SLAB_DTYPE).reshape(len(bounds_list)))
+
     @staticmethod
     def _slab(bounds, jo: int = 0) -> np.void:
         """``slab_t`` of ``bounds`` (13 ints); ``jo``: the first view of the slab's light field in a batch
@@ -644,8 +652,7 @@ class OpenCLBackend(KernelBackend):
         j0, j1, i0, i1 = views
         T, S, V, U, C, sj0, sj1, si0, si1, l0, l1, k0, k1 = bounds_list[0]
         nv, rows, n = (sj1 - sj0) * (si1 - si0), self.cols_rows, len(bounds_list)
-        slabs = self._const(np.array([tuple(int(x) for x in b) + (int(jo),) for b, jo in zip(bounds_list, jos)],
-                                     dtype=SLAB_DTYPE))
+        slabs = self._slabs(bounds_list, jos)
         gsize, lsize = self._grid((k1 - k0) * C, -(-(l1 - l0) // rows), n * nv)
         groups = gsize[0] // WG * gsize[1] * nv     # a slab's
         buf = self.pool.allocate(n * groups * 28 * 8)
@@ -676,8 +683,7 @@ class OpenCLBackend(KernelBackend):
         n = len(bounds_list)
         gps = max(1, self.groups // n)
         jos = [0] * len(bounds_list) if jos is None else jos
-        slabs = self._const(np.array([tuple(int(x) for x in b) + (int(jo),) for b, jo in zip(bounds_list, jos)],
-                                     dtype=SLAB_DTYPE))
+        slabs = self._slabs(bounds_list, jos)
         buf = self.pool.allocate(n * gps * nut * 28 * 8)
         # An IRLS step (weights formed in the kernel) leaves its weights in one buffer per frames, which
         # `fetch` hands to the estimate: the estimate's weights then cost no pass of their own.

@@ -210,8 +210,8 @@ def solve_many(nes: Sequence[NormalEquations], max_condition: float = 1e8, min_r
             else:
                 y = np.linalg.solve(C, (S[ok] * r[idx[ok]])[..., None])
                 x = np.linalg.solve(np.swapaxes(C, 1, 2), y)[..., 0]
-                for m, i in enumerate(idx[ok]):
-                    k = int(np.flatnonzero(idx == i)[0])
-                    out[i] = Solution(S[k] * x[m], eig[k], float(cond[k]), True, "", S[k])
+                tw = S[ok] * x
+                for m, k in enumerate(np.flatnonzero(ok).tolist()):    # k: the system's row among the good ones
+                    out[idx[k]] = Solution(tw[m], eig[k], float(cond[k]), True, "", S[k])
     return [o if o is not None else solve(ne, max_condition, min_rays) for o, ne in zip(out, nes)]
 
