@@ -408,9 +408,10 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
               stage + (size_t)get_global_id(0) * sstride, PB, nt);
 }
 
-/* view_cols — view_pencil's output on a GPU: work-item (p, i) takes sample p of the view plane for the output view
+/* view_cols — view_pencil's output on a GPU: work-item (p, i, z) takes sample p of the view plane for the output view
  * column i of [i0, i1) (local size (32, i1 - i0): the columns of a sample share their loads in one work-group's
- * cache). It walks the input view rows t of [lo_t[j0], lo_t[j1 - 1] + W_t) in order: the s-pass of column i
+ * cache) and the output view rows [ja, jb) = [j0 + z·jrows, ..) ∩ [j0, j1) (a tall stack, a batch's, in chunks:
+ * enough work-items in flight). It walks the input view rows t of [lo_t[ja], lo_t[jb - 1] + W_t) in order: the s-pass of column i
  * (Ps M, Ds M, Ps Δ over the W_s views lo_s[i] ..) into a ring of the last WMAX rows held in registers (shifted a row
  * at a time, the newest last); an output row j, once its last input row lo_t[j] + W_t - 1 is in, is the t-pass over
  * the ring's last W_t rows: A, B, C, E of view (j, i) at p. The same adds in the same order as view_pencil's ring;
@@ -419,10 +420,12 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
 __kernel void view_cols(__global const float *restrict L0, __global const float *restrict L1,
                         const float c0, const float c1, const float dd, const bands_t b,
                         __global const float *restrict taps, __global const int *restrict los, const int plane,
-                        const int j0, const int j1, const int i0, const int i1, __global float *restrict A,
-                        __global float *restrict B, __global float *restrict Cc, __global float *restrict E) {
+                        const int j0, const int j1, const int i0, const int i1, const int jrows,
+                        __global float *restrict A, __global float *restrict B, __global float *restrict Cc,
+                        __global float *restrict E) {
     const int p = get_global_id(0), i = i0 + get_global_id(1);
-    if (p >= plane || i >= i1) return;
+    const int ja = j0 + get_global_id(2) * jrows, jb = ja + jrows < j1 ? ja + jrows : j1;
+    if (p >= plane || i >= i1 || ja >= jb) return;
     const int S = b.n[1], Wt = BW(0), Ws = BW(1), ni = i1 - i0;
     __global const int *lot = los + b.offlo[0];
     const int sa = los[b.offlo[1] + i];
@@ -432,8 +435,8 @@ __kernel void view_cols(__global const float *restrict L0, __global const float 
         ds[y] = y < Ws ? taps[b.offD[1] + i * Ws + y] : 0.0f;
         ring[0][y] = ring[1][y] = ring[2][y] = 0.0f;
     }
-    const int ta = lot[j0], tb = lot[j1 - 1] + Wt;
-    int j = j0;
+    const int ta = lot[ja], tb = lot[jb - 1] + Wt;
+    int j = ja;
     for (int t = ta; t < tb; ++t) {
         float mp = 0.0f, md = 0.0f, dp = 0.0f;
         for (int y = 0; y < WMAX; ++y) {
@@ -450,7 +453,7 @@ __kernel void view_cols(__global const float *restrict L0, __global const float 
             ring[0][y] = ring[0][y + 1]; ring[1][y] = ring[1][y + 1]; ring[2][y] = ring[2][y + 1];
         }
         ring[0][WMAX - 1] = mp; ring[1][WMAX - 1] = md; ring[2][WMAX - 1] = dp;
-        for (; j < j1 && lot[j] + Wt - 1 == t; ++j) {     /* output rows whose window ends at t */
+        for (; j < jb && lot[j] + Wt - 1 == t; ++j) {     /* output rows whose window ends at t */
             __global const float *pt = taps + b.offP[0] + j * Wt, *dt = taps + b.offD[0] + j * Wt;
             float a = 0.0f, bb = 0.0f, c = 0.0f, e = 0.0f;
             for (int y = 0; y < WMAX; ++y) {

@@ -46,6 +46,7 @@ def _backend(vec, space, ring=None):
         be.lines_ring_bytes = ring
         be.band_bytes = ring
         be.cols_rows = 7    # several column-walk strips, the last one short
+        be.view_cols_rows, be.view_cols_items = 1, 1 << 30    # view_cols: a chunk an output view row
     return be
 
 

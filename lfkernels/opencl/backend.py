@@ -42,6 +42,11 @@ PENCIL_VECTORS = 8
 LINES_RING_BYTES = 2 << 20
 #: view_cols' work-group: samples of the view plane × output view columns (at most)
 VIEW_COLS_WG = (32, 32)
+#: view_cols: work-items wanted in flight; a stack whose view plane × output columns is fewer is split into chunks of
+#: output view rows (a GPU keeps about a quarter million in flight)
+VIEW_COLS_ITEMS = 1 << 19
+#: ... and each chunk at least this many output view rows (its halo rows are at most half of its work)
+VIEW_COLS_ROWS = 8
 #: space="cols": output rows per column-walk work-item (space_cols, normal_cols)
 COLS_ROWS = 32
 #: Target size of one band's intermediates for space="bands" (bytes; L3-resident on the CPU).
@@ -197,6 +202,8 @@ class OpenCLBackend(KernelBackend):
         self.view_cols = not c.is_cpu and not self.stage
         #: view_cols' work-group: (samples, at most this many output view columns)
         self.view_cols_wg = VIEW_COLS_WG
+        #: view_cols' chunks of output view rows: work-items wanted in flight, and the least rows a chunk
+        self.view_cols_items, self.view_cols_rows = VIEW_COLS_ITEMS, VIEW_COLS_ROWS
         #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device
         #: prefers 16 float lanes (AVX-512: one register), else 16 as two float8 blocks.
         prefer16 = c.is_cpu and getattr(c.device, "preferred_vector_width_float", 0) >= 16
@@ -351,10 +358,15 @@ class OpenCLBackend(KernelBackend):
         pstart, pend, ostride, obase = span if span is not None else (0, plane, plane, 0)
         count = pend - pstart
         if self.view_cols and span is None and i1 - i0 <= self.view_cols_wg[1]:
-            lsize = (self.view_cols_wg[0], i1 - i0)
+            lsize = (self.view_cols_wg[0], i1 - i0, 1)
+            # a tall stack (a batch's) in chunks of at least VIEW_COLS_ROWS output view rows, so that enough
+            # work-items are in flight; each chunk filters its W_t - 1 halo rows again
+            chunks = max(1, min((j1 - j0) // self.view_cols_rows, -(-self.view_cols_items // (plane * (i1 - i0)))))
+            jrows = -(-(j1 - j0) // chunks)
             self._grad_kernels(bands)["view_cols"](
-                self.queue, (-(-plane // lsize[0]) * lsize[0], i1 - i0), lsize, L0, L1, c0, c1, dd, st, taps, los,
-                np.int32(plane), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1), *out)
+                self.queue, (-(-plane // lsize[0]) * lsize[0], i1 - i0, -(-(j1 - j0) // jrows)), lsize, L0, L1, c0,
+                c1, dd, st, taps, los, np.int32(plane), np.int32(j0), np.int32(j1), np.int32(i0), np.int32(i1),
+                np.int32(jrows), *out)
             return
         if self.stage:    # a few work-items, each a contiguous chunk staged in blocks (gradients.cl: view_span)
             items = 8 * self.device.max_compute_units
