@@ -320,7 +320,12 @@ def _gradient_power(ne: NormalEquations, intrinsics: Intrinsics) -> float:
     """``Σ w |∇ₙL|²`` (index units) from the normal matrix: the ray gradients are, to first order in the
     ray coordinates, ``∇_φL ≈ (a_0, a_1, a_4/D, −a_3/D)`` (the q_x, q_y, ω_y, ω_x columns, docs/design.md §3),
     and ``∇ₙL = H₄ᵀ ∇_φL``; so ``Σ w |∇ₙL|² ≈ tr(X M) = Σ X ⊙ M`` with ``X = Jᵀ H₄ H₄ᵀ J`` (M symmetric), X kept
-    per camera: forming it was most of an estimate's quality check."""
+    per camera (:func:`_power_matrix`): forming it was most of an estimate's quality check."""
+    return float(np.vdot(_power_matrix(intrinsics), ne.M))
+
+
+def _power_matrix(intrinsics: Intrinsics) -> np.ndarray:
+    """``X = Jᵀ H₄ H₄ᵀ J`` of :func:`_gradient_power`, kept per camera."""
     key = (float(intrinsics.D), intrinsics.H.tobytes())
     X = _POWER_MATRICES.get(key)
     if X is None:
@@ -333,7 +338,7 @@ def _gradient_power(ne: NormalEquations, intrinsics: Intrinsics) -> float:
         if len(_POWER_MATRICES) >= 64:
             del _POWER_MATRICES[next(iter(_POWER_MATRICES))]
         _POWER_MATRICES[key] = X
-    return float(np.vdot(X, ne.M))
+    return X
 
 
 def fit_quality(frames: Frames, ne: NormalEquations, twist: np.ndarray) -> FitQuality:
