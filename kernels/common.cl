@@ -67,10 +67,13 @@ INLINE bool slab_pixel3(const slab_t sl, int *j, int *i, int *l, int *k, int *n0
 }
 
 /* The rays of this work-item, r = first, first + step, ... < end, with their indices: a cursor.
- * A contiguous chunk (CPU) steps the indices with carries; an interleaved range (GPU) decodes each. */
+ * A contiguous chunk (CPU) steps the indices with carries; an interleaved range (GPU) adds the step's digits
+ * (dc, dk, dl, di, dj: the step G in the slab's mixed radix C, k1 - k0, l1 - l0, i1 - i0) with carries, so no
+ * step divides (four integer divisions a ray were most of a GPU reduction's instructions). */
 typedef struct {
     int r, end, step;
     int j, i, l, k, c, n;
+    int dc, dk, dl, di, dj;
 } ray_cursor;
 
 INLINE void ray_decode(const slab_t sl, ray_cursor *q) {
@@ -83,6 +86,12 @@ INLINE void ray_begin(const slab_t sl, ray_cursor *q) {
     const int g = get_global_id(0), G = get_global_size(0);
     if (INTERLEAVE) {
         q->r = g; q->end = n; q->step = G;
+        const int nk = sl.k1 - sl.k0, nl = sl.l1 - sl.l0, ni = sl.i1 - sl.i0;
+        int x = G;
+        q->dc = x % sl.C; x /= sl.C;
+        q->dk = x % nk; x /= nk;
+        q->dl = x % nl; x /= nl;
+        q->di = x % ni; q->dj = x / ni;
     } else {
         const int chunk = (n + G - 1) / G;
         q->r = min(n, g * chunk); q->end = min(n, (g + 1) * chunk); q->step = 1;
@@ -93,7 +102,25 @@ INLINE void ray_begin(const slab_t sl, ray_cursor *q) {
 INLINE void ray_next(const slab_t sl, ray_cursor *q) {
     q->r += q->step;
     if (q->r >= q->end) return;
-    if (q->step != 1) { ray_decode(sl, q); return; }
+    if (q->step != 1) {
+        /* r + step digit by digit: a digit and the step's sum to less than twice its radix, so one subtraction
+         * carries; the same indices as ray_decode's of the new r */
+        int c = q->c + q->dc, carry = c >= sl.C;
+        if (carry) c -= sl.C;
+        int k = q->k + q->dk + carry;
+        carry = k >= sl.k1;
+        if (carry) k -= sl.k1 - sl.k0;
+        int l = q->l + q->dl + carry;
+        carry = l >= sl.l1;
+        if (carry) l -= sl.l1 - sl.l0;
+        int i = q->i + q->di + carry;
+        carry = i >= sl.i1;
+        if (carry) i -= sl.i1 - sl.i0;
+        q->j += q->dj + carry;
+        q->c = c; q->k = k; q->l = l; q->i = i;
+        q->n = flat_index(sl, q->j, q->i, q->l, q->k, c);
+        return;
+    }
     ++q->n;                                   /* c, then k, are contiguous in memory */
     if (++q->c < sl.C) return;
     q->c = 0;
