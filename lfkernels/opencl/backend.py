@@ -141,7 +141,7 @@ class OpenCLBackend(KernelBackend):
         device, 1 on a GPU). ``space``: how the (v, u) pass runs — ``"lines"`` (fused with the view pass:
         tiles of rows × columns through line buffers, ``grad_lines``, ``normal_lines``), ``"rows"`` (after
         ``view_pencil``, separable, a ring of u-passed rows per work-item: ``space_rows``,
-        ``normal_rows``), ``"cols"`` (after ``view_pencil``, separable, a work-item per sample column of a strip
+        ``normal_rows``), ``"cols"`` (after the view pass, separable, a work-item per sample column of a strip
         of rows, its ring of u-passed rows in registers: ``space_cols``, ``normal_cols``; the GPU default),
         ``"stencil"`` (after ``view_pencil``, the 2D stencil, one work-item per sample: ``space_filter``,
         ``normal_fused``), ``"bands"`` (band by band of image rows, the
@@ -357,7 +357,8 @@ class OpenCLBackend(KernelBackend):
         plane = V * U * C
         pstart, pend, ostride, obase = span if span is not None else (0, plane, plane, 0)
         count = pend - pstart
-        if self.view_cols and span is None and i1 - i0 <= self.view_cols_wg[1]:
+        if (self.view_cols and span is None and i1 - i0 <= self.view_cols_wg[1]
+                and self.view_cols_wg[0] * (i1 - i0) <= int(self.device.max_work_group_size)):
             lsize = (self.view_cols_wg[0], i1 - i0, 1)
             # a tall stack (a batch's) in chunks of at least VIEW_COLS_ROWS output view rows, so that enough
             # work-items are in flight; each chunk filters its W_t - 1 halo rows again
@@ -485,9 +486,10 @@ class OpenCLBackend(KernelBackend):
 
     def normal_equations_batch(self, frames, pairs: int):
         """On a CPU, normal_lines per pair straight from the stacked frames, one wait for all (the kernels are
-        compute-bound there: no launch to save). Elsewhere the pairs share launches: the gradient fields of
-        the whole stack's used view range (the seams' views too), then one normal_partials launch over every
-        pair's slab (``slab_t.jo``: the pair's first view) and one download."""
+        compute-bound there: no launch to save). Elsewhere the pairs share launches: the view pass over the whole
+        stack's used view range (the seams' views too), then one normal_cols launch over every pair's slab
+        (``slab_t.jo``: the pair's first view) and one download; with another space pass, the gradient fields of
+        that range and one normal_partials launch."""
         if self.is_cpu:
             return super().normal_equations_batch(frames, pairs)
         if self.space == "cols" and frames.data["g"] is None:
