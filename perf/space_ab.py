@@ -4,11 +4,12 @@ Usage (GPU host): ``python perf/space_ab.py [--backend opencl:gpu] [--rounds 15]
 
 Variants: ``stencil+pencil`` (the 2D space stencils after view_pencil, the GPU path before 2026-12-25),
 ``cols+pencil`` (the column walk space_cols / normal_cols after view_pencil), ``cols+vcols`` (the column walk after
-view_cols, the GPU default) and ``cols+vcols64``, ``…128`` (view_cols with 64 or 128 samples a work-group instead of
-32). Each round runs every variant once, the order rotated, each stage called twice and the second call timed (frames
-on the device): the gradient fields, the plain system, the plain and the robust estimate, and on the small light field
-a batch of 16 pairs. Prints each stage's median and minimum per variant, and each estimate's largest twist difference
-from the first variant, relative to its largest component.
+view_cols, the GPU default), ``cols+vcols64`` (view_cols with 64 samples a work-group instead of 32) and
+``cols+vcols+tight`` (the kernels built with private arrays exactly as wide as the bands: ``tight_bands``). Each round
+runs every variant once, the order rotated, each stage called twice and the second call timed (frames on the device):
+the gradient fields, the plain system, the plain and the robust estimate, and on the small light field a batch of 16
+pairs. Prints each stage's median and minimum per variant, and each estimate's largest twist difference from the
+first variant, relative to its largest component.
 Measured: docs/results/2026-12-25-cols.md.
 """
 
@@ -23,9 +24,10 @@ from lfkernels import estimate_motion, estimate_motion_batch, get_backend, to_de
 from lfkernels.bench import SIZES, bench_pair
 from lfkernels.pipeline import prepare_frames
 
-#: name: (space, view_cols, view_cols' samples a work-group)
-VARIANTS = {"stencil+pencil": ("stencil", False, 32), "cols+pencil": ("cols", False, 32),
-            "cols+vcols": ("cols", True, 32), "cols+vcols64": ("cols", True, 64), "cols+vcols128": ("cols", True, 128)}
+#: name: (space, view_cols, view_cols' samples a work-group, tight_bands)
+VARIANTS = {"stencil+pencil": ("stencil", False, 32, False), "cols+pencil": ("cols", False, 32, False),
+            "cols+vcols": ("cols", True, 32, False), "cols+vcols64": ("cols", True, 64, False),
+            "cols+vcols+tight": ("cols", True, 32, True)}
 
 
 def main() -> None:
@@ -52,7 +54,7 @@ def main() -> None:
         times, twists = {}, {}
         for rnd in range(args.rounds):
             for v in names[rnd % len(names):] + names[:rnd % len(names)]:
-                be.space, be.view_cols, wg = VARIANTS[v]
+                be.space, be.view_cols, wg, be.tight_bands = VARIANTS[v]
                 be.view_cols_wg = (wg, 1024 // wg)
                 for name, fn in fns.items():
                     fn()

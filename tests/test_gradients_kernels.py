@@ -24,20 +24,21 @@ from lfkernels.tolerances import ACC_RTOL, GRAD_RTOL
 pytest.importorskip("pyopencl")
 
 #: (VEC, space) builds: the CPU default (16, auto), the GPU builds on PoCL (1, "gpu": the stencil path with
-#: view_pencil unstaged, one work-item per sample; 1, "gpu-cols": the same with the column walk), and other
-#: combinations.
+#: view_pencil unstaged, one work-item per sample; 1, "gpu-cols": the same with the column walk; "gpu-cols-tight":
+#: that with private arrays as wide as the bands), and other combinations.
 BUILDS = [(16, "auto"), (16, "bands"), (4, "bands"), (16, "lines"), (8, "lines"), (1, "lines"), (16, "rows"),
           (4, "rows"), (1, "rows"), (16, "stencil"), (1, "stencil"), (1, "gpu"), (8, "gpu"), (1, "gpu-cols"),
-          (16, "cols")]
+          (16, "cols"), (1, "gpu-cols-tight")]
 
 
 def _backend(vec, space, ring=None):
     from lfkernels.opencl.backend import OpenCLBackend
 
     try:
-        if space in ("gpu", "gpu-cols"):
-            be = OpenCLBackend(vec=vec, space="cols" if space == "gpu-cols" else "stencil", stage=False)
-            be.view_cols = space == "gpu-cols"    # the GPU's view pass too (off on a CPU device)
+        if space in ("gpu", "gpu-cols", "gpu-cols-tight"):
+            be = OpenCLBackend(vec=vec, space="stencil" if space == "gpu" else "cols", stage=False)
+            be.view_cols = space != "gpu"    # the GPU's view pass too (off on a CPU device)
+            be.tight_bands = space == "gpu-cols-tight"    # private arrays as wide as the bands
         else:
             be = OpenCLBackend(vec=vec, space=space)
     except Exception as exc:  # noqa: BLE001 - no OpenCL device here

@@ -177,6 +177,11 @@ class OpenCLBackend(KernelBackend):
         #: (-DWFIX: constant trip counts), memoised per width by the context. Off: it measured no faster
         #: on PoCL and costs a second program build (docs/results/2026-12-18-gradients.md).
         self.specialise = False
+        #: The gradient kernels built with private arrays exactly as wide as the light field's bands (WMAX = its
+        #: widest, WFIX where all are equal), a build per band width. On for GPUs, where the column walks' register
+        #: rings then shrink (docs/results/2026-12-25-cols.md); off on CPU devices (the specialised build measured
+        #: no faster on PoCL, above).
+        self.tight_bands = not c.is_cpu
         #: grad_lines: one output view row per work-item (a ring of S views), else every view at once.
         self.lines_view_rows = True
         #: space="bands": bytes of one band's intermediates (cache-resident between its view and space pass).
@@ -218,6 +223,11 @@ class OpenCLBackend(KernelBackend):
         with larger bounds (``SMAX``, ``WMAX``), memoised by the context."""
         smax, wmax = max(SMAX, bands.n[1]), max(WMAX, max(bands.W))
         wfix = bands.W[0] if len(set(bands.W)) == 1 else 0
+        if self.tight_bands:
+            # private arrays (the column walks' rings and taps) as wide as this light field's widest band, its
+            # width a constant where every axis has the same one: fewer registers a work-item
+            return self.context.program(SOURCES, self._opts + [f"-DSMAX={smax}", f"-DWMAX={max(bands.W)}",
+                                                               f"-DWFIX={wfix}"])
         if (smax, wmax, wfix) == (SMAX, WMAX, 0) or not self.specialise:
             if (smax, wmax) == (SMAX, WMAX):
                 return self.k
