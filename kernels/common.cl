@@ -69,7 +69,7 @@ INLINE bool slab_pixel3(const slab_t sl, int *j, int *i, int *l, int *k, int *n0
 /* The rays of this work-item, r = first, first + step, ... < end, with their indices: a cursor.
  * A contiguous chunk (CPU) steps the indices with carries; an interleaved range (GPU) adds the step's digits
  * (dc, dk, dl, di, dj: the step G in the slab's mixed radix C, k1 - k0, l1 - l0, i1 - i0) with carries, so no
- * step divides (four integer divisions a ray were most of a GPU reduction's instructions). */
+ * step divides (four integer divisions a ray, slow on a GPU: docs/results/2026-12-25-cols.md §10). */
 typedef struct {
     int r, end, step;
     int j, i, l, k, c, n;

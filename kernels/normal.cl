@@ -580,8 +580,8 @@ __kernel void normal_lines(__global const float *restrict L0, __global const flo
  * the lanes' tree x_t += x_{t + off} for off = SUM_WG/2, …, 1 gives out[s][c] = x_0. The host's group_sums
  * (lfkernels/opencl/backend.py) is the same adds, so a twist is bit for bit the same on either path. A GPU then
  * downloads `width` numbers a slab instead of one partial row per work-group (hundreds of kilobytes a pass). The
- * earlier order (the groups one by one, a single work-item's chain of dependent adds) took most of a small pass:
- * docs/results/2026-12-25-cols.md. */
+ * earlier order (the groups one by one, a single work-item's chain of dependent adds) was a large part of a GPU
+ * estimate's kernel time: docs/results/2026-12-25-cols.md. */
 #define SUM_WG 256
 __kernel __attribute__((reqd_work_group_size(SUM_WG, 1, 1)))
 void sum_partials(__global const double *restrict parts, const int groups, const int width,
