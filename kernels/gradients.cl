@@ -408,15 +408,16 @@ __kernel void view_pencil(__global const float *restrict L0, __global const floa
               stage + (size_t)get_global_id(0) * sstride, PB, nt);
 }
 
-/* view_cols — view_pencil's output on a GPU: work-item (p, i, z) takes sample p of the view plane for the output view
- * column i of [i0, i1) (local size (32, i1 - i0): the columns of a sample share their loads in one work-group's
+/* view_cols — view_pencil's output on a GPU: work-item (p, i, z) takes sample p of the view plane for the output
+ * view column i of [i0, i1) (local size (32, i1 - i0): the columns of a sample share their loads in one work-group's
  * cache) and the output view rows [ja, jb) = [j0 + z·jrows, ..) ∩ [j0, j1) (a tall stack, a batch's, in chunks:
- * enough work-items in flight). It walks the input view rows t of [lo_t[ja], lo_t[jb - 1] + W_t) in order: the s-pass of column i
- * (Ps M, Ds M, Ps Δ over the W_s views lo_s[i] ..) into a ring of the last WMAX rows held in registers (shifted a row
- * at a time, the newest last); an output row j, once its last input row lo_t[j] + W_t - 1 is in, is the t-pass over
- * the ring's last W_t rows: A, B, C, E of view (j, i) at p. The same adds in the same order as view_pencil's ring;
- * 2 W_s loads a sample and input row, 27 floats of ring, where view_pencil's work-item holds every column's ring
- * (W_t × S × 3 floats, spilled to memory on a GPU). Needs lo_t + W_t - 1 increasing with j. */
+ * enough work-items in flight). It walks the input view rows t of [lo_t[ja], lo_t[jb - 1] + W_t) in order: the
+ * s-pass of column i (Ps M, Ds M, Ps Δ over the W_s views lo_s[i] ..) into a ring of the last WMAX rows held in
+ * registers (shifted a row at a time, the newest last); an output row j, once its last input row lo_t[j] + W_t - 1
+ * is in, is the t-pass over the ring's last W_t rows: A, B, C, E of view (j, i) at p. The same adds in the same
+ * order as view_pencil's ring; 2 W_s loads a sample and input row, 3 WMAX floats of ring, where view_pencil's
+ * work-item holds every column's ring (W_t × S × 3 floats, spilled to memory on a GPU). Needs lo_t + W_t - 1
+ * increasing with j. */
 __kernel void view_cols(__global const float *restrict L0, __global const float *restrict L1,
                         const float c0, const float c1, const float dd, const bands_t b,
                         __global const float *restrict taps, __global const int *restrict los, const int plane,
@@ -681,58 +682,58 @@ __kernel void space_band(__global const float *restrict A, __global const float 
  * bound it on a GPU; the same adds in the same order as space_grads. Needs lo_v + W_v - 1 increasing
  * with l, as SPACE_WALK does. g: L_i, L_j, L_k, L_l, L_τ of (l, kc) in BODY.
  */
-#define COLS_WALK(la, lb, q, kc, BODY)                                                                  \
-    {                                                                                                 \
-        const int UC_ = b.n[3] * C_, plane_ = b.n[2] * UC_, Wv = BW(2), Wu = BW(3);                   \
-        __global const int *lov = los + b.offlo[2];                                                   \
-        const int k_ = (kc) / C_;                                                                     \
-        const int o0 = (q) * plane_ + los[b.offlo[3] + k_] * C_ + ((kc) - k_ * C_);                   \
-        float pu[WMAX], du[WMAX], ring[5][WMAX];                                                      \
-        for (int y = 0; y < WMAX; ++y) {                                            \
-            pu[y] = y < Wu ? taps[b.offP[3] + k_ * Wu + y] : 0.0f;                                    \
-            du[y] = y < Wu ? taps[b.offD[3] + k_ * Wu + y] : 0.0f;                                    \
-            ring[0][y] = ring[1][y] = ring[2][y] = ring[3][y] = ring[4][y] = 0.0f;                    \
-        }                                                                                             \
-        const int ra = lov[la], rb = lov[(lb) - 1] + Wv;                                              \
-        int l = (la);                                                                                 \
-        for (int rr = ra; rr < rb; ++rr) {                                                            \
-            const int o = o0 + rr * UC_;                                                              \
-            float ap = 0.0f, ad = 0.0f, bp = 0.0f, cp = 0.0f, ep = 0.0f;                              \
-            for (int y = 0; y < WMAX; ++y) {                                        \
-                if (y < Wu) {                                                                         \
-                    const int oy = o + y * C_;                                                        \
-                    const float py = pu[y], av = A[oy];                                               \
-                    ap += py * av;                                                                    \
-                    ad += du[y] * av;                                                                 \
-                    bp += py * B[oy];                                                                 \
-                    cp += py * Cc[oy];                                                                \
-                    ep += py * E[oy];                                                                 \
-                }                                                                                     \
-            }                                                                                         \
-            for (int y = 0; y < WMAX - 1; ++y) {                                    \
-                ring[0][y] = ring[0][y + 1]; ring[1][y] = ring[1][y + 1]; ring[2][y] = ring[2][y + 1]; \
-                ring[3][y] = ring[3][y + 1]; ring[4][y] = ring[4][y + 1];                             \
-            }                                                                                         \
-            ring[0][WMAX - 1] = ap; ring[1][WMAX - 1] = ad; ring[2][WMAX - 1] = bp;                   \
-            ring[3][WMAX - 1] = cp; ring[4][WMAX - 1] = ep;                                           \
-            for (; l < (lb) && lov[l] + Wv - 1 == rr; ++l) {                                          \
-                __global const float *Pv = taps + b.offP[2] + l * Wv, *Dv = taps + b.offD[2] + l * Wv; \
-                float gk = 0.0f, gl = 0.0f, gj = 0.0f, gi = 0.0f, gt = 0.0f;                          \
-                for (int y = 0; y < WMAX; ++y) {                                    \
-                    const int x = y - (WMAX - Wv);                                                    \
-                    if (x >= 0) {                                                                     \
-                        const float pv = Pv[x];                                                       \
-                        gk += pv * ring[1][y];                                                        \
-                        gl += Dv[x] * ring[0][y];                                                     \
-                        gj += pv * ring[2][y];                                                        \
-                        gi += pv * ring[3][y];                                                        \
-                        gt += pv * ring[4][y];                                                        \
-                    }                                                                                 \
-                }                                                                                     \
-                const float g[5] = {gi, gj, gk, gl, gt};                                              \
-                BODY                                                                                  \
-            }                                                                                         \
-        }                                                                                             \
+#define COLS_WALK(la, lb, q, kc, BODY)                                                                         \
+    {                                                                                                          \
+        const int UC_ = b.n[3] * C_, plane_ = b.n[2] * UC_, Wv = BW(2), Wu = BW(3);                            \
+        __global const int *lov = los + b.offlo[2];                                                            \
+        const int k_ = (kc) / C_;                                                                              \
+        const int o0 = (q) * plane_ + los[b.offlo[3] + k_] * C_ + ((kc) - k_ * C_);                            \
+        float pu[WMAX], du[WMAX], ring[5][WMAX];                                                               \
+        for (int y = 0; y < WMAX; ++y) {                                                                       \
+            pu[y] = y < Wu ? taps[b.offP[3] + k_ * Wu + y] : 0.0f;                                             \
+            du[y] = y < Wu ? taps[b.offD[3] + k_ * Wu + y] : 0.0f;                                             \
+            ring[0][y] = ring[1][y] = ring[2][y] = ring[3][y] = ring[4][y] = 0.0f;                             \
+        }                                                                                                      \
+        const int ra = lov[la], rb = lov[(lb) - 1] + Wv;                                                       \
+        int l = (la);                                                                                          \
+        for (int rr = ra; rr < rb; ++rr) {                                                                     \
+            const int o = o0 + rr * UC_;                                                                       \
+            float ap = 0.0f, ad = 0.0f, bp = 0.0f, cp = 0.0f, ep = 0.0f;                                       \
+            for (int y = 0; y < WMAX; ++y) {                                                                   \
+                if (y < Wu) {                                                                                  \
+                    const int oy = o + y * C_;                                                                 \
+                    const float py = pu[y], av = A[oy];                                                        \
+                    ap += py * av;                                                                             \
+                    ad += du[y] * av;                                                                          \
+                    bp += py * B[oy];                                                                          \
+                    cp += py * Cc[oy];                                                                         \
+                    ep += py * E[oy];                                                                          \
+                }                                                                                              \
+            }                                                                                                  \
+            for (int y = 0; y < WMAX - 1; ++y) {                                                               \
+                ring[0][y] = ring[0][y + 1]; ring[1][y] = ring[1][y + 1]; ring[2][y] = ring[2][y + 1];         \
+                ring[3][y] = ring[3][y + 1]; ring[4][y] = ring[4][y + 1];                                      \
+            }                                                                                                  \
+            ring[0][WMAX - 1] = ap; ring[1][WMAX - 1] = ad; ring[2][WMAX - 1] = bp;                            \
+            ring[3][WMAX - 1] = cp; ring[4][WMAX - 1] = ep;                                                    \
+            for (; l < (lb) && lov[l] + Wv - 1 == rr; ++l) {                                                   \
+                __global const float *Pv = taps + b.offP[2] + l * Wv, *Dv = taps + b.offD[2] + l * Wv;         \
+                float gk = 0.0f, gl = 0.0f, gj = 0.0f, gi = 0.0f, gt = 0.0f;                                   \
+                for (int y = 0; y < WMAX; ++y) {                                                               \
+                    const int x = y - (WMAX - Wv);                                                             \
+                    if (x >= 0) {                                                                              \
+                        const float pv = Pv[x];                                                                \
+                        gk += pv * ring[1][y];                                                                 \
+                        gl += Dv[x] * ring[0][y];                                                              \
+                        gj += pv * ring[2][y];                                                                 \
+                        gi += pv * ring[3][y];                                                                 \
+                        gt += pv * ring[4][y];                                                                 \
+                    }                                                                                          \
+                }                                                                                              \
+                const float g[5] = {gi, gj, gk, gl, gt};                                                       \
+                BODY                                                                                           \
+            }                                                                                                  \
+        }                                                                                                      \
     }
 
 /* space_cols — space_filter's output by the column walk: work-item (kc, strip, q) writes the five gradients of
