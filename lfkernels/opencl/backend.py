@@ -209,6 +209,7 @@ class OpenCLBackend(KernelBackend):
         self.view_cols_wg = VIEW_COLS_WG
         #: view_cols' chunks of output view rows: work-items wanted in flight, and the least rows a chunk
         self.view_cols_items, self.view_cols_rows = VIEW_COLS_ITEMS, VIEW_COLS_ROWS
+        self._max_wg = int(c.device.max_work_group_size)     # read once: a driver query per launch is host time
         #: normal_partials' CPU path takes 32 rays a step as two float16 blocks (normal.cl ROWS16) where the device
         #: prefers 16 float lanes (AVX-512: one register), else 16 as two float8 blocks.
         prefer16 = c.is_cpu and getattr(c.device, "preferred_vector_width_float", 0) >= 16
@@ -368,7 +369,7 @@ class OpenCLBackend(KernelBackend):
         pstart, pend, ostride, obase = span if span is not None else (0, plane, plane, 0)
         count = pend - pstart
         if (self.view_cols and span is None and i1 - i0 <= self.view_cols_wg[1]
-                and self.view_cols_wg[0] * (i1 - i0) <= int(self.device.max_work_group_size)):
+                and self.view_cols_wg[0] * (i1 - i0) <= self._max_wg):
             lsize = (self.view_cols_wg[0], i1 - i0, 1)
             # a tall stack (a batch's) in chunks of at least VIEW_COLS_ROWS output view rows, so that enough
             # work-items are in flight; each chunk filters its W_t - 1 halo rows again
