@@ -5,8 +5,9 @@
 The name ``opencl:gpu`` is bound to an :class:`~lfkernels.opencl.backend.OpenCLBackend` on the first OpenCL
 device (PoCL here) built as on a GPU: kernels with ``INTERLEAVE=1`` (interleaved work-items), 16 work-groups
 per compute unit, the ``cols`` space pass after ``view_cols``, private arrays as wide as the bands
-(``tight_bands``), one lane (``vec`` 1), no staging, the one-ray-a-work-item resampling. It checks the GPU code paths' logic where no GPU is at hand; it says nothing about a GPU
-driver's numerics (fast division, contraction) or speed.
+(``tight_bands``), one lane (``vec`` 1), no staging, the one-ray-a-work-item resampling. It checks the GPU code
+paths' logic where no GPU is at hand; it says nothing about a GPU driver's numerics (fast division, contraction) or
+speed.
 """
 
 import lfkernels.backends as _backends
