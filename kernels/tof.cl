@@ -7,7 +7,7 @@
  *   s3 Z, s4 Z_x, s5 Z_y  — the same for depth (metres)
  *   s6 σ_Z                — relative range noise (INFINITY where the pixel is not usable)
  *   s7 usable             — 1 or 0 (depth valid over the filter support, no depth edge in it)
- * so that a bilinear sample of frame 1 is four float8 loads. Built by tof_rows + tof_cols from the
+ * so that a bilinear sample of frame 1 is four float8 loads. Built by tof_level from the
  * level's raw inputs (I; Z, valid where Z > 0 — invalid samples may be 0 or NaN, read as 0; σ), and
  * tof_down makes the next level's inputs. σ of the finest input comes from a buffer or, for the
  * models that are functions of Z, from Z itself (sigma_mode: TOF_SIGMA_BUFFER, _Z2 = Z² (Kinect),
@@ -67,71 +67,82 @@
 /* σ of input pixel n with (sanitised) depth z */
 #define TOF_SIGMA(mode, sigma, n, z) ((mode) == TOF_SIGMA_BUFFER ? (sigma)[n] : ((mode) == TOF_SIGMA_Z2 ? (z) * (z) : 1.0f))
 
-/* Pixels within TOF_R of the image border are never usable (the filter window leaves the image;
- * stages._make_frame), so the level kernels compute the interior only: tof_rows skips the border
- * columns, tof_cols writes zeros (usable = 0) on the border. No border extension is evaluated — the
- * reference's odd extension only ever reaches values no estimate reads. Min/max by select, not
- * fmin/fmax (NaN-aware, not vectorised by PoCL). Depth is valid where Z > 0
- * (TOF_DEPTH: the host passes 0 or NaN for invalid depth). Two separable passes, not one over the
- * (2R+1)² window: PoCL ran the direct form, and an explicit float8 form of it (8 pixels of a row per
- * work-item, row sums recomputed instead of stored), slower than the pair (the measurements:
- * docs/results/2026-12-14-kernel-notes.md). */
-__kernel void tof_rows(__global const float *I, __global const float *Z, const int W, const int H,
-                       const float8 Pv, const float8 Dv, __global float4 *rows, __global float2 *span) {
-    /* Along x: P_x I, D_x I, P_x Z, D_x Z (Z = 0 where invalid) and the min and max of Z over
-     * x-r..x+r (all valid ⇔ min > 0). */
-    const int x = get_global_id(0) + TOF_R, y = get_global_id(1);
-    if (x >= W - TOF_R || y >= H) return;
-    const int n = y * W + x;
+/* A pyramid level from its raw inputs: along x P_x and D_x of I and Z (Z = 0 where invalid) and the min and
+ * max of Z over x-r..x+r, then along y I = P_y P_x I, I_x = P_y D_x I, I_y = D_y P_x I (and Z); usable =
+ * every depth of the window valid (its minimum > 0), max − min of Z over it ≤ max_jump · Z, σ finite and > 0
+ * (stages._make_frame). Pixels within TOF_R of the image border are never usable (the window leaves the
+ * image) and are written as zeros: no border extension is evaluated — the reference's odd extension only
+ * ever reaches values no estimate reads. Min/max by select, not fmin/fmax (NaN-aware, not vectorised by PoCL).
+ *
+ * Separable, as a column walk: a work-item takes image column x over a strip of TOF_STRIP output rows and
+ * keeps the x pass of the 2·TOF_R + 1 rows of its window in registers (a ring shifted by one a row:
+ * compile-time indices), so the x pass is never stored (two kernels through a 24 B-a-pixel intermediate took
+ * 1.4× as long on PoCL; docs/results/2026-12-25-tof-level.md). Each strip computes the x pass of its 2·TOF_R
+ * halo rows again. Work-items side by side in x read side by side: a coalesced row on a GPU, vector lanes on
+ * PoCL. The direct (2R+1)² form, and an explicit float8 form of it, were slower on PoCL than two passes
+ * (docs/results/2026-12-14-kernel-notes.md). */
+#ifndef TOF_STRIP
+#define TOF_STRIP 32
+#endif
+#define TOF_TAPS (2 * TOF_R + 1)
+__kernel void tof_level(__global const float *I, __global const float *Z, __global const float *sigma,
+                        const int sigma_mode, const int W, const int H, const float8 Pv, const float8 Dv,
+                        const float max_jump, __global float8 *level, __global uchar *usable) {
+    const int x = get_global_id(0), y0 = get_global_id(1) * TOF_STRIP;
+    if (x >= W || y0 >= H) return;
+    const int y1 = min(H, y0 + TOF_STRIP);
+    const float8 zero = (float8)(0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, INFINITY, 0.0f);
+    /* border columns walk the nearest interior column and write zeros: every work-item of a group runs
+     * the same loop (PoCL vectorises the group's work-items only when none leaves early) */
+    const bool col = x >= TOF_R && x < W - TOF_R;
+    const int xc = col ? x : (x < TOF_R ? TOF_R : W - 1 - TOF_R);
     const float P[7] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4, Pv.s5, Pv.s6};
     const float D[7] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4, Dv.s5, Dv.s6};   /* 2·TOF_R + 1 ≤ 7 taps */
-    float pi = 0.0f, di = 0.0f, pz = 0.0f, dz = 0.0f, lo = INFINITY, hi = -INFINITY;
-    for (int m = 0; m < 2 * TOF_R + 1; ++m) {
-        const float iv = I[n + m - TOF_R], zv = TOF_DEPTH(Z[n + m - TOF_R]);
-        pi += P[m] * iv;
-        di += D[m] * iv;
-        pz += P[m] * zv;
-        dz += D[m] * zv;
-        lo = zv < lo ? zv : lo;
-        hi = zv > hi ? zv : hi;
+    float4 ring[TOF_TAPS];
+    float2 span[TOF_TAPS];
+    /* rows ya − TOF_R … : the first output row of the strip that is interior, and the rows before it */
+    const int ya = max(y0, TOF_R), yb = min(y1, H - TOF_R);
+    for (int y = y0; y < ya; ++y) { level[y * W + x] = zero; usable[y * W + x] = 0; }
+    for (int y = max(yb, y0); y < y1; ++y) { level[y * W + x] = zero; usable[y * W + x] = 0; }
+    if (ya >= yb) return;
+#pragma unroll
+    for (int k = 0; k < TOF_TAPS; ++k) { ring[k] = (float4)(0.0f); span[k] = (float2)(INFINITY, -INFINITY); }
+    for (int yr = ya - TOF_R; yr < yb + TOF_R; ++yr) {
+        /* the ring moves up one row; the x pass of image row yr enters at its end */
+#pragma unroll
+        for (int k = 0; k < TOF_TAPS - 1; ++k) { ring[k] = ring[k + 1]; span[k] = span[k + 1]; }
+        const int nr = yr * W + xc;
+        float pi = 0.0f, di = 0.0f, pz = 0.0f, dz = 0.0f, lo = INFINITY, hi = -INFINITY;
+#pragma unroll
+        for (int m = 0; m < TOF_TAPS; ++m) {
+            const float iv = I[nr + m - TOF_R], zv = TOF_DEPTH(Z[nr + m - TOF_R]);
+            pi += P[m] * iv;
+            di += D[m] * iv;
+            pz += P[m] * zv;
+            dz += D[m] * zv;
+            lo = zv < lo ? zv : lo;
+            hi = zv > hi ? zv : hi;
+        }
+        ring[TOF_TAPS - 1] = (float4)(pi, di, pz, dz);
+        span[TOF_TAPS - 1] = (float2)(lo, hi);
+        const int y = yr - TOF_R;            /* the output row whose window the ring now holds */
+        if (y < ya) continue;
+        float4 p = (float4)(0.0f), d = (float4)(0.0f);
+        float wlo = INFINITY, whi = -INFINITY;
+#pragma unroll
+        for (int m = 0; m < TOF_TAPS; ++m) {
+            p += P[m] * ring[m];
+            d += D[m] * ring[m];
+            wlo = span[m].x < wlo ? span[m].x : wlo;
+            whi = span[m].y > whi ? span[m].y : whi;
+        }
+        const int n = y * W + x, nc = y * W + xc;
+        const float zn = TOF_DEPTH(Z[nc]);
+        const float s = TOF_SIGMA(sigma_mode, sigma, nc, zn);
+        const bool ok = wlo > 0.0f && (whi - wlo) <= max_jump * zn && s < INFINITY && s > 0.0f;   /* NaN: false */
+        level[n] = col ? (float8)(p.s0, p.s1, d.s0, p.s2, p.s3, d.s2, ok ? s : INFINITY, ok ? 1.0f : 0.0f) : zero;
+        usable[n] = col && ok ? 1 : 0;
     }
-    rows[n] = (float4)(pi, di, pz, dz);      /* 24 B a pixel, not one float8 of 32: a memory-bound pass */
-    span[n] = (float2)(lo, hi);
-}
-
-__kernel void tof_cols(__global const float4 *rows, __global const float2 *span, __global const float *Z,
-                       __global const float *sigma, const int sigma_mode,
-                       const int W, const int H, const float8 Pv, const float8 Dv, const float max_jump,
-                       __global float8 *level, __global uchar *usable) {
-    /* Along y: I = P_y P_x I, I_x = P_y D_x I, I_y = D_y P_x I (and Z); usable = every depth of the
-     * window valid, max − min of Z over it ≤ max_jump · Z, σ finite and > 0 (stages._make_frame). */
-    const int x = get_global_id(0), y = get_global_id(1);
-    if (x >= W || y >= H) return;
-    const int n = y * W + x;
-    if (x < TOF_R || x >= W - TOF_R || y < TOF_R || y >= H - TOF_R) {
-        level[n] = (float8)(0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, INFINITY, 0.0f);
-        usable[n] = 0;
-        return;
-    }
-    const float P[7] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4, Pv.s5, Pv.s6};
-    const float D[7] = {Dv.s0, Dv.s1, Dv.s2, Dv.s3, Dv.s4, Dv.s5, Dv.s6};   /* 2·TOF_R + 1 ≤ 7 taps */
-    float4 p = (float4)(0.0f), d = (float4)(0.0f);
-    float lo = INFINITY, hi = -INFINITY;
-    for (int m = 0; m < 2 * TOF_R + 1; ++m) {
-        const float4 r = rows[n + (m - TOF_R) * W];
-        const float2 z = span[n + (m - TOF_R) * W];
-        p += P[m] * r;
-        d += D[m] * r;
-        lo = z.x < lo ? z.x : lo;
-        hi = z.y > hi ? z.y : hi;
-    }
-    const float zn = TOF_DEPTH(Z[n]);
-    const float s = TOF_SIGMA(sigma_mode, sigma, n, zn);
-    /* every depth of the window valid ⇔ its minimum > 0 (invalid depth is 0) */
-    const bool ok = lo > 0.0f && (hi - lo) <= max_jump * zn && s < INFINITY && s > 0.0f;   /* NaN: false */
-    /* p = (P_y P_x I, P_y D_x I, P_y P_x Z, P_y D_x Z), d = (D_y P_x I, ., D_y P_x Z, .) */
-    level[n] = (float8)(p.s0, p.s1, d.s0, p.s2, p.s3, d.s2, ok ? s : INFINITY, ok ? 1.0f : 0.0f);
-    usable[n] = ok ? 1 : 0;
 }
 
 __kernel void tof_down(__global const float *I, __global const float *Z, __global const float *sigma,

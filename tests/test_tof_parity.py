@@ -122,6 +122,35 @@ def test_pyramid_levels_match_reference(dev, pair):
         np.testing.assert_allclose(lk.K, lr.K)
 
 
+@pytest.mark.parametrize("shape", [(33, 70), (34, 21), (7, 9), (66, 13)])
+@pytest.mark.parametrize("pair", list(PAIRS))
+@pytest.mark.parametrize("dev", DEVICES)
+def test_level_of_any_shape_matches_reference(dev, pair, shape):
+    # Heights that end a kernel's strip of rows anywhere (OpenCL's column walk: 32 rows a strip on a CPU, 8 on a
+    # GPU): one interior row, a last strip of border rows only, widths below one work-group; holes and a depth step.
+    rng = np.random.default_rng(sum(shape))
+    H, W = shape
+    R = PAIRS[pair].radius
+    if min(H, W) < 2 * R + 1:
+        pytest.skip("smaller than the filter")
+    I = rng.random(shape)
+    Z = 1.0 + 0.1 * rng.random(shape)
+    Z[:, W // 2:] += 0.5
+    Z[rng.random(shape) < 0.05] = np.nan
+    K = np.array([[50.0, 0.0, W / 2], [0.0, 50.0, H / 2], [0.0, 0.0, 1.0]])
+    v = np.isfinite(Z)
+    s = range_sigma(np.where(v, Z, 0.0), "kinect")
+    (lr,), (lk,) = (st.pyramid(I, Z, v, s, K, 1, PAIRS[pair], 0.1) for st in (reference(), get_tof_stages(dev)))
+    a, b = reference().level_arrays(lr), get_tof_stages(dev).level_arrays(lk)
+    assert np.array_equal(a["valid"], b["valid"]) and lk.n_valid == lr.n_valid
+    v = a["valid"]
+    for name in ("I", "I_x", "I_y", "Z", "Z_x", "Z_y"):
+        x, y = a[name][v], b[name][v]
+        assert np.abs(x - y).max(initial=0.0) <= TOF_FIELD_REL * np.abs(x).max(initial=0.0) + TOF_FIELD_ABS, name
+    np.testing.assert_allclose(b["sigma_Z"][v], a["sigma_Z"][v], rtol=TOF_SIGMA_RTOL)
+    assert np.all(np.isinf(b["sigma_Z"][~v]))
+
+
 @pytest.mark.parametrize("channels", ["both", "intensity", "range"])
 @pytest.mark.parametrize("dev", DEVICES)
 def test_linearise_scales_match_reference(dev, channels):

@@ -46,6 +46,8 @@ CPU_WG = 8
 #: The same on a GPU: the 60 doubles of every work-group are downloaded, so small jobs at the backend's full
 #: group count would move more partials than pixels (docs/results/2026-12-14-host-costs.md).
 GPU_MIN_RUN = 8
+#: Output rows a work-item of tof_level walks (tof.cl: TOF_STRIP), on a CPU and on a GPU.
+STRIP_CPU, STRIP_GPU = 32, 8
 #: Longest filter of the level kernels: 2·3 + 1 = 7 taps (tof.cl's private tap arrays).
 MAX_RADIUS = 3
 
@@ -54,7 +56,7 @@ _SIGMA_MODES = {"kinect": 1, "uniform": 2}
 
 #: tof.cl needs robust_w / robust_rho (robust.cl) and GROUP_SUM (common.cl): the whole program, then tof.cl.
 SOURCES = LF_SOURCES + ("tof.cl",)
-KERNELS = ("tof_rows", "tof_cols", "tof_down", "tof_normal", "tof_sample", "tof_mad", "tof_cost", "tof_weights")
+KERNELS = ("tof_level", "tof_down", "tof_normal", "tof_sample", "tof_mad", "tof_cost", "tof_weights")
 #: tof_mad's work-group: one work-item a bin of its radix passes (tof.cl: TOF_SEL_BINS).
 TOF_SEL_BINS = 256
 #: tof_normal's modes (tof.cl: TOF_WEIGHTED, TOF_FUSED, TOF_ONEPASS).
@@ -127,6 +129,7 @@ class OpenCLToF(KernelToF):
         #: The MAD scales on the device (tof_mad) where the host would download the scale sample and sort it: on for
         #: GPUs, where a robust ToF estimate was host-bound; off on CPU devices (docs/results/2026-12-25-gpu.md).
         self.device_mad = not self.context.is_cpu
+        self._strip = STRIP_CPU if self.context.is_cpu else STRIP_GPU      # tof_level's rows a work-item
 
     # ------------------------------------------------------------------ plumbing
     def _kernels(self, radius: int) -> Dict[str, object]:
@@ -135,7 +138,8 @@ class OpenCLToF(KernelToF):
         dc = self.context
         opts = [f"-DWG={WG}", f"-DNBINS={NBINS}",            # NBINS: the light-field kernels in the program
                 f"-DINTERLEAVE={0 if dc.is_cpu else 1}", f"-DTOF_R={radius}",
-                f"-DTOF_BUILTINS={int(dc.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}"]
+                f"-DTOF_BUILTINS={int(dc.is_cpu)}", f"-DTOF_SNAP={SNAP_PX!r}f", f"-DTOF_WG={self._wg}",
+                f"-DTOF_STRIP={self._strip}"]
         return dc.program(SOURCES, opts)
 
     def _buf(self, nbytes: int):
@@ -199,10 +203,10 @@ class OpenCLToF(KernelToF):
     def _level(self, src: _Images, K, pair, max_jump):
         k, q, H, W = src.k, self.context.queue, src.H, src.W
         P, D = _vec(pair.prefilter, 8), _vec(pair.derivative, 8)
-        rows, span, data, use = self._buf(16 * H * W), self._buf(8 * H * W), self._buf(32 * H * W), self._buf(H * W)
-        k["tof_rows"](q, *self._grid(W - 2 * pair.radius, H), src.I, src.Z, np.int32(W), np.int32(H), P, D, rows, span)
-        k["tof_cols"](q, *self._grid(W, H), rows, span, src.Z, src.S, np.int32(src.mode), np.int32(W), np.int32(H),
-                      P, D, np.float32(max_jump), data, use)
+        data, use = self._buf(32 * H * W), self._buf(H * W)
+        strips = (H + self._strip - 1) // self._strip
+        k["tof_level"](q, ((W + WG - 1) // WG * WG, strips), (WG, 1), src.I, src.Z, src.S, np.int32(src.mode),
+                       np.int32(W), np.int32(H), P, D, np.float32(max_jump), data, use)
         # The pyramid waits for none of its kernels (a read on PoCL waits for the queue, "non-blocking" ones
         # too): the first look at the mask does, so the host validates the next frame while the device
         # builds this one's levels.
