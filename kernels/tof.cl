@@ -316,10 +316,12 @@ TOF_INLINE void tof_acc8(float8 s[30], const float8 Xx, const float8 Xy, const f
     a[3] = Xy * a[2] - Xz * a[1];
     a[4] = Xz * a[0] - Xx * a[2];
     a[5] = Xx * a[1] - Xy * a[0];
-    int q = 0;
+    /* unrolled (compile-time indices), so that the sums can stay in registers rather than a stack array */
+#pragma unroll
     for (int p = 0; p < 6; ++p) {
         const float8 wa = w * a[p];
-        for (int m = p; m < 6; ++m) s[q++] += wa * a[m];
+#pragma unroll
+        for (int m = p; m < 6; ++m) s[p * 6 - p * (p - 1) / 2 + m - p] += wa * a[m];
         s[21 + p] += wa * b;
     }
     s[27] += w * b * b;

@@ -332,6 +332,7 @@ def test_start_candidates_of_one_basin_are_polished_once(monkeypatch):
     kept = []
     real = odometry._distinct
     monkeypatch.setattr(odometry, "_distinct", lambda *a: kept.append(real(*a)) or kept[-1])
+    monkeypatch.setattr(odometry, "START_PRUNE", 0.0)              # merging alone (pruning: the test below)
     s = room(0.0, 0)
     tof.estimate_motion(s.I0, s.Z0, s.I1, s.Z1, s.K)
     assert kept and len(kept[-1]) == 1
@@ -345,3 +346,20 @@ def test_start_candidates_of_one_basin_are_polished_once(monkeypatch):
     b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K)
     assert kept == [] and merged[0] < 14                            # (14 to 18 candidates start)
     np.testing.assert_allclose(a.twist, b.twist, atol=1e-5)
+
+
+@pytest.mark.parametrize("fraction, seed", [(0.0, 0), (0.1, 1), (0.2, 2), (0.3, 9)])
+def test_start_pruning_drops_costly_candidates_and_keeps_the_estimate(monkeypatch, fraction, seed):
+    # START_PRUNE: after a polishing step the candidates costlier than START_PRUNE × the cheapest are dropped; on the
+    # room with and without a moving object the estimate is the one without pruning, bit for bit, in fewer solves
+    # where a candidate was dropped.
+    from lfkernels.tof import odometry
+
+    c = room(fraction, seed)
+    a = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="numpy")
+    monkeypatch.setattr(odometry, "START_PRUNE", 0.0)
+    b = tof.estimate_motion(c.I0, c.Z0, c.I1, c.Z1, c.K, backend="numpy")
+    assert a.ok and b.ok and np.array_equal(a.twist, b.twist)
+    assert a.iterations <= b.iterations
+    if fraction in (0.1, 0.2):          # a moving object: its tiles' candidates are far costlier after one step
+        assert a.iterations < b.iterations

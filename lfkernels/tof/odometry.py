@@ -68,10 +68,10 @@ solution, and the solutions of each tile of a 4×4 tiling), each
 polished by :data:`START_REFINE` global IRLS steps and scored by its robust cost at a common scale —
 a moving object that captures the global least-squares fit does not capture a tile that sees only
 background. After each step the candidates that reached one basin (:data:`START_MERGE`) go on as one, its
-cheapest. Candidates of other basins whose cost comes within :data:`START_TIE` of the best are
-scored again at the next finer level, where texture that the coarsest level blurs tells a wrong
-motion from the right one. Pixels are masked (never used) where the depth is
-invalid within the gradient filter's support, where the depth spreads by more than
+cheapest, and those costlier than :data:`START_PRUNE` times the cheapest are dropped. Candidates of other
+basins whose cost comes within :data:`START_TIE` of the best are scored again at the next finer level, where
+texture that the coarsest level blurs tells a wrong motion from the right one. Pixels are masked (never used)
+where the depth is invalid within the gradient filter's support, where the depth spreads by more than
 ``max_depth_jump · Z`` over that support (occlusion edges: the gradient there is not a surface
 slope), or where the warped sample's bilinear neighbours are not all valid.
 """
@@ -121,6 +121,10 @@ START_SAME = 2.0
 #: (noise standard deviations, :func:`_spread`) after a polishing step are one candidate from then on
 #: (:func:`_robust_start`).
 START_MERGE = 0.5
+#: After each polishing step, start candidates whose robust cost exceeds this multiple of the cheapest one's are
+#: dropped (0: never): the tiles that see a moving object cost 1.8–3.5 times the best after one step; pruning
+#: changed no estimate of the ICL pairs and 20 synthetic ones, 0–30 % moving (docs/results/2026-12-25-tof-level.md).
+START_PRUNE = 1.5
 #: Smallest MAD scale of a channel, as a fraction of the channel's typical normalised value (module
 #: docstring): residuals below it are interpolation error and float32 rounding, not noise.
 SCALE_FLOOR = 1e-5
@@ -305,6 +309,9 @@ def _robust_start(st: ToFStages, prob, kind: str, max_condition: float, start_po
             # each basin keeps its cheapest candidate (the one the scoring would pick from it)
             costs = dict(zip(keep, _start_costs(st, [lins[i] for i in keep], kind, floors)))
             keep = sorted(_distinct(sorted(keep, key=lambda i: costs[i]), poses, last))
+            if START_PRUNE > 0:              # far costlier than the best now: not the winner later
+                least = min(costs[i] for i in keep)
+                keep = [i for i in keep if costs[i] <= START_PRUNE * least]
         active = [i for i in still if i in keep]
     if len(keep) == 1:                       # one basin (a static scene): nothing to score
         return poses[keep[0]], solves, lins[keep[0]]
