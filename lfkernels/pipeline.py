@@ -546,6 +546,17 @@ class _Sample:
         fr = self.frames
         return self._costs(fr.backend.residual_sample(fr, np.asarray(twists), START_SAMPLE), START_SAMPLE, kind)
 
+    def system_on_rows(self) -> NormalEquations:
+        """The plain least-squares system of the scale sample's rays, ``M = A Aᵀ``, ``r = A b`` (rays of zero prior
+        weight left out), formed on the host from its ``(b, A)``: no pass of its own."""
+        b, A = self._taken()
+        if self.prior is not None:
+            fr = self.frames
+            flat = sample_flat_index(fr.shape, fr.margin, sample_positions(fr.n_used, SCALE_SAMPLE))
+            keep = self.prior.reshape(-1)[flat] > 0
+            b, A = b[keep], A[:, keep]
+        return NormalEquations(M=A @ A.T, r=A @ b, E=float(b @ b), n=int(b.size), sum_w=float(b.size))
+
     def scores_on_rows(self, twists: Sequence[np.ndarray], kind: str) -> Tuple[np.ndarray, np.ndarray]:
         """:meth:`scores` on the scale sample, formed on the host from its ``(b, A)``: no pass and no synchronisation
         of its own, for a few candidates."""
@@ -611,8 +622,9 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     starts there, its scale that of the scale sample: nothing moved enough to capture the fit, and the tiles'
     candidates are neither solved nor scored. ``consistent`` (a refinement pass of such an estimate: the re-warped
     pair is the same scene, whose small change left is mostly resampling error, so the test does not apply to it):
-    the cheaper of zero motion and the plain twist of one untiled pass starts IRLS (``how`` ``"zero"`` or
-    ``"plain"``), the two candidates the multi-start picks there.
+    the cheaper of zero motion and the plain twist of the scale sample's rays (:meth:`_Sample.system_on_rows`: no
+    pass over the image) starts IRLS (``how`` ``"zero"`` or ``"plain"``), the two candidates the multi-start picks
+    there.
 
     ``init`` (e.g. the previous pair's motion in a video): scored first against the zero-motion and the
     plain least-squares twists on the start sample; when it is the cheapest of the three it starts IRLS
@@ -632,10 +644,8 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
     if rows_now:
         sample.queue_rows()      # downloaded with the first pass's sums: one wait for both
     if consistent:
-        total = be.normal_equations(frames, prior)
-        plain = solve(total, max_condition=max_condition)
+        plain = solve(sample.system_on_rows(), max_condition=max_condition)     # no pass: the sample's rays
         if plain.ok:
-            sample.system = total
             pair = [np.zeros(6), plain.twist]
             costs, scales = sample.scores_on_rows(pair, kind)     # the scale sample IRLS takes anyway
             win = int(np.argmin(costs))
