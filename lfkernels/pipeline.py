@@ -998,6 +998,10 @@ def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
 #: The (v, u) radii of the mask built on the compensated difference (:func:`_compensated`): quadrilinear
 #: resampling reads one sample on each side, so a change spreads by at most one sample (no filter rim).
 COMPENSATED_SUPPORT = (1, 1)
+#: The mask on the compensated difference gets one boundary layer back where its score is above half the threshold
+#: (``consistent_mask``'s ``grow_level``): the view quantile erodes a moving object by its parallax across the views,
+#: and the zero-order difference has no filter rim that would make up for it (docs/results/2026-12-25-masks.md).
+COMPENSATED_GROW = 0.5
 
 
 def _compensated(be: Backend, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, twist) -> np.ndarray:
@@ -1068,7 +1072,9 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         seed the camera motion leaves mostly unexplained, and peels off their rim where it is weak against the
         seeds (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). After a
         refinement pass it scores the motion-compensated difference instead (``compensated``: zero-order, so no
-        filter rim and no linearisation error of a motion of samples; docs/results/2026-12-24-masks.md). It leaves
+        filter rim and no linearisation error of a motion of samples; docs/results/2026-12-24-masks.md). The regions'
+        boundary pixels whose disparity disagrees with the region's seeds' (a static occlusion edge next to a moving
+        object) are peeled off (``consistent_mask(L0=)``; docs/results/2026-12-25-masks.md). It leaves
         out the pixels that record no light (exactly 0) in some used view of either frame, as vignetted.
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
@@ -1117,15 +1123,16 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     compensated = None
     if method == "consistent":
         valid = ~_black((L0, L1), frames.margin)
+        first = np.asarray(A.numpy(), np.float64)    # L0 on the host: the depth check of the mask's regions
         if last is None:
             cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k,
-                                 support, valid=valid)
+                                 support, valid=valid, L0=first)
         else:   # a motion of samples: the compensated pair's difference, which no filter has blurred
             compensated = _compensated(be, A, B, intrinsics, tw)
             support = COMPENSATED_SUPPORT
-            raw = np.asarray(B.numpy(), np.float64) - np.asarray(A.numpy(), np.float64)
+            raw = np.asarray(B.numpy(), np.float64) - first
             cm = consistent_mask(compensated, raw.reshape(compensated.shape), frames.margin, threshold, k, support,
-                                 valid=valid)
+                                 valid=valid, L0=first, grow_level=COMPENSATED_GROW)
     else:
         cm = change_mask(R, frames.margin, threshold, k, support)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]

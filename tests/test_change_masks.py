@@ -8,7 +8,7 @@ from lfkernels import synth
 from lfkernels.geometry import pose_from_twist
 from lfkernels.metrics import precision_recall
 from lfkernels.pipeline import MASK_METHODS, detect_change
-from lfkernels.reference.residual import consistent_mask, grow_from, view_median, view_quantile
+from lfkernels.reference.residual import consistent_mask, grow_from, view_disparity, view_median, view_quantile
 
 KERNEL_BACKENDS = backend_params("lf", "kernel")
 SMALL = (3, 3, 32, 32)
@@ -90,6 +90,70 @@ def test_consistent_mask_needs_an_unexplained_seed():
     assert not consistent_mask(zero, zero, (1, 1, 2, 2), support=(2, 2)).mask.any()
     with pytest.raises(ValueError, match="L_tau"):
         consistent_mask(R, R[:, :, :4], (1, 1, 2, 2))
+
+
+def _layered(layers, T=5, S=5, V=40, U=40):
+    """A light field (T, S, V, U, 1) of fronto-parallel layers, nearest first: ``(tex, disparity, box)`` with
+    ``tex(v, u)`` a function of float arrays, ``disparity`` in px per view (view (t, s) sees at ``(v + d (t − t_c),
+    u + d (s − s_c))`` what the reference view sees at (v, u)) and ``box = (v0, v1, u0, u1)`` the layer's extent in
+    the reference view (None: everywhere)."""
+    v, u = np.meshgrid(np.arange(V, dtype=float), np.arange(U, dtype=float), indexing="ij")
+    L = np.empty((T, S, V, U, 1))
+    for t in range(T):
+        for s in range(S):
+            out = np.full((V, U), np.nan)
+            for tex, d, box in layers:
+                y, x = v - d * (t - T // 2), u - d * (s - S // 2)
+                inside = np.ones((V, U), bool) if box is None else \
+                    (y >= box[0]) & (y < box[1]) & (x >= box[2]) & (x < box[3])
+                out = np.where(np.isnan(out) & inside, tex(y, x), out)
+            L[t, s, :, :, 0] = out
+    return L
+
+
+def _texture(seed):
+    rng = np.random.default_rng(seed)
+    k = rng.uniform(0.3, 0.9, size=(6, 2)) * rng.choice([-1, 1], size=(6, 2))
+    ph = rng.uniform(0, 2 * np.pi, 6)
+    return lambda v, u: sum(np.sin(k[i, 0] * v + k[i, 1] * u + ph[i]) for i in range(6))
+
+
+def test_view_disparity_finds_a_planes_disparity():
+    """Photo-consistency disparity: a textured plane's to a few hundredths of a pixel per view, either sign, and no
+    contrast (no disparity to be found) on a flat field; a box computes only its window."""
+    for d in (-1.25, 0.4):
+        est, contrast = view_disparity(_layered([(_texture(3), d, None)]))
+        inner = (slice(8, 32), slice(8, 32))
+        assert np.max(np.abs(est[inner] - d)) < 0.03, d
+        assert np.all(contrast[inner] > 0)
+    _, flat = view_disparity(np.ones((5, 5, 20, 20, 1)))
+    assert np.all(flat == 0)
+    est, _ = view_disparity(_layered([(_texture(3), -1.25, None)]), box=(10, 20, 12, 22))
+    assert np.max(np.abs(est[10:20, 12:22] + 1.25)) < 0.03 and not est[:10].any() and not est[:, 22:].any()
+
+
+def test_consistent_mask_peels_a_static_band_at_another_disparity():
+    """A region grown from an object's seeds into an adjacent band at another depth (a static occlusion edge's
+    residual): with ``L0`` the band is peeled off — its disparity is not the object's — and the object kept."""
+    L0 = _layered([(_texture(1), -1.25, (12, 28, 14, 30)),     # the object
+                   (_texture(2), -0.5, None)])                  # the static background, farther
+    rng = np.random.default_rng(0)
+    R = 1e-3 * rng.normal(size=L0.shape)
+    R[..., 12:28, 14:30, :] += 1.0             # the object changed in every view
+    R[..., 8:32, 12:14, :] += 0.4              # a band 2 px wide along its side, above the rim level,
+    L_tau = R.copy()
+    L_tau[..., 8:32, 12:14, :] *= 5            # mostly explained by the camera motion (as an edge's): no seed
+    truth = np.zeros((40, 40), bool)
+    truth[12:28, 14:30] = True
+    plain = consistent_mask(R, L_tau, (1, 1, 2, 2), support=(2, 2))
+    assert plain.mask[8:32, 12:14].mean() > 0.9                  # the band joins the object's region
+    checked = consistent_mask(R, L_tau, (1, 1, 2, 2), support=(2, 2), L0=L0)
+    # peeled: the background's disparity in L0 and L0 + R (but where the 3 × 3 window reaches the object's side)
+    assert not checked.mask[:, :13].any() and checked.mask[8:32, 12:14].mean() < 0.5
+    assert precision_recall(checked.mask, truth)["recall"] > 0.95
+    assert precision_recall(checked.mask, truth)["precision"] > precision_recall(plain.mask, truth)["precision"] + 0.1
+    with pytest.raises(ValueError, match="L0"):
+        consistent_mask(R, L_tau, (1, 1, 2, 2), L0=L0[:, :, :4])
 
 
 @pytest.fixture(scope="module")
@@ -194,6 +258,23 @@ def test_refined_consistent_mask_is_built_on_the_compensated_difference(large_mo
     got, old = precision_recall(chg.mask, case.change_mask), precision_recall(on_residual.mask, case.change_mask)
     assert got["f1"] >= 0.85 and got["precision"] > old["precision"] + 0.2 and got["f1"] > old["f1"] + 0.1  # 0.89, 0.75
     assert detect_change(case.L0, case.L1, case.intrinsics, backend="numpy").compensated is None   # no pass: R
+
+
+def test_depth_check_drops_the_occlusion_edge_next_to_the_object():
+    """three-layers at 0.2 px (no pass: the residual rule): the static occlusion edge along the object's side joined
+    its region; the depth check of ``detect_change`` peels it (F1 0.86 → 0.91, precision 0.76 → 0.85 here)."""
+    from lfkernels.eval.change_masks import _scaled_case
+    from lfkernels.pipeline import _black
+
+    d = np.array([0.6, -0.3, 0.2, 0.5, -0.4, 0.3])
+    case = _scaled_case("three-layers", 0, 0.2, d / np.linalg.norm(d), (9, 9, 96, 96), 1, 1, (0.007, 0.0, 0.0))
+    chg = detect_change(case.L0, case.L1, case.intrinsics, backend="numpy")
+    valid = ~_black((case.L0, case.L1), chg.margin)
+    old = consistent_mask(chg.residual, chg.L_tau, chg.margin, support=chg.support, valid=valid)
+    got, was = precision_recall(chg.mask, case.change_mask), precision_recall(old.mask, case.change_mask)
+    assert got["f1"] >= 0.9 and got["recall"] >= 0.95
+    assert got["precision"] > was["precision"] + 0.05 and got["f1"] > was["f1"] + 0.03
+    assert not (chg.mask & ~old.mask).any()     # no grow step without a pass: the check only removes
 
 
 @pytest.mark.parametrize("name", KERNEL_BACKENDS)

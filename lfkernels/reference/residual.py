@@ -28,6 +28,12 @@
   rim is undone by the known support: up to ``max(r_v, r_u)`` layers of a region's boundary are peeled off
   where the score is below a fifth of the seeds' median score (a rim pixel sees only the filter's tail of the
   change; the pixels of the change itself keep their level). Measured: docs/results/2026-12-19-masks.md.
+* Depth agreement (``consistent_mask(..., L0=)``): a moving rigid object is one surface, at one disparity. A static
+  occlusion edge next to it (its residual band joins the object's region) lies at the disparities of the static
+  layers. Each seeded region's disparity is the median over its seeds of the photo-consistency disparity
+  (:func:`view_disparity`) of ``L0`` and of the static view ``L0 + R`` (the scene at time 1 on L0's rays); up to
+  :data:`DEPTH_LAYERS` boundary layers whose disparity agrees in neither (by :data:`DEPTH_TOL` px per view) are
+  peeled off. Textureless pixels (no disparity) are kept. Measured: docs/results/2026-12-25-masks.md.
 """
 
 from __future__ import annotations
@@ -43,7 +49,8 @@ from .gradients import Gradients
 
 __all__ = ["residual", "power_db", "view_median", "view_quantile", "change_mask", "consistent_mask", "erode",
            "grow_from", "robust_threshold", "ChangeMask", "DEFAULT_MASK_K", "CONSISTENT_QUANTILE", "SEED_FACTOR",
-           "MIN_UNEXPLAINED", "RIM_LEVEL"]
+           "MIN_UNEXPLAINED", "RIM_LEVEL", "view_disparity", "DEPTH_TOL", "DEPTH_LAYERS", "DISPARITY_RANGE",
+           "DISPARITY_STEP"]
 
 DEFAULT_MASK_K = 10.0
 #: ``consistent_mask``: the quantile over the views of the score, how far above the threshold a seed lies (as a
@@ -53,6 +60,14 @@ CONSISTENT_QUANTILE = 0.1
 SEED_FACTOR = 4.0
 MIN_UNEXPLAINED = 0.4
 RIM_LEVEL = 0.2
+#: ``consistent_mask(..., L0=)``: the largest disparity difference (px per view) of a boundary pixel that still
+#: agrees with its region's, and how many boundary layers may be peeled (the gradient filters' radius).
+DEPTH_TOL = 0.3
+DEPTH_LAYERS = 2
+#: :func:`view_disparity`: the candidate disparities, ``-DISPARITY_RANGE … DISPARITY_RANGE`` px per view in steps of
+#: ``DISPARITY_STEP`` (refined by a parabola through the best three).
+DISPARITY_RANGE = 3.0
+DISPARITY_STEP = 0.05
 
 
 def residual(g: Gradients, rays: RayCoordinates, twist: Sequence[float], form: str = "ray") -> np.ndarray:
@@ -211,11 +226,134 @@ def grow_from(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
         out = grown
 
 
+def _box3(x: np.ndarray) -> np.ndarray:
+    """3 × 3 box sum of a (V, U) array, edges repeated."""
+    p = np.pad(x, 1, mode="edge")
+    V, U = x.shape
+    return sum(p[dv:dv + V, du:du + U] for dv in range(3) for du in range(3))
+
+
+def _dilate3(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (V, U) bool dilated by a 3 × 3 window."""
+    V, U = mask.shape
+    p = np.zeros((V + 2, U + 2), bool)
+    p[1:-1, 1:-1] = mask
+    out = np.zeros_like(mask)
+    for dv in range(3):
+        for du in range(3):
+            out |= p[dv:dv + V, du:du + U]
+    return out
+
+
+def _shifted(img: np.ndarray, dv: float, du: float) -> np.ndarray:
+    """``img`` (V, U, C) sampled bilinearly at ``(v + dv, u + du)``, edges clamped."""
+    V, U = img.shape[:2]
+    v = np.clip(np.arange(V, dtype=np.float64) + dv, 0, V - 1)
+    u = np.clip(np.arange(U, dtype=np.float64) + du, 0, U - 1)
+    v0 = np.minimum(np.floor(v).astype(np.intp), V - 2 if V > 1 else 0)
+    u0 = np.minimum(np.floor(u).astype(np.intp), U - 2 if U > 1 else 0)
+    v1, u1 = np.minimum(v0 + 1, V - 1), np.minimum(u0 + 1, U - 1)
+    fv, fu = (v - v0)[:, None, None], (u - u0)[None, :, None]
+    a, b = img[v0][:, u0], img[v0][:, u1]
+    c, d = img[v1][:, u0], img[v1][:, u1]
+    return (1 - fv) * ((1 - fu) * a + fu * b) + fv * ((1 - fu) * c + fu * d)
+
+
+def view_disparity(L: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0),
+                   box: Optional[Tuple[int, int, int, int]] = None, max_disparity: float = DISPARITY_RANGE,
+                   step: float = DISPARITY_STEP) -> Tuple[np.ndarray, np.ndarray]:
+    """Photo-consistency disparity of the reference view ``[T // 2, S // 2]``: ``(d, contrast)``, each (V, U).
+
+    ``d`` (px per view) minimises the 3 × 3 windowed sum over the used views (``margin``'s t, s) and channels of
+    ``(L[t, s](v + d (t - t_c), u + d (s - s_c)) − L[t_c, s_c](v, u))²`` over the candidates ``-max_disparity …
+    max_disparity`` in ``step`` (bilinear samples, refined by a parabola through the best three). ``contrast`` is the
+    mean cost over the candidates less the least: near 0 where nothing textured fixes a disparity. ``box = (v0, v1,
+    u0, u1)``: only that window is computed (read with the samples the shifts need); outside it ``d = 0`` and
+    ``contrast = 0``.
+    """
+    L = np.asarray(L, np.float64)
+    if L.ndim == 4:
+        L = L[..., np.newaxis]
+    if L.ndim != 5:
+        raise ValueError(f"L: expected a (T, S, V, U[, C]) array, got shape {L.shape}")
+    T, S, V, U, _ = L.shape
+    mt, ms = int(margin[0]), int(margin[1])
+    tc, sc = T // 2, S // 2
+    v0, v1, u0, u1 = (0, V, 0, U) if box is None else (int(b) for b in box)
+    pad = int(np.ceil(max_disparity * max(tc - mt, T - 1 - mt - tc, sc - ms, S - 1 - ms - sc, 0))) + 2
+    a0, a1, b0, b1 = max(v0 - pad, 0), min(v1 + pad, V), max(u0 - pad, 0), min(u1 + pad, U)
+    crop = L[:, :, a0:a1, b0:b1]
+    ref = crop[tc, sc]
+    cands = np.arange(-float(max_disparity), float(max_disparity) + 0.5 * step, float(step))
+    costs = np.empty((cands.size,) + ref.shape[:2])
+    for i, d in enumerate(cands):
+        c = np.zeros(ref.shape[:2])
+        for t in range(mt, T - mt):
+            for s in range(ms, S - ms):
+                if (t, s) != (tc, sc):
+                    c += np.sum((_shifted(crop[t, s], d * (t - tc), d * (s - sc)) - ref) ** 2, axis=2)
+        costs[i] = _box3(c)
+    k = np.clip(np.argmin(costs, axis=0), 1, cands.size - 2)
+    c0, c1, c2 = (np.take_along_axis(costs, (k + j)[np.newaxis], 0)[0] for j in (-1, 0, 1))
+    den = c0 - 2 * c1 + c2
+    off = np.where(den > 0, 0.5 * (c0 - c2) / np.where(den > 0, den, 1.0), 0.0)
+    d = np.zeros((V, U))
+    contrast = np.zeros((V, U))
+    d[a0:a1, b0:b1] = cands[k] + np.clip(off, -1.0, 1.0) * step
+    contrast[a0:a1, b0:b1] = costs.mean(axis=0) - costs.min(axis=0)
+    keep = np.zeros((V, U), bool)
+    keep[v0:v1, u0:u1] = True
+    d[~keep] = 0.0
+    contrast[~keep] = 0.0
+    return d, contrast
+
+
+def _components(mask: np.ndarray) -> list:
+    """The connected components (8-neighbourhood) of ``mask`` (V, U), each a (V, U) bool array."""
+    left = np.asarray(mask, bool).copy()
+    out = []
+    while left.any():
+        seed = np.zeros_like(left)
+        seed[np.unravel_index(np.argmax(left), left.shape)] = True
+        c = grow_from(seed, left)
+        out.append(c)
+        left &= ~c
+    return out
+
+
+def _depth_peel(mask: np.ndarray, seeds: np.ndarray, L0: np.ndarray, static1: np.ndarray, margin, tol: float,
+                layers: int) -> np.ndarray:
+    """``mask`` with up to ``layers`` boundary layers peeled where the disparity of neither ``L0`` nor ``static1``
+    agrees (within ``tol``) with the median over the seeds of the mask's component (textureless pixels kept)."""
+    V, U = mask.shape
+    vs, us = np.nonzero(mask)
+    box = (max(vs.min() - 1, 0), min(vs.max() + 2, V), max(us.min() - 1, 0), min(us.max() + 2, U))
+    d0, e0 = view_disparity(L0, margin, box)
+    d1, e1 = view_disparity(static1, margin, box)
+    floor = 0.05 * float(np.median(np.concatenate([e0[mask], e1[mask]])))
+    t0, t1 = e0 > floor, e1 > floor
+    agree = np.zeros_like(mask)
+    for comp in _components(mask):
+        sd = comp & seeds
+        if not sd.any():
+            continue
+        dobj = float(np.median(np.concatenate([d0[sd], d1[sd]])))
+        agree |= comp & ((t0 & (np.abs(d0 - dobj) < tol)) | (t1 & (np.abs(d1 - dobj) < tol)) | (~t0 & ~t1))
+    out = mask.copy()
+    for _ in range(int(layers)):
+        rim = out & ~erode(out, (1, 1)) & ~agree
+        if not rim.any():
+            break
+        out &= ~rim
+    return grow_from(out & seeds, out)
+
+
 def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0),
                     threshold: Optional[float] = None, k: float = DEFAULT_MASK_K, support: Sequence[int] = (0, 0),
                     q: float = CONSISTENT_QUANTILE, seed_factor: float = SEED_FACTOR,
                     min_unexplained: float = MIN_UNEXPLAINED, rim_level: float = RIM_LEVEL,
-                    valid: Optional[np.ndarray] = None) -> ChangeMask:
+                    valid: Optional[np.ndarray] = None, L0: Optional[np.ndarray] = None, depth_tol: float = DEPTH_TOL,
+                    depth_layers: int = DEPTH_LAYERS, grow_level: Optional[float] = None) -> ChangeMask:
     """The view-consistent change mask, grown from confident seeds, its rim peeled off (module docstring).
 
     ``score = view_quantile(R, q)``; ``region = score > thr``; ``seeds = erode(score > med + seed_factor · (thr −
@@ -226,6 +364,13 @@ def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0
     median of the score. ``support`` is the filters' (r_v, r_u), as for :func:`change_mask`. ``valid`` ((V, U)
     bool, optional): the pixels that can be scored (e.g. not vignetted); the others get score 0, stay out of
     the threshold's statistics and are never flagged.
+
+    ``L0`` (the pair's first light field, R's shape; optional): the mask's components are then checked for depth
+    agreement (module docstring): up to ``depth_layers`` boundary layers whose photo-consistency disparity in neither
+    ``L0`` nor the static view ``L0 + R`` is within ``depth_tol`` px per view of the component's seeds' are peeled.
+    ``grow_level`` (optional): afterwards one boundary layer is added where the score is above ``med + grow_level ·
+    (thr − med)`` (hysteresis of one sample, for a zero-order ``R`` whose change the view quantile erodes by the
+    object's parallax).
     """
     R = np.asarray(R, np.float64)
     L_tau = np.asarray(L_tau, np.float64)
@@ -249,4 +394,14 @@ def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0
             if not rim.any():
                 break
             region &= ~rim
-    return ChangeMask(mask=grow_from(seeds & region, region), score=score, threshold=float(thr))
+    mask = grow_from(seeds & region, region)
+    if L0 is not None and mask.any():
+        L0 = np.asarray(L0, np.float64)
+        if L0.size != R.size:
+            raise ValueError(f"L0: expected the residual's shape {R.shape}, got {L0.shape}")
+        L0 = L0.reshape(R.shape)
+        mask = _depth_peel(mask, seeds & mask, L0, L0 + R, margin, float(depth_tol), int(depth_layers))
+    if grow_level is not None and mask.any():
+        low = score > med + float(grow_level) * (thr - med)
+        mask = mask | (low & _dilate3(mask) & (valid if valid is not None else True))
+    return ChangeMask(mask=mask, score=score, threshold=float(thr))
