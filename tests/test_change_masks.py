@@ -120,7 +120,7 @@ def _texture(seed):
 
 def test_view_disparity_finds_a_planes_disparity():
     """Photo-consistency disparity: a textured plane's to a few hundredths of a pixel per view, either sign, and no
-    contrast (no disparity to be found) on a flat field; a box computes only its window."""
+    contrast (no disparity to be found) on a flat field; ``at=`` computes only those pixels, as the whole."""
     for d in (-1.25, 0.4):
         est, contrast = view_disparity(_layered([(_texture(3), d, None)]))
         inner = (slice(8, 32), slice(8, 32))
@@ -128,8 +128,13 @@ def test_view_disparity_finds_a_planes_disparity():
         assert np.all(contrast[inner] > 0)
     _, flat = view_disparity(np.ones((5, 5, 20, 20, 1)))
     assert np.all(flat == 0)
-    est, _ = view_disparity(_layered([(_texture(3), -1.25, None)]), box=(10, 20, 12, 22))
-    assert np.max(np.abs(est[10:20, 12:22] + 1.25)) < 0.03 and not est[:10].any() and not est[:, 22:].any()
+    at = np.zeros((40, 40), bool)
+    at[10:20, 12:22] = True
+    L = _layered([(_texture(1), -1.25, (12, 28, 14, 30)), (_texture(2), -0.5, None)])
+    est, con = view_disparity(L, at=at)
+    full, full_con = view_disparity(L)
+    assert np.allclose(est[at], full[at]) and np.allclose(con[at], full_con[at])
+    assert not est[~at].any() and not con[~at].any()
 
 
 def test_consistent_mask_peels_a_static_band_at_another_disparity():

@@ -68,6 +68,8 @@ DEPTH_LAYERS = 2
 #: ``DISPARITY_STEP`` (refined by a parabola through the best three).
 DISPARITY_RANGE = 3.0
 DISPARITY_STEP = 0.05
+#: At most this many of a region's seeds (evenly spread) give its disparity.
+SEED_SAMPLE = 256
 
 
 def residual(g: Gradients, rays: RayCoordinates, twist: Sequence[float], form: str = "ray") -> np.ndarray:
@@ -226,13 +228,6 @@ def grow_from(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
         out = grown
 
 
-def _box3(x: np.ndarray) -> np.ndarray:
-    """3 × 3 box sum of a (V, U) array, edges repeated."""
-    p = np.pad(x, 1, mode="edge")
-    V, U = x.shape
-    return sum(p[dv:dv + V, du:du + U] for dv in range(3) for du in range(3))
-
-
 def _dilate3(mask: np.ndarray) -> np.ndarray:
     """``mask`` (V, U) bool dilated by a 3 × 3 window."""
     V, U = mask.shape
@@ -245,31 +240,30 @@ def _dilate3(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _shifted(img: np.ndarray, dv: float, du: float) -> np.ndarray:
-    """``img`` (V, U, C) sampled bilinearly at ``(v + dv, u + du)``, edges clamped."""
+def _bilinear_at(img: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``img`` (V, U, C) sampled bilinearly at the points ``(v, u)`` (1-D float arrays), edges clamped: (N, C)."""
     V, U = img.shape[:2]
-    v = np.clip(np.arange(V, dtype=np.float64) + dv, 0, V - 1)
-    u = np.clip(np.arange(U, dtype=np.float64) + du, 0, U - 1)
-    v0 = np.minimum(np.floor(v).astype(np.intp), V - 2 if V > 1 else 0)
-    u0 = np.minimum(np.floor(u).astype(np.intp), U - 2 if U > 1 else 0)
+    v = np.clip(v, 0, V - 1)
+    u = np.clip(u, 0, U - 1)
+    v0 = np.minimum(np.floor(v).astype(np.intp), max(V - 2, 0))
+    u0 = np.minimum(np.floor(u).astype(np.intp), max(U - 2, 0))
     v1, u1 = np.minimum(v0 + 1, V - 1), np.minimum(u0 + 1, U - 1)
-    fv, fu = (v - v0)[:, None, None], (u - u0)[None, :, None]
-    a, b = img[v0][:, u0], img[v0][:, u1]
-    c, d = img[v1][:, u0], img[v1][:, u1]
-    return (1 - fv) * ((1 - fu) * a + fu * b) + fv * ((1 - fu) * c + fu * d)
+    fv, fu = (v - v0)[:, None], (u - u0)[:, None]
+    return ((1 - fv) * ((1 - fu) * img[v0, u0] + fu * img[v0, u1])
+            + fv * ((1 - fu) * img[v1, u0] + fu * img[v1, u1]))
 
 
-def view_disparity(L: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0),
-                   box: Optional[Tuple[int, int, int, int]] = None, max_disparity: float = DISPARITY_RANGE,
+def view_disparity(L: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), at: Optional[np.ndarray] = None,
+                   max_disparity: float = DISPARITY_RANGE,
                    step: float = DISPARITY_STEP) -> Tuple[np.ndarray, np.ndarray]:
     """Photo-consistency disparity of the reference view ``[T // 2, S // 2]``: ``(d, contrast)``, each (V, U).
 
     ``d`` (px per view) minimises the 3 × 3 windowed sum over the used views (``margin``'s t, s) and channels of
-    ``(L[t, s](v + d (t - t_c), u + d (s - s_c)) − L[t_c, s_c](v, u))²`` over the candidates ``-max_disparity …
-    max_disparity`` in ``step`` (bilinear samples, refined by a parabola through the best three). ``contrast`` is the
-    mean cost over the candidates less the least: near 0 where nothing textured fixes a disparity. ``box = (v0, v1,
-    u0, u1)``: only that window is computed (read with the samples the shifts need); outside it ``d = 0`` and
-    ``contrast = 0``.
+    ``(L[t, s](v + d (t − t_c), u + d (s − s_c)) − L[t_c, s_c](v, u))²`` over the candidates ``-max_disparity …
+    max_disparity`` in ``step`` (bilinear samples, edges clamped; refined by a parabola through the best three).
+    ``contrast`` is the mean cost over the candidates less the least: near 0 where nothing textured fixes a
+    disparity. ``at`` ((V, U) bool, optional): only those pixels are computed (the cost read on their 3 × 3
+    neighbourhood); elsewhere ``d = 0`` and ``contrast = 0``.
     """
     L = np.asarray(L, np.float64)
     if L.ndim == 4:
@@ -277,35 +271,37 @@ def view_disparity(L: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0),
     if L.ndim != 5:
         raise ValueError(f"L: expected a (T, S, V, U[, C]) array, got shape {L.shape}")
     T, S, V, U, _ = L.shape
+    want = np.ones((V, U), bool) if at is None else np.asarray(at, bool)
+    if want.shape != (V, U):
+        raise ValueError(f"at: expected a (V, U) = {(V, U)} bool array, got shape {want.shape}")
     mt, ms = int(margin[0]), int(margin[1])
     tc, sc = T // 2, S // 2
-    v0, v1, u0, u1 = (0, V, 0, U) if box is None else (int(b) for b in box)
-    pad = int(np.ceil(max_disparity * max(tc - mt, T - 1 - mt - tc, sc - ms, S - 1 - ms - sc, 0))) + 2
-    a0, a1, b0, b1 = max(v0 - pad, 0), min(v1 + pad, V), max(u0 - pad, 0), min(u1 + pad, U)
-    crop = L[:, :, a0:a1, b0:b1]
-    ref = crop[tc, sc]
+    near = _dilate3(want)                                   # the pixels whose cost the 3 × 3 windows read
+    vq, uq = (x.astype(np.float64) for x in np.nonzero(near))
+    index = -np.ones((V, U), np.intp)
+    index[near] = np.arange(vq.size)
+    ref = L[tc, sc][near]                                   # (N, C)
     cands = np.arange(-float(max_disparity), float(max_disparity) + 0.5 * step, float(step))
-    costs = np.empty((cands.size,) + ref.shape[:2])
+    cost = np.zeros((cands.size, vq.size))
+    views = [(t, s) for t in range(mt, T - mt) for s in range(ms, S - ms) if (t, s) != (tc, sc)]
     for i, d in enumerate(cands):
-        c = np.zeros(ref.shape[:2])
-        for t in range(mt, T - mt):
-            for s in range(ms, S - ms):
-                if (t, s) != (tc, sc):
-                    c += np.sum((_shifted(crop[t, s], d * (t - tc), d * (s - sc)) - ref) ** 2, axis=2)
-        costs[i] = _box3(c)
-    k = np.clip(np.argmin(costs, axis=0), 1, cands.size - 2)
-    c0, c1, c2 = (np.take_along_axis(costs, (k + j)[np.newaxis], 0)[0] for j in (-1, 0, 1))
+        for t, s in views:
+            cost[i] += np.sum((_bilinear_at(L[t, s], vq + d * (t - tc), uq + d * (s - sc)) - ref) ** 2, axis=1)
+    vw, uw = np.nonzero(want)
+    win = np.zeros((cands.size, vw.size))
+    for dv in (-1, 0, 1):                                   # the 3 × 3 window, edges repeated
+        for du in (-1, 0, 1):
+            win += cost[:, index[np.clip(vw + dv, 0, V - 1), np.clip(uw + du, 0, U - 1)]]
+    out_d, out_c = np.zeros((V, U)), np.zeros((V, U))
+    if cands.size < 3 or vw.size == 0:
+        return out_d, out_c
+    k = np.clip(np.argmin(win, axis=0), 1, cands.size - 2)
+    c0, c1, c2 = (np.take_along_axis(win, (k + j)[np.newaxis], 0)[0] for j in (-1, 0, 1))
     den = c0 - 2 * c1 + c2
     off = np.where(den > 0, 0.5 * (c0 - c2) / np.where(den > 0, den, 1.0), 0.0)
-    d = np.zeros((V, U))
-    contrast = np.zeros((V, U))
-    d[a0:a1, b0:b1] = cands[k] + np.clip(off, -1.0, 1.0) * step
-    contrast[a0:a1, b0:b1] = costs.mean(axis=0) - costs.min(axis=0)
-    keep = np.zeros((V, U), bool)
-    keep[v0:v1, u0:u1] = True
-    d[~keep] = 0.0
-    contrast[~keep] = 0.0
-    return d, contrast
+    out_d[vw, uw] = cands[k] + np.clip(off, -1.0, 1.0) * step
+    out_c[vw, uw] = win.mean(axis=0) - win.min(axis=0)
+    return out_d, out_c
 
 
 def _components(mask: np.ndarray) -> list:
@@ -325,18 +321,22 @@ def _depth_peel(mask: np.ndarray, seeds: np.ndarray, L0: np.ndarray, static1: np
                 layers: int) -> np.ndarray:
     """``mask`` with up to ``layers`` boundary layers peeled where the disparity of neither ``L0`` nor ``static1``
     agrees (within ``tol``) with the median over the seeds of the mask's component (textureless pixels kept)."""
-    V, U = mask.shape
-    vs, us = np.nonzero(mask)
-    box = (max(vs.min() - 1, 0), min(vs.max() + 2, V), max(us.min() - 1, 0), min(us.max() + 2, U))
-    d0, e0 = view_disparity(L0, margin, box)
-    d1, e1 = view_disparity(static1, margin, box)
-    floor = 0.05 * float(np.median(np.concatenate([e0[mask], e1[mask]])))
+    # where a disparity is needed: the boundary layers that may be peeled, and a sample of each component's seeds
+    band = mask & ~erode(mask, (int(layers), int(layers)))
+    comps = [c for c in _components(mask) if (c & seeds).any()]
+    sample = np.zeros_like(mask)
+    for comp in comps:
+        sv, su = np.nonzero(comp & seeds)
+        pick = np.linspace(0, sv.size - 1, min(sv.size, SEED_SAMPLE)).round().astype(np.intp)
+        sample[sv[pick], su[pick]] = True
+    at = band | sample
+    d0, e0 = view_disparity(L0, margin, at)
+    d1, e1 = view_disparity(static1, margin, at)
+    floor = 0.05 * float(np.median(np.concatenate([e0[at], e1[at]])))
     t0, t1 = e0 > floor, e1 > floor
     agree = np.zeros_like(mask)
-    for comp in _components(mask):
-        sd = comp & seeds
-        if not sd.any():
-            continue
+    for comp in comps:
+        sd = comp & sample
         dobj = float(np.median(np.concatenate([d0[sd], d1[sd]])))
         agree |= comp & ((t0 & (np.abs(d0 - dobj) < tol)) | (t1 & (np.abs(d1 - dobj) < tol)) | (~t0 & ~t1))
     out = mask.copy()
