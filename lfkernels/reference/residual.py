@@ -65,9 +65,11 @@ RIM_LEVEL = 0.2
 DEPTH_TOL = 0.3
 DEPTH_LAYERS = 2
 #: :func:`view_disparity`: the candidate disparities, ``-DISPARITY_RANGE … DISPARITY_RANGE`` px per view in steps of
-#: ``DISPARITY_STEP`` (refined by a parabola through the best three).
+#: ``DISPARITY_STEP`` (refined by a parabola through the best three). Steps of 0.05 and every used view gave the same
+#: masks on the 18 built-in pairs as 0.1 and the centre row and column of views, at 10 times the samples
+#: (docs/results/2026-12-25-masks.md).
 DISPARITY_RANGE = 3.0
-DISPARITY_STEP = 0.05
+DISPARITY_STEP = 0.1
 #: At most this many of a region's seeds (evenly spread) give its disparity.
 SEED_SAMPLE = 256
 
@@ -241,16 +243,18 @@ def _dilate3(mask: np.ndarray) -> np.ndarray:
 
 
 def _bilinear_at(img: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``img`` (V, U, C) sampled bilinearly at the points ``(v, u)`` (1-D float arrays), edges clamped: (N, C)."""
-    V, U = img.shape[:2]
+    """``img`` (n, V, U, C) sampled bilinearly at the points ``(v, u)`` ((n, N) float arrays: N points of each of the
+    n images), edges clamped: (n, N, C)."""
+    V, U = img.shape[1:3]
     v = np.clip(v, 0, V - 1)
     u = np.clip(u, 0, U - 1)
     v0 = np.minimum(np.floor(v).astype(np.intp), max(V - 2, 0))
     u0 = np.minimum(np.floor(u).astype(np.intp), max(U - 2, 0))
     v1, u1 = np.minimum(v0 + 1, V - 1), np.minimum(u0 + 1, U - 1)
-    fv, fu = (v - v0)[:, None], (u - u0)[:, None]
-    return ((1 - fv) * ((1 - fu) * img[v0, u0] + fu * img[v0, u1])
-            + fv * ((1 - fu) * img[v1, u0] + fu * img[v1, u1]))
+    fv, fu = (v - v0)[..., None], (u - u0)[..., None]
+    q = np.arange(img.shape[0])[:, None]
+    return ((1 - fv) * ((1 - fu) * img[q, v0, u0] + fu * img[q, v0, u1])
+            + fv * ((1 - fu) * img[q, v1, u0] + fu * img[q, v1, u1]))
 
 
 def view_disparity(L: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), at: Optional[np.ndarray] = None,
@@ -258,7 +262,8 @@ def view_disparity(L: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), at: Opti
                    step: float = DISPARITY_STEP) -> Tuple[np.ndarray, np.ndarray]:
     """Photo-consistency disparity of the reference view ``[T // 2, S // 2]``: ``(d, contrast)``, each (V, U).
 
-    ``d`` (px per view) minimises the 3 × 3 windowed sum over the used views (``margin``'s t, s) and channels of
+    ``d`` (px per view) minimises the 3 × 3 windowed sum over the views of the reference's row and column (the
+    cross ``t = t_c`` or ``s = s_c`` within ``margin``'s t, s) and channels of
     ``(L[t, s](v + d (t − t_c), u + d (s − s_c)) − L[t_c, s_c](v, u))²`` over the candidates ``-max_disparity …
     max_disparity`` in ``step`` (bilinear samples, edges clamped; refined by a parabola through the best three).
     ``contrast`` is the mean cost over the candidates less the least: near 0 where nothing textured fixes a
@@ -282,11 +287,14 @@ def view_disparity(L: np.ndarray, margin: Sequence[int] = (0, 0, 0, 0), at: Opti
     index[near] = np.arange(vq.size)
     ref = L[tc, sc][near]                                   # (N, C)
     cands = np.arange(-float(max_disparity), float(max_disparity) + 0.5 * step, float(step))
+    views = [(t, s) for t in range(mt, T - mt) for s in range(ms, S - ms) if (t == tc) != (s == sc)]
+    stack = np.stack([L[t, s] for t, s in views]) if views else np.zeros((0, V, U, L.shape[4]))
+    dt = np.array([t - tc for t, _ in views], np.float64)[:, None]
+    ds = np.array([s - sc for _, s in views], np.float64)[:, None]
     cost = np.zeros((cands.size, vq.size))
-    views = [(t, s) for t in range(mt, T - mt) for s in range(ms, S - ms) if (t, s) != (tc, sc)]
-    for i, d in enumerate(cands):
-        for t, s in views:
-            cost[i] += np.sum((_bilinear_at(L[t, s], vq + d * (t - tc), uq + d * (s - sc)) - ref) ** 2, axis=1)
+    for i, d in enumerate(cands):                           # every view of the cross in one gather
+        if views:
+            cost[i] = np.sum((_bilinear_at(stack, vq + d * dt, uq + d * ds) - ref) ** 2, axis=(0, 2))
     vw, uw = np.nonzero(want)
     win = np.zeros((cands.size, vw.size))
     for dv in (-1, 0, 1):                                   # the 3 × 3 window, edges repeated
