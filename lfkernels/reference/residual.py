@@ -65,8 +65,8 @@ RIM_LEVEL = 0.2
 DEPTH_TOL = 0.3
 DEPTH_LAYERS = 2
 #: :func:`view_disparity`: the candidate disparities, ``-DISPARITY_RANGE … DISPARITY_RANGE`` px per view in steps of
-#: ``DISPARITY_STEP`` (refined by a parabola through the best three). Steps of 0.05 and every used view gave the same
-#: masks on the 18 built-in pairs as 0.1 and the centre row and column of views, at 10 times the samples
+#: ``DISPARITY_STEP`` (refined by a parabola through the best three). Steps of 0.05 and every used view scored the 18
+#: built-in pairs' masks as 0.1 and the centre row and column of views did, to 0.002, at 10 times the samples
 #: (docs/results/2026-12-25-masks.md).
 DISPARITY_RANGE = 3.0
 DISPARITY_STEP = 0.1
