@@ -1123,13 +1123,13 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
     compensated = None
     if method == "consistent":
         valid = ~_black((L0, L1), frames.margin)
-        first = np.asarray(A.numpy(), np.float64)    # L0 on the host: the depth check of the mask's regions
-        if last is None:
+        if last is None:    # L0 for the depth check of the mask's regions: downloaded only where there is one
             cm = consistent_mask(R, np.asarray(L_tau, np.float64).reshape(R.shape), frames.margin, threshold, k,
-                                 support, valid=valid, L0=first)
+                                 support, valid=valid, L0=A.numpy)
         else:   # a motion of samples: the compensated pair's difference, which no filter has blurred
             compensated = _compensated(be, A, B, intrinsics, tw)
             support = COMPENSATED_SUPPORT
+            first = np.asarray(A.numpy(), np.float64)
             raw = np.asarray(B.numpy(), np.float64) - first
             cm = consistent_mask(compensated, raw.reshape(compensated.shape), frames.margin, threshold, k, support,
                                  valid=valid, L0=first, grow_level=COMPENSATED_GROW)

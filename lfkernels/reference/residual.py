@@ -360,7 +360,7 @@ def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0
                     threshold: Optional[float] = None, k: float = DEFAULT_MASK_K, support: Sequence[int] = (0, 0),
                     q: float = CONSISTENT_QUANTILE, seed_factor: float = SEED_FACTOR,
                     min_unexplained: float = MIN_UNEXPLAINED, rim_level: float = RIM_LEVEL,
-                    valid: Optional[np.ndarray] = None, L0: Optional[np.ndarray] = None, depth_tol: float = DEPTH_TOL,
+                    valid: Optional[np.ndarray] = None, L0=None, depth_tol: float = DEPTH_TOL,
                     depth_layers: int = DEPTH_LAYERS, grow_level: Optional[float] = None) -> ChangeMask:
     """The view-consistent change mask, grown from confident seeds, its rim peeled off (module docstring).
 
@@ -373,9 +373,11 @@ def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0
     bool, optional): the pixels that can be scored (e.g. not vignetted); the others get score 0, stay out of
     the threshold's statistics and are never flagged.
 
-    ``L0`` (the pair's first light field, R's shape; optional): the mask's components are then checked for depth
-    agreement (module docstring): up to ``depth_layers`` boundary layers whose photo-consistency disparity in neither
-    ``L0`` nor the static view ``L0 + R`` is within ``depth_tol`` px per view of the component's seeds' are peeled.
+    ``L0`` (the pair's first light field, R's shape, or a callable returning it — called only where the mask has a
+    component, so that a device's frame is downloaded only then; optional): the mask's components are then checked
+    for depth agreement (module docstring): up to ``depth_layers`` boundary layers whose photo-consistency disparity
+    in neither ``L0`` nor the static view ``L0 + R`` is within ``depth_tol`` px per view of the component's seeds' are
+    peeled.
     ``grow_level`` (optional): afterwards one boundary layer is added where the score is above ``med + grow_level ·
     (thr − med)`` (hysteresis of one sample, for a zero-order ``R`` whose change the view quantile erodes by the
     object's parallax).
@@ -404,7 +406,7 @@ def consistent_mask(R: np.ndarray, L_tau: np.ndarray, margin: Sequence[int] = (0
             region &= ~rim
     mask = grow_from(seeds & region, region)
     if L0 is not None and mask.any():
-        L0 = np.asarray(L0, np.float64)
+        L0 = np.asarray(L0() if callable(L0) else L0, np.float64)
         if L0.size != R.size:
             raise ValueError(f"L0: expected the residual's shape {R.shape}, got {L0.shape}")
         L0 = L0.reshape(R.shape)
