@@ -77,7 +77,7 @@
  * Separable, as a column walk: a work-item takes image column x over a strip of TOF_STRIP output rows and
  * keeps the x pass of the 2·TOF_R + 1 rows of its window in registers (a ring shifted by one a row:
  * compile-time indices), so the x pass is never stored (two kernels through a 24 B-a-pixel intermediate took
- * 1.4× as long on PoCL; docs/results/2026-12-25-tof-level.md). Each strip computes the x pass of its 2·TOF_R
+ * 1.5× as long on PoCL; docs/results/2026-12-25-tof-level.md). Each strip computes the x pass of its 2·TOF_R
  * halo rows again. Work-items side by side in x read side by side: a coalesced row on a GPU, vector lanes on
  * PoCL. The direct (2R+1)² form, and an explicit float8 form of it, were slower on PoCL than two passes
  * (docs/results/2026-12-14-kernel-notes.md). */
@@ -92,8 +92,8 @@ __kernel void tof_level(__global const float *I, __global const float *Z, __glob
     if (x >= W || y0 >= H) return;
     const int y1 = min(H, y0 + TOF_STRIP);
     const float8 zero = (float8)(0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, INFINITY, 0.0f);
-    /* border columns walk the nearest interior column and write zeros: every work-item of a group runs
-     * the same loop (PoCL vectorises the group's work-items only when none leaves early) */
+    /* border columns walk the nearest interior column and write zeros, so that every work-item of a group
+     * runs the same loop (no divergence; on PoCL it timed the same as an early return) */
     const bool col = x >= TOF_R && x < W - TOF_R;
     const int xc = col ? x : (x < TOF_R ? TOF_R : W - 1 - TOF_R);
     const float P[7] = {Pv.s0, Pv.s1, Pv.s2, Pv.s3, Pv.s4, Pv.s5, Pv.s6};
