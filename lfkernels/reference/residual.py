@@ -211,25 +211,6 @@ def _threshold(score: np.ndarray, margin, threshold: Optional[float], k: float,
     return med, threshold
 
 
-def grow_from(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """The connected components (8-neighbourhood) of ``region`` that hold a pixel of ``seeds`` (both (V, U) bool;
-    seeds outside ``region`` are added to it)."""
-    region = np.asarray(region, bool) | np.asarray(seeds, bool)
-    out = np.asarray(seeds, bool).copy()
-    V, U = out.shape
-    while True:   # reconstruction by dilation: grow the seeds by a 3 × 3 step inside the region until it stops
-        pad = np.zeros((V + 2, U + 2), bool)
-        pad[1:-1, 1:-1] = out
-        grown = np.zeros_like(out)
-        for dv in range(3):
-            for du in range(3):
-                grown |= pad[dv:dv + V, du:du + U]
-        grown &= region
-        if np.array_equal(grown, out):
-            return out
-        out = grown
-
-
 def _dilate3(mask: np.ndarray) -> np.ndarray:
     """``mask`` (V, U) bool dilated by a 3 × 3 window."""
     V, U = mask.shape
@@ -240,6 +221,18 @@ def _dilate3(mask: np.ndarray) -> np.ndarray:
         for du in range(3):
             out |= p[dv:dv + V, du:du + U]
     return out
+
+
+def grow_from(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """The connected components (8-neighbourhood) of ``region`` that hold a pixel of ``seeds`` (both (V, U) bool;
+    seeds outside ``region`` are added to it)."""
+    region = np.asarray(region, bool) | np.asarray(seeds, bool)
+    out = np.asarray(seeds, bool).copy()
+    while True:   # reconstruction by dilation: grow the seeds by a 3 × 3 step inside the region until it stops
+        grown = _dilate3(out) & region
+        if np.array_equal(grown, out):
+            return out
+        out = grown
 
 
 def _bilinear_at(img: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
