@@ -148,9 +148,10 @@ def _timed_rounds(fns: dict, sync: Callable[[], None], repeat: int) -> dict:
     return {name: tuple(v) for name, v in out.items()}
 
 
-def _stage_fns(be, L0, L1, K):
-    """``(used rays, {stage: timed call})``. Every stage after ``upload`` starts from frames already
-    in the backend's memory (:func:`lfkernels.to_device`), as a camera pipeline that keeps them there."""
+def _stage_fns(be, L0, L1, K, nb: int):
+    """``(used rays, {stage: timed call})``; ``nb``: the pairs of an ``estimate-batch`` call. Every stage after
+    ``upload`` starts from frames already in the backend's memory (:func:`lfkernels.to_device`), as a camera
+    pipeline that keeps them there."""
     from .backends import to_device
     from .pipeline import detect_change, estimate_motion, estimate_motion_batch, prepare_frames
     from .reference.normal import solve
@@ -173,7 +174,6 @@ def _stage_fns(be, L0, L1, K):
         be.compute_gradients(f)
         return f
 
-    nb = batch_pairs(L0.size)
     stack: list = []
 
     def batch():  # nb copies of the pair stacked along t in the backend's memory, made at the stage's first call
@@ -283,8 +283,9 @@ def _baseline_record(name: str, L0, L1, K, size_name: str, ref: np.ndarray, repe
 
 
 def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 5, opencv: bool = True,
-        progress: bool = True, baselines: Optional[List[str]] = None) -> List[dict]:
-    """Measure and return one record per backend × stage × size (module docstring).
+        progress: bool = True, baselines: Optional[List[str]] = None, batch: Optional[int] = None) -> List[dict]:
+    """Measure and return one record per backend × stage × size (module docstring); ``batch``: the pairs of an
+    ``estimate-batch`` call (default :func:`batch_pairs` of the size).
 
     ``baselines`` (names of :data:`lfkernels.baselines.BASELINES`; None: the default ones) are measured
     when ``estimate-plain`` is among ``stages``; one that cannot run here is reported and skipped.
@@ -344,7 +345,8 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 bar.set_postfix_str(f"{bname} {size_name}: copy")
                 copy_bw = be.copy_bandwidth(COPY_FLOATS)
                 bar.update()
-                n_used, fns = _stage_fns(be, L0, L1, K)
+                nb = batch_pairs(n) if batch is None else int(batch)
+                n_used, fns = _stage_fns(be, L0, L1, K, nb)
                 reps = repeat if not (bname.startswith("warp-cpu") or bname == "numpy") or n < 2e6 else 1
                 if runnable and "estimate-plain" in stages and bname != "numpy" and reps == repeat:
                     plains[bname] = (fns["estimate-plain"], be.synchronize)
@@ -356,7 +358,7 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                 for stage in stages:
                     bar.set_postfix_str(f"{bname} {size_name}: {stage}")
                     first, times = rounds[stage] if stage in rounds else _timed(fns[stage], be.synchronize, reps)
-                    pairs = batch_pairs(n) if stage == "estimate-batch" else 1
+                    pairs = nb if stage == "estimate-batch" else 1
                     records.append(_record(bname, be, stage, size_name, shape,
                                            n_used if stage in USED_ONLY else n * pairs, first, times, copy_bw, pairs))
                     bar.update()
@@ -451,7 +453,8 @@ def markdown(records: List[dict]) -> str:
             continue
         pairs = f"{r['pairs_per_s']:.2f}" if r["pairs_per_s"] else ""
         roof = f"{100 * r['roofline_fraction']:.1f}" if r["roofline_fraction"] is not None else ""
-        lines.append(f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {r['stage']} | "
+        stage = f"{r['stage']} ({r['pairs']} pairs)" if r.get("pairs", 1) > 1 else r["stage"]
+        lines.append(f"| {r['backend']} | {r['size']} {'x'.join(map(str, r['shape']))} | {stage} | "
                      f"{r['median_s']:.4g} ({r['min_s']:.4g}–{r['max_s']:.4g}) | {r['first_call_s']:.3g} | "
                      f"{r['rays_per_s'] / 1e6:.1f} | {pairs} | {r['gbps']:.2f} | {r['copy_gbps']:.1f} | {roof} |")
     ratios = robust_ratios(records)
@@ -527,13 +530,17 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--out", default="perf-results", help="folder for results.json, results.md, throughput.png "
                     "(checked before anything is measured; those files in it are replaced)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--batch-pairs", type=int, default=None, metavar="N",
+                    help="pairs per estimate-batch call (default: 16, fewer for large light fields)")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error(f"argument --repeat: expected an integer >= 1, got {args.repeat}")
+    if args.batch_pairs is not None and args.batch_pairs < 1:
+        ap.error(f"argument --batch-pairs: expected an integer >= 1, got {args.batch_pairs}")
     try:
         out = check_out_dir(args.out, create=True)
         records = run(args.size, args.backends, args.stages, args.repeat, not args.no_opencv, not args.quiet,
-                      [] if args.no_baselines else args.baselines)
+                      [] if args.no_baselines else args.baselines, args.batch_pairs)
     except (ValueError, RuntimeError) as exc:
         print(f"lfkernels bench: error: {exc}", file=sys.stderr)
         return 2

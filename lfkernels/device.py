@@ -19,7 +19,7 @@ from .backend import GRADIENTS, Backend, Frames, Pending, tile_slices
 from .lightfield import Intrinsics
 from .reference.filters import AXES, FilterBank
 from .reference.gradients import filter_axis
-from .reference.normal import NormalEquations, unpack
+from .reference.normal import NormalEquations, unpack, unpack_many
 from .reference.robust import TUNING, sample_positions
 
 __all__ = ["KernelBackend", "RobustWeights", "Stored", "Field", "normalisation", "Bands", "band_tables",
@@ -486,9 +486,14 @@ class KernelBackend(Backend):
     @staticmethod
     def _unpacked(frames: Frames, accs, bounds_list, weights_handle) -> List[NormalEquations]:
         unit = frames.data.get("unit", 1.0)
+        sizes = [slab_size(b) for b in bounds_list]
+        if len(sizes) > 1 and len(set(sizes)) == 1:     # a batch's pairs (or equal tiles): one gather for all
+            acc = np.asarray(accs, np.float64)
+            if unit != 1.0:
+                acc = acc * (unit * unit)
+            return unpack_many(acc, sizes[0], float(sizes[0]) if weights_handle is None else float("nan"))
         out = []
-        for acc, bounds in zip(accs, bounds_list):
-            n_rays = slab_size(bounds)
+        for acc, n_rays in zip(accs, sizes):
             if unit != 1.0:
                 acc = acc * (unit * unit)  # every accumulator is a product of two fields: in the caller's units²
             out.append(unpack(acc, n_rays, float(n_rays) if weights_handle is None else float("nan")))

@@ -351,6 +351,30 @@ def fit_quality(frames: Frames, ne: NormalEquations, twist: np.ndarray) -> FitQu
                       misfit_ratio=float(misfit / getattr(frames, "misfit_unrelated", float("inf"))))
 
 
+def fit_quality_many(frames: Frames, nes: Sequence[NormalEquations], sols: Sequence[Solution]) -> list:
+    """:func:`fit_quality` of each solved system (None where the solve failed), as whole-batch array operations
+    (a batch of pairs checks a system a pair: one at a time, their NumPy calls were most of the batch's host time;
+    docs/results/2026-12-25-batch-host.md). Equal to :func:`fit_quality` to rounding."""
+    ks = [k for k, s in enumerate(sols) if s.ok]
+    out: list = [None] * len(sols)
+    if not ks:
+        return out
+    x = np.array([sols[k].twist for k in ks], np.float64)
+    M = np.array([nes[k].M for k in ks], np.float64)
+    r = np.array([nes[k].r for k in ks], np.float64)
+    E = np.array([nes[k].E for k in ks], np.float64)
+    # Σ w R² = E − 2 ṽ·r + ṽᵀ M ṽ (clipped at 0, as fit_quality), and Σ w |∇ₙL|² = Σ X ⊙ M
+    cost = np.maximum(E - 2.0 * (x * r).sum(axis=1) + (x * (M @ x[:, :, None])[:, :, 0]).sum(axis=1), 0.0)
+    power = M.reshape(len(ks), 36) @ _power_matrix(frames.intrinsics).reshape(36)
+    unrelated = getattr(frames, "misfit_unrelated", float("inf"))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        explained = np.where(E > 0, 1.0 - cost / E, 1.0)
+        misfit = np.where(power > 0, np.sqrt(cost / power), np.inf)
+    for k, e, m in zip(ks, explained.tolist(), misfit.tolist()):
+        out[k] = FitQuality(explained=e, misfit=m, misfit_ratio=m / unrelated)
+    return out
+
+
 def _degenerate(frames: Frames) -> str:
     """Why the used rays cannot determine a twist on any backend (empty when they can).
 
@@ -682,9 +706,11 @@ def _robust_start(frames: Frames, kind: str, prior, sample: _Sample, max_conditi
 
 
 def _result(frames, sol: Solution, ne, iterations, converged, history, weights, scale, robust,
-            max_misfit: float = MAX_MISFIT, start: str = "") -> MotionEstimate:
+            max_misfit: float = MAX_MISFIT, start: str = "", quality: Optional[FitQuality] = None) -> MotionEstimate:
+    """The :class:`MotionEstimate` of a solve; ``quality``: its :func:`fit_quality` when already known."""
     ok, reason, twist = sol.ok, sol.reason, sol.twist
-    quality = fit_quality(frames, ne, sol.twist) if sol.ok else None
+    if quality is None and sol.ok:
+        quality = fit_quality(frames, ne, sol.twist)
     degenerate = _degenerate(frames)
     if degenerate:
         ok, reason = False, degenerate
@@ -851,8 +877,9 @@ def estimate_motion_batch(L0, L1, intrinsics: Intrinsics, *, pairs: Optional[int
     one = Frames(backend=frames.backend, shape=(frames.shape[0] // pairs,) + tuple(frames.shape[1:]),
                  intrinsics=intrinsics, form="ray", margin=frames.margin, data=None, ndim=frames.ndim)
     one.misfit_unrelated = _misfit_unrelated(bank, one.shape)
-    return [_result(one, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit)
-            for sol, ne in zip(solve_many(nes, max_condition=max_condition), nes)]
+    sols = solve_many(nes, max_condition=max_condition)
+    return [_result(one, sol, ne, 1, True, [sol.twist.copy()], None, float("nan"), False, max_misfit, quality=q)
+            for sol, ne, q in zip(sols, nes, fit_quality_many(one, nes, sols))]
 
 
 def _device_stack(L0, L1, pairs) -> Tuple[list, int, tuple]:

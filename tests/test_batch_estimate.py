@@ -121,3 +121,37 @@ def test_batch_inputs_are_checked():
         estimate_motion_batch(L0, L1, K, pairs=2)
     with pytest.raises(ValueError, match="'fixed' models one pair's integer datapath"):
         estimate_motion_batch(L0, L1, K, backend="fixed")
+
+
+def test_batch_quality_is_each_pairs_fit_quality():
+    # fit_quality_many (the batch's) against fit_quality one system at a time, a failed solve included
+    from lfkernels.pipeline import fit_quality, fit_quality_many
+    from lfkernels.reference.normal import normal_equations, solve_many
+
+    L0, L1, K = _pairs()
+    frames = prepare_frames(L0[0], L1[0], K, backend="numpy")
+    frames.misfit_unrelated = 0.7
+    rng = np.random.default_rng(4)
+    nes = [normal_equations(rng.normal(size=(300, 6)), rng.normal(size=300), rng.uniform(0, 1, 300))
+           for _ in range(4)] + [normal_equations(np.zeros((10, 6)), np.ones(10))]
+    sols = solve_many(nes)
+    many = fit_quality_many(frames, nes, sols)
+    assert many[-1] is None and not sols[-1].ok
+    for q, ne, sol in zip(many[:-1], nes, sols):
+        one = fit_quality(frames, ne, sol.twist)
+        for key in ("explained", "misfit", "misfit_ratio"):
+            assert getattr(q, key) == pytest.approx(getattr(one, key), rel=1e-12)
+
+
+def test_the_harness_batch_takes_the_pairs_asked_for():
+    from _backends import require
+
+    from lfkernels import bench
+
+    require("opencl")
+    recs = bench.run(["small"], ["opencl"], ["estimate-batch"], repeat=1, opencv=False, progress=False,
+                     baselines=[], batch=3)
+    (r,) = recs
+    assert r["stage"] == "estimate-batch" and r["pairs"] == 3
+    assert r["pairs_per_s"] == pytest.approx(3 / r["median_s"])
+    assert "estimate-batch (3 pairs)" in bench.markdown(recs)

@@ -116,3 +116,14 @@ def test_solve_many_is_solve_of_each():
         assert np.array_equal(a.twist, b.twist, equal_nan=True)
         assert np.array_equal(a.eigenvalues, b.eigenvalues, equal_nan=True)
     assert solve_many([]) == []
+
+
+def test_unpack_many_is_unpack_of_each_row():
+    from lfkernels.reference.normal import unpack, unpack_many
+
+    accs = np.random.default_rng(1).normal(size=(5, 28))
+    for a, b in zip(unpack_many(accs, 40, 40.0), [unpack(x, 40, 40.0) for x in accs]):
+        assert np.array_equal(a.M, b.M) and np.array_equal(a.r, b.r)
+        assert (a.E, a.n, a.sum_w) == (b.E, b.n, b.sum_w)
+    with pytest.raises(ValueError, match="accs"):
+        unpack_many(accs[:, :27])

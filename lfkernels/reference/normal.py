@@ -19,7 +19,8 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["NormalEquations", "Solution", "normal_equations", "solve", "pack", "unpack", "UPPER"]
+__all__ = ["NormalEquations", "Solution", "normal_equations", "solve", "solve_many", "pack", "unpack",
+           "unpack_many", "UPPER"]
 
 #: (row, column) of the 21 upper-triangle accumulators of M, in packed order (row-major).
 UPPER = tuple((i, j) for i in range(6) for j in range(i, 6))
@@ -59,6 +60,17 @@ def unpack(acc: np.ndarray, n: int = 0, sum_w: float = float("nan")) -> NormalEq
         raise ValueError(f"acc: expected 28 accumulators, got shape {acc.shape}")
     M = acc[_FULL].reshape(6, 6)        # one gather, not 21 element stores: unpacked per tile and IRLS step
     return NormalEquations(M, acc[21:27].copy(), float(acc[27]), int(n), float(sum_w))
+
+
+def unpack_many(accs, n: int = 0, sum_w: float = float("nan")) -> List[NormalEquations]:
+    """:func:`unpack` of each row of ``accs`` (B, 28), every system of ``n`` rays: one gather for all of them (a
+    batch of pairs unpacks a system a pair)."""
+    accs = np.asarray(accs, dtype=np.float64)
+    if accs.ndim != 2 or accs.shape[1] != 28:
+        raise ValueError(f"accs: expected (B, 28) accumulators, got shape {accs.shape}")
+    M = accs[:, _FULL].reshape(-1, 6, 6)
+    r = accs[:, 21:27].copy()
+    return [NormalEquations(m, v, e, int(n), float(sum_w)) for m, v, e in zip(M, r, accs[:, 27].tolist())]
 
 
 def normal_equations(A, b: np.ndarray, w: Optional[np.ndarray] = None,
@@ -182,36 +194,45 @@ def solve_many(nes: Sequence[NormalEquations], max_condition: float = 1e8, min_r
     docs/results/2026-12-14-host-costs.md).
 
     Same checks and results as :func:`solve` (each batched routine runs the same LAPACK code per matrix);
-    a system that fails any check goes through :func:`solve` itself for its reason.
+    a system that fails any check goes through :func:`solve` itself for its reason. The checks are whole-batch
+    array operations, and the common case (every system good) indexes nothing: a batch of pairs solves a system
+    a pair, and its NumPy calls, not LAPACK's, were most of the solve (docs/results/2026-12-25-batch-host.md).
     """
-    out: List[Optional[Solution]] = [None] * len(nes)
-    if not nes:
+    B = len(nes)
+    if not B:
         return []
-    M = np.stack([np.asarray(ne.M, dtype=np.float64) for ne in nes])
-    r = np.stack([np.asarray(ne.r, dtype=np.float64) for ne in nes])
-    n = np.array([ne.n for ne in nes])
-    diag = np.diagonal(M, axis1=1, axis2=2)
+    M = np.array([ne.M for ne in nes], dtype=np.float64)
+    r = np.array([ne.r for ne in nes], dtype=np.float64)
+    n = np.fromiter((ne.n for ne in nes), np.int64, B)
+    diag = M.reshape(B, 36)[:, ::7]
     dmax = diag.max(axis=1)
-    good = (np.isfinite(M).all(axis=(1, 2)) & np.isfinite(r).all(axis=1) & (n >= min_rays) & (dmax > 0)
-            & (diag > 1e-12 * np.maximum(dmax, np.finfo(float).tiny)[:, None]).all(axis=1))
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = np.isfinite(M.reshape(B, 36).sum(axis=1) + r.sum(axis=1))   # a NaN or inf anywhere: not finite
+    good = finite & (n >= min_rays) & (dmax > 0) & (diag > 1e-12 * np.maximum(dmax, _TINY)[:, None]).all(axis=1)
+    out: List[Optional[Solution]] = [None] * B
     idx = np.flatnonzero(good)
     if idx.size:
-        S = 1.0 / np.sqrt(diag[idx])
-        Mt = M[idx] * S[:, :, None] * S[:, None, :]
+        every = idx.size == B        # the common case: no gathers
+        Mg, rg, dg = (M, r, diag) if every else (M[idx], r[idx], diag[idx])
+        S = 1.0 / np.sqrt(dg)
+        Mt = Mg * S[:, :, None] * S[:, None, :]
         eig = np.linalg.eigvalsh(Mt)
         with np.errstate(divide="ignore", invalid="ignore"):
             cond = np.where(eig[:, 0] > 0, eig[:, -1] / eig[:, 0], np.inf)
         ok = cond <= max_condition
         if ok.any():
+            sel = None if ok.all() else np.flatnonzero(ok)
+            Mo, So, ro = (Mt, S, rg) if sel is None else (Mt[sel], S[sel], rg[sel])
             try:
-                C = np.linalg.cholesky(Mt[ok])
+                C = np.linalg.cholesky(Mo)
             except np.linalg.LinAlgError:
-                ok[:] = False     # one of them is not positive definite: each on its own below
+                pass        # one of them is not positive definite: each on its own below
             else:
-                y = np.linalg.solve(C, (S[ok] * r[idx[ok]])[..., None])
-                x = np.linalg.solve(np.swapaxes(C, 1, 2), y)[..., 0]
-                tw = S[ok] * x
-                for m, k in enumerate(np.flatnonzero(ok).tolist()):    # k: the system's row among the good ones
-                    out[idx[k]] = Solution(tw[m], eig[k], float(cond[k]), True, "", S[k])
+                y = np.linalg.solve(C, (So * ro)[..., None])
+                tw = So * np.linalg.solve(np.swapaxes(C, 1, 2), y)[..., 0]
+                rows = range(idx.size) if sel is None else sel.tolist()    # the system's row among the good ones
+                conds = cond.tolist()
+                for m, k in enumerate(rows):
+                    out[int(idx[k])] = Solution(tw[m], eig[k], conds[k], True, "", S[k])
     return [o if o is not None else solve(ne, max_condition, min_rays) for o, ne in zip(out, nes)]
 
