@@ -1022,13 +1022,27 @@ def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
                           scale=float("nan"), normal=ne, backend=frames.backend.name, robust=False)
 
 
-#: The (v, u) radii of the mask built on the compensated difference (:func:`_compensated`): quadrilinear
-#: resampling reads one sample on each side, so a change spreads by at most one sample (no filter rim).
-COMPENSATED_SUPPORT = (1, 1)
-#: The mask on the compensated difference gets one boundary layer back where its score is above half the threshold
-#: (``consistent_mask``'s ``grow_level``): the view quantile erodes a moving object by its parallax across the views,
-#: and the zero-order difference has no filter rim that would make up for it (docs/results/2026-12-25-masks.md).
-COMPENSATED_GROW = 0.5
+#: The (v, u) radii of the mask built on the compensated difference (:func:`_compensated`): quadrilinear resampling
+#: spreads a change by one sample, and the view quantile that tolerates one row or column of views off a moving
+#: object (:func:`compensated_quantile`) lets in the pixels one sample outside it that the object's parallax covers
+#: in the others: seeds eroded by one sample, up to two rim layers peeled (docs/results/2026-12-25-masks-quantile.md).
+COMPENSATED_SUPPORT = (2, 2)
+#: ``consistent_mask``'s ``seed_factor`` on the compensated difference: seeds one sample inside their region (above)
+#: are fewer, so a less extreme level keeps a moving object seeded (docs/results/2026-12-25-masks-quantile.md).
+COMPENSATED_SEED_FACTOR = 2.5
+
+
+def compensated_quantile(margin, shape) -> float:
+    """The view quantile of the mask on the compensated difference: ``q = (n + ½) / (N − 1)`` with ``N`` the used
+    views and ``n`` the most of them along one view axis (at most ½, the median). A moving object's parallax, over
+    the used views, takes a pixel one sample inside its boundary off it in the outermost row or column of views; the
+    zero-order difference has no filter rim to make up for it, and with the first-order residual's ``q = 0.1`` that
+    ring scored as background (the masks' ROC AUC 0.977–0.993 on the 2 px pairs). This ``q`` tolerates one such
+    row or column of views (5.5 / 24 at 5 × 5 used views; docs/results/2026-12-25-masks-quantile.md)."""
+    nt = shape[0] - 2 * int(margin[0])
+    ns = shape[1] - 2 * int(margin[1])
+    n_views = nt * ns
+    return 0.5 if n_views < 3 else min(0.5, (max(nt, ns) + 0.5) / (n_views - 1))
 
 
 def _compensated(be: Backend, A: DeviceArray, B: DeviceArray, intrinsics: Intrinsics, twist) -> np.ndarray:
@@ -1099,10 +1113,12 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
         seed the camera motion leaves mostly unexplained, and peels off their rim where it is weak against the
         seeds (:func:`lfkernels.reference.residual.consistent_mask`; ``score`` is then that quantile). After a
         refinement pass it scores the motion-compensated difference instead (``compensated``: zero-order, so no
-        filter rim and no linearisation error of a motion of samples; docs/results/2026-12-24-masks.md). The regions'
-        boundary pixels whose disparity disagrees with the region's seeds' (a static occlusion edge next to a moving
-        object) are peeled off (``consistent_mask(L0=)``; docs/results/2026-12-25-masks.md). It leaves
-        out the pixels that record no light (exactly 0) in some used view of either frame, as vignetted.
+        filter rim and no linearisation error of a motion of samples; docs/results/2026-12-24-masks.md), by the view
+        quantile that tolerates one row or column of views off a moving object (:func:`compensated_quantile`;
+        ``score`` is then that quantile). The regions' boundary pixels whose disparity disagrees with the region's
+        seeds' (a static occlusion edge next to a moving object) are peeled off (``consistent_mask(L0=)``;
+        docs/results/2026-12-25-masks.md). It leaves out the pixels that record no light (exactly 0) in some used
+        view of either frame, as vignetted.
     refine, refine_min : int, float
         Passes of symmetric re-warping (as :func:`estimate_motion`; also of a given ``twist``). The residual is
         then the last pass's, of the pair re-warped to the camera half way along the motion, where what is
@@ -1159,7 +1175,8 @@ def detect_change(L0, L1, intrinsics: Intrinsics, *, twist: Optional[Sequence[fl
             first = np.asarray(A.numpy(), np.float64)
             raw = np.asarray(B.numpy(), np.float64) - first
             cm = consistent_mask(compensated, raw.reshape(compensated.shape), frames.margin, threshold, k, support,
-                                 valid=valid, L0=first, grow_level=COMPENSATED_GROW)
+                                 q=compensated_quantile(frames.margin, frames.shape),
+                                 seed_factor=COMPENSATED_SEED_FACTOR, valid=valid, L0=first)
     else:
         cm = change_mask(R, frames.margin, threshold, k, support)
     shape_out = frames.shape if frames.ndim == 5 else frames.shape[:4]

@@ -261,7 +261,7 @@ def test_refined_consistent_mask_is_built_on_the_compensated_difference(large_mo
     assert np.allclose(chg.compensated, want, atol=1e-12)
     on_residual = consistent_mask(chg.residual, chg.L_tau, chg.margin, support=(2, 2))
     got, old = precision_recall(chg.mask, case.change_mask), precision_recall(on_residual.mask, case.change_mask)
-    assert got["f1"] >= 0.85 and got["precision"] > old["precision"] + 0.2 and got["f1"] > old["f1"] + 0.1  # 0.89, 0.75
+    assert got["f1"] >= 0.85 and got["precision"] > old["precision"] + 0.2 and got["f1"] > old["f1"] + 0.1  # 0.90, 0.75
     assert detect_change(case.L0, case.L1, case.intrinsics, backend="numpy").compensated is None   # no pass: R
 
 
@@ -289,3 +289,32 @@ def test_compensated_difference_on_the_kernel_backends(large_motion, name):
     again = detect_change(case.L0, case.L1, case.intrinsics, twist=ref.twist, backend="numpy", refine=1)
     assert np.allclose(got.compensated, again.compensated, atol=2e-4 * float(np.abs(again.compensated).max()))
     assert np.sum(got.mask != again.mask) <= 3
+
+
+def test_compensated_quantile_tolerates_one_row_or_column_of_views():
+    from lfkernels.pipeline import compensated_quantile
+
+    assert compensated_quantile((2, 2, 2, 2), (9, 9, 96, 96)) == pytest.approx(5.5 / 24)     # 5 × 5 used views
+    assert compensated_quantile((2, 2, 2, 2), (7, 7, 40, 40)) == pytest.approx(3.5 / 8)
+    assert compensated_quantile((2, 1, 2, 2), (9, 3, 40, 40)) == 0.5      # one column of views: the median
+    assert compensated_quantile((2, 2, 2, 2), (5, 5, 40, 40)) == 0.5
+
+
+def test_the_compensated_quantile_keeps_the_ring_the_parallax_moves_off():
+    """A square changed in every used view, moved by its parallax (1.25 px per view, rounded): a pixel one sample
+    inside its top edge is off it in the outermost row of views (5 of 25). The first-order rule's q = 0.1 scores it
+    as background; the compensated difference's quantile keeps it, and a pixel outside the square stays out."""
+    from lfkernels.pipeline import compensated_quantile
+    from lfkernels.reference.residual import view_quantile
+
+    T = S = 9
+    R = np.zeros((T, S, 40, 40, 1))
+    for t in range(T):
+        for s in range(S):
+            dv, du = int(np.floor(1.25 * (t - 4) + 0.5)), int(np.floor(1.25 * (s - 4) + 0.5))
+            R[t, s, 15 + dv:25 + dv, 15 + du:25 + du] = 1.0
+    margin = (2, 2, 2, 2)
+    q = compensated_quantile(margin, R.shape)
+    ring, inside, outside = (16, 20), (20, 20), (13, 20)
+    assert view_quantile(R, 0.1, margin)[ring] == 0.0 and view_quantile(R, 0.1, margin)[inside] == 1.0
+    assert view_quantile(R, q, margin)[ring] == 1.0 and view_quantile(R, q, margin)[outside] == 0.0
