@@ -1029,7 +1029,7 @@ def _given(frames: Frames, twist: np.ndarray) -> MotionEstimate:
 COMPENSATED_SUPPORT = (2, 2)
 #: ``consistent_mask``'s ``seed_factor`` on the compensated difference: seeds one sample inside their region (above)
 #: are fewer, so a less extreme level keeps a moving object seeded (docs/results/2026-12-25-masks-quantile.md).
-COMPENSATED_SEED_FACTOR = 2.5
+COMPENSATED_SEED_FACTOR = 3.0
 
 
 def compensated_quantile(margin, shape) -> float:
