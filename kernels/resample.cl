@@ -297,7 +297,14 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
             const int n0 = bt * st + bs * ss + bv * sv + flu * su;
             int k = klo;
 #if RS16
-            for (; k + 16 <= khi; k += 16) {
+            for (; k < khi; k += 16) {
+                if (k + 16 > khi) {
+                    /* the tail as one more float16 step ending at khi: its first lanes redo rays already written, with
+                     * the same arithmetic and so the same values (a row of 96 rays left 15 of them to the scalar loop);
+                     * a row shorter than 16 rays goes to the scalar loop */
+                    if (khi - klo < 16) break;
+                    k = khi - 16;
+                }
                 const float16 x2 = (float16)((float)k) + (float16)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f,
                                                                 9.0f, 10.0f, 11.0f, 12.0f, 13.0f, 14.0f, 15.0f);
                 const float16 r = 1.0f / (e0 + e1 * x2);
@@ -306,20 +313,6 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
                 const float16 fv = gv * ((mv0 + x2 * (mv1 + x2 * mv2)) * r) + hv;
                 const float16 fu = (mu0 + x2 * (mu1 + x2 * mu2)) * r - (float)flu;
                 CORNERS16(n0 + k, row + k)
-            }
-            if (k < khi && khi - klo >= 16) {
-                /* the tail as one more float16 step ending at khi: its first lanes redo rays already written, with
-                 * the same arithmetic and so the same values (a row of 96 rays left 15 of them to the scalar loop) */
-                k = khi - 16;
-                const float16 x2 = (float16)((float)k) + (float16)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f,
-                                                                9.0f, 10.0f, 11.0f, 12.0f, 13.0f, 14.0f, 15.0f);
-                const float16 r = 1.0f / (e0 + e1 * x2);
-                const float16 ft = gt * ((mt0 + x2 * (mt1 + x2 * mt2)) * r) + ht;
-                const float16 fs = gs * ((ms0 + x2 * (ms1 + x2 * ms2)) * r) + hs;
-                const float16 fv = gv * ((mv0 + x2 * (mv1 + x2 * mv2)) * r) + hv;
-                const float16 fu = (mu0 + x2 * (mu1 + x2 * mu2)) * r - (float)flu;
-                CORNERS16(n0 + k, row + k)
-                k = khi;
             }
 #endif
             for (; k < khi; ++k) {
