@@ -6,7 +6,8 @@
  *                   the weight constant 1/(c σ) of the next pass;
  *   normal_partials (normal.cl, from_state = 1) the weighted pass at the state's twist and constant;
  *   sum_partials    (normal.cl) the 28 sums;
- *   irls_solve      the equilibrated 6×6 solve, the relative step and the stopping rule.
+ *   irls_solve      the equilibrated 6×6 solve, the relative step, the stopping rule and the next pass's twist
+ *                   (extrapolated along the last two steps: pipeline._accelerated).
  * Launches queued after the loop has stopped (converged, refused, or a scale of 0 that the host takes over)
  * return at once, so the host queues a few steps blind and reads the state once. The results equal the host
  * loop's to rounding (a Cholesky of its own instead of LAPACK's; the sample residual summed in another order).
@@ -17,7 +18,6 @@
 #define IRLS_INV_CS 6     /* the next pass's 1 / (c σ) in the kernels' units */
 #define IRLS_DONE 7       /* 0 running, 1 converged, 2 solve refused, 3 max_iter, 4 scale 0 (the host goes on) */
 #define IRLS_IT 8         /* steps solved */
-#define IRLS_LAST 9       /* the last relative step (INFINITY before the first) */
 #define IRLS_SCALE 10     /* σ of the last pass (the caller's units) */
 #define IRLS_HAS_FLOOR 11
 #define IRLS_FLOOR 12     /* 6: step_floor (refinement) */
@@ -25,7 +25,10 @@
 #define IRLS_COND 46      /* the last solve's cond(M̃) */
 #define IRLS_EIG 48       /* 6: the last solve's eigenvalues of M̃ (unordered) */
 #define IRLS_S 54         /* 6: the last solve's equilibration S = diag(M)^(-1/2) (the kernels' units) */
-#define IRLS_HIST 64      /* 6 per step: the twists */
+#define IRLS_PREV_X 64    /* 6: the last step's pass twist x (pipeline._accelerated's x′ at the next step) */
+#define IRLS_PREV_G 70    /* 6: the last step's solution g */
+#define IRLS_HIST 80      /* 6 per step: the twists */
+
 
 /* order-preserving 64-bit key of a double (negative: all bits flipped; positive: the sign bit set) */
 inline ulong irls_key(const double v) {
@@ -181,11 +184,13 @@ inline void irls_eigenvalues(double a[36], double e[6]) {
 }
 
 __kernel void irls_solve(__global const double *sums, __global double *state, const double n_rays,
-                         const double max_condition, const double tol, const int max_iter) {
+                         const double max_condition, const double tol, const int max_iter, const double gamma_lo,
+                         const double gamma_hi) {
     /* One work-item. solve(): refused (state DONE 2) when a value is not finite, fewer than 6 rays, a column of M
      * (numerically) zero, cond(M̃) > max_condition or M̃ not positive definite; else ṽ = S x with M̃ x = S r,
-     * M̃ = S M S, S = diag(M)^(-1/2). Then the relative step |Δ/S| / max(|x|, |floor/S|) and the stopping rule
-     * (pipeline._converged: after the first step, the step or step·ρ/(1 − ρ) below tol). */
+     * M̃ = S M S, S = diag(M)^(-1/2). Then the relative step |Δ/S| / max(|x|, |floor/S|), the stopping rule
+     * (pipeline._converged: after the first step, the step or step·ρ/(1 − ρ) below tol) and the next twist, its
+     * extrapolation's coefficient clamped to [gamma_lo, gamma_hi] (reference/robust.py IRLS_ACCEL). */
     if (get_global_id(0) != 0 || state[IRLS_DONE] != 0.0) return;
     double M[36], r[6], S[6];
     int q = 0;
@@ -249,8 +254,10 @@ __kernel void irls_solve(__global const double *sums, __global double *state, co
             }
             /* the relative step in the equilibrated coordinates (pipeline._relative_step) */
             double nd = 0.0, na = 0.0, nf = 0.0;
+            double g[6];
             for (int i = 0; i < 6; ++i) {
-                const double t = S[i] * x[i], d = (t - state[IRLS_TWIST + i]) / S[i];
+                g[i] = S[i] * x[i];
+                const double d = (g[i] - state[IRLS_TWIST + i]) / S[i];
                 const double f = state[IRLS_FLOOR + i] / S[i];
                 nd += d * d;
                 na += x[i] * x[i];
@@ -259,17 +266,40 @@ __kernel void irls_solve(__global const double *sums, __global double *state, co
             const double den = fmax(fmax(sqrt(na), state[IRLS_HAS_FLOOR] != 0.0 ? sqrt(nf) : 0.0), DBL_MIN);
             const double step = sqrt(nd) / den;
             const int it = (int)state[IRLS_IT];
+            /* pipeline._accelerated: the map's contraction ρ along the last two steps and the next twist
+             * g − γ (g − g′), γ = Δf·f / Δf·Δf clamped, f = g − x, from the step before (none at the first) */
+            double rho = INFINITY, gamma = 0.0;
+            if (it > 0) {
+                double dx2 = 0.0, dg2 = 0.0, dd = 0.0, dfo = 0.0;
+                for (int i = 0; i < 6; ++i) {
+                    const double xi = state[IRLS_TWIST + i], xp = state[IRLS_PREV_X + i], gp = state[IRLS_PREV_G + i];
+                    const double dx = (xi - xp) / S[i], dg = (g[i] - gp) / S[i];
+                    const double f = (g[i] - xi) / S[i], df = (g[i] - xi - gp + xp) / S[i];
+                    dx2 += dx * dx;
+                    dg2 += dg * dg;
+                    dd += df * df;
+                    dfo += df * f;
+                }
+                const double nx = sqrt(dx2);
+                rho = nx > 0.0 ? sqrt(dg2) / nx : INFINITY;
+                gamma = dd > 0.0 ? fmin(fmax(dfo / dd, gamma_lo), gamma_hi) : 0.0;
+            }
+            double nxt[6];
+            bool finite_next = true;
             for (int i = 0; i < 6; ++i) {
-                state[IRLS_TWIST + i] = S[i] * x[i];
-                state[IRLS_HIST + 6 * it + i] = S[i] * x[i];
+                nxt[i] = g[i] - gamma * (g[i] - state[IRLS_PREV_G + i]);
+                finite_next = finite_next && isfinite(nxt[i]);
+            }
+            for (int i = 0; i < 6; ++i) {
+                state[IRLS_PREV_X + i] = state[IRLS_TWIST + i];
+                state[IRLS_PREV_G + i] = g[i];
+                state[IRLS_TWIST + i] = finite_next ? nxt[i] : g[i];
+                state[IRLS_HIST + 6 * it + i] = g[i];
             }
             state[IRLS_IT] = (double)(it + 1);
-            const double last = state[IRLS_LAST];
-            const double rho = (last > 0.0 && last < INFINITY) ? step / last : INFINITY;
             const bool conv = step < tol || (rho < 1.0 && step * rho / (1.0 - rho) < tol);
             if (it + 1 > 1 && conv) state[IRLS_DONE] = 1.0;
             else if (it + 1 >= max_iter) state[IRLS_DONE] = 3.0;
-            state[IRLS_LAST] = step;
             return;
         }
     }

@@ -11,9 +11,10 @@ cheapest, in robust cost on a fixed sample of the used rays, of the zero-motion,
 and the image tiles' plain twists (or a given ``init``), so a moving object or occlusion edges cannot
 capture the first solve. Each iteration at ``ṽ``: ``σ = 1.4826·MAD(R)`` of ``R = L_τ - a·ṽ`` on a fixed
 sample of the used rays, then one pass over the used rays forming ``R`` and ``w = ψ(R/cσ)/(R/cσ)`` as it
-sums the weighted rows, and the re-solve; stop when the twist is within ``tol`` relative of IRLS's fixed point
+sums the weighted rows, and the re-solve; the next twist extrapolated along the last two steps (Anderson
+acceleration, :func:`_accelerated`); stop when the twist is within ``tol`` relative of IRLS's fixed point
 (measured in the equilibrated coordinates ``√M_ii ṽ_i``, i.e. in units of predicted ``L_τ``: the last step, or
-the distance a linear convergence at the last two steps' ratio still leaves, :func:`_converged`) or after
+the distance a linear convergence at the map's contraction still leaves, :func:`_converged`) or after
 ``max_iter`` iterations.
 """
 
@@ -31,6 +32,7 @@ from .backend import Backend, DeviceArray, Frames, sample_flat_index
 from .backends import get_backend
 from .geometry import compose, half_pose, invert, pose_from_twist, twist_from_pose
 from .lightfield import Intrinsics, check_same
+from .reference import robust as _robust
 from .reference.constraint import FORMS, TWIST_NAMES
 from .reference.filters import AXES, FilterBank, FilterPair, make_filter_bank
 from .reference.gradients import BORDER_MODES
@@ -400,16 +402,39 @@ def _relative_step(new: np.ndarray, old: np.ndarray, scale: np.ndarray, floor: f
     return float(np.linalg.norm(d) / max(np.linalg.norm(a), floor, np.finfo(float).tiny))
 
 
-def _converged(step: float, last: float, tol: float) -> bool:
-    """Whether IRLS is within ``tol`` of its fixed point after a step of relative size ``step`` (the one before:
-    ``last``): the step itself is below ``tol``, or the distance still to go that a linearly converging iteration
-    leaves, ``step · ρ / (1 − ρ)`` with its ratio ``ρ = step / last < 1``, is. IRLS from a good start converges
-    linearly with ρ ≈ 0.1–0.2, so the second rule saves the step that would only confirm the first
+def _converged(step: float, rho: float, tol: float) -> bool:
+    """Whether IRLS is within ``tol`` of its fixed point after a step of relative size ``step``: the step itself is
+    below ``tol``, or the distance still to go that a linear convergence leaves, ``step · ρ / (1 − ρ)``, is, with
+    ``ρ < 1`` the IRLS map's contraction along the last two steps (:func:`_accelerated`). IRLS from a good start
+    converges linearly with ρ ≈ 0.1–0.6, so the second rule saves the steps that would only confirm the first
     (docs/robust.md, Stopping)."""
-    if step < tol:
-        return True
-    rho = step / last if 0 < last < float("inf") else float("inf")     # no step before: no ratio
-    return bool(rho < 1.0 and step * rho / (1.0 - rho) < tol)
+    return bool(step < tol or (rho < 1.0 and step * rho / (1.0 - rho) < tol))
+
+
+def _accelerated(x: np.ndarray, g: np.ndarray, prev: Optional[Tuple[np.ndarray, np.ndarray]],
+                 scale: np.ndarray) -> Tuple[np.ndarray, float]:
+    """``(next twist, ρ)`` of an IRLS step that solved ``g`` with the weights of ``x``, the step before it having
+    solved ``g′`` at ``x′`` (``prev``; None at the first step: ``(g, inf)``).
+
+    IRLS is a fixed-point iteration ``x ← G(x)`` that converges linearly, slowly where outliers and inliers overlap
+    (the real view shifts: ratio 0.5–0.6, 12–15 steps). Anderson acceleration of depth one extrapolates along the
+    last two steps: with residuals ``f = G(x) − x``, ``Δf = f − f′`` and ``γ = Δf·f / Δf·Δf`` (clamped to
+    :data:`lfkernels.reference.robust.IRLS_ACCEL`), the next twist is ``g − γ (g − g′)``: exact for a linear map
+    along one direction, the plain step ``g`` where ``Δf = 0``. ``ρ = |g − g′| / |x − x′|`` is the map's
+    contraction along that direction (for plain steps, the ratio of the last two steps). All in the equilibrated
+    coordinates ``ṽ / scale`` (docs/robust.md, Acceleration)."""
+    if prev is None:
+        return g, float("inf")
+    xp, gp = prev
+    dx, dg = (x - xp) / scale, (g - gp) / scale
+    f, df = (g - x) / scale, (g - x - gp + xp) / scale
+    nx = float(np.linalg.norm(dx))
+    rho = float(np.linalg.norm(dg)) / nx if nx > 0 else float("inf")
+    dd = float(df @ df)
+    lo, hi = _robust.IRLS_ACCEL
+    gamma = min(max(float(df @ f) / dd, lo), hi) if dd > 0 else 0.0
+    nxt = g - gamma * (g - gp)
+    return (nxt if np.all(np.isfinite(nxt)) else g), rho
 
 
 def _estimate(frames: Frames, kind: Optional[str], max_iter: int, tol: float, max_condition: float,
@@ -487,29 +512,32 @@ def _aim(frames: Frames, begun: _Begun, kind: str, max_iter: int, tol: float, ma
 
 def _irls_host(frames: Frames, sample: "_Sample", twist: np.ndarray, scale: float, kind: str, prior, max_iter: int,
                tol: float, max_condition: float, step_floor: Optional[np.ndarray]):
-    """IRLS from ``twist`` (its first step at ``scale``), one synchronisation a step: ``(history, last normal
-    equations, last solution, last scale, last weights' handle, converged)``."""
+    """IRLS from ``twist`` (its first step at ``scale``), one synchronisation a step, each next twist extrapolated
+    (:func:`_accelerated`): ``(history, last normal equations, last solution, last scale, last weights' handle,
+    converged)``. The history and the result are the steps' solutions; the last weights are those of the twist the
+    last pass was at."""
     be = frames.backend
     history: List[np.ndarray] = []
     converged = False
     sol = ne = w = None
-    last = float("inf")                  # the previous step
+    x, prev = np.asarray(twist, np.float64), None       # the next pass's twist; the step before: (its x, its g)
     for it in range(1, max_iter + 1):
         if it > 1:
-            scale = sample.scale(twist)
-        w, scale = _irls_weights(frames, twist, scale, kind, prior)
+            scale = sample.scale(x)
+        w, scale = _irls_weights(frames, x, scale, kind, prior)
         ne = be.normal_equations(frames, w)
         sol = solve(ne, max_condition=max_condition)
         if not sol.ok:
             break
-        history.append(sol.twist.copy())
+        g = sol.twist.copy()
+        history.append(g)
         floor = 0.0 if step_floor is None else float(np.linalg.norm(step_floor / sol.scale))
-        step = _relative_step(sol.twist, twist, sol.scale, floor)
-        twist = sol.twist
-        if it > 1 and _converged(step, last, tol):
+        step = _relative_step(g, x, sol.scale, floor)
+        nxt, rho = _accelerated(x, g, prev, sol.scale)
+        if it > 1 and _converged(step, rho, tol):
             converged = True
             break
-        last = step
+        prev, x = (x, g), nxt
     return history, ne, sol, scale, w, converged
 
 

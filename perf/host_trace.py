@@ -1,12 +1,13 @@
 """Where a light-field estimate's host time goes: exclusive wall time per pipeline and backend function.
 
-``python perf/host_trace.py --backend opencl:gpu [--size small hci] [--host-loop]`` wraps the pipeline's functions
-(the robust start, the solves, the scale sample's methods) and the backend's (gradients, passes, downloads, the
-device loop) with timers, runs ``--repeat`` plain and robust estimates after ``--warm`` untimed ones from frames in
-the backend's memory, and prints each function's own time per estimate (its callees' taken out) and calls per
-estimate. A wait for the device shows up in the function that reads (``_group_sums``, ``irls_steps``,
-``Sample._taken``); the rest is Python. The timers add a few microseconds a call. ``--gpu-on-cpu``: the GPU launch
-configuration on PoCL (``tools/pytest_gpu_paths_on_cpu.py``). docs/results/2026-12-24-device-loop.md has a run.
+``python perf/host_trace.py --backend opencl:gpu [--size small hci] [--host-loop] [--modes plain robust refined]``
+wraps the pipeline's functions (the robust start, the solves, the scale sample's methods) and the backend's
+(gradients, passes, downloads, the device loop) with timers, runs ``--repeat`` estimates of each mode (refined: one
+pass forced) after ``--warm`` untimed ones from frames in the backend's memory, and prints each function's own time
+per estimate (its callees' taken out) and calls per estimate. A wait for the device shows up in the function that
+reads (``_group_sums``, ``irls_steps``, ``Sample._taken``); the rest is Python. The timers add a few microseconds a
+call. ``--gpu-on-cpu``: the GPU launch configuration on PoCL (``tools/pytest_gpu_paths_on_cpu.py``).
+docs/results/2026-12-24-device-loop.md has a run.
 """
 
 import argparse
@@ -65,6 +66,8 @@ def main(argv=None) -> None:
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--warm", type=int, default=5)
     ap.add_argument("--top", type=int, default=20)
+    ap.add_argument("--modes", nargs="+", default=["plain", "robust"], choices=["plain", "robust", "refined"],
+                    help="refined: robust with one pass forced (refine=1, refine_min=0)")
     args = ap.parse_args(argv)
     if args.gpu_on_cpu:
         sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tools"))
@@ -92,17 +95,19 @@ def main(argv=None) -> None:
     for size in args.size:
         L0, L1, K = bench_pair(SIZES[size])
         D0, D1 = to_device(L0, be), to_device(L1, be)
-        for robust in (False, True):
+        for mode in args.modes:
+            kw = dict(robust=mode != "plain")
+            if mode == "refined":
+                kw.update(refine=1, refine_min=0)
             for _ in range(args.warm):
-                est = lfk.estimate_motion(D0, D1, K, robust=robust)
+                est = lfk.estimate_motion(D0, D1, K, **kw)
             tr.clear()
             walls = []
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
-                est = lfk.estimate_motion(D0, D1, K, robust=robust)
+                est = lfk.estimate_motion(D0, D1, K, **kw)
                 walls.append(time.perf_counter() - t0)
             n = args.repeat
-            mode = "robust" if robust else "plain"
             print(f"== {be.name} {size} {mode}: wall median {np.median(walls) * 1e3:.3f} ms, "
                   f"traced {sum(tr.time.values()) / n * 1e3:.3f} ms, IRLS steps {est.iterations}, start {est.start!r}")
             for k in sorted(tr.time, key=lambda k: -tr.time[k])[:args.top]:

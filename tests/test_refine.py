@@ -74,14 +74,17 @@ def test_displacement_is_the_largest_index_shift_of_a_used_ray():
 
 
 def test_refine_leaves_small_motions_to_the_closed_form():
-    """Below refine_min samples a pass would add more than it removes: none runs unless forced."""
+    """Below refine_min samples a pass would add more than it removes: none runs unless forced. The multi-start's
+    estimate is aimed at a looser tolerance and IRLS goes on from there: refine=0's estimate within IRLS's tol (the
+    extrapolated loop's iterates depend on where it starts)."""
     tw = np.array([0.002, -0.001, 0.003, 0.002, -0.003, 0.002])
     case = synth.make_scene("two-planes", tw, shape=(9, 9, 48, 48), seed=1)
     assert displacement(case.L0.shape, (2, 2, 2, 2), case.intrinsics, pose_from_twist(tw)) < 1.0
     a = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
     b = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=2)
     c = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy", refine=1, refine_min=0)
-    assert b.refined == 0 and np.array_equal(a.twist, b.twist)
+    S = 1 / np.sqrt(np.diag(a.normal.M))
+    assert b.refined == 0 and np.linalg.norm((b.twist - a.twist) / S) < 1e-4 * np.linalg.norm(a.twist / S)
     assert c.refined == 1
 
 

@@ -243,31 +243,76 @@ def test_device_scale_equals_the_host_mad(backend):
 
 
 def test_irls_stops_within_tol_of_its_fixed_point(monkeypatch):
-    # the step itself below tol, or a linear convergence's distance left (step·ρ/(1−ρ), ρ = step/last) below it
+    # the step itself below tol, or a linear convergence's distance left (step·ρ/(1−ρ), ρ the map's contraction along
+    # the last two steps) below it
     from lfkernels.pipeline import _converged
 
     tol = 1e-5
-    assert _converged(0.9e-5, 1e-3, tol)                       # the old rule
-    assert _converged(1.5e-5, 1.1e-4, tol)                     # ρ ≈ 0.14: 2.4e-6 left
-    assert not _converged(5e-5, 1e-4, tol)                     # ρ = 0.5: 5e-5 left
-    assert not _converged(1.5e-5, 1.0e-5, tol)                 # growing steps: no ratio rule
-    assert not _converged(1.5e-5, float("inf"), tol)           # no step before: the old rule alone
-    assert not _converged(1.5e-5, 0.0, tol)
-    # on a static pair IRLS from the plain start stops once the steps say it is within tol, and reports convergence
+    assert _converged(0.9e-5, float("inf"), tol)               # the step alone
+    assert _converged(1.5e-5, 0.14, tol)                       # ρ = 0.14: 2.4e-6 left
+    assert not _converged(5e-5, 0.5, tol)                      # ρ = 0.5: 5e-5 left
+    assert not _converged(1.5e-5, 1.5, tol)                    # no contraction: no ratio rule
+    assert not _converged(1.5e-5, float("inf"), tol)           # no step before: the step alone
+    assert _converged(1.5e-5, 0.0, tol)                        # the map did not move: at its fixed point
+    # on a static pair IRLS from the plain start stops at the first step the rule accepts, and reports convergence
     case = synth.make_scene("plane", shape=(7, 7, 40, 52), seed=3)
-    steps = []
+    calls = []
     import lfkernels.pipeline as pl
-    real = pl._relative_step
+    real = pl._converged
 
-    def spy(*a, **k):
-        steps.append(real(*a, **k))
-        return steps[-1]
-    monkeypatch.setattr(pl, "_relative_step", spy)
+    def spy(*a):
+        calls.append((a, real(*a)))
+        return calls[-1][1]
+    monkeypatch.setattr(pl, "_converged", spy)
     est = estimate_motion(case.L0, case.L1, case.intrinsics, backend="numpy")
-    assert est.converged and est.iterations == len(steps) >= 2
-    last, prev = steps[-1], steps[-2]
-    assert last < tol or last * (last / prev) / (1 - last / prev) < tol
-    assert all(not (b < tol or (b < a and b * (b / a) / (1 - b / a) < tol)) for a, b in zip(steps[:-2], steps[1:-1]))
+    assert est.converged and est.iterations == len(calls) + 1 >= 2      # the first step is never tested
+    assert [ok for _, ok in calls] == [False] * (len(calls) - 1) + [True]
+
+
+def test_irls_extrapolation_is_exact_for_a_linear_map_and_clamped():
+    # Anderson acceleration of depth one: for G(x) = x* + ρ (x − x*) the step after two plain ones lands on x*;
+    # γ is clamped to IRLS_ACCEL, Δf = 0 leaves the plain step, and ρ is the map's contraction along the steps
+    from lfkernels.pipeline import _accelerated
+    from lfkernels.reference.robust import IRLS_ACCEL
+
+    rng = np.random.default_rng(2)
+    S = rng.uniform(0.5, 2.0, 6)
+    xstar, x0 = rng.normal(size=6), rng.normal(size=6)
+    for rho in (0.2, 0.6, -0.3):
+        G = lambda x: xstar + rho * (x - xstar)   # noqa: E731 - the map under test
+        g0 = G(x0)
+        first, r0 = _accelerated(x0, g0, None, S)
+        assert first is g0 and r0 == float("inf")
+        x1 = g0
+        nxt, r1 = _accelerated(x1, G(x1), (x0, g0), S)
+        assert r1 == pytest.approx(abs(rho), rel=1e-12)
+        np.testing.assert_allclose(nxt, xstar, rtol=0, atol=1e-12)
+    G = lambda x: xstar + 0.95 * (x - xstar)       # noqa: E731 - beyond the clamp: γ = −19 would be exact
+    x1 = G(x0)
+    nxt, _ = _accelerated(x1, G(x1), (x0, x1), S)
+    np.testing.assert_allclose(nxt, G(x1) - IRLS_ACCEL[0] * (G(x1) - x1), rtol=1e-12)
+    one = np.ones(6)
+    same, _ = _accelerated(2 * one, 3 * one, (0 * one, one), S)     # Δf = 0 exactly: the plain step
+    np.testing.assert_array_equal(same, 3 * one)
+
+
+@pytest.mark.parametrize("backend", ["numpy"] + KERNEL_BACKENDS)
+def test_accelerated_irls_reaches_the_fixed_point_in_fewer_steps(backend, monkeypatch):
+    # a slowly converging pair (two layers, motion along z): the extrapolated loop stops sooner than plain IRLS
+    # (γ = 0) and lands nearer IRLS's fixed point (a tight tolerance's estimate) than plain IRLS's tolerance allows
+    import lfkernels.reference.robust as rb
+
+    case = synth.make_scene("two-planes", np.array([0, 0, 0.002, 0, 0, 0]), shape=(9, 9, 48, 48))
+    args = (case.L0, case.L1, case.intrinsics)
+    fixed = estimate_motion(*args, backend=backend, tol=1e-10, max_iter=200)
+    fast = estimate_motion(*args, backend=backend)
+    monkeypatch.setattr(rb, "IRLS_ACCEL", (0.0, 0.0))
+    plain = estimate_motion(*args, backend=backend)
+    assert fixed.converged and fast.converged and plain.converged
+    assert fast.iterations < plain.iterations
+    S = 1 / np.sqrt(np.diag(fixed.normal.M))
+    dist = lambda e: np.linalg.norm((e.twist - fixed.twist) / S) / np.linalg.norm(fixed.twist / S)  # noqa: E731
+    assert dist(fast) < 2e-5 and dist(plain) < 2e-5 * 2
 
 
 @pytest.mark.parametrize("backend", ["numpy"] + KERNEL_BACKENDS)

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..backend import Pending
 from ..device import NBINS, KernelBackend, batch_slabs, slab_bounds, slab_size
+from ..reference import robust as _robust
 from ..reference.normal import Solution
 from ..reference.robust import ROWS_TWISTS, SCALE_SAMPLE, TUNING
 from .context import ARG_INFO, BANDS_DTYPE, ENV, SLAB_DTYPE, get_context, list_devices, pick_device, typed_kernels
@@ -56,10 +57,12 @@ BAND_BYTES = 16 << 20
 BAND_RING_VIEWS = 4
 SPACES = ("auto", "bands", "cols", "lines", "rows", "stencil")
 SOURCES = ("common.cl", "gradients.cl", "robust.cl", "normal.cl")
-#: irls.cl's state buffer (doubles; the same names there): twist, 1/(cσ), done, steps, last step, σ, step floor,
-#: the last system's 28 sums, its solve's condition, eigenvalues and equilibration, then each step's twist
-IRLS_TWIST, IRLS_INV_CS, IRLS_DONE, IRLS_IT, IRLS_LAST, IRLS_SCALE = 0, 6, 7, 8, 9, 10
-IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_COND, IRLS_EIG, IRLS_S, IRLS_HIST = 11, 12, 18, 46, 48, 54, 64
+#: irls.cl's state buffer (doubles; the same names there): the next pass's twist, 1/(cσ), done, steps, σ, step floor,
+#: the last system's 28 sums, its solve's condition, eigenvalues and equilibration, the last step's pass twist (and
+#: solution, for the extrapolation), then each step's twist
+IRLS_TWIST, IRLS_INV_CS, IRLS_DONE, IRLS_IT, IRLS_SCALE = 0, 6, 7, 8, 10
+IRLS_HAS_FLOOR, IRLS_FLOOR, IRLS_SUMS, IRLS_COND, IRLS_EIG, IRLS_S = 11, 12, 18, 46, 48, 54
+IRLS_PREV_X, IRLS_HIST = 64, 80
 #: irls_scale's bins: one work-item per bin of its 8-bit radix passes (irls.cl: SEL_BINS), its least work-group
 SEL_BINS = 256
 #: IRLS_DONE: converged, the last step's solve refused, max_iter reached, a scale of 0 (the host loop takes over)
@@ -749,7 +752,6 @@ class OpenCLBackend(KernelBackend):
         rows = rows.handle if rows is not None and rows.handle is not None else self._sample_rows(frames, bounds)
         state = np.zeros(IRLS_HIST + 6 * max_iter)
         state[IRLS_TWIST:IRLS_TWIST + 6] = twist
-        state[IRLS_LAST] = np.inf
         if scale is not None:
             state[IRLS_INV_CS], state[IRLS_SCALE] = 1.0 / (ct_unit * scale), scale
         if step_floor is not None:
@@ -773,7 +775,7 @@ class OpenCLBackend(KernelBackend):
              (parts, np.int32(self.groups), np.int32(28), sums, sbuf, np.int32(1))),
             (kirls["irls_solve"], (1,), (1,),
              (sums, sbuf, np.float64(slab_size(bounds)), np.float64(max_condition), np.float64(tol),
-              np.int32(max_iter)))]
+              np.int32(max_iter), *(np.float64(c) for c in _robust.IRLS_ACCEL)))]
         for kernel, _, _, args in launches:
             kernel.set_args(*args)
         queued = 0
@@ -790,13 +792,15 @@ class OpenCLBackend(KernelBackend):
             return None
         steps = int(state[IRLS_IT])
         history = [state[IRLS_HIST + 6 * i:IRLS_HIST + 6 * i + 6].copy() for i in range(steps)]
-        # the last pass's recipe, as the host loop's: its twist (the one before the last solve) and scale
-        last = history[-2] if steps >= 2 else np.asarray(twist, np.float64)
+        # the last pass's recipe, as the host loop's: its twist and scale (a stop at a refused solve: the refused
+        # pass's, still the state's twist; else the last solved step's, which irls_solve kept as the previous one)
+        ended = state[IRLS_DONE] in (IRLS_CONVERGED, IRLS_MAX_ITER)
+        last = (state[IRLS_PREV_X:IRLS_PREV_X + 6] if ended else state[IRLS_TWIST:IRLS_TWIST + 6]).copy()
         handle = self.irls_weights(frames, last, float(state[IRLS_SCALE]), kind, prior_handle)
         data["w_written"] = handle   # the last pass's weights are in the frames' buffer (fetch hands it over)
         ne = self._unpacked(frames, [state[IRLS_SUMS:IRLS_SUMS + 28].copy()], [bounds], handle)[0]
         sol = None
-        if state[IRLS_DONE] in (IRLS_CONVERGED, IRLS_MAX_ITER):
+        if ended:
             # the last step's solve of `ne` (a refused one goes to the host's solve for its reason); S in the caller's
             # units, as solve() of ne gives it: ne is the kernels' sums times unit²
             sol = Solution(history[-1], np.sort(state[IRLS_EIG:IRLS_EIG + 6]), float(state[IRLS_COND]), True, "",

@@ -20,11 +20,16 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["ROBUST_KINDS", "TUNING", "SCALE_SAMPLE", "START_SAMPLE", "ROWS_STEP", "ROWS_TWISTS", "mad_scale",
-           "robust_weights", "robust_loss", "robust_rho", "sample_positions", "sample_mad"]
+__all__ = ["ROBUST_KINDS", "TUNING", "IRLS_ACCEL", "SCALE_SAMPLE", "START_SAMPLE", "ROWS_STEP", "ROWS_TWISTS",
+           "mad_scale", "robust_weights", "robust_loss", "robust_rho", "sample_positions", "sample_mad"]
 
 ROBUST_KINDS = ("cauchy", "huber", "tukey")
 TUNING = {"cauchy": 2.3849, "huber": 1.345, "tukey": 4.6851}
+
+#: IRLS's extrapolation (:func:`lfkernels.pipeline._accelerated`, irls.cl's irls_solve): the range of its coefficient
+#: γ. −4 follows a linear convergence of ratio up to 0.8 to its limit (γ = −ρ / (1 − ρ)); 0.5 damps an oscillation of
+#: ratio down to −1. Read at each call (the loops on the host and on the device take it from here).
+IRLS_ACCEL = (-4.0, 0.5)
 
 #: Rays of the fixed sample each IRLS step's scale is taken from: the MAD of 2^14 residuals has a relative
 #: standard error near 1 % (Gaussian residuals), far below what moves the weighted fit (docs/robust.md).
