@@ -15,7 +15,10 @@
  * there), with the coordinates in the displacement form of ROW_AXIS (double per row, float per ray). A grey row
  * whose every index keeps one floor over the row (the common case: row_range bounds δ over the row in double) is
  * one loop of coordinates and interpolation, its loads contiguous along u: 1.7 times the speed of the chunked
- * path on hci (docs/results/2026-12-24-refined.md). Any other row is done in chunks of RS_CHUNK rays: first the
+ * path on hci (docs/results/2026-12-24-refined.md). With RS16, a grey row whose t, s and v floors take at most two
+ * neighbouring values each goes in blocks of 16 rays, each lerp picking its rows by the ray's own floor
+ * (corners_two; since 2026-12-25: the real view shifts' re-warps 1.3-1.8 times as fast, the same output bit for bit).
+ * Any other row is done in chunks of RS_CHUNK rays: first the
  * chunk's coordinates, a loop with no data-dependent load that the compiler vectorises along u, then its loads:
  * in grey, runs of rays whose corners are contiguous along u (vectorised, no gathers), in colour gathers,
  * scalar. On PoCL the per-ray kernel's coordinate
@@ -153,6 +156,15 @@ __kernel void resample(__global const float *restrict L, const int T, const int 
 #define RS_BUILTINS 1
 #endif
 #endif
+#if defined(__has_builtin)
+#if __has_builtin(__builtin_elementwise_floor) && __has_builtin(__builtin_elementwise_min) && \
+    __has_builtin(__builtin_elementwise_max)
+/* floor, min and max of a vector lane by lane, inline (OpenCL builtins would be calls): resample_rows' blocks */
+#define RS_VFLOOR(v) __builtin_elementwise_floor(v)
+#define RS_VMIN(a, b) __builtin_elementwise_min((a), (b))
+#define RS_VMAX(a, b) __builtin_elementwise_max((a), (b))
+#endif
+#endif
 #ifdef RS_BUILTINS
 #define RS_FLOOR(d) __builtin_floorf(d)
 #define RS_CLAMP(d, a) __builtin_fminf(__builtin_fmaxf((d), -(a)), (a))
@@ -254,6 +266,85 @@ int row_range(const double M0, const double M1, const double M2, const double E0
         DISP_BASE(k, (mu0 + x2_ * (mu1 + x2_ * mu2)) * rk_, U, bu, fu)                                  \
     }
 
+#if RS16 && defined(RS_VFLOOR)
+/* One axis of a row whose index floors take at most two neighbouring values over the row (δ bounded in double by
+ * row_range, with ROW_UNIFORM's margin for δ's float rounding): the corner b0 of the lower floor (clamped as
+ * DISP_BASE clamps) and nr = 2 or 3 corner rows (3 where some ray's corner is b0 + 1). ok = 0 otherwise. */
+#define ROW_TWO(M0, M1, M2, x, n, b0, nr)                                                                  \
+    {                                                                                                  \
+        double lo_, hi_;                                                                               \
+        if ((n) < 2 || !row_range(M0, M1, M2, bd2, cd2, (double)(U - 1), &lo_, &hi_)) {                \
+            ok = 0;                                                                                    \
+        } else {                                                                                       \
+            const double K_ = (double)(U - 1), d0_ = RS_FABSD(bd2), d1_ = RS_FABSD(bd2 + cd2 * K_);     \
+            const double e_ = 4.0e-6 * (RS_FABSD(M0) + RS_FABSD(M1) * K_ + RS_FABSD(M2) * K_ * K_) / (d0_ < d1_ ? d0_ : d1_); \
+            const double f0_ = RS_FLOORD(lo_ - e_), f1_ = RS_FLOORD(hi_ + e_);                         \
+            if (f1_ - f0_ > 1.0 || RS_FABSD(f0_) > 1.0e5) {                                            \
+                ok = 0;                                                                                \
+            } else {                                                                                   \
+                const int c0_ = (x) + (int)f0_, c1_ = (x) + (int)f1_;                                  \
+                b0 = c0_ < 0 ? 0 : (c0_ > (n) - 2 ? (n) - 2 : c0_);                                    \
+                nr = (c1_ < 0 ? 0 : (c1_ > (n) - 2 ? (n) - 2 : c1_)) > b0 ? 3 : 2;                     \
+            }                                                                                          \
+        }                                                                                              \
+    }
+
+/* DISP_BASE on 16 rays: the offset f of each and whether its corner is b0 + 1 (m: -1) or b0 (0) */
+#define DISP_BASE16(x, dlt, n, b0, f, m)                                                                 \
+    {                                                                                                  \
+        const float16 d_ = RS_VMIN(RS_VMAX((dlt), (float16)(-1.0e6f)), (float16)(1.0e6f));              \
+        const float16 fl_ = RS_VFLOOR(d_);                                                             \
+        const float16 c_ = (float)(x) + fl_;                                                           \
+        f = c_ < 0.0f ? (float16)(0.0f) : (c_ >= (float)((n) - 1) ? (float16)(1.0f) : d_ - fl_);       \
+        m = RS_VMIN(RS_VMAX(c_, (float16)(0.0f)), (float16)((float)((n) - 2))) > (float)(b0);          \
+    }
+
+/* CORNERS16 where the t, s and v corners of each ray are b or b + 1 (its mask): N = 2 corner rows along an axis, or
+ * 3 where a mask can be set; the u corners contiguous. Each lerp picks its two rows by the lane's mask, so every ray
+ * gets the per-ray interpolation's value. Called with constant row counts and written without arrays (a private
+ * array of vectors per work-item overflowed PoCL's work-group stack): inlined and unrolled into registers. */
+inline __attribute__((always_inline)) float16 rs_lerp_u(__global const float *restrict L, const int n, const int du,
+                                                        const float16 fu) {
+    const float16 x0 = RLD16(L + n);
+    return x0 + fu * (RLD16(L + n + du) - x0);
+}
+
+inline __attribute__((always_inline)) float16 rs_pick(const float16 a, const float16 b, const float16 c,
+                                                      const int three, const int16 m, const float16 f) {
+    const float16 lo = three ? (m ? b : a) : a, hi = three ? (m ? c : b) : b;
+    return lo + f * (hi - lo);
+}
+
+inline __attribute__((always_inline)) float16 rs_v(__global const float *restrict L, const int n, const int du,
+                                                   const int dv, const int NV, const int16 mv, const float16 fv,
+                                                   const float16 fu) {
+    const float16 e0 = rs_lerp_u(L, n, du, fu), e1 = rs_lerp_u(L, n + dv, du, fu);
+    const float16 e2 = NV == 3 ? rs_lerp_u(L, n + 2 * dv, du, fu) : e1;
+    return rs_pick(e0, e1, e2, NV == 3, mv, fv);
+}
+
+inline __attribute__((always_inline)) float16 rs_sv(__global const float *restrict L, const int n, const int du,
+                                                    const int ds, const int dv, const int NS, const int NV,
+                                                    const int16 ms, const int16 mv, const float16 fs,
+                                                    const float16 fv, const float16 fu) {
+    const float16 a = rs_v(L, n, du, dv, NV, mv, fv, fu), b = rs_v(L, n + ds, du, dv, NV, mv, fv, fu);
+    const float16 c = NS == 3 ? rs_v(L, n + 2 * ds, du, dv, NV, mv, fv, fu) : b;
+    return rs_pick(a, b, c, NS == 3, ms, fs);
+}
+
+inline __attribute__((always_inline)) float16 corners_two(__global const float *restrict L, const int n0,
+                                                          const int du, const int dt, const int ds, const int dv,
+                                                          const int NT, const int NS, const int NV,
+                                                          const int16 mt, const int16 ms, const int16 mv,
+                                                          const float16 ft, const float16 fs, const float16 fv,
+                                                          const float16 fu) {
+    const float16 a = rs_sv(L, n0, du, ds, dv, NS, NV, ms, mv, fs, fv, fu);
+    const float16 b = rs_sv(L, n0 + dt, du, ds, dv, NS, NV, ms, mv, fs, fv, fu);
+    const float16 c = NT == 3 ? rs_sv(L, n0 + 2 * dt, du, ds, dv, NS, NV, ms, mv, fs, fv, fu) : b;
+    return rs_pick(a, b, c, NT == 3, mt, ft);
+}
+#endif
+
 __kernel void resample_rows(__global const float *restrict L, const int T, const int S, const int V, const int U,
                             const int C, __constant double *P, __global float *restrict out) {
     const int l = get_global_id(0), q = get_global_id(1);
@@ -333,6 +424,67 @@ __kernel void resample_rows(__global const float *restrict L, const int T, const
             }
             return;
         }
+#if RS16 && defined(RS_VFLOOR)
+        /* Any other row whose t, s and v floors take at most two neighbouring values each (a small motion: an index
+         * shift near 0 flips its floor between -1 and 0 along the row; a forward motion or a rotation: u's shift
+         * grows along the row and crosses a sample) goes in blocks of 16 rays. A block whose rays share u's floor,
+         * their u corners unclamped, is one vector step (corners_two: each lerp picks its rows by the ray's floor,
+         * taken in float as DISP_BASE takes it, so each ray gets the per-ray path's value); any other block ray by
+         * ray. The last block ends at the row's end (its first lanes redo rays already written). Such rows took the
+         * chunked path below, about 3 times as long (docs/refinement.md, Cost). */
+        ok = U >= 16;
+        int nt = 2, ns = 2, nv = 2;
+        if (ok) ROW_TWO(mt0d, mt1d, mt2d, j, T, bt, nt)
+        if (ok) ROW_TWO(ms0d, ms1d, ms2d, i, S, bs, ns)
+        if (ok) ROW_TWO(mv0d, mv1d, mv2d, l, V, bv, nv)
+        if (ok) {
+            const int nb0 = bt * st + bs * ss + bv * sv, shape = (nt - 2) * 4 + (ns - 2) * 2 + (nv - 2);
+            const float16 lanes = (float16)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f, 8.0f, 9.0f, 10.0f, 11.0f,
+                                            12.0f, 13.0f, 14.0f, 15.0f);
+            for (int k0 = 0; k0 < U; k0 += 16) {
+                const int k = k0 + 16 > U ? U - 16 : k0;
+                const float16 x2 = (float16)((float)k) + lanes;
+                const float16 r = 1.0f / (e0 + e1 * x2);
+                const float16 dlu = RS_VMIN(RS_VMAX((mu0 + x2 * (mu1 + x2 * mu2)) * r, (float16)(-1.0e6f)),
+                                            (float16)(1.0e6f));
+                const float16 flu16 = RS_VFLOOR(dlu);
+                const float f0 = flu16.s0;
+                const int16 ne = flu16 != (float16)(f0);         /* NaN lanes differ too */
+                const int8 n8 = ne.lo | ne.hi;
+                const int4 n4 = n8.lo | n8.hi;
+                const int2 n2 = n4.lo | n4.hi;
+                if (!(n2.s0 | n2.s1) && (float)k + f0 >= 0.0f && (float)(k + 15) + f0 <= (float)(U - 2)) {
+                    float16 ft, fs, fv;
+                    int16 mt, ms, mv;
+                    DISP_BASE16(j, (mt0 + x2 * (mt1 + x2 * mt2)) * r, T, bt, ft, mt)
+                    DISP_BASE16(i, (ms0 + x2 * (ms1 + x2 * ms2)) * r, S, bs, fs, ms)
+                    DISP_BASE16(l, (mv0 + x2 * (mv1 + x2 * mv2)) * r, V, bv, fv, mv)
+                    const float16 fu = dlu - flu16;
+                    const int n = nb0 + k + (int)f0;
+                    float16 o;
+                    switch (shape) {       /* compile-time row counts: each case unrolled */
+                    case 0: o = corners_two(L, n, du, dt, ds, dv, 2, 2, 2, mt, ms, mv, ft, fs, fv, fu); break;
+                    case 1: o = corners_two(L, n, du, dt, ds, dv, 2, 2, 3, mt, ms, mv, ft, fs, fv, fu); break;
+                    case 2: o = corners_two(L, n, du, dt, ds, dv, 2, 3, 2, mt, ms, mv, ft, fs, fv, fu); break;
+                    case 3: o = corners_two(L, n, du, dt, ds, dv, 2, 3, 3, mt, ms, mv, ft, fs, fv, fu); break;
+                    case 4: o = corners_two(L, n, du, dt, ds, dv, 3, 2, 2, mt, ms, mv, ft, fs, fv, fu); break;
+                    case 5: o = corners_two(L, n, du, dt, ds, dv, 3, 2, 3, mt, ms, mv, ft, fs, fv, fu); break;
+                    case 6: o = corners_two(L, n, du, dt, ds, dv, 3, 3, 2, mt, ms, mv, ft, fs, fv, fu); break;
+                    default: o = corners_two(L, n, du, dt, ds, dv, 3, 3, 3, mt, ms, mv, ft, fs, fv, fu); break;
+                    }
+                    RST16(o, out + row + k);
+                } else {
+                    for (int z = 0; z < 16; ++z) {
+                        float ft, fs, fv, fu;
+                        int ct, cs, cv, cu;
+                        ROW_RAY(k + z, ct, ft, cs, fs, cv, fv, cu, fu)
+                        CORNERS(ct * st + cs * ss + cv * sv + cu * su, row + k + z)
+                    }
+                }
+            }
+            return;
+        }
+#endif
     }
     int nb[RS_CHUNK];
     float wt[RS_CHUNK], ws[RS_CHUNK], wv[RS_CHUNK], wu[RS_CHUNK];

@@ -1,11 +1,13 @@
 """A/B of ``resample_rows`` variants on PoCL (or any OpenCL device): each variant's output against the current
 kernel's and its time, launches alternated in one process (this shared machine's load moves every figure).
 
-``python perf/resample_ab.py [--size small|hci|illum] [--repeat 25] [--scale 1.0] VARIANT.cl ...``
+``python perf/resample_ab.py [--size small|hci|illum] [--real NAME:AXIS] [--repeat 25] [--scale 1.0] VARIANT.cl ...``
 
 Each ``VARIANT.cl`` is a whole ``kernels/resample.cl`` with the change to try (its first line may be
 ``//GRID V,T`` to launch an NDRange other than ``(V, T·S)``). The pose is half the plain estimate of the harness
 pair of that size (:func:`lfkernels.bench.bench_pair`), times ``--scale``; the frame is the pair's first, grey.
+``--real hci_antinous:s`` (a light field of ``../shared/data/lf`` and its view shift along s or t, as
+``perf/refine_table.py``): that pair instead, the pose half its robust estimate (what a refinement pass warps by).
 """
 
 from __future__ import annotations
@@ -32,11 +34,27 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=25)
     ap.add_argument("--scale", type=float, default=1.0, help="times the harness pair's motion")
     ap.add_argument("--backend", default="opencl")
+    ap.add_argument("--real", metavar="NAME:AXIS", help="a real view shift, e.g. hci_antinous:s")
     args = ap.parse_args()
     be = get_backend(args.backend)
     ctx, q = be.ctx, be.queue
-    L0, L1, K = bench_pair(SIZES[args.size])
-    H = half_pose(pose_from_twist(estimate_motion(L0, L1, K, backend=be, robust=False).twist * args.scale))
+    if args.real:
+        import os
+
+        from lfkernels import Intrinsics
+        from lfkernels.io import load_lightfield
+
+        name, axis = args.real.split(":")
+        root = Path(os.environ.get("LFKERNELS_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
+        L = load_lightfield(root / "lf" / name, grayscale=True).L
+        L0, L1 = (L[:, :-1], L[:, 1:]) if axis == "s" else (L[:-1], L[1:])
+        K = Intrinsics.rectified(1.0, float(L0.shape[3]), L0.shape, D=1.0)
+        twist = estimate_motion(L0, L1, K, backend=be).twist
+        args.size = args.real
+    else:
+        L0, L1, K = bench_pair(SIZES[args.size])
+        twist = estimate_motion(L0, L1, K, backend=be, robust=False).twist
+    H = half_pose(pose_from_twist(twist * args.scale))
     Mo, Md, Hi = warp_matrices(K, H)
     P = np.concatenate([Mo.ravel(), Md.ravel(), Hi.ravel(), [K.D]]).astype(np.float64)
     L = np.ascontiguousarray(L0, np.float32).reshape(L0.shape[:4] + (-1,))

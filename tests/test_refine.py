@@ -258,3 +258,29 @@ def test_backend_resample_matches_the_reference_on_random_poses(name):
         ref = resample(case.L0, case.intrinsics, P)
         got = be.resample(be.to_device(case.L0), case.intrinsics, P).numpy()
         assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0), (shape, channels, size)
+
+
+@pytest.mark.parametrize("name", _resample_backends())
+def test_backend_resample_matches_the_reference_where_floors_change_along_a_row(name):
+    """Poses whose index shifts cross a sample along a row: a small motion (shifts near 0 flip their floor between
+    -1 and 0 on t, s and v), a forward motion and a rotation about the axis (u's shift grows along the row), and a
+    view shift with a little of both (a real view shift's re-warp). resample_rows takes such rows in blocks of 16
+    rays whose lerps pick their rows ray by ray (corners_two) on CPU devices with 16 lanes: within 1e-5 of the
+    largest value of the reference, rows that are no multiple of 16 rays included."""
+    if name == "opencl-rows8":
+        from lfkernels.opencl.backend import OpenCLBackend
+
+        try:
+            be = OpenCLBackend(rows16=False)
+        except Exception as exc:  # noqa: BLE001 - no OpenCL device here
+            pytest.skip(f"opencl: {exc}")
+    else:
+        be = get_backend(name)
+    case = synth.make_scene("two-planes", np.zeros(6), shape=(9, 9, 40, 70), seed=11)
+    view = case.intrinsics.H[0, 0]                     # one view step along s (and t)
+    for tw in ([1e-5, -1e-5, 0, 0, 0, 3e-4], [0, 0, 0.02, 0, 0, 0], [0, 0, 0, 0, 0, 0.01],
+               [view, 0, 0.004, 0, 0, 0], [0, view, 0.008, 0, 0, 0.002]):
+        P = half_pose(pose_from_twist(np.array(tw, np.float64)))
+        ref = resample(case.L0, case.intrinsics, P)
+        got = be.resample(be.to_device(case.L0), case.intrinsics, P).numpy()
+        assert np.max(np.abs(got - ref)) <= 1e-5 * max(np.max(np.abs(ref)), 1.0), tw
