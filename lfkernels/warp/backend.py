@@ -11,7 +11,7 @@ one thread, one contiguous chunk.
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -112,12 +112,25 @@ class WarpBackend(KernelBackend):
         return parts.numpy().sum(axis=0)
 
     def _normal_acc(self, data, weights, bounds, jo: int = 0) -> np.ndarray:
+        return self._normal_acc_many(data, weights, [bounds], jos=[jo])[0]
+
+    def _normal_acc_many(self, data, weights, bounds_list, grid=None, jos=None) -> List[np.ndarray]:
+        """normal_partials over each slab, every launch queued before one download of all their partials: the
+        robust start's 16 tiles wait for the device once, not 16 times (a wait and a small copy each were most of
+        a warp-cuda robust estimate's time: docs/results/2026-12-25-h200-warp.md). Each slab's partials are
+        added in block order, as one launch's."""
         g = data["g"]
         mode, w, prior, has_prior, inv_cs, kind, tw = self._weight_args(weights, g["L_tau"])
-        return self._partials(self.K.normal_partials, [g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w,
-                                                       int(mode), prior, int(has_prior), float(inv_cs), int(kind),
-                                                       self.wp.spatial_vector(*[float(x) for x in tw]),
-                                                       self._slab(bounds, jo), *data["geom"]])
+        jos = [0] * len(bounds_list) if jos is None else jos
+        n, nb = len(bounds_list), self.blocks
+        parts = self.context.empty(n * nb, self.K.vec28d)
+        twv = self.wp.spatial_vector(*[float(x) for x in tw])
+        for q, (bounds, jo) in enumerate(zip(bounds_list, jos)):
+            self.context.launch_tiled(self.K.normal_partials, [nb], [
+                g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w, int(mode), prior, int(has_prior),
+                float(inv_cs), int(kind), twv, self._slab(bounds, jo), *data["geom"], self.interleave, self.block,
+                parts[q * nb:(q + 1) * nb]])
+        return [p.sum(axis=0) for p in parts.numpy().reshape(n, nb, 28)]
 
     def _normal_fused(self, data, inter, views, bounds, jo: int = 0) -> np.ndarray:
         st, taps, los = data["dev_bands"]
