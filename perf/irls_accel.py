@@ -14,7 +14,6 @@ IRLS, up to 400 steps); the distance is relative, in the equilibrated coordinate
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 import warnings
@@ -24,24 +23,16 @@ import numpy as np
 
 
 def _pairs(real: bool, synthetic: bool):
-    from lfkernels import Intrinsics, synth
+    from lfkernels import synth
     from lfkernels.bench import SIZES, bench_pair
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
     if real:
-        root = Path(os.environ.get("LFKERNELS_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
-        from lfkernels.io import load_lightfield
+        from refine_table import view_shift_pairs
 
-        for name in ("hci_antinous", "lytro_2067"):
-            folder = root / "lf" / name
-            if not folder.exists():
-                print(f"skipped {name}: {folder} not found")
-                continue
-            L = load_lightfield(folder, grayscale=True).L
-            for axis in ("s", "t"):
-                L0, L1 = (L[:, :-1], L[:, 1:]) if axis == "s" else (L[:-1], L[1:])
-                yield f"{name} {axis}", L0, L1, Intrinsics.rectified(1.0, float(L0.shape[3]), L0.shape, D=1.0)
+        for name, axis, L0, L1, K in view_shift_pairs():
+            yield f"{name} {axis}", L0, L1, K
     if synthetic:
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
         from accuracy_table import COMPONENTS, SCENES, twist_for
 
         for s, _ in SCENES:

@@ -37,12 +37,13 @@ def _data_root() -> Path:
     return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
-def real_rows(backend: str, passes):
-    from lfkernels import Intrinsics, estimate_motion
+def view_shift_pairs(names=("hci_antinous", "lytro_2067")):
+    """``(name, axis, L0, L1, K)`` of each real light field of ``../shared/data/lf`` paired with itself one view along
+    s and along t (grey; K rectified with f_px = the view width, D = 1); a missing one is reported and skipped."""
+    from lfkernels import Intrinsics
     from lfkernels.io import load_lightfield
 
-    rows = []
-    for name in ("hci_antinous", "lytro_2067"):
+    for name in names:
         folder = _data_root() / "lf" / name
         if not folder.exists():
             print(f"skipped {name}: {folder} not found")
@@ -50,19 +51,26 @@ def real_rows(backend: str, passes):
         L = load_lightfield(folder, grayscale=True).L
         for axis in ("s", "t"):
             L0, L1 = (L[:, :-1], L[:, 1:]) if axis == "s" else (L[:-1], L[1:])
-            f_px = float(L0.shape[3])
-            K = Intrinsics.rectified(1.0, f_px, L0.shape, D=1.0)
-            along = 0 if axis == "s" else 1
-            for n in passes:
-                t0 = time.perf_counter()
-                e = estimate_motion(L0, L1, K, backend=backend, refine=n)
-                dt = time.perf_counter() - t0
-                q = e.twist[:3]
-                rows.append({"scene": name, "shift": axis, "passes": n, "refined": e.refined, "q": q[along],
-                             "other": float(np.max(np.abs(np.delete(q, along)))),
-                             "rot_px": float(np.max(np.abs(e.twist[3:])) * f_px), "seconds": dt,
-                             "backend": e.backend})
-                print(rows[-1], flush=True)
+            yield name, axis, L0, L1, Intrinsics.rectified(1.0, float(L0.shape[3]), L0.shape, D=1.0)
+
+
+def real_rows(backend: str, passes):
+    from lfkernels import estimate_motion
+
+    rows = []
+    for name, axis, L0, L1, K in view_shift_pairs():
+        f_px = float(L0.shape[3])
+        along = 0 if axis == "s" else 1
+        for n in passes:
+            t0 = time.perf_counter()
+            e = estimate_motion(L0, L1, K, backend=backend, refine=n)
+            dt = time.perf_counter() - t0
+            q = e.twist[:3]
+            rows.append({"scene": name, "shift": axis, "passes": n, "refined": e.refined, "q": q[along],
+                         "other": float(np.max(np.abs(np.delete(q, along)))),
+                         "rot_px": float(np.max(np.abs(e.twist[3:])) * f_px), "seconds": dt,
+                         "backend": e.backend})
+            print(rows[-1], flush=True)
     return rows
 
 

@@ -39,16 +39,16 @@ def main() -> None:
     be = get_backend(args.backend)
     ctx, q = be.ctx, be.queue
     if args.real:
-        import os
+        import sys
 
-        from lfkernels import Intrinsics
-        from lfkernels.io import load_lightfield
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from refine_table import view_shift_pairs
 
         name, axis = args.real.split(":")
-        root = Path(os.environ.get("LFKERNELS_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
-        L = load_lightfield(root / "lf" / name, grayscale=True).L
-        L0, L1 = (L[:, :-1], L[:, 1:]) if axis == "s" else (L[:-1], L[1:])
-        K = Intrinsics.rectified(1.0, float(L0.shape[3]), L0.shape, D=1.0)
+        pairs = [p for p in view_shift_pairs((name,)) if p[1] == axis]
+        if not pairs:
+            ap.error(f"--real: no light field {name!r} with a view shift along {axis!r}")
+        _, _, L0, L1, K = pairs[0]
         twist = estimate_motion(L0, L1, K, backend=be).twist
         args.size = args.real
     else:

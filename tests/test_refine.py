@@ -237,19 +237,23 @@ def _resample_backends():
     return list(KERNEL_BACKENDS) + [pytest.param("opencl-rows8", id="opencl-rows8")]
 
 
+def _resample_backend(name: str):
+    """The backend of a :func:`_resample_backends` name (``opencl-rows8``: OpenCL built without the 16 lanes)."""
+    if name != "opencl-rows8":
+        return get_backend(name)
+    from lfkernels.opencl.backend import OpenCLBackend
+
+    try:
+        return OpenCLBackend(rows16=False)
+    except Exception as exc:  # noqa: BLE001 - no OpenCL device here
+        pytest.skip(f"opencl: {exc}")
+
+
 @pytest.mark.parametrize("name", _resample_backends())
 def test_backend_resample_matches_the_reference_on_random_poses(name):
     """Small to large poses (the rows whose every index keeps one floor take resample_rows' one-loop path, the
     others its chunks), odd widths, singleton view axes, grey and colour: within 1e-5 of the largest value."""
-    if name == "opencl-rows8":
-        from lfkernels.opencl.backend import OpenCLBackend
-
-        try:
-            be = OpenCLBackend(rows16=False)
-        except Exception as exc:  # noqa: BLE001 - no OpenCL device here
-            pytest.skip(f"opencl: {exc}")
-    else:
-        be = get_backend(name)
+    be = _resample_backend(name)
     rng = np.random.default_rng(7)
     for shape, channels, size in [((9, 9, 24, 40), 1, 1e-3), ((5, 7, 17, 70), 1, 1e-2), ((1, 9, 20, 33), 1, 3e-2),
                                   ((9, 1, 12, 130), 1, 1e-2), ((3, 3, 30, 17), 3, 1e-2), ((9, 9, 16, 16), 1, 5e-2)]:
@@ -267,15 +271,7 @@ def test_backend_resample_matches_the_reference_where_floors_change_along_a_row(
     view shift with a little of both (a real view shift's re-warp). resample_rows takes such rows in blocks of 16
     rays whose lerps pick their rows ray by ray (corners_two) on CPU devices with 16 lanes: within 1e-5 of the
     largest value of the reference, rows that are no multiple of 16 rays included."""
-    if name == "opencl-rows8":
-        from lfkernels.opencl.backend import OpenCLBackend
-
-        try:
-            be = OpenCLBackend(rows16=False)
-        except Exception as exc:  # noqa: BLE001 - no OpenCL device here
-            pytest.skip(f"opencl: {exc}")
-    else:
-        be = get_backend(name)
+    be = _resample_backend(name)
     case = synth.make_scene("two-planes", np.zeros(6), shape=(9, 9, 40, 70), seed=11)
     view = case.intrinsics.H[0, 0]                     # one view step along s (and t)
     for tw in ([1e-5, -1e-5, 0, 0, 0, 3e-4], [0, 0, 0.02, 0, 0, 0], [0, 0, 0, 0, 0, 0.01],
