@@ -115,22 +115,23 @@ class WarpBackend(KernelBackend):
         return self._normal_acc_many(data, weights, [bounds], jos=[jo])[0]
 
     def _normal_acc_many(self, data, weights, bounds_list, grid=None, jos=None) -> List[np.ndarray]:
-        """normal_partials over each slab, every launch queued before one download of all their partials: the
-        robust start's 16 tiles wait for the device once, not 16 times (a wait and a small copy each were most of
-        a warp-cuda robust estimate's time: docs/results/2026-12-25-h200-warp.md). Each slab's partials are
-        added in block order, as one launch's."""
+        """normal_partials over every slab in one launch (``blocks // n`` blocks a slab), then one download of all
+        partials: the robust start's 16 tiles cost one launch and one wait (16 launches, each waiting for its
+        download, were most of a warp-cuda robust estimate's time: docs/results/2026-12-25-h200-warp.md). Each
+        slab's partials are added in block order."""
         g = data["g"]
         mode, w, prior, has_prior, inv_cs, kind, tw = self._weight_args(weights, g["L_tau"])
         jos = [0] * len(bounds_list) if jos is None else jos
-        n, nb = len(bounds_list), self.blocks
-        parts = self.context.empty(n * nb, self.K.vec28d)
+        n = len(bounds_list)
+        per = max(1, self.blocks // n)
+        slabs = self.wp.array([self._slab(b, jo) for b, jo in zip(bounds_list, jos)], dtype=self.K.Slab,
+                              device=self.device)
+        parts = self.context.empty(n * per, self.K.vec28d)
         twv = self.wp.spatial_vector(*[float(x) for x in tw])
-        for q, (bounds, jo) in enumerate(zip(bounds_list, jos)):
-            self.context.launch_tiled(self.K.normal_partials, [nb], [
-                g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w, int(mode), prior, int(has_prior),
-                float(inv_cs), int(kind), twv, self._slab(bounds, jo), *data["geom"], self.interleave, self.block,
-                parts[q * nb:(q + 1) * nb]])
-        return [p.sum(axis=0) for p in parts.numpy().reshape(n, nb, 28)]
+        self.context.launch_tiled(self.K.normal_partials, [n * per], [
+            g["L_i"], g["L_j"], g["L_k"], g["L_l"], g["L_tau"], w, int(mode), prior, int(has_prior), float(inv_cs),
+            int(kind), twv, slabs, per, *data["geom"], self.interleave, self.block, parts])
+        return [p.sum(axis=0) for p in parts.numpy().reshape(n, per, 28)]
 
     def _normal_fused(self, data, inter, views, bounds, jo: int = 0) -> np.ndarray:
         st, taps, los = data["dev_bands"]

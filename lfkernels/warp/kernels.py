@@ -226,14 +226,16 @@ def pack28(M: wp.spatial_matrixd, rv: wp.spatial_vectord, E: wp.float64):
 def normal_partials(Li: wp.array(dtype=float), Lj: wp.array(dtype=float), Lk: wp.array(dtype=float),
                     Ll: wp.array(dtype=float), Ltau: wp.array(dtype=float), w: wp.array(dtype=float), weighted: int,
                     prior: wp.array(dtype=float), has_prior: int, inv_cs: float, kind: int, tw: wp.spatial_vector,
-                    sl: Slab, G: wp.array(dtype=float), hr: wp.array(dtype=float), D: float, invD: float,
-                    interleave: int, block: int, partials: wp.array(dtype=vec28d)):
-    """Block ``blk`` folds its threads' rays into M (21), r (6), E (1) in float64; the block's tile
-    sum is one partial. Launched tiled (``block`` threads a block on CUDA; 1 on the CPU).
-    ``weighted``: 0 none, 1 weights ``w``, 2 IRLS weights from the residual ``w = R``, 3 IRLS weights
-    from the residual of the twist ``tw`` formed here as :func:`residual` forms it (normal.cl)."""
+                    slabs: wp.array(dtype=Slab), per: int, G: wp.array(dtype=float), hr: wp.array(dtype=float),
+                    D: float, invD: float, interleave: int, block: int, partials: wp.array(dtype=vec28d)):
+    """Block ``blk`` folds its threads' rays of slab ``blk // per`` into M (21), r (6), E (1) in float64; the
+    block's tile sum is one partial (``per`` partials a slab, in block order). One launch reduces every slab of
+    ``slabs`` (the robust start's image tiles, as normal.cl's dimension 1 does). Launched tiled (``block`` threads a
+    block on CUDA; 1 on the CPU). ``weighted``: 0 none, 1 weights ``w``, 2 IRLS weights from the residual
+    ``w = R``, 3 IRLS weights from the residual of the twist ``tw`` formed here as :func:`residual` forms it."""
     blk, lane = wp.tid()
-    rng = span(blk * block + lane, partials.shape[0] * block, slab_count(sl), interleave)
+    sl = slabs[blk // per]
+    rng = span((blk % per) * block + lane, per * block, slab_count(sl), interleave)
     M = wp.spatial_matrixd()
     rv = wp.spatial_vectord()
     E = wp.float64(0.0)
