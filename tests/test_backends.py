@@ -362,3 +362,24 @@ def test_device_sum_of_partials_is_the_hosts_add_for_add(backend, groups, monkey
     depth = -(-groups // SUM_WG) + int(np.log2(SUM_WG))   # adds on the longest path: a lane's, then the tree
     bound = depth * np.finfo(np.float64).eps * np.abs(parts).sum(axis=1)
     assert np.all(np.abs(sums[True] - exact) <= bound)
+
+
+@pytest.mark.parametrize("interleave", [0, 1])
+def test_warp_tiles_of_one_launch_match_the_reference_at_several_blocks_a_tile(interleave):
+    """Warp reduces every tile in one launch, ``blocks // n`` blocks a tile (CUDA's geometry: several blocks a tile,
+    interleaved rays). The CPU device runs one block a tile; here it runs CUDA's index arithmetic, with a block count
+    that six tiles do not divide, so that a block taking another tile's rays, or a ray taken twice, shows."""
+    require("warp-cpu")
+    from lfkernels.warp.backend import WarpBackend
+
+    c = synth.make_scene("moving-object", shape=(9, 9, 24, 28))
+    ref = prepare_frames(c.L0, c.L1, c.intrinsics, backend="numpy")
+    be = WarpBackend("cpu")
+    be.blocks, be.interleave = 40, interleave
+    dev = prepare_frames(c.L0, c.L1, c.intrinsics, backend=be)
+    be.compute_gradients(dev, used_only=True)     # the robust start's order: the tiles then reduce the stored fields
+    want = [t for row in ref.backend.normal_equations(ref, tiles=(3, 2)) for t in row]
+    got = [t for row in be.normal_equations(dev, tiles=(3, 2)) for t in row]
+    for a, b in zip(got, want):
+        assert a.n == b.n and rel(a.M, b.M) < ACC_RTOL and rel(a.r, b.r) < ACC_RTOL
+        assert a.E == pytest.approx(b.E, rel=ACC_RTOL)
