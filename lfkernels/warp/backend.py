@@ -124,8 +124,11 @@ class WarpBackend(KernelBackend):
         jos = [0] * len(bounds_list) if jos is None else jos
         n = len(bounds_list)
         per = max(1, self.blocks // n)
-        slabs = self.wp.array([self._slab(b, jo) for b, jo in zip(bounds_list, jos)], dtype=self.K.Slab,
-                              device=self.device)
+        key = tuple((tuple(int(x) for x in b), int(jo)) for b, jo in zip(bounds_list, jos))
+        slabs = data.setdefault("slab_arrays", {}).get(key)
+        if slabs is None:    # kept with the frames: every IRLS step reduces the same slab, with no copy of its own
+            slabs = data["slab_arrays"][key] = self.wp.array([self._slab(b, jo) for b, jo in key], dtype=self.K.Slab,
+                                                             device=self.device)
         parts = self.context.empty(n * per, self.K.vec28d)
         twv = self.wp.spatial_vector(*[float(x) for x in tw])
         self.context.launch_tiled(self.K.normal_partials, [n * per], [
