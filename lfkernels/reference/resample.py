@@ -48,11 +48,15 @@ def warp_matrices(intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarray, np.nd
 def check_pose(shape, intrinsics: Intrinsics, pose: Pose) -> None:
     """Refuse a pose under which some ray of the new camera does not point at ``L``'s planes (``d'_z ≤ 0``):
     ``d'_z`` is affine in the indices, so its least value over the light field is at a corner of it."""
-    _, Md, _ = warp_matrices(intrinsics, pose)
+    _check_dz(shape, warp_matrices(intrinsics, pose)[1])
+
+
+def _check_dz(shape, Md: np.ndarray) -> None:
+    """:func:`check_pose` of the direction matrix ``Md``: ``min d'_z = Md[2, 4] + Σ_c min(0, Md[2, c] (n_c − 1))``
+    over the index box (``d'_z`` is affine in each index, so each term is least at one end of its axis)."""
     T, S, V, U = (int(n) for n in tuple(shape)[:4])
-    corners = np.array([[i, j, k, l, 1.0] for i in (0, S - 1) for j in (0, T - 1) for k in (0, U - 1)
-                        for l in (0, V - 1)])
-    if not np.all(corners @ Md[2] > 0):
+    ends = np.array([S - 1, T - 1, U - 1, V - 1], np.float64) * Md[2, :4]     # x = (i, j, k, l): s, t, u, v
+    if not Md[2, 4] + np.minimum(ends, 0.0).sum() > 0:
         raise ValueError("pose: some rays of the warped camera run parallel to the light field's planes or away "
                          "from them (a rotation of 90° or more, relative to the field of view): they cannot be "
                          "resampled")
@@ -82,17 +86,20 @@ def displacement(shape, margin, intrinsics: Intrinsics, pose: Pose) -> float:
     ``margin``): ``max |source index - index|`` over the four axes, at the corners, edge midpoints and
     centre of the used box (3 points per axis; the map is smooth, nearly affine over a light field)."""
     T, S, V, U = (int(n) for n in tuple(shape)[:4])
-    check_pose(shape, intrinsics, pose)
     Mo, Md, Hi = warp_matrices(intrinsics, pose)
-    pts = [np.unique(np.array([m, (n - 1) / 2, n - 1 - m], float).clip(0, n - 1))
+    _check_dz(shape, Md)
+    # each refinement pass asks this once: the points as one small array (few NumPy calls, not a meshgrid)
+    pts = [sorted({min(max(float(x), 0.0), n - 1.0) for x in (m, (n - 1) / 2, n - 1 - m)})
            for n, m in zip((T, S, V, U), margin)]
-    j, i, l, k = np.meshgrid(*pts, indexing="ij")
-    x = np.stack([i, j, k, l, np.ones_like(i)], axis=-1)
+    x = np.array([(i, j, k, l, 1.0) for j in pts[0] for i in pts[1] for l in pts[2] for k in pts[3]])
     o, d = x @ Mo.T, x @ Md.T
-    lam = -o[..., 2] / d[..., 2]
-    y = np.stack([o[..., 0] + lam * d[..., 0], o[..., 1] + lam * d[..., 1], intrinsics.D * d[..., 0] / d[..., 2],
-                  intrinsics.D * d[..., 1] / d[..., 2], np.ones_like(lam)], axis=-1)
-    return float(np.max(np.abs(y @ Hi.T - x[..., :4])))
+    lam = -o[:, 2] / d[:, 2]
+    y = np.empty_like(x)
+    y[:, 0] = o[:, 0] + lam * d[:, 0]
+    y[:, 1] = o[:, 1] + lam * d[:, 1]
+    y[:, 2:4] = d[:, :2] * (intrinsics.D / d[:, 2:3])
+    y[:, 4] = 1.0
+    return float(np.max(np.abs(y @ Hi.T - x[:, :4])))
 
 
 def resample(L, intrinsics: Intrinsics, pose: Pose) -> np.ndarray:
