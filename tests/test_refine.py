@@ -44,6 +44,29 @@ def test_resample_refuses_rays_parallel_to_the_planes():
         resample(case.L0, case.intrinsics, P)
 
 
+def test_check_pose_refuses_exactly_where_a_corner_ray_turns_away():
+    """``d'_z`` is affine in the indices: the per-axis least value (check_pose) refuses the same poses as the 16
+    corners of the index box, brute force, over rotations up to beyond 90° (about half of them refused)."""
+    from lfkernels.reference.resample import check_pose, warp_matrices
+
+    case = synth.make_scene("plane", np.zeros(6), shape=(5, 7, 24, 40), supersample=1)
+    rng = np.random.default_rng(3)
+    refused = 0
+    for _ in range(200):
+        P = pose_from_twist(np.concatenate([rng.normal(size=3), rng.normal(size=3) * rng.choice([0.1, 1.0, 2.0])]))
+        Md = warp_matrices(case.intrinsics, P)[1]
+        corners = np.array([[i, j, k, l, 1.0] for i in (0, 6) for j in (0, 4) for k in (0, 39) for l in (0, 23)])
+        bad = not np.all(corners @ Md[2] > 0)
+        try:
+            check_pose(case.L0.shape, case.intrinsics, P)
+            said = False
+        except ValueError:
+            said = True
+        assert said == bad
+        refused += bad
+    assert 20 < refused < 180
+
+
 def test_refine_removes_the_large_motion_bias():
     """Two planes, 2 baselines along s: the closed form is 7 % long; two passes leave under 0.1 %."""
     tw = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
