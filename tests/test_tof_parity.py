@@ -381,10 +381,10 @@ def _mad_rows(rng, rows: int, m: int, ties: float, empty: float) -> np.ndarray:
 
 def test_host_mad_from_one_sort_equals_sorting_the_deviations():
     # The OpenCL port's host MAD of the scale samples (opencl.tof._mad_scales) takes the deviations' median by
-    # bisection over two sorted runs: the same order statistics as sorting |x - m| (ties, all-equal rows, NaN
-    # gaps, empty rows, one value)
+    # bisection over two sorted runs (long rows) or from a second whole-array sort (short rows): both the same order
+    # statistics as sorting |x - m| row by row (ties, all-equal rows, NaN gaps, empty rows, one value)
     pytest.importorskip("pyopencl")
-    from lfkernels.opencl.tof import _mad_scales
+    from lfkernels.opencl.tof import MAD_SORT_ROWS, _mad_scales, _mad_scales_bisect, _mad_scales_sorted
 
     def by_sorting(r):
         out = []
@@ -401,10 +401,12 @@ def test_host_mad_from_one_sort_equals_sorting_the_deviations():
         return out
 
     rng = np.random.default_rng(7)
-    for _ in range(400):
-        r = _mad_rows(rng, 3, int(rng.integers(1, 80)), ties=0.5, empty=0.1)
-        a, b = by_sorting(r), _mad_scales(r)
-        assert all(x == y or (x != x and y != y) for x, y in zip(a, b)), (a, b, r)
+    for k in range(400):
+        r = _mad_rows(rng, 3, int(rng.integers(1, 80)) if k % 20 else MAD_SORT_ROWS + 7, ties=0.5, empty=0.1)
+        want = by_sorting(r)
+        for f in (_mad_scales, _mad_scales_bisect, _mad_scales_sorted):
+            got = f(r)
+            assert all(x == y or (x != x and y != y) for x, y in zip(want, got)), (f.__name__, want, got, r)
 
 
 @pytest.mark.parametrize("backend", OPENCL)

@@ -457,9 +457,38 @@ def _vec(values, n: int) -> np.ndarray:
     return np.array(tuple(v), dtype=getattr(clt, f"float{n}"))
 
 
+#: Sample rows at most this long take their MAD from two sorts of the whole array (:func:`_mad_scales_sorted`), longer
+#: ones from one sort and a bisection a row (:func:`_mad_scales_bisect`): the second sort costs less than the per-row
+#: Python on the start's many short rows (80 × 60 px), more on a finer level's two long ones
+#: (docs/results/2026-12-25-refined-bound.md §6). Both give the same values.
+MAD_SORT_ROWS = 4096
+
+
 def _mad_scales(r: np.ndarray) -> List[float]:
     """``1.4826·median(|x − median(x)|)`` of each row's finite values (reference.robust.mad_scale; NaN for a
-    row without any), from one sort per row (NaN sorts last; float32, which sorts faster than float64).
+    row without any; the rows hold finite values and NaN): :data:`MAD_SORT_ROWS` picks how."""
+    r = np.asarray(r)
+    return (_mad_scales_sorted if r.shape[1] <= MAD_SORT_ROWS else _mad_scales_bisect)(r)
+
+
+def _mad_scales_sorted(r: np.ndarray) -> List[float]:
+    """:func:`_mad_scales` as whole-array operations: each row sorted (NaN last), its median ``m`` (rounded to
+    float32), ``|x − m|`` in float32 sorted again, and the deviations' median read at the same ranks."""
+    n = np.count_nonzero(np.isfinite(r), axis=1)
+    if r.shape[1] == 0:
+        return [float("nan")] * r.shape[0]
+    s = np.sort(r, axis=1)
+    rows = np.arange(r.shape[0])
+    lo, hi = np.maximum(n - 1, 0) // 2, n // 2
+    m = (0.5 * (s[rows, lo].astype(np.float64) + s[rows, hi])).astype(np.float32)
+    d = np.abs(s - m[:, None])                       # NaN stays NaN and sorts last again
+    d.sort(axis=1)
+    out = 1.4826 * 0.5 * (d[rows, lo].astype(np.float64) + d[rows, hi])
+    return [float(x) if c else float("nan") for x, c in zip(out.tolist(), n.tolist())]
+
+
+def _mad_scales_bisect(r: np.ndarray) -> List[float]:
+    """:func:`_mad_scales` from one sort per row (NaN sorts last; float32, which sorts faster than float64).
 
     The deviations need no second sort: with ``v`` a row's sorted finite values and ``p`` of them ≤ the
     median m, the deviations are two ascending runs, ``m − v[p−1], m − v[p−2], …`` and ``v[p] − m,
