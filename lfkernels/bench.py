@@ -20,7 +20,9 @@ least a two-pass design (gradients, then rows + reduction) must move. The markdo
 (``robust_over_plain``) also give the robust estimate's time over the plain one's, per backend and size,
 and the refined estimate's (one re-warping pass forced) over the robust one's (``refined_over_robust``). Those
 three stages (:data:`INTERLEAVED`) are timed side by side: in rounds that call each once, so a load that comes
-and goes on a shared machine lands on all three alike; every other stage's repetitions run back to back.
+and goes on a shared machine lands on all three alike; every other stage's repetitions run back to back. Each
+ratio also comes as the median and quartiles of its per-round ratios (``paired``, :func:`paired_ratios`): their
+spread says how far the ratio of the medians holds on a loaded machine. Every record keeps its times (``times_s``).
 
 Baselines (:mod:`lfkernels.baselines`, ``--baselines``): the plain estimate as a user would write it
 instead — NumPy + OpenCV on the CPU, PyTorch on the CPU and on CUDA — timed as ``estimate-plain`` records
@@ -40,7 +42,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Callable, List, Optional
+from typing import Callable, List, Optional, Tuple
 
 import numpy as np
 
@@ -360,7 +362,8 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
                     first, times = rounds[stage] if stage in rounds else _timed(fns[stage], be.synchronize, reps)
                     pairs = nb if stage == "estimate-batch" else 1
                     records.append(_record(bname, be, stage, size_name, shape,
-                                           n_used if stage in USED_ONLY else n * pairs, first, times, copy_bw, pairs))
+                                           n_used if stage in USED_ONLY else n * pairs, first, times, copy_bw, pairs,
+                                           rounds=stage in rounds))
                     bar.update()
             if opencv and "gradients" in stages:
                 bar.set_postfix_str(f"opencv {size_name}")
@@ -390,7 +393,10 @@ def run(sizes: List[str], backends: List[str], stages: List[str], repeat: int = 
     return records
 
 
-def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw, pairs: int = 1) -> dict:
+def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw, pairs: int = 1,
+            rounds: bool = False) -> dict:
+    """One stage's figures; ``times`` are kept (``times_s``), and ``rounds`` says they came from the interleaved
+    rounds (:func:`_timed_rounds`: entry r of two such records ran in the same round, side by side)."""
     med = statistics.median(times)
     nbytes = BYTES_PER_SAMPLE[stage] * n
     gbps = nbytes / med / 1e9 if med > 0 else float("nan")
@@ -403,6 +409,7 @@ def _record(bname, be, stage, size_name, shape, n, first, times, copy_bw, pairs:
         "pairs_per_s": pairs / med if stage in END_TO_END and med > 0 else None, "pairs": int(pairs),
         "bytes": int(nbytes), "gbps": gbps, "copy_gbps": copy_bw / 1e9,
         "roofline_fraction": gbps / (copy_bw / 1e9) if nbytes else None,
+        "times_s": [float(t) for t in times], "rounds": bool(rounds),
     }
 
 
@@ -415,28 +422,45 @@ def _cv_version() -> str:
         return "?"
 
 
-def robust_ratios(records: List[dict]) -> List[dict]:
-    """``estimate-robust`` over ``estimate-plain`` median time per backend and size (both measured in the run)."""
+def paired_ratios(num: dict, den: dict) -> Optional[Tuple[float, float, float]]:
+    """``(first quartile, median, third quartile)`` of ``num``'s time over ``den``'s in each interleaved round, or
+    None where the two records were not timed in the same rounds. A round's two calls run one after the other, so
+    their ratio sees one load; on a machine whose load drifts the spread of these ratios says how far the ratio of
+    the medians can be trusted."""
+    a, b = num.get("times_s"), den.get("times_s")
+    if not (num.get("rounds") and den.get("rounds") and a and b and len(a) == len(b) and min(b) > 0):
+        return None
+    q = np.quantile(np.asarray(a, np.float64) / np.asarray(b, np.float64), [0.25, 0.5, 0.75])
+    return float(q[0]), float(q[1]), float(q[2])
+
+
+def _ratios(records: List[dict], stage: str, over: str, keys: Tuple[str, str]) -> List[dict]:
+    """``stage``'s median time over ``over``'s per backend and size (both measured in the run), with the paired
+    ratios' quartiles (:func:`paired_ratios`; None where not paired)."""
     by = {(r["backend"], r["size"], r["stage"]): r for r in records}
     out = []
-    for (b, size, stage), r in by.items():
-        plain = by.get((b, size, "estimate-plain"))
-        if stage == "estimate-robust" and plain is not None and plain["median_s"] > 0:
-            out.append({"backend": b, "size": size, "shape": r["shape"], "plain_s": plain["median_s"],
-                        "robust_s": r["median_s"], "ratio": r["median_s"] / plain["median_s"]})
+    for (b, size, st), r in by.items():
+        base = by.get((b, size, over))
+        if st == stage and base is not None and base.get("median_s") and r.get("median_s") is not None:
+            out.append({"backend": b, "size": size, "shape": r["shape"], keys[0]: base["median_s"],
+                        keys[1]: r["median_s"], "ratio": r["median_s"] / base["median_s"],
+                        "paired": paired_ratios(r, base)})
     return out
+
+
+def robust_ratios(records: List[dict]) -> List[dict]:
+    """``estimate-robust`` over ``estimate-plain`` median time per backend and size (issue 16: at most 3)."""
+    return _ratios(records, "estimate-robust", "estimate-plain", ("plain_s", "robust_s"))
 
 
 def refined_ratios(records: List[dict]) -> List[dict]:
     """``estimate-refined`` over ``estimate-robust`` median time per backend and size (issue 18: at most 2)."""
-    by = {(r["backend"], r["size"], r["stage"]): r for r in records}
-    out = []
-    for (b, size, stage), r in by.items():
-        robust = by.get((b, size, "estimate-robust"))
-        if stage == "estimate-refined" and robust is not None and robust["median_s"] > 0:
-            out.append({"backend": b, "size": size, "shape": r["shape"], "robust_s": robust["median_s"],
-                        "refined_s": r["median_s"], "ratio": r["median_s"] / robust["median_s"]})
-    return out
+    return _ratios(records, "estimate-refined", "estimate-robust", ("robust_s", "refined_s"))
+
+
+def _paired_cell(q: dict) -> str:
+    p = q.get("paired")
+    return f"{p[1]:.2f} ({p[0]:.2f}–{p[2]:.2f})" if p else ""
 
 
 def markdown(records: List[dict]) -> str:
@@ -459,9 +483,10 @@ def markdown(records: List[dict]) -> str:
                      f"{r['rays_per_s'] / 1e6:.1f} | {pairs} | {r['gbps']:.2f} | {r['copy_gbps']:.1f} | {roof} |")
     ratios = robust_ratios(records)
     if ratios:
-        lines += ["", "| backend | size | plain s | robust s | robust / plain |", "|---|---|---|---|---|"]
+        lines += ["", "| backend | size | plain s | robust s | robust / plain | per round: median (quartiles) |",
+                  "|---|---|---|---|---|---|"]
         lines += [f"| {q['backend']} | {q['size']} {'x'.join(map(str, q['shape']))} | {q['plain_s']:.4g} | "
-                  f"{q['robust_s']:.4g} | {q['ratio']:.2f} |" for q in ratios]
+                  f"{q['robust_s']:.4g} | {q['ratio']:.2f} | {_paired_cell(q)} |" for q in ratios]
     side = [(r, b, q) for r in records for b, q in (r.get("side_by_side") or {}).items()]
     if side:
         lines += ["", "| baseline | size | backend | baseline s | plain s | baseline / plain (side by side) |",
@@ -470,9 +495,10 @@ def markdown(records: List[dict]) -> str:
                   f"{q['plain_s']:.4g} | {q['speedup']:.2f} |" for r, b, q in side]
     ratios = refined_ratios(records)
     if ratios:
-        lines += ["", "| backend | size | robust s | refined s (1 pass) | refined / robust |", "|---|---|---|---|---|"]
+        lines += ["", "| backend | size | robust s | refined s (1 pass) | refined / robust "
+                      "| per round: median (quartiles) |", "|---|---|---|---|---|---|"]
         lines += [f"| {q['backend']} | {q['size']} {'x'.join(map(str, q['shape']))} | {q['robust_s']:.4g} | "
-                  f"{q['refined_s']:.4g} | {q['ratio']:.2f} |" for q in ratios]
+                  f"{q['refined_s']:.4g} | {q['ratio']:.2f} | {_paired_cell(q)} |" for q in ratios]
     return "\n".join(lines) + "\n"
 
 

@@ -49,6 +49,26 @@ def test_ratio_stages_are_timed_in_interleaved_rounds():
     assert set(out) == set(fns) and all(len(times) == 4 and first >= 0 for first, times in out.values())
 
 
+def test_ratios_report_the_paired_rounds_quartiles():
+    # each ratio stage's times are kept; where both stages ran in the same interleaved rounds, the ratio table
+    # adds the median and quartiles of the per-round ratios, and leaves them out for stages timed apart
+    from lfkernels import bench
+
+    def rec(stage, times, rounds=True):
+        return bench._record("b", None, stage, "small", (9, 9, 96, 96), 746496, 0.0, times, 1e10, rounds=rounds)
+
+    robust = rec("estimate-robust", [1.0, 2.0, 1.0, 4.0, 1.0])
+    refined = rec("estimate-refined", [1.8, 3.8, 2.2, 8.4, 1.9])     # per round 1.8 1.9 2.2 2.1 1.9
+    (q,) = bench.refined_ratios([robust, refined])
+    assert q["ratio"] == pytest.approx(2.2 / 1.0)                    # the medians' ratio, as before
+    assert q["paired"] == pytest.approx((1.9, 1.9, 2.1))
+    assert "1.90 (1.90–2.10)" in bench.markdown([robust, refined])
+    (q,) = bench.refined_ratios([rec("estimate-robust", [1.0, 2.0, 1.0, 4.0, 1.0], rounds=False), refined])
+    assert q["paired"] is None
+    (q,) = bench.refined_ratios([rec("estimate-robust", [1.0, 2.0]), refined])   # not the same rounds
+    assert q["paired"] is None
+
+
 def test_bench_cli_forwards_to_the_harness():
     p = subprocess.run([sys.executable, "-m", "lfkernels", "bench", "--help"], capture_output=True, text=True,
                        timeout=120)
