@@ -6,8 +6,8 @@ wraps the pipeline's functions (the robust start, the solves, the scale sample's
 pass forced) after ``--warm`` untimed ones from frames in the backend's memory, and prints each function's own time
 per estimate (its callees' taken out) and calls per estimate. A wait for the device shows up in the function that
 reads (``_group_sums``, ``irls_steps``, ``Sample._taken``); the rest is Python. The timers add a few microseconds a
-call. ``--gpu-on-cpu``: the GPU launch configuration on PoCL (``tools/pytest_gpu_paths_on_cpu.py``). ``--sync``
-(OpenCL): a wait for the queue after each backend call, so each stage's device time is its own (the queue's overlap
+call. ``--gpu-on-cpu``: the GPU launch configuration on PoCL (``tools/pytest_gpu_paths_on_cpu.py``). ``--sync``:
+a wait for the device after each backend call, so each stage's device time is its own (the queue's overlap
 with the host is lost: the total is above the untraced one).
 docs/results/2026-12-24-device-loop.md has a run.
 """
@@ -68,7 +68,7 @@ def main(argv=None) -> None:
     ap.add_argument("--size", nargs="+", default=["small", "hci"])
     ap.add_argument("--host-loop", action="store_true", help="OpenCL: the IRLS loop on the host (device_irls off)")
     ap.add_argument("--gpu-on-cpu", action="store_true", help="the GPU launch configuration on PoCL")
-    ap.add_argument("--sync", action="store_true", help="OpenCL: wait for the queue after each backend call")
+    ap.add_argument("--sync", action="store_true", help="wait for the device after each backend call")
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--warm", type=int, default=5)
     ap.add_argument("--top", type=int, default=20)
@@ -88,7 +88,7 @@ def main(argv=None) -> None:
     if args.host_loop and hasattr(be, "device_irls"):
         be.device_irls = False
     tr = Tracer()
-    after = be.queue.finish if args.sync else None
+    after = be.synchronize if args.sync else None
     for name in PIPELINE:
         if hasattr(pipeline, name):
             tr.wrap(pipeline, name, name)
