@@ -20,6 +20,9 @@ from .context import BLOCKS_PER_SM, CUDA_BLOCK, CUDA_THREADS, get_context
 
 __all__ = ["BLOCKS_PER_SM", "CUDA_BLOCK", "CUDA_THREADS", "WarpBackend", "warp_cpu", "warp_cuda"]
 
+#: Slab structs and slab arrays a backend keeps (:meth:`WarpBackend._kept`): a few shapes' whole slabs and tiles.
+KEPT = 64
+
 
 class WarpBackend(KernelBackend):
     """Every stage as a Warp kernel, on ``"cpu"`` or ``"cuda:N"`` (the device's one context)."""
@@ -70,11 +73,30 @@ class WarpBackend(KernelBackend):
         self.wp.copy(dst, src)
 
     def _slab(self, bounds, jo: int = 0):
-        sl = self.K.Slab()
-        for name, val in zip(("T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"), bounds):
-            setattr(sl, name, int(val))
-        sl.jo = int(jo)
-        return sl
+        """The Slab struct of ``bounds`` (view offset ``jo``), kept by value (:meth:`_kept`): a struct's fields are
+        set one Python attribute at a time, and an estimate passes the same few slabs to every launch."""
+        key = (tuple(int(x) for x in bounds), int(jo))
+
+        def make():
+            sl = self.K.Slab()
+            for name, val in zip(("T", "S", "V", "U", "C", "j0", "j1", "i0", "i1", "l0", "l1", "k0", "k1"), key[0]):
+                setattr(sl, name, val)
+            sl.jo = key[1]
+            return sl
+        return self._kept("_slabs", key, make)
+
+    def _kept(self, table: str, key, make):
+        """``make()`` kept under ``key`` in the backend's ``table`` (at most :data:`KEPT` entries, the oldest
+        dropped): slabs and their device arrays depend only on a light field's shape and margin, so estimates of
+        one shape share them (a robust estimate built 17 slab structs and two device arrays of them: about a
+        tenth of its time on an H200, docs/results/2026-12-25-h200-stop38.md §1)."""
+        cache = self.__dict__.setdefault(table, {})
+        out = cache.get(key)
+        if out is None:
+            if len(cache) >= KEPT:
+                del cache[next(iter(cache))]
+            out = cache[key] = make()
+        return out
 
     def _launch(self, kernel, dim: int, inputs) -> None:
         self.context.launch(kernel, int(dim), inputs)
@@ -125,10 +147,9 @@ class WarpBackend(KernelBackend):
         n = len(bounds_list)
         per = max(1, self.blocks // n)
         key = tuple((tuple(int(x) for x in b), int(jo)) for b, jo in zip(bounds_list, jos))
-        slabs = data.setdefault("slab_arrays", {}).get(key)
-        if slabs is None:    # kept with the frames: every IRLS step reduces the same slab, with no copy of its own
-            slabs = data["slab_arrays"][key] = self.wp.array([self._slab(b, jo) for b, jo in key], dtype=self.K.Slab,
-                                                             device=self.device)
+        # kept by the backend: every IRLS step, and every estimate of the shape, reduces the same slabs with no copy
+        slabs = self._kept("_slab_arrays", key, lambda: self.wp.array([self._slab(b, jo) for b, jo in key],
+                                                                      dtype=self.K.Slab, device=self.device))
         parts = self.context.empty(n * per, self.K.vec28d)
         twv = self.wp.spatial_vector(*[float(x) for x in tw])
         self.context.launch_tiled(self.K.normal_partials, [n * per], [
