@@ -88,8 +88,8 @@ class WarpBackend(KernelBackend):
     def _kept(self, table: str, key, make):
         """``make()`` kept under ``key`` in the backend's ``table`` (at most :data:`KEPT` entries, the oldest
         dropped): slabs and their device arrays depend only on a light field's shape and margin, so estimates of
-        one shape share them (a robust estimate built 17 slab structs and two device arrays of them: a fifth of its
-        profiled host time on an H200, docs/results/2026-12-25-h200-stop38.md §1)."""
+        one shape share them (a robust estimate built 17 slab structs and two device arrays of them: up to a fifth
+        of its profiled host time on an H200, docs/results/2026-12-25-h200-stop38.md §1)."""
         cache = self.__dict__.setdefault(table, {})
         out = cache.get(key)
         if out is None:
