@@ -388,10 +388,10 @@ class KernelBackend(Backend):
         reference's quadrilinear gather, :mod:`lfkernels.reference.resample`); the stored normalisation is
         kept, since interpolation commutes with ``(L - offset) / scale``."""
         from .backend import DeviceArray
-        from .reference.resample import check_pose, warp_matrices
+        from .reference.resample import check_directions, warp_matrices
 
-        check_pose(array.shape, intrinsics, pose)
         Mo, Md, Hi = warp_matrices(intrinsics, pose)
+        check_directions(array.shape, Md)
         params = np.concatenate([Mo.ravel(), Md.ravel(), Hi.ravel(), [intrinsics.D]])
         st = array.handle if isinstance(array.handle, Stored) else Stored(array.handle)
         out = self._alloc(int(np.prod(array.shape)))

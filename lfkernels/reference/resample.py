@@ -28,7 +28,7 @@ import numpy as np
 from ..geometry import Pose
 from ..lightfield import Intrinsics
 
-__all__ = ["warp_matrices", "check_pose", "source_indices", "displacement", "resample"]
+__all__ = ["warp_matrices", "check_pose", "check_directions", "source_indices", "displacement", "resample"]
 
 
 def warp_matrices(intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -48,10 +48,10 @@ def warp_matrices(intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarray, np.nd
 def check_pose(shape, intrinsics: Intrinsics, pose: Pose) -> None:
     """Refuse a pose under which some ray of the new camera does not point at ``L``'s planes (``d'_z ≤ 0``):
     ``d'_z`` is affine in the indices, so its least value over the light field is at a corner of it."""
-    _check_dz(shape, warp_matrices(intrinsics, pose)[1])
+    check_directions(shape, warp_matrices(intrinsics, pose)[1])
 
 
-def _check_dz(shape, Md: np.ndarray) -> None:
+def check_directions(shape, Md: np.ndarray) -> None:
     """:func:`check_pose` of the direction matrix ``Md``: ``min d'_z = Md[2, 4] + Σ_c min(0, Md[2, c] (n_c − 1))``
     over the index box (``d'_z`` is affine in each index, so each term is least at one end of its axis)."""
     T, S, V, U = (int(n) for n in tuple(shape)[:4])
@@ -67,8 +67,8 @@ def source_indices(shape, intrinsics: Intrinsics, pose: Pose) -> Tuple[np.ndarra
     """``(j, i, l, k)``: the fractional index coordinates in ``L`` (array axes t, s, v, u; each of shape
     (T, S, V, U), unclamped) that every ray of the camera at ``pose`` reads (module docstring)."""
     T, S, V, U = (int(n) for n in tuple(shape)[:4])
-    check_pose(shape, intrinsics, pose)
     Mo, Md, Hi = warp_matrices(intrinsics, pose)
+    check_directions(shape, Md)
     D = intrinsics.D
     j, i, l, k = np.meshgrid(*(np.arange(n, dtype=np.float64) for n in (T, S, V, U)), indexing="ij", sparse=True)
     x = (i, j, k, l)
@@ -87,7 +87,7 @@ def displacement(shape, margin, intrinsics: Intrinsics, pose: Pose) -> float:
     centre of the used box (3 points per axis; the map is smooth, nearly affine over a light field)."""
     T, S, V, U = (int(n) for n in tuple(shape)[:4])
     Mo, Md, Hi = warp_matrices(intrinsics, pose)
-    _check_dz(shape, Md)
+    check_directions(shape, Md)
     # each refinement pass asks this once: the points as one small array (few NumPy calls, not a meshgrid)
     pts = [sorted({min(max(float(x), 0.0), n - 1.0) for x in (m, (n - 1) / 2, n - 1 - m)})
            for n, m in zip((T, S, V, U), margin)]
